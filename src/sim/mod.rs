@@ -9,6 +9,7 @@
 pub mod data;
 pub mod demo;
 pub mod output;
+pub mod runner;
 pub mod svg;
 
 /// Everything that can go wrong in a simulation run.
