@@ -1,1 +1,211 @@
-//! gp
+//! Gaussian-process engine: the Matérn-3/2 ARD kernel, the exact GP with per-observation noise
+//! and a shared nugget, incremental Cholesky conditioning, Gaussian entropy, the log marginal
+//! likelihood with its analytic gradient, and hyperparameter fitting (small box-bounded L-BFGS).
+//!
+//! Owns only numerics: no I/O, no fusion (see `crate::fusion`), no planning (see `crate::plan`).
+//! Inputs are faer matrices with one ROW per point. Invariant: no NaN or infinity ever leaves
+//! this module; non-finite inputs are rejected with [`GpError::NonFinite`].
+
+mod cholesky;
+mod entropy;
+mod exact;
+
+mod kernel;
+
+mod lml;
+mod posterior;
+
+pub use cholesky::IncrementalCholesky;
+pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};
+pub use exact::ExactGp;
+
+pub use kernel::Matern32;
+pub use lml::LmlGradient;
+pub use posterior::ConditionalVariance;
+
+use serde::{Deserialize, Serialize};
+
+/// Kernel and noise hyperparameters: k(x, x') = s (1 + sqrt(3) r) exp(-sqrt(3) r) with
+/// r^2 = sum_d ((x_d - x'_d) / l_d)^2, plus the nugget sigma_n^2 added to every observation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Hyperparameters {
+    /// Outputscale s (prior variance of f), > 0.
+    pub outputscale: f64,
+    /// ARD lengthscales l_d, one per feature, each > 0.
+    pub lengthscales: Vec<f64>,
+    /// Nugget sigma_n^2 shared by all observations, >= 0.
+    pub nugget: f64,
+}
+
+impl Hyperparameters {
+    /// Checks positivity and finiteness; `dim` is the expected number of lengthscales.
+    pub fn validate(&self, dim: usize) -> Result<(), GpError> {
+        if self.lengthscales.len() != dim {
+            return Err(GpError::Dimension {
+                what: "lengthscales".into(),
+                expected: dim,
+                got: self.lengthscales.len(),
+            });
+        }
+        if !self.outputscale.is_finite() || self.outputscale <= 0.0 {
+            return Err(GpError::InvalidHyperparameter {
+                name: "outputscale".into(),
+                value: self.outputscale,
+            });
+        }
+        for (d, &l) in self.lengthscales.iter().enumerate() {
+            if !l.is_finite() || l <= 0.0 {
+                return Err(GpError::InvalidHyperparameter {
+                    name: format!("lengthscales[{d}]"),
+                    value: l,
+                });
+            }
+        }
+        if !self.nugget.is_finite() || self.nugget < 0.0 {
+            return Err(GpError::InvalidHyperparameter {
+                name: "nugget".into(),
+                value: self.nugget,
+            });
+        }
+        Ok(())
+    }
+
+    /// The kernel these hyperparameters describe.
+    pub fn kernel(&self) -> Matern32 {
+        Matern32 {
+            outputscale: self.outputscale,
+            lengthscales: self.lengthscales.clone(),
+        }
+    }
+}
+
+/// The constant prior mean m.
+///
+/// Serialised as a JSON number (`Fixed`) or the string `"data"` (`Data`, the default: the mean
+/// of the fused training targets, recomputed whenever the data change; never a fit parameter).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum MeanSpec {
+    Fixed(f64),
+    #[default]
+    Data,
+}
+
+impl Serialize for MeanSpec {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            MeanSpec::Fixed(v) => s.serialize_f64(*v),
+            MeanSpec::Data => s.serialize_str("data"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for MeanSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Repr {
+            Number(f64),
+            Text(String),
+        }
+        match Repr::deserialize(d)? {
+            Repr::Number(v) if v.is_finite() => Ok(MeanSpec::Fixed(v)),
+            Repr::Number(v) => Err(serde::de::Error::custom(format!(
+                "mean must be finite, got {v}"
+            ))),
+            Repr::Text(t) if t == "data" => Ok(MeanSpec::Data),
+            Repr::Text(t) => Err(serde::de::Error::custom(format!(
+                "mean must be a number or \"data\", got \"{t}\""
+            ))),
+        }
+    }
+}
+
+impl utoipa::PartialSchema for MeanSpec {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ObjectBuilder, OneOfBuilder, Type};
+        OneOfBuilder::new()
+            .item(
+                ObjectBuilder::new()
+                    .schema_type(Type::Number)
+                    .description(Some("a fixed constant prior mean")),
+            )
+            .item(
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .enum_values(Some(["data"]))
+                    .description(Some("the mean of the fused training targets")),
+            )
+            .description(Some("constant prior mean: a number, or \"data\""))
+            .into()
+    }
+}
+
+impl utoipa::ToSchema for MeanSpec {}
+
+/// Errors of the GP engine. Every message names what failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GpError {
+    /// A covariance matrix could not be factored even with the largest jitter.
+    #[error(
+        "{what} is not positive definite (pivot {index} failed, after jitter up to {jitter:e})"
+    )]
+    NotPositiveDefinite {
+        what: String,
+        index: usize,
+        jitter: f64,
+    },
+    /// An input or an intermediate result was NaN or infinite.
+    #[error("non-finite value in {what}")]
+    NonFinite { what: String },
+    /// Shapes do not agree.
+    #[error("dimension mismatch in {what}: expected {expected}, got {got}")]
+    Dimension {
+        what: String,
+        expected: usize,
+        got: usize,
+    },
+    /// A hyperparameter or noise variance is out of its domain.
+    #[error("invalid {name}: {value}")]
+    InvalidHyperparameter { name: String, value: f64 },
+    /// An observation index does not exist.
+    #[error("observation index {index} out of range (have {len})")]
+    IndexOutOfRange { index: usize, len: usize },
+    /// Fitting could not produce a finite likelihood from any start.
+    #[error("hyperparameter fit failed: {reason}")]
+    FitFailed { reason: String },
+}
+
+/// Rejects NaN/inf in a slice.
+pub(crate) fn check_finite_slice(what: &str, v: &[f64]) -> Result<(), GpError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(GpError::NonFinite { what: what.into() })
+    }
+}
+
+/// Rejects NaN/inf in a matrix.
+pub(crate) fn check_finite_mat(what: &str, m: faer::MatRef<'_, f64>) -> Result<(), GpError> {
+    for j in 0..m.ncols() {
+        for i in 0..m.nrows() {
+            if !m[(i, j)].is_finite() {
+                return Err(GpError::NonFinite {
+                    what: format!("{what} (row {i}, column {j})"),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Rejects negative or non-finite noise variances.
+pub(crate) fn check_noise(what: &str, v: &[f64]) -> Result<(), GpError> {
+    check_finite_slice(what, v)?;
+    if let Some((i, &x)) = v.iter().enumerate().find(|(_, x)| **x < 0.0) {
+        return Err(GpError::InvalidHyperparameter {
+            name: format!("{what}[{i}]"),
+            value: x,
+        });
+    }
+    Ok(())
+}

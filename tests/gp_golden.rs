@@ -1,0 +1,192 @@
+//! The GP engine against scikit-learn's golden vectors (../shared/testdata/gp_golden.json):
+//! zero mean (`MeanSpec::Fixed(0.0)`), nugget 0, per-observation noise variances.
+
+use faer::Mat;
+use phenoplan::gp::{ExactGp, Hyperparameters, Matern32, MeanSpec, gaussian_entropy};
+use serde::Deserialize;
+
+const GOLDEN: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/testdata/gp_golden.json"
+);
+
+#[derive(Deserialize)]
+struct Golden {
+    cases: Vec<Case>,
+}
+
+#[derive(Deserialize)]
+struct KernelSpec {
+    outputscale: f64,
+    lengthscales: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+struct Grad {
+    log_outputscale: f64,
+    log_lengthscales: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+struct Fit {
+    #[allow(dead_code)]
+    log_marginal_likelihood: f64,
+}
+
+#[derive(Deserialize)]
+struct Case {
+    name: String,
+    kernel: KernelSpec,
+    train_x: Vec<Vec<f64>>,
+    train_y: Vec<f64>,
+    noise_var: Vec<f64>,
+    test_x: Vec<Vec<f64>>,
+    kernel_train_test: Vec<Vec<f64>>,
+    posterior_mean: Vec<f64>,
+    posterior_var: Vec<f64>,
+    posterior_cov: Vec<Vec<f64>>,
+    entropy_test_set: f64,
+    log_marginal_likelihood: f64,
+    lml_grad: Grad,
+    fit: Option<Fit>,
+}
+
+fn load() -> Golden {
+    let text = std::fs::read_to_string(GOLDEN).unwrap_or_else(|e| {
+        panic!("golden GP vectors missing at {GOLDEN} ({e}); they are required, not optional")
+    });
+    serde_json::from_str(&text).expect("gp_golden.json does not parse")
+}
+
+fn rows(v: &[Vec<f64>]) -> Mat<f64> {
+    Mat::from_fn(v.len(), v[0].len(), |i, j| v[i][j])
+}
+
+fn assert_rel(what: &str, got: f64, want: f64, tol: f64) {
+    let err = (got - want).abs() / want.abs().max(1.0);
+    assert!(
+        err <= tol,
+        "{what}: got {got}, want {want} (relative error {err:e} > {tol:e})"
+    );
+}
+
+fn gp_for(case: &Case) -> ExactGp {
+    let hyper = Hyperparameters {
+        outputscale: case.kernel.outputscale,
+        lengthscales: case.kernel.lengthscales.clone(),
+        nugget: 0.0,
+    };
+    ExactGp::new(
+        hyper,
+        MeanSpec::Fixed(0.0),
+        rows(&case.train_x).as_ref(),
+        &case.train_y,
+        &case.noise_var,
+    )
+    .unwrap_or_else(|e| panic!("{}: {e}", case.name))
+}
+
+#[test]
+fn golden_file_has_the_expected_cases() {
+    let g = load();
+    assert_eq!(g.cases.len(), 4);
+    assert_eq!(g.cases.iter().filter(|c| c.fit.is_some()).count(), 2);
+}
+
+#[test]
+fn kernel_values_match_sklearn() {
+    for case in load().cases {
+        let k = Matern32 {
+            outputscale: case.kernel.outputscale,
+            lengthscales: case.kernel.lengthscales.clone(),
+        };
+        let m = k.matrix(rows(&case.train_x).as_ref(), rows(&case.test_x).as_ref());
+        for (i, row) in case.kernel_train_test.iter().enumerate() {
+            for (j, &want) in row.iter().enumerate() {
+                assert_rel(&format!("{} K[{i},{j}]", case.name), m[(i, j)], want, 1e-8);
+            }
+        }
+    }
+}
+
+#[test]
+fn posterior_mean_variance_covariance_match_sklearn() {
+    for case in load().cases {
+        let gp = gp_for(&case);
+        assert_eq!(gp.jitter(), 0.0, "{} needed jitter", case.name);
+        let xs = rows(&case.test_x);
+        let (mean, var) = gp.posterior_mean_variance(xs.as_ref()).unwrap();
+        for j in 0..xs.nrows() {
+            assert_rel(
+                &format!("{} mean[{j}]", case.name),
+                mean[j],
+                case.posterior_mean[j],
+                1e-8,
+            );
+            assert_rel(
+                &format!("{} var[{j}]", case.name),
+                var[j],
+                case.posterior_var[j],
+                1e-8,
+            );
+        }
+        let cov = gp.posterior_covariance(xs.as_ref()).unwrap();
+        let cross = gp
+            .posterior_cross_covariance(xs.as_ref(), xs.as_ref())
+            .unwrap();
+        // off-diagonal entries can be small differences of large numbers: compare relative to
+        // the variance scale of the pair
+        for (i, row) in case.posterior_cov.iter().enumerate() {
+            for (j, &want) in row.iter().enumerate() {
+                let scale = (case.posterior_var[i] * case.posterior_var[j])
+                    .sqrt()
+                    .max(1.0);
+                let err = (cov[(i, j)] - want).abs() / scale;
+                assert!(
+                    err <= 1e-8,
+                    "{} cov[{i},{j}]: {} vs {want}",
+                    case.name,
+                    cov[(i, j)]
+                );
+                let err = (cross[(i, j)] - want).abs() / scale;
+                assert!(err <= 1e-8, "{} cross[{i},{j}]", case.name);
+            }
+        }
+        let h = gaussian_entropy(cov.as_ref()).unwrap();
+        assert_rel(
+            &format!("{} entropy", case.name),
+            h,
+            case.entropy_test_set,
+            1e-6,
+        );
+    }
+}
+
+#[test]
+fn log_marginal_likelihood_and_gradient_match_sklearn() {
+    for case in load().cases {
+        let gp = gp_for(&case);
+        assert_rel(
+            &format!("{} lml", case.name),
+            gp.log_marginal_likelihood(),
+            case.log_marginal_likelihood,
+            1e-6,
+        );
+        let g = gp.log_marginal_likelihood_gradient();
+        assert_rel(
+            &format!("{} dlml/dlog s", case.name),
+            g.log_outputscale,
+            case.lml_grad.log_outputscale,
+            1e-6,
+        );
+        for (d, &want) in case.lml_grad.log_lengthscales.iter().enumerate() {
+            assert_rel(
+                &format!("{} dlml/dlog l[{d}]", case.name),
+                g.log_lengthscales[d],
+                want,
+                1e-6,
+            );
+        }
+        assert_eq!(g.log_nugget, 0.0);
+    }
+}
