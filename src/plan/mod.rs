@@ -1,1 +1,324 @@
-//! plan
+//! Planning: greedy static selection (A*), the candidate path set, path scoring, the exact
+//! branch-and-bound search, the exhaustive reference enumeration, the segmented planner and the
+//! strategies of the paper (DESIGN.md section 5).
+//!
+//! Owns *what to measure next and along which path*; it reads the model (a GP conditioned on
+//! the fused data D) but never changes it, and knows nothing of HTTP, storage or fusion.
+//! Invariants: every returned path starts at the request's pose, is contiguous, never reverses,
+//! stays within `budget` and first-enters every waypoint exactly at its static observation;
+//! every score is finite.
+
+mod enumerate;
+mod greedy;
+mod score;
+mod search;
+mod segmented;
+mod space;
+mod strategies;
+#[cfg(test)]
+mod tests;
+
+use std::time::{Duration, Instant};
+
+use faer::MatRef;
+use serde::{Deserialize, Serialize};
+
+use crate::field::{Cell, Field, Heading, Pose};
+use crate::fusion::MeasurementKind;
+use crate::gp::{ExactGp, GpError};
+
+pub use greedy::select_static_plots;
+pub use score::{observations_along, score_observations};
+
+/// Which plan to make (DESIGN.md 5.9).
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Strategy {
+    /// The most informative path through the greedy static set (the paper's MaxEnt).
+    #[default]
+    MaxEntropy,
+    /// A minimum-cost path through the greedy static set; ties broken by the seeded RNG.
+    Shortest,
+    /// A candidate path with as many mobile samples as the max-entropy one (seeded RNG).
+    EquiSample,
+    /// Serpentine coverage, every plot entered measured static.
+    NaiveStatic,
+    /// Serpentine coverage, every plot entered measured mobile.
+    NaiveMobile,
+}
+
+/// How a path is scored (DESIGN.md 5.5).
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Criterion {
+    /// H(P_m | A*, D): entropy of the mobile observations (the paper's criterion).
+    #[default]
+    Entropy,
+    /// I(f; P_m | A*, D) = 1/2 logdet(I + Sigma_PP / sigma^2): does not reward noise.
+    MutualInformation,
+}
+
+/// Which search answers a max-entropy request (DESIGN.md 5.6-5.8).
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Planner {
+    /// Branch and bound over the junction graph with incremental scoring.
+    Exact,
+    /// Plain enumeration over the cell grid, every path scored from scratch (the reference).
+    Enumerate,
+    /// Waypoints in nearest-neighbour order, each leg planned exactly.
+    Segmented,
+    /// Exact when it finishes within the limits, else segmented.
+    #[default]
+    Auto,
+}
+
+/// A planning request.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlanRequest {
+    /// Where the robot is now.
+    pub pose: Pose,
+    /// Number of static plots (waypoints) in the batch.
+    pub p: usize,
+    /// Slack xi: the budget is c_min + slack.
+    pub slack: usize,
+    pub strategy: Strategy,
+    pub criterion: Criterion,
+    pub planner: Planner,
+    /// At most this many complete candidate paths are examined.
+    pub max_candidates: u64,
+    /// Wall-clock limit of the whole request.
+    pub time_limit: Duration,
+    /// Seed of the RNG that breaks ties (shortest, equi_sample).
+    pub seed: u64,
+    /// Naive strategies: cells to advance (default: the max-entropy plan's c_min, or 20).
+    pub distance: Option<usize>,
+}
+
+impl PlanRequest {
+    /// A max-entropy request with the default criterion, planner and limits.
+    pub fn new(pose: Pose, p: usize, slack: usize) -> Self {
+        PlanRequest {
+            pose,
+            p,
+            slack,
+            strategy: Strategy::MaxEntropy,
+            criterion: Criterion::Entropy,
+            planner: Planner::Auto,
+            max_candidates: DEFAULT_MAX_CANDIDATES,
+            time_limit: DEFAULT_TIME_LIMIT,
+            seed: 0,
+            distance: None,
+        }
+    }
+}
+
+/// Default candidate limit of a request.
+pub const DEFAULT_MAX_CANDIDATES: u64 = 2_000_000;
+/// Default time limit of a request.
+pub const DEFAULT_TIME_LIMIT: Duration = Duration::from_secs(5);
+/// Largest batch the exact planner accepts (its state carries a waypoint bit mask).
+pub const MAX_EXACT_WAYPOINTS: usize = 12;
+/// Largest batch any planner accepts.
+pub const MAX_WAYPOINTS: usize = 64;
+/// Naive strategies advance this far when there is no max-entropy plan to copy the length from.
+pub const DEFAULT_NAIVE_DISTANCE: usize = 20;
+
+/// What the planner needs from the model.
+#[derive(Clone, Copy, Debug)]
+pub struct PlanModel<'a> {
+    /// GP conditioned on the fused data D.
+    pub gp: &'a ExactGp,
+    /// One row per plot (plot index order).
+    pub plot_features: MatRef<'a, f64>,
+    /// Per plot: never planned for, never measured.
+    pub holdout: &'a [bool],
+    /// Per plot: already has a static reading.
+    pub has_static: &'a [bool],
+    /// sigma_s^2 (the nugget is added by the planner from the GP's hyperparameters).
+    pub static_var: f64,
+    /// sigma_m^2.
+    pub mobile_var: f64,
+}
+
+/// One measurement the plan takes, in path order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct PathObservation {
+    pub plot: usize,
+    pub kind: MeasurementKind,
+}
+
+/// The answer to a [`PlanRequest`]; every strategy returns this shape.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// The static set A* in selection order (naive_static: the plots it measures static).
+    pub static_plots: Vec<usize>,
+    /// Cells from the start cell (included) to the end.
+    pub path: Vec<Cell>,
+    /// Heading at the end of the path.
+    pub end_heading: Heading,
+    pub observations: Vec<PathObservation>,
+    /// Moves (= `path.len() - 1`).
+    pub length: usize,
+    /// The budget the path respects (c_min + slack; naive: the distance).
+    pub budget: usize,
+    /// The criterion's value of the mobile observations given D and the static ones.
+    pub score: f64,
+    /// Complete candidate paths examined.
+    pub candidates: u64,
+    /// False when a limit stopped the search (the plan is the best found so far).
+    pub complete: bool,
+    pub elapsed: Duration,
+}
+
+impl Plan {
+    /// The pose at the end of the path.
+    pub fn end_pose(&self) -> Pose {
+        Pose::new(
+            *self.path.last().expect("a plan path holds its start cell"),
+            self.end_heading,
+        )
+    }
+
+    /// Number of mobile observations.
+    pub fn mobile_count(&self) -> usize {
+        self.observations
+            .iter()
+            .filter(|o| o.kind == MeasurementKind::Mobile)
+            .count()
+    }
+}
+
+/// Why no plan could be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error(
+        "{requested} static plots requested but only {eligible} plots are eligible (not holdout, no static reading)"
+    )]
+    NotEnoughPlots { requested: usize, eligible: usize },
+    #[error("the pose cell [{}, {}] is not a free cell of the layout", cell.0, cell.1)]
+    PoseNotFree { cell: Cell },
+    #[error("invalid plan request: {reason}")]
+    InvalidRequest { reason: String },
+    #[error("the model does not match the field: {reason}")]
+    ModelMismatch { reason: String },
+    #[error("no path from the pose visits every waypoint (candidates examined: {candidates})")]
+    NoPathFound { candidates: u64 },
+    #[error(transparent)]
+    Gp(#[from] GpError),
+    #[error("internal planner error: {0}")]
+    Internal(String),
+}
+
+/// Search limits shared by the phases of one request.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Limits {
+    pub max_candidates: u64,
+    pub deadline: Instant,
+}
+
+impl Limits {
+    pub(crate) fn expired(&self) -> bool {
+        Instant::now() >= self.deadline
+    }
+}
+
+/// Makes the plan the request asks for.
+pub fn plan_next(
+    field: &Field,
+    model: &PlanModel<'_>,
+    req: &PlanRequest,
+) -> Result<Plan, PlanError> {
+    let started = Instant::now();
+    validate(field, model, req)?;
+    let limits = Limits {
+        max_candidates: req.max_candidates.max(1),
+        deadline: started + req.time_limit,
+    };
+    let mut plan = match req.strategy {
+        Strategy::MaxEntropy => strategies::max_entropy(field, model, req, &limits)?,
+        Strategy::Shortest => strategies::shortest(field, model, req, &limits)?,
+        Strategy::EquiSample => strategies::equi_sample(field, model, req, &limits)?,
+        Strategy::NaiveStatic => {
+            strategies::naive(field, model, req, &limits, MeasurementKind::Static)?
+        }
+        Strategy::NaiveMobile => {
+            strategies::naive(field, model, req, &limits, MeasurementKind::Mobile)?
+        }
+    };
+    plan.elapsed = started.elapsed();
+    if !plan.score.is_finite() {
+        return Err(PlanError::Internal("non-finite plan score".into()));
+    }
+    Ok(plan)
+}
+
+fn validate(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> Result<(), PlanError> {
+    let n = field.plot_count();
+    let mismatch = |reason: String| Err(PlanError::ModelMismatch { reason });
+    if model.plot_features.nrows() != n {
+        return mismatch(format!(
+            "{} feature rows for {n} plots",
+            model.plot_features.nrows()
+        ));
+    }
+    if model.plot_features.ncols() != model.gp.dim() {
+        return mismatch(format!(
+            "{} feature columns, the GP has {} features",
+            model.plot_features.ncols(),
+            model.gp.dim()
+        ));
+    }
+    if model.holdout.len() != n || model.has_static.len() != n {
+        return mismatch(format!(
+            "holdout ({}) and has_static ({}) must have one entry per plot ({n})",
+            model.holdout.len(),
+            model.has_static.len()
+        ));
+    }
+    for (name, v) in [
+        ("static_var", model.static_var),
+        ("mobile_var", model.mobile_var),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(PlanError::InvalidRequest {
+                reason: format!("{name} must be finite and >= 0, got {v}"),
+            });
+        }
+    }
+    if model.mobile_var + model.gp.hyperparameters().nugget <= 0.0 {
+        return Err(PlanError::InvalidRequest {
+            reason: "mobile noise variance plus nugget must be positive (repeated mobile readings would be singular)".into(),
+        });
+    }
+    if !field.layout().is_free(req.pose.cell) {
+        return Err(PlanError::PoseNotFree {
+            cell: req.pose.cell,
+        });
+    }
+    if req.p > MAX_WAYPOINTS {
+        return Err(PlanError::InvalidRequest {
+            reason: format!("p = {} exceeds the limit of {MAX_WAYPOINTS}", req.p),
+        });
+    }
+    let naive = matches!(req.strategy, Strategy::NaiveStatic | Strategy::NaiveMobile);
+    if req.p == 0 && !naive {
+        return Err(PlanError::InvalidRequest {
+            reason: "p must be at least 1".into(),
+        });
+    }
+    if req.planner == Planner::Exact && req.p > MAX_EXACT_WAYPOINTS && !naive {
+        return Err(PlanError::InvalidRequest {
+            reason: format!(
+                "the exact planner takes at most {MAX_EXACT_WAYPOINTS} waypoints; use segmented or auto"
+            ),
+        });
+    }
+    Ok(())
+}

@@ -1,0 +1,51 @@
+//! Greedy static selection of the batch A* (Krause et al.; DESIGN.md 5.1).
+//!
+//! p times, among the non-holdout plots without a static reading and not yet chosen, take the
+//! one with the largest posterior variance of f given D and the plots chosen so far (each chosen
+//! plot conditioned on as a static observation with sigma_s^2 + nugget). For one Gaussian
+//! observation the conditional entropy is monotone in that variance, so this is the paper's
+//! argmax H(a | A_{i-1}, D). Ties go to the lowest plot index. Owns nothing else.
+
+use faer::Mat;
+
+use super::{PlanError, PlanModel};
+use crate::gp::ConditionalVariance;
+
+/// The greedy max-entropy static set, in selection order.
+pub fn select_static_plots(model: &PlanModel<'_>, p: usize) -> Result<Vec<usize>, PlanError> {
+    let eligible: Vec<usize> = (0..model.holdout.len())
+        .filter(|&i| !model.holdout[i] && !model.has_static[i])
+        .collect();
+    if eligible.len() < p {
+        return Err(PlanError::NotEnoughPlots {
+            requested: p,
+            eligible: eligible.len(),
+        });
+    }
+    if p == 0 {
+        return Ok(Vec::new());
+    }
+    let features = model.plot_features;
+    let candidates = Mat::from_fn(eligible.len(), features.ncols(), |i, j| {
+        features[(eligible[i], j)]
+    });
+    let mut cv = ConditionalVariance::new(model.gp, candidates.as_ref())?;
+    let mut chosen_local: Vec<usize> = Vec::with_capacity(p);
+    for _ in 0..p {
+        let variances = cv.variances();
+        let mut best: Option<usize> = None;
+        for (j, &v) in variances.iter().enumerate() {
+            if chosen_local.contains(&j) {
+                continue;
+            }
+            // Strictly greater keeps the lowest index among ties (eligible is sorted).
+            if best.is_none_or(|b| v > variances[b]) {
+                best = Some(j);
+            }
+        }
+        let j = best.expect("p <= eligible.len()");
+        chosen_local.push(j);
+        cv.condition_on_candidate(j, model.static_var)?;
+    }
+    Ok(chosen_local.into_iter().map(|j| eligible[j]).collect())
+}

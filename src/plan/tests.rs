@@ -1,0 +1,333 @@
+//! Planner tests: exact search vs exhaustive cell enumeration on random small fields, path
+//! invariants, scores against an independent GP computation, strategies and limits.
+
+use std::time::{Duration, Instant};
+
+use faer::Mat;
+use proptest::prelude::{
+    Just, ProptestConfig, any, prop_assert, prop_assume, prop_oneof, proptest,
+};
+use proptest::strategy::Strategy as _;
+
+use super::enumerate::enumerate_cells;
+use super::score::Scorer;
+use super::search::exact_search;
+use super::space::Space;
+use super::*;
+use crate::field::{FieldLayout, LayoutSpec, RowsRangesSpec, pose::step};
+use crate::gp::{Hyperparameters, MeanSpec};
+
+/// A field, its features and a GP conditioned on some readings.
+pub(super) struct Fixture {
+    pub field: Field,
+    pub features: Mat<f64>,
+    pub gp: ExactGp,
+    pub holdout: Vec<bool>,
+    pub has_static: Vec<bool>,
+    pub static_var: f64,
+    pub mobile_var: f64,
+}
+
+impl Fixture {
+    pub fn model(&self) -> PlanModel<'_> {
+        PlanModel {
+            gp: &self.gp,
+            plot_features: self.features.as_ref(),
+            holdout: &self.holdout,
+            has_static: &self.has_static,
+            static_var: self.static_var,
+            mobile_var: self.mobile_var,
+        }
+    }
+}
+
+/// Features (row, col) of every plot; readings at `observed` with values from a smooth truth.
+pub(super) fn fixture(
+    field: Field,
+    observed: &[usize],
+    holdout: Vec<bool>,
+    lengthscale: f64,
+) -> Fixture {
+    let n = field.plot_count();
+    let features = Mat::from_fn(n, 2, |i, j| {
+        let c = field.plot_cell(i);
+        if j == 0 { c.0 as f64 } else { c.1 as f64 }
+    });
+    let truth =
+        |i: usize| (features[(i, 0)] * 0.4).sin() * 3.0 + (features[(i, 1)] * 0.3).cos() * 2.0;
+    let x = Mat::from_fn(observed.len(), 2, |i, j| features[(observed[i], j)]);
+    let y: Vec<f64> = observed.iter().map(|&i| truth(i)).collect();
+    let noise = vec![0.25; observed.len()];
+    let hyper = Hyperparameters {
+        outputscale: 4.0,
+        lengthscales: vec![lengthscale, lengthscale],
+        nugget: 0.01,
+    };
+    let gp = ExactGp::new(hyper, MeanSpec::Data, x.as_ref(), &y, &noise).unwrap();
+    let mut has_static = vec![false; n];
+    for &i in observed {
+        has_static[i] = true;
+    }
+    Fixture {
+        field,
+        features,
+        gp,
+        holdout,
+        has_static,
+        static_var: 0.25,
+        mobile_var: 6.25,
+    }
+}
+
+pub(super) fn paper_field() -> Field {
+    let layout = FieldLayout::from_spec(&LayoutSpec::RowsRanges(RowsRangesSpec {
+        plot_columns: 15,
+        ranges: 25,
+        alley_every: Some(5),
+        alleys_after: None,
+    }))
+    .unwrap();
+    let mut cells = Vec::new();
+    for column in 0..15 {
+        for range in 1..=25 {
+            cells.push(layout.plot_position_cell(column, range).unwrap());
+        }
+    }
+    Field::new(layout, cells).unwrap()
+}
+
+fn limits(max_candidates: u64) -> Limits {
+    Limits {
+        max_candidates,
+        deadline: Instant::now() + Duration::from_secs(60),
+    }
+}
+
+/// Path invariants: starts at the pose, contiguous, no reversal, length within budget, every
+/// waypoint first entered exactly at its static observation, and the last move enters the last
+/// new waypoint.
+pub(super) fn check_plan(field: &Field, model: &PlanModel<'_>, req: &PlanRequest, plan: &Plan) {
+    assert_eq!(plan.path[0], req.pose.cell);
+    assert_eq!(plan.length, plan.path.len() - 1);
+    assert!(
+        plan.length <= plan.budget,
+        "length {} > budget {}",
+        plan.length,
+        plan.budget
+    );
+    let layout = field.layout();
+    let mut heading = req.pose.heading;
+    for pair in plan.path.windows(2) {
+        let mv = Heading::ALL
+            .into_iter()
+            .find(|&h| step(pair[0], h, layout.height(), layout.width()) == Some(pair[1]))
+            .unwrap_or_else(|| panic!("path jumps from {:?} to {:?}", pair[0], pair[1]));
+        assert_ne!(mv, heading.opposite(), "reversal at {:?}", pair[0]);
+        assert!(layout.is_free(pair[1]));
+        heading = mv;
+    }
+    assert_eq!(heading, plan.end_heading);
+    assert!(plan.score.is_finite());
+    let statics: Vec<usize> = plan
+        .observations
+        .iter()
+        .filter(|o| o.kind == MeasurementKind::Static)
+        .map(|o| o.plot)
+        .collect();
+    let mut sorted = statics.clone();
+    sorted.sort_unstable();
+    let mut want = plan.static_plots.clone();
+    want.sort_unstable();
+    assert_eq!(sorted, want, "every waypoint measured static exactly once");
+    let last = field.plot_at(*plan.path.last().unwrap());
+    assert!(
+        last.is_some_and(|p| plan.static_plots.contains(&p)),
+        "the path ends on a waypoint"
+    );
+    assert_eq!(
+        plan.observations.last().map(|o| o.kind),
+        Some(MeasurementKind::Static)
+    );
+    assert_eq!(
+        *plan.observations,
+        observations_along(field, model.holdout, &plan.path, &plan.static_plots)
+    );
+}
+
+/// A random connected small field: the component of a free seed cell; plots on most of it.
+fn random_field(
+    h: usize,
+    w: usize,
+    free: &[bool],
+    plot_mask: &[bool],
+    seed: usize,
+) -> Option<(Field, Cell)> {
+    let mut free = free.to_vec();
+    let seed_cell = (seed % h, (seed / h) % w);
+    free[seed_cell.0 * w + seed_cell.1] = true;
+    let rows: Vec<String> = (0..h)
+        .map(|r| {
+            (0..w)
+                .map(|c| if free[r * w + c] { '.' } else { '#' })
+                .collect()
+        })
+        .collect();
+    let layout = FieldLayout::from_spec(&LayoutSpec::Grid(rows)).ok()?;
+    // Component of the seed.
+    let mut seen = vec![false; h * w];
+    let mut stack = vec![seed_cell];
+    seen[seed_cell.0 * w + seed_cell.1] = true;
+    let mut comp = Vec::new();
+    while let Some(c) = stack.pop() {
+        comp.push(c);
+        for d in Heading::ALL {
+            if let Some(n) = step(c, d, h, w).filter(|&n| layout.is_free(n))
+                && !seen[n.0 * w + n.1]
+            {
+                seen[n.0 * w + n.1] = true;
+                stack.push(n);
+            }
+        }
+    }
+    comp.sort_unstable();
+    let plots: Vec<Cell> = comp
+        .iter()
+        .copied()
+        .filter(|c| plot_mask[c.0 * w + c.1])
+        .collect();
+    if plots.len() < 4 {
+        return None;
+    }
+    Some((Field::new(layout, plots).unwrap(), seed_cell))
+}
+
+fn case() -> impl proptest::strategy::Strategy<
+    Value = (
+        usize,
+        usize,
+        Vec<bool>,
+        Vec<bool>,
+        usize,
+        usize,
+        usize,
+        usize,
+        u64,
+    ),
+> {
+    (3usize..6, 3usize..6).prop_flat_map(|(h, w)| {
+        (
+            Just(h),
+            Just(w),
+            proptest::collection::vec(proptest::bool::weighted(0.75), h * w),
+            proptest::collection::vec(proptest::bool::weighted(0.8), h * w),
+            0usize..36,
+            0usize..4,
+            1usize..4,
+            prop_oneof![Just(0usize), Just(2), Just(5)],
+            any::<u64>(),
+        )
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(160))]
+    #[test]
+    fn exact_search_equals_cell_enumeration(
+        (h, w, free, plot_mask, seed, hd, p, slack, data_seed) in case()
+    ) {
+        let Some((field, start)) = random_field(h, w, &free, &plot_mask, seed) else { return Ok(()) };
+        let n = field.plot_count();
+        // A few readings and a holdout plot chosen from the data seed.
+        let observed: Vec<usize> = (0..n).filter(|i| (data_seed >> (i % 64)) & 1 == 1 && i % 3 == 0).collect();
+        let mut holdout = vec![false; n];
+        holdout[(data_seed as usize / 7) % n] = true;
+        let fx = fixture(field, &observed, holdout, 1.0 + (data_seed % 3) as f64);
+        let model = fx.model();
+        let pose = Pose::new(start, Heading::from_index(hd));
+        let Ok(statics) = select_static_plots(&model, p) else { return Ok(()) };
+        let goal = (1u64 << statics.len()) - 1;
+        let space = match Space::new(&fx.field, pose, &statics, goal, slack) {
+            Ok(s) => s,
+            Err(PlanError::NoPathFound { .. }) => return Ok(()),
+            Err(e) => panic!("{e}"),
+        };
+        let mut space = space;
+        for criterion in [Criterion::Entropy, Criterion::MutualInformation] {
+            let region = space.region_plots(model.holdout);
+            let scorer = Scorer::build(&model, region, &statics, criterion).unwrap();
+            let local = scorer.local_ids(n);
+            space.attach_observations(&local, model.holdout);
+            let (reference, ref_count, ref_done) =
+                enumerate_cells(&space, &scorer, &local, model.holdout, &[], &limits(100_000)).unwrap();
+            prop_assume!(ref_done);
+            let outcome = exact_search(&space, &scorer, &[], &limits(u64::MAX)).unwrap();
+            prop_assert!(outcome.complete);
+            let reference = reference.expect("c_min is attained");
+            let best = outcome.best.expect("exact finds a path");
+            prop_assert!((best.score - reference.score).abs() <= 1e-9 * (1.0 + reference.score.abs()),
+                "exact {} vs enumeration {} ({} candidates)", best.score, reference.score, ref_count);
+            prop_assert!(outcome.candidates <= ref_count);
+            // The exact path itself is a valid candidate with that score.
+            let (cells, heading) = space.path_cells(&best.edges);
+            let req = PlanRequest { criterion, ..PlanRequest::new(pose, p, slack) };
+            let plan = Plan {
+                static_plots: statics.clone(), length: cells.len() - 1,
+                observations: observations_along(&fx.field, model.holdout, &cells, &statics),
+                path: cells, end_heading: heading, budget: space.budget, score: best.score,
+                candidates: outcome.candidates, complete: true, elapsed: Duration::ZERO,
+            };
+            check_plan(&fx.field, &model, &req, &plan);
+            prop_assert!(plan.length >= space.c_min);
+            let rescored = score_observations(&model, &plan.observations, criterion).unwrap();
+            prop_assert!((rescored - best.score).abs() <= 1e-8 * (1.0 + best.score.abs()),
+                "independent rescoring {} vs {}", rescored, best.score);
+        }
+    }
+}
+
+/// c_min on the paper's field, checked by hand. Grid: 31 x 29, alley rows 0, 6, 12, 18, 24, 30,
+/// plot column j at grid column 2j, range r at row r + (r - 1) / 5.
+#[test]
+fn paper_field_c_min_by_hand() {
+    let field = paper_field();
+    let plot = |column: usize, range: usize| {
+        field
+            .plot_at(field.layout().plot_position_cell(column, range).unwrap())
+            .unwrap()
+    };
+    let c_min = |pose: Pose, plots: &[usize]| {
+        Space::new(&field, pose, plots, (1u64 << plots.len()) - 1, 0)
+            .unwrap()
+            .c_min
+    };
+    let top_left_south = Pose::new((0, 0), Heading::S);
+    // Column 0, range 3 = cell (3, 0): straight down 3 moves.
+    assert_eq!(c_min(top_left_south, &[plot(0, 3)]), 3);
+    // Range 25 of column 0 = cell (29, 0): 29 moves straight down.
+    assert_eq!(c_min(top_left_south, &[plot(0, 25)]), 29);
+    // Column 1, range 1 = cell (1, 2): heading south at (0,0) the robot may turn east in the
+    // alley: E, E to (0, 2), then S: 3 moves.
+    assert_eq!(c_min(top_left_south, &[plot(1, 1)]), 3);
+    // Column 14, range 25 = (29, 28): down column 0 to the alley at row 24, east 28, down 5:
+    // 24 + 28 + 5 = 57 = |dr| + |dc|, which no path can beat.
+    assert_eq!(c_min(top_left_south, &[plot(14, 25)]), 57);
+    // Facing north at (0, 0) the robot cannot go north or west; it must turn east:
+    // (0,0) -> (0,2) east 2, down to (3,2): 5 moves for column 1 range 3.
+    assert_eq!(c_min(Pose::new((0, 0), Heading::N), &[plot(1, 3)]), 5);
+    // Behind the robot: at (7, 0) heading south (in column 0, range 6), the plot (5, 0) just
+    // passed (range 5). Down to the alley at row 12 (5 moves), east to (12, 2) (2), north to
+    // row 6 (6), west to (6, 0) (2), north to (5, 0) (1): 16 moves.
+    assert_eq!(c_min(Pose::new((7, 0), Heading::S), &[plot(0, 5)]), 16);
+    // Two waypoints in different columns, same block: (3, 0) then (3, 4). Down 3, then the
+    // corridor forces the robot on to the alley at row 6 (3), east 4, north 3: 13 moves.
+    assert_eq!(c_min(top_left_south, &[plot(0, 3), plot(2, 3)]), 13);
+    // Order matters not for the set: the robot picks the cheaper order itself.
+    assert_eq!(c_min(top_left_south, &[plot(2, 3), plot(0, 3)]), 13);
+    // Three waypoints: (1,0) range 1, (29,28) range 25 of column 14, (13, 14) range 11 of
+    // column 7: down column 0 to row 12 (12, passing (1,0)), east to column 14 (14),
+    // down 1 to (13,14) (1), on down to row 18 (5), east to 28 (14), down 11 to (29,28): 57.
+    assert_eq!(
+        c_min(top_left_south, &[plot(0, 1), plot(14, 25), plot(7, 11)]),
+        57
+    );
+}
