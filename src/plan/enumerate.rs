@@ -28,7 +28,7 @@ pub(crate) struct CellBest {
 /// `prefix`: earlier mobile observations the score is conditioned on.
 pub(crate) fn enumerate_cells(
     space: &Space<'_>,
-    scorer: &Scorer,
+    scorer: &mut Scorer,
     local: &[u32],
     holdout: &[bool],
     prefix: &[u32],
@@ -36,7 +36,7 @@ pub(crate) fn enumerate_cells(
 ) -> Result<(Option<CellBest>, u64, bool), PlanError> {
     struct Walk<'s, 'f> {
         space: &'s Space<'f>,
-        scorer: &'s Scorer,
+        scorer: &'s mut Scorer,
         local: &'s [u32],
         holdout: &'s [bool],
         limits: &'s Limits,

@@ -8,24 +8,65 @@
 //! Both are sums over observations of a term in the new Cholesky pivot d_t^2 (chain rule):
 //! 1/2 (ln 2 pi e + ln d_t^2), resp. 1/2 (ln d_t^2 - ln sigma^2). Owns no search.
 
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
-use faer::Mat;
+use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use faer::{Mat, Par};
 
 use super::{Criterion, PathObservation, PlanError, PlanModel};
 use crate::field::{Cell, Field};
 use crate::fusion::MeasurementKind;
-use crate::gp::{GpError, IncrementalCholesky, gaussian_entropy};
+use crate::gp::{GpError, IncrementalCholesky, Matern32, gaussian_entropy};
 
 /// ln(2 pi e).
 const LN_2PI_E: f64 = 2.837_877_066_409_345_3;
 
+/// Lazily filled cache of conditional covariances between local ids.
+enum Cache {
+    /// m x m, NaN = not computed yet.
+    Dense(Vec<f64>),
+    Sparse(HashMap<u64, f64, BuildHasherDefault<PairHasher>>),
+}
+
+/// Multiplicative hash for packed (i, j) keys.
+#[derive(Default)]
+struct PairHasher(u64);
+
+impl Hasher for PairHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ b as u64).wrapping_mul(0x100_0000_01b3);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (v ^ (v >> 29)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+}
+
+/// Regions up to this size cache covariances in a dense matrix, larger ones in a hash map.
+const DENSE_CACHE_LIMIT: usize = 2048;
+
 /// The conditional covariance of a region and the criterion that scores observations of it.
+///
+/// Sigma(i, j) = k(x_i, x_j) - u_i . u_j with u_i = [L^-1 k(X_D, x_i); L_A^-1 Sigma_D(A, x_i)],
+/// L the GP's factor and L_A the factor of Sigma_D(A, A) + (sigma_s^2 + nugget) I. Entries are
+/// computed on first use and cached, so a search pays only for the pairs it meets (the region of
+/// a large field would not fit a dense matrix).
 pub(crate) struct Scorer {
     /// Region plot ids (local id = position).
     pub plots: Vec<usize>,
-    cov: Mat<f64>,
+    kernel: Matern32,
+    /// Scaled features (x / l), row-major, one row per local id.
+    scaled: Vec<f64>,
+    /// u_i, row-major, `q` entries per local id.
+    u: Vec<f64>,
+    q: usize,
+    diag: Vec<f64>,
+    cache: Cache,
     /// sigma^2 of one mobile observation (sigma_m^2 + nugget + the GP's jitter).
     pub noise: f64,
     pub criterion: Criterion,
@@ -40,63 +81,117 @@ impl Scorer {
         criterion: Criterion,
     ) -> Result<Self, PlanError> {
         let gp = model.gp;
+        let kernel = gp.kernel().clone();
         let extra = gp.hyperparameters().nugget + gp.jitter();
         let noise = model.mobile_var + extra;
-        let m = plots.len();
-        let a = statics.len();
+        let (m, a, d) = (plots.len(), statics.len(), model.plot_features.ncols());
         let feats = model.plot_features;
-        let all: Vec<usize> = plots.iter().chain(statics).copied().collect();
-        let x = Mat::from_fn(all.len(), feats.ncols(), |i, j| feats[(all[i], j)]);
-        let full = gp.posterior_covariance(x.as_ref())?;
-        let mut cov = Mat::from_fn(m, m, |i, j| full[(i, j)]);
-        if a > 0 {
-            // Sigma_RR - W^T W with W = L_A^-1 Sigma_AR, L_A L_A^T = Sigma_AA + (sigma_s^2 + nugget) I.
-            let mut chol = IncrementalCholesky::with_capacity(a);
-            for s in 0..a {
-                let cross: Vec<f64> = (0..s).map(|t| full[(m + s, m + t)]).collect();
-                chol.push(&cross, full[(m + s, m + s)] + model.static_var + extra)?;
-            }
-            let mut w = Mat::<f64>::zeros(a, m);
-            for j in 0..m {
-                let col: Vec<f64> = (0..a).map(|s| full[(m + s, j)]).collect();
-                let z = chol.solve_lower(&col);
-                for s in 0..a {
-                    w[(s, j)] = z[s];
+        let scale = |rows: &[usize]| -> Vec<f64> {
+            let mut out = Vec::with_capacity(rows.len() * d);
+            for &p in rows {
+                for (k, l) in kernel.lengthscales.iter().enumerate() {
+                    out.push(feats[(p, k)] / l);
                 }
             }
-            for j in 0..m {
-                for i in 0..=j {
-                    let mut dot = 0.0;
-                    for s in 0..a {
-                        dot += w[(s, i)] * w[(s, j)];
-                    }
-                    let v = cov[(i, j)] - dot;
-                    cov[(i, j)] = v;
-                    cov[(j, i)] = v;
+            out
+        };
+        let kern = |pa: &[f64], pb: &[f64]| {
+            let r2: f64 = pa.iter().zip(pb).map(|(x, y)| (x - y) * (x - y)).sum();
+            kernel.of_distance(r2.sqrt())
+        };
+        let scaled = scale(&plots);
+        let scaled_a = scale(statics);
+        let (x_d, _, _) = gp.observations();
+        let n = gp.len();
+        let scaled_d: Vec<f64> = {
+            let mut out = Vec::with_capacity(n * d);
+            for i in 0..n {
+                for (k, l) in kernel.lengthscales.iter().enumerate() {
+                    out.push(x_d[(i, k)] / l);
                 }
-                cov[(j, j)] = cov[(j, j)].max(0.0);
             }
+            out
+        };
+        let row = |v: &[f64], i: usize| -> Vec<f64> { v[i * d..(i + 1) * d].to_vec() };
+        // V = L^-1 K(X_D, R), V_A = L^-1 K(X_D, A): whitened by the GP's factor.
+        let l = gp.cholesky_factor();
+        let mut v = Mat::from_fn(n, m, |i, j| {
+            kern(&row(&scaled_d, i), &scaled[j * d..(j + 1) * d])
+        });
+        let mut v_a = Mat::from_fn(n, a, |i, j| {
+            kern(&row(&scaled_d, i), &scaled_a[j * d..(j + 1) * d])
+        });
+        if n > 0 {
+            solve_lower_triangular_in_place(l, v.as_mut(), Par::Seq);
+            solve_lower_triangular_in_place(l, v_a.as_mut(), Par::Seq);
         }
+        let dot_cols = |x: &Mat<f64>, i: usize, y: &Mat<f64>, j: usize| -> f64 {
+            let (ci, cj) = (x.col(i), y.col(j));
+            (0..x.nrows()).map(|t| ci[t] * cj[t]).sum()
+        };
+        // W = L_A^-1 Sigma_D(A, R).
+        let mut chol = IncrementalCholesky::with_capacity(a);
+        for s in 0..a {
+            let cross: Vec<f64> = (0..s)
+                .map(|t| {
+                    kern(&scaled_a[s * d..(s + 1) * d], &scaled_a[t * d..(t + 1) * d])
+                        - dot_cols(&v_a, s, &v_a, t)
+                })
+                .collect();
+            let var = kernel.diag_value() - dot_cols(&v_a, s, &v_a, s);
+            chol.push(&cross, var.max(0.0) + model.static_var + extra)?;
+        }
+        let q = n + a;
+        let mut u = Vec::with_capacity(m * q);
+        let mut diag = Vec::with_capacity(m);
+        let mut sigma_ar = vec![0.0; a];
         for j in 0..m {
-            for i in 0..m {
-                if !cov[(i, j)].is_finite() {
-                    return Err(GpError::NonFinite {
-                        what: "planning covariance".into(),
-                    }
-                    .into());
-                }
+            let pj = &scaled[j * d..(j + 1) * d];
+            let col = v.col(j);
+            u.extend((0..n).map(|t| col[t]));
+            for (s, slot) in sigma_ar.iter_mut().enumerate() {
+                *slot = kern(&scaled_a[s * d..(s + 1) * d], pj) - dot_cols(&v_a, s, &v, j);
             }
+            u.extend(chol.solve_lower(&sigma_ar));
+            let uj = &u[j * q..(j + 1) * q];
+            diag.push((kernel.diag_value() - uj.iter().map(|x| x * x).sum::<f64>()).max(0.0));
         }
+        if !u.iter().chain(&diag).all(|x| x.is_finite()) {
+            return Err(GpError::NonFinite {
+                what: "planning covariance".into(),
+            }
+            .into());
+        }
+        let cache = if m <= DENSE_CACHE_LIMIT {
+            Cache::Dense(vec![f64::NAN; m * m])
+        } else {
+            Cache::Sparse(HashMap::default())
+        };
         Ok(Scorer {
             plots,
-            cov,
+            kernel,
+            scaled,
+            u,
+            q,
+            diag,
+            cache,
             noise,
             criterion,
         })
     }
 
-    pub fn len(&self) -> usize {
-        self.plots.len()
+    fn compute(&self, i: usize, j: usize) -> f64 {
+        let d = self.kernel.lengthscales.len();
+        let (pi, pj) = (
+            &self.scaled[i * d..(i + 1) * d],
+            &self.scaled[j * d..(j + 1) * d],
+        );
+        let r2: f64 = pi.iter().zip(pj).map(|(x, y)| (x - y) * (x - y)).sum();
+        let (ui, uj) = (
+            &self.u[i * self.q..(i + 1) * self.q],
+            &self.u[j * self.q..(j + 1) * self.q],
+        );
+        self.kernel.of_distance(r2.sqrt()) - ui.iter().zip(uj).map(|(x, y)| x * y).sum::<f64>()
     }
 
     /// Local id of every plot (`OUT_OF_REGION` for plots outside the region).
@@ -110,8 +205,30 @@ impl Scorer {
 
     /// Conditional covariance between two local ids.
     #[inline]
-    pub fn cov(&self, i: u32, j: u32) -> f64 {
-        self.cov[(i as usize, j as usize)]
+    pub fn cov(&mut self, i: u32, j: u32) -> f64 {
+        let (i, j) = (i as usize, j as usize);
+        if i == j {
+            return self.diag[i];
+        }
+        let m = self.plots.len();
+        let (lo, hi) = if i < j { (i, j) } else { (j, i) };
+        match &self.cache {
+            Cache::Dense(c) if !c[lo * m + hi].is_nan() => return c[lo * m + hi],
+            Cache::Sparse(c) => {
+                if let Some(&v) = c.get(&((lo as u64) << 32 | hi as u64)) {
+                    return v;
+                }
+            }
+            Cache::Dense(_) => {}
+        }
+        let v = self.compute(lo, hi);
+        match &mut self.cache {
+            Cache::Dense(c) => c[lo * m + hi] = v,
+            Cache::Sparse(c) => {
+                c.insert((lo as u64) << 32 | hi as u64, v);
+            }
+        }
+        v
     }
 
     /// Score term of one observation whose Cholesky pivot squared is exp(`ln_pivot2`).
@@ -126,79 +243,43 @@ impl Scorer {
     /// Appends a mobile observation of local id `i` after the observations `obs` (whose factor is
     /// `chol`); returns its score term. `cross` is scratch space.
     pub fn push(
-        &self,
+        &mut self,
         chol: &mut IncrementalCholesky,
         obs: &mut Vec<u32>,
         i: u32,
         cross: &mut Vec<f64>,
     ) -> Result<f64, PlanError> {
         cross.clear();
-        cross.extend(obs.iter().map(|&j| self.cov(i, j)));
-        let ln_pivot2 = chol.push(cross, self.cov(i, i) + self.noise)?;
+        for &j in obs.iter() {
+            let c = self.cov(i, j);
+            cross.push(c);
+        }
+        let ln_pivot2 = chol.push(cross, self.diag[i as usize] + self.noise)?;
         obs.push(i);
         Ok(self.gain(ln_pivot2))
     }
 
     /// The score of a list of mobile observations (local ids) computed from scratch with a dense
     /// factorisation: the reference the incremental scores are checked against.
-    pub fn score_from_scratch(&self, obs: &[u32]) -> Result<f64, PlanError> {
+    pub fn score_from_scratch(&mut self, obs: &[u32]) -> Result<f64, PlanError> {
         let k = obs.len();
         if k == 0 {
             return Ok(0.0);
         }
-        let c = Mat::from_fn(k, k, |a, b| {
-            self.cov(obs[a], obs[b]) + if a == b { self.noise } else { 0.0 }
-        });
+        let mut c = Mat::<f64>::zeros(k, k);
+        for a in 0..k {
+            for b in 0..=a {
+                let v = self.cov(obs[a], obs[b]) + if a == b { self.noise } else { 0.0 };
+                c[(a, b)] = v;
+                c[(b, a)] = v;
+            }
+        }
         let h = gaussian_entropy(c.as_ref())?;
         Ok(match self.criterion {
             Criterion::Entropy => h,
             // H(y) - H(y | f), H(y | f) = k/2 ln(2 pi e sigma^2).
             Criterion::MutualInformation => h - 0.5 * k as f64 * (LN_2PI_E + self.noise.ln()),
         })
-    }
-
-    /// bound[k] = sum of the k largest single-observation upper bounds, for k = 0..=max_obs.
-    /// The j-th observation of plot i adds at most the gain of v_i(j) + sigma^2, with v_i(j) the
-    /// variance of f_i after j - 1 observations of i alone (conditioning on more only lowers it:
-    /// subadditivity of entropy). Negative terms are dropped, so bound[k] bounds any <= k terms.
-    pub fn bound_table(&self, max_obs: usize) -> Vec<f64> {
-        #[derive(PartialEq)]
-        struct Item(f64, usize, usize);
-        impl Eq for Item {}
-        impl PartialOrd for Item {
-            fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-                Some(self.cmp(o))
-            }
-        }
-        impl Ord for Item {
-            fn cmp(&self, o: &Self) -> Ordering {
-                self.0.total_cmp(&o.0)
-            }
-        }
-        let term = |i: usize, j: usize| {
-            let v = self.cov[(i, i)].max(0.0);
-            let vj = if v == 0.0 {
-                0.0
-            } else {
-                1.0 / (1.0 / v + (j - 1) as f64 / self.noise)
-            };
-            self.gain((vj + self.noise).ln()).max(0.0)
-        };
-        let mut heap: BinaryHeap<Item> = (0..self.len()).map(|i| Item(term(i, 1), i, 1)).collect();
-        let mut table = Vec::with_capacity(max_obs + 1);
-        table.push(0.0);
-        let mut sum = 0.0;
-        for _ in 0..max_obs {
-            let Some(Item(v, i, j)) = heap.pop() else {
-                table.push(sum);
-                continue;
-            };
-            sum += v;
-            table.push(sum);
-            heap.push(Item(term(i, j + 1), i, j + 1));
-        }
-        // A small relative margin so round-off in the incremental sums never prunes a tie.
-        table.iter().map(|s| s + 1e-9 * (1.0 + s.abs())).collect()
     }
 }
 
@@ -257,7 +338,7 @@ pub fn score_observations(
     let mut region = mobile.clone();
     region.sort_unstable();
     region.dedup();
-    let scorer = Scorer::build(model, region.clone(), &statics, criterion)?;
+    let mut scorer = Scorer::build(model, region.clone(), &statics, criterion)?;
     let ids: Vec<u32> = mobile
         .iter()
         .map(|p| region.binary_search(p).expect("in region") as u32)

@@ -1,13 +1,14 @@
-//! The exact search (DESIGN.md 5.6): depth-first over the junction graph in the canonical
-//! heading order (N, E, S, W), scoring along the search tree. Each edge step appends its mobile
-//! observations to one shared incremental Cholesky factor and backtracking truncates it, so a
-//! shared prefix is factored once. A branch is pruned when its cost plus the admissible
-//! cost-to-go exceeds B, or when its score plus the subadditivity bound on what the remaining
-//! budget can add cannot reach the best complete score.
+//! The exact search (DESIGN.md 5.6): depth-first branch and bound over the junction graph,
+//! scoring along the search tree. Each edge step appends its mobile observations to one shared
+//! incremental Cholesky factor and backtracking truncates it, so a shared prefix is factored
+//! once. A branch is pruned when its cost plus the admissible cost-to-go exceeds B, or when its
+//! score plus an upper bound on what the remaining budget can add (subadditivity, per edge, see
+//! [`FutureBound`]) cannot reach the best complete score. Children are tried most promising first.
 //!
-//! Ties (scores within 1e-9 relative): shorter wins, then the first in canonical order, which
-//! is the order the depth-first search meets candidates in. Also here: the plain visitor over
-//! all candidates on the graph that the shortest and equi_sample strategies draw from.
+//! Ties (scores within 1e-9 relative): shorter wins, then the first in canonical heading order
+//! (N, E, S, W, compared move by move), the order the reference enumeration meets candidates
+//! in. Also here: the plain visitor over all candidates on the graph that the shortest and
+//! equi_sample strategies draw from.
 
 use crate::field::Heading;
 use crate::field::distance::UNREACHABLE;
@@ -45,11 +46,90 @@ pub(crate) fn improves(score: f64, length: usize, best: Option<(f64, usize)>) ->
     }
 }
 
+/// Upper bounds on what the rest of a path can add: `edge_gain[e]` bounds the score of the
+/// observations of edge e given D, A* (and so given anything more: conditioning only lowers
+/// entropy, so block subadditivity holds edge by edge), and `future[(state, r)]` is the best sum of
+/// edge gains over edge sequences of at most r moves from state = (node, heading), found by
+/// dynamic programming. Within-corridor correlation, which dominates, is thus accounted for.
+pub(crate) struct FutureBound {
+    pub edge_gain: Vec<f64>,
+    future: Vec<f64>,
+    width: usize,
+}
+
+impl FutureBound {
+    pub(crate) fn new(space: &Space<'_>, scorer: &mut Scorer) -> Result<Self, PlanError> {
+        let mut edge_gain = vec![0.0; space.edges.len()];
+        let mut chol = IncrementalCholesky::with_capacity(16);
+        let mut obs = Vec::with_capacity(16);
+        let mut cross = Vec::with_capacity(16);
+        for (e, edge) in space.edges.iter().enumerate() {
+            if edge.corridor.contains(&OUT_OF_REGION) {
+                continue; // never on a candidate
+            }
+            chol.truncate(0);
+            obs.clear();
+            let mut without_end = 0.0;
+            for &o in &edge.corridor {
+                without_end += scorer.push(&mut chol, &mut obs, o, &mut cross)?;
+            }
+            let mut with_end = without_end;
+            // An end outside the region can only be a final waypoint's (static) first entry.
+            if edge.end != NO_OBS && edge.end != OUT_OF_REGION {
+                with_end += scorer.push(&mut chol, &mut obs, edge.end, &mut cross)?;
+            }
+            // The end is static when it is a waypoint entered for the first time: either may occur.
+            let g = if edge.end_waypoint().is_some() {
+                with_end.max(without_end)
+            } else {
+                with_end
+            };
+            edge_gain[e] = g.max(0.0) + 1e-9 * (1.0 + g.abs());
+        }
+        let width = space.budget + 1;
+        let states = space.out.len() * 4;
+        let mut future = vec![0.0f64; states * width];
+        for r in 1..width {
+            for node in 0..space.out.len() {
+                for h in Heading::ALL {
+                    let s = node * 4 + h.index();
+                    let mut best = future[s * width + r - 1];
+                    for mv in h.allowed_moves() {
+                        let e = space.out[node][mv.index()];
+                        if e == u32::MAX {
+                            continue;
+                        }
+                        let edge = &space.edges[e as usize];
+                        if edge.length > r {
+                            continue;
+                        }
+                        let t = edge.target as usize * 4 + edge.heading.index();
+                        best =
+                            best.max(edge_gain[e as usize] + future[t * width + r - edge.length]);
+                    }
+                    future[s * width + r] = best;
+                }
+            }
+        }
+        Ok(FutureBound {
+            edge_gain,
+            future,
+            width,
+        })
+    }
+
+    /// Bound on the score still to come from (node, heading) with `room` moves left.
+    #[inline]
+    pub(crate) fn at(&self, node: u32, heading: Heading, room: usize) -> f64 {
+        self.future[(node as usize * 4 + heading.index()) * self.width + room.min(self.width - 1)]
+    }
+}
+
 struct Exact<'s, 'f> {
     space: &'s Space<'f>,
-    scorer: &'s Scorer,
+    scorer: &'s mut Scorer,
     limits: &'s Limits,
-    bound: Vec<f64>,
+    bound: FutureBound,
     chol: IncrementalCholesky,
     obs: Vec<u32>,
     cross: Vec<f64>,
@@ -64,16 +144,17 @@ struct Exact<'s, 'f> {
 /// already taken before this search (earlier legs); they condition the scores but do not count.
 pub(crate) fn exact_search(
     space: &Space<'_>,
-    scorer: &Scorer,
+    scorer: &mut Scorer,
     prefix: &[u32],
     limits: &Limits,
 ) -> Result<SearchOutcome, PlanError> {
     let cap = prefix.len() + space.budget + 1;
+    let bound = FutureBound::new(space, scorer)?;
     let mut s = Exact {
         space,
         scorer,
         limits,
-        bound: scorer.bound_table(space.budget),
+        bound,
         chol: IncrementalCholesky::with_capacity(cap),
         obs: Vec::with_capacity(cap),
         cross: Vec::with_capacity(cap),
@@ -84,7 +165,7 @@ pub(crate) fn exact_search(
         stopped: false,
     };
     for &i in prefix {
-        scorer.push(&mut s.chol, &mut s.obs, i, &mut s.cross)?;
+        s.scorer.push(&mut s.chol, &mut s.obs, i, &mut s.cross)?;
     }
     s.visit(space.start_node, space.start.heading, 0, 0, 0.0)?;
     Ok(SearchOutcome {
@@ -94,7 +175,46 @@ pub(crate) fn exact_search(
     })
 }
 
+/// A child of a search node that passed the budget test.
+struct Child {
+    edge: u32,
+    optimistic: f64,
+}
+
 impl Exact<'_, '_> {
+    fn tolerance(b: f64) -> f64 {
+        1e-9 * (1.0 + b.abs())
+    }
+
+    /// Could a path reaching `optimistic` still win (or tie) against the incumbent?
+    fn hopeful(&self, optimistic: f64) -> bool {
+        self.best
+            .as_ref()
+            .is_none_or(|b| optimistic >= b.score - Self::tolerance(b.score))
+    }
+
+    /// The tie rule: higher score, then shorter, then first in canonical heading order.
+    fn better_than_best(&self, score: f64, length: usize) -> bool {
+        let Some(b) = &self.best else { return true };
+        let tol = Self::tolerance(b.score);
+        if score > b.score + tol {
+            return true;
+        }
+        if score < b.score - tol || length > b.length {
+            return false;
+        }
+        if length < b.length {
+            return true;
+        }
+        let key = |edges: &[u32]| -> Vec<usize> {
+            edges
+                .iter()
+                .map(|&e| self.space.edges[e as usize].heading.index())
+                .collect()
+        };
+        key(&self.edges) < key(&b.edges)
+    }
+
     fn visit(
         &mut self,
         node: u32,
@@ -104,10 +224,8 @@ impl Exact<'_, '_> {
         score: f64,
     ) -> Result<(), PlanError> {
         let space = self.space;
+        let mut children: Vec<Child> = Vec::with_capacity(3);
         for mv in heading.allowed_moves() {
-            if self.stopped {
-                return Ok(());
-            }
             let e = space.out[node as usize][mv.index()];
             if e == u32::MAX {
                 continue;
@@ -118,6 +236,43 @@ impl Exact<'_, '_> {
                 continue;
             }
             let mut new_visited = visited;
+            if let Some(w) = edge.end_waypoint() {
+                new_visited |= 1 << w;
+            }
+            let done = space.goal & !new_visited == 0;
+            if !done {
+                let lb = space.lower_bound(space.node_cell(edge.target), edge.heading, new_visited);
+                if lb == UNREACHABLE || new_cost + lb as usize > space.budget {
+                    continue;
+                }
+            }
+            let rest = if done {
+                0.0
+            } else {
+                self.bound
+                    .at(edge.target, edge.heading, space.budget - new_cost)
+            };
+            let optimistic = score + self.bound.edge_gain[e as usize] + rest;
+            if self.hopeful(optimistic) {
+                children.push(Child {
+                    edge: e,
+                    optimistic,
+                });
+            }
+        }
+        // Most promising first (a good incumbent early prunes more); stable, so ties keep N, E, S, W.
+        children.sort_by(|a, b| b.optimistic.total_cmp(&a.optimistic));
+        for child in children {
+            if self.stopped {
+                return Ok(());
+            }
+            if !self.hopeful(child.optimistic) {
+                continue;
+            }
+            let e = child.edge;
+            let edge = &space.edges[e as usize];
+            let new_cost = cost + edge.length;
+            let mut new_visited = visited;
             let mut end_static = false;
             if let Some(w) = edge.end_waypoint()
                 && visited >> w & 1 == 0
@@ -126,13 +281,6 @@ impl Exact<'_, '_> {
                 end_static = true;
             }
             let done = space.goal & !new_visited == 0;
-            let remaining_goal = (space.goal & !new_visited).count_ones() as usize;
-            if !done {
-                let lb = space.lower_bound(space.node_cell(edge.target), edge.heading, new_visited);
-                if lb == UNREACHABLE || new_cost + lb as usize > space.budget {
-                    continue;
-                }
-            }
             self.expansions += 1;
             if self.expansions.is_multiple_of(256) && self.limits.expired() {
                 self.stopped = true;
@@ -149,8 +297,7 @@ impl Exact<'_, '_> {
             self.edges.push(e);
             if done {
                 self.candidates += 1;
-                let inc = self.best.as_ref().map(|b| (b.score, b.length));
-                if improves(new_score, new_cost, inc) {
+                if self.better_than_best(new_score, new_cost) {
                     self.best = Some(Best {
                         edges: self.edges.clone(),
                         score: new_score,
@@ -160,16 +307,13 @@ impl Exact<'_, '_> {
                 if self.candidates >= self.limits.max_candidates {
                     self.stopped = true;
                 }
-            } else {
-                // Future mobile observations: at most one per remaining move, minus the static
-                // first entries of the remaining goal waypoints.
-                let room = (space.budget - new_cost).saturating_sub(remaining_goal);
-                let prune = self.best.as_ref().is_some_and(|b| {
-                    new_score + self.bound[room] < b.score - 1e-9 * (1.0 + b.score.abs())
-                });
-                if !prune {
-                    self.visit(edge.target, edge.heading, new_cost, new_visited, new_score)?;
-                }
+            } else if self.hopeful(
+                new_score
+                    + self
+                        .bound
+                        .at(edge.target, edge.heading, space.budget - new_cost),
+            ) {
+                self.visit(edge.target, edge.heading, new_cost, new_visited, new_score)?;
             }
             self.edges.pop();
             self.chol.truncate(mark);

@@ -98,7 +98,7 @@ pub(crate) fn plan_segmented(
         region.extend(mobile_plots.iter().copied());
         region.sort_unstable();
         region.dedup();
-        let scorer = Scorer::build(model, region, statics, req.criterion)?;
+        let mut scorer = Scorer::build(model, region, statics, req.criterion)?;
         let local = scorer.local_ids(field.plot_count());
         space.attach_observations(&local, model.holdout);
         let prefix: Vec<u32> = mobile_plots.iter().map(|&p| local[p]).collect();
@@ -106,7 +106,7 @@ pub(crate) fn plan_segmented(
             max_candidates: limits.max_candidates.saturating_sub(candidates).max(1),
             deadline: limits.deadline,
         };
-        let outcome = exact_search(&space, &scorer, &prefix, &leg_limits)?;
+        let outcome = exact_search(&space, &mut scorer, &prefix, &leg_limits)?;
         candidates += outcome.candidates;
         complete &= outcome.complete;
         let (leg_cells, leg_heading, leg_len) = match &outcome.best {

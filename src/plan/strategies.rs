@@ -85,8 +85,8 @@ fn exact_plan(
     statics: &[usize],
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
-    let (space, scorer, _) = full_space(field, model, req, statics)?;
-    let outcome = exact_search(&space, &scorer, &[], limits)?;
+    let (space, mut scorer, _) = full_space(field, model, req, statics)?;
+    let outcome = exact_search(&space, &mut scorer, &[], limits)?;
     let best = outcome.best.ok_or(PlanError::NoPathFound {
         candidates: outcome.candidates,
     })?;
@@ -111,9 +111,9 @@ fn enumerate_plan(
     statics: &[usize],
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
-    let (space, scorer, local) = full_space(field, model, req, statics)?;
+    let (space, mut scorer, local) = full_space(field, model, req, statics)?;
     let (best, candidates, complete) =
-        enumerate_cells(&space, &scorer, &local, model.holdout, &[], limits)?;
+        enumerate_cells(&space, &mut scorer, &local, model.holdout, &[], limits)?;
     let best = best.ok_or(PlanError::NoPathFound { candidates })?;
     Ok(finish(
         field,

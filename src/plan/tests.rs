@@ -254,13 +254,13 @@ proptest! {
         let mut space = space;
         for criterion in [Criterion::Entropy, Criterion::MutualInformation] {
             let region = space.region_plots(model.holdout);
-            let scorer = Scorer::build(&model, region, &statics, criterion).unwrap();
+            let mut scorer = Scorer::build(&model, region, &statics, criterion).unwrap();
             let local = scorer.local_ids(n);
             space.attach_observations(&local, model.holdout);
             let (reference, ref_count, ref_done) =
-                enumerate_cells(&space, &scorer, &local, model.holdout, &[], &limits(100_000)).unwrap();
+                enumerate_cells(&space, &mut scorer, &local, model.holdout, &[], &limits(100_000)).unwrap();
             prop_assume!(ref_done);
-            let outcome = exact_search(&space, &scorer, &[], &limits(u64::MAX)).unwrap();
+            let outcome = exact_search(&space, &mut scorer, &[], &limits(u64::MAX)).unwrap();
             prop_assert!(outcome.complete);
             let reference = reference.expect("c_min is attained");
             let best = outcome.best.expect("exact finds a path");
@@ -329,5 +329,72 @@ fn paper_field_c_min_by_hand() {
     assert_eq!(
         c_min(top_left_south, &[plot(0, 1), plot(14, 25), plot(7, 11)]),
         57
+    );
+}
+
+/// The scorer's conditional covariance equals a GP that has the static plots appended as real
+/// observations (noise sigma_s^2 + nugget), queried with `posterior_covariance`.
+#[test]
+fn scorer_covariance_matches_gp_with_statics_appended() {
+    let field = paper_field();
+    let observed: Vec<usize> = (0..375).step_by(9).collect();
+    let fx = fixture(field, &observed, vec![false; 375], 3.0);
+    let model = fx.model();
+    let statics = select_static_plots(&model, 4).unwrap();
+    let region: Vec<usize> = (0..375)
+        .filter(|i| i % 7 == 0 && !statics.contains(i))
+        .collect();
+    let mut scorer = Scorer::build(&model, region.clone(), &statics, Criterion::Entropy).unwrap();
+    let mut gp = fx.gp.clone();
+    let xa = Mat::from_fn(4, 2, |i, j| fx.features[(statics[i], j)]);
+    gp.append_observations(xa.as_ref(), &[0.0; 4], &[model.static_var; 4])
+        .unwrap();
+    let xr = Mat::from_fn(region.len(), 2, |i, j| fx.features[(region[i], j)]);
+    let want = gp.posterior_covariance(xr.as_ref()).unwrap();
+    for i in 0..region.len() {
+        for j in 0..region.len() {
+            let got = scorer.cov(i as u32, j as u32);
+            assert!(
+                (got - want[(i, j)]).abs() < 1e-9,
+                "({i},{j}): {got} vs {}",
+                want[(i, j)]
+            );
+        }
+    }
+}
+
+/// Greedy selection: the first pick has the largest posterior variance given D; holdout plots
+/// and plots with a static reading are never picked; ties go to the lowest index.
+#[test]
+fn greedy_selection_rules() {
+    let field = paper_field();
+    let observed: Vec<usize> = (0..375).step_by(11).collect();
+    let mut holdout = vec![false; 375];
+    for i in (3..375).step_by(13) {
+        holdout[i] = true;
+    }
+    let fx = fixture(field, &observed, holdout.clone(), 3.0);
+    let model = fx.model();
+    let picks = select_static_plots(&model, 6).unwrap();
+    assert_eq!(picks.len(), 6);
+    for &p in &picks {
+        assert!(!holdout[p] && !fx.has_static[p]);
+    }
+    let (_, var) = fx.gp.posterior_mean_variance(fx.features.as_ref()).unwrap();
+    let eligible = (0..375).filter(|&i| !holdout[i] && !fx.has_static[i]);
+    let first = eligible.fold(None, |b: Option<usize>, i| match b {
+        Some(b) if var[b] >= var[i] => Some(b),
+        _ => Some(i),
+    });
+    assert_eq!(Some(picks[0]), first);
+    // With no data every plot has the prior variance: the lowest index wins the tie.
+    let empty = fixture(paper_field(), &[], vec![false; 375], 3.0);
+    assert_eq!(select_static_plots(&empty.model(), 1).unwrap(), vec![0]);
+    assert_eq!(
+        select_static_plots(&empty.model(), 376).unwrap_err(),
+        PlanError::NotEnoughPlots {
+            requested: 376,
+            eligible: 375
+        }
     );
 }
