@@ -168,6 +168,15 @@ pub(crate) fn exact_search(
         s.scorer.push(&mut s.chol, &mut s.obs, i, &mut s.cross)?;
     }
     s.visit(space.start_node, space.start.heading, 0, 0, 0.0)?;
+    tracing::debug!(
+        budget = space.budget,
+        c_min = space.c_min,
+        nodes = space.out.len(),
+        expansions = s.expansions,
+        candidates = s.candidates,
+        complete = !s.stopped,
+        "exact search"
+    );
     Ok(SearchOutcome {
         best: s.best,
         candidates: s.candidates,

@@ -5,8 +5,8 @@
 //! Slack: the request's slack is shared by the legs, each leg getting an even share of what is
 //! left (unused slack carries over), so the whole path stays within sum(leg c_min) + slack.
 //! A waypoint first entered during an earlier leg is measured static there and its own leg is
-//! skipped. When a limit stops a leg before any candidate, that leg falls back to a shortest
-//! path (and the plan says `complete: false`).
+//! skipped. Each leg gets an even share of the remaining time; when a limit stops a leg before
+//! any candidate, that leg falls back to a shortest path (and the plan says `complete: false`).
 
 use crate::field::distance::{UNREACHABLE, state_index};
 use crate::field::{Cell, Field, Heading, Pose, distances_from, distances_to_enter};
@@ -102,9 +102,12 @@ pub(crate) fn plan_segmented(
         let local = scorer.local_ids(field.plot_count());
         space.attach_observations(&local, model.holdout);
         let prefix: Vec<u32> = mobile_plots.iter().map(|&p| local[p]).collect();
+        // Each leg gets an even share of the time left, so one long leg cannot starve the rest.
+        let now = std::time::Instant::now();
+        let share = limits.deadline.saturating_duration_since(now) / legs_left as u32;
         let leg_limits = Limits {
             max_candidates: limits.max_candidates.saturating_sub(candidates).max(1),
-            deadline: limits.deadline,
+            deadline: now + share,
         };
         let outcome = exact_search(&space, &mut scorer, &prefix, &leg_limits)?;
         candidates += outcome.candidates;
