@@ -1,1 +1,413 @@
-//! store
+//! Persistence: the `Store` trait, its row types, and `open`, which picks a backend from a
+//! database string and applies the embedded migrations.
+//!
+//! The store persists fields (their configuration as a JSON text blob the caller owns), readings
+//! (`measurements`, the source of truth a session is rebuilt from), fits and plans. Every write is
+//! one transaction and is acknowledged only after it commits. It knows nothing of the GP, the
+//! planner or HTTP: it never parses the JSON it stores. Backends: SQLite (`sqlite.rs`, the
+//! default, one WAL file) and PostgreSQL (`postgres.rs`, for several service instances); the
+//! migrations live in `migrate.rs`.
+
+mod migrate;
+mod postgres;
+mod sqlite;
+
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+pub use postgres::PgStore;
+pub use sqlite::SqliteStore;
+
+/// The boxed future every `Store` method returns (keeps the trait object-safe).
+pub type StoreFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, StoreError>> + Send + 'a>>;
+
+/// Errors of the persistence layer. Never a panic: every failure is one of these.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The named entity does not exist.
+    #[error("{entity} '{id}' not found")]
+    NotFound { entity: &'static str, id: String },
+    /// A create collided with an existing row (e.g. a field id that is already taken).
+    #[error("conflict: {0}")]
+    Conflict(String),
+    /// The caller handed the store something it refuses to persist (empty id, NaN value, ...).
+    #[error("invalid input: {0}")]
+    Invalid(String),
+    /// The database failed (connection, constraint, I/O, pool timeout, ...).
+    #[error("database error: {0}")]
+    Database(#[from] sqlx::Error),
+    /// Applying the embedded migrations failed.
+    #[error("migration error: {0}")]
+    Migration(#[from] sqlx::migrate::MigrateError),
+    /// The database string or the options cannot be used.
+    #[error("store configuration error: {0}")]
+    Config(String),
+}
+
+/// A field to create. `id: None` lets the store generate one (32 hex digits).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NewField {
+    pub id: Option<String>,
+    pub name: String,
+    /// The field configuration, JSON text owned by the caller (stored verbatim).
+    pub config_json: String,
+    /// Initial GP hyperparameters as JSON text, or `None` to fit later.
+    pub hyperparameters_json: Option<String>,
+    /// Number of plots in the configuration (for listings; the store does not parse the JSON).
+    pub plot_count: i64,
+}
+
+/// A stored field with its current version and counts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredField {
+    pub id: String,
+    pub name: String,
+    pub config_json: String,
+    pub hyperparameters_json: Option<String>,
+    pub plot_count: i64,
+    /// 0 at creation; +1 for every accepted batch of readings and every saved fit.
+    pub version: i64,
+    /// RFC 3339 UTC timestamp, e.g. `2026-01-01T12:00:00.000Z`.
+    pub created_at: String,
+    pub measurement_count: i64,
+    pub fit_count: i64,
+    pub plan_count: i64,
+}
+
+/// One line of `list_fields`: everything but the configuration blob.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldSummaryRow {
+    pub id: String,
+    pub name: String,
+    pub plot_count: i64,
+    pub version: i64,
+    pub created_at: String,
+    pub measurement_count: i64,
+    pub has_hyperparameters: bool,
+}
+
+/// A reading to append. `measurement_id` is the idempotency key within the field; the caller
+/// generates one when the client gave none.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NewMeasurement {
+    pub measurement_id: String,
+    pub plot_id: String,
+    /// `"static"` or `"mobile"`.
+    pub kind: String,
+    pub value: f64,
+    pub std: Option<f64>,
+    pub robot_id: Option<String>,
+    /// Client timestamp, stored verbatim.
+    pub measured_at: Option<String>,
+}
+
+/// A stored reading: the `NewMeasurement` plus where and when it landed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredMeasurement {
+    /// Storage order; strictly increasing within a field in commit order.
+    pub seq: i64,
+    /// The field version the batch holding this reading produced.
+    pub version: i64,
+    pub measurement_id: String,
+    pub plot_id: String,
+    pub kind: String,
+    pub value: f64,
+    pub std: Option<f64>,
+    pub robot_id: Option<String>,
+    pub measured_at: Option<String>,
+    /// Server timestamp (RFC 3339 UTC).
+    pub received_at: String,
+}
+
+/// What `append_measurements` did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AppendOutcome {
+    /// The newly stored readings, in batch order.
+    pub accepted: Vec<StoredMeasurement>,
+    /// Readings skipped because their `measurement_id` was already stored (or repeated earlier
+    /// in the same batch).
+    pub duplicates: usize,
+    /// The field version after the call (unchanged when nothing was accepted).
+    pub version: i64,
+}
+
+/// A saved hyperparameter fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredFit {
+    pub id: i64,
+    /// The field version this fit produced.
+    pub version: i64,
+    pub hyperparameters_json: String,
+    pub log_marginal_likelihood: f64,
+    pub created_at: String,
+}
+
+/// A saved plan (request and response JSON owned by the caller).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredPlan {
+    pub id: i64,
+    pub field_id: String,
+    /// The field version the plan was computed against.
+    pub version: i64,
+    pub request_json: String,
+    pub response_json: String,
+    pub created_at: String,
+}
+
+/// The persistence interface, used as `Arc<dyn Store>`.
+pub trait Store: Send + Sync + 'static {
+    /// `"sqlite"` or `"postgres"` (for logs and readiness output).
+    fn backend(&self) -> &'static str;
+    /// Insert a field at version 0. `Conflict` if the id is taken.
+    fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField>;
+    /// All fields, ordered by creation time then id.
+    fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>>;
+    fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>>;
+    /// Delete a field and (cascade) its readings, fits and plans. `false` if it did not exist.
+    fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool>;
+    fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>>;
+    /// One transaction: lock the field (PostgreSQL: `SELECT ... FOR UPDATE`; SQLite:
+    /// `BEGIN IMMEDIATE`), insert every reading whose `measurement_id` is new for the field,
+    /// bump the version by 1 if anything was accepted, commit; only then return. The batch is
+    /// validated first and stored whole or not at all. `NotFound` if the field does not exist.
+    fn append_measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        batch: Vec<NewMeasurement>,
+    ) -> StoreFuture<'a, AppendOutcome>;
+    /// Readings with `seq > after_seq` in storage order, at most `limit` (paging, replay,
+    /// catch-up). `NotFound` if the field does not exist.
+    fn measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        after_seq: i64,
+        limit: i64,
+    ) -> StoreFuture<'a, Vec<StoredMeasurement>>;
+    /// Record a fit, make it the field's hyperparameters and bump the version; returns the new
+    /// version.
+    fn save_fit<'a>(
+        &'a self,
+        field_id: &'a str,
+        hyperparameters_json: String,
+        log_marginal_likelihood: f64,
+    ) -> StoreFuture<'a, i64>;
+    /// The most recent fit, if any.
+    fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>>;
+    /// Record a plan computed against `version` (does not bump the version); returns its id.
+    fn save_plan<'a>(
+        &'a self,
+        field_id: &'a str,
+        version: i64,
+        request_json: String,
+        response_json: String,
+    ) -> StoreFuture<'a, i64>;
+    /// The most recent plan, if any.
+    fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>>;
+    /// A round trip to the database (readiness).
+    fn ping(&self) -> StoreFuture<'_, ()>;
+}
+
+/// Pool limits for `open_with`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoreOptions {
+    /// Maximum pooled connections (SQLite file: readers; writes are serialised anyway).
+    pub max_connections: u32,
+    /// How long a query waits for a pooled connection before failing.
+    pub acquire_timeout: Duration,
+    /// SQLite only: how long a writer waits for another process's write lock.
+    pub busy_timeout: Duration,
+}
+
+impl Default for StoreOptions {
+    fn default() -> Self {
+        Self {
+            max_connections: 8,
+            acquire_timeout: Duration::from_secs(5),
+            busy_timeout: Duration::from_secs(5),
+        }
+    }
+}
+
+/// Open a store with default limits: `"postgres://..."` / `"postgresql://..."` for PostgreSQL;
+/// `"sqlite://path"`, `"sqlite::memory:"`, `":memory:"` or a bare file path for SQLite (the
+/// file is created if missing). Migrations are applied before this returns.
+pub async fn open(database: &str) -> Result<Arc<dyn Store>, StoreError> {
+    open_with(database, &StoreOptions::default()).await
+}
+
+/// `open` with explicit pool limits.
+pub async fn open_with(
+    database: &str,
+    options: &StoreOptions,
+) -> Result<Arc<dyn Store>, StoreError> {
+    let database = database.trim();
+    if database.is_empty() {
+        return Err(StoreError::Config("empty database string".into()));
+    }
+    if options.max_connections == 0 {
+        return Err(StoreError::Config(
+            "max_connections must be at least 1".into(),
+        ));
+    }
+    if database.starts_with("postgres://") || database.starts_with("postgresql://") {
+        Ok(Arc::new(PgStore::connect(database, options).await?))
+    } else if database.contains("://") && !database.starts_with("sqlite://") {
+        Err(StoreError::Config(format!(
+            "unsupported database URL scheme in '{}': use sqlite://, postgres:// or a file path",
+            database.split("://").next().unwrap_or_default()
+        )))
+    } else {
+        Ok(Arc::new(SqliteStore::connect(database, options).await?))
+    }
+}
+
+/// A fresh random id: 32 lowercase hex digits.
+pub fn generate_id() -> String {
+    format!("{:032x}", rand::random::<u128>())
+}
+
+const MAX_ID_LEN: usize = 200;
+
+fn check_id(what: &str, id: &str) -> Result<(), StoreError> {
+    if id.is_empty() {
+        return Err(StoreError::Invalid(format!("{what} must not be empty")));
+    }
+    if id.len() > MAX_ID_LEN {
+        return Err(StoreError::Invalid(format!(
+            "{what} is {} bytes long, at most {MAX_ID_LEN} allowed",
+            id.len()
+        )));
+    }
+    Ok(())
+}
+
+fn validate_new_field(new: &NewField) -> Result<(), StoreError> {
+    if let Some(id) = &new.id {
+        check_id("field id", id)?;
+    }
+    if new.plot_count < 0 {
+        return Err(StoreError::Invalid(
+            "plot_count must not be negative".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// Refuse a batch that cannot be stored whole, naming the first bad reading by position.
+fn validate_batch(batch: &[NewMeasurement]) -> Result<(), StoreError> {
+    for (i, m) in batch.iter().enumerate() {
+        let bad = |msg: String| StoreError::Invalid(format!("reading {i}: {msg}"));
+        check_id("measurement_id", &m.measurement_id).map_err(|e| bad(e.to_string()))?;
+        check_id("plot_id", &m.plot_id).map_err(|e| bad(e.to_string()))?;
+        if m.kind != "static" && m.kind != "mobile" {
+            return Err(bad(format!(
+                "kind '{}' is neither 'static' nor 'mobile'",
+                m.kind
+            )));
+        }
+        if !m.value.is_finite() {
+            return Err(bad(format!("value {} is not finite", m.value)));
+        }
+        if let Some(std) = m.std
+            && !(std.is_finite() && std > 0.0)
+        {
+            return Err(bad(format!("std {std} is not a positive finite number")));
+        }
+    }
+    Ok(())
+}
+
+fn check_lml(log_marginal_likelihood: f64) -> Result<(), StoreError> {
+    if log_marginal_likelihood.is_finite() {
+        Ok(())
+    } else {
+        Err(StoreError::Invalid(format!(
+            "log marginal likelihood {log_marginal_likelihood} is not finite"
+        )))
+    }
+}
+
+fn check_paging(after_seq: i64, limit: i64) -> Result<(), StoreError> {
+    if limit < 0 {
+        return Err(StoreError::Invalid(format!("limit {limit} is negative")));
+    }
+    if after_seq < 0 {
+        return Err(StoreError::Invalid(format!(
+            "after_seq {after_seq} is negative"
+        )));
+    }
+    Ok(())
+}
+
+fn field_not_found(id: &str) -> StoreError {
+    StoreError::NotFound {
+        entity: "field",
+        id: id.to_owned(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reading(id: &str) -> NewMeasurement {
+        NewMeasurement {
+            measurement_id: id.into(),
+            plot_id: "p1".into(),
+            kind: "static".into(),
+            value: 1.5,
+            std: None,
+            robot_id: None,
+            measured_at: None,
+        }
+    }
+
+    #[test]
+    fn batch_validation_names_the_bad_reading() {
+        assert!(validate_batch(&[reading("a"), reading("b")]).is_ok());
+        let mut nan = reading("b");
+        nan.value = f64::NAN;
+        let err = validate_batch(&[reading("a"), nan])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("reading 1") && err.contains("not finite"),
+            "{err}"
+        );
+        let mut kind = reading("a");
+        kind.kind = "drone".into();
+        assert!(matches!(
+            validate_batch(&[kind]),
+            Err(StoreError::Invalid(_))
+        ));
+        let mut std = reading("a");
+        std.std = Some(0.0);
+        assert!(matches!(
+            validate_batch(&[std]),
+            Err(StoreError::Invalid(_))
+        ));
+        assert!(matches!(
+            validate_batch(&[reading("")]),
+            Err(StoreError::Invalid(_))
+        ));
+    }
+
+    #[test]
+    fn generated_ids_are_hex_and_distinct() {
+        let a = generate_id();
+        let b = generate_id();
+        assert_eq!(a.len(), 32);
+        assert!(a.chars().all(|c| c.is_ascii_hexdigit()));
+        assert_ne!(a, b);
+    }
+
+    #[tokio::test]
+    async fn unknown_scheme_is_a_config_error() {
+        let err = open("mysql://localhost/x").await.err().expect("must fail");
+        assert!(matches!(err, StoreError::Config(_)), "{err}");
+    }
+}

@@ -1,0 +1,451 @@
+//! The PostgreSQL backend, for deployments with several service instances. Every write to a field
+//! runs in one transaction that first takes the field's row lock (`SELECT ... FOR UPDATE`), so
+//! versions are strictly increasing with no gaps or repeats whichever instance writes; readings
+//! are inserted idempotently (`ON CONFLICT (field_id, measurement_id) DO NOTHING`).
+
+use std::str::FromStr;
+
+use sqlx::Row;
+use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions, PgRow};
+
+use super::{
+    AppendOutcome, FieldSummaryRow, NewField, NewMeasurement, Store, StoreError, StoreFuture,
+    StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml, check_paging,
+    field_not_found, generate_id, validate_batch, validate_new_field,
+};
+
+/// A PostgreSQL-backed store.
+#[derive(Debug)]
+pub struct PgStore {
+    pool: PgPool,
+}
+
+/// A timestamptz column rendered as RFC 3339 UTC text with milliseconds (same as SQLite's).
+macro_rules! utc {
+    ($col:literal) => {
+        concat!(
+            "to_char(",
+            $col,
+            " AT TIME ZONE 'UTC', 'YYYY-MM-DD\"T\"HH24:MI:SS.MS\"Z\"')"
+        )
+    };
+}
+
+/// `SELECT` of one field row with its counts.
+const SELECT_FIELD: &str = concat!(
+    "SELECT id, name, config, hyperparameters, plot_count, version, ",
+    utc!("created_at"),
+    " AS created_at, measurement_count, \
+     (SELECT COUNT(*) FROM fits WHERE fits.field_id = fields.id) AS fit_count, \
+     (SELECT COUNT(*) FROM plans WHERE plans.field_id = fields.id) AS plan_count \
+     FROM fields WHERE id = $1"
+);
+
+impl PgStore {
+    /// Connect to `url` (`postgres://...`) with the given pool limits and apply the migrations
+    /// (under sqlx's advisory lock, so concurrent starts are safe).
+    pub async fn connect(url: &str, options: &StoreOptions) -> Result<Self, StoreError> {
+        let connect = PgConnectOptions::from_str(url)?;
+        let pool = PgPoolOptions::new()
+            .max_connections(options.max_connections)
+            .acquire_timeout(options.acquire_timeout)
+            .connect_with(connect)
+            .await?;
+        super::migrate::postgres().run(&pool).await?;
+        Ok(Self { pool })
+    }
+
+    async fn create(&self, new: NewField) -> Result<StoredField, StoreError> {
+        validate_new_field(&new)?;
+        let id = new.id.clone().unwrap_or_else(generate_id);
+        let mut tx = self.pool.begin().await?;
+        let inserted = sqlx::query(
+            "INSERT INTO fields (id, name, config, hyperparameters, plot_count) \
+             VALUES ($1, $2, $3, $4, $5) ON CONFLICT (id) DO NOTHING",
+        )
+        .bind(&id)
+        .bind(&new.name)
+        .bind(&new.config_json)
+        .bind(&new.hyperparameters_json)
+        .bind(new.plot_count)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if inserted == 0 {
+            return Err(StoreError::Conflict(format!("field '{id}' already exists")));
+        }
+        let row = sqlx::query(SELECT_FIELD)
+            .bind(&id)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        field_from_row(&row)
+    }
+
+    async fn list(&self) -> Result<Vec<FieldSummaryRow>, StoreError> {
+        let rows = sqlx::query(concat!(
+            "SELECT id, name, plot_count, version, ",
+            utc!("created_at"),
+            " AS created_at, measurement_count, \
+             hyperparameters IS NOT NULL AS has_hyperparameters \
+             FROM fields ORDER BY fields.created_at, id"
+        ))
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(FieldSummaryRow {
+                    id: r.try_get("id")?,
+                    name: r.try_get("name")?,
+                    plot_count: r.try_get("plot_count")?,
+                    version: r.try_get("version")?,
+                    created_at: r.try_get("created_at")?,
+                    measurement_count: r.try_get("measurement_count")?,
+                    has_hyperparameters: r.try_get("has_hyperparameters")?,
+                })
+            })
+            .collect()
+    }
+
+    async fn get(&self, id: &str) -> Result<Option<StoredField>, StoreError> {
+        let row = sqlx::query(SELECT_FIELD)
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.as_ref().map(field_from_row).transpose()
+    }
+
+    async fn delete(&self, id: &str) -> Result<bool, StoreError> {
+        let deleted = sqlx::query("DELETE FROM fields WHERE id = $1")
+            .bind(id)
+            .execute(&self.pool)
+            .await?
+            .rows_affected();
+        Ok(deleted > 0)
+    }
+
+    async fn version(&self, id: &str) -> Result<Option<i64>, StoreError> {
+        Ok(
+            sqlx::query_scalar("SELECT version FROM fields WHERE id = $1")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?,
+        )
+    }
+
+    async fn append(
+        &self,
+        field_id: &str,
+        batch: Vec<NewMeasurement>,
+    ) -> Result<AppendOutcome, StoreError> {
+        validate_batch(&batch)?;
+        let mut tx = self.pool.begin().await?;
+        let current: i64 =
+            sqlx::query_scalar("SELECT version FROM fields WHERE id = $1 FOR UPDATE")
+                .bind(field_id)
+                .fetch_optional(&mut *tx)
+                .await?
+                .ok_or_else(|| field_not_found(field_id))?;
+        let version = current + 1;
+        let mut accepted = Vec::with_capacity(batch.len());
+        let mut duplicates = 0;
+        for m in batch {
+            let row = sqlx::query(concat!(
+                "INSERT INTO measurements \
+                 (field_id, measurement_id, plot_id, kind, value, std, robot_id, measured_at, version) \
+                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) \
+                 ON CONFLICT (field_id, measurement_id) DO NOTHING \
+                 RETURNING seq, ",
+                utc!("received_at"),
+                " AS received_at"
+            ))
+            .bind(field_id)
+            .bind(&m.measurement_id)
+            .bind(&m.plot_id)
+            .bind(&m.kind)
+            .bind(m.value)
+            .bind(m.std)
+            .bind(&m.robot_id)
+            .bind(&m.measured_at)
+            .bind(version)
+            .fetch_optional(&mut *tx)
+            .await?;
+            match row {
+                Some(row) => accepted.push(StoredMeasurement {
+                    seq: row.try_get("seq")?,
+                    version,
+                    measurement_id: m.measurement_id,
+                    plot_id: m.plot_id,
+                    kind: m.kind,
+                    value: m.value,
+                    std: m.std,
+                    robot_id: m.robot_id,
+                    measured_at: m.measured_at,
+                    received_at: row.try_get("received_at")?,
+                }),
+                None => duplicates += 1,
+            }
+        }
+        if accepted.is_empty() {
+            tx.rollback().await?;
+            return Ok(AppendOutcome {
+                accepted,
+                duplicates,
+                version: current,
+            });
+        }
+        sqlx::query(
+            "UPDATE fields SET version = $1, measurement_count = measurement_count + $2 \
+             WHERE id = $3",
+        )
+        .bind(version)
+        .bind(accepted.len() as i64)
+        .bind(field_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(AppendOutcome {
+            accepted,
+            duplicates,
+            version,
+        })
+    }
+
+    async fn page(
+        &self,
+        field_id: &str,
+        after_seq: i64,
+        limit: i64,
+    ) -> Result<Vec<StoredMeasurement>, StoreError> {
+        check_paging(after_seq, limit)?;
+        // REPEATABLE READ: the existence check and the page see the same snapshot.
+        let mut tx = self
+            .pool
+            .begin_with("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY")
+            .await?;
+        let exists: Option<i32> = sqlx::query_scalar("SELECT 1 FROM fields WHERE id = $1")
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if exists.is_none() {
+            return Err(field_not_found(field_id));
+        }
+        let rows = sqlx::query(concat!(
+            "SELECT seq, version, measurement_id, plot_id, kind, value, std, robot_id, \
+             measured_at, ",
+            utc!("received_at"),
+            " AS received_at FROM measurements \
+             WHERE field_id = $1 AND seq > $2 ORDER BY seq LIMIT $3"
+        ))
+        .bind(field_id)
+        .bind(after_seq)
+        .bind(limit)
+        .fetch_all(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        rows.iter().map(measurement_from_row).collect()
+    }
+
+    async fn fit(
+        &self,
+        field_id: &str,
+        hyperparameters_json: String,
+        log_marginal_likelihood: f64,
+    ) -> Result<i64, StoreError> {
+        check_lml(log_marginal_likelihood)?;
+        let mut tx = self.pool.begin().await?;
+        // The UPDATE takes the same row lock as `append`, so versions stay gap-free.
+        let version: i64 = sqlx::query_scalar(
+            "UPDATE fields SET version = version + 1, hyperparameters = $1 WHERE id = $2 \
+             RETURNING version",
+        )
+        .bind(&hyperparameters_json)
+        .bind(field_id)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or_else(|| field_not_found(field_id))?;
+        sqlx::query(
+            "INSERT INTO fits (field_id, version, hyperparameters, log_marginal_likelihood) \
+             VALUES ($1, $2, $3, $4)",
+        )
+        .bind(field_id)
+        .bind(version)
+        .bind(&hyperparameters_json)
+        .bind(log_marginal_likelihood)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(version)
+    }
+
+    async fn latest_fit(&self, field_id: &str) -> Result<Option<StoredFit>, StoreError> {
+        let row = sqlx::query(concat!(
+            "SELECT id, version, hyperparameters, log_marginal_likelihood, ",
+            utc!("created_at"),
+            " AS created_at FROM fits WHERE field_id = $1 ORDER BY id DESC LIMIT 1"
+        ))
+        .bind(field_id)
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|r| {
+            Ok(StoredFit {
+                id: r.try_get("id")?,
+                version: r.try_get("version")?,
+                hyperparameters_json: r.try_get("hyperparameters")?,
+                log_marginal_likelihood: r.try_get("log_marginal_likelihood")?,
+                created_at: r.try_get("created_at")?,
+            })
+        })
+        .transpose()
+    }
+
+    async fn plan(
+        &self,
+        field_id: &str,
+        version: i64,
+        request_json: String,
+        response_json: String,
+    ) -> Result<i64, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        // FOR SHARE: the field cannot be deleted under us, other plans need not wait.
+        let exists: Option<i32> =
+            sqlx::query_scalar("SELECT 1 FROM fields WHERE id = $1 FOR SHARE")
+                .bind(field_id)
+                .fetch_optional(&mut *tx)
+                .await?;
+        if exists.is_none() {
+            return Err(field_not_found(field_id));
+        }
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO plans (field_id, version, request, response) VALUES ($1, $2, $3, $4) \
+             RETURNING id",
+        )
+        .bind(field_id)
+        .bind(version)
+        .bind(&request_json)
+        .bind(&response_json)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(id)
+    }
+
+    async fn latest_plan(&self, field_id: &str) -> Result<Option<StoredPlan>, StoreError> {
+        let row = sqlx::query(concat!(
+            "SELECT id, field_id, version, request, response, ",
+            utc!("created_at"),
+            " AS created_at FROM plans WHERE field_id = $1 ORDER BY id DESC LIMIT 1"
+        ))
+        .bind(field_id)
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|r| {
+            Ok(StoredPlan {
+                id: r.try_get("id")?,
+                field_id: r.try_get("field_id")?,
+                version: r.try_get("version")?,
+                request_json: r.try_get("request")?,
+                response_json: r.try_get("response")?,
+                created_at: r.try_get("created_at")?,
+            })
+        })
+        .transpose()
+    }
+
+    async fn round_trip(&self) -> Result<(), StoreError> {
+        let _: i32 = sqlx::query_scalar("SELECT 1").fetch_one(&self.pool).await?;
+        Ok(())
+    }
+}
+
+fn field_from_row(r: &PgRow) -> Result<StoredField, StoreError> {
+    Ok(StoredField {
+        id: r.try_get("id")?,
+        name: r.try_get("name")?,
+        config_json: r.try_get("config")?,
+        hyperparameters_json: r.try_get("hyperparameters")?,
+        plot_count: r.try_get("plot_count")?,
+        version: r.try_get("version")?,
+        created_at: r.try_get("created_at")?,
+        measurement_count: r.try_get("measurement_count")?,
+        fit_count: r.try_get("fit_count")?,
+        plan_count: r.try_get("plan_count")?,
+    })
+}
+
+fn measurement_from_row(r: &PgRow) -> Result<StoredMeasurement, StoreError> {
+    Ok(StoredMeasurement {
+        seq: r.try_get("seq")?,
+        version: r.try_get("version")?,
+        measurement_id: r.try_get("measurement_id")?,
+        plot_id: r.try_get("plot_id")?,
+        kind: r.try_get("kind")?,
+        value: r.try_get("value")?,
+        std: r.try_get("std")?,
+        robot_id: r.try_get("robot_id")?,
+        measured_at: r.try_get("measured_at")?,
+        received_at: r.try_get("received_at")?,
+    })
+}
+
+impl Store for PgStore {
+    fn backend(&self) -> &'static str {
+        "postgres"
+    }
+    fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
+        Box::pin(self.create(new))
+    }
+    fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
+        Box::pin(self.list())
+    }
+    fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>> {
+        Box::pin(self.get(id))
+    }
+    fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
+        Box::pin(self.delete(id))
+    }
+    fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
+        Box::pin(self.version(id))
+    }
+    fn append_measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        batch: Vec<NewMeasurement>,
+    ) -> StoreFuture<'a, AppendOutcome> {
+        Box::pin(self.append(field_id, batch))
+    }
+    fn measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        after_seq: i64,
+        limit: i64,
+    ) -> StoreFuture<'a, Vec<StoredMeasurement>> {
+        Box::pin(self.page(field_id, after_seq, limit))
+    }
+    fn save_fit<'a>(
+        &'a self,
+        field_id: &'a str,
+        hyperparameters_json: String,
+        log_marginal_likelihood: f64,
+    ) -> StoreFuture<'a, i64> {
+        Box::pin(self.fit(field_id, hyperparameters_json, log_marginal_likelihood))
+    }
+    fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
+        Box::pin(self.latest_fit(field_id))
+    }
+    fn save_plan<'a>(
+        &'a self,
+        field_id: &'a str,
+        version: i64,
+        request_json: String,
+        response_json: String,
+    ) -> StoreFuture<'a, i64> {
+        Box::pin(self.plan(field_id, version, request_json, response_json))
+    }
+    fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
+        Box::pin(self.latest_plan(field_id))
+    }
+    fn ping(&self) -> StoreFuture<'_, ()> {
+        Box::pin(self.round_trip())
+    }
+}

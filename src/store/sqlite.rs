@@ -1,0 +1,464 @@
+//! The SQLite backend: one file in WAL mode with `synchronous = FULL` (an acknowledged write
+//! survives a crash of the process or the machine), foreign keys on, a busy timeout, and a small
+//! pool of reader connections. Writes are serialised in-process by a mutex and across processes
+//! by `BEGIN IMMEDIATE`, so a field's versions never interleave.
+
+use std::str::FromStr;
+
+use sqlx::Row;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteRow,
+    SqliteSynchronous,
+};
+use tokio::sync::Mutex;
+
+use super::{
+    AppendOutcome, FieldSummaryRow, NewField, NewMeasurement, Store, StoreError, StoreFuture,
+    StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml, check_paging,
+    field_not_found, generate_id, validate_batch, validate_new_field,
+};
+
+/// A SQLite-backed store.
+#[derive(Debug)]
+pub struct SqliteStore {
+    pool: SqlitePool,
+    /// One writer at a time in this process (SQLite allows one anyway; waiting here is cheaper
+    /// than spinning on SQLITE_BUSY).
+    writer: Mutex<()>,
+}
+
+/// `SELECT` of one field row with its counts (a macro so it can be `concat!`ed into `&'static str`).
+macro_rules! select_field {
+    () => {
+        "SELECT id, name, config, hyperparameters, plot_count, version, created_at, \
+         measurement_count, \
+         (SELECT COUNT(*) FROM fits WHERE fits.field_id = fields.id) AS fit_count, \
+         (SELECT COUNT(*) FROM plans WHERE plans.field_id = fields.id) AS plan_count \
+         FROM fields WHERE id = ?"
+    };
+}
+
+impl SqliteStore {
+    /// Open (creating if missing) the database named by `database` — a bare path,
+    /// `sqlite://path`, `sqlite::memory:` or `:memory:` — and apply the migrations.
+    pub async fn connect(database: &str, options: &StoreOptions) -> Result<Self, StoreError> {
+        let in_memory = database == ":memory:" || database.starts_with("sqlite::memory:");
+        let connect = if in_memory {
+            SqliteConnectOptions::from_str("sqlite::memory:")?
+        } else if database.starts_with("sqlite:") {
+            SqliteConnectOptions::from_str(database)?
+        } else {
+            SqliteConnectOptions::new().filename(database)
+        };
+        let connect = connect
+            .create_if_missing(true)
+            .journal_mode(if in_memory {
+                SqliteJournalMode::Memory
+            } else {
+                SqliteJournalMode::Wal
+            })
+            .synchronous(SqliteSynchronous::Full)
+            .foreign_keys(true)
+            .busy_timeout(options.busy_timeout);
+        let mut pool = SqlitePoolOptions::new().acquire_timeout(options.acquire_timeout);
+        pool = if in_memory {
+            // Every connection to :memory: is a new empty database: keep exactly one, forever.
+            pool.max_connections(1)
+                .min_connections(1)
+                .idle_timeout(None)
+                .max_lifetime(None)
+        } else {
+            pool.max_connections(options.max_connections)
+        };
+        let pool = pool.connect_with(connect).await?;
+        super::migrate::sqlite().run(&pool).await?;
+        Ok(Self {
+            pool,
+            writer: Mutex::new(()),
+        })
+    }
+
+    async fn create(&self, new: NewField) -> Result<StoredField, StoreError> {
+        validate_new_field(&new)?;
+        let id = new.id.clone().unwrap_or_else(generate_id);
+        let _writer = self.writer.lock().await;
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let inserted = sqlx::query(
+            "INSERT INTO fields (id, name, config, hyperparameters, plot_count) \
+             VALUES (?, ?, ?, ?, ?) ON CONFLICT (id) DO NOTHING",
+        )
+        .bind(&id)
+        .bind(&new.name)
+        .bind(&new.config_json)
+        .bind(&new.hyperparameters_json)
+        .bind(new.plot_count)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if inserted == 0 {
+            return Err(StoreError::Conflict(format!("field '{id}' already exists")));
+        }
+        let row = sqlx::query(select_field!())
+            .bind(&id)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        field_from_row(&row)
+    }
+
+    async fn list(&self) -> Result<Vec<FieldSummaryRow>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT id, name, plot_count, version, created_at, measurement_count, \
+             hyperparameters IS NOT NULL AS has_hyperparameters \
+             FROM fields ORDER BY created_at, id",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(FieldSummaryRow {
+                    id: r.try_get("id")?,
+                    name: r.try_get("name")?,
+                    plot_count: r.try_get("plot_count")?,
+                    version: r.try_get("version")?,
+                    created_at: r.try_get("created_at")?,
+                    measurement_count: r.try_get("measurement_count")?,
+                    has_hyperparameters: r.try_get("has_hyperparameters")?,
+                })
+            })
+            .collect()
+    }
+
+    async fn get(&self, id: &str) -> Result<Option<StoredField>, StoreError> {
+        let row = sqlx::query(select_field!())
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.as_ref().map(field_from_row).transpose()
+    }
+
+    async fn delete(&self, id: &str) -> Result<bool, StoreError> {
+        let _writer = self.writer.lock().await;
+        let deleted = sqlx::query("DELETE FROM fields WHERE id = ?")
+            .bind(id)
+            .execute(&self.pool)
+            .await?
+            .rows_affected();
+        Ok(deleted > 0)
+    }
+
+    async fn version(&self, id: &str) -> Result<Option<i64>, StoreError> {
+        Ok(
+            sqlx::query_scalar("SELECT version FROM fields WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?,
+        )
+    }
+
+    async fn append(
+        &self,
+        field_id: &str,
+        batch: Vec<NewMeasurement>,
+    ) -> Result<AppendOutcome, StoreError> {
+        validate_batch(&batch)?;
+        let _writer = self.writer.lock().await;
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let current: i64 = sqlx::query_scalar("SELECT version FROM fields WHERE id = ?")
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .ok_or_else(|| field_not_found(field_id))?;
+        let version = current + 1;
+        let mut accepted = Vec::with_capacity(batch.len());
+        let mut duplicates = 0;
+        for m in batch {
+            let row = sqlx::query(
+                "INSERT INTO measurements \
+                 (field_id, measurement_id, plot_id, kind, value, std, robot_id, measured_at, version) \
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) \
+                 ON CONFLICT (field_id, measurement_id) DO NOTHING \
+                 RETURNING seq, received_at",
+            )
+            .bind(field_id)
+            .bind(&m.measurement_id)
+            .bind(&m.plot_id)
+            .bind(&m.kind)
+            .bind(m.value)
+            .bind(m.std)
+            .bind(&m.robot_id)
+            .bind(&m.measured_at)
+            .bind(version)
+            .fetch_optional(&mut *tx)
+            .await?;
+            match row {
+                Some(row) => accepted.push(StoredMeasurement {
+                    seq: row.try_get("seq")?,
+                    version,
+                    measurement_id: m.measurement_id,
+                    plot_id: m.plot_id,
+                    kind: m.kind,
+                    value: m.value,
+                    std: m.std,
+                    robot_id: m.robot_id,
+                    measured_at: m.measured_at,
+                    received_at: row.try_get("received_at")?,
+                }),
+                None => duplicates += 1,
+            }
+        }
+        if accepted.is_empty() {
+            tx.rollback().await?;
+            return Ok(AppendOutcome {
+                accepted,
+                duplicates,
+                version: current,
+            });
+        }
+        sqlx::query(
+            "UPDATE fields SET version = ?, measurement_count = measurement_count + ? WHERE id = ?",
+        )
+        .bind(version)
+        .bind(accepted.len() as i64)
+        .bind(field_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(AppendOutcome {
+            accepted,
+            duplicates,
+            version,
+        })
+    }
+
+    async fn page(
+        &self,
+        field_id: &str,
+        after_seq: i64,
+        limit: i64,
+    ) -> Result<Vec<StoredMeasurement>, StoreError> {
+        check_paging(after_seq, limit)?;
+        // One read transaction so the existence check and the page see the same snapshot.
+        let mut tx = self.pool.begin().await?;
+        let exists: Option<i64> = sqlx::query_scalar("SELECT 1 FROM fields WHERE id = ?")
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if exists.is_none() {
+            return Err(field_not_found(field_id));
+        }
+        let rows = sqlx::query(
+            "SELECT seq, version, measurement_id, plot_id, kind, value, std, robot_id, \
+             measured_at, received_at FROM measurements \
+             WHERE field_id = ? AND seq > ? ORDER BY seq LIMIT ?",
+        )
+        .bind(field_id)
+        .bind(after_seq)
+        .bind(limit)
+        .fetch_all(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        rows.iter().map(measurement_from_row).collect()
+    }
+
+    async fn fit(
+        &self,
+        field_id: &str,
+        hyperparameters_json: String,
+        log_marginal_likelihood: f64,
+    ) -> Result<i64, StoreError> {
+        check_lml(log_marginal_likelihood)?;
+        let _writer = self.writer.lock().await;
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let version: i64 = sqlx::query_scalar(
+            "UPDATE fields SET version = version + 1, hyperparameters = ? WHERE id = ? \
+             RETURNING version",
+        )
+        .bind(&hyperparameters_json)
+        .bind(field_id)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or_else(|| field_not_found(field_id))?;
+        sqlx::query(
+            "INSERT INTO fits (field_id, version, hyperparameters, log_marginal_likelihood) \
+             VALUES (?, ?, ?, ?)",
+        )
+        .bind(field_id)
+        .bind(version)
+        .bind(&hyperparameters_json)
+        .bind(log_marginal_likelihood)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(version)
+    }
+
+    async fn latest_fit(&self, field_id: &str) -> Result<Option<StoredFit>, StoreError> {
+        let row = sqlx::query(
+            "SELECT id, version, hyperparameters, log_marginal_likelihood, created_at \
+             FROM fits WHERE field_id = ? ORDER BY id DESC LIMIT 1",
+        )
+        .bind(field_id)
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|r| {
+            Ok(StoredFit {
+                id: r.try_get("id")?,
+                version: r.try_get("version")?,
+                hyperparameters_json: r.try_get("hyperparameters")?,
+                log_marginal_likelihood: r.try_get("log_marginal_likelihood")?,
+                created_at: r.try_get("created_at")?,
+            })
+        })
+        .transpose()
+    }
+
+    async fn plan(
+        &self,
+        field_id: &str,
+        version: i64,
+        request_json: String,
+        response_json: String,
+    ) -> Result<i64, StoreError> {
+        let _writer = self.writer.lock().await;
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let exists: Option<i64> = sqlx::query_scalar("SELECT 1 FROM fields WHERE id = ?")
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if exists.is_none() {
+            return Err(field_not_found(field_id));
+        }
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO plans (field_id, version, request, response) VALUES (?, ?, ?, ?) \
+             RETURNING id",
+        )
+        .bind(field_id)
+        .bind(version)
+        .bind(&request_json)
+        .bind(&response_json)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(id)
+    }
+
+    async fn latest_plan(&self, field_id: &str) -> Result<Option<StoredPlan>, StoreError> {
+        let row = sqlx::query(
+            "SELECT id, field_id, version, request, response, created_at \
+             FROM plans WHERE field_id = ? ORDER BY id DESC LIMIT 1",
+        )
+        .bind(field_id)
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|r| {
+            Ok(StoredPlan {
+                id: r.try_get("id")?,
+                field_id: r.try_get("field_id")?,
+                version: r.try_get("version")?,
+                request_json: r.try_get("request")?,
+                response_json: r.try_get("response")?,
+                created_at: r.try_get("created_at")?,
+            })
+        })
+        .transpose()
+    }
+
+    async fn round_trip(&self) -> Result<(), StoreError> {
+        let one: i64 = sqlx::query_scalar("SELECT 1").fetch_one(&self.pool).await?;
+        debug_assert_eq!(one, 1);
+        Ok(())
+    }
+}
+
+fn field_from_row(r: &SqliteRow) -> Result<StoredField, StoreError> {
+    Ok(StoredField {
+        id: r.try_get("id")?,
+        name: r.try_get("name")?,
+        config_json: r.try_get("config")?,
+        hyperparameters_json: r.try_get("hyperparameters")?,
+        plot_count: r.try_get("plot_count")?,
+        version: r.try_get("version")?,
+        created_at: r.try_get("created_at")?,
+        measurement_count: r.try_get("measurement_count")?,
+        fit_count: r.try_get("fit_count")?,
+        plan_count: r.try_get("plan_count")?,
+    })
+}
+
+fn measurement_from_row(r: &SqliteRow) -> Result<StoredMeasurement, StoreError> {
+    Ok(StoredMeasurement {
+        seq: r.try_get("seq")?,
+        version: r.try_get("version")?,
+        measurement_id: r.try_get("measurement_id")?,
+        plot_id: r.try_get("plot_id")?,
+        kind: r.try_get("kind")?,
+        value: r.try_get("value")?,
+        std: r.try_get("std")?,
+        robot_id: r.try_get("robot_id")?,
+        measured_at: r.try_get("measured_at")?,
+        received_at: r.try_get("received_at")?,
+    })
+}
+
+impl Store for SqliteStore {
+    fn backend(&self) -> &'static str {
+        "sqlite"
+    }
+    fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
+        Box::pin(self.create(new))
+    }
+    fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
+        Box::pin(self.list())
+    }
+    fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>> {
+        Box::pin(self.get(id))
+    }
+    fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
+        Box::pin(self.delete(id))
+    }
+    fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
+        Box::pin(self.version(id))
+    }
+    fn append_measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        batch: Vec<NewMeasurement>,
+    ) -> StoreFuture<'a, AppendOutcome> {
+        Box::pin(self.append(field_id, batch))
+    }
+    fn measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        after_seq: i64,
+        limit: i64,
+    ) -> StoreFuture<'a, Vec<StoredMeasurement>> {
+        Box::pin(self.page(field_id, after_seq, limit))
+    }
+    fn save_fit<'a>(
+        &'a self,
+        field_id: &'a str,
+        hyperparameters_json: String,
+        log_marginal_likelihood: f64,
+    ) -> StoreFuture<'a, i64> {
+        Box::pin(self.fit(field_id, hyperparameters_json, log_marginal_likelihood))
+    }
+    fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
+        Box::pin(self.latest_fit(field_id))
+    }
+    fn save_plan<'a>(
+        &'a self,
+        field_id: &'a str,
+        version: i64,
+        request_json: String,
+        response_json: String,
+    ) -> StoreFuture<'a, i64> {
+        Box::pin(self.plan(field_id, version, request_json, response_json))
+    }
+    fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
+        Box::pin(self.latest_plan(field_id))
+    }
+    fn ping(&self) -> StoreFuture<'_, ()> {
+        Box::pin(self.round_trip())
+    }
+}
