@@ -1,0 +1,105 @@
+//! Test helper shared by the integration tests (include it with
+//! `#[path = "common/pg.rs"] mod pg;`): a throwaway PostgreSQL database per test.
+//!
+//! `PHENOPLAN_TEST_POSTGRES` names an admin connection (e.g.
+//! `postgres://postgres@127.0.0.1:5432/postgres`). `TestDb::create` makes
+//! `phenoplan_test_<random>` and returns its URL; `TestDb::drop_database` removes it. When the
+//! variable is unset, `create` prints "skipping: PHENOPLAN_TEST_POSTGRES not set" and returns
+//! `None`; when it is set but unusable, the test fails with a clear message.
+#![allow(dead_code)]
+
+use sqlx::{AssertSqlSafe, Connection, Executor, PgConnection};
+
+/// The environment variable naming the admin PostgreSQL connection for tests.
+pub const ENV: &str = "PHENOPLAN_TEST_POSTGRES";
+
+/// A database created for one test.
+#[derive(Debug)]
+pub struct TestDb {
+    /// Connection URL of the new database.
+    pub url: String,
+    admin_url: String,
+    name: String,
+}
+
+impl TestDb {
+    /// Create a fresh database, or `None` (after printing why) when `PHENOPLAN_TEST_POSTGRES`
+    /// is not set.
+    pub async fn create() -> Option<TestDb> {
+        let admin_url = match std::env::var(ENV) {
+            Ok(url) if !url.trim().is_empty() => url.trim().to_owned(),
+            _ => {
+                eprintln!("skipping: {ENV} not set");
+                return None;
+            }
+        };
+        let name = format!("phenoplan_test_{:016x}", rand::random::<u64>());
+        let mut admin = PgConnection::connect(&admin_url)
+            .await
+            .unwrap_or_else(|e| panic!("{ENV}={admin_url}: cannot connect: {e}"));
+        admin
+            .execute(AssertSqlSafe(format!("CREATE DATABASE {name}")))
+            .await
+            .unwrap_or_else(|e| panic!("{ENV}: CREATE DATABASE {name} failed: {e}"));
+        admin.close().await.ok();
+        Some(TestDb {
+            url: with_database(&admin_url, &name),
+            admin_url,
+            name,
+        })
+    }
+
+    /// The database's name (`phenoplan_test_<16 hex digits>`).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Drop the database, disconnecting whatever still uses it.
+    pub async fn drop_database(self) {
+        let mut admin = PgConnection::connect(&self.admin_url)
+            .await
+            .unwrap_or_else(|e| panic!("{ENV}: cannot reconnect to drop {}: {e}", self.name));
+        admin
+            .execute(AssertSqlSafe(format!(
+                "DROP DATABASE IF EXISTS {} WITH (FORCE)",
+                self.name
+            )))
+            .await
+            .unwrap_or_else(|e| panic!("{ENV}: DROP DATABASE {} failed: {e}", self.name));
+        admin.close().await.ok();
+    }
+
+    /// Run `body` with this database's URL, then drop the database whether or not `body`
+    /// panicked (the panic is re-raised afterwards).
+    pub async fn run<F, Fut>(self, body: F)
+    where
+        F: FnOnce(String) -> Fut,
+        Fut: std::future::Future<Output = ()> + Send + 'static,
+    {
+        let outcome = tokio::spawn(body(self.url.clone())).await;
+        self.drop_database().await;
+        if let Err(e) = outcome {
+            match e.try_into_panic() {
+                Ok(panic) => std::panic::resume_unwind(panic),
+                Err(e) => panic!("test task failed: {e}"),
+            }
+        }
+    }
+}
+
+/// `url` with its database path replaced by `name` (query string kept).
+pub fn with_database(url: &str, name: &str) -> String {
+    let (base, query) = match url.split_once('?') {
+        Some((b, q)) => (b, Some(q)),
+        None => (url, None),
+    };
+    let scheme_end = base.find("://").map_or(0, |i| i + 3);
+    let base = match base[scheme_end..].find('/') {
+        Some(slash) => &base[..scheme_end + slash],
+        None => base,
+    };
+    match query {
+        Some(q) => format!("{base}/{name}?{q}"),
+        None => format!("{base}/{name}"),
+    }
+}
