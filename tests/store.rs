@@ -207,6 +207,38 @@ async fn append_is_idempotent(url: String) {
     assert_eq!((other.version, other.accepted.len()), (1, 1));
 }
 
+/// A batch larger than one multi-row INSERT, with repeats inside and across its chunks.
+async fn large_batches_are_chunked(url: String) {
+    let store = connect(&url).await;
+    store.create_field(new_field(Some("f"), "F")).await.unwrap();
+    let mut batch: Vec<_> = (0..2500)
+        .map(|i| reading(&format!("m{i}"), "p1", "mobile", f64::from(i)))
+        .collect();
+    batch.push(reading("m3", "p1", "mobile", -1.0)); // repeat of a first-chunk reading
+    batch.insert(1500, reading("m2499", "p1", "mobile", -2.0)); // earlier than the original
+    let out = store.append_measurements("f", batch).await.unwrap();
+    assert_eq!(
+        (out.accepted.len(), out.duplicates, out.version),
+        (2500, 2, 1)
+    );
+    let stored = store.measurements("f", 0, 5000).await.unwrap();
+    assert_eq!(stored, out.accepted);
+    assert!(stored.windows(2).all(|w| w[0].seq < w[1].seq));
+    let value = |id: &str| {
+        stored
+            .iter()
+            .find(|m| m.measurement_id == id)
+            .unwrap()
+            .value
+    };
+    assert_eq!(value("m3"), 3.0, "the first occurrence wins");
+    assert_eq!(
+        value("m2499"),
+        -2.0,
+        "the first occurrence wins, whatever its chunk"
+    );
+}
+
 async fn bad_batches_store_nothing(url: String) {
     let store = connect(&url).await;
     store.create_field(new_field(Some("f"), "F")).await.unwrap();
@@ -435,6 +467,7 @@ macro_rules! on_both_backends {
 on_both_backends!(
     create_list_get_delete,
     append_is_idempotent,
+    large_batches_are_chunked,
     bad_batches_store_nothing,
     paging_follows_storage_order,
     fits_and_plans,

@@ -126,7 +126,7 @@ pub struct StoredMeasurement {
 /// What `append_measurements` did.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AppendOutcome {
-    /// The newly stored readings, in batch order.
+    /// The newly stored readings, in storage order (which is batch order).
     pub accepted: Vec<StoredMeasurement>,
     /// Readings skipped because their `measurement_id` was already stored (or repeated earlier
     /// in the same batch).
@@ -319,6 +319,41 @@ fn validate_batch(batch: &[NewMeasurement]) -> Result<(), StoreError> {
         }
     }
     Ok(())
+}
+
+/// Rows per multi-row `INSERT` (9 parameters each; well under SQLite's 32,766 and PostgreSQL's
+/// 65,535 bound parameters).
+const INSERT_CHUNK: usize = 1000;
+
+/// Pair a batch with the rows the database actually inserted (`measurement_id` -> (`seq`,
+/// `received_at`)): the first occurrence of an inserted id is accepted, everything else is a
+/// duplicate. Accepted readings come back in storage (`seq`) order.
+fn split_outcome(
+    batch: Vec<NewMeasurement>,
+    version: i64,
+    mut inserted: std::collections::HashMap<String, (i64, String)>,
+) -> (Vec<StoredMeasurement>, usize) {
+    let mut accepted = Vec::with_capacity(inserted.len());
+    let mut duplicates = 0;
+    for m in batch {
+        match inserted.remove(&m.measurement_id) {
+            Some((seq, received_at)) => accepted.push(StoredMeasurement {
+                seq,
+                version,
+                measurement_id: m.measurement_id,
+                plot_id: m.plot_id,
+                kind: m.kind,
+                value: m.value,
+                std: m.std,
+                robot_id: m.robot_id,
+                measured_at: m.measured_at,
+                received_at,
+            }),
+            None => duplicates += 1,
+        }
+    }
+    accepted.sort_by_key(|m| m.seq);
+    (accepted, duplicates)
 }
 
 fn check_lml(log_marginal_likelihood: f64) -> Result<(), StoreError> {

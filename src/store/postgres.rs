@@ -3,15 +3,16 @@
 //! versions are strictly increasing with no gaps or repeats whichever instance writes; readings
 //! are inserted idempotently (`ON CONFLICT (field_id, measurement_id) DO NOTHING`).
 
+use std::collections::HashMap;
 use std::str::FromStr;
 
-use sqlx::Row;
 use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions, PgRow};
+use sqlx::{Postgres, QueryBuilder, Row};
 
 use super::{
-    AppendOutcome, FieldSummaryRow, NewField, NewMeasurement, Store, StoreError, StoreFuture,
-    StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml, check_paging,
-    field_not_found, generate_id, validate_batch, validate_new_field,
+    AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, Store, StoreError,
+    StoreFuture, StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml,
+    check_paging, field_not_found, generate_id, split_outcome, validate_batch, validate_new_field,
 };
 
 /// A PostgreSQL-backed store.
@@ -147,45 +148,37 @@ impl PgStore {
                 .await?
                 .ok_or_else(|| field_not_found(field_id))?;
         let version = current + 1;
-        let mut accepted = Vec::with_capacity(batch.len());
-        let mut duplicates = 0;
-        for m in batch {
-            let row = sqlx::query(concat!(
-                "INSERT INTO measurements \
-                 (field_id, measurement_id, plot_id, kind, value, std, robot_id, measured_at, version) \
-                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) \
-                 ON CONFLICT (field_id, measurement_id) DO NOTHING \
-                 RETURNING seq, ",
+        let mut inserted = HashMap::with_capacity(batch.len());
+        for chunk in batch.chunks(INSERT_CHUNK) {
+            let mut insert = QueryBuilder::<Postgres>::new(
+                "INSERT INTO measurements (field_id, measurement_id, plot_id, kind, value, std, \
+                 robot_id, measured_at, version) ",
+            );
+            insert.push_values(chunk, |mut row, m| {
+                row.push_bind(field_id)
+                    .push_bind(m.measurement_id.clone())
+                    .push_bind(m.plot_id.clone())
+                    .push_bind(m.kind.clone())
+                    .push_bind(m.value)
+                    .push_bind(m.std)
+                    .push_bind(m.robot_id.clone())
+                    .push_bind(m.measured_at.clone())
+                    .push_bind(version);
+            });
+            insert.push(" ON CONFLICT (field_id, measurement_id) DO NOTHING ");
+            insert.push(concat!(
+                "RETURNING measurement_id, seq, ",
                 utc!("received_at"),
                 " AS received_at"
-            ))
-            .bind(field_id)
-            .bind(&m.measurement_id)
-            .bind(&m.plot_id)
-            .bind(&m.kind)
-            .bind(m.value)
-            .bind(m.std)
-            .bind(&m.robot_id)
-            .bind(&m.measured_at)
-            .bind(version)
-            .fetch_optional(&mut *tx)
-            .await?;
-            match row {
-                Some(row) => accepted.push(StoredMeasurement {
-                    seq: row.try_get("seq")?,
-                    version,
-                    measurement_id: m.measurement_id,
-                    plot_id: m.plot_id,
-                    kind: m.kind,
-                    value: m.value,
-                    std: m.std,
-                    robot_id: m.robot_id,
-                    measured_at: m.measured_at,
-                    received_at: row.try_get("received_at")?,
-                }),
-                None => duplicates += 1,
+            ));
+            for row in insert.build().fetch_all(&mut *tx).await? {
+                inserted.insert(
+                    row.try_get::<String, _>("measurement_id")?,
+                    (row.try_get("seq")?, row.try_get("received_at")?),
+                );
             }
         }
+        let (accepted, duplicates) = split_outcome(batch, version, inserted);
         if accepted.is_empty() {
             tx.rollback().await?;
             return Ok(AppendOutcome {

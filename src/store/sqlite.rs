@@ -3,19 +3,20 @@
 //! pool of reader connections. Writes are serialised in-process by a mutex and across processes
 //! by `BEGIN IMMEDIATE`, so a field's versions never interleave.
 
+use std::collections::HashMap;
 use std::str::FromStr;
 
-use sqlx::Row;
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteRow,
     SqliteSynchronous,
 };
+use sqlx::{QueryBuilder, Row, Sqlite};
 use tokio::sync::Mutex;
 
 use super::{
-    AppendOutcome, FieldSummaryRow, NewField, NewMeasurement, Store, StoreError, StoreFuture,
-    StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml, check_paging,
-    field_not_found, generate_id, validate_batch, validate_new_field,
+    AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, Store, StoreError,
+    StoreFuture, StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml,
+    check_paging, field_not_found, generate_id, split_outcome, validate_batch, validate_new_field,
 };
 
 /// A SQLite-backed store.
@@ -170,43 +171,33 @@ impl SqliteStore {
             .await?
             .ok_or_else(|| field_not_found(field_id))?;
         let version = current + 1;
-        let mut accepted = Vec::with_capacity(batch.len());
-        let mut duplicates = 0;
-        for m in batch {
-            let row = sqlx::query(
-                "INSERT INTO measurements \
-                 (field_id, measurement_id, plot_id, kind, value, std, robot_id, measured_at, version) \
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) \
-                 ON CONFLICT (field_id, measurement_id) DO NOTHING \
-                 RETURNING seq, received_at",
-            )
-            .bind(field_id)
-            .bind(&m.measurement_id)
-            .bind(&m.plot_id)
-            .bind(&m.kind)
-            .bind(m.value)
-            .bind(m.std)
-            .bind(&m.robot_id)
-            .bind(&m.measured_at)
-            .bind(version)
-            .fetch_optional(&mut *tx)
-            .await?;
-            match row {
-                Some(row) => accepted.push(StoredMeasurement {
-                    seq: row.try_get("seq")?,
-                    version,
-                    measurement_id: m.measurement_id,
-                    plot_id: m.plot_id,
-                    kind: m.kind,
-                    value: m.value,
-                    std: m.std,
-                    robot_id: m.robot_id,
-                    measured_at: m.measured_at,
-                    received_at: row.try_get("received_at")?,
-                }),
-                None => duplicates += 1,
+        let mut inserted = HashMap::with_capacity(batch.len());
+        for chunk in batch.chunks(INSERT_CHUNK) {
+            let mut insert = QueryBuilder::<Sqlite>::new(
+                "INSERT INTO measurements (field_id, measurement_id, plot_id, kind, value, std, \
+                 robot_id, measured_at, version) ",
+            );
+            insert.push_values(chunk, |mut row, m| {
+                row.push_bind(field_id)
+                    .push_bind(m.measurement_id.clone())
+                    .push_bind(m.plot_id.clone())
+                    .push_bind(m.kind.clone())
+                    .push_bind(m.value)
+                    .push_bind(m.std)
+                    .push_bind(m.robot_id.clone())
+                    .push_bind(m.measured_at.clone())
+                    .push_bind(version);
+            });
+            insert.push(" ON CONFLICT (field_id, measurement_id) DO NOTHING ");
+            insert.push("RETURNING measurement_id, seq, received_at");
+            for row in insert.build().fetch_all(&mut *tx).await? {
+                inserted.insert(
+                    row.try_get::<String, _>("measurement_id")?,
+                    (row.try_get("seq")?, row.try_get("received_at")?),
+                );
             }
         }
+        let (accepted, duplicates) = split_outcome(batch, version, inserted);
         if accepted.is_empty() {
             tx.rollback().await?;
             return Ok(AppendOutcome {
@@ -460,5 +451,40 @@ impl Store for SqliteStore {
     }
     fn ping(&self) -> StoreFuture<'_, ()> {
         Box::pin(self.round_trip())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn file_connections_are_durable_wal_with_foreign_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("pragmas.db");
+        let store = SqliteStore::connect(path.to_str().unwrap(), &StoreOptions::default())
+            .await
+            .unwrap();
+        let mut conn = store.pool.acquire().await.unwrap();
+        let journal: String = sqlx::query_scalar("PRAGMA journal_mode")
+            .fetch_one(&mut *conn)
+            .await
+            .unwrap();
+        let synchronous: i64 = sqlx::query_scalar("PRAGMA synchronous")
+            .fetch_one(&mut *conn)
+            .await
+            .unwrap();
+        let foreign_keys: i64 = sqlx::query_scalar("PRAGMA foreign_keys")
+            .fetch_one(&mut *conn)
+            .await
+            .unwrap();
+        let busy: i64 = sqlx::query_scalar("PRAGMA busy_timeout")
+            .fetch_one(&mut *conn)
+            .await
+            .unwrap();
+        assert_eq!(journal, "wal");
+        assert_eq!(synchronous, 2, "synchronous = FULL");
+        assert_eq!(foreign_keys, 1);
+        assert_eq!(busy, 5000);
     }
 }
