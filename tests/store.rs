@@ -557,3 +557,88 @@ fn test_database_urls_keep_host_and_query() {
         "postgres://u@h:1/x"
     );
 }
+
+const CRASH_CHILD: &str = "PHENOPLAN_STORE_CRASH_CHILD";
+
+/// Acknowledged writes survive `kill -9`: a child process (this test binary, re-run with
+/// `PHENOPLAN_STORE_CRASH_CHILD=<db path>`) appends batches and prints `ack <n>` after each
+/// append returns; the parent SIGKILLs it mid-stream, reopens the file and finds every
+/// acknowledged batch, whole.
+#[tokio::test]
+async fn sqlite_acknowledged_writes_survive_kill_9() {
+    use std::io::{BufRead, BufReader, Write};
+
+    if let Ok(path) = std::env::var(CRASH_CHILD) {
+        let store = connect(&path).await;
+        let mut out = std::io::stdout();
+        for n in 0.. {
+            let batch = (0..50)
+                .map(|i| reading(&format!("b{n}-{i}"), "p1", "mobile", f64::from(i)))
+                .collect();
+            let ack = store.append_measurements("f", batch).await.unwrap();
+            writeln!(out, "ack {n} {}", ack.version).unwrap();
+            out.flush().unwrap();
+        }
+        unreachable!("the parent kills this process");
+    }
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("crash.db");
+    let path_str = path.to_str().unwrap().to_owned();
+    {
+        let store = connect(&path_str).await;
+        store.create_field(new_field(Some("f"), "F")).await.unwrap();
+    }
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "sqlite_acknowledged_writes_survive_kill_9",
+            "--nocapture",
+        ])
+        .env(CRASH_CHILD, &path_str)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let mut acked = Vec::new();
+    for line in BufReader::new(stdout).lines() {
+        let line = line.unwrap();
+        let Some(rest) = line.strip_prefix("ack ") else {
+            continue;
+        };
+        let (n, version) = rest.split_once(' ').unwrap();
+        acked.push((n.parse::<i64>().unwrap(), version.parse::<i64>().unwrap()));
+        if acked.len() == 30 {
+            child.kill().unwrap(); // SIGKILL
+            break;
+        }
+    }
+    child.wait().unwrap();
+    assert_eq!(
+        acked.len(),
+        30,
+        "the child stopped before acknowledging 30 batches"
+    );
+
+    let store = connect(&path_str).await;
+    let stored = store.measurements("f", 0, 1_000_000).await.unwrap();
+    let ids: HashSet<_> = stored.iter().map(|m| m.measurement_id.as_str()).collect();
+    for (n, version) in &acked {
+        for i in 0..50 {
+            assert!(
+                ids.contains(format!("b{n}-{i}").as_str()),
+                "acked b{n}-{i} lost"
+            );
+        }
+        assert_eq!(*version, n + 1);
+    }
+    assert_eq!(
+        stored.len() % 50,
+        0,
+        "a batch is stored whole or not at all"
+    );
+    let version = store.field_version("f").await.unwrap().unwrap();
+    assert_eq!(version as usize, stored.len() / 50);
+    assert!(version >= 30);
+}
