@@ -2,7 +2,9 @@
 //! zero mean (`MeanSpec::Fixed(0.0)`), nugget 0, per-observation noise variances.
 
 use faer::Mat;
-use phenoplan::gp::{ExactGp, Hyperparameters, Matern32, MeanSpec, gaussian_entropy};
+use phenoplan::gp::{
+    ExactGp, FitOptions, Hyperparameters, Matern32, MeanSpec, fit_hyperparameters, gaussian_entropy,
+};
 use serde::Deserialize;
 
 const GOLDEN: &str = concat!(
@@ -29,7 +31,6 @@ struct Grad {
 
 #[derive(Deserialize)]
 struct Fit {
-    #[allow(dead_code)]
     log_marginal_likelihood: f64,
 }
 
@@ -188,5 +189,44 @@ fn log_marginal_likelihood_and_gradient_match_sklearn() {
             );
         }
         assert_eq!(g.log_nugget, 0.0);
+    }
+}
+
+#[test]
+fn fit_reaches_sklearns_optimum() {
+    for case in load().cases {
+        let Some(fit) = &case.fit else { continue };
+        let opts = FitOptions {
+            fix_nugget: Some(0.0),
+            ..FitOptions::default()
+        };
+        let x = rows(&case.train_x);
+        let res = fit_hyperparameters(
+            x.as_ref(),
+            &case.train_y,
+            &case.noise_var,
+            MeanSpec::Fixed(0.0),
+            &opts,
+        )
+        .unwrap_or_else(|e| panic!("{}: {e}", case.name));
+        assert!(
+            res.log_marginal_likelihood >= fit.log_marginal_likelihood - 1e-3,
+            "{}: fitted lml {} < sklearn {} - 1e-3 ({:?})",
+            case.name,
+            res.log_marginal_likelihood,
+            fit.log_marginal_likelihood,
+            res.hyperparameters
+        );
+        assert_eq!(res.hyperparameters.nugget, 0.0);
+        // the reported likelihood is the one of the returned hyperparameters
+        let gp = ExactGp::new(
+            res.hyperparameters.clone(),
+            MeanSpec::Fixed(0.0),
+            x.as_ref(),
+            &case.train_y,
+            &case.noise_var,
+        )
+        .unwrap();
+        assert!((gp.log_marginal_likelihood() - res.log_marginal_likelihood).abs() < 1e-8);
     }
 }

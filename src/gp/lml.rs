@@ -100,7 +100,6 @@ pub(crate) fn lml_gradient_from_factor(
 
 /// Factors C = K + diag(noise) + nugget I (with jitter escalation) for scaled inputs and
 /// returns the LML and, if asked, its gradient; `residual` = y - m.
-#[allow(dead_code)] // driven by fit.rs (next commit)
 pub(crate) fn evaluate(
     kernel: &Matern32,
     x_scaled: &[f64],

@@ -9,8 +9,10 @@
 mod cholesky;
 mod entropy;
 mod exact;
+mod fit;
 
 mod kernel;
+mod lbfgs;
 
 mod lml;
 mod posterior;
@@ -18,6 +20,7 @@ mod posterior;
 pub use cholesky::IncrementalCholesky;
 pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};
 pub use exact::ExactGp;
+pub use fit::{FitOptions, FitResult, fit_hyperparameters};
 
 pub use kernel::Matern32;
 pub use lml::LmlGradient;
@@ -209,3 +212,6 @@ pub(crate) fn check_noise(what: &str, v: &[f64]) -> Result<(), GpError> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,258 @@
+//! Hyperparameter fitting by maximum marginal likelihood over log s, log l_d and (unless fixed)
+//! log sigma_n^2, with the analytic gradient and the box-bounded L-BFGS of `lbfgs.rs`.
+//!
+//! Starts: the first is l_d = std of feature d, s = var(y), a small nugget; the others are drawn
+//! from a seeded RNG around it. Bounds are wide enough to reach scikit-learn's optimum
+//! (lengthscales up to 1e3, outputscale up to 1e5) whatever the data scale. The mean is a
+//! constant (the data mean for `MeanSpec::Data`), never a parameter.
+
+use faer::MatRef;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::lbfgs::{LbfgsOptions, minimize};
+use super::lml::evaluate;
+use super::{
+    GpError, Hyperparameters, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
+};
+
+/// How to fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitOptions {
+    /// Number of starts in total (the deterministic first start plus random ones); >= 1.
+    pub restarts: usize,
+    /// Keep the nugget at this value instead of learning it.
+    pub fix_nugget: Option<f64>,
+    /// L-BFGS iterations per start.
+    pub max_iterations: usize,
+    /// Seed of the random starts.
+    pub seed: u64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            restarts: 3,
+            fix_nugget: None,
+            max_iterations: 200,
+            seed: 0,
+        }
+    }
+}
+
+/// The best hyperparameters found and their log marginal likelihood.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitResult {
+    pub hyperparameters: Hyperparameters,
+    pub log_marginal_likelihood: f64,
+    /// L-BFGS iterations summed over all starts.
+    pub iterations: usize,
+}
+
+/// Log-space box for the parameter vector [log s, log l_1.., (log nugget)].
+struct Problem<'a> {
+    x_raw: MatRef<'a, f64>,
+    residual: Vec<f64>,
+    noise_var: &'a [f64],
+    fix_nugget: Option<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    start: Vec<f64>,
+}
+
+impl Problem<'_> {
+    fn dim(&self) -> usize {
+        self.x_raw.ncols()
+    }
+
+    fn hyper(&self, theta: &[f64]) -> Hyperparameters {
+        let d = self.dim();
+        Hyperparameters {
+            outputscale: theta[0].exp(),
+            lengthscales: theta[1..=d].iter().map(|v| v.exp()).collect(),
+            nugget: match self.fix_nugget {
+                Some(v) => v,
+                None => theta[d + 1].exp(),
+            },
+        }
+    }
+
+    /// -LML and its gradient w.r.t. theta; `None` where C cannot be factored.
+    fn objective(&self, theta: &[f64]) -> Option<(f64, Vec<f64>)> {
+        let h = self.hyper(theta);
+        let kernel = h.kernel();
+        let x_scaled = kernel.scaled_rows(self.x_raw);
+        let (lml, grad) = evaluate(
+            &kernel,
+            &x_scaled,
+            &self.residual,
+            self.noise_var,
+            h.nugget,
+            true,
+        )
+        .ok()?;
+        let grad = grad?;
+        let mut g = Vec::with_capacity(theta.len());
+        g.push(-grad.log_outputscale);
+        g.extend(grad.log_lengthscales.iter().map(|v| -v));
+        if self.fix_nugget.is_none() {
+            g.push(-grad.log_nugget);
+        }
+        Some((-lml, g))
+    }
+}
+
+fn mean_and_var(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let n = v.clone().count().max(1) as f64;
+    let m = v.clone().sum::<f64>() / n;
+    let var = v.map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, var)
+}
+
+/// Maximises the log marginal likelihood of (x, y, noise_var) under `mean`.
+pub fn fit_hyperparameters(
+    x: MatRef<'_, f64>,
+    y: &[f64],
+    noise_var: &[f64],
+    mean: MeanSpec,
+    opts: &FitOptions,
+) -> Result<FitResult, GpError> {
+    let n = x.nrows();
+    let d = x.ncols();
+    if n == 0 {
+        return Err(GpError::FitFailed {
+            reason: "no observations to fit on".into(),
+        });
+    }
+    if d == 0 {
+        return Err(GpError::Dimension {
+            what: "feature count (a GP needs at least one feature)".into(),
+            expected: 1,
+            got: 0,
+        });
+    }
+    for (what, len) in [("targets y", y.len()), ("noise variances", noise_var.len())] {
+        if len != n {
+            return Err(GpError::Dimension {
+                what: what.into(),
+                expected: n,
+                got: len,
+            });
+        }
+    }
+    check_finite_mat("fit features", x)?;
+    check_finite_slice("fit targets", y)?;
+    check_noise("fit noise variances", noise_var)?;
+    if let Some(v) = opts.fix_nugget {
+        check_noise("fixed nugget", &[v])?;
+    }
+    let m = match mean {
+        MeanSpec::Fixed(m) if m.is_finite() => m,
+        MeanSpec::Fixed(_) => {
+            return Err(GpError::NonFinite {
+                what: "fixed mean".into(),
+            });
+        }
+        MeanSpec::Data => y.iter().sum::<f64>() / n as f64,
+    };
+    let (_, var_y) = mean_and_var(y.iter().copied());
+    let vy = if var_y > 0.0 { var_y } else { 1.0 };
+
+    let mut lo = vec![(1e-5f64.min(1e-5 * vy)).ln()];
+    let mut hi = vec![(1e5f64.max(1e6 * vy)).ln()];
+    let mut start = vec![vy.ln()];
+    for k in 0..d {
+        let col = (0..n).map(|i| x[(i, k)]);
+        let (_, var) = mean_and_var(col.clone());
+        let (min, max) = col.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+        let spread = if max > min { max - min } else { 1.0 };
+        let std = if var > 0.0 { var.sqrt() } else { 1.0 };
+        lo.push((1e-5f64.min(1e-3 * spread)).ln());
+        hi.push((1e3f64.max(1e3 * spread)).ln());
+        start.push(std.ln());
+    }
+    if opts.fix_nugget.is_none() {
+        lo.push((1e-8 * vy).ln());
+        hi.push((1e3 * vy).ln());
+        start.push((1e-3 * vy).ln());
+    }
+    for i in 0..start.len() {
+        start[i] = start[i].clamp(lo[i], hi[i]);
+    }
+    let problem = Problem {
+        x_raw: x,
+        residual: y.iter().map(|v| v - m).collect(),
+        noise_var,
+        fix_nugget: opts.fix_nugget,
+        lo,
+        hi,
+        start,
+    };
+
+    let lbfgs = LbfgsOptions {
+        max_iterations: opts.max_iterations,
+        ..LbfgsOptions::default()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let ln10 = std::f64::consts::LN_10;
+    let mut best: Option<(Vec<f64>, f64)> = None;
+    let mut iterations = 0;
+    let mut evaluations = 0;
+    for start_index in 0..opts.restarts.max(1) {
+        let mut theta = problem.start.clone();
+        if start_index > 0 {
+            for (i, t) in theta.iter_mut().enumerate() {
+                let spread = if opts.fix_nugget.is_none() && i == d + 1 {
+                    2.0 * ln10
+                } else {
+                    ln10
+                };
+                *t = (*t + rng.random_range(-spread..spread)).clamp(problem.lo[i], problem.hi[i]);
+            }
+        }
+        let Some(out) = minimize(
+            |t| problem.objective(t),
+            &theta,
+            &problem.lo,
+            &problem.hi,
+            &lbfgs,
+        ) else {
+            continue;
+        };
+        iterations += out.iterations;
+        evaluations += out.evaluations;
+        tracing::debug!(
+            start_index,
+            lml = -out.f,
+            out.iterations,
+            out.evaluations,
+            "fit start"
+        );
+        if best.as_ref().is_none_or(|(_, f)| out.f < *f) {
+            best = Some((out.x, out.f));
+        }
+    }
+    let Some((theta, f)) = best else {
+        return Err(GpError::FitFailed {
+            reason: "the covariance could not be factored at any start".into(),
+        });
+    };
+    tracing::debug!(lml = -f, iterations, evaluations, "fit done");
+    let hyperparameters = problem.hyper(&theta);
+    hyperparameters.validate(d)?;
+    Ok(FitResult {
+        hyperparameters,
+        log_marginal_likelihood: -f,
+        iterations,
+    })
+}
+
+/// Kernel-only helper for callers that want the fitted kernel directly.
+impl FitResult {
+    pub fn kernel(&self) -> Matern32 {
+        self.hyperparameters.kernel()
+    }
+}
