@@ -1,1 +1,761 @@
-//! session
+//! One field's live state: layout, plots, readings, fused data, the GP and the planner.
+//!
+//! Owns the in-memory model of a field and nothing else: it does no I/O and knows nothing of HTTP
+//! or SQL, so the server and the simulator drive exactly the same code. The store is the source of
+//! truth; a session is rebuilt by replaying the stored readings into [`FieldSession::apply_readings`].
+//!
+//! Invariant: `gp` (when present) holds exactly one observation per non-holdout plot that has
+//! readings, the plot's fused value and variance; `gp_row[plot]` says which row.
+
+use std::collections::HashMap;
+
+use faer::Mat;
+use serde::{Deserialize, Serialize};
+
+use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec};
+use crate::fusion::{FusedObservation, FusionMode, NoiseModel, Reading, fuse_measurements};
+use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
+use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, plan_next};
+
+/// A plot as the session sees it: its cell already resolved from any `position`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlotSpec {
+    pub id: String,
+    pub cell: Cell,
+    pub features: Vec<f64>,
+    #[serde(default)]
+    pub holdout: bool,
+}
+
+/// The constant prior mean: a given number, or `"data"` (the mean of the fused targets).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(untagged)]
+pub enum MeanSetting {
+    Value(f64),
+    Keyword(MeanKeyword),
+}
+
+/// The only keyword a mean accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MeanKeyword {
+    Data,
+}
+
+impl Default for MeanSetting {
+    fn default() -> Self {
+        MeanSetting::Keyword(MeanKeyword::Data)
+    }
+}
+
+impl MeanSetting {
+    fn spec(self) -> MeanSpec {
+        match self {
+            MeanSetting::Value(m) => MeanSpec::Fixed(m),
+            MeanSetting::Keyword(MeanKeyword::Data) => MeanSpec::Data,
+        }
+    }
+}
+
+/// GP hyperparameters as a field stores them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct GpConfig {
+    pub outputscale: f64,
+    pub lengthscales: Vec<f64>,
+    #[serde(default)]
+    pub nugget: f64,
+    #[serde(default)]
+    pub mean: MeanSetting,
+}
+
+impl GpConfig {
+    fn hyperparameters(&self) -> Hyperparameters {
+        Hyperparameters {
+            outputscale: self.outputscale,
+            lengthscales: self.lengthscales.clone(),
+            nugget: self.nugget,
+        }
+    }
+}
+
+/// Everything that defines a field, as stored and replayed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldConfig {
+    pub name: String,
+    pub layout: LayoutSpec,
+    pub features: Vec<String>,
+    pub plots: Vec<PlotSpec>,
+    pub noise: NoiseModel,
+    #[serde(default)]
+    pub gp: Option<GpConfig>,
+    #[serde(default)]
+    pub fusion: FusionMode,
+}
+
+/// The posterior of one plot's latent phenotype.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Prediction {
+    pub plot: usize,
+    pub mean: f64,
+    pub variance: f64,
+}
+
+/// Why a session could not be built or could not answer.
+///
+/// Each variant knows the JSON pointer of the offending input ([`SessionError::pointer`]), relative
+/// to the create-field body or to the measurement batch.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("invalid {what}: {reason}")]
+    InvalidConfig {
+        what: &'static str,
+        pointer: String,
+        reason: String,
+    },
+    #[error("invalid layout or plots: {0}")]
+    Field(#[from] FieldError),
+    #[error("reading {index}: {reason}")]
+    InvalidReading {
+        index: usize,
+        member: &'static str,
+        reason: String,
+    },
+    #[error("the field has no GP hyperparameters yet: give them at creation or POST .../fit first")]
+    NotFitted,
+    #[error("cannot fit: {0}")]
+    CannotFit(String),
+    #[error("planning failed: {0}")]
+    Plan(#[from] PlanError),
+    #[error("GP computation failed: {0}")]
+    Gp(#[from] GpError),
+}
+
+impl SessionError {
+    /// The JSON pointer of the input this error is about, when there is one.
+    pub fn pointer(&self) -> Option<String> {
+        match self {
+            SessionError::InvalidConfig { pointer, .. } => Some(pointer.clone()),
+            SessionError::InvalidReading { index, member, .. } => {
+                Some(format!("/measurements/{index}/{member}"))
+            }
+            SessionError::Field(e) => Some(field_error_pointer(e)),
+            _ => None,
+        }
+    }
+}
+
+/// One field's live model.
+#[derive(Clone, Debug)]
+pub struct FieldSession {
+    config: FieldConfig,
+    field: Field,
+    index: HashMap<String, usize>,
+    /// One row per plot, in plot order.
+    features: Mat<f64>,
+    holdout: Vec<bool>,
+    readings: Vec<Reading>,
+    plot_readings: Vec<Vec<Reading>>,
+    fused: Vec<Option<FusedObservation>>,
+    has_static: Vec<bool>,
+    gp: Option<ExactGp>,
+    gp_row: Vec<Option<usize>>,
+}
+
+/// Where in the create-field body a layout or plot error points.
+fn field_error_pointer(e: &FieldError) -> String {
+    match e {
+        FieldError::PlotOutOfBounds { plot, .. }
+        | FieldError::PlotOnBlockedCell { plot, .. }
+        | FieldError::DuplicatePlotCell { second: plot, .. }
+        | FieldError::UnreachablePlot { plot, .. } => format!("/plots/{plot}/cell"),
+        FieldError::PlotPositionOutOfRange { .. } | FieldError::NotRowsRanges => "/plots".into(),
+        _ => "/layout".into(),
+    }
+}
+
+fn invalid(what: &'static str, pointer: String, reason: impl Into<String>) -> SessionError {
+    SessionError::InvalidConfig {
+        what,
+        pointer,
+        reason: reason.into(),
+    }
+}
+
+fn check_positive(what: &'static str, pointer: &str, v: f64) -> Result<(), SessionError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            what,
+            pointer.into(),
+            format!("must be a finite number > 0, got {v}"),
+        ))
+    }
+}
+
+fn validate_gp(gp: &GpConfig, dims: usize) -> Result<(), SessionError> {
+    check_positive("outputscale", "/gp/outputscale", gp.outputscale)?;
+    if gp.lengthscales.len() != dims {
+        return Err(invalid(
+            "lengthscales",
+            "/gp/lengthscales".into(),
+            format!(
+                "expected {dims} (one per feature), got {}",
+                gp.lengthscales.len()
+            ),
+        ));
+    }
+    for (d, &l) in gp.lengthscales.iter().enumerate() {
+        check_positive("lengthscale", &format!("/gp/lengthscales/{d}"), l)?;
+    }
+    if !(gp.nugget.is_finite() && gp.nugget >= 0.0) {
+        return Err(invalid(
+            "nugget",
+            "/gp/nugget".into(),
+            "must be a finite number >= 0",
+        ));
+    }
+    if let MeanSetting::Value(m) = gp.mean
+        && !m.is_finite()
+    {
+        return Err(invalid("mean", "/gp/mean".into(), "must be finite"));
+    }
+    Ok(())
+}
+
+impl FieldSession {
+    /// Validates the configuration and builds an empty session (no readings yet).
+    pub fn new(config: FieldConfig) -> Result<Self, SessionError> {
+        let dims = config.features.len();
+        if dims == 0 {
+            return Err(invalid(
+                "features",
+                "/features".into(),
+                "at least one feature is needed",
+            ));
+        }
+        if config.plots.is_empty() {
+            return Err(invalid(
+                "plots",
+                "/plots".into(),
+                "a field needs at least one plot",
+            ));
+        }
+        check_positive("static_std", "/noise/static_std", config.noise.static_std)?;
+        check_positive("mobile_std", "/noise/mobile_std", config.noise.mobile_std)?;
+        if let Some(gp) = &config.gp {
+            validate_gp(gp, dims)?;
+        }
+        let n = config.plots.len();
+        let mut index = HashMap::with_capacity(n);
+        let mut features = Mat::<f64>::zeros(n, dims);
+        for (i, plot) in config.plots.iter().enumerate() {
+            if plot.id.is_empty() {
+                return Err(invalid(
+                    "plot id",
+                    format!("/plots/{i}/id"),
+                    "must not be empty",
+                ));
+            }
+            if index.insert(plot.id.clone(), i).is_some() {
+                return Err(invalid(
+                    "plot id",
+                    format!("/plots/{i}/id"),
+                    format!("plot id {:?} appears twice", plot.id),
+                ));
+            }
+            if plot.features.len() != dims {
+                return Err(invalid(
+                    "plot features",
+                    format!("/plots/{i}/features"),
+                    format!("expected {dims} features, got {}", plot.features.len()),
+                ));
+            }
+            for (d, &v) in plot.features.iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(invalid(
+                        "plot feature",
+                        format!("/plots/{i}/features/{d}"),
+                        "must be finite",
+                    ));
+                }
+                features[(i, d)] = v;
+            }
+        }
+        let layout = FieldLayout::from_spec(&config.layout)?;
+        let field = Field::new(layout, config.plots.iter().map(|p| p.cell).collect())?;
+        let holdout = config.plots.iter().map(|p| p.holdout).collect();
+        let mut session = FieldSession {
+            field,
+            index,
+            features,
+            holdout,
+            readings: Vec::new(),
+            plot_readings: vec![Vec::new(); n],
+            fused: vec![None; n],
+            has_static: vec![false; n],
+            gp: None,
+            gp_row: vec![None; n],
+            config,
+        };
+        session.rebuild_gp()?;
+        Ok(session)
+    }
+
+    pub fn config(&self) -> &FieldConfig {
+        &self.config
+    }
+
+    pub fn field(&self) -> &Field {
+        &self.field
+    }
+
+    pub fn plot_count(&self) -> usize {
+        self.config.plots.len()
+    }
+
+    pub fn plot_index(&self, id: &str) -> Option<usize> {
+        self.index.get(id).copied()
+    }
+
+    pub fn plot_id(&self, plot: usize) -> &str {
+        &self.config.plots[plot].id
+    }
+
+    /// Every reading applied so far, in order.
+    pub fn readings(&self) -> &[Reading] {
+        &self.readings
+    }
+
+    /// The fused observation of a plot, if it has readings.
+    pub fn fused(&self, plot: usize) -> Option<&FusedObservation> {
+        self.fused.get(plot).and_then(Option::as_ref)
+    }
+
+    pub fn is_fitted(&self) -> bool {
+        self.gp.is_some()
+    }
+
+    /// Checks a batch without applying it; the error names the first bad reading.
+    pub fn validate_readings(&self, readings: &[Reading]) -> Result<(), SessionError> {
+        let n = self.plot_count();
+        for (index, r) in readings.iter().enumerate() {
+            let bad = |member, reason: String| SessionError::InvalidReading {
+                index,
+                member,
+                reason,
+            };
+            if r.plot >= n {
+                return Err(bad("plot_id", format!("unknown plot index {}", r.plot)));
+            }
+            if !r.value.is_finite() {
+                return Err(bad("value", "must be a finite number".into()));
+            }
+            if let Some(s) = r.std
+                && !(s.is_finite() && s > 0.0)
+            {
+                return Err(bad("std", format!("must be a finite number > 0, got {s}")));
+            }
+        }
+        Ok(())
+    }
+
+    /// Applies a batch of readings: all or nothing. Holdout plots keep their readings but they
+    /// never enter the model. The GP is extended (new plots) or updated (plots read again)
+    /// without refactoring from scratch.
+    pub fn apply_readings(&mut self, readings: &[Reading]) -> Result<(), SessionError> {
+        self.validate_readings(readings)?;
+        // Only cheap per-plot state is kept for a rollback; the GP is rebuilt if a batch fails
+        // halfway (a factor update that loses definiteness), which is rare.
+        let before = self.snapshot();
+        match self.apply_validated(readings) {
+            Ok(()) => Ok(()),
+            Err(e) => {
+                self.restore(before);
+                self.rebuild_gp()?;
+                Err(e)
+            }
+        }
+    }
+
+    fn apply_validated(&mut self, readings: &[Reading]) -> Result<(), SessionError> {
+        let mut touched: Vec<usize> = Vec::new();
+        for r in readings {
+            self.readings.push(*r);
+            if matches!(r.kind, crate::fusion::MeasurementKind::Static) {
+                self.has_static[r.plot] = true;
+            }
+            if self.holdout[r.plot] {
+                continue;
+            }
+            self.plot_readings[r.plot].push(*r);
+            touched.push(r.plot);
+        }
+        touched.sort_unstable();
+        touched.dedup();
+        let mut new_rows = Vec::new();
+        for &plot in &touched {
+            let fused = fuse_measurements(
+                &self.plot_readings[plot],
+                &self.config.noise,
+                self.config.fusion,
+            );
+            // Validated readings always fuse to one observation.
+            let Some(&obs) = fused.first() else { continue };
+            self.fused[plot] = Some(obs);
+            if let Some(gp) = self.gp.as_mut() {
+                match self.gp_row[plot] {
+                    Some(row) => gp.update_observation(row, obs.value, obs.variance)?,
+                    None => new_rows.push(plot),
+                }
+            }
+        }
+        if !new_rows.is_empty() {
+            let (x, y, v) = self.observations_of(&new_rows);
+            let Some(gp) = self.gp.as_mut() else {
+                return Ok(());
+            };
+            let start = gp.len();
+            gp.append_observations(x.as_ref(), &y, &v)?;
+            for (k, &p) in new_rows.iter().enumerate() {
+                self.gp_row[p] = Some(start + k);
+            }
+        }
+        Ok(())
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            readings: self.readings.len(),
+            plot_readings: self.plot_readings.iter().map(Vec::len).collect(),
+            fused: self.fused.clone(),
+            has_static: self.has_static.clone(),
+        }
+    }
+
+    fn restore(&mut self, s: Snapshot) {
+        self.readings.truncate(s.readings);
+        for (v, len) in self.plot_readings.iter_mut().zip(s.plot_readings) {
+            v.truncate(len);
+        }
+        self.fused = s.fused;
+        self.has_static = s.has_static;
+    }
+
+    /// Replaces the hyperparameters and rebuilds the GP on the current data.
+    pub fn set_gp(&mut self, gp: GpConfig) -> Result<(), SessionError> {
+        validate_gp(&gp, self.config.features.len())?;
+        let old = self.config.gp.replace(gp);
+        if let Err(e) = self.rebuild_gp() {
+            self.config.gp = old;
+            self.rebuild_gp()?;
+            return Err(e);
+        }
+        Ok(())
+    }
+
+    fn observed_plots(&self) -> Vec<usize> {
+        (0..self.plot_count())
+            .filter(|&p| self.fused[p].is_some())
+            .collect()
+    }
+
+    fn rebuild_gp(&mut self) -> Result<(), SessionError> {
+        self.gp_row = vec![None; self.plot_count()];
+        let Some(cfg) = &self.config.gp else {
+            self.gp = None;
+            return Ok(());
+        };
+        let plots = self.observed_plots();
+        let (x, y, v) = self.observations_of(&plots);
+        let gp = ExactGp::new(cfg.hyperparameters(), cfg.mean.spec(), x.as_ref(), &y, &v)?;
+        for (row, &p) in plots.iter().enumerate() {
+            self.gp_row[p] = Some(row);
+        }
+        self.gp = Some(gp);
+        Ok(())
+    }
+
+    /// Features, fused values and fused variances of plots that have an observation.
+    fn observations_of(&self, plots: &[usize]) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
+        let fused = |p: usize| self.fused[p].expect("plot has an observation");
+        (
+            self.gather_features(plots),
+            plots.iter().map(|&p| fused(p).value).collect(),
+            plots.iter().map(|&p| fused(p).variance).collect(),
+        )
+    }
+
+    fn gather_features(&self, plots: &[usize]) -> Mat<f64> {
+        let dims = self.features.ncols();
+        Mat::from_fn(plots.len(), dims, |i, d| self.features[(plots[i], d)])
+    }
+
+    /// Fits the hyperparameters by maximum marginal likelihood on the current fused data.
+    /// Pure: the caller stores the result and then calls [`FieldSession::set_gp`].
+    pub fn fit(&self, opts: &FitOptions) -> Result<FitResult, SessionError> {
+        let plots = self.observed_plots();
+        if plots.len() < 2 {
+            return Err(SessionError::CannotFit(format!(
+                "fitting needs readings of at least 2 plots that are not holdout, the field has {}",
+                plots.len()
+            )));
+        }
+        let mean = self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default();
+        let (x, y, v) = self.observations_of(&plots);
+        Ok(crate::gp::fit_hyperparameters(
+            x.as_ref(),
+            &y,
+            &v,
+            mean.spec(),
+            opts,
+        )?)
+    }
+
+    /// The GP configuration a fit result becomes, keeping the field's mean setting.
+    pub fn gp_config_from_fit(&self, fit: &FitResult) -> GpConfig {
+        let h = &fit.hyperparameters;
+        GpConfig {
+            outputscale: h.outputscale,
+            lengthscales: h.lengthscales.clone(),
+            nugget: h.nugget,
+            mean: self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default(),
+        }
+    }
+
+    /// Plans the next batch from the robot's pose.
+    pub fn plan(&self, req: &PlanRequest) -> Result<Plan, SessionError> {
+        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let model = PlanModel {
+            gp,
+            plot_features: self.features.as_ref(),
+            holdout: &self.holdout,
+            has_static: &self.has_static,
+            static_var: self.config.noise.static_std.powi(2),
+            mobile_var: self.config.noise.mobile_std.powi(2),
+        };
+        Ok(plan_next(&self.field, &model, req)?)
+    }
+
+    /// Number of plots a static batch may be chosen from (non-holdout, no static reading yet).
+    pub fn eligible_static_plots(&self) -> usize {
+        (0..self.plot_count())
+            .filter(|&p| !self.holdout[p] && !self.has_static[p])
+            .count()
+    }
+
+    /// Posterior mean and variance of the latent phenotype at the given plots.
+    pub fn predict(&self, plots: &[usize]) -> Result<Vec<Prediction>, SessionError> {
+        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let x = self.gather_features(plots);
+        let (mean, var) = gp.posterior_mean_variance(x.as_ref())?;
+        Ok(plots
+            .iter()
+            .zip(mean.into_iter().zip(var))
+            .map(|(&plot, (mean, variance))| Prediction {
+                plot,
+                mean,
+                variance: variance.max(0.0),
+            })
+            .collect())
+    }
+
+    /// Plots marked holdout, in plot order.
+    pub fn holdout_plots(&self) -> Vec<usize> {
+        (0..self.plot_count())
+            .filter(|&p| self.holdout[p])
+            .collect()
+    }
+}
+
+/// What [`FieldSession::apply_readings`] restores when a batch fails halfway.
+#[derive(Debug)]
+struct Snapshot {
+    readings: usize,
+    plot_readings: Vec<usize>,
+    fused: Vec<Option<FusedObservation>>,
+    has_static: Vec<bool>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::field::{Heading, Pose, RowsRangesSpec};
+    use crate::fusion::MeasurementKind;
+    use crate::plan::{Criterion, Planner, Strategy};
+    use std::time::Duration;
+
+    fn config(with_gp: bool) -> FieldConfig {
+        let spec = RowsRangesSpec {
+            plot_columns: 3,
+            ranges: 6,
+            alley_every: Some(3),
+            alleys_after: None,
+        };
+        let layout_spec = LayoutSpec::RowsRanges(spec);
+        let layout = FieldLayout::from_spec(&layout_spec).unwrap();
+        let mut plots = Vec::new();
+        for column in 0..3 {
+            for range in 1..=6 {
+                plots.push(PlotSpec {
+                    id: format!("c{column}r{range}"),
+                    cell: layout.plot_position_cell(column, range).unwrap(),
+                    features: vec![column as f64, range as f64],
+                    holdout: column == 2 && range == 6,
+                });
+            }
+        }
+        FieldConfig {
+            name: "test".into(),
+            layout: layout_spec,
+            features: vec!["column".into(), "range".into()],
+            plots,
+            noise: NoiseModel {
+                static_std: 0.5,
+                mobile_std: 2.5,
+            },
+            gp: with_gp.then(|| GpConfig {
+                outputscale: 25.0,
+                lengthscales: vec![1.5, 2.0],
+                nugget: 0.01,
+                mean: MeanSetting::default(),
+            }),
+            fusion: FusionMode::Precision,
+        }
+    }
+
+    fn reading(plot: usize, kind: MeasurementKind, value: f64) -> Reading {
+        Reading {
+            plot,
+            kind,
+            value,
+            std: None,
+        }
+    }
+
+    fn truth(plot: usize) -> f64 {
+        50.0 + 5.0 * ((plot % 6) as f64).sin() + (plot / 6) as f64
+    }
+
+    #[test]
+    fn incremental_updates_match_a_rebuilt_gp() {
+        let mut s = FieldSession::new(config(true)).unwrap();
+        s.apply_readings(&[
+            reading(0, MeasurementKind::Static, truth(0)),
+            reading(7, MeasurementKind::Mobile, truth(7) + 1.0),
+        ])
+        .unwrap();
+        // plot 7 read again (update), plot 3 new (append)
+        s.apply_readings(&[
+            reading(7, MeasurementKind::Static, truth(7)),
+            reading(3, MeasurementKind::Mobile, truth(3) - 0.5),
+        ])
+        .unwrap();
+        let all: Vec<usize> = (0..s.plot_count()).collect();
+        let incremental = s.predict(&all).unwrap();
+        let mut rebuilt = s.clone();
+        rebuilt.set_gp(s.config().gp.clone().unwrap()).unwrap();
+        for (a, b) in incremental.iter().zip(rebuilt.predict(&all).unwrap()) {
+            assert!((a.mean - b.mean).abs() < 1e-8, "{a:?} vs {b:?}");
+            assert!((a.variance - b.variance).abs() < 1e-8, "{a:?} vs {b:?}");
+        }
+        let f7 = s.fused(7).unwrap();
+        assert!(f7.variance < 0.25, "static + mobile fuse below sigma_s^2");
+    }
+
+    #[test]
+    fn a_bad_batch_changes_nothing() {
+        let mut s = FieldSession::new(config(true)).unwrap();
+        s.apply_readings(&[reading(1, MeasurementKind::Static, 40.0)])
+            .unwrap();
+        let before = s.predict(&[1, 2]).unwrap();
+        let bad = [
+            reading(2, MeasurementKind::Static, 41.0),
+            reading(3, MeasurementKind::Mobile, f64::NAN),
+        ];
+        let err = s.apply_readings(&bad).unwrap_err();
+        assert_eq!(err.pointer().as_deref(), Some("/measurements/1/value"));
+        assert_eq!(s.readings().len(), 1);
+        assert!(s.fused(2).is_none());
+        assert_eq!(s.predict(&[1, 2]).unwrap(), before);
+        let unknown = [reading(99, MeasurementKind::Static, 1.0)];
+        let err = s.apply_readings(&unknown).unwrap_err();
+        assert_eq!(err.pointer().as_deref(), Some("/measurements/0/plot_id"));
+    }
+
+    #[test]
+    fn holdout_readings_are_kept_but_not_modelled() {
+        let mut s = FieldSession::new(config(true)).unwrap();
+        let holdout = s.plot_index("c2r6").unwrap();
+        assert_eq!(s.holdout_plots(), vec![holdout]);
+        s.apply_readings(&[reading(holdout, MeasurementKind::Static, 99.0)])
+            .unwrap();
+        assert_eq!(s.readings().len(), 1);
+        assert!(s.fused(holdout).is_none());
+    }
+
+    #[test]
+    fn an_unfitted_field_says_so() {
+        let mut s = FieldSession::new(config(false)).unwrap();
+        assert!(!s.is_fitted());
+        assert!(matches!(s.predict(&[0]), Err(SessionError::NotFitted)));
+        let readings: Vec<Reading> = (0..12)
+            .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+            .collect();
+        s.apply_readings(&readings).unwrap();
+        let fit = s.fit(&FitOptions::default()).unwrap();
+        assert!(fit.log_marginal_likelihood.is_finite());
+        let cfg = s.gp_config_from_fit(&fit);
+        s.set_gp(cfg).unwrap();
+        let p = s.predict(&[13]).unwrap();
+        assert!(p[0].mean.is_finite() && p[0].variance > 0.0);
+    }
+
+    #[test]
+    fn plans_from_the_top_left_alley() {
+        let mut s = FieldSession::new(config(true)).unwrap();
+        s.apply_readings(&[reading(0, MeasurementKind::Static, truth(0))])
+            .unwrap();
+        let plan = s
+            .plan(&PlanRequest {
+                pose: Pose {
+                    cell: (0, 0),
+                    heading: Heading::S,
+                },
+                p: 2,
+                slack: 2,
+                strategy: Strategy::MaxEntropy,
+                criterion: Criterion::Entropy,
+                planner: Planner::Auto,
+                max_candidates: 100_000,
+                time_limit: Duration::from_secs(5),
+                seed: 1,
+                distance: None,
+            })
+            .unwrap();
+        assert_eq!(plan.static_plots.len(), 2);
+        assert_eq!(plan.path.first(), Some(&(0, 0)));
+        assert!(plan.length <= plan.budget);
+        assert!(plan.score.is_finite());
+    }
+
+    #[test]
+    fn invalid_configs_point_at_the_field() {
+        let mut c = config(true);
+        c.plots[4].features.pop();
+        let e = FieldSession::new(c).unwrap_err();
+        assert_eq!(e.pointer().as_deref(), Some("/plots/4/features"));
+        let mut c = config(true);
+        c.plots[5].cell = c.plots[4].cell;
+        let e = FieldSession::new(c).unwrap_err();
+        assert_eq!(e.pointer().as_deref(), Some("/plots/5/cell"));
+        let mut c = config(true);
+        c.gp.as_mut().unwrap().lengthscales = vec![1.0];
+        let e = FieldSession::new(c).unwrap_err();
+        assert_eq!(e.pointer().as_deref(), Some("/gp/lengthscales"));
+        let mut c = config(true);
+        c.noise.mobile_std = 0.0;
+        let e = FieldSession::new(c).unwrap_err();
+        assert_eq!(e.pointer().as_deref(), Some("/noise/mobile_std"));
+    }
+}
