@@ -1,0 +1,347 @@
+//! Path scores (DESIGN.md 5.4-5.5) over a region of plots.
+//!
+//! Sigma = posterior covariance of f (given D) among the region's plots, conditioned once on the
+//! static observations of A* (sigma_s^2 + nugget each). A path's mobile observations y_t = f_t +
+//! e_t carry sigma^2 = sigma_m^2 + nugget (repeats are separate observations), so
+//!   entropy:            H(P_m | A*, D) = k/2 ln(2 pi e) + 1/2 logdet(Sigma_PP + sigma^2 I)
+//!   mutual information: I(f; P_m | A*, D) = H(P_m | A*, D) - H(P_m | f) = 1/2 logdet(I + Sigma_PP / sigma^2)
+//! Both are sums over observations of a term in the new Cholesky pivot d_t^2 (chain rule):
+//! 1/2 (ln 2 pi e + ln d_t^2), resp. 1/2 (ln d_t^2 - ln sigma^2). Owns no search.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use faer::{Mat, Par};
+
+use super::{Criterion, PathObservation, PlanError, PlanModel};
+use crate::field::{Cell, Field};
+use crate::fusion::MeasurementKind;
+use crate::gp::{GpError, IncrementalCholesky, Matern32, gaussian_entropy};
+
+/// ln(2 pi e).
+const LN_2PI_E: f64 = 2.837_877_066_409_345_3;
+
+/// Lazily filled cache of conditional covariances between local ids.
+enum Cache {
+    /// m x m, NaN = not computed yet.
+    Dense(Vec<f64>),
+    Sparse(HashMap<u64, f64, BuildHasherDefault<PairHasher>>),
+}
+
+/// Multiplicative hash for packed (i, j) keys.
+#[derive(Default)]
+struct PairHasher(u64);
+
+impl Hasher for PairHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ b as u64).wrapping_mul(0x100_0000_01b3);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (v ^ (v >> 29)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+}
+
+/// Regions up to this size cache covariances in a dense matrix, larger ones in a hash map.
+const DENSE_CACHE_LIMIT: usize = 2048;
+
+/// The conditional covariance of a region and the criterion that scores observations of it.
+///
+/// Sigma(i, j) = k(x_i, x_j) - u_i . u_j with u_i = [L^-1 k(X_D, x_i); L_A^-1 Sigma_D(A, x_i)],
+/// L the GP's factor and L_A the factor of Sigma_D(A, A) + (sigma_s^2 + nugget) I. Entries are
+/// computed on first use and cached, so a search pays only for the pairs it meets (the region of
+/// a large field would not fit a dense matrix).
+pub(crate) struct Scorer {
+    /// Region plot ids (local id = position).
+    pub plots: Vec<usize>,
+    kernel: Matern32,
+    /// Scaled features (x / l), row-major, one row per local id.
+    scaled: Vec<f64>,
+    /// u_i, row-major, `q` entries per local id.
+    u: Vec<f64>,
+    q: usize,
+    diag: Vec<f64>,
+    cache: Cache,
+    /// sigma^2 of one mobile observation (sigma_m^2 + nugget + the GP's jitter).
+    pub noise: f64,
+    pub criterion: Criterion,
+}
+
+impl Scorer {
+    /// Sigma over `plots` given D and the static observations of `statics`.
+    pub fn build(
+        model: &PlanModel<'_>,
+        plots: Vec<usize>,
+        statics: &[usize],
+        criterion: Criterion,
+    ) -> Result<Self, PlanError> {
+        let gp = model.gp;
+        let kernel = gp.kernel().clone();
+        let extra = gp.hyperparameters().nugget + gp.jitter();
+        let noise = model.mobile_var + extra;
+        let (m, a, d) = (plots.len(), statics.len(), model.plot_features.ncols());
+        let feats = model.plot_features;
+        let scale = |rows: &[usize]| -> Vec<f64> {
+            let mut out = Vec::with_capacity(rows.len() * d);
+            for &p in rows {
+                for (k, l) in kernel.lengthscales.iter().enumerate() {
+                    out.push(feats[(p, k)] / l);
+                }
+            }
+            out
+        };
+        let kern = |pa: &[f64], pb: &[f64]| {
+            let r2: f64 = pa.iter().zip(pb).map(|(x, y)| (x - y) * (x - y)).sum();
+            kernel.of_distance(r2.sqrt())
+        };
+        let scaled = scale(&plots);
+        let scaled_a = scale(statics);
+        let (x_d, _, _) = gp.observations();
+        let n = gp.len();
+        let scaled_d: Vec<f64> = {
+            let mut out = Vec::with_capacity(n * d);
+            for i in 0..n {
+                for (k, l) in kernel.lengthscales.iter().enumerate() {
+                    out.push(x_d[(i, k)] / l);
+                }
+            }
+            out
+        };
+        let row = |v: &[f64], i: usize| -> Vec<f64> { v[i * d..(i + 1) * d].to_vec() };
+        // V = L^-1 K(X_D, R), V_A = L^-1 K(X_D, A): whitened by the GP's factor.
+        let l = gp.cholesky_factor();
+        let mut v = Mat::from_fn(n, m, |i, j| {
+            kern(&row(&scaled_d, i), &scaled[j * d..(j + 1) * d])
+        });
+        let mut v_a = Mat::from_fn(n, a, |i, j| {
+            kern(&row(&scaled_d, i), &scaled_a[j * d..(j + 1) * d])
+        });
+        if n > 0 {
+            solve_lower_triangular_in_place(l, v.as_mut(), Par::Seq);
+            solve_lower_triangular_in_place(l, v_a.as_mut(), Par::Seq);
+        }
+        let dot_cols = |x: &Mat<f64>, i: usize, y: &Mat<f64>, j: usize| -> f64 {
+            let (ci, cj) = (x.col(i), y.col(j));
+            (0..x.nrows()).map(|t| ci[t] * cj[t]).sum()
+        };
+        // W = L_A^-1 Sigma_D(A, R).
+        let mut chol = IncrementalCholesky::with_capacity(a);
+        for s in 0..a {
+            let cross: Vec<f64> = (0..s)
+                .map(|t| {
+                    kern(&scaled_a[s * d..(s + 1) * d], &scaled_a[t * d..(t + 1) * d])
+                        - dot_cols(&v_a, s, &v_a, t)
+                })
+                .collect();
+            let var = kernel.diag_value() - dot_cols(&v_a, s, &v_a, s);
+            chol.push(&cross, var.max(0.0) + model.static_var + extra)?;
+        }
+        let q = n + a;
+        let mut u = Vec::with_capacity(m * q);
+        let mut diag = Vec::with_capacity(m);
+        let mut sigma_ar = vec![0.0; a];
+        for j in 0..m {
+            let pj = &scaled[j * d..(j + 1) * d];
+            let col = v.col(j);
+            u.extend((0..n).map(|t| col[t]));
+            for (s, slot) in sigma_ar.iter_mut().enumerate() {
+                *slot = kern(&scaled_a[s * d..(s + 1) * d], pj) - dot_cols(&v_a, s, &v, j);
+            }
+            u.extend(chol.solve_lower(&sigma_ar));
+            let uj = &u[j * q..(j + 1) * q];
+            diag.push((kernel.diag_value() - uj.iter().map(|x| x * x).sum::<f64>()).max(0.0));
+        }
+        if !u.iter().chain(&diag).all(|x| x.is_finite()) {
+            return Err(GpError::NonFinite {
+                what: "planning covariance".into(),
+            }
+            .into());
+        }
+        let cache = if m <= DENSE_CACHE_LIMIT {
+            Cache::Dense(vec![f64::NAN; m * m])
+        } else {
+            Cache::Sparse(HashMap::default())
+        };
+        Ok(Scorer {
+            plots,
+            kernel,
+            scaled,
+            u,
+            q,
+            diag,
+            cache,
+            noise,
+            criterion,
+        })
+    }
+
+    fn compute(&self, i: usize, j: usize) -> f64 {
+        let d = self.kernel.lengthscales.len();
+        let (pi, pj) = (
+            &self.scaled[i * d..(i + 1) * d],
+            &self.scaled[j * d..(j + 1) * d],
+        );
+        let r2: f64 = pi.iter().zip(pj).map(|(x, y)| (x - y) * (x - y)).sum();
+        let (ui, uj) = (
+            &self.u[i * self.q..(i + 1) * self.q],
+            &self.u[j * self.q..(j + 1) * self.q],
+        );
+        self.kernel.of_distance(r2.sqrt()) - ui.iter().zip(uj).map(|(x, y)| x * y).sum::<f64>()
+    }
+
+    /// Local id of every plot (`OUT_OF_REGION` for plots outside the region).
+    pub fn local_ids(&self, plot_count: usize) -> Vec<u32> {
+        let mut local = vec![super::space::OUT_OF_REGION; plot_count];
+        for (i, &p) in self.plots.iter().enumerate() {
+            local[p] = i as u32;
+        }
+        local
+    }
+
+    /// Conditional covariance between two local ids.
+    #[inline]
+    pub fn cov(&mut self, i: u32, j: u32) -> f64 {
+        let (i, j) = (i as usize, j as usize);
+        if i == j {
+            return self.diag[i];
+        }
+        let m = self.plots.len();
+        let (lo, hi) = if i < j { (i, j) } else { (j, i) };
+        match &self.cache {
+            Cache::Dense(c) if !c[lo * m + hi].is_nan() => return c[lo * m + hi],
+            Cache::Sparse(c) => {
+                if let Some(&v) = c.get(&((lo as u64) << 32 | hi as u64)) {
+                    return v;
+                }
+            }
+            Cache::Dense(_) => {}
+        }
+        let v = self.compute(lo, hi);
+        match &mut self.cache {
+            Cache::Dense(c) => c[lo * m + hi] = v,
+            Cache::Sparse(c) => {
+                c.insert((lo as u64) << 32 | hi as u64, v);
+            }
+        }
+        v
+    }
+
+    /// Score term of one observation whose Cholesky pivot squared is exp(`ln_pivot2`).
+    #[inline]
+    pub fn gain(&self, ln_pivot2: f64) -> f64 {
+        match self.criterion {
+            Criterion::Entropy => 0.5 * (LN_2PI_E + ln_pivot2),
+            Criterion::MutualInformation => 0.5 * (ln_pivot2 - self.noise.ln()),
+        }
+    }
+
+    /// Appends a mobile observation of local id `i` after the observations `obs` (whose factor is
+    /// `chol`); returns its score term. `cross` is scratch space.
+    pub fn push(
+        &mut self,
+        chol: &mut IncrementalCholesky,
+        obs: &mut Vec<u32>,
+        i: u32,
+        cross: &mut Vec<f64>,
+    ) -> Result<f64, PlanError> {
+        cross.clear();
+        for &j in obs.iter() {
+            let c = self.cov(i, j);
+            cross.push(c);
+        }
+        let ln_pivot2 = chol.push(cross, self.diag[i as usize] + self.noise)?;
+        obs.push(i);
+        Ok(self.gain(ln_pivot2))
+    }
+
+    /// The score of a list of mobile observations (local ids) computed from scratch with a dense
+    /// factorisation: the reference the incremental scores are checked against.
+    pub fn score_from_scratch(&mut self, obs: &[u32]) -> Result<f64, PlanError> {
+        let k = obs.len();
+        if k == 0 {
+            return Ok(0.0);
+        }
+        let mut c = Mat::<f64>::zeros(k, k);
+        for a in 0..k {
+            for b in 0..=a {
+                let v = self.cov(obs[a], obs[b]) + if a == b { self.noise } else { 0.0 };
+                c[(a, b)] = v;
+                c[(b, a)] = v;
+            }
+        }
+        let h = gaussian_entropy(c.as_ref())?;
+        Ok(match self.criterion {
+            Criterion::Entropy => h,
+            // H(y) - H(y | f), H(y | f) = k/2 ln(2 pi e sigma^2).
+            Criterion::MutualInformation => h - 0.5 * k as f64 * (LN_2PI_E + self.noise.ln()),
+        })
+    }
+}
+
+/// The measurements along a cell path (DESIGN.md 5.4): every cell entered after the start cell
+/// measures its plot once per entry; the first entry into a waypoint is static, every other entry
+/// mobile; holdout plots and plot-less cells measure nothing.
+pub fn observations_along(
+    field: &Field,
+    holdout: &[bool],
+    path: &[Cell],
+    waypoints: &[usize],
+) -> Vec<PathObservation> {
+    let mut visited = vec![false; waypoints.len()];
+    let mut out = Vec::new();
+    for &cell in path.iter().skip(1) {
+        let Some(plot) = field.plot_at(cell) else {
+            continue;
+        };
+        if holdout[plot] {
+            continue;
+        }
+        let kind = match waypoints.iter().position(|&w| w == plot) {
+            Some(i) if !visited[i] => {
+                visited[i] = true;
+                MeasurementKind::Static
+            }
+            _ => MeasurementKind::Mobile,
+        };
+        out.push(PathObservation { plot, kind });
+    }
+    out
+}
+
+/// The criterion's value of a plan's mobile observations given D and its static ones (each
+/// static plot conditioned on once, however often it is entered). 0 with no mobile observation.
+pub fn score_observations(
+    model: &PlanModel<'_>,
+    observations: &[PathObservation],
+    criterion: Criterion,
+) -> Result<f64, PlanError> {
+    let mut statics: Vec<usize> = observations
+        .iter()
+        .filter(|o| o.kind == MeasurementKind::Static)
+        .map(|o| o.plot)
+        .collect();
+    statics.sort_unstable();
+    statics.dedup();
+    let mobile: Vec<usize> = observations
+        .iter()
+        .filter(|o| o.kind == MeasurementKind::Mobile)
+        .map(|o| o.plot)
+        .collect();
+    if mobile.is_empty() {
+        return Ok(0.0);
+    }
+    let mut region = mobile.clone();
+    region.sort_unstable();
+    region.dedup();
+    let mut scorer = Scorer::build(model, region.clone(), &statics, criterion)?;
+    let ids: Vec<u32> = mobile
+        .iter()
+        .map(|p| region.binary_search(p).expect("in region") as u32)
+        .collect();
+    scorer.score_from_scratch(&ids)
+}
