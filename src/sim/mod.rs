@@ -8,9 +8,24 @@
 
 pub mod data;
 pub mod demo;
+pub mod experiments;
 pub mod output;
+pub mod protocol;
 pub mod runner;
 pub mod svg;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use crate::field::FieldError;
+use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
+use crate::gp::FitOptions;
+use crate::plan::{Criterion, Planner};
+use crate::session::{FieldSession, SessionError};
+use data::{CsvTable, GroundTruth, LayoutOptions};
+use experiments::{ExperimentChoice, RunPlan};
+use output::{ExperimentOutput, SummaryRow};
+use protocol::{ProtocolOptions, SimField};
 
 /// Everything that can go wrong in a simulation run.
 #[derive(Debug, thiserror::Error)]
@@ -29,6 +44,343 @@ pub enum SimError {
     },
     #[error("column `{column}` not in the CSV (it has: {available})")]
     MissingColumn { column: String, available: String },
+    #[error("field layout: {0}")]
+    Field(#[from] FieldError),
+    #[error("session: {0}")]
+    Session(#[from] SessionError),
     #[error("{0}")]
     Invalid(String),
+}
+
+/// The sorghum table, relative to the crate root (and the working directory of a checkout).
+pub const DEFAULT_DATA: &str = "../shared/data/sorghum_2018.csv";
+
+/// Parses a snake_case enum value the way the HTTP API spells it (through serde).
+fn serde_enum<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, String> {
+    serde_json::from_value(serde_json::Value::String(s.to_string()))
+        .map_err(|e| format!("`{s}`: {e}"))
+}
+
+/// `phenoplan simulate`: the paper's experiments on a ground-truth CSV.
+#[derive(Clone, Debug, clap::Parser)]
+#[command(name = "simulate")]
+pub struct SimulateArgs {
+    /// Ground-truth CSV with row, range, the features and the target
+    /// [default: ../shared/data/sorghum_2018.csv when present]
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Target column (what the GP predicts)
+    #[arg(long, default_value = "plant_height")]
+    pub target: String,
+    /// GP input columns, comma-separated
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "row,range,leaf_fill,vegetation_index"
+    )]
+    pub features: Vec<String>,
+    /// Keep ranges 1..=max-range (capped at the largest range in the file)
+    #[arg(long, default_value_t = 35)]
+    pub max_range: usize,
+    /// An alley row after every N ranges
+    #[arg(long, default_value_t = 7)]
+    pub alley_every: usize,
+    /// Alleys after these range counts instead (0 = before range 1), comma-separated
+    #[arg(long, value_delimiter = ',')]
+    pub alleys_after: Option<Vec<usize>>,
+    /// The CSV row number of plot column 0
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true)]
+    pub first_row: i64,
+    /// CSV row numbers per plot column
+    #[arg(long, default_value_t = 2)]
+    pub row_step: i64,
+    /// Which experiment to run
+    #[arg(long, value_enum, default_value_t = ExperimentChoice::Strategies)]
+    pub experiment: ExperimentChoice,
+    /// Simulations per setting
+    #[arg(long, default_value_t = 20)]
+    pub sims: usize,
+    /// Distance budget per simulation (cells)
+    #[arg(long, default_value_t = 250)]
+    pub distance: usize,
+    /// sigma_s of static readings
+    #[arg(long, default_value_t = 0.5)]
+    pub static_std: f64,
+    /// sigma_m of mobile readings (strategies and slack experiments; noise-ratio uses k*sigma_s)
+    #[arg(long, default_value_t = 2.5)]
+    pub mobile_std: f64,
+    /// Run seed (simulation i uses a seed derived from it and i)
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Fusion of repeated readings: precision | paper
+    #[arg(long, default_value = "precision", value_parser = serde_enum::<FusionMode>)]
+    pub fusion: FusionMode,
+    /// Path score: entropy | mutual_information
+    #[arg(long, default_value = "entropy", value_parser = serde_enum::<Criterion>)]
+    pub criterion: Criterion,
+    /// Planner: exact | enumerate | segmented | auto
+    #[arg(long, default_value = "auto", value_parser = serde_enum::<Planner>)]
+    pub planner: Planner,
+    /// Worker threads [default: available cores]
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Output directory (curves.csv, summary.csv, curves.svg)
+    #[arg(long, default_value = "sim-out")]
+    pub out: PathBuf,
+    /// Static plots per batch
+    #[arg(long, default_value_t = 4)]
+    pub p: usize,
+    /// Test (holdout) plots per simulation
+    #[arg(long, default_value_t = 40)]
+    pub test_plots: usize,
+    /// Static pilot readings before the first batch
+    #[arg(long, default_value_t = 5)]
+    pub pilots: usize,
+    /// Share of the non-test plots used to fit the hyperparameters
+    #[arg(long, default_value_t = 0.75)]
+    pub fit_fraction: f64,
+    /// Restarts of the hyperparameter fit
+    #[arg(long, default_value_t = 3)]
+    pub fit_restarts: usize,
+    /// Record the MAE every N cells of travel
+    #[arg(long, default_value_t = 10)]
+    pub record_every: usize,
+    /// Candidate paths per plan before the planner answers with the best so far
+    #[arg(long, default_value_t = 1_000_000)]
+    pub max_candidates: u64,
+    /// Time limit per plan in ms (a plan cut by time is not reproducible; keep it generous)
+    #[arg(long, default_value_t = 60_000)]
+    pub time_limit_ms: u64,
+    /// Do not draw the progress bar
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+impl SimulateArgs {
+    fn validate(&self) -> Result<(), SimError> {
+        let bad = |m: &str| Err(SimError::Invalid(m.to_string()));
+        if self.sims == 0 {
+            return bad("--sims must be at least 1");
+        }
+        if self.distance == 0 {
+            return bad("--distance must be at least 1");
+        }
+        if !(self.static_std.is_finite() && self.static_std > 0.0) {
+            return bad("--static-std must be a positive number");
+        }
+        if !(self.mobile_std.is_finite() && self.mobile_std > 0.0) {
+            return bad("--mobile-std must be a positive number");
+        }
+        if !(self.fit_fraction > 0.0 && self.fit_fraction <= 1.0) {
+            return bad("--fit-fraction must be in (0, 1]");
+        }
+        if self.p == 0 || self.record_every == 0 || self.alley_every == 0 {
+            return bad("--p, --record-every and --alley-every must be at least 1");
+        }
+        Ok(())
+    }
+
+    /// The data file: --data, else the sorghum table when present.
+    pub fn data_path(&self) -> Result<PathBuf, SimError> {
+        match &self.data {
+            Some(p) => Ok(p.clone()),
+            None if Path::new(DEFAULT_DATA).is_file() => Ok(PathBuf::from(DEFAULT_DATA)),
+            None => Err(SimError::Invalid(format!(
+                "no --data given and {DEFAULT_DATA} is not here; pass --data FILE \
+                 (e.g. --data data/demo_field.csv --alley-every 5)"
+            ))),
+        }
+    }
+
+    fn layout(&self) -> LayoutOptions {
+        LayoutOptions {
+            max_range: Some(self.max_range),
+            alley_every: Some(self.alley_every),
+            alleys_after: self.alleys_after.clone(),
+            first_row: self.first_row,
+            row_step: self.row_step,
+        }
+    }
+
+    fn protocol(&self) -> ProtocolOptions {
+        ProtocolOptions {
+            static_std: self.static_std,
+            test_plots: self.test_plots,
+            fit_fraction: self.fit_fraction,
+            fit_restarts: self.fit_restarts,
+            pilots: self.pilots,
+            p: self.p,
+            distance: self.distance,
+            record_every: self.record_every,
+            fusion: self.fusion,
+            criterion: self.criterion,
+            planner: self.planner,
+            max_candidates: self.max_candidates,
+            time_limit: Duration::from_millis(self.time_limit_ms),
+            ..ProtocolOptions::default()
+        }
+    }
+}
+
+/// What a `simulate` run produced.
+#[derive(Clone, Debug)]
+pub struct SimulateReport {
+    pub experiments: Vec<ExperimentOutput>,
+    pub summary: Vec<SummaryRow>,
+    pub table: String,
+    pub elapsed: Duration,
+    pub plots: usize,
+}
+
+fn write_file(path: &Path, contents: &str) -> Result<(), SimError> {
+    std::fs::write(path, contents).map_err(|source| SimError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+fn create_dir(path: &Path) -> Result<(), SimError> {
+    std::fs::create_dir_all(path).map_err(|source| SimError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Runs `simulate`: loads the ground truth, runs the experiments, writes curves.csv,
+/// summary.csv and curves.svg into `--out`, and returns the printed table with the results.
+pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
+    args.validate()?;
+    let path = args.data_path()?;
+    let truth = GroundTruth::read(&path, &args.target, &args.features, &args.layout())?;
+    let field = SimField::new(truth)?;
+    let threads = args.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    });
+    let plan = RunPlan {
+        experiments: args.experiment.experiments(),
+        sims: args.sims,
+        seed: args.seed,
+        threads,
+        mobile_std: args.mobile_std,
+        protocol: args.protocol(),
+        progress: !args.no_progress,
+    };
+    let started = Instant::now();
+    let experiments = experiments::run(&field, &plan)?;
+    let elapsed = started.elapsed();
+    let summary: Vec<SummaryRow> = experiments.iter().flat_map(output::summarize).collect();
+    create_dir(&args.out)?;
+    write_file(
+        &args.out.join("curves.csv"),
+        &output::curves_csv(&experiments),
+    )?;
+    write_file(
+        &args.out.join("summary.csv"),
+        &output::summary_csv(&summary),
+    )?;
+    write_file(
+        &args.out.join("curves.svg"),
+        &svg::render(&experiments, &args.target),
+    )?;
+    Ok(SimulateReport {
+        table: output::format_table(&summary),
+        experiments,
+        summary,
+        elapsed,
+        plots: field.plot_count(),
+    })
+}
+
+/// `phenoplan demo-field`: writes the demo field CSV and its `POST /v1/fields` body.
+#[derive(Clone, Debug, clap::Parser)]
+#[command(name = "demo-field")]
+pub struct DemoFieldArgs {
+    /// Output directory (demo_field.csv, demo_field.json)
+    #[arg(long, default_value = "data")]
+    pub out: PathBuf,
+    /// Generator seed
+    #[arg(long, default_value_t = 2019)]
+    pub seed: u64,
+    /// sigma_s written into the body's noise model (and used for the fit)
+    #[arg(long, default_value_t = 0.5)]
+    pub static_std: f64,
+    /// sigma_m written into the body's noise model
+    #[arg(long, default_value_t = 2.5)]
+    pub mobile_std: f64,
+}
+
+/// Generates the demo field, fits GP hyperparameters to it (one static reading of every plot at
+/// its true value, through the engine's fit), and writes demo_field.csv and demo_field.json.
+pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
+    let opts = demo::DemoOptions {
+        seed: args.seed,
+        ..demo::DemoOptions::default()
+    };
+    let plots = demo::generate(&opts);
+    let csv = demo::csv(&plots);
+    let table = CsvTable::parse(&csv, "demo_field.csv")?;
+    let features: Vec<String> = demo::DEMO_FEATURES.iter().map(|s| s.to_string()).collect();
+    let truth = GroundTruth::from_table(
+        &table,
+        "demo_field.csv",
+        "plant_height",
+        &features,
+        &LayoutOptions {
+            max_range: None,
+            alley_every: Some(opts.alley_every),
+            ..LayoutOptions::default()
+        },
+    )?;
+    let field = SimField::new(truth)?;
+    let noise = NoiseModel {
+        static_std: args.static_std,
+        mobile_std: args.mobile_std,
+    };
+    let holdout = vec![false; field.plot_count()];
+    let mut session =
+        FieldSession::new(field.config(&holdout, noise, None, FusionMode::Precision))?;
+    let readings: Vec<Reading> = field
+        .truth
+        .plots
+        .iter()
+        .enumerate()
+        .map(|(i, p)| Reading {
+            plot: i,
+            kind: MeasurementKind::Static,
+            value: p.truth,
+            std: None,
+        })
+        .collect();
+    session.apply_readings(&readings)?;
+    let fit = session.fit(&FitOptions {
+        seed: args.seed,
+        ..FitOptions::default()
+    })?;
+    let h = fit.hyperparameters;
+    let gp = serde_json::json!({
+        "outputscale": round_sig(h.outputscale),
+        "lengthscales": h.lengthscales.iter().map(|&l| round_sig(l)).collect::<Vec<_>>(),
+        "nugget": round_sig(h.nugget),
+        "mean": "data",
+    });
+    let body = demo::field_body(&plots, &opts, args.static_std, args.mobile_std, Some(gp));
+    create_dir(&args.out)?;
+    let csv_path = args.out.join("demo_field.csv");
+    let json_path = args.out.join("demo_field.json");
+    write_file(&csv_path, &csv)?;
+    let mut text = serde_json::to_string_pretty(&body)
+        .map_err(|e| SimError::Invalid(format!("demo body: {e}")))?;
+    text.push('\n');
+    write_file(&json_path, &text)?;
+    Ok(vec![csv_path, json_path])
+}
+
+/// Six significant digits: readable hyperparameters in the committed JSON.
+fn round_sig(v: f64) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let digits = 6 - 1 - v.abs().log10().floor() as i32;
+    let f = 10f64.powi(digits);
+    (v * f).round() / f
 }

@@ -1,0 +1,416 @@
+//! One simulation of the paper's protocol (DESIGN.md 7.2), driving `session::FieldSession`
+//! exactly as a robot client would drive the server.
+//!
+//! Per simulation: a random test set (holdout); hyperparameters fitted on a share of the other
+//! plots (one static reading each), then fixed, and those readings forgotten; a few random static
+//! pilot readings with no travel; then, for every setting from that same state, batches planned
+//! from the robot's current pose, walked cell by cell, the plan's readings taken as the robot
+//! enters each plot, until the distance budget is used (the last path is cut at the budget). The
+//! test-set MAE of the posterior mean is recorded every `record_every` cells of true travel.
+//! Owns no modelling: fusion, GP and planning are the engine's.
+
+use std::time::Duration;
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::SimError;
+use super::data::GroundTruth;
+use super::output::CurvePoint;
+use super::runner::labelled_seed;
+use crate::field::{Cell, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
+use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
+use crate::gp::FitOptions;
+use crate::plan::{Criterion, PlanRequest, Planner, Strategy};
+use crate::session::{FieldConfig, FieldSession, GpConfig, PlotSpec};
+
+/// What one setting simulates (one curve per simulation).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Setting {
+    /// Strategy planned in every batch.
+    pub strategy: Strategy,
+    /// sigma_m of the mobile readings (drawn and modelled).
+    pub mobile_std: f64,
+    /// Slack xi of every plan.
+    pub slack: usize,
+}
+
+impl Setting {
+    /// A stable text identity: equal keys simulate the same thing with the same random streams.
+    pub fn key(&self) -> String {
+        format!(
+            "{:?}/sm={}/xi={}",
+            self.strategy, self.mobile_std, self.slack
+        )
+    }
+}
+
+/// Protocol parameters shared by all settings of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ProtocolOptions {
+    pub static_std: f64,
+    pub test_plots: usize,
+    pub fit_fraction: f64,
+    pub fit_restarts: usize,
+    pub pilots: usize,
+    pub p: usize,
+    pub distance: usize,
+    pub record_every: usize,
+    pub fusion: FusionMode,
+    pub criterion: Criterion,
+    pub planner: Planner,
+    pub max_candidates: u64,
+    pub time_limit: Duration,
+    pub start: Pose,
+}
+
+impl Default for ProtocolOptions {
+    /// The paper's protocol: 40 test plots, fit on 75 %, 5 pilots, p = 4, 250 units.
+    fn default() -> Self {
+        Self {
+            static_std: 0.5,
+            test_plots: 40,
+            fit_fraction: 0.75,
+            fit_restarts: 3,
+            pilots: 5,
+            p: 4,
+            distance: 250,
+            record_every: 10,
+            fusion: FusionMode::Precision,
+            criterion: Criterion::Entropy,
+            planner: Planner::Auto,
+            max_candidates: 1_000_000,
+            time_limit: Duration::from_secs(10),
+            start: Pose {
+                cell: (0, 0),
+                heading: Heading::S,
+            },
+        }
+    }
+}
+
+/// The ground truth resolved onto a layout, ready to build sessions from.
+#[derive(Clone, Debug)]
+pub struct SimField {
+    pub truth: GroundTruth,
+    pub layout: LayoutSpec,
+    /// Plot cells, plot index order.
+    pub cells: Vec<Cell>,
+}
+
+impl SimField {
+    /// Resolves every plot's (column, range) to its cell on the `rows_ranges` layout.
+    pub fn new(truth: GroundTruth) -> Result<Self, SimError> {
+        let g = &truth.geometry;
+        let layout = LayoutSpec::RowsRanges(RowsRangesSpec {
+            plot_columns: g.plot_columns,
+            ranges: g.ranges,
+            alley_every: g.alley_every,
+            alleys_after: g.alleys_after.clone(),
+        });
+        let grid = FieldLayout::from_spec(&layout)?;
+        let cells = truth
+            .plots
+            .iter()
+            .map(|p| grid.plot_position_cell(p.column, p.range))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            truth,
+            layout,
+            cells,
+        })
+    }
+
+    /// A session configuration: every plot, the given holdout set, noise and GP.
+    pub fn config(
+        &self,
+        holdout: &[bool],
+        noise: NoiseModel,
+        gp: Option<GpConfig>,
+        fusion: FusionMode,
+    ) -> FieldConfig {
+        let plots = self
+            .truth
+            .plots
+            .iter()
+            .zip(&self.cells)
+            .zip(holdout)
+            .map(|((p, &cell), &h)| PlotSpec {
+                id: p.id.clone(),
+                cell,
+                features: p.features.clone(),
+                holdout: h,
+            })
+            .collect();
+        FieldConfig {
+            name: self.truth.source.clone(),
+            layout: self.layout.clone(),
+            features: self.truth.feature_names.clone(),
+            plots,
+            noise,
+            gp,
+            fusion,
+        }
+    }
+
+    pub fn plot_count(&self) -> usize {
+        self.truth.plots.len()
+    }
+}
+
+/// A reading of `plot`: truth + N(0, std^2), clipped at 0 (the original code's sensor model).
+fn draw(truth: f64, std: f64, rng: &mut ChaCha8Rng, plot: usize, kind: MeasurementKind) -> Reading {
+    let noise = Normal::new(0.0, std).map_or(0.0, |n| n.sample(rng));
+    Reading {
+        plot,
+        kind,
+        value: (truth + noise).max(0.0),
+        std: None,
+    }
+}
+
+/// The state every setting of one simulation starts from.
+struct SharedStart {
+    holdout: Vec<bool>,
+    test: Vec<usize>,
+    gp: GpConfig,
+    pilots: Vec<Reading>,
+}
+
+fn shared_start(
+    field: &SimField,
+    opts: &ProtocolOptions,
+    seed: u64,
+) -> Result<SharedStart, SimError> {
+    let n = field.plot_count();
+    let truth = &field.truth.plots;
+    if opts.test_plots + opts.pilots.max(2) > n {
+        return Err(SimError::Invalid(format!(
+            "{n} plots are too few for {} test plots and {} pilots",
+            opts.test_plots, opts.pilots
+        )));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "split", &[]));
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut rng);
+    let mut test = order[..opts.test_plots].to_vec();
+    test.sort_unstable();
+    let rest = &order[opts.test_plots..];
+    let mut holdout = vec![false; n];
+    for &t in &test {
+        holdout[t] = true;
+    }
+    // Fit on a share of the non-test plots, one static reading each; the readings are then
+    // forgotten (only the hyperparameters are kept).
+    let fit_count = ((rest.len() as f64 * opts.fit_fraction).round() as usize).clamp(2, rest.len());
+    let mut noise_rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "fit-readings", &[]));
+    let fit_readings: Vec<Reading> = rest[..fit_count]
+        .iter()
+        .map(|&i| {
+            draw(
+                truth[i].truth,
+                opts.static_std,
+                &mut noise_rng,
+                i,
+                MeasurementKind::Static,
+            )
+        })
+        .collect();
+    let noise = NoiseModel {
+        static_std: opts.static_std,
+        mobile_std: opts.static_std,
+    };
+    let mut fit_session = FieldSession::new(field.config(&holdout, noise, None, opts.fusion))?;
+    fit_session.apply_readings(&fit_readings)?;
+    let fit = fit_session.fit(&FitOptions {
+        restarts: opts.fit_restarts,
+        seed: labelled_seed(seed, "fit", &[]),
+        ..FitOptions::default()
+    })?;
+    // The field's default mean setting: the mean of the fused targets.
+    let gp = fit_session.gp_config_from_fit(&fit);
+    // Pilots: random non-test plots, static, no travel.
+    let mut pilot_plots = rest.to_vec();
+    let mut pilot_rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "pilots", &[]));
+    pilot_plots.shuffle(&mut pilot_rng);
+    pilot_plots.truncate(opts.pilots);
+    let pilots = pilot_plots
+        .iter()
+        .map(|&i| {
+            draw(
+                truth[i].truth,
+                opts.static_std,
+                &mut pilot_rng,
+                i,
+                MeasurementKind::Static,
+            )
+        })
+        .collect();
+    Ok(SharedStart {
+        holdout,
+        test,
+        gp,
+        pilots,
+    })
+}
+
+/// Mean absolute error of the posterior mean on the test plots.
+fn test_mae(session: &FieldSession, test: &[usize], truth: &[f64]) -> Result<f64, SimError> {
+    let predictions = session.predict(test)?;
+    let total: f64 = predictions
+        .iter()
+        .map(|p| (p.mean - truth[p.plot]).abs())
+        .sum();
+    let mae = total / predictions.len().max(1) as f64;
+    if !mae.is_finite() {
+        return Err(SimError::Invalid("the test-set MAE is not finite".into()));
+    }
+    Ok(mae)
+}
+
+/// Runs one simulation: the shared start, then every setting from it. Returns one curve per
+/// setting (points at 0, record_every, ..., distance). `on_setting` is called after each setting.
+pub fn simulate(
+    field: &SimField,
+    settings: &[Setting],
+    opts: &ProtocolOptions,
+    seed: u64,
+    on_setting: &(dyn Fn() + Sync),
+) -> Result<Vec<Vec<CurvePoint>>, SimError> {
+    let start = shared_start(field, opts, seed)?;
+    let mut curves = Vec::with_capacity(settings.len());
+    for setting in settings {
+        curves.push(run_setting(field, &start, setting, opts, seed)?);
+        on_setting();
+    }
+    Ok(curves)
+}
+
+fn run_setting(
+    field: &SimField,
+    start: &SharedStart,
+    setting: &Setting,
+    opts: &ProtocolOptions,
+    seed: u64,
+) -> Result<Vec<CurvePoint>, SimError> {
+    let truth = field.truth.truth();
+    let key = setting.key();
+    let noise = NoiseModel {
+        static_std: opts.static_std,
+        mobile_std: setting.mobile_std,
+    };
+    let config = field.config(&start.holdout, noise, Some(start.gp.clone()), opts.fusion);
+    let mut session = FieldSession::new(config)?;
+    session.apply_readings(&start.pilots)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, &key, &[]));
+    let every = opts.record_every.max(1);
+    let mut curve = vec![CurvePoint {
+        distance: 0,
+        mae: test_mae(&session, &start.test, &truth)?,
+        samples: session.readings().len(),
+    }];
+    let mut pose = opts.start;
+    let mut travelled = 0usize;
+    let mut batch = 0u64;
+    let naive = matches!(
+        setting.strategy,
+        Strategy::NaiveStatic | Strategy::NaiveMobile
+    );
+    'batches: while travelled < opts.distance {
+        // Near the end of a small field fewer plots are left for a static batch.
+        let eligible = session.eligible_static_plots();
+        if eligible == 0 && !naive {
+            break;
+        }
+        let request = PlanRequest {
+            pose,
+            p: opts.p.min(eligible).max(1),
+            slack: setting.slack,
+            strategy: setting.strategy,
+            criterion: opts.criterion,
+            planner: opts.planner,
+            max_candidates: opts.max_candidates,
+            time_limit: opts.time_limit,
+            seed: labelled_seed(seed, &key, &[batch]),
+            distance: naive.then(|| opts.distance - travelled),
+        };
+        let plan = match session.plan(&request) {
+            Ok(plan) => plan,
+            // Nothing left to plan for (every eligible plot measured): the robot stops.
+            Err(crate::session::SessionError::Plan(crate::plan::PlanError::NotEnoughPlots {
+                ..
+            })) => break,
+            Err(e) => return Err(e.into()),
+        };
+        if plan.path.len() < 2 {
+            break;
+        }
+        // Step index (into plan.path) at which each observation is taken: the next entry into
+        // the observed plot's cell after the previous observation.
+        let mut steps = Vec::with_capacity(plan.observations.len());
+        let mut at = 1usize;
+        for obs in &plan.observations {
+            let cell = field.cells[obs.plot];
+            let found = (at..plan.path.len()).find(|&k| plan.path[k] == cell);
+            let Some(k) = found else {
+                return Err(SimError::Invalid(format!(
+                    "plan observation of plot {} is not on its path after step {at}",
+                    obs.plot
+                )));
+            };
+            steps.push(k);
+            at = k;
+        }
+        let mut pending = Vec::new();
+        let mut next_obs = 0usize;
+        for k in 1..plan.path.len() {
+            travelled += 1;
+            while next_obs < steps.len() && steps[next_obs] == k {
+                let obs = &plan.observations[next_obs];
+                let std = match obs.kind {
+                    MeasurementKind::Static => opts.static_std,
+                    MeasurementKind::Mobile => setting.mobile_std,
+                };
+                pending.push(draw(truth[obs.plot], std, &mut rng, obs.plot, obs.kind));
+                next_obs += 1;
+            }
+            if travelled.is_multiple_of(every) || travelled == opts.distance {
+                session.apply_readings(&pending)?;
+                pending.clear();
+                curve.push(CurvePoint {
+                    distance: travelled,
+                    mae: test_mae(&session, &start.test, &truth)?,
+                    samples: session.readings().len(),
+                });
+            }
+            if travelled >= opts.distance {
+                break 'batches;
+            }
+        }
+        session.apply_readings(&pending)?;
+        let end = plan.path.last().copied().unwrap_or(pose.cell);
+        pose = Pose {
+            cell: end,
+            heading: plan.end_heading,
+        };
+        batch += 1;
+    }
+    // A robot that stopped early (nothing left to plan) keeps its final model for the remaining
+    // marks, so every curve has the same distance grid.
+    let mut d = curve.last().map_or(0, |p| p.distance);
+    if d < opts.distance {
+        let mae = test_mae(&session, &start.test, &truth)?;
+        let samples = session.readings().len();
+        while d < opts.distance {
+            d = ((d / every + 1) * every).min(opts.distance);
+            curve.push(CurvePoint {
+                distance: d,
+                mae,
+                samples,
+            });
+        }
+    }
+    Ok(curve)
+}
