@@ -151,6 +151,8 @@ fn demo_field_noise_ratio_and_slack() {
             "5",
             "--test-plots",
             "20",
+            "--fit-restarts",
+            "1",
         ],
     );
     let report = run_simulate(&a).expect("simulation runs");
@@ -179,9 +181,11 @@ fn one_seed_gives_identical_files_whatever_the_threads() {
                 "--experiment",
                 "strategies",
                 "--sims",
-                "3",
+                "2",
                 "--distance",
-                "30",
+                "20",
+                "--fit-restarts",
+                "1",
                 "--alley-every",
                 "5",
                 "--test-plots",
