@@ -67,6 +67,18 @@ fn gp_on(data: &FieldData) -> ExactGp {
     .expect("benchmark GP")
 }
 
+#[divan::bench(sample_count = 20)]
+fn lml_and_gradient_n375(bencher: Bencher) {
+    let data = field(15, 25);
+    let gp = gp_on(&data);
+    bencher.bench_local(|| {
+        (
+            black_box(&gp).log_marginal_likelihood(),
+            gp.log_marginal_likelihood_gradient(),
+        )
+    });
+}
+
 #[divan::bench(sample_count = 50)]
 fn posterior_all_plots_n375(bencher: Bencher) {
     let data = field(15, 25);
@@ -87,10 +99,12 @@ fn posterior_all_plots_n5000(bencher: Bencher) {
     });
 }
 
-/// Appends to a GP that already holds 5000 observations (it grows by `k` per sample).
+/// Appends to a GP that already holds 5000 observations; it grows by `k` per iteration (room
+/// for 1000 more is reserved up front), drawing the new rows from a pool of 1000 fresh plots.
 fn append_at_5000(bencher: Bencher, k: usize) {
-    let data = field(50, 101);
+    let data = field(50, 120);
     let n = 5000;
+    let pool = data.y.len() - n;
     let mut gp = ExactGp::new(
         hyper(),
         MeanSpec::Data,
@@ -99,13 +113,14 @@ fn append_at_5000(bencher: Bencher, k: usize) {
         &data.noise_var[..n],
     )
     .expect("benchmark GP");
-    gp.reserve(data.y.len() - n);
-    let mut next = n;
+    gp.reserve(pool);
+    let mut next = 0;
     bencher.bench_local(|| {
+        let start = n + next % (pool - k);
         gp.append_observations(
-            data.x.as_ref().subrows(next, k),
-            &data.y[next..next + k],
-            &data.noise_var[next..next + k],
+            data.x.as_ref().subrows(start, k),
+            &data.y[start..start + k],
+            &data.noise_var[start..start + k],
         )
         .unwrap();
         next += k;
@@ -125,6 +140,18 @@ fn append_batch_of_4_at_n5000(bencher: Bencher) {
 #[divan::bench(sample_count = 5, sample_size = 1)]
 fn fit_n375(bencher: Bencher) {
     let data = field(15, 25);
+    let once = fit_hyperparameters(
+        data.x.as_ref(),
+        &data.y,
+        &data.noise_var,
+        MeanSpec::Data,
+        &FitOptions::default(),
+    )
+    .unwrap();
+    eprintln!(
+        "fit n=375: lml {:.4}, {} iterations, {} evaluations, {:?}",
+        once.log_marginal_likelihood, once.iterations, once.evaluations, once.hyperparameters
+    );
     bencher.bench_local(|| {
         fit_hyperparameters(
             data.x.as_ref(),

@@ -174,6 +174,7 @@ impl ExactGp {
     }
 
     /// Rebuilds the factor from scratch (with jitter escalation) and the whitened targets.
+    /// On error nothing is changed.
     fn refactor(&mut self) -> Result<(), GpError> {
         let n = self.len();
         let mut c = self.kernel.matrix_scaled(&self.x_scaled, &self.x_scaled);
@@ -181,24 +182,25 @@ impl ExactGp {
             c[(i, i)] += self.noise_var[i] + self.hyper.nugget;
         }
         let (mut l, jitter) = factor_with_jitter(c.as_ref(), "observation covariance C")?;
+        let (zy, z1) = whitened_targets(l.as_ref(), &self.y)?;
         if self.capacity > n {
             l.reserve(self.capacity, self.capacity);
         }
         self.l = l;
         self.jitter = jitter;
-        self.refresh_whitened()
+        self.zy = zy;
+        self.z1 = z1;
+        self.update_mean();
+        Ok(())
     }
 
     /// Recomputes zy, z1 and the mean from the current factor (O(n^2)).
     fn refresh_whitened(&mut self) -> Result<(), GpError> {
-        let n = self.len();
-        let mut rhs = Mat::from_fn(n, 2, |i, j| if j == 0 { self.y[i] } else { 1.0 });
-        solve_lower_in_place(self.cholesky_factor(), rhs.as_mut());
-        self.zy = (0..n).map(|i| rhs[(i, 0)]).collect();
-        self.z1 = (0..n).map(|i| rhs[(i, 1)]).collect();
+        let (zy, z1) = whitened_targets(self.cholesky_factor(), &self.y)?;
+        self.zy = zy;
+        self.z1 = z1;
         self.update_mean();
-        check_finite_slice("whitened targets", &self.zy)?;
-        check_finite_slice("whitened ones", &self.z1)
+        Ok(())
     }
 
     fn update_mean(&mut self) {
@@ -260,7 +262,13 @@ impl ExactGp {
         self.noise_var.extend_from_slice(noise_var);
 
         if !schur_ok {
-            return self.refactor();
+            // S is not SPD at the current jitter: refactor everything with escalation; if even
+            // that fails, drop the new rows again so the GP stays consistent
+            if let Err(e) = self.refactor() {
+                self.truncate_data(n);
+                return Err(e);
+            }
+            return Ok(());
         }
         self.l.resize_with(new_n, new_n, |i, j| {
             if i < n {
@@ -313,7 +321,8 @@ impl ExactGp {
             });
         }
         check_noise("observation noise variance", &[noise_var])?;
-        let delta = noise_var - self.noise_var[index];
+        let (old_y, old_noise) = (self.y[index], self.noise_var[index]);
+        let delta = noise_var - old_noise;
         self.y[index] = y;
         self.noise_var[index] = noise_var;
         if delta != 0.0 {
@@ -334,11 +343,41 @@ impl ExactGp {
                     d.is_finite() && d > 0.0
                 });
             if !healthy {
-                return self.refactor();
+                // the factor is clobbered: rebuild it; on failure restore the old observation
+                // (whose covariance was factorable) so the GP stays consistent
+                if let Err(e) = self.refactor() {
+                    self.y[index] = old_y;
+                    self.noise_var[index] = old_noise;
+                    self.refactor()?;
+                    return Err(e);
+                }
+                return Ok(());
             }
         }
         self.refresh_whitened()
     }
+
+    /// Drops observations from `n` on (data only; the caller keeps the factor consistent).
+    fn truncate_data(&mut self, n: usize) {
+        let d = self.dim();
+        self.x.truncate(n, d);
+        self.x_scaled.truncate(n * d);
+        self.y.truncate(n);
+        self.noise_var.truncate(n);
+        self.update_mean();
+    }
+}
+
+/// (L^-1 y, L^-1 1), checked finite.
+fn whitened_targets(l: MatRef<'_, f64>, y: &[f64]) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+    let n = y.len();
+    let mut rhs = Mat::from_fn(n, 2, |i, j| if j == 0 { y[i] } else { 1.0 });
+    solve_lower_in_place(l, rhs.as_mut());
+    let zy: Vec<f64> = (0..n).map(|i| rhs[(i, 0)]).collect();
+    let z1: Vec<f64> = (0..n).map(|i| rhs[(i, 1)]).collect();
+    check_finite_slice("whitened targets", &zy)?;
+    check_finite_slice("whitened ones", &z1)?;
+    Ok((zy, z1))
 }
 
 /// Validates a batch of observations against the feature dimension.

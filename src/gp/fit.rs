@@ -11,11 +11,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::lbfgs::{LbfgsOptions, minimize};
-use super::lml::evaluate;
+use super::lbfgs::{LbfgsOptions, Objective, minimize};
+use super::lml::{Factored, factorise};
 use super::{
     GpError, Hyperparameters, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
 };
+
+/// L-BFGS iterations a random restart gets before it must beat the best optimum so far.
+const SCREEN_ITERATIONS: usize = 10;
 
 /// How to fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -48,6 +51,8 @@ pub struct FitResult {
     pub log_marginal_likelihood: f64,
     /// L-BFGS iterations summed over all starts.
     pub iterations: usize,
+    /// Likelihood + gradient evaluations summed over all starts.
+    pub evaluations: usize,
 }
 
 /// Log-space box for the parameter vector [log s, log l_1.., (log nugget)].
@@ -77,29 +82,41 @@ impl Problem<'_> {
             },
         }
     }
+}
 
-    /// -LML and its gradient w.r.t. theta; `None` where C cannot be factored.
-    fn objective(&self, theta: &[f64]) -> Option<(f64, Vec<f64>)> {
-        let h = self.hyper(theta);
-        let kernel = h.kernel();
-        let x_scaled = kernel.scaled_rows(self.x_raw);
-        let (lml, grad) = evaluate(
-            &kernel,
+/// -LML over theta, caching the last factorisation so the gradient reuses it.
+struct NegLml<'p, 'a> {
+    problem: &'p Problem<'a>,
+    last: Option<(Hyperparameters, Vec<f64>, Factored)>,
+}
+
+impl Objective for NegLml<'_, '_> {
+    fn value(&mut self, theta: &[f64]) -> Option<f64> {
+        let h = self.problem.hyper(theta);
+        let x_scaled = h.kernel().scaled_rows(self.problem.x_raw);
+        let factored = factorise(
+            &h.kernel(),
             &x_scaled,
-            &self.residual,
-            self.noise_var,
+            &self.problem.residual,
+            self.problem.noise_var,
             h.nugget,
-            true,
         )
-        .ok()?;
-        let grad = grad?;
-        let mut g = Vec::with_capacity(theta.len());
+        .ok();
+        let value = factored.as_ref().map(|f| -f.lml);
+        self.last = factored.map(|f| (h, x_scaled, f));
+        value
+    }
+
+    fn gradient(&mut self) -> Option<Vec<f64>> {
+        let (h, x_scaled, factored) = self.last.as_ref()?;
+        let grad = factored.gradient(&h.kernel(), x_scaled, h.nugget).ok()?;
+        let mut g = Vec::with_capacity(grad.log_lengthscales.len() + 2);
         g.push(-grad.log_outputscale);
         g.extend(grad.log_lengthscales.iter().map(|v| -v));
-        if self.fix_nugget.is_none() {
+        if self.problem.fix_nugget.is_none() {
             g.push(-grad.log_nugget);
         }
-        Some((-lml, g))
+        Some(g)
     }
 }
 
@@ -196,6 +213,17 @@ pub fn fit_hyperparameters(
         max_iterations: opts.max_iterations,
         ..LbfgsOptions::default()
     };
+    // random restarts are screened: a few iterations, then polished only if they already beat
+    // the best optimum so far (all starts usually reach the same optimum; this keeps a fit at
+    // n = 375 to ~100 likelihood evaluations instead of ~3x that)
+    let screen = LbfgsOptions {
+        max_iterations: SCREEN_ITERATIONS.min(opts.max_iterations),
+        ..lbfgs
+    };
+    let mut objective = NegLml {
+        problem: &problem,
+        last: None,
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let ln10 = std::f64::consts::LN_10;
     let mut best: Option<(Vec<f64>, f64)> = None;
@@ -213,15 +241,27 @@ pub fn fit_hyperparameters(
                 *t = (*t + rng.random_range(-spread..spread)).clamp(problem.lo[i], problem.hi[i]);
             }
         }
-        let Some(out) = minimize(
-            |t| problem.objective(t),
-            &theta,
-            &problem.lo,
-            &problem.hi,
-            &lbfgs,
-        ) else {
+        let first = start_index == 0 || best.is_none();
+        let settings = if first { &lbfgs } else { &screen };
+        let Some(mut out) = minimize(&mut objective, &theta, &problem.lo, &problem.hi, settings)
+        else {
             continue;
         };
+        let beats_best = |f: f64| best.as_ref().is_none_or(|(_, b)| f < *b);
+        if !first && beats_best(out.f) && out.iterations >= screen.max_iterations {
+            let polish = LbfgsOptions {
+                max_iterations: opts.max_iterations.saturating_sub(out.iterations),
+                ..lbfgs
+            };
+            if let Some(more) = minimize(&mut objective, &out.x, &problem.lo, &problem.hi, &polish)
+            {
+                out = super::lbfgs::LbfgsOutcome {
+                    iterations: out.iterations + more.iterations,
+                    evaluations: out.evaluations + more.evaluations,
+                    ..more
+                };
+            }
+        }
         iterations += out.iterations;
         evaluations += out.evaluations;
         tracing::debug!(
@@ -231,7 +271,7 @@ pub fn fit_hyperparameters(
             out.evaluations,
             "fit start"
         );
-        if best.as_ref().is_none_or(|(_, f)| out.f < *f) {
+        if beats_best(out.f) {
             best = Some((out.x, out.f));
         }
     }
@@ -247,6 +287,7 @@ pub fn fit_hyperparameters(
         hyperparameters,
         log_marginal_likelihood: -f,
         iterations,
+        evaluations,
     })
 }
 

@@ -6,6 +6,42 @@ use faer::{Mat, MatRef};
 
 pub(crate) const SQRT3: f64 = 1.732_050_807_568_877_2;
 
+/// exp(x) for x <= 0 (0 below -708), written branch-free so loops over it vectorise; relative
+/// error within a few ulp of `f64::exp` (tested). Range reduction x = k ln 2 + r, |r| <= ln2/2,
+/// then a degree-13 Taylor polynomial (truncation error < 1e-17).
+#[inline(always)]
+pub(crate) fn exp_nonpositive(x: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: adding it rounds to an integer
+    const INV_LN2: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let xc = x.max(-708.0);
+    let shifted = xc * INV_LN2 + MAGIC;
+    let kf = shifted - MAGIC;
+    let r = (xc - kf * LN2_HI) - kf * LN2_LO;
+    let mut p = 1.0 / 6_227_020_800.0; // 1/13!
+    for c in [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
+    }
+    let k = shifted.to_bits().wrapping_sub(MAGIC.to_bits()) as i64;
+    let scale = f64::from_bits(((k + 1023) as u64) << 52);
+    if x >= -708.0 { p * scale } else { 0.0 }
+}
+
 /// Matérn-3/2 kernel with outputscale s and one lengthscale per feature.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Matern32 {
@@ -28,7 +64,7 @@ impl Matern32 {
     #[inline]
     pub fn of_distance(&self, r: f64) -> f64 {
         let t = SQRT3 * r;
-        self.outputscale * (1.0 + t) * (-t).exp()
+        self.outputscale * (1.0 + t) * exp_nonpositive(-t)
     }
 
     /// k(a, b) for two single points given as slices.
@@ -65,16 +101,35 @@ impl Matern32 {
         let d = self.dim();
         debug_assert!(d > 0);
         let (na, nb) = (a.len() / d, b.len() / d);
-        Mat::from_fn(na, nb, |i, j| {
-            let pa = &a[i * d..(i + 1) * d];
-            let pb = &b[j * d..(j + 1) * d];
-            let mut r2 = 0.0;
+        // feature-major copy of `a` so the loop over rows vectorises
+        let mut a_fm = vec![0.0; na * d];
+        for i in 0..na {
             for k in 0..d {
-                let t = pa[k] - pb[k];
-                r2 += t * t;
+                a_fm[k * na + i] = a[i * d + k];
             }
-            self.of_distance(r2.sqrt())
-        })
+        }
+        let mut out = Mat::<f64>::zeros(na, nb);
+        let s = self.outputscale;
+        for j in 0..nb {
+            let pb = &b[j * d..(j + 1) * d];
+            let col = out
+                .col_mut(j)
+                .try_as_col_major_mut()
+                .expect("owned matrix columns are contiguous")
+                .as_slice_mut();
+            for (k, &bk) in pb.iter().enumerate() {
+                let feature = &a_fm[k * na..(k + 1) * na];
+                for (acc, &ak) in col.iter_mut().zip(feature) {
+                    let t = ak - bk;
+                    *acc += t * t;
+                }
+            }
+            for v in col.iter_mut() {
+                let t = SQRT3 * v.sqrt();
+                *v = s * (1.0 + t) * exp_nonpositive(-t);
+            }
+        }
+        out
     }
 
     /// K(a, b): one row per point of `a`, one column per point of `b`.
@@ -111,6 +166,24 @@ mod tests {
     }
 
     #[test]
+    fn fast_exp_matches_std_exp() {
+        let mut worst: f64 = 0.0;
+        for i in 0..200_000 {
+            let x = -(i as f64) * 0.0036; // 0 .. -720
+            let want = x.exp();
+            let got = exp_nonpositive(x);
+            if x >= -708.0 {
+                worst = worst.max((got - want).abs() / want);
+            } else {
+                assert_eq!(got, 0.0);
+            }
+        }
+        assert!(worst < 1e-15, "worst relative error {worst:e}");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert_eq!(exp_nonpositive(f64::NEG_INFINITY), 0.0);
+    }
+
+    #[test]
     fn matrix_matches_pointwise_values() {
         let k = Matern32 {
             outputscale: 1.5,
@@ -125,6 +198,16 @@ mod tests {
                 let ra: Vec<f64> = (0..2).map(|c| a[(i, c)]).collect();
                 let rb: Vec<f64> = (0..2).map(|c| b[(j, c)]).collect();
                 assert!((m[(i, j)] - k.value(&ra, &rb)).abs() < 1e-14);
+                let r: f64 = ra
+                    .iter()
+                    .zip(&rb)
+                    .zip(&k.lengthscales)
+                    .map(|((x, y), l)| ((x - y) / l).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let t = SQRT3 * r;
+                let reference = 1.5 * (1.0 + t) * (-t).exp();
+                assert!((m[(i, j)] - reference).abs() <= 1e-15 * reference.max(1e-300) * 4.0);
             }
         }
     }

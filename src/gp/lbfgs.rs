@@ -1,6 +1,42 @@
 //! A small L-BFGS minimiser with box bounds (projected two-loop direction on the free variables,
 //! projected backtracking Armijo line search). Used by `fit.rs` in log-parameter space; owns no
 //! GP knowledge. An objective may fail at a point (returns `None`): that point counts as +inf.
+//! The gradient is asked for only at accepted points, so rejected line-search trials are cheap.
+
+/// A function to minimise: `value` at a point (remembering it), then optionally `gradient`
+/// at the last point whose value succeeded.
+pub(crate) trait Objective {
+    fn value(&mut self, x: &[f64]) -> Option<f64>;
+    fn gradient(&mut self) -> Option<Vec<f64>>;
+}
+
+/// Adapts a closure returning value and gradient together.
+pub(crate) struct FnObjective<F> {
+    f: F,
+    last_gradient: Option<Vec<f64>>,
+}
+
+impl<F: FnMut(&[f64]) -> Option<(f64, Vec<f64>)>> FnObjective<F> {
+    #[cfg_attr(not(test), allow(dead_code))]
+    pub(crate) fn new(f: F) -> Self {
+        Self {
+            f,
+            last_gradient: None,
+        }
+    }
+}
+
+impl<F: FnMut(&[f64]) -> Option<(f64, Vec<f64>)>> Objective for FnObjective<F> {
+    fn value(&mut self, x: &[f64]) -> Option<f64> {
+        let (v, g) = (self.f)(x)?;
+        self.last_gradient = Some(g);
+        Some(v)
+    }
+
+    fn gradient(&mut self) -> Option<Vec<f64>> {
+        self.last_gradient.take()
+    }
+}
 
 /// Settings of one minimisation.
 #[derive(Clone, Copy, Debug)]
@@ -22,7 +58,7 @@ impl Default for LbfgsOptions {
             max_iterations: 200,
             memory: 10,
             gtol: 1e-6,
-            ftol: 1e-12,
+            ftol: 1e-10,
             max_step: 2.0,
         }
     }
@@ -49,20 +85,18 @@ fn project(x: &mut [f64], lo: &[f64], hi: &[f64]) {
 
 /// Minimises `f` (value and gradient) over the box [lo, hi] from `x0` (projected into the box).
 /// Returns `None` only if `f` fails at the starting point.
-pub(crate) fn minimize<F>(
-    mut f: F,
+pub(crate) fn minimize(
+    f: &mut impl Objective,
     x0: &[f64],
     lo: &[f64],
     hi: &[f64],
     opts: &LbfgsOptions,
-) -> Option<LbfgsOutcome>
-where
-    F: FnMut(&[f64]) -> Option<(f64, Vec<f64>)>,
-{
+) -> Option<LbfgsOutcome> {
     let n = x0.len();
     let mut x = x0.to_vec();
     project(&mut x, lo, hi);
-    let (mut fx, mut g) = f(&x)?;
+    let mut fx = f.value(&x)?;
+    let mut g = f.gradient()?;
     let mut evaluations = 1;
     let mut s_hist: Vec<Vec<f64>> = Vec::new();
     let mut y_hist: Vec<Vec<f64>> = Vec::new();
@@ -141,8 +175,9 @@ where
                 break;
             }
             evaluations += 1;
-            if let Some((ft, gt)) = f(&xt)
+            if let Some(ft) = f.value(&xt)
                 && ft <= fx + 1e-4 * dot(&g, &step)
+                && let Some(gt) = f.gradient()
             {
                 accepted = Some((xt, ft, gt, step));
                 break;
@@ -197,7 +232,14 @@ mod tests {
             max_iterations: 500,
             ..Default::default()
         };
-        let out = minimize(rosenbrock, &[-1.2, 1.0], &[-5.0, -5.0], &[5.0, 5.0], &opts).unwrap();
+        let out = minimize(
+            &mut FnObjective::new(rosenbrock),
+            &[-1.2, 1.0],
+            &[-5.0, -5.0],
+            &[5.0, 5.0],
+            &opts,
+        )
+        .unwrap();
         assert!(
             (out.x[0] - 1.0).abs() < 1e-4 && (out.x[1] - 1.0).abs() < 1e-4,
             "{out:?}"
@@ -208,7 +250,14 @@ mod tests {
     fn respects_bounds_and_stops_at_the_active_one() {
         // minimum at (1, 1) is outside the box; the constrained minimum is (0.5, 0.25)
         let opts = LbfgsOptions::default();
-        let out = minimize(rosenbrock, &[0.0, 0.0], &[-2.0, -2.0], &[0.5, 2.0], &opts).unwrap();
+        let out = minimize(
+            &mut FnObjective::new(rosenbrock),
+            &[0.0, 0.0],
+            &[-2.0, -2.0],
+            &[0.5, 2.0],
+            &opts,
+        )
+        .unwrap();
         assert!(out.x[0] <= 0.5);
         assert!(
             (out.x[0] - 0.5).abs() < 1e-6 && (out.x[1] - 0.25).abs() < 1e-4,
@@ -225,8 +274,9 @@ mod tests {
                 Some(((x[0] - 3.0).powi(2), vec![2.0 * (x[0] - 3.0)]))
             }
         };
-        let out = minimize(f, &[0.0], &[-10.0], &[10.0], &LbfgsOptions::default()).unwrap();
+        let opts = LbfgsOptions::default();
+        let out = minimize(&mut FnObjective::new(f), &[0.0], &[-10.0], &[10.0], &opts).unwrap();
         assert!(out.x[0] <= 2.0 && out.x[0] > 1.5, "{out:?}");
-        assert!(minimize(f, &[5.0], &[-10.0], &[10.0], &LbfgsOptions::default()).is_none());
+        assert!(minimize(&mut FnObjective::new(f), &[5.0], &[-10.0], &[10.0], &opts).is_none());
     }
 }

@@ -8,7 +8,7 @@ use faer::{Mat, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
 use super::cholesky::{factor_with_jitter, logdet_of_factor, solve_lower_in_place};
-use super::kernel::SQRT3;
+use super::kernel::{SQRT3, exp_nonpositive};
 use super::{ExactGp, GpError, Matern32};
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -29,14 +29,65 @@ pub(crate) fn lml_from_factor(l: MatRef<'_, f64>, z: &[f64]) -> f64 {
         - 0.5 * n as f64 * LN_2PI
 }
 
+/// Column-major view of one matrix column as a slice.
+fn col_slice(m: MatRef<'_, f64>, j: usize) -> &[f64] {
+    m.col(j)
+        .try_as_col_major()
+        .expect("owned matrix columns are contiguous")
+        .as_slice()
+}
+
+/// Rows of `x_scaled` (row-major, d features) stored feature-major, so loops over points
+/// vectorise.
+fn feature_major(x_scaled: &[f64], d: usize) -> Vec<f64> {
+    let n = x_scaled.len() / d;
+    let mut out = vec![0.0; n * d];
+    for i in 0..n {
+        for k in 0..d {
+            out[k * n + i] = x_scaled[i * d + k];
+        }
+    }
+    out
+}
+
+/// For column j, fills `k_col[i]` = k(x_i, x_j) and `e_col[i]` = exp(-sqrt(3) r_ij) for i > j.
+fn kernel_column_below(
+    kernel: &Matern32,
+    x_fm: &[f64],
+    n: usize,
+    j: usize,
+    k_col: &mut [f64],
+    e_col: &mut [f64],
+) {
+    let s = kernel.outputscale;
+    let r2 = &mut k_col[j + 1..n];
+    r2.fill(0.0);
+    for k in 0..kernel.dim() {
+        let feature = &x_fm[k * n..(k + 1) * n];
+        let fj = feature[j];
+        for (acc, &fi) in r2.iter_mut().zip(&feature[j + 1..]) {
+            let t = fi - fj;
+            *acc += t * t;
+        }
+    }
+    for (kv, ev) in r2.iter_mut().zip(&mut e_col[j + 1..n]) {
+        let t = SQRT3 * kv.sqrt();
+        let e = exp_nonpositive(-t);
+        *ev = e;
+        *kv = s * (1.0 + t) * e;
+    }
+}
+
 /// Gradient from the factor L of C, the whitened residual z, the kernel, the scaled inputs
 /// (row-major) and the nugget. O(n^3) for C^-1 (via the factor, never a general inverse).
+/// `pairs`, when given, holds (K, exp(-sqrt(3) r)) for every pair (strict lower triangles).
 pub(crate) fn lml_gradient_from_factor(
     l: MatRef<'_, f64>,
     z: &[f64],
     kernel: &Matern32,
     x_scaled: &[f64],
     nugget: f64,
+    pairs: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
 ) -> LmlGradient {
     let n = z.len();
     let d = kernel.dim();
@@ -51,6 +102,7 @@ pub(crate) fn lml_gradient_from_factor(
     // alpha = L^-T z
     let mut alpha = Mat::from_fn(n, 1, |i, _| z[i]);
     super::cholesky::solve_lower_transpose_in_place(l, alpha.as_mut());
+    let alpha: Vec<f64> = (0..n).map(|i| alpha[(i, 0)]).collect();
     // C^-1, lower triangle only
     let mut cinv = Mat::<f64>::zeros(n, n);
     let mut buf =
@@ -62,34 +114,41 @@ pub(crate) fn lml_gradient_from_factor(
         MemStack::new(&mut buf),
     );
     let s = kernel.outputscale;
+    let x_fm = feature_major(x_scaled, d);
+    let (mut k_buf, mut e_buf) = (vec![0.0; n], vec![0.0; n]);
+    let mut weighted = vec![0.0; n];
     let mut trace_w = 0.0;
     let mut g_s = 0.0;
     let mut g_l = vec![0.0; d];
-    let mut delta2 = vec![0.0; d];
     for j in 0..n {
-        let aj = alpha[(j, 0)];
+        let aj = alpha[j];
         let wjj = aj * aj - cinv[(j, j)];
         trace_w += wjj;
         g_s += wjj * s;
-        let pj = &x_scaled[j * d..(j + 1) * d];
-        let col = cinv.col(j);
+        let (k_col, e_col) = match pairs {
+            Some((k, e)) => (col_slice(k, j), col_slice(e, j)),
+            None => {
+                kernel_column_below(kernel, &x_fm, n, j, &mut k_buf, &mut e_buf);
+                (&k_buf[..], &e_buf[..])
+            }
+        };
+        let cinv_col = col_slice(cinv.as_ref(), j);
+        // W_ij (both triangles, hence 2) times dk/dlog s = k and 3 s exp(-sqrt(3) r)
         for i in (j + 1)..n {
-            let w = 2.0 * (alpha[(i, 0)] * aj - col[i]);
-            let pi = &x_scaled[i * d..(i + 1) * d];
-            let mut r2 = 0.0;
-            for k in 0..d {
-                let t = pi[k] - pj[k];
-                delta2[k] = t * t;
-                r2 += delta2[k];
+            let w = 2.0 * (alpha[i] * aj - cinv_col[i]);
+            g_s += w * k_col[i];
+            weighted[i] = w * 3.0 * s * e_col[i];
+        }
+        // dk/dlog l_d = 3 s exp(-sqrt(3) r) (Delta_d / l_d)^2
+        for (k, gk) in g_l.iter_mut().enumerate() {
+            let feature = &x_fm[k * n..(k + 1) * n];
+            let fj = feature[j];
+            let mut acc = 0.0;
+            for (wi, &fi) in weighted[j + 1..].iter().zip(&feature[j + 1..]) {
+                let t = fi - fj;
+                acc += wi * t * t;
             }
-            let t = SQRT3 * r2.sqrt();
-            let e = (-t).exp();
-            g_s += w * s * (1.0 + t) * e;
-            // dk/dlog l_d = 3 s exp(-sqrt(3) r) (Delta_d / l_d)^2
-            let common = w * 3.0 * s * e;
-            for k in 0..d {
-                g_l[k] += common * delta2[k];
-            }
+            *gk += acc;
         }
     }
     grad.log_outputscale = 0.5 * g_s;
@@ -98,20 +157,44 @@ pub(crate) fn lml_gradient_from_factor(
     grad
 }
 
-/// Factors C = K + diag(noise) + nugget I (with jitter escalation) for scaled inputs and
-/// returns the LML and, if asked, its gradient; `residual` = y - m.
-pub(crate) fn evaluate(
+/// C = K + diag(noise) + nugget I factored for one hyperparameter setting, with what the
+/// gradient needs kept (each kernel exponential is computed once and shared).
+pub(crate) struct Factored {
+    /// C itself (lower triangle): its strict lower triangle is K.
+    c: Mat<f64>,
+    l: Mat<f64>,
+    z: Vec<f64>,
+    exp_neg: Mat<f64>,
+    pub lml: f64,
+}
+
+/// Factors C (with jitter escalation) for scaled inputs; `residual` = y - m.
+pub(crate) fn factorise(
     kernel: &Matern32,
     x_scaled: &[f64],
     residual: &[f64],
     noise_var: &[f64],
     nugget: f64,
-    with_gradient: bool,
-) -> Result<(f64, Option<LmlGradient>), GpError> {
+) -> Result<Factored, GpError> {
     let n = residual.len();
-    let mut c = kernel.matrix_scaled(x_scaled, x_scaled);
-    for i in 0..n {
-        c[(i, i)] += noise_var[i] + nugget;
+    let x_fm = feature_major(x_scaled, kernel.dim());
+    // strict lower triangles of K and exp(-sqrt(3) r); C adds the diagonal (the Cholesky reads
+    // only the lower triangle)
+    let mut c = Mat::<f64>::zeros(n, n);
+    let mut exp_neg = Mat::<f64>::zeros(n, n);
+    for j in 0..n {
+        let k_col = c
+            .col_mut(j)
+            .try_as_col_major_mut()
+            .expect("owned matrix columns are contiguous")
+            .as_slice_mut();
+        let e_col = exp_neg
+            .col_mut(j)
+            .try_as_col_major_mut()
+            .expect("owned matrix columns are contiguous")
+            .as_slice_mut();
+        kernel_column_below(kernel, &x_fm, n, j, k_col, e_col);
+        k_col[j] = kernel.outputscale + noise_var[j] + nugget;
     }
     let (l, _) = factor_with_jitter(c.as_ref(), "observation covariance C")?;
     let mut z = Mat::from_fn(n, 1, |i, _| residual[i]);
@@ -123,19 +206,42 @@ pub(crate) fn evaluate(
             what: "log marginal likelihood".into(),
         });
     }
-    let grad =
-        with_gradient.then(|| lml_gradient_from_factor(l.as_ref(), &z, kernel, x_scaled, nugget));
-    if let Some(g) = &grad {
+    Ok(Factored {
+        c,
+        l,
+        z,
+        exp_neg,
+        lml,
+    })
+}
+
+impl Factored {
+    /// The analytic gradient at the factored point (same kernel, inputs and nugget).
+    pub(crate) fn gradient(
+        &self,
+        kernel: &Matern32,
+        x_scaled: &[f64],
+        nugget: f64,
+    ) -> Result<LmlGradient, GpError> {
+        let g = lml_gradient_from_factor(
+            self.l.as_ref(),
+            &self.z,
+            kernel,
+            x_scaled,
+            nugget,
+            Some((self.c.as_ref(), self.exp_neg.as_ref())),
+        );
         let finite = g.log_outputscale.is_finite()
             && g.log_nugget.is_finite()
             && g.log_lengthscales.iter().all(|v| v.is_finite());
-        if !finite {
-            return Err(GpError::NonFinite {
+        if finite {
+            Ok(g)
+        } else {
+            Err(GpError::NonFinite {
                 what: "log marginal likelihood gradient".into(),
-            });
+            })
         }
     }
-    Ok((lml, grad))
 }
 
 impl ExactGp {
@@ -153,6 +259,7 @@ impl ExactGp {
             &self.kernel,
             &self.x_scaled,
             self.hyper.nugget,
+            None,
         )
     }
 }
