@@ -175,6 +175,14 @@ fn paper_field() {
     }
     for slack in [0, 15] {
         let req = PlanRequest {
+            planner: Planner::Auto,
+            ..PlanRequest::new(pose, 4, slack)
+        };
+        let (d, plan) = time(&paper, &req, 5);
+        report(&format!("auto slack {slack}"), d, &plan);
+    }
+    for slack in [0, 15] {
+        let req = PlanRequest {
             planner: Planner::Segmented,
             ..PlanRequest::new(pose, 4, slack)
         };
@@ -194,12 +202,18 @@ fn big_field() {
         t.elapsed().as_secs_f64() * 1e3
     );
     for slack in [0, 5] {
-        let req = PlanRequest {
-            planner: Planner::Auto,
-            time_limit: Duration::from_secs(10),
-            ..PlanRequest::new(pose, 4, slack)
-        };
-        let (d, plan) = time(&big, &req, 3);
-        report(&format!("auto slack {slack}"), d, &plan);
+        for limit_ms in [1000u64, 5000] {
+            let req = PlanRequest {
+                planner: Planner::Auto,
+                time_limit: Duration::from_millis(limit_ms),
+                ..PlanRequest::new(pose, 4, slack)
+            };
+            let (d, plan) = time(&big, &req, 1);
+            report(
+                &format!("auto slack {slack}, time limit {limit_ms} ms"),
+                d,
+                &plan,
+            );
+        }
     }
 }
