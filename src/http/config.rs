@@ -1,0 +1,172 @@
+//! Server configuration: the `serve` command line (clap, every flag also an env var) and the
+//! request limits the handlers enforce.
+//!
+//! `Limits::default()` equals the command-line defaults, so tests and embedders get the same
+//! server as `phenoplan serve`. The listen/auth rule lives here too: a non-loopback address
+//! without a token is refused unless `--allow-unauthenticated` is given.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+
+pub const DEFAULT_MAX_BODY_BYTES: usize = 8 * 1024 * 1024;
+pub const DEFAULT_MAX_PLOTS: usize = 20_000;
+pub const DEFAULT_MAX_BATCH: usize = 10_000;
+pub const DEFAULT_MAX_P: usize = 64;
+pub const DEFAULT_MAX_SLACK: usize = 30;
+pub const DEFAULT_MAX_CANDIDATES: u64 = 50_000_000;
+pub const DEFAULT_PLAN_CANDIDATES: u64 = 1_000_000;
+pub const DEFAULT_MAX_PLAN_TIME_MS: u64 = 30_000;
+pub const DEFAULT_PLAN_TIME_MS: u64 = 5_000;
+pub const DEFAULT_REQUEST_TIMEOUT_MS: u64 = 60_000;
+pub const DEFAULT_MAX_PAGE: usize = 10_000;
+
+/// Limits on what one request may ask for. Each has a flag and an env var.
+#[derive(Args, Clone, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest accepted request body, in bytes (413 above).
+    #[arg(long, env = "PHENOPLAN_MAX_BODY_BYTES", default_value_t = DEFAULT_MAX_BODY_BYTES)]
+    pub max_body_bytes: usize,
+    /// Most plots one field may have.
+    #[arg(long, env = "PHENOPLAN_MAX_PLOTS", default_value_t = DEFAULT_MAX_PLOTS)]
+    pub max_plots: usize,
+    /// Most readings in one POST .../measurements batch.
+    #[arg(long, env = "PHENOPLAN_MAX_BATCH", default_value_t = DEFAULT_MAX_BATCH)]
+    pub max_batch: usize,
+    /// Largest p (static plots per plan).
+    #[arg(long, env = "PHENOPLAN_MAX_P", default_value_t = DEFAULT_MAX_P)]
+    pub max_p: usize,
+    /// Largest slack xi (extra path length over the shortest) a plan may ask for.
+    #[arg(long, env = "PHENOPLAN_MAX_SLACK", default_value_t = DEFAULT_MAX_SLACK)]
+    pub max_slack: usize,
+    /// Largest max_candidates a plan may ask for.
+    #[arg(long, env = "PHENOPLAN_MAX_CANDIDATES", default_value_t = DEFAULT_MAX_CANDIDATES)]
+    pub max_candidates: u64,
+    /// max_candidates of a plan that does not give one.
+    #[arg(long, env = "PHENOPLAN_PLAN_CANDIDATES", default_value_t = DEFAULT_PLAN_CANDIDATES)]
+    pub default_candidates: u64,
+    /// Largest time_limit_ms a plan may ask for.
+    #[arg(long, env = "PHENOPLAN_MAX_PLAN_TIME_MS", default_value_t = DEFAULT_MAX_PLAN_TIME_MS)]
+    pub max_plan_time_ms: u64,
+    /// time_limit_ms of a plan that does not give one.
+    #[arg(long, env = "PHENOPLAN_PLAN_TIME_MS", default_value_t = DEFAULT_PLAN_TIME_MS)]
+    pub default_plan_time_ms: u64,
+    /// Whole-request timeout (408 after it).
+    #[arg(long, env = "PHENOPLAN_REQUEST_TIMEOUT_MS", default_value_t = DEFAULT_REQUEST_TIMEOUT_MS)]
+    pub request_timeout_ms: u64,
+    /// Largest page of GET .../measurements.
+    #[arg(long, env = "PHENOPLAN_MAX_PAGE", default_value_t = DEFAULT_MAX_PAGE)]
+    pub max_page: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_body_bytes: DEFAULT_MAX_BODY_BYTES,
+            max_plots: DEFAULT_MAX_PLOTS,
+            max_batch: DEFAULT_MAX_BATCH,
+            max_p: DEFAULT_MAX_P,
+            max_slack: DEFAULT_MAX_SLACK,
+            max_candidates: DEFAULT_MAX_CANDIDATES,
+            default_candidates: DEFAULT_PLAN_CANDIDATES,
+            max_plan_time_ms: DEFAULT_MAX_PLAN_TIME_MS,
+            default_plan_time_ms: DEFAULT_PLAN_TIME_MS,
+            request_timeout_ms: DEFAULT_REQUEST_TIMEOUT_MS,
+            max_page: DEFAULT_MAX_PAGE,
+        }
+    }
+}
+
+impl Limits {
+    pub fn request_timeout(&self) -> Duration {
+        Duration::from_millis(self.request_timeout_ms)
+    }
+}
+
+/// How log lines are written to stderr.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    #[default]
+    Text,
+    Json,
+}
+
+/// `phenoplan serve`.
+#[derive(Args, Clone, Debug)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, env = "PHENOPLAN_LISTEN", default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// SQLite path (`phenoplan.db`, `sqlite://...`) or `postgres://...` URL.
+    #[arg(long, env = "DATABASE_URL", default_value = "phenoplan.db")]
+    pub database: String,
+    /// Bearer token every /v1 route requires (unset: no authentication).
+    #[arg(long, env = "PHENOPLAN_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
+    /// Allow listening on a non-loopback address without --auth-token.
+    #[arg(long, env = "PHENOPLAN_ALLOW_UNAUTHENTICATED")]
+    pub allow_unauthenticated: bool,
+    #[command(flatten)]
+    pub limits: Limits,
+}
+
+impl ServeArgs {
+    /// The token, with an empty string meaning "none" (so `PHENOPLAN_AUTH_TOKEN=` disables auth).
+    pub fn token(&self) -> Option<&str> {
+        self.auth_token.as_deref().filter(|t| !t.is_empty())
+    }
+
+    /// Refuses a configuration that would expose an unauthenticated API beyond this machine.
+    pub fn check_exposure(&self) -> Result<(), String> {
+        if self.token().is_none() && !self.listen.ip().is_loopback() && !self.allow_unauthenticated {
+            return Err(format!(
+                "refusing to listen on {} without authentication: set --auth-token / PHENOPLAN_AUTH_TOKEN, \
+                 or pass --allow-unauthenticated on a trusted network",
+                self.listen
+            ));
+        }
+        if self.limits.request_timeout_ms <= self.limits.max_plan_time_ms {
+            return Err(format!(
+                "--request-timeout-ms ({}) must exceed --max-plan-time-ms ({}) so a plan can finish",
+                self.limits.request_timeout_ms, self.limits.max_plan_time_ms
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: ServeArgs,
+    }
+
+    #[test]
+    fn defaults_match_limits_default() {
+        let cli = Cli::try_parse_from(["x"]).unwrap();
+        assert_eq!(cli.serve.limits, Limits::default());
+        assert_eq!(cli.serve.listen.to_string(), "127.0.0.1:8080");
+        assert_eq!(cli.serve.database, "phenoplan.db");
+        assert!(Limits::default().max_slack >= 15);
+        assert!(Limits::default().max_candidates >= 1_000_000);
+        assert!(Limits::default().max_plan_time_ms >= 10_000);
+    }
+
+    #[test]
+    fn public_listen_needs_token_or_explicit_opt_out() {
+        let open = Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080"]).unwrap().serve;
+        assert!(open.check_exposure().unwrap_err().contains("--auth-token"));
+        let token = Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080", "--auth-token", "s3cret"]).unwrap().serve;
+        assert!(token.check_exposure().is_ok());
+        let opted = Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080", "--allow-unauthenticated"]).unwrap().serve;
+        assert!(opted.check_exposure().is_ok());
+        let local = Cli::try_parse_from(["x"]).unwrap().serve;
+        assert!(local.check_exposure().is_ok());
+    }
+}

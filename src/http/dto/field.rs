@@ -1,0 +1,209 @@
+//! Bodies of `POST/GET/DELETE /v1/fields`: layout, plots, noise, GP hyperparameters, fusion.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// The occupancy grid of a field: `{"grid": [...]}` or `{"rows_ranges": {...}}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+#[schema(example = json!({"rows_ranges": {"plot_columns": 10, "ranges": 20, "alley_every": 5}}))]
+pub enum LayoutBody {
+    /// One string per grid row, north first: `.` free, `#` blocked.
+    Grid(Vec<String>),
+    /// The standard breeding field: plot columns on even grid columns, alleys as full rows.
+    RowsRanges(RowsRangesBody),
+}
+
+/// A rows x ranges breeding field (DESIGN.md section 2).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"plot_columns": 15, "ranges": 25, "alley_every": 5}))]
+pub struct RowsRangesBody {
+    /// Number of plot columns (grid width is 2 * plot_columns - 1).
+    pub plot_columns: usize,
+    /// Number of ranges (1-based in plot positions).
+    pub ranges: usize,
+    /// An alley row before range 1 and after every `alley_every` ranges.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alley_every: Option<usize>,
+    /// Explicit alley positions: range counts after which an alley row sits (0 = before range 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alleys_after: Option<Vec<usize>>,
+}
+
+/// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"column": 0, "range": 1}))]
+pub struct PlotPosition {
+    pub column: usize,
+    pub range: usize,
+}
+
+/// A plot as given when creating a field: either `cell` or (rows_ranges only) `position`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"id": "P-0001", "position": {"column": 0, "range": 1}, "features": [0.0, 1.0, 0.8, 0.41], "holdout": false}))]
+pub struct PlotBody {
+    /// The client's id for the plot, unique in the field.
+    pub id: String,
+    /// `[row, col]` of the free cell where the robot measures this plot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cell: Option<[usize; 2]>,
+    /// Instead of `cell`, for rows_ranges layouts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position: Option<PlotPosition>,
+    /// Feature values, in the field's feature order.
+    pub features: Vec<f64>,
+    /// Never planned for, never entering the model: kept for evaluation.
+    #[serde(default)]
+    pub holdout: bool,
+}
+
+/// A plot as stored: its cell resolved.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"id": "P-0001", "cell": [1, 0], "features": [0.0, 1.0, 0.8, 0.41], "holdout": false}))]
+pub struct PlotInfo {
+    pub id: String,
+    pub cell: [usize; 2],
+    pub features: Vec<f64>,
+    pub holdout: bool,
+}
+
+/// Standard deviations of the two sensors (used for readings that give no `std`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"static_std": 0.5, "mobile_std": 2.5}))]
+pub struct NoiseBody {
+    pub static_std: f64,
+    pub mobile_std: f64,
+}
+
+/// The string `"data"`: the GP mean is the mean of the fused targets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum DataMean {
+    Data,
+}
+
+/// The constant GP mean: a number, or `"data"` (the mean of the fused targets).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum MeanBody {
+    Fixed(f64),
+    Data(DataMean),
+}
+
+impl Default for MeanBody {
+    fn default() -> Self {
+        MeanBody::Data(DataMean::Data)
+    }
+}
+
+/// Matern 3/2 ARD hyperparameters (one lengthscale per feature) and the nugget variance.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"outputscale": 4.0, "lengthscales": [3.0, 4.0, 0.3, 0.1], "nugget": 0.01, "mean": "data"}))]
+pub struct GpBody {
+    pub outputscale: f64,
+    pub lengthscales: Vec<f64>,
+    pub nugget: f64,
+    #[serde(default)]
+    pub mean: MeanBody,
+}
+
+/// How repeated readings of one plot are fused (DESIGN.md section 4).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FusionBody {
+    /// Precision weighting of every reading (variance shrinks with repeats).
+    #[default]
+    Precision,
+    /// The paper's two-source formula on the mean of each kind.
+    Paper,
+}
+
+/// `POST /v1/fields`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "name": "demo",
+    "layout": {"rows_ranges": {"plot_columns": 2, "ranges": 3, "alley_every": 3}},
+    "features": ["row", "range"],
+    "plots": [
+        {"id": "A1", "position": {"column": 0, "range": 1}, "features": [0.0, 1.0]},
+        {"id": "A2", "position": {"column": 0, "range": 2}, "features": [0.0, 2.0]},
+        {"id": "B1", "cell": [1, 2], "features": [1.0, 1.0], "holdout": true}
+    ],
+    "noise": {"static_std": 0.5, "mobile_std": 2.5},
+    "gp": {"outputscale": 1.0, "lengthscales": [1.0, 2.0], "nugget": 0.01, "mean": "data"},
+    "fusion": "precision"
+}))]
+pub struct CreateField {
+    pub name: String,
+    pub layout: LayoutBody,
+    /// Feature names; every plot gives one value per name, in this order.
+    pub features: Vec<String>,
+    pub plots: Vec<PlotBody>,
+    pub noise: NoiseBody,
+    /// Without hyperparameters the field must be fitted (`POST .../fit`) before it can plan or predict.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gp: Option<GpBody>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fusion: Option<FusionBody>,
+}
+
+/// A field as listed by `GET /v1/fields`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"id": "3f2a9c0d4e5b6a7c8d9e0f1a2b3c4d5e", "name": "demo", "version": 3,
+    "created_at": "2026-01-01T12:00:00.000Z", "plot_count": 200, "measurement_count": 42, "fitted": true}))]
+pub struct FieldSummary {
+    pub id: String,
+    pub name: String,
+    /// Bumped by every accepted batch of readings and every fit.
+    pub version: i64,
+    pub created_at: String,
+    pub plot_count: i64,
+    pub measurement_count: i64,
+    /// Whether the field has GP hyperparameters (given at creation or fitted).
+    pub fitted: bool,
+}
+
+/// `GET /v1/fields`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FieldList {
+    pub fields: Vec<FieldSummary>,
+}
+
+/// A field with its configuration, counts and current hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"id": "3f2a9c0d4e5b6a7c8d9e0f1a2b3c4d5e", "name": "demo", "version": 0,
+    "created_at": "2026-01-01T12:00:00.000Z", "plot_count": 3, "holdout_count": 1, "measurement_count": 0,
+    "fit_count": 0, "plan_count": 0, "fitted": true, "grid": {"height": 5, "width": 3},
+    "layout": {"rows_ranges": {"plot_columns": 2, "ranges": 3, "alley_every": 3}},
+    "features": ["row", "range"], "noise": {"static_std": 0.5, "mobile_std": 2.5},
+    "gp": {"outputscale": 1.0, "lengthscales": [1.0, 2.0], "nugget": 0.01, "mean": "data"},
+    "fusion": "precision",
+    "plots": [{"id": "A1", "cell": [1, 0], "features": [0.0, 1.0], "holdout": false}]}))]
+pub struct FieldDetail {
+    pub id: String,
+    pub name: String,
+    pub version: i64,
+    pub created_at: String,
+    pub plot_count: i64,
+    pub holdout_count: usize,
+    pub measurement_count: i64,
+    pub fit_count: i64,
+    pub plan_count: i64,
+    /// Whether the field has GP hyperparameters; an unfitted field answers plan/predict with 409.
+    pub fitted: bool,
+    pub grid: GridSize,
+    pub layout: LayoutBody,
+    pub features: Vec<String>,
+    pub noise: NoiseBody,
+    /// Current hyperparameters (null until given or fitted).
+    pub gp: Option<GpBody>,
+    pub fusion: FusionBody,
+    pub plots: Vec<PlotInfo>,
+}
+
+/// Size of the occupancy grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct GridSize {
+    pub height: usize,
+    pub width: usize,
+}

@@ -1,0 +1,219 @@
+//! Bodies of the model routes: fit, plan, predict and the map's query.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+use super::{GpBody, KindBody};
+
+/// `POST /v1/fields/{id}/fit` (the body is optional).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"restarts": 3, "fix_nugget": 0.0}))]
+pub struct FitBody {
+    /// Random restarts of the optimiser besides the data-driven start (default 3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub restarts: Option<usize>,
+    /// Fix the nugget variance to this value instead of learning it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fix_nugget: Option<f64>,
+    /// Optimiser iterations per start (default 200).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_iterations: Option<usize>,
+    /// Seed of the restarts (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+}
+
+/// The stored result of a fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"hyperparameters": {"outputscale": 4.1, "lengthscales": [3.2, 4.0], "nugget": 0.02, "mean": "data"},
+    "log_marginal_likelihood": -57.3, "iterations": 143, "elapsed_ms": 38.5, "version": 5}))]
+pub struct FitResponse {
+    pub hyperparameters: GpBody,
+    pub log_marginal_likelihood: f64,
+    pub iterations: usize,
+    pub elapsed_ms: f64,
+    /// The field version after storing the fit.
+    pub version: i64,
+}
+
+/// Robot heading.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub enum HeadingBody {
+    N,
+    E,
+    S,
+    W,
+}
+
+/// Where the robot is: a free cell `[row, col]` and its heading.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"cell": [0, 0], "heading": "S"}))]
+pub struct PoseBody {
+    pub cell: [usize; 2],
+    pub heading: HeadingBody,
+}
+
+/// How the path is chosen.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StrategyBody {
+    #[default]
+    MaxEntropy,
+    Shortest,
+    EquiSample,
+    NaiveStatic,
+    NaiveMobile,
+}
+
+/// The path score.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CriterionBody {
+    /// H(P_m | A*, D): entropy of the path's mobile observations.
+    #[default]
+    Entropy,
+    /// I(f; P_m | A*, D): does not reward noise.
+    MutualInformation,
+}
+
+/// The search algorithm.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannerBody {
+    Exact,
+    Enumerate,
+    Segmented,
+    /// Exact when it fits the limits, else segmented.
+    #[default]
+    Auto,
+}
+
+/// `POST /v1/fields/{id}/plan`. Everything but `pose` has a default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 4, "slack": 0, "strategy": "max_entropy",
+    "criterion": "entropy", "planner": "auto", "max_candidates": 1000000, "time_limit_ms": 2000, "seed": 7}))]
+pub struct PlanBody {
+    pub pose: PoseBody,
+    /// Static plots (waypoints) to visit (default 4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p: Option<i64>,
+    /// Extra path length allowed over the shortest tour of the waypoints (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slack: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<StrategyBody>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub criterion: Option<CriterionBody>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub planner: Option<PlannerBody>,
+    /// Most candidate paths to examine (default: the server's --plan-candidates).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_candidates: Option<u64>,
+    /// Time budget of the search in ms (default: the server's --plan-time-ms).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_limit_ms: Option<u64>,
+    /// Seed of the randomised strategies (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// Distance budget: truncate the path after this many moves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distance: Option<usize>,
+}
+
+/// A reading the plan asks for, in path order.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"plot_id": "A2", "kind": "mobile"}))]
+pub struct PlannedObservation {
+    pub plot_id: String,
+    pub kind: KindBody,
+}
+
+/// The next batch: where to stop (static plots) and how to drive there.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"plan_id": 12, "static_plots": ["A2"], "path": [[0, 0], [1, 0], [2, 0]], "end_heading": "S",
+    "observations": [{"plot_id": "A1", "kind": "mobile"}, {"plot_id": "A2", "kind": "static"}],
+    "length": 2, "budget": 2, "score": 1.73, "candidates": 1, "complete": true, "elapsed_ms": 0.4, "version": 3}))]
+pub struct PlanResponse {
+    /// Id of the stored plan.
+    pub plan_id: i64,
+    /// Plot ids chosen for static readings (A*).
+    pub static_plots: Vec<String>,
+    /// Cells `[row, col]` of the path, the start included.
+    pub path: Vec<[usize; 2]>,
+    pub end_heading: HeadingBody,
+    /// The readings to take, in path order.
+    pub observations: Vec<PlannedObservation>,
+    /// Moves in the path.
+    pub length: usize,
+    /// Cost bound used: the shortest tour plus slack.
+    pub budget: usize,
+    pub score: f64,
+    /// Candidate paths examined.
+    pub candidates: u64,
+    /// False when a limit stopped the search (the best path found so far is returned).
+    pub complete: bool,
+    pub elapsed_ms: f64,
+    /// The field version the plan was computed against.
+    pub version: i64,
+}
+
+/// `POST /v1/fields/{id}/predict` (the body is optional: all plots).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"holdout": true, "truth": {"B1": 104.2}}))]
+pub struct PredictBody {
+    /// Plots to predict; omitted: all plots (or the holdout set with `holdout: true`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plot_ids: Option<Vec<String>>,
+    /// Predict the holdout plots.
+    #[serde(default)]
+    pub holdout: bool,
+    /// Ground truth by plot id; the response then has the mean absolute error over those plots.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<BTreeMap<String, f64>>,
+}
+
+/// Posterior of the latent trait at one plot.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"plot_id": "B1", "mean": 103.7, "variance": 1.9}))]
+pub struct PredictionBody {
+    pub plot_id: String,
+    pub mean: f64,
+    pub variance: f64,
+}
+
+/// `POST /v1/fields/{id}/predict` response.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"predictions": [{"plot_id": "B1", "mean": 103.7, "variance": 1.9}], "mae": 0.5, "version": 3}))]
+pub struct PredictResponse {
+    pub predictions: Vec<PredictionBody>,
+    /// Mean absolute error against `truth` (only when truth was given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mae: Option<f64>,
+    pub version: i64,
+}
+
+/// Which quantity the map colours.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MapLayer {
+    /// Posterior mean.
+    #[default]
+    Mean,
+    /// Posterior standard deviation.
+    Std,
+    /// Number of readings per plot.
+    Samples,
+}
+
+/// `GET /v1/fields/{id}/map.svg`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct MapQuery {
+    /// mean (default), std or samples.
+    pub layer: Option<MapLayer>,
+}

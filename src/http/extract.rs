@@ -1,0 +1,242 @@
+//! Extractors and middleware that repeat across handlers: a JSON body and a query string whose
+//! rejections are problem+json with a JSON pointer, and the bearer-token check for `/v1`.
+//!
+//! `ApiJson` insists on a JSON content type (415 otherwise), maps an oversized body to 413, a
+//! body that is not JSON to 400, and JSON of the wrong shape (missing member, wrong type, number
+//! out of f64 range) to 422 pointing at the member.
+
+use std::sync::Arc;
+
+use axum::extract::{FromRequest, FromRequestParts, Request};
+use axum::http::{StatusCode, header, request::Parts};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use axum::body::Bytes;
+use serde::de::DeserializeOwned;
+use subtle::ConstantTimeEq;
+
+use super::error::ApiError;
+
+/// A JSON request body, deserialised with a pointer to the first bad member on failure.
+#[derive(Clone, Debug)]
+pub struct ApiJson<T>(pub T);
+
+impl<S, T> FromRequest<S> for ApiJson<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        require_json_content_type(req.headers())?;
+        let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
+            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::payload_too_large()
+            } else {
+                ApiError::malformed(format!("could not read the body: {rejection}"))
+            }
+        })?;
+        parse_json(&bytes).map(ApiJson)
+    }
+}
+
+/// Like [`ApiJson`] but an empty body (no content type needed) yields `T::default()`.
+#[derive(Clone, Debug)]
+pub struct OptionalJson<T>(pub T);
+
+impl<S, T> FromRequest<S> for OptionalJson<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned + Default,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let has_content_type = req.headers().contains_key(header::CONTENT_TYPE);
+        let headers = req.headers().clone();
+        let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
+            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::payload_too_large()
+            } else {
+                ApiError::malformed(format!("could not read the body: {rejection}"))
+            }
+        })?;
+        if bytes.iter().all(u8::is_ascii_whitespace) {
+            return Ok(OptionalJson(T::default()));
+        }
+        if has_content_type {
+            require_json_content_type(&headers)?;
+        } else {
+            return Err(ApiError::unsupported_media_type("a request body needs Content-Type: application/json"));
+        }
+        parse_json(&bytes).map(OptionalJson)
+    }
+}
+
+fn require_json_content_type(headers: &axum::http::HeaderMap) -> Result<(), ApiError> {
+    let Some(value) = headers.get(header::CONTENT_TYPE) else {
+        return Err(ApiError::unsupported_media_type("expected Content-Type: application/json"));
+    };
+    let essence = value
+        .to_str()
+        .unwrap_or("")
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    let is_json = essence == "application/json"
+        || (essence.starts_with("application/") && essence.ends_with("+json"));
+    if is_json {
+        Ok(())
+    } else {
+        Err(ApiError::unsupported_media_type(format!(
+            "expected Content-Type: application/json, got {essence:?}"
+        )))
+    }
+}
+
+/// Parses `bytes` as JSON into `T`; errors carry a JSON pointer to the failing member.
+pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|err| {
+        let pointer = path_pointer(err.path());
+        let inner = err.into_inner();
+        json_error(inner, pointer)
+    })?;
+    de.end().map_err(|err| json_error(err, String::new()))?;
+    Ok(value)
+}
+
+fn json_error(err: serde_json::Error, pointer: String) -> ApiError {
+    use serde_json::error::Category;
+    let message = err.to_string();
+    let shape_error = matches!(err.classify(), Category::Data) || message.starts_with("number out of range");
+    if shape_error {
+        let detail = if message.starts_with("number out of range") {
+            format!("{message} (numbers must be finite f64 values)")
+        } else {
+            message
+        };
+        ApiError::validation(pointer, detail)
+    } else {
+        let e = ApiError::malformed(format!("the body is not valid JSON: {message}"));
+        if pointer.is_empty() { e } else { e.at(pointer) }
+    }
+}
+
+fn path_pointer(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let segments: Vec<String> = path
+        .iter()
+        .filter_map(|segment| match segment {
+            Segment::Seq { index } => Some(index.to_string()),
+            Segment::Map { key } => Some(key.clone()),
+            Segment::Enum { variant } => Some(variant.clone()),
+            Segment::Unknown => None,
+        })
+        .collect();
+    super::error::pointer(segments)
+}
+
+/// A query string deserialised with problem+json rejections (422 with a pointer to the parameter).
+#[derive(Clone, Debug)]
+pub struct ApiQuery<T>(pub T);
+
+impl<S, T> FromRequestParts<S> for ApiQuery<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
+        let query = parts.uri.query().unwrap_or("");
+        let de = serde_urlencoded::Deserializer::new(form_urlencoded::parse(query.as_bytes()));
+        serde_path_to_error::deserialize(de).map(ApiQuery).map_err(|err| {
+            let pointer = path_pointer(err.path());
+            ApiError::validation(pointer, format!("bad query string: {}", err.into_inner()))
+        })
+    }
+}
+
+/// The configured bearer token (None: authentication off).
+#[derive(Clone, Debug, Default)]
+pub struct AuthToken(pub Option<Arc<str>>);
+
+/// Middleware for `/v1`: with a token configured, requires `Authorization: Bearer <token>`,
+/// compared in constant time; 401 problem+json with `WWW-Authenticate` otherwise.
+pub async fn require_bearer(
+    axum::extract::State(token): axum::extract::State<AuthToken>,
+    request: Request,
+    next: Next,
+) -> Response {
+    let Some(expected) = token.0.as_deref() else {
+        return next.run(request).await;
+    };
+    let presented = request
+        .headers()
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| {
+            let (scheme, rest) = v.split_once(' ')?;
+            scheme.eq_ignore_ascii_case("bearer").then(|| rest.trim())
+        });
+    match presented {
+        None => ApiError::unauthorized("this route needs an Authorization: Bearer <token> header").into_response(),
+        Some(given) if bool::from(given.as_bytes().ct_eq(expected.as_bytes())) => next.run(request).await,
+        Some(_) => ApiError::unauthorized("the bearer token is not valid").into_response(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Batch {
+        measurements: Vec<Item>,
+    }
+    #[derive(Debug, Deserialize)]
+    #[allow(dead_code)]
+    struct Item {
+        plot_id: String,
+        value: f64,
+    }
+
+    #[test]
+    fn wrong_type_points_at_member() {
+        let body = br#"{"measurements":[{"plot_id":"a","value":1},{"plot_id":"b","value":"x"}]}"#;
+        let err = parse_json::<Batch>(body).unwrap_err();
+        assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(err.pointer.as_deref(), Some("/measurements/1/value"));
+    }
+
+    #[test]
+    fn huge_number_is_422_at_member() {
+        let body = br#"{"measurements":[{"plot_id":"a","value":1e400}]}"#;
+        let err = parse_json::<Batch>(body).unwrap_err();
+        assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(err.pointer.as_deref(), Some("/measurements/0/value"));
+    }
+
+    #[test]
+    fn syntax_error_is_400() {
+        let err = parse_json::<Batch>(br#"{"measurements": [}"#).unwrap_err();
+        assert_eq!(err.status, StatusCode::BAD_REQUEST);
+        let err = parse_json::<Batch>(br#"{"measurements": []} trailing"#).unwrap_err();
+        assert_eq!(err.status, StatusCode::BAD_REQUEST);
+    }
+
+    #[test]
+    fn missing_member_is_422() {
+        let err = parse_json::<Batch>(br#"{"measurements":[{"value":2}]}"#).unwrap_err();
+        assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert!(err.detail.contains("plot_id"), "{}", err.detail);
+        assert_eq!(err.pointer.as_deref(), Some("/measurements/0"));
+    }
+}
