@@ -172,6 +172,24 @@ impl IntoResponse for ApiError {
     }
 }
 
+impl From<crate::store::StoreError> for ApiError {
+    fn from(err: crate::store::StoreError) -> Self {
+        use crate::store::StoreError;
+        match err {
+            StoreError::NotFound { entity, id } => ApiError::not_found(format!("no {entity} with id {id:?}")),
+            StoreError::Conflict(detail) => ApiError::new(StatusCode::CONFLICT, "conflict", "Conflict", detail),
+            StoreError::Invalid(detail) => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "validation", "The request is not valid", detail)
+            }
+            StoreError::Database(sqlx::Error::PoolTimedOut) | StoreError::Database(sqlx::Error::Io(_)) => {
+                tracing::warn!(error = %err, "store unavailable");
+                ApiError::unavailable("the database is not reachable; retry later")
+            }
+            other => ApiError::internal(other),
+        }
+    }
+}
+
 /// Builds a JSON pointer from path segments, escaping `~` and `/` (RFC 6901).
 pub fn pointer<I, S>(segments: I) -> String
 where

@@ -1,1 +1,174 @@
-//! http
+//! The HTTP service (axum): router, layers, handlers, problem+json errors, auth, OpenAPI.
+//!
+//! [`router`] merges one small router per resource, adds the layers once (request id, tracing,
+//! metrics, problem+json for every error status, panic catcher, timeout, body limit) and takes a
+//! single [`AppState`]. [`openapi`] is the spec generated from the same route list, so the two
+//! never drift. [`serve`] opens the store, binds, and runs until SIGTERM or Ctrl-C.
+//! Handlers do no numerics themselves: fitting and planning run on `spawn_blocking`.
+
+pub mod config;
+pub mod dto;
+pub mod error;
+pub mod extract;
+pub mod fields;
+pub mod health;
+pub mod measurements;
+pub mod metrics;
+pub mod openapi;
+pub mod state;
+
+use std::any::Any;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::http::{Request, StatusCode, header};
+use axum::middleware::{from_fn_with_state, map_response};
+use axum::response::{IntoResponse, Response};
+use tower::ServiceBuilder;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, RequestId, SetRequestIdLayer};
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+use utoipa::OpenApi as _;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+use utoipa_swagger_ui::SwaggerUi;
+
+pub use config::{Limits, LogFormat, ServeArgs};
+pub use error::{ApiError, Problem};
+pub use state::AppState;
+
+/// The `/v1` routes (all behind the bearer check when a token is configured).
+fn v1_routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(fields::create_field, fields::list_fields))
+        .routes(routes!(fields::get_field, fields::delete_field))
+        .routes(routes!(measurements::post_measurements, measurements::list_measurements))
+}
+
+/// Unauthenticated operational routes.
+fn ops_routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(health::healthz))
+        .routes(routes!(health::readyz))
+        .routes(routes!(health::metrics))
+}
+
+/// The OpenAPI document of the service (what `/openapi.json` serves and api/openapi.json holds).
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .merge(v1_routes())
+        .merge(ops_routes())
+        .into_openapi()
+}
+
+/// The complete application: routes, docs, layers.
+pub fn router(state: AppState) -> Router {
+    let v1 = v1_routes().route_layer(from_fn_with_state(state.auth.clone(), extract::require_bearer));
+    let (routes, api) = OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .merge(v1)
+        .merge(ops_routes())
+        .split_for_parts();
+    let limits = state.limits.clone();
+    let app = routes
+        .with_state(state.clone())
+        .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
+        .fallback(|| async { ApiError::from_status(StatusCode::NOT_FOUND) })
+        .layer(DefaultBodyLimit::max(limits.max_body_bytes))
+        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, limits.request_timeout()))
+        .layer(CatchPanicLayer::custom(panic_response))
+        .layer(map_response(problem_for_bare_errors))
+        .layer(from_fn_with_state(state.metrics.clone(), metrics::track));
+    app.layer(
+        ServiceBuilder::new()
+            .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+            .layer(TraceLayer::new_for_http().make_span_with(|request: &Request<_>| {
+                let id = request
+                    .extensions()
+                    .get::<RequestId>()
+                    .and_then(|id| id.header_value().to_str().ok())
+                    .unwrap_or("-");
+                tracing::info_span!("request", method = %request.method(), path = %request.uri().path(), request_id = %id)
+            }))
+            .layer(PropagateRequestIdLayer::x_request_id()),
+    )
+}
+
+/// A panic in a handler becomes a 500 problem+json (the message is logged, not sent).
+fn panic_response(payload: Box<dyn Any + Send + 'static>) -> Response {
+    let message = payload
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| payload.downcast_ref::<&str>().copied())
+        .unwrap_or("non-string panic payload");
+    ApiError::internal(format!("handler panicked: {message}")).into_response()
+}
+
+/// Error statuses produced outside the handlers (405, 408, axum rejections) get a problem+json
+/// body too, keeping their other headers (e.g. `Allow`).
+async fn problem_for_bare_errors(response: Response) -> Response {
+    let status = response.status();
+    let is_problem = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(error::PROBLEM_JSON.as_bytes()));
+    if !(status.is_client_error() || status.is_server_error()) || is_problem {
+        return response;
+    }
+    let (parts, _) = response.into_parts();
+    let mut problem = ApiError::from_status(status).into_response();
+    for (name, value) in parts.headers.iter() {
+        if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {
+            problem.headers_mut().insert(name.clone(), value.clone());
+        }
+    }
+    problem
+}
+
+/// Opens the store, binds `args.listen` and serves until SIGTERM or Ctrl-C.
+pub async fn serve(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    args.check_exposure()?;
+    let store = crate::store::open(&args.database).await?;
+    let listener = tokio::net::TcpListener::bind(args.listen).await?;
+    let addr = listener.local_addr()?;
+    if args.token().is_none() {
+        tracing::warn!(%addr, "authentication is off (no --auth-token); /v1 is open to anyone who can reach this address");
+    }
+    tracing::info!(%addr, store = store.backend(), "phenoplan listening");
+    let state = AppState::new(store, args.limits.clone(), args.token().map(str::to_string));
+    run(listener, state).await?;
+    tracing::info!("phenoplan stopped");
+    Ok(())
+}
+
+/// Serves `state` on an already bound listener until SIGTERM or Ctrl-C (in-flight requests finish).
+pub async fn run(listener: tokio::net::TcpListener, state: AppState) -> std::io::Result<()> {
+    axum::serve(listener, router(state)).with_graceful_shutdown(shutdown_signal()).await
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::warn!(error = %e, "cannot listen for Ctrl-C");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => tracing::info!("Ctrl-C received, shutting down"),
+        _ = term => tracing::info!("SIGTERM received, shutting down"),
+    }
+}

@@ -1,0 +1,156 @@
+//! `POST /v1/fields/{id}/measurements` (ingest) and `GET` (paged listing).
+//!
+//! A batch is validated whole against the field's configuration before anything is written
+//! (unknown plot, non-finite or huge value, non-positive std, over-long ids: 422 with a pointer
+//! to the reading), then appended in one store transaction that is committed before the response.
+//! Idempotency is the store's: a `measurement_id` the field has seen is counted as a duplicate.
+//! Ingest does not touch the model; sessions catch up from the store when next used.
+
+use axum::Json;
+use axum::extract::{Path, State};
+
+use super::dto::{IngestResult, KindBody, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody};
+use super::error::{ApiError, Problem};
+use super::extract::{ApiJson, ApiQuery};
+use super::openapi::BEARER;
+use super::state::{AppState, FieldMeta};
+use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
+
+/// Largest magnitude accepted for a reading's value or std (and for plot features): beyond it
+/// squares overflow in the GP, and no phenotype is measured in such units.
+pub const MAX_ABS_VALUE: f64 = 1e12;
+/// Longest accepted id or timestamp string.
+pub const MAX_ID_LEN: usize = 200;
+const DEFAULT_PAGE: usize = 1000;
+
+/// Append a batch of readings.
+#[utoipa::path(post, path = "/v1/fields/{id}/measurements", tag = "measurements",
+    params(("id" = String, Path, description = "Field id")),
+    request_body = MeasurementBatch,
+    security((BEARER = [])),
+    responses(
+        (status = 200, description = "Stored (committed) or recognised as duplicates", body = IngestResult),
+        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "A reading is not valid; nothing was stored", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn post_measurements(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiJson(batch): ApiJson<MeasurementBatch>,
+) -> Result<Json<IngestResult>, ApiError> {
+    let meta = state.field_meta(&id).await?;
+    let rows = validate_batch(&meta, &batch, state.limits.max_batch)?;
+    let total = rows.len();
+    let outcome = state.store.append_measurements(&id, rows).await?;
+    state.metrics.record_readings(outcome.accepted.len(), outcome.duplicates);
+    tracing::debug!(field = %id, accepted = outcome.accepted.len(), duplicates = outcome.duplicates, total, "ingest");
+    Ok(Json(IngestResult {
+        accepted: outcome.accepted.len(),
+        duplicates: outcome.duplicates,
+        version: outcome.version,
+    }))
+}
+
+/// Checks every reading of `batch` and turns them into store rows; nothing is stored on error.
+pub fn validate_batch(meta: &FieldMeta, batch: &MeasurementBatch, max_batch: usize) -> Result<Vec<NewMeasurement>, ApiError> {
+    if batch.measurements.len() > max_batch {
+        return Err(ApiError::validation(
+            "/measurements",
+            format!("the batch has {} readings, at most {max_batch} allowed (see --max-batch)", batch.measurements.len()),
+        ));
+    }
+    let mut rows = Vec::with_capacity(batch.measurements.len());
+    for (i, m) in batch.measurements.iter().enumerate() {
+        let at = |member: &str| format!("/measurements/{i}/{member}");
+        if meta.plot_index(&m.plot_id).is_none() {
+            return Err(ApiError::validation(
+                at("plot_id"),
+                format!("unknown plot id {:?} in field {}", m.plot_id, meta.id),
+            ));
+        }
+        if !m.value.is_finite() || m.value.abs() > MAX_ABS_VALUE {
+            return Err(ApiError::validation(
+                at("value"),
+                format!("value {} is not a finite number of magnitude at most {MAX_ABS_VALUE:e}", m.value),
+            ));
+        }
+        if let Some(std) = m.std
+            && !(std.is_finite() && std > 0.0 && std <= MAX_ABS_VALUE)
+        {
+            return Err(ApiError::validation(at("std"), format!("std {std} must be a positive finite number")));
+        }
+        let strings = [("measurement_id", &m.measurement_id), ("robot_id", &m.robot_id), ("measured_at", &m.measured_at)];
+        for (member, value) in strings {
+            if let Some(s) = value
+                && (s.is_empty() || s.len() > MAX_ID_LEN)
+            {
+                return Err(ApiError::validation(
+                    at(member),
+                    format!("{member} must be 1 to {MAX_ID_LEN} bytes long, got {}", s.len()),
+                ));
+            }
+        }
+        rows.push(NewMeasurement {
+            measurement_id: m.measurement_id.clone().unwrap_or_else(generate_id),
+            plot_id: m.plot_id.clone(),
+            kind: m.kind.as_str().to_string(),
+            value: m.value,
+            std: m.std,
+            robot_id: m.robot_id.clone(),
+            measured_at: m.measured_at.clone(),
+        });
+    }
+    Ok(rows)
+}
+
+/// Page through the stored readings in storage order.
+#[utoipa::path(get, path = "/v1/fields/{id}/measurements", tag = "measurements",
+    params(("id" = String, Path, description = "Field id"), PageQuery),
+    security((BEARER = [])),
+    responses(
+        (status = 200, description = "One page of readings", body = MeasurementPage),
+        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Bad limit or cursor", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn list_measurements(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiQuery(query): ApiQuery<PageQuery>,
+) -> Result<Json<MeasurementPage>, ApiError> {
+    let max = state.limits.max_page;
+    let limit = query.limit.unwrap_or(DEFAULT_PAGE.min(max));
+    if limit == 0 || limit > max {
+        return Err(ApiError::validation("/limit", format!("limit must be between 1 and {max}, got {limit}")));
+    }
+    let after = match query.cursor.as_deref() {
+        None | Some("") => 0,
+        Some(c) => c
+            .parse::<i64>()
+            .ok()
+            .filter(|s| *s >= 0)
+            .ok_or_else(|| ApiError::validation("/cursor", format!("cursor {c:?} is not one this server issued")))?,
+    };
+    let mut rows = state.store.measurements(&id, after, limit as i64 + 1).await?;
+    let more = rows.len() > limit;
+    rows.truncate(limit);
+    let next = if more { rows.last().map(|r| r.seq.to_string()) } else { None };
+    let measurements = rows.into_iter().map(stored_to_body).collect::<Result<Vec<_>, _>>()?;
+    Ok(Json(MeasurementPage { measurements, next }))
+}
+
+fn stored_to_body(m: StoredMeasurement) -> Result<StoredMeasurementBody, ApiError> {
+    let kind = KindBody::parse(&m.kind)
+        .ok_or_else(|| ApiError::internal(format!("stored reading {} has kind {:?}", m.seq, m.kind)))?;
+    Ok(StoredMeasurementBody {
+        seq: m.seq,
+        measurement_id: m.measurement_id,
+        plot_id: m.plot_id,
+        kind,
+        value: m.value,
+        std: m.std,
+        robot_id: m.robot_id,
+        measured_at: m.measured_at,
+        received_at: m.received_at,
+        version: m.version,
+    })
+}
