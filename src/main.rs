@@ -7,7 +7,11 @@ use clap::{Parser, Subcommand};
 use phenoplan::http::{LogFormat, ServeArgs};
 
 #[derive(Parser)]
-#[command(name = "phenoplan", version, about = "Adaptive robot-driven crop phenotyping service")]
+#[command(
+    name = "phenoplan",
+    version,
+    about = "Adaptive robot-driven crop phenotyping service"
+)]
 struct Cli {
     /// Log line format on stderr (level via RUST_LOG, default info).
     #[arg(long, global = true, env = "PHENOPLAN_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
@@ -27,7 +31,9 @@ enum Command {
 fn init_tracing(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     match format {
         LogFormat::Json => builder.json().init(),
         LogFormat::Text => builder.init(),
@@ -49,7 +55,10 @@ fn main() -> ExitCode {
         },
         Command::Serve(args) => {
             init_tracing(cli.log_format);
-            let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+            let runtime = match tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+            {
                 Ok(rt) => rt,
                 Err(e) => {
                     eprintln!("error: cannot start the async runtime: {e}");

@@ -119,7 +119,8 @@ impl ServeArgs {
 
     /// Refuses a configuration that would expose an unauthenticated API beyond this machine.
     pub fn check_exposure(&self) -> Result<(), String> {
-        if self.token().is_none() && !self.listen.ip().is_loopback() && !self.allow_unauthenticated {
+        if self.token().is_none() && !self.listen.ip().is_loopback() && !self.allow_unauthenticated
+        {
             return Err(format!(
                 "refusing to listen on {} without authentication: set --auth-token / PHENOPLAN_AUTH_TOKEN, \
                  or pass --allow-unauthenticated on a trusted network",
@@ -160,11 +161,19 @@ mod tests {
 
     #[test]
     fn public_listen_needs_token_or_explicit_opt_out() {
-        let open = Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080"]).unwrap().serve;
+        let open = Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080"])
+            .unwrap()
+            .serve;
         assert!(open.check_exposure().unwrap_err().contains("--auth-token"));
-        let token = Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080", "--auth-token", "s3cret"]).unwrap().serve;
+        let token =
+            Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080", "--auth-token", "s3cret"])
+                .unwrap()
+                .serve;
         assert!(token.check_exposure().is_ok());
-        let opted = Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080", "--allow-unauthenticated"]).unwrap().serve;
+        let opted =
+            Cli::try_parse_from(["x", "--listen", "0.0.0.0:8080", "--allow-unauthenticated"])
+                .unwrap()
+                .serve;
         assert!(opted.check_exposure().is_ok());
         let local = Cli::try_parse_from(["x"]).unwrap().serve;
         assert!(local.check_exposure().is_ok());

@@ -49,8 +49,19 @@ pub struct ApiError {
 }
 
 impl ApiError {
-    pub fn new(status: StatusCode, slug: &'static str, title: &'static str, detail: impl Into<String>) -> Self {
-        Self { status, slug, title, detail: detail.into(), pointer: None }
+    pub fn new(
+        status: StatusCode,
+        slug: &'static str,
+        title: &'static str,
+        detail: impl Into<String>,
+    ) -> Self {
+        Self {
+            status,
+            slug,
+            title,
+            detail: detail.into(),
+            pointer: None,
+        }
     }
 
     /// Attach a JSON pointer to the bad member of the request.
@@ -61,12 +72,23 @@ impl ApiError {
 
     /// 422: the request is well-formed JSON but a value is not acceptable.
     pub fn validation(pointer: impl Into<String>, detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::UNPROCESSABLE_ENTITY, "validation", "The request is not valid", detail).at(pointer)
+        Self::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "validation",
+            "The request is not valid",
+            detail,
+        )
+        .at(pointer)
     }
 
     /// 400: the body is not JSON, or not the JSON shape this route expects.
     pub fn malformed(detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "malformed-request", "The request body could not be read", detail)
+        Self::new(
+            StatusCode::BAD_REQUEST,
+            "malformed-request",
+            "The request body could not be read",
+            detail,
+        )
     }
 
     pub fn not_found(detail: impl Into<String>) -> Self {
@@ -75,11 +97,21 @@ impl ApiError {
 
     /// 409: the field is in a state that does not allow this request (e.g. not fitted yet).
     pub fn conflict(slug: &'static str, detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::CONFLICT, slug, "The field is not in a state that allows this", detail)
+        Self::new(
+            StatusCode::CONFLICT,
+            slug,
+            "The field is not in a state that allows this",
+            detail,
+        )
     }
 
     pub fn unsupported_media_type(detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported-media-type", "Unsupported media type", detail)
+        Self::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported-media-type",
+            "Unsupported media type",
+            detail,
+        )
     }
 
     pub fn payload_too_large() -> Self {
@@ -92,16 +124,31 @@ impl ApiError {
     }
 
     pub fn unauthorized(detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::UNAUTHORIZED, "unauthorized", "Authentication required", detail)
+        Self::new(
+            StatusCode::UNAUTHORIZED,
+            "unauthorized",
+            "Authentication required",
+            detail,
+        )
     }
 
     pub fn precondition_failed(detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::PRECONDITION_FAILED, "version-mismatch", "The field has changed", detail)
+        Self::new(
+            StatusCode::PRECONDITION_FAILED,
+            "version-mismatch",
+            "The field has changed",
+            detail,
+        )
     }
 
     /// 503: a dependency (the database) is not reachable.
     pub fn unavailable(detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::SERVICE_UNAVAILABLE, "unavailable", "Service unavailable", detail)
+        Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "unavailable",
+            "Service unavailable",
+            detail,
+        )
     }
 
     /// 500: logs `detail` and answers without it.
@@ -122,14 +169,19 @@ impl ApiError {
             StatusCode::METHOD_NOT_ALLOWED => ("method-not-allowed", "Method not allowed"),
             StatusCode::REQUEST_TIMEOUT => ("timeout", "The request took too long"),
             StatusCode::PAYLOAD_TOO_LARGE => ("payload-too-large", "The request body is too large"),
-            StatusCode::UNSUPPORTED_MEDIA_TYPE => ("unsupported-media-type", "Unsupported media type"),
+            StatusCode::UNSUPPORTED_MEDIA_TYPE => {
+                ("unsupported-media-type", "Unsupported media type")
+            }
             StatusCode::UNAUTHORIZED => ("unauthorized", "Authentication required"),
             s if s.is_server_error() => ("internal", "Internal server error"),
             _ => ("about:blank", "Request failed"),
         };
         let detail = match status {
             StatusCode::NOT_FOUND => "no such route".to_string(),
-            StatusCode::REQUEST_TIMEOUT => "the request exceeded the server's request timeout (see --request-timeout-ms)".to_string(),
+            StatusCode::REQUEST_TIMEOUT => {
+                "the request exceeded the server's request timeout (see --request-timeout-ms)"
+                    .to_string()
+            }
             s => s.canonical_reason().unwrap_or("request failed").to_string(),
         };
         Self::new(status, slug, title, detail)
@@ -166,7 +218,10 @@ impl IntoResponse for ApiError {
         let headers = response.headers_mut();
         headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
         if self.status == StatusCode::UNAUTHORIZED {
-            headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer realm=\"phenoplan\""));
+            headers.insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"phenoplan\""),
+            );
         }
         response
     }
@@ -176,12 +231,20 @@ impl From<crate::store::StoreError> for ApiError {
     fn from(err: crate::store::StoreError) -> Self {
         use crate::store::StoreError;
         match err {
-            StoreError::NotFound { entity, id } => ApiError::not_found(format!("no {entity} with id {id:?}")),
-            StoreError::Conflict(detail) => ApiError::new(StatusCode::CONFLICT, "conflict", "Conflict", detail),
-            StoreError::Invalid(detail) => {
-                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "validation", "The request is not valid", detail)
+            StoreError::NotFound { entity, id } => {
+                ApiError::not_found(format!("no {entity} with id {id:?}"))
             }
-            StoreError::Database(sqlx::Error::PoolTimedOut) | StoreError::Database(sqlx::Error::Io(_)) => {
+            StoreError::Conflict(detail) => {
+                ApiError::new(StatusCode::CONFLICT, "conflict", "Conflict", detail)
+            }
+            StoreError::Invalid(detail) => ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "validation",
+                "The request is not valid",
+                detail,
+            ),
+            StoreError::Database(sqlx::Error::PoolTimedOut)
+            | StoreError::Database(sqlx::Error::Io(_)) => {
                 tracing::warn!(error = %err, "store unavailable");
                 ApiError::unavailable("the database is not reachable; retry later")
             }
@@ -210,7 +273,10 @@ mod tests {
 
     #[test]
     fn pointer_escapes_segments() {
-        assert_eq!(pointer(["measurements", "3", "value"]), "/measurements/3/value");
+        assert_eq!(
+            pointer(["measurements", "3", "value"]),
+            "/measurements/3/value"
+        );
         assert_eq!(pointer(["a/b", "c~d"]), "/a~1b/c~0d");
         assert_eq!(pointer(Vec::<String>::new()), "");
     }

@@ -7,11 +7,11 @@
 
 use std::sync::Arc;
 
+use axum::body::Bytes;
 use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::{StatusCode, header, request::Parts};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
-use axum::body::Bytes;
 use serde::de::DeserializeOwned;
 use subtle::ConstantTimeEq;
 
@@ -68,7 +68,9 @@ where
         if has_content_type {
             require_json_content_type(&headers)?;
         } else {
-            return Err(ApiError::unsupported_media_type("a request body needs Content-Type: application/json"));
+            return Err(ApiError::unsupported_media_type(
+                "a request body needs Content-Type: application/json",
+            ));
         }
         parse_json(&bytes).map(OptionalJson)
     }
@@ -76,7 +78,9 @@ where
 
 fn require_json_content_type(headers: &axum::http::HeaderMap) -> Result<(), ApiError> {
     let Some(value) = headers.get(header::CONTENT_TYPE) else {
-        return Err(ApiError::unsupported_media_type("expected Content-Type: application/json"));
+        return Err(ApiError::unsupported_media_type(
+            "expected Content-Type: application/json",
+        ));
     };
     let essence = value
         .to_str()
@@ -112,7 +116,8 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
 fn json_error(err: serde_json::Error, pointer: String) -> ApiError {
     use serde_json::error::Category;
     let message = err.to_string();
-    let shape_error = matches!(err.classify(), Category::Data) || message.starts_with("number out of range");
+    let shape_error =
+        matches!(err.classify(), Category::Data) || message.starts_with("number out of range");
     if shape_error {
         let detail = if message.starts_with("number out of range") {
             format!("{message} (numbers must be finite f64 values)")
@@ -154,10 +159,12 @@ where
     async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
         let query = parts.uri.query().unwrap_or("");
         let de = serde_urlencoded::Deserializer::new(form_urlencoded::parse(query.as_bytes()));
-        serde_path_to_error::deserialize(de).map(ApiQuery).map_err(|err| {
-            let pointer = path_pointer(err.path());
-            ApiError::validation(pointer, format!("bad query string: {}", err.into_inner()))
-        })
+        serde_path_to_error::deserialize(de)
+            .map(ApiQuery)
+            .map_err(|err| {
+                let pointer = path_pointer(err.path());
+                ApiError::validation(pointer, format!("bad query string: {}", err.into_inner()))
+            })
     }
 }
 
@@ -184,8 +191,11 @@ pub async fn require_bearer(
             scheme.eq_ignore_ascii_case("bearer").then(|| rest.trim())
         });
     match presented {
-        None => ApiError::unauthorized("this route needs an Authorization: Bearer <token> header").into_response(),
-        Some(given) if bool::from(given.as_bytes().ct_eq(expected.as_bytes())) => next.run(request).await,
+        None => ApiError::unauthorized("this route needs an Authorization: Bearer <token> header")
+            .into_response(),
+        Some(given) if bool::from(given.as_bytes().ct_eq(expected.as_bytes())) => {
+            next.run(request).await
+        }
         Some(_) => ApiError::unauthorized("the bearer token is not valid").into_response(),
     }
 }

@@ -14,12 +14,12 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::IntoResponse;
 
 use super::dto::{
-    CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize, LayoutBody, MeanBody, PlotInfo,
+    CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize, LayoutBody, MeanBody,
+    PlotInfo,
 };
 use super::error::{ApiError, Problem};
 use super::extract::ApiJson;
 use super::measurements::{MAX_ABS_VALUE, MAX_ID_LEN};
-use super::openapi::BEARER;
 use super::state::{AppState, FieldConfigJson, FieldMeta, unknown_field};
 use crate::field::{Field, FieldError, FieldLayout, LayoutSpec, RowsRangesSpec};
 use crate::store::{NewField, StoredField};
@@ -27,7 +27,7 @@ use crate::store::{NewField, StoredField};
 /// Create a field.
 #[utoipa::path(post, path = "/v1/fields", tag = "fields",
     request_body = CreateField,
-    security((BEARER = [])),
+    security(("bearer" = [])),
     responses(
         (status = 201, description = "Created; `Location` names the new field", body = FieldDetail,
             headers(("location" = String, description = "/v1/fields/{id}"))),
@@ -59,14 +59,15 @@ pub async fn create_field(
     let location = format!("/v1/fields/{}", stored.id);
     headers.insert(
         header::LOCATION,
-        HeaderValue::from_str(&location).map_err(|e| ApiError::internal(format!("location header: {e}")))?,
+        HeaderValue::from_str(&location)
+            .map_err(|e| ApiError::internal(format!("location header: {e}")))?,
     );
     tracing::info!(field = %stored.id, plots = meta.config.plots.len(), "field created");
     Ok((StatusCode::CREATED, headers, Json(detail)))
 }
 
 /// List the fields.
-#[utoipa::path(get, path = "/v1/fields", tag = "fields", security((BEARER = [])),
+#[utoipa::path(get, path = "/v1/fields", tag = "fields", security(("bearer" = [])),
     responses((status = 200, description = "All fields, oldest first", body = FieldList)))]
 pub async fn list_fields(State(state): State<AppState>) -> Result<Json<FieldList>, ApiError> {
     let rows = state.store.list_fields().await?;
@@ -86,14 +87,21 @@ pub async fn list_fields(State(state): State<AppState>) -> Result<Json<FieldList
 }
 
 /// Read one field: configuration, counts, current hyperparameters, version.
-#[utoipa::path(get, path = "/v1/fields/{id}", tag = "fields", security((BEARER = [])),
+#[utoipa::path(get, path = "/v1/fields/{id}", tag = "fields", security(("bearer" = [])),
     params(("id" = String, Path, description = "Field id")),
     responses(
         (status = 200, description = "The field", body = FieldDetail),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn get_field(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<FieldDetail>, ApiError> {
-    let stored = state.store.get_field(&id).await?.ok_or_else(|| unknown_field(&id))?;
+pub async fn get_field(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<FieldDetail>, ApiError> {
+    let stored = state
+        .store
+        .get_field(&id)
+        .await?
+        .ok_or_else(|| unknown_field(&id))?;
     let meta = match state.fields.cached_meta(&id) {
         Some(meta) => meta,
         None => {
@@ -106,13 +114,16 @@ pub async fn get_field(State(state): State<AppState>, Path(id): Path<String>) ->
 }
 
 /// Delete a field with its readings, fits and plans.
-#[utoipa::path(delete, path = "/v1/fields/{id}", tag = "fields", security((BEARER = [])),
+#[utoipa::path(delete, path = "/v1/fields/{id}", tag = "fields", security(("bearer" = [])),
     params(("id" = String, Path, description = "Field id")),
     responses(
         (status = 204, description = "Deleted"),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn delete_field(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+pub async fn delete_field(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
     let existed = state.store.delete_field(&id).await?;
     state.fields.forget(&id);
     if existed {
@@ -133,8 +144,12 @@ pub fn stored_gp(stored: &StoredField) -> Result<Option<GpBody>, ApiError> {
         .hyperparameters_json
         .as_deref()
         .map(|s| {
-            serde_json::from_str(s)
-                .map_err(|e| ApiError::internal(format!("stored hyperparameters of field {} do not parse: {e}", stored.id)))
+            serde_json::from_str(s).map_err(|e| {
+                ApiError::internal(format!(
+                    "stored hyperparameters of field {} do not parse: {e}",
+                    stored.id
+                ))
+            })
         })
         .transpose()
 }
@@ -179,7 +194,10 @@ fn positive(value: f64, pointer: String, what: &str) -> Result<(), ApiError> {
     if value.is_finite() && value > 0.0 && value <= MAX_ABS_VALUE {
         Ok(())
     } else {
-        Err(ApiError::validation(pointer, format!("{what} must be a positive finite number, got {value}")))
+        Err(ApiError::validation(
+            pointer,
+            format!("{what} must be a positive finite number, got {value}"),
+        ))
     }
 }
 
@@ -189,19 +207,28 @@ pub fn validate_gp(gp: &GpBody, features: usize, at: &str) -> Result<(), ApiErro
     if gp.lengthscales.len() != features {
         return Err(ApiError::validation(
             format!("{at}/lengthscales"),
-            format!("{} lengthscales given, the field has {features} features", gp.lengthscales.len()),
+            format!(
+                "{} lengthscales given, the field has {features} features",
+                gp.lengthscales.len()
+            ),
         ));
     }
     for (d, l) in gp.lengthscales.iter().enumerate() {
         positive(*l, format!("{at}/lengthscales/{d}"), "a lengthscale")?;
     }
     if !(gp.nugget.is_finite() && gp.nugget >= 0.0 && gp.nugget <= MAX_ABS_VALUE) {
-        return Err(ApiError::validation(format!("{at}/nugget"), format!("nugget must be finite and >= 0, got {}", gp.nugget)));
+        return Err(ApiError::validation(
+            format!("{at}/nugget"),
+            format!("nugget must be finite and >= 0, got {}", gp.nugget),
+        ));
     }
     if let MeanBody::Fixed(m) = gp.mean
         && !(m.is_finite() && m.abs() <= MAX_ABS_VALUE)
     {
-        return Err(ApiError::validation(format!("{at}/mean"), format!("mean must be a finite number or \"data\", got {m}")));
+        return Err(ApiError::validation(
+            format!("{at}/mean"),
+            format!("mean must be a finite number or \"data\", got {m}"),
+        ));
     }
     Ok(())
 }
@@ -219,50 +246,87 @@ fn field_error_pointer(err: &FieldError) -> String {
 /// Validates a create request and resolves it into the stored configuration.
 pub fn validate_field(body: &CreateField, max_plots: usize) -> Result<FieldConfigJson, ApiError> {
     if body.name.trim().is_empty() || body.name.len() > MAX_ID_LEN {
-        return Err(ApiError::validation("/name", format!("name must be 1 to {MAX_ID_LEN} bytes and not blank")));
+        return Err(ApiError::validation(
+            "/name",
+            format!("name must be 1 to {MAX_ID_LEN} bytes and not blank"),
+        ));
     }
     if body.features.is_empty() {
-        return Err(ApiError::validation("/features", "a field needs at least one feature"));
+        return Err(ApiError::validation(
+            "/features",
+            "a field needs at least one feature",
+        ));
     }
     let mut names = HashSet::new();
     for (k, name) in body.features.iter().enumerate() {
         if name.is_empty() || !names.insert(name.as_str()) {
-            return Err(ApiError::validation(format!("/features/{k}"), format!("feature name {name:?} is empty or repeated")));
+            return Err(ApiError::validation(
+                format!("/features/{k}"),
+                format!("feature name {name:?} is empty or repeated"),
+            ));
         }
     }
-    positive(body.noise.static_std, "/noise/static_std".into(), "static_std")?;
-    positive(body.noise.mobile_std, "/noise/mobile_std".into(), "mobile_std")?;
+    positive(
+        body.noise.static_std,
+        "/noise/static_std".into(),
+        "static_std",
+    )?;
+    positive(
+        body.noise.mobile_std,
+        "/noise/mobile_std".into(),
+        "mobile_std",
+    )?;
     if let Some(gp) = &body.gp {
         validate_gp(gp, body.features.len(), "/gp")?;
     }
     if body.plots.is_empty() {
-        return Err(ApiError::validation("/plots", "a field needs at least one plot"));
+        return Err(ApiError::validation(
+            "/plots",
+            "a field needs at least one plot",
+        ));
     }
     if body.plots.len() > max_plots {
         return Err(ApiError::validation(
             "/plots",
-            format!("{} plots given, at most {max_plots} allowed (see --max-plots)", body.plots.len()),
+            format!(
+                "{} plots given, at most {max_plots} allowed (see --max-plots)",
+                body.plots.len()
+            ),
         ));
     }
-    let layout = FieldLayout::from_spec(&layout_spec(&body.layout)).map_err(|e| ApiError::validation("/layout", e.to_string()))?;
+    let layout = FieldLayout::from_spec(&layout_spec(&body.layout))
+        .map_err(|e| ApiError::validation("/layout", e.to_string()))?;
     let mut ids = HashMap::new();
     let mut plots = Vec::with_capacity(body.plots.len());
     for (i, p) in body.plots.iter().enumerate() {
         if p.id.is_empty() || p.id.len() > MAX_ID_LEN {
-            return Err(ApiError::validation(format!("/plots/{i}/id"), format!("plot id must be 1 to {MAX_ID_LEN} bytes")));
+            return Err(ApiError::validation(
+                format!("/plots/{i}/id"),
+                format!("plot id must be 1 to {MAX_ID_LEN} bytes"),
+            ));
         }
         if let Some(first) = ids.insert(p.id.as_str(), i) {
-            return Err(ApiError::validation(format!("/plots/{i}/id"), format!("plot id {:?} is also used by plot {first}", p.id)));
+            return Err(ApiError::validation(
+                format!("/plots/{i}/id"),
+                format!("plot id {:?} is also used by plot {first}", p.id),
+            ));
         }
         if p.features.len() != body.features.len() {
             return Err(ApiError::validation(
                 format!("/plots/{i}/features"),
-                format!("{} feature values given, the field has {} features", p.features.len(), body.features.len()),
+                format!(
+                    "{} feature values given, the field has {} features",
+                    p.features.len(),
+                    body.features.len()
+                ),
             ));
         }
         for (k, x) in p.features.iter().enumerate() {
             if !(x.is_finite() && x.abs() <= MAX_ABS_VALUE) {
-                return Err(ApiError::validation(format!("/plots/{i}/features/{k}"), format!("feature value {x} is not a finite number")));
+                return Err(ApiError::validation(
+                    format!("/plots/{i}/features/{k}"),
+                    format!("feature value {x} is not a finite number"),
+                ));
             }
         }
         let cell = match (p.cell, p.position) {
@@ -271,14 +335,26 @@ pub fn validate_field(body: &CreateField, max_plots: usize) -> Result<FieldConfi
                 .plot_position_cell(pos.column, pos.range)
                 .map_err(|e| ApiError::validation(format!("/plots/{i}/position"), e.to_string()))?,
             _ => {
-                return Err(ApiError::validation(format!("/plots/{i}"), "give exactly one of cell and position"));
+                return Err(ApiError::validation(
+                    format!("/plots/{i}"),
+                    "give exactly one of cell and position",
+                ));
             }
         };
-        plots.push(PlotInfo { id: p.id.clone(), cell: [cell.0, cell.1], features: p.features.clone(), holdout: p.holdout });
+        plots.push(PlotInfo {
+            id: p.id.clone(),
+            cell: [cell.0, cell.1],
+            features: p.features.clone(),
+            holdout: p.holdout,
+        });
     }
-    let grid = GridSize { height: layout.height(), width: layout.width() };
+    let grid = GridSize {
+        height: layout.height(),
+        width: layout.width(),
+    };
     let cells = plots.iter().map(|p| (p.cell[0], p.cell[1])).collect();
-    Field::new(layout, cells).map_err(|e| ApiError::validation(field_error_pointer(&e), e.to_string()))?;
+    Field::new(layout, cells)
+        .map_err(|e| ApiError::validation(field_error_pointer(&e), e.to_string()))?;
     Ok(FieldConfigJson {
         name: body.name.clone(),
         layout: body.layout.clone(),

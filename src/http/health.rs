@@ -14,7 +14,9 @@ use super::state::AppState;
 #[utoipa::path(get, path = "/healthz", tag = "operations",
     responses((status = 200, description = "The process is up", body = Health)))]
 pub async fn healthz() -> Json<Health> {
-    Json(Health { status: "ok".to_string() })
+    Json(Health {
+        status: "ok".to_string(),
+    })
 }
 
 /// Readiness: 200 when the store answers, 503 otherwise.
@@ -26,9 +28,15 @@ pub async fn healthz() -> Json<Health> {
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiError> {
     state.store.ping().await.map_err(|e| {
         tracing::warn!(error = %e, "readiness check failed");
-        ApiError::unavailable(format!("the {} store does not answer", state.store.backend()))
+        ApiError::unavailable(format!(
+            "the {} store does not answer",
+            state.store.backend()
+        ))
     })?;
-    Ok(Json(Ready { status: "ready".to_string(), store: state.store.backend().to_string() }))
+    Ok(Json(Ready {
+        status: "ready".to_string(),
+        store: state.store.backend().to_string(),
+    }))
 }
 
 /// Prometheus metrics in text exposition format 0.0.4.
@@ -43,7 +51,10 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
         }
     };
     (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
         state.metrics.render(fields),
     )
 }

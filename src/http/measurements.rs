@@ -9,10 +9,11 @@
 use axum::Json;
 use axum::extract::{Path, State};
 
-use super::dto::{IngestResult, KindBody, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody};
+use super::dto::{
+    IngestResult, KindBody, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody,
+};
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ApiQuery};
-use super::openapi::BEARER;
 use super::state::{AppState, FieldMeta};
 use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
 
@@ -27,7 +28,7 @@ const DEFAULT_PAGE: usize = 1000;
 #[utoipa::path(post, path = "/v1/fields/{id}/measurements", tag = "measurements",
     params(("id" = String, Path, description = "Field id")),
     request_body = MeasurementBatch,
-    security((BEARER = [])),
+    security(("bearer" = [])),
     responses(
         (status = 200, description = "Stored (committed) or recognised as duplicates", body = IngestResult),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
@@ -42,7 +43,9 @@ pub async fn post_measurements(
     let rows = validate_batch(&meta, &batch, state.limits.max_batch)?;
     let total = rows.len();
     let outcome = state.store.append_measurements(&id, rows).await?;
-    state.metrics.record_readings(outcome.accepted.len(), outcome.duplicates);
+    state
+        .metrics
+        .record_readings(outcome.accepted.len(), outcome.duplicates);
     tracing::debug!(field = %id, accepted = outcome.accepted.len(), duplicates = outcome.duplicates, total, "ingest");
     Ok(Json(IngestResult {
         accepted: outcome.accepted.len(),
@@ -52,11 +55,18 @@ pub async fn post_measurements(
 }
 
 /// Checks every reading of `batch` and turns them into store rows; nothing is stored on error.
-pub fn validate_batch(meta: &FieldMeta, batch: &MeasurementBatch, max_batch: usize) -> Result<Vec<NewMeasurement>, ApiError> {
+pub fn validate_batch(
+    meta: &FieldMeta,
+    batch: &MeasurementBatch,
+    max_batch: usize,
+) -> Result<Vec<NewMeasurement>, ApiError> {
     if batch.measurements.len() > max_batch {
         return Err(ApiError::validation(
             "/measurements",
-            format!("the batch has {} readings, at most {max_batch} allowed (see --max-batch)", batch.measurements.len()),
+            format!(
+                "the batch has {} readings, at most {max_batch} allowed (see --max-batch)",
+                batch.measurements.len()
+            ),
         ));
     }
     let mut rows = Vec::with_capacity(batch.measurements.len());
@@ -71,22 +81,35 @@ pub fn validate_batch(meta: &FieldMeta, batch: &MeasurementBatch, max_batch: usi
         if !m.value.is_finite() || m.value.abs() > MAX_ABS_VALUE {
             return Err(ApiError::validation(
                 at("value"),
-                format!("value {} is not a finite number of magnitude at most {MAX_ABS_VALUE:e}", m.value),
+                format!(
+                    "value {} is not a finite number of magnitude at most {MAX_ABS_VALUE:e}",
+                    m.value
+                ),
             ));
         }
         if let Some(std) = m.std
             && !(std.is_finite() && std > 0.0 && std <= MAX_ABS_VALUE)
         {
-            return Err(ApiError::validation(at("std"), format!("std {std} must be a positive finite number")));
+            return Err(ApiError::validation(
+                at("std"),
+                format!("std {std} must be a positive finite number"),
+            ));
         }
-        let strings = [("measurement_id", &m.measurement_id), ("robot_id", &m.robot_id), ("measured_at", &m.measured_at)];
+        let strings = [
+            ("measurement_id", &m.measurement_id),
+            ("robot_id", &m.robot_id),
+            ("measured_at", &m.measured_at),
+        ];
         for (member, value) in strings {
             if let Some(s) = value
                 && (s.is_empty() || s.len() > MAX_ID_LEN)
             {
                 return Err(ApiError::validation(
                     at(member),
-                    format!("{member} must be 1 to {MAX_ID_LEN} bytes long, got {}", s.len()),
+                    format!(
+                        "{member} must be 1 to {MAX_ID_LEN} bytes long, got {}",
+                        s.len()
+                    ),
                 ));
             }
         }
@@ -106,7 +129,7 @@ pub fn validate_batch(meta: &FieldMeta, batch: &MeasurementBatch, max_batch: usi
 /// Page through the stored readings in storage order.
 #[utoipa::path(get, path = "/v1/fields/{id}/measurements", tag = "measurements",
     params(("id" = String, Path, description = "Field id"), PageQuery),
-    security((BEARER = [])),
+    security(("bearer" = [])),
     responses(
         (status = 200, description = "One page of readings", body = MeasurementPage),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
@@ -120,27 +143,42 @@ pub async fn list_measurements(
     let max = state.limits.max_page;
     let limit = query.limit.unwrap_or(DEFAULT_PAGE.min(max));
     if limit == 0 || limit > max {
-        return Err(ApiError::validation("/limit", format!("limit must be between 1 and {max}, got {limit}")));
+        return Err(ApiError::validation(
+            "/limit",
+            format!("limit must be between 1 and {max}, got {limit}"),
+        ));
     }
     let after = match query.cursor.as_deref() {
         None | Some("") => 0,
-        Some(c) => c
-            .parse::<i64>()
-            .ok()
-            .filter(|s| *s >= 0)
-            .ok_or_else(|| ApiError::validation("/cursor", format!("cursor {c:?} is not one this server issued")))?,
+        Some(c) => c.parse::<i64>().ok().filter(|s| *s >= 0).ok_or_else(|| {
+            ApiError::validation(
+                "/cursor",
+                format!("cursor {c:?} is not one this server issued"),
+            )
+        })?,
     };
-    let mut rows = state.store.measurements(&id, after, limit as i64 + 1).await?;
+    let mut rows = state
+        .store
+        .measurements(&id, after, limit as i64 + 1)
+        .await?;
     let more = rows.len() > limit;
     rows.truncate(limit);
-    let next = if more { rows.last().map(|r| r.seq.to_string()) } else { None };
-    let measurements = rows.into_iter().map(stored_to_body).collect::<Result<Vec<_>, _>>()?;
+    let next = if more {
+        rows.last().map(|r| r.seq.to_string())
+    } else {
+        None
+    };
+    let measurements = rows
+        .into_iter()
+        .map(stored_to_body)
+        .collect::<Result<Vec<_>, _>>()?;
     Ok(Json(MeasurementPage { measurements, next }))
 }
 
 fn stored_to_body(m: StoredMeasurement) -> Result<StoredMeasurementBody, ApiError> {
-    let kind = KindBody::parse(&m.kind)
-        .ok_or_else(|| ApiError::internal(format!("stored reading {} has kind {:?}", m.seq, m.kind)))?;
+    let kind = KindBody::parse(&m.kind).ok_or_else(|| {
+        ApiError::internal(format!("stored reading {} has kind {:?}", m.seq, m.kind))
+    })?;
     Ok(StoredMeasurementBody {
         seq: m.seq,
         measurement_id: m.measurement_id,

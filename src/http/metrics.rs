@@ -30,7 +30,11 @@ struct Histogram {
 
 impl Histogram {
     fn observe(&mut self, seconds: f64) {
-        let seconds = if seconds.is_finite() { seconds.max(0.0) } else { 0.0 };
+        let seconds = if seconds.is_finite() {
+            seconds.max(0.0)
+        } else {
+            0.0
+        };
         for (bound, count) in BUCKETS.iter().zip(self.counts.iter_mut()) {
             if seconds <= *bound {
                 *count += 1;
@@ -45,8 +49,16 @@ impl Histogram {
         for (bound, count) in BUCKETS.iter().zip(self.counts.iter()) {
             let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"{bound}\"}} {count}");
         }
-        let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}", self.count);
-        let braces = if labels.is_empty() { String::new() } else { format!("{{{labels}}}") };
+        let _ = writeln!(
+            out,
+            "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}",
+            self.count
+        );
+        let braces = if labels.is_empty() {
+            String::new()
+        } else {
+            format!("{{{labels}}}")
+        };
         let _ = writeln!(out, "{name}_sum{braces} {}", self.sum);
         let _ = writeln!(out, "{name}_count{braces} {}", self.count);
     }
@@ -72,8 +84,13 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 
 impl Metrics {
     pub fn record_request(&self, route: &str, method: &str, status: u16, elapsed: Duration) {
-        *lock(&self.requests).entry((route.to_string(), method.to_string(), status)).or_default() += 1;
-        lock(&self.latency).entry(route.to_string()).or_default().observe(elapsed.as_secs_f64());
+        *lock(&self.requests)
+            .entry((route.to_string(), method.to_string(), status))
+            .or_default() += 1;
+        lock(&self.latency)
+            .entry(route.to_string())
+            .or_default()
+            .observe(elapsed.as_secs_f64());
     }
 
     pub fn record_plan(&self, elapsed: Duration) {
@@ -87,8 +104,10 @@ impl Metrics {
     }
 
     pub fn record_readings(&self, accepted: usize, duplicates: usize) {
-        self.readings_accepted.fetch_add(accepted as u64, Ordering::Relaxed);
-        self.readings_duplicate.fetch_add(duplicates as u64, Ordering::Relaxed);
+        self.readings_accepted
+            .fetch_add(accepted as u64, Ordering::Relaxed);
+        self.readings_duplicate
+            .fetch_add(duplicates as u64, Ordering::Relaxed);
     }
 
     /// Prometheus text exposition; `fields` is the current number of fields (from the store).
@@ -107,7 +126,11 @@ impl Metrics {
         out.push_str("# HELP phenoplan_http_request_duration_seconds HTTP request latency by route template.\n");
         out.push_str("# TYPE phenoplan_http_request_duration_seconds histogram\n");
         for (route, h) in lock(&self.latency).iter() {
-            h.render(&mut out, "phenoplan_http_request_duration_seconds", &format!("route=\"{}\"", escape(route)));
+            h.render(
+                &mut out,
+                "phenoplan_http_request_duration_seconds",
+                &format!("route=\"{}\"", escape(route)),
+            );
         }
         out.push_str("# HELP phenoplan_plan_duration_seconds Time spent computing plans.\n");
         out.push_str("# TYPE phenoplan_plan_duration_seconds histogram\n");
@@ -116,13 +139,33 @@ impl Metrics {
         out.push_str("# TYPE phenoplan_fit_duration_seconds histogram\n");
         lock(&self.fit).render(&mut out, "phenoplan_fit_duration_seconds", "");
         let counters = [
-            ("phenoplan_readings_accepted_total", "Readings stored by this process.", &self.readings_accepted),
-            ("phenoplan_readings_duplicate_total", "Readings skipped as already stored (same measurement_id).", &self.readings_duplicate),
-            ("phenoplan_plans_total", "Plans computed by this process.", &self.plans_total),
-            ("phenoplan_fits_total", "Hyperparameter fits run by this process.", &self.fits_total),
+            (
+                "phenoplan_readings_accepted_total",
+                "Readings stored by this process.",
+                &self.readings_accepted,
+            ),
+            (
+                "phenoplan_readings_duplicate_total",
+                "Readings skipped as already stored (same measurement_id).",
+                &self.readings_duplicate,
+            ),
+            (
+                "phenoplan_plans_total",
+                "Plans computed by this process.",
+                &self.plans_total,
+            ),
+            (
+                "phenoplan_fits_total",
+                "Hyperparameter fits run by this process.",
+                &self.fits_total,
+            ),
         ];
         for (name, help, value) in counters {
-            let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} counter\n{name} {}", value.load(Ordering::Relaxed));
+            let _ = writeln!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {}",
+                value.load(Ordering::Relaxed)
+            );
         }
         if let Some(fields) = fields {
             let _ = writeln!(
@@ -135,11 +178,18 @@ impl Metrics {
 }
 
 fn escape(label: &str) -> String {
-    label.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
+    label
+        .replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n")
 }
 
 /// Middleware: counts every request under its route template (`unmatched` for unknown routes).
-pub async fn track(State(metrics): State<std::sync::Arc<Metrics>>, request: Request, next: Next) -> Response {
+pub async fn track(
+    State(metrics): State<std::sync::Arc<Metrics>>,
+    request: Request,
+    next: Next,
+) -> Response {
     let route = request
         .extensions()
         .get::<MatchedPath>()

@@ -26,7 +26,9 @@ use axum::middleware::{from_fn_with_state, map_response};
 use axum::response::{IntoResponse, Response};
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
-use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, RequestId, SetRequestIdLayer};
+use tower_http::request_id::{
+    MakeRequestUuid, PropagateRequestIdLayer, RequestId, SetRequestIdLayer,
+};
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use utoipa::OpenApi as _;
@@ -43,7 +45,10 @@ fn v1_routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(fields::create_field, fields::list_fields))
         .routes(routes!(fields::get_field, fields::delete_field))
-        .routes(routes!(measurements::post_measurements, measurements::list_measurements))
+        .routes(routes!(
+            measurements::post_measurements,
+            measurements::list_measurements
+        ))
 }
 
 /// Unauthenticated operational routes.
@@ -64,7 +69,10 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 
 /// The complete application: routes, docs, layers.
 pub fn router(state: AppState) -> Router {
-    let v1 = v1_routes().route_layer(from_fn_with_state(state.auth.clone(), extract::require_bearer));
+    let v1 = v1_routes().route_layer(from_fn_with_state(
+        state.auth.clone(),
+        extract::require_bearer,
+    ));
     let (routes, api) = OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
         .merge(v1)
         .merge(ops_routes())
@@ -75,7 +83,10 @@ pub fn router(state: AppState) -> Router {
         .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
         .fallback(|| async { ApiError::from_status(StatusCode::NOT_FOUND) })
         .layer(DefaultBodyLimit::max(limits.max_body_bytes))
-        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, limits.request_timeout()))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            limits.request_timeout(),
+        ))
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(map_response(problem_for_bare_errors))
         .layer(from_fn_with_state(state.metrics.clone(), metrics::track));
@@ -143,7 +154,9 @@ pub async fn serve(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Se
 
 /// Serves `state` on an already bound listener until SIGTERM or Ctrl-C (in-flight requests finish).
 pub async fn run(listener: tokio::net::TcpListener, state: AppState) -> std::io::Result<()> {
-    axum::serve(listener, router(state)).with_graceful_shutdown(shutdown_signal()).await
+    axum::serve(listener, router(state))
+        .with_graceful_shutdown(shutdown_signal())
+        .await
 }
 
 async fn shutdown_signal() {

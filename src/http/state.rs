@@ -46,14 +46,27 @@ pub struct FieldMeta {
 
 impl FieldMeta {
     pub fn new(id: String, config: FieldConfigJson) -> Self {
-        let plot_index = config.plots.iter().enumerate().map(|(i, p)| (p.id.clone(), i)).collect();
-        Self { id, config, plot_index }
+        let plot_index = config
+            .plots
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.id.clone(), i))
+            .collect();
+        Self {
+            id,
+            config,
+            plot_index,
+        }
     }
 
     /// Parses the stored configuration of `field`.
     pub fn from_stored(field: &StoredField) -> Result<Self, ApiError> {
-        let config: FieldConfigJson = serde_json::from_str(&field.config_json)
-            .map_err(|e| ApiError::internal(format!("stored config of field {} does not parse: {e}", field.id)))?;
+        let config: FieldConfigJson = serde_json::from_str(&field.config_json).map_err(|e| {
+            ApiError::internal(format!(
+                "stored config of field {} does not parse: {e}",
+                field.id
+            ))
+        })?;
         Ok(Self::new(field.id.clone(), config))
     }
 
@@ -70,7 +83,9 @@ pub struct FieldCache {
 
 impl FieldCache {
     fn metas(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<FieldMeta>>> {
-        self.metas.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+        self.metas
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     pub fn cached_meta(&self, id: &str) -> Option<Arc<FieldMeta>> {
@@ -112,7 +127,11 @@ impl AppState {
         if let Some(meta) = self.fields.cached_meta(id) {
             return Ok(meta);
         }
-        let stored = self.store.get_field(id).await?.ok_or_else(|| unknown_field(id))?;
+        let stored = self
+            .store
+            .get_field(id)
+            .await?
+            .ok_or_else(|| unknown_field(id))?;
         let meta = Arc::new(FieldMeta::from_stored(&stored)?);
         self.fields.insert_meta(meta.clone());
         Ok(meta)
