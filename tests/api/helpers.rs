@@ -1,0 +1,425 @@
+//! Test harness: a database per test (temp SQLite file, or a fresh PostgreSQL database when
+//! PHENOPLAN_TEST_POSTGRES is set), the app on a real TCP listener on 127.0.0.1:0 (in process, or
+//! the real binary as a child process), and a small reqwest client that reads like the README.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use phenoplan::http::{AppState, Limits, router};
+use reqwest::{Response, StatusCode};
+use serde_json::{Value, json};
+use tokio::sync::oneshot;
+
+#[path = "../common/pg.rs"]
+mod pg;
+
+/// Which database backs the server.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+/// Runs `body` with the URL of a fresh database, then removes it (also when `body` panics).
+/// PostgreSQL without PHENOPLAN_TEST_POSTGRES prints "skipping: ..." and returns.
+pub async fn with_database<F, Fut>(backend: Backend, body: F)
+where
+    F: FnOnce(String) -> Fut,
+    Fut: std::future::Future<Output = ()> + Send + 'static,
+{
+    match backend {
+        Backend::Sqlite => {
+            let dir = tempfile::tempdir().expect("create a temp dir");
+            let url = dir.path().join("api.db").to_string_lossy().into_owned();
+            let outcome = tokio::spawn(body(url)).await;
+            drop(dir);
+            if let Err(e) = outcome {
+                match e.try_into_panic() {
+                    Ok(panic) => std::panic::resume_unwind(panic),
+                    Err(e) => panic!("test task failed: {e}"),
+                }
+            }
+        }
+        Backend::Postgres => {
+            if let Some(db) = pg::TestDb::create().await {
+                db.run(body).await;
+            }
+        }
+    }
+}
+
+/// The app served in this process on 127.0.0.1:0.
+pub struct TestApp {
+    pub base: String,
+    pub client: reqwest::Client,
+    pub token: Option<String>,
+    shutdown: Option<oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl TestApp {
+    pub async fn spawn(database: &str) -> TestApp {
+        Self::spawn_with(database, Limits::default(), None).await
+    }
+
+    pub async fn spawn_with(database: &str, limits: Limits, token: Option<&str>) -> TestApp {
+        let store = phenoplan::store::open(database)
+            .await
+            .expect("open the store");
+        let state = AppState::new(store, limits, token.map(str::to_string));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind 127.0.0.1:0");
+        let addr = listener.local_addr().expect("local addr");
+        let (tx, rx) = oneshot::channel::<()>();
+        let task = tokio::spawn(async move {
+            axum::serve(listener, router(state))
+                .with_graceful_shutdown(async {
+                    let _ = rx.await;
+                })
+                .await
+                .expect("server runs");
+        });
+        TestApp {
+            base: format!("http://{addr}"),
+            client: client(),
+            token: token.map(str::to_string),
+            shutdown: Some(tx),
+            task: Some(task),
+        }
+    }
+
+    /// Graceful stop: in-flight requests finish, then the server task ends.
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        if let Some(task) = self.task.take() {
+            task.await.expect("server task");
+        }
+    }
+
+    pub fn api(&self) -> Api {
+        Api {
+            base: self.base.clone(),
+            client: self.client.clone(),
+            token: self.token.clone(),
+        }
+    }
+}
+
+fn client() -> reqwest::Client {
+    reqwest::Client::builder()
+        .timeout(Duration::from_secs(60))
+        .no_proxy()
+        .build()
+        .expect("reqwest client")
+}
+
+/// The real `phenoplan serve` binary as a child process.
+pub struct ChildServer {
+    pub base: String,
+    child: Child,
+}
+
+impl ChildServer {
+    /// Starts `phenoplan serve --listen 127.0.0.1:0 --database <url>` and waits for it to listen.
+    pub fn spawn(database: &str, extra: &[&str]) -> ChildServer {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_phenoplan"))
+            .args([
+                "--log-format",
+                "json",
+                "serve",
+                "--listen",
+                "127.0.0.1:0",
+                "--database",
+                database,
+            ])
+            .args(extra)
+            .env_remove("PHENOPLAN_AUTH_TOKEN")
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn the phenoplan binary");
+        let stderr = child.stderr.take().expect("child stderr");
+        let (tx, rx) = mpsc::channel::<String>();
+        std::thread::spawn(move || {
+            // Keep draining stderr so the child never blocks on a full pipe.
+            let mut sent = false;
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if !sent
+                    && let Ok(v) = serde_json::from_str::<Value>(&line)
+                    && v["fields"]["message"] == "phenoplan listening"
+                    && let Some(addr) = v["fields"]["addr"].as_str()
+                {
+                    let _ = tx.send(addr.to_string());
+                    sent = true;
+                }
+            }
+        });
+        let addr = match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(addr) => addr,
+            Err(_) => {
+                let _ = child.kill();
+                let status = child.wait().ok();
+                panic!("phenoplan serve did not report listening within 30 s (exit: {status:?})");
+            }
+        };
+        ChildServer {
+            base: format!("http://{addr}"),
+            child,
+        }
+    }
+
+    pub fn api(&self) -> Api {
+        Api {
+            base: self.base.clone(),
+            client: client(),
+            token: None,
+        }
+    }
+
+    /// SIGKILL: no shutdown, no flush, nothing.
+    pub fn kill_9(mut self) {
+        self.child.kill().expect("kill -9 the server");
+        self.child.wait().expect("reap the server");
+    }
+
+    /// SIGTERM and wait for a graceful exit; returns whether it exited successfully.
+    pub fn terminate(mut self) -> bool {
+        let pid = self.child.id().to_string();
+        let sent = Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(sent, "could not send SIGTERM to {pid}");
+        for _ in 0..200 {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.success();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        false
+    }
+}
+
+impl Drop for ChildServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A client bound to one server (and its token, if any).
+#[derive(Clone)]
+pub struct Api {
+    pub base: String,
+    pub client: reqwest::Client,
+    pub token: Option<String>,
+}
+
+impl Api {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    fn auth(&self, rb: reqwest::RequestBuilder) -> reqwest::RequestBuilder {
+        match &self.token {
+            Some(t) => rb.bearer_auth(t),
+            None => rb,
+        }
+    }
+
+    pub async fn get(&self, path: &str) -> Response {
+        self.auth(self.client.get(self.url(path)))
+            .send()
+            .await
+            .expect("GET")
+    }
+
+    pub async fn delete(&self, path: &str) -> Response {
+        self.auth(self.client.delete(self.url(path)))
+            .send()
+            .await
+            .expect("DELETE")
+    }
+
+    pub async fn post_json(&self, path: &str, body: &Value) -> Response {
+        self.auth(self.client.post(self.url(path)))
+            .json(body)
+            .send()
+            .await
+            .expect("POST")
+    }
+
+    /// POST with a raw body and content type.
+    pub async fn post_raw(
+        &self,
+        path: &str,
+        content_type: &str,
+        body: impl Into<reqwest::Body>,
+    ) -> Response {
+        self.auth(self.client.post(self.url(path)))
+            .header("content-type", content_type)
+            .body(body)
+            .send()
+            .await
+            .expect("POST")
+    }
+
+    /// Creates a field; returns its id and the response body.
+    pub async fn create_field(&self, body: &Value) -> (String, Value) {
+        let resp = self.post_json("/v1/fields", body).await;
+        let status = resp.status();
+        let location = resp
+            .headers()
+            .get("location")
+            .map(|v| v.to_str().unwrap().to_string());
+        let json: Value = resp.json().await.expect("JSON body");
+        assert_eq!(status, StatusCode::CREATED, "create field: {json}");
+        let id = json["id"].as_str().expect("field id").to_string();
+        assert_eq!(
+            location.as_deref(),
+            Some(format!("/v1/fields/{id}").as_str())
+        );
+        (id, json)
+    }
+
+    pub async fn post_measurements(&self, field: &str, measurements: Value) -> Response {
+        self.post_json(
+            &format!("/v1/fields/{field}/measurements"),
+            &json!({ "measurements": measurements }),
+        )
+        .await
+    }
+
+    /// Posts a batch that must succeed; returns (accepted, duplicates, version).
+    pub async fn ingest(&self, field: &str, measurements: Value) -> (u64, u64, i64) {
+        let resp = self.post_measurements(field, measurements).await;
+        let status = resp.status();
+        let json: Value = resp.json().await.expect("JSON body");
+        assert_eq!(status, StatusCode::OK, "ingest: {json}");
+        (
+            json["accepted"].as_u64().unwrap(),
+            json["duplicates"].as_u64().unwrap(),
+            json["version"].as_i64().unwrap(),
+        )
+    }
+
+    /// Every stored reading of `field`, following the cursors.
+    pub async fn all_measurements(&self, field: &str, page: usize) -> Vec<Value> {
+        let mut out = Vec::new();
+        let mut cursor: Option<String> = None;
+        loop {
+            let mut path = format!("/v1/fields/{field}/measurements?limit={page}");
+            if let Some(c) = &cursor {
+                path.push_str(&format!("&cursor={c}"));
+            }
+            let resp = self.get(&path).await;
+            assert_eq!(resp.status(), StatusCode::OK);
+            let json: Value = resp.json().await.unwrap();
+            out.extend(json["measurements"].as_array().unwrap().iter().cloned());
+            match json["next"].as_str() {
+                Some(next) => cursor = Some(next.to_string()),
+                None => return out,
+            }
+        }
+    }
+
+    pub async fn json_ok(&self, resp: Response) -> Value {
+        let status = resp.status();
+        let json: Value = resp.json().await.expect("JSON body");
+        assert!(
+            status.is_success(),
+            "expected success, got {status}: {json}"
+        );
+        json
+    }
+}
+
+/// Asserts a problem+json response with `status` (and `pointer` when given); returns the body.
+pub async fn assert_problem(resp: Response, status: StatusCode, pointer: Option<&str>) -> Value {
+    let got = resp.status();
+    let content_type = resp
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string())
+        .unwrap_or_default();
+    let text = resp.text().await.expect("body");
+    assert_eq!(got, status, "status; body: {text}");
+    assert_eq!(
+        content_type, "application/problem+json",
+        "content type; body: {text}"
+    );
+    let body: Value = serde_json::from_str(&text).expect("problem body is JSON");
+    assert!(body["type"].is_string(), "type in {body}");
+    assert!(body["title"].is_string(), "title in {body}");
+    assert_eq!(
+        body["status"].as_u64(),
+        Some(u64::from(status.as_u16())),
+        "status in {body}"
+    );
+    assert!(
+        body["detail"].as_str().is_some_and(|d| !d.is_empty()),
+        "detail in {body}"
+    );
+    if let Some(p) = pointer {
+        assert_eq!(body["pointer"].as_str(), Some(p), "pointer in {body}");
+    }
+    body
+}
+
+/// Columns and ranges of the test field.
+pub const COLUMNS: usize = 4;
+pub const RANGES: usize = 6;
+
+/// The plot id at plot column `c`, range `r` (1-based).
+pub fn plot_id(c: usize, r: usize) -> String {
+    format!("c{c}r{r}")
+}
+
+/// A smooth ground truth over the test field.
+pub fn truth(c: usize, r: usize) -> f64 {
+    10.0 + 2.0 * (c as f64 * 0.9).sin() + 0.5 * r as f64
+}
+
+/// A 4 x 6 rows_ranges field (alley every 3 ranges), features [column, range]; plots c0r6 and
+/// c3r1 are holdout. With `gp` the hyperparameters are given, else the field must be fitted.
+pub fn test_field(gp: bool) -> Value {
+    let mut plots = Vec::new();
+    for c in 0..COLUMNS {
+        for r in 1..=RANGES {
+            plots.push(json!({
+                "id": plot_id(c, r),
+                "position": {"column": c, "range": r},
+                "features": [c as f64, r as f64],
+                "holdout": (c == 0 && r == RANGES) || (c == COLUMNS - 1 && r == 1),
+            }));
+        }
+    }
+    let mut field = json!({
+        "name": "test field",
+        "layout": {"rows_ranges": {"plot_columns": COLUMNS, "ranges": RANGES, "alley_every": 3}},
+        "features": ["column", "range"],
+        "plots": plots,
+        "noise": {"static_std": 0.5, "mobile_std": 2.5},
+    });
+    if gp {
+        field["gp"] =
+            json!({"outputscale": 4.0, "lengthscales": [2.0, 3.0], "nugget": 0.01, "mean": "data"});
+    }
+    field
+}
+
+/// One reading of the truth (deterministic offset instead of noise), with an id.
+pub fn reading(id: &str, c: usize, r: usize, kind: &str) -> Value {
+    let offset = if kind == "static" { 0.1 } else { -0.4 };
+    json!({"measurement_id": id, "plot_id": plot_id(c, r), "kind": kind, "value": truth(c, r) + offset})
+}

@@ -1,0 +1,34 @@
+//! Integration tests of the HTTP service: real server on 127.0.0.1, real HTTP client, real
+//! database (a temp SQLite file; PostgreSQL too when PHENOPLAN_TEST_POSTGRES is set).
+
+mod helpers;
+
+mod durability;
+mod errors;
+mod fields;
+mod measurements;
+mod openapi;
+mod operations;
+
+/// Defines one `#[tokio::test]` per backend for each listed `async fn name(Backend)`.
+#[macro_export]
+macro_rules! backend_tests {
+    ($($name:ident),* $(,)?) => {
+        mod sqlite {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $name() {
+                    super::$name($crate::helpers::Backend::Sqlite).await
+                }
+            )*
+        }
+        mod postgres {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $name() {
+                    super::$name($crate::helpers::Backend::Postgres).await
+                }
+            )*
+        }
+    };
+}
