@@ -10,6 +10,9 @@ use crate::helpers::{Backend, TestApp, assert_problem, reading, test_field, with
 
 backend_tests!(reading_errors, field_errors, transport_errors);
 
+/// A change to the valid test field that makes it invalid.
+type Edit = Box<dyn Fn(&mut Value) + Send + Sync>;
+
 async fn reading_errors(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
@@ -97,7 +100,7 @@ async fn field_errors(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
         let api = app.api();
-        let cases: Vec<(Box<dyn Fn(&mut Value) + Send + Sync>, &str)> = vec![
+        let cases: Vec<(Edit, &str)> = vec![
             (
                 Box::new(|f| f["plots"][1]["features"] = json!([1.0])),
                 "/plots/1/features",
