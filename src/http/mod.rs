@@ -7,14 +7,20 @@
 //! Handlers do no numerics themselves: fitting and planning run on `spawn_blocking`.
 
 pub mod config;
+pub mod convert;
 pub mod dto;
 pub mod error;
 pub mod extract;
 pub mod fields;
+pub mod fit;
 pub mod health;
+pub mod live;
+pub mod map;
 pub mod measurements;
 pub mod metrics;
 pub mod openapi;
+pub mod plan;
+pub mod predict;
 pub mod state;
 
 use std::any::Any;
@@ -49,6 +55,10 @@ fn v1_routes() -> OpenApiRouter<AppState> {
             measurements::post_measurements,
             measurements::list_measurements
         ))
+        .routes(routes!(fit::fit))
+        .routes(routes!(plan::plan))
+        .routes(routes!(predict::predict))
+        .routes(routes!(map::map_svg))
 }
 
 /// Unauthenticated operational routes.

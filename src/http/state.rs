@@ -16,6 +16,7 @@ use super::config::Limits;
 use super::dto::{FusionBody, GpBody, GridSize, LayoutBody, NoiseBody, PlotInfo};
 use super::error::ApiError;
 use super::extract::AuthToken;
+use super::live::CachedSession;
 use super::metrics::Metrics;
 use crate::store::{Store, StoredField};
 
@@ -75,10 +76,14 @@ impl FieldMeta {
     }
 }
 
-/// Per-field entries; each is locked on its own.
-#[derive(Debug, Default)]
+/// One field's live session slot: `None` until first use (or after a failed catch-up).
+pub type SessionSlot = Arc<tokio::sync::Mutex<Option<CachedSession>>>;
+
+/// Per-field entries; each session slot is locked on its own.
+#[derive(Default)]
 pub struct FieldCache {
     metas: Mutex<HashMap<String, Arc<FieldMeta>>>,
+    sessions: Mutex<HashMap<String, SessionSlot>>,
 }
 
 impl FieldCache {
@@ -96,8 +101,21 @@ impl FieldCache {
         self.metas().insert(meta.id.clone(), meta);
     }
 
+    /// The session slot of field `id` (created empty on first use).
+    pub fn slot(&self, id: &str) -> SessionSlot {
+        let mut sessions = self
+            .sessions
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        sessions.entry(id.to_string()).or_default().clone()
+    }
+
     pub fn forget(&self, id: &str) {
         self.metas().remove(id);
+        self.sessions
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .remove(id);
     }
 }
 

@@ -7,6 +7,7 @@ mod durability;
 mod errors;
 mod fields;
 mod measurements;
+mod model;
 mod openapi;
 mod operations;
 

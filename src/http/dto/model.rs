@@ -12,13 +12,13 @@ use super::{GpBody, KindBody};
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"restarts": 3, "fix_nugget": 0.0}))]
 pub struct FitBody {
-    /// Random restarts of the optimiser besides the data-driven start (default 3).
+    /// Optimiser starts in total: the data-driven one plus random ones (default 3, 1 to 20).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub restarts: Option<usize>,
     /// Fix the nugget variance to this value instead of learning it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fix_nugget: Option<f64>,
-    /// Optimiser iterations per start (default 200).
+    /// Optimiser iterations per start (default 200, at most 5000).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_iterations: Option<usize>,
     /// Seed of the restarts (default 0).

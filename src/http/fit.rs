@@ -1,0 +1,92 @@
+//! `POST /v1/fields/{id}/fit`: maximum-marginal-likelihood hyperparameters on the field's
+//! current fused data, stored (a new field version) and used from then on.
+//!
+//! The optimisation runs on a blocking thread under the field's lock; the result is stored
+//! before the response, and every session (in this instance or another) picks it up at its
+//! next catch-up because the version changed.
+
+use std::time::Instant;
+
+use axum::Json;
+use axum::extract::{Path, State};
+
+use super::convert;
+use super::dto::{FitBody, FitResponse};
+use super::error::{ApiError, Problem};
+use super::extract::OptionalJson;
+use super::live::with_session;
+use super::measurements::MAX_ABS_VALUE;
+use super::state::AppState;
+use crate::gp::FitOptions;
+
+const MAX_RESTARTS: usize = 20;
+const MAX_ITERATIONS: usize = 5000;
+
+/// Fit the GP hyperparameters on the field's readings.
+#[utoipa::path(post, path = "/v1/fields/{id}/fit", tag = "model", security(("bearer" = [])),
+    params(("id" = String, Path, description = "Field id")),
+    request_body(content = Option<FitBody>, description = "Optional fit options"),
+    responses(
+        (status = 200, description = "Fitted and stored", body = FitResponse),
+        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Not enough data to fit (urn:phenoplan:problem:cannot-fit)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Bad options", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn fit(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    OptionalJson(body): OptionalJson<FitBody>,
+) -> Result<Json<FitResponse>, ApiError> {
+    let opts = fit_options(&body)?;
+    let started = Instant::now();
+    let ((gp, lml, iterations), _) = with_session(&state, &id, None, move |session, _| {
+        let result = session.fit(&opts)?;
+        let gp = convert::gp_body(&session.gp_config_from_fit(&result));
+        Ok((gp, result.log_marginal_likelihood, result.iterations))
+    })
+    .await?;
+    let elapsed = started.elapsed();
+    state.metrics.record_fit(elapsed);
+    let json = serde_json::to_string(&gp).map_err(ApiError::internal)?;
+    let version = state.store.save_fit(&id, json, lml).await?;
+    tracing::info!(field = %id, lml, iterations, elapsed_ms = elapsed.as_secs_f64() * 1e3, "fitted");
+    Ok(Json(FitResponse {
+        hyperparameters: gp,
+        log_marginal_likelihood: lml,
+        iterations,
+        elapsed_ms: elapsed.as_secs_f64() * 1e3,
+        version,
+    }))
+}
+
+fn fit_options(body: &FitBody) -> Result<FitOptions, ApiError> {
+    let defaults = FitOptions::default();
+    let restarts = body.restarts.unwrap_or(defaults.restarts);
+    if !(1..=MAX_RESTARTS).contains(&restarts) {
+        return Err(ApiError::validation(
+            "/restarts",
+            format!("restarts must be between 1 and {MAX_RESTARTS}, got {restarts}"),
+        ));
+    }
+    let max_iterations = body.max_iterations.unwrap_or(defaults.max_iterations);
+    if !(1..=MAX_ITERATIONS).contains(&max_iterations) {
+        return Err(ApiError::validation(
+            "/max_iterations",
+            format!("max_iterations must be between 1 and {MAX_ITERATIONS}, got {max_iterations}"),
+        ));
+    }
+    if let Some(n) = body.fix_nugget
+        && !(0.0..=MAX_ABS_VALUE).contains(&n)
+    {
+        return Err(ApiError::validation(
+            "/fix_nugget",
+            format!("fix_nugget must be a finite number >= 0, got {n}"),
+        ));
+    }
+    Ok(FitOptions {
+        restarts,
+        fix_nugget: body.fix_nugget,
+        max_iterations,
+        seed: body.seed.unwrap_or(defaults.seed),
+    })
+}

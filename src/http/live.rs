@@ -1,0 +1,176 @@
+//! Live sessions: each field's `FieldSession`, rebuilt from the store on first use and caught up
+//! before every answer.
+//!
+//! Catch-up compares the cached version with the store's (one cheap query); when they differ it
+//! reloads the hyperparameters if they changed and replays only the readings with a `seq` above
+//! the last one applied. So a restart, a kill -9, or a write through another instance on the same
+//! PostgreSQL database is picked up without losing or double-counting anything. The replay and
+//! the operation run on `spawn_blocking` while the field's own lock is held; other fields proceed
+//! in parallel. A catch-up that fails (or panics) leaves the slot empty, so the next request
+//! rebuilds from scratch rather than trusting a half-updated model.
+
+use super::convert;
+use super::dto::GpBody;
+use super::error::ApiError;
+use super::state::{AppState, FieldMeta, unknown_field};
+use crate::fusion::Reading;
+use crate::session::FieldSession;
+use crate::store::StoredMeasurement;
+
+const REPLAY_PAGE: i64 = 10_000;
+
+/// A field's session and how far into the store it has read.
+pub struct CachedSession {
+    pub session: FieldSession,
+    /// The store's field version this session reflects (at least).
+    pub version: i64,
+    /// The highest `seq` applied.
+    pub last_seq: i64,
+    /// The hyperparameters JSON the session's GP was built with.
+    pub hyperparameters_json: Option<String>,
+}
+
+/// What the store has that the cached session lacks.
+struct Update {
+    version: i64,
+    /// Some(new) when the hyperparameters must be (re)applied.
+    hyperparameters: Option<Option<String>>,
+    readings: Vec<StoredMeasurement>,
+}
+
+/// Brings field `id`'s session up to date with the store, then runs `op` on it on a blocking
+/// thread. Returns `op`'s result and the version it saw. With `expect_version` (If-Match) a
+/// different current version is a 412.
+pub async fn with_session<R, F>(
+    state: &AppState,
+    id: &str,
+    expect_version: Option<i64>,
+    op: F,
+) -> Result<(R, i64), ApiError>
+where
+    R: Send + 'static,
+    F: FnOnce(&FieldSession, &FieldMeta) -> Result<R, ApiError> + Send + 'static,
+{
+    let meta = state.field_meta(id).await?;
+    let slot = state.fields.slot(id);
+    let mut guard = slot.lock_owned().await;
+    let update = fetch_update(state, id, guard.as_ref()).await?;
+    let field = id.to_string();
+    tokio::task::spawn_blocking(move || {
+        // Take the session out while it changes: a failure or panic leaves the slot empty.
+        let mut cached = guard.take();
+        if let Some(update) = update {
+            cached = Some(apply_update(&meta, cached, update)?);
+        }
+        let cached = cached.ok_or_else(|| {
+            ApiError::internal(format!("no session for field {field} after catch-up"))
+        })?;
+        let version = cached.version;
+        let result = match expect_version {
+            Some(expected) if expected != version => Err(ApiError::precondition_failed(format!(
+                "If-Match asks for version {expected} but field {field} is at version {version}"
+            ))),
+            _ => op(&cached.session, &meta),
+        };
+        *guard = Some(cached);
+        result.map(|r| (r, version))
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("session task failed: {e}")))?
+}
+
+async fn fetch_update(
+    state: &AppState,
+    id: &str,
+    cached: Option<&CachedSession>,
+) -> Result<Option<Update>, ApiError> {
+    let version = state.store.field_version(id).await?.ok_or_else(|| {
+        state.fields.forget(id);
+        unknown_field(id)
+    })?;
+    if cached.is_some_and(|c| c.version == version) {
+        return Ok(None);
+    }
+    // Version first, then readings: readings newer than `stored.version` may come along, which
+    // only means the next catch-up re-checks and finds nothing new.
+    let stored = state
+        .store
+        .get_field(id)
+        .await?
+        .ok_or_else(|| unknown_field(id))?;
+    let hyperparameters = match cached {
+        Some(c) if c.hyperparameters_json == stored.hyperparameters_json => None,
+        _ => Some(stored.hyperparameters_json.clone()),
+    };
+    let mut after = cached.map_or(0, |c| c.last_seq);
+    let mut readings = Vec::new();
+    loop {
+        let page = state.store.measurements(id, after, REPLAY_PAGE).await?;
+        let full = page.len() as i64 == REPLAY_PAGE;
+        if let Some(last) = page.last() {
+            after = last.seq;
+        }
+        readings.extend(page);
+        if !full {
+            break;
+        }
+    }
+    Ok(Some(Update {
+        version: stored.version,
+        hyperparameters,
+        readings,
+    }))
+}
+
+fn parse_gp(json: &str) -> Result<GpBody, ApiError> {
+    serde_json::from_str(json)
+        .map_err(|e| ApiError::internal(format!("stored hyperparameters do not parse: {e}")))
+}
+
+fn apply_update(
+    meta: &FieldMeta,
+    cached: Option<CachedSession>,
+    update: Update,
+) -> Result<CachedSession, ApiError> {
+    let mut cached = match cached {
+        Some(mut c) => {
+            if let Some(json) = update.hyperparameters {
+                if let Some(gp) = json.as_deref().map(parse_gp).transpose()? {
+                    c.session.set_gp(convert::gp_config(&gp))?;
+                }
+                c.hyperparameters_json = json;
+            }
+            c
+        }
+        None => {
+            let json = update.hyperparameters.unwrap_or(None);
+            let gp = json.as_deref().map(parse_gp).transpose()?;
+            let session = FieldSession::new(convert::field_config(&meta.config, gp.as_ref()))?;
+            CachedSession {
+                session,
+                version: 0,
+                last_seq: 0,
+                hyperparameters_json: json,
+            }
+        }
+    };
+    let readings: Vec<Reading> = update
+        .readings
+        .iter()
+        .filter_map(|m| {
+            let r = convert::reading(meta, m);
+            if r.is_none() {
+                tracing::warn!(field = %meta.id, seq = m.seq, plot = %m.plot_id, "skipping a stored reading of an unknown plot");
+            }
+            r
+        })
+        .collect();
+    if !readings.is_empty() {
+        cached.session.apply_readings(&readings)?;
+    }
+    if let Some(last) = update.readings.last() {
+        cached.last_seq = last.seq;
+    }
+    cached.version = update.version;
+    Ok(cached)
+}

@@ -1,0 +1,179 @@
+//! `POST /v1/fields/{id}/plan`: the next batch of static plots and the path through them.
+//!
+//! The request's limits are checked against the server's (422 with a pointer), the session is
+//! caught up, the planner runs on a blocking thread, and the plan (request and response) is
+//! stored before it is answered. `If-Match: <version>` plans only against that version (412
+//! otherwise). An unfitted field answers 409 `not-fitted`.
+
+use std::time::Duration;
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, header};
+
+use super::convert;
+use super::dto::{PlanBody, PlanResponse, PlannedObservation};
+use super::error::{ApiError, Problem};
+use super::extract::ApiJson;
+use super::live::with_session;
+use super::state::AppState;
+use crate::field::Pose;
+use crate::plan::PlanRequest;
+
+const DEFAULT_P: i64 = 4;
+
+/// Plan the next batch.
+#[utoipa::path(post, path = "/v1/fields/{id}/plan", tag = "model", security(("bearer" = [])),
+    params(
+        ("id" = String, Path, description = "Field id"),
+        ("If-Match" = Option<String>, Header, description = "Plan only if the field is at this version"),
+    ),
+    request_body = PlanBody,
+    responses(
+        (status = 200, description = "The plan (stored)", body = PlanResponse),
+        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
+        (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid request: p above the eligible plots, slack or limits out of range, pose not free, no path", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn plan(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    ApiJson(body): ApiJson<PlanBody>,
+) -> Result<Json<PlanResponse>, ApiError> {
+    let request = plan_request(&body, &state)?;
+    let expect_version = if_match(&headers)?;
+    let (mut response, version) =
+        with_session(&state, &id, expect_version, move |session, meta| {
+            if !session.is_fitted() {
+                return Err(convert::not_fitted(&meta.id));
+            }
+            let plan = session.plan(&request)?;
+            let id_of = |plot: usize| session.plot_id(plot).to_string();
+            Ok(PlanResponse {
+                plan_id: 0,
+                static_plots: plan.static_plots.iter().map(|&p| id_of(p)).collect(),
+                path: plan.path.iter().map(|&(r, c)| [r, c]).collect(),
+                end_heading: convert::heading_body(plan.end_heading),
+                observations: plan
+                    .observations
+                    .iter()
+                    .map(|o| PlannedObservation {
+                        plot_id: id_of(o.plot),
+                        kind: convert::kind_body(o.kind),
+                    })
+                    .collect(),
+                length: plan.length,
+                budget: plan.budget,
+                score: plan.score,
+                candidates: plan.candidates,
+                complete: plan.complete,
+                elapsed_ms: plan.elapsed.as_secs_f64() * 1e3,
+                version: 0,
+            })
+        })
+        .await?;
+    response.version = version;
+    if !response.score.is_finite() {
+        return Err(ApiError::internal(format!(
+            "planner returned a non-finite score for field {id}"
+        )));
+    }
+    state
+        .metrics
+        .record_plan(Duration::from_secs_f64(response.elapsed_ms / 1e3));
+    let request_json = serde_json::to_string(&body).map_err(ApiError::internal)?;
+    let response_json = serde_json::to_string(&response).map_err(ApiError::internal)?;
+    response.plan_id = state
+        .store
+        .save_plan(&id, version, request_json, response_json)
+        .await?;
+    tracing::info!(field = %id, plan = response.plan_id, length = response.length, candidates = response.candidates,
+        complete = response.complete, elapsed_ms = response.elapsed_ms, "planned");
+    Ok(Json(response))
+}
+
+fn if_match(headers: &HeaderMap) -> Result<Option<i64>, ApiError> {
+    let Some(value) = headers.get(header::IF_MATCH) else {
+        return Ok(None);
+    };
+    let text = value.to_str().unwrap_or("").trim();
+    let text = text.strip_prefix("W/").unwrap_or(text).trim_matches('"');
+    text.parse::<i64>().map(Some).map_err(|_| {
+        ApiError::new(
+            axum::http::StatusCode::BAD_REQUEST,
+            "bad-if-match",
+            "Bad If-Match header",
+            format!("If-Match must be a field version number, got {text:?}"),
+        )
+    })
+}
+
+/// Checks the body against the server's limits and fills in the defaults.
+pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, ApiError> {
+    let limits = &state.limits;
+    let p = body.p.unwrap_or(DEFAULT_P);
+    if p < 1 || p as u64 > limits.max_p as u64 {
+        return Err(ApiError::validation(
+            "/p",
+            format!(
+                "p must be between 1 and {} (see --max-p), got {p}",
+                limits.max_p
+            ),
+        ));
+    }
+    let slack = body.slack.unwrap_or(0);
+    if slack < 0 || slack as u64 > limits.max_slack as u64 {
+        return Err(ApiError::validation(
+            "/slack",
+            format!(
+                "slack must be between 0 and {} (see --max-slack), got {slack}",
+                limits.max_slack
+            ),
+        ));
+    }
+    let max_candidates = body
+        .max_candidates
+        .unwrap_or(limits.default_candidates.min(limits.max_candidates));
+    if max_candidates == 0 || max_candidates > limits.max_candidates {
+        return Err(ApiError::validation(
+            "/max_candidates",
+            format!(
+                "max_candidates must be between 1 and {} (see --max-candidates), got {max_candidates}",
+                limits.max_candidates
+            ),
+        ));
+    }
+    let time_limit_ms = body
+        .time_limit_ms
+        .unwrap_or(limits.default_plan_time_ms.min(limits.max_plan_time_ms));
+    if time_limit_ms == 0 || time_limit_ms > limits.max_plan_time_ms {
+        return Err(ApiError::validation(
+            "/time_limit_ms",
+            format!(
+                "time_limit_ms must be between 1 and {} (see --max-plan-time-ms), got {time_limit_ms}",
+                limits.max_plan_time_ms
+            ),
+        ));
+    }
+    if let Some(d) = body.distance
+        && d == 0
+    {
+        return Err(ApiError::validation(
+            "/distance",
+            "distance must be at least 1",
+        ));
+    }
+    let [r, c] = body.pose.cell;
+    let pose = Pose::new((r, c), convert::heading(body.pose.heading));
+    let mut request = PlanRequest::new(pose, p as usize, slack as usize);
+    request.strategy = convert::strategy(body.strategy.unwrap_or_default());
+    request.criterion = convert::criterion(body.criterion.unwrap_or_default());
+    request.planner = convert::planner(body.planner.unwrap_or_default());
+    request.max_candidates = max_candidates;
+    request.time_limit = Duration::from_millis(time_limit_ms);
+    request.seed = body.seed.unwrap_or(0);
+    request.distance = body.distance;
+    Ok(request)
+}

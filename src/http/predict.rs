@@ -1,0 +1,125 @@
+//! `POST /v1/fields/{id}/predict`: posterior mean and variance of the latent trait per plot,
+//! for given plots, all plots, or the holdout set; with ground truth also the mean absolute
+//! error over the truth's plots.
+
+use std::collections::BTreeMap;
+
+use axum::Json;
+use axum::extract::{Path, State};
+
+use super::convert;
+use super::dto::{PredictBody, PredictResponse, PredictionBody};
+use super::error::{ApiError, Problem};
+use super::extract::OptionalJson;
+use super::live::with_session;
+use super::measurements::MAX_ABS_VALUE;
+use super::state::{AppState, FieldMeta};
+
+/// Predict plots.
+#[utoipa::path(post, path = "/v1/fields/{id}/predict", tag = "model", security(("bearer" = [])),
+    params(("id" = String, Path, description = "Field id")),
+    request_body(content = Option<PredictBody>, description = "Which plots; omitted: all"),
+    responses(
+        (status = 200, description = "Posterior per plot", body = PredictResponse),
+        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown plot id or bad truth value", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn predict(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    OptionalJson(body): OptionalJson<PredictBody>,
+) -> Result<Json<PredictResponse>, ApiError> {
+    let meta = state.field_meta(&id).await?;
+    let (wanted, truth) = resolve(&meta, &body)?;
+    let ((predictions, mae), version) = with_session(&state, &id, None, move |session, meta| {
+        if !session.is_fitted() {
+            return Err(convert::not_fitted(&meta.id));
+        }
+        // Predict the requested plots and the truth's plots in one call.
+        let mut plots = wanted.clone();
+        plots.extend(truth.iter().map(|(p, _)| *p));
+        let all = session.predict(&plots)?;
+        if all
+            .iter()
+            .any(|p| !(p.mean.is_finite() && p.variance.is_finite()))
+        {
+            return Err(ApiError::internal(format!(
+                "non-finite posterior in field {}",
+                meta.id
+            )));
+        }
+        let (head, tail) = all.split_at(wanted.len());
+        let mae = (!truth.is_empty()).then(|| {
+            tail.iter()
+                .zip(&truth)
+                .map(|(p, (_, t))| (p.mean - t).abs())
+                .sum::<f64>()
+                / truth.len() as f64
+        });
+        let predictions = head
+            .iter()
+            .map(|p| PredictionBody {
+                plot_id: session.plot_id(p.plot).to_string(),
+                mean: p.mean,
+                variance: p.variance,
+            })
+            .collect();
+        Ok((predictions, mae))
+    })
+    .await?;
+    Ok(Json(PredictResponse {
+        predictions,
+        mae,
+        version,
+    }))
+}
+
+/// The plot indices to predict and the (plot, truth) pairs, validated against the field.
+/// Plot indices to predict, and (plot, true value) pairs.
+type Targets = (Vec<usize>, Vec<(usize, f64)>);
+
+fn resolve(meta: &FieldMeta, body: &PredictBody) -> Result<Targets, ApiError> {
+    let plots = &meta.config.plots;
+    let wanted = match &body.plot_ids {
+        Some(_) if body.holdout => {
+            return Err(ApiError::validation(
+                "/holdout",
+                "give plot_ids or holdout: true, not both",
+            ));
+        }
+        Some(ids) => ids
+            .iter()
+            .enumerate()
+            .map(|(i, id)| {
+                meta.plot_index(id).ok_or_else(|| {
+                    ApiError::validation(
+                        format!("/plot_ids/{i}"),
+                        format!("unknown plot id {id:?}"),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?,
+        None if body.holdout => (0..plots.len()).filter(|&p| plots[p].holdout).collect(),
+        None => (0..plots.len()).collect(),
+    };
+    let truth: &BTreeMap<String, f64> = match &body.truth {
+        Some(t) => t,
+        None => return Ok((wanted, Vec::new())),
+    };
+    let mut pairs = Vec::with_capacity(truth.len());
+    for (id, value) in truth {
+        let pointer = super::error::pointer(["truth", id.as_str()]);
+        let plot = meta.plot_index(id).ok_or_else(|| {
+            ApiError::validation(pointer.clone(), format!("unknown plot id {id:?}"))
+        })?;
+        if !(value.is_finite() && value.abs() <= MAX_ABS_VALUE) {
+            return Err(ApiError::validation(
+                pointer,
+                format!("truth value {value} is not a finite number"),
+            ));
+        }
+        pairs.push((plot, *value));
+    }
+    Ok((wanted, pairs))
+}
