@@ -14,13 +14,28 @@ use super::GpError;
 
 pub(crate) const JITTER_START: f64 = 1e-10;
 pub(crate) const JITTER_MAX: f64 = 1e-4;
+/// A pivot (L_jj^2) below this fraction of the mean diagonal counts as a loss of definiteness:
+/// the solves would be ill-conditioned beyond what the smallest jitter gives.
+pub(crate) const MIN_PIVOT_REL: f64 = 1e-12;
 
-/// Factors `a` in place (lower triangle) without jitter; `Err(pivot index)` if not SPD.
+/// Mean absolute diagonal of a square matrix (1 when empty or degenerate).
+pub(crate) fn mean_abs_diag(a: MatRef<'_, f64>) -> f64 {
+    let n = a.nrows();
+    if n == 0 {
+        return 1.0;
+    }
+    let m = (0..n).map(|i| a[(i, i)].abs()).sum::<f64>() / n as f64;
+    if m > 0.0 && m.is_finite() { m } else { 1.0 }
+}
+
+/// Factors `a` in place (lower triangle) without jitter; `Err(pivot index)` if not SPD or a
+/// pivot is below `MIN_PIVOT_REL` x mean(diag).
 pub(crate) fn cholesky_plain(mut a: MatMut<'_, f64>) -> Result<(), usize> {
     let n = a.nrows();
     if n == 0 {
         return Ok(());
     }
+    let min_pivot = MIN_PIVOT_REL * mean_abs_diag(a.as_ref());
     let mut buf = MemBuffer::new(cholesky_in_place_scratch::<f64>(
         n,
         Par::Seq,
@@ -41,7 +56,7 @@ pub(crate) fn cholesky_plain(mut a: MatMut<'_, f64>) -> Result<(), usize> {
     }
     for j in 0..n {
         let d = a[(j, j)];
-        if !d.is_finite() || d <= 0.0 {
+        if !(d.is_finite() && d > 0.0 && d * d >= min_pivot) {
             return Err(j);
         }
         for i in 0..j {
@@ -62,16 +77,7 @@ pub(crate) fn factor_with_jitter(
     if cholesky_plain(l.as_mut()).is_ok() {
         return Ok((l, 0.0));
     }
-    let mean_diag = if n == 0 {
-        1.0
-    } else {
-        (0..n).map(|i| a[(i, i)].abs()).sum::<f64>() / n as f64
-    };
-    let scale = if mean_diag > 0.0 && mean_diag.is_finite() {
-        mean_diag
-    } else {
-        1.0
-    };
+    let scale = mean_abs_diag(a);
     let mut rel = JITTER_START;
     let mut last_index = 0;
     while rel <= JITTER_MAX * (1.0 + 1e-9) {
@@ -166,7 +172,8 @@ impl IncrementalCholesky {
 
     /// Appends one item. `cross[i]` = covariance of the new item with item i (i < len), `diag` its
     /// variance. Returns ln(new pivot^2), the increase of logdet. Errors (leaving the factor
-    /// unchanged) if the inputs are not finite or the pivot is not positive.
+    /// unchanged) if the inputs are not finite or the pivot is not positive (below
+    /// 1e-12 x `diag`: the new item is numerically determined by the previous ones).
     pub fn push(&mut self, cross: &[f64], diag: f64) -> Result<f64, GpError> {
         let n = self.len();
         if cross.len() != n {
@@ -184,7 +191,7 @@ impl IncrementalCholesky {
         super::check_finite_slice("IncrementalCholesky::push cross", cross)?;
         let z = self.solve_lower(cross);
         let pivot2 = diag - z.iter().map(|v| v * v).sum::<f64>();
-        if !(pivot2.is_finite() && pivot2 > 0.0) {
+        if !(pivot2.is_finite() && pivot2 > 0.0 && pivot2 >= MIN_PIVOT_REL * diag.abs()) {
             return Err(GpError::NotPositiveDefinite {
                 what: "incremental covariance".into(),
                 index: n,

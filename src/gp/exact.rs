@@ -8,7 +8,7 @@
 
 use faer::{Mat, MatRef};
 
-use super::cholesky::{cholesky_plain, factor_with_jitter, solve_lower_in_place};
+use super::cholesky::{MIN_PIVOT_REL, cholesky_plain, factor_with_jitter, solve_lower_in_place};
 use super::{
     GpError, Hyperparameters, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
 };
@@ -337,10 +337,15 @@ impl ExactGp {
                 alpha.as_diagonal_mut(),
             )
             .is_ok();
+            let min_pivot = MIN_PIVOT_REL
+                * (self.hyper.outputscale
+                    + self.hyper.nugget
+                    + self.jitter
+                    + self.noise_var.iter().sum::<f64>() / n as f64);
             let healthy = updated
                 && (index..n).all(|i| {
                     let d = self.l[(i, i)];
-                    d.is_finite() && d > 0.0
+                    d.is_finite() && d > 0.0 && d * d >= min_pivot
                 });
             if !healthy {
                 // the factor is clobbered: rebuild it; on failure restore the old observation

@@ -4,7 +4,7 @@
 
 use faer::{Accum, Mat, MatRef, Par};
 
-use super::cholesky::{IncrementalCholesky, solve_lower_in_place};
+use super::cholesky::{IncrementalCholesky, MIN_PIVOT_REL, solve_lower_in_place};
 use super::{ExactGp, GpError, check_finite_mat, check_finite_slice, check_noise};
 
 impl ExactGp {
@@ -250,7 +250,7 @@ impl<'a> ConditionalVariance<'a> {
             .collect();
         let rho = self.r.solve_lower(&cross);
         let pivot2 = diag - rho.iter().map(|v| v * v).sum::<f64>();
-        if !(pivot2.is_finite() && pivot2 > 0.0) {
+        if !(pivot2.is_finite() && pivot2 > 0.0 && pivot2 >= MIN_PIVOT_REL * diag) {
             return Err(GpError::NotPositiveDefinite {
                 what: "hypothetical observation covariance".into(),
                 index: self.hypotheticals.len(),

@@ -120,6 +120,29 @@ fn update_observation_equals_from_scratch_for_up_and_down_dates() {
 }
 
 #[test]
+fn downdate_that_loses_definiteness_falls_back_to_a_jittered_refactorisation() {
+    // two exact duplicates: C is singular once both noises reach 0 with no nugget
+    let x = Mat::from_fn(3, 1, |i, _| if i < 2 { 1.0 } else { 3.0 });
+    let h = Hyperparameters {
+        outputscale: 2.0,
+        lengthscales: vec![1.0],
+        nugget: 0.0,
+    };
+    let y = [1.0, 1.2, 3.0];
+    let mut gp = ExactGp::new(h.clone(), MeanSpec::Data, x.as_ref(), &y, &[1.0, 1.0, 1.0]).unwrap();
+    gp.update_observation(0, 1.0, 0.0).unwrap();
+    assert_eq!(gp.jitter(), 0.0);
+    gp.update_observation(1, 1.2, 0.0).unwrap();
+    assert!(
+        gp.jitter() > 0.0,
+        "singular C must have been rebuilt with jitter"
+    );
+    let fresh = ExactGp::new(h, MeanSpec::Data, x.as_ref(), &y, &[0.0, 0.0, 1.0]).unwrap();
+    assert_eq!(gp.jitter(), fresh.jitter());
+    assert_same_gp(&gp, &fresh, &Mat::from_fn(4, 1, |i, _| i as f64));
+}
+
+#[test]
 fn what_if_variance_equals_committing_the_observation() {
     let x = points(25, 2, 5);
     let y = targets(&x);
