@@ -63,8 +63,13 @@ fn rows(v: &[Vec<f64>]) -> Mat<f64> {
     Mat::from_fn(v.len(), v[0].len(), |i, j| v[i][j])
 }
 
+/// |got - want| <= tol x |want| (plain relative error; an exact 0 must be met to `tol`).
 fn assert_rel(what: &str, got: f64, want: f64, tol: f64) {
-    let err = (got - want).abs() / want.abs().max(1.0);
+    let err = if want == 0.0 {
+        got.abs()
+    } else {
+        (got - want).abs() / want.abs()
+    };
     assert!(
         err <= tol,
         "{what}: got {got}, want {want} (relative error {err:e} > {tol:e})"
@@ -135,22 +140,11 @@ fn posterior_mean_variance_covariance_match_sklearn() {
         let cross = gp
             .posterior_cross_covariance(xs.as_ref(), xs.as_ref())
             .unwrap();
-        // off-diagonal entries can be small differences of large numbers: compare relative to
-        // the variance scale of the pair
         for (i, row) in case.posterior_cov.iter().enumerate() {
             for (j, &want) in row.iter().enumerate() {
-                let scale = (case.posterior_var[i] * case.posterior_var[j])
-                    .sqrt()
-                    .max(1.0);
-                let err = (cov[(i, j)] - want).abs() / scale;
-                assert!(
-                    err <= 1e-8,
-                    "{} cov[{i},{j}]: {} vs {want}",
-                    case.name,
-                    cov[(i, j)]
-                );
-                let err = (cross[(i, j)] - want).abs() / scale;
-                assert!(err <= 1e-8, "{} cross[{i},{j}]", case.name);
+                let what = format!("{} cov[{i},{j}]", case.name);
+                assert_rel(&what, cov[(i, j)], want, 1e-8);
+                assert_rel(&format!("{what} (cross)"), cross[(i, j)], want, 1e-8);
             }
         }
         let h = gaussian_entropy(cov.as_ref()).unwrap();
