@@ -7,6 +7,9 @@ use faer::{Accum, Mat, MatRef, Par};
 use super::cholesky::{IncrementalCholesky, MIN_PIVOT_REL, solve_lower_in_place};
 use super::{ExactGp, GpError, check_finite_mat, check_finite_slice, check_noise};
 
+/// Query points whitened at once by `posterior_mean_variance`.
+const QUERY_BLOCK: usize = 512;
+
 impl ExactGp {
     fn check_query(&self, what: &str, x: MatRef<'_, f64>) -> Result<(), GpError> {
         if x.ncols() != self.dim() {
@@ -42,21 +45,29 @@ impl ExactGp {
         if self.is_empty() {
             return Ok((vec![self.mean; m], vec![s; m]));
         }
-        let v = self.whiten(x_star);
         let z = self.whitened_residual();
+        let scaled = self.kernel.scaled_rows(x_star);
+        let d = self.dim();
         let mut mean = Vec::with_capacity(m);
         let mut var = Vec::with_capacity(m);
-        for j in 0..m {
-            let col = v.col(j);
-            let mut dot = 0.0;
-            let mut sq = 0.0;
-            for (i, zi) in z.iter().enumerate() {
-                let vij = col[i];
-                dot += vij * zi;
-                sq += vij * vij;
+        // query blocks bound the memory of V (n x QUERY_BLOCK) for large query sets
+        for block in scaled.chunks(QUERY_BLOCK * d) {
+            let v = self.whiten_scaled(block);
+            for j in 0..v.ncols() {
+                let col = v
+                    .col(j)
+                    .try_as_col_major()
+                    .expect("owned matrix columns are contiguous")
+                    .as_slice();
+                let mut dot = 0.0;
+                let mut sq = 0.0;
+                for (vij, zi) in col.iter().zip(&z) {
+                    dot += vij * zi;
+                    sq += vij * vij;
+                }
+                mean.push(self.mean + dot);
+                var.push((s - sq).max(0.0));
             }
-            mean.push(self.mean + dot);
-            var.push((s - sq).max(0.0));
         }
         check_finite_slice("posterior mean", &mean)?;
         check_finite_slice("posterior variance", &var)?;

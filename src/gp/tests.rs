@@ -210,6 +210,37 @@ fn conditional_variance_chain_equals_appending_each_observation() {
 }
 
 #[test]
+fn large_query_sets_are_processed_in_blocks_with_identical_results() {
+    let x = points(12, 2, 14);
+    let gp = ExactGp::new(
+        hyper(2),
+        MeanSpec::Data,
+        x.as_ref(),
+        &targets(&x),
+        &noise(12),
+    )
+    .unwrap();
+    let q = points(1100, 2, 15);
+    let (mean, var) = gp.posterior_mean_variance(q.as_ref()).unwrap();
+    assert_eq!((mean.len(), var.len()), (1100, 1100));
+    for start in (0..1100).step_by(100) {
+        let (m, v) = gp
+            .posterior_mean_variance(q.as_ref().subrows(start, 100))
+            .unwrap();
+        for j in 0..100 {
+            assert!(close(mean[start + j], m[j], 1e-12));
+            assert!(close(var[start + j], v[j], 1e-12));
+        }
+    }
+    let cov = gp
+        .posterior_covariance(q.as_ref().subrows(1000, 100))
+        .unwrap();
+    for j in 0..100 {
+        assert!(close(cov[(j, j)], var[1000 + j], 1e-9));
+    }
+}
+
+#[test]
 fn empty_gp_is_the_prior() {
     let x = points(0, 2, 0);
     let gp = ExactGp::new(hyper(2), MeanSpec::Data, x.as_ref(), &[], &[]).unwrap();
