@@ -126,7 +126,7 @@ pub async fn map_svg(
             ),
             None => (Vec::new(), Vec::new()),
         };
-        let title = format!("{} ({})", meta.config.name, meta.id);
+        let title = format!("field {}", meta.config.name);
         Ok(render_svg(&MapInput {
             title,
             layer,
@@ -187,12 +187,15 @@ fn label(v: f64) -> String {
 /// Renders the map as a standalone SVG document.
 pub fn render_svg(input: &MapInput) -> String {
     let cell = (720.0 / input.height.max(input.width).max(1) as f64).clamp(4.0, 28.0);
-    let (left, top) = (40.0, 56.0);
+    let (left, top) = (40.0, 60.0);
     let grid_w = cell * input.width as f64;
     let grid_h = cell * input.height as f64;
     let legend_x = left + grid_w + 30.0;
-    let total_w = legend_x + 150.0;
-    let total_h = (top + grid_h + 70.0).max(top + 260.0);
+    let (bar_y, bar_h) = (top + 16.0, 160.0);
+    let key_y = bar_y + bar_h + 28.0;
+    let title = escape(&input.title);
+    let total_w = (legend_x + 200.0).max(left + 10.5 * input.title.chars().count() as f64 + 20.0);
+    let total_h = (top + grid_h + 30.0).max(key_y + 6.0 * 18.0 + 10.0);
     let values: Vec<f64> = input
         .plots
         .iter()
@@ -218,12 +221,11 @@ pub fn render_svg(input: &MapInput) -> String {
     let _ = write!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
     let _ = write!(
         s,
-        r#"<text x="{left}" y="22" font-size="16" font-weight="bold">{}</text>"#,
-        escape(&input.title)
+        r#"<text x="{left}" y="22" font-size="16" font-weight="bold">{title}</text>"#
     );
     let _ = write!(
         s,
-        r##"<text x="{left}" y="42" fill="#444">layer: {layer_name}; north is up; cells [row, col]</text>"##
+        r##"<text x="{left}" y="42" fill="#444">layer: {layer_name}; north is up; hover a plot for its values</text>"##
     );
     // Grid: blocked and free cells.
     for r in 0..input.height {
@@ -361,7 +363,6 @@ pub fn render_svg(input: &MapInput) -> String {
         }
     }
     // Key.
-    let key_y = bar_y + bar_h + 24.0;
     let keys = [
         (
             r#"<circle cx="9" cy="0" r="5" fill="none" stroke="black" stroke-width="1.5"/>"#,

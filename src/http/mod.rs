@@ -87,10 +87,15 @@ pub fn router(state: AppState) -> Router {
         .merge(v1)
         .merge(ops_routes())
         .split_for_parts();
-    let limits = state.limits.clone();
     let app = routes
         .with_state(state.clone())
-        .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
+        .merge(SwaggerUi::new("/docs").url("/openapi.json", api));
+    with_layers(app, &state.limits, state.metrics.clone())
+}
+
+/// Adds the fallback and every layer to `app` (shared by [`router`] and the layer tests).
+fn with_layers(app: Router, limits: &Limits, metrics: std::sync::Arc<metrics::Metrics>) -> Router {
+    let app = app
         .fallback(|| async { ApiError::from_status(StatusCode::NOT_FOUND) })
         .layer(DefaultBodyLimit::max(limits.max_body_bytes))
         .layer(TimeoutLayer::with_status_code(
@@ -99,7 +104,7 @@ pub fn router(state: AppState) -> Router {
         ))
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(map_response(problem_for_bare_errors))
-        .layer(from_fn_with_state(state.metrics.clone(), metrics::track));
+        .layer(from_fn_with_state(metrics, metrics::track));
     app.layer(
         ServiceBuilder::new()
             .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
@@ -193,5 +198,79 @@ async fn shutdown_signal() {
     tokio::select! {
         _ = ctrl_c => tracing::info!("Ctrl-C received, shutting down"),
         _ = term => tracing::info!("SIGTERM received, shutting down"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::body::Body;
+    use axum::routing::get;
+    use tower::ServiceExt;
+
+    fn app() -> Router {
+        let limits = Limits {
+            request_timeout_ms: 50,
+            ..Limits::default()
+        };
+        let routes = Router::new()
+            .route(
+                "/panic",
+                get(|| async {
+                    if std::hint::black_box(true) {
+                        panic!("boom");
+                    }
+                    "unreachable"
+                }),
+            )
+            .route(
+                "/slow",
+                get(|| async {
+                    tokio::time::sleep(std::time::Duration::from_secs(5)).await;
+                    "late"
+                }),
+            );
+        with_layers(routes, &limits, Default::default())
+    }
+
+    async fn problem(uri: &str) -> (StatusCode, serde_json::Value, bool) {
+        let response = app()
+            .oneshot(Request::get(uri).body(Body::empty()).unwrap())
+            .await
+            .unwrap();
+        let status = response.status();
+        let is_problem = response.headers()[header::CONTENT_TYPE] == error::PROBLEM_JSON;
+        let has_id = response.headers().contains_key("x-request-id");
+        let bytes = axum::body::to_bytes(response.into_body(), 1 << 20)
+            .await
+            .unwrap();
+        let body: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        assert!(has_id, "x-request-id on {uri}");
+        (status, body, is_problem)
+    }
+
+    #[tokio::test]
+    async fn a_panic_is_a_500_problem_without_the_message() {
+        let (status, body, is_problem) = problem("/panic").await;
+        assert_eq!(status, StatusCode::INTERNAL_SERVER_ERROR);
+        assert!(is_problem);
+        assert_eq!(body["status"], 500);
+        assert!(!body["detail"].as_str().unwrap().contains("boom"));
+    }
+
+    #[tokio::test]
+    async fn a_slow_request_is_a_408_problem() {
+        let (status, body, is_problem) = problem("/slow").await;
+        assert_eq!(status, StatusCode::REQUEST_TIMEOUT);
+        assert!(is_problem);
+        assert_eq!(body["type"], "urn:phenoplan:problem:timeout");
+    }
+
+    #[tokio::test]
+    async fn an_unknown_route_is_a_404_problem() {
+        let (status, body, is_problem) = problem("/nowhere").await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        assert!(is_problem);
+        assert_eq!(body["status"], 404);
     }
 }

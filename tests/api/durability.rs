@@ -14,7 +14,8 @@ use crate::helpers::{
 
 backend_tests!(
     restart_keeps_every_reading,
-    kill_9_mid_stream_loses_nothing_acknowledged
+    kill_9_mid_stream_loses_nothing_acknowledged,
+    two_instances_share_one_database
 );
 
 async fn restart_keeps_every_reading(backend: Backend) {
@@ -113,6 +114,71 @@ async fn kill_9_mid_stream_loses_nothing_acknowledged(backend: Backend) {
         assert_eq!(accepted + duplicates, 50);
         assert_eq!(api.all_measurements(&id, 1000).await.len(), (acked.len() + 1) * 50);
         assert!(server.terminate(), "graceful exit on SIGTERM");
+    })
+    .await;
+}
+
+/// Two servers on one database (issue 7): each catches up with what the other wrote.
+async fn two_instances_share_one_database(backend: Backend) {
+    with_database(backend, |db| async move {
+        let a = TestApp::spawn(&db).await;
+        let b = TestApp::spawn(&db).await;
+        let (api_a, api_b) = (a.api(), b.api());
+        let (id, _) = api_a.create_field(&test_field(false)).await;
+        let survey: Vec<Value> = (0..COLUMNS)
+            .flat_map(|c| (1..=2).map(move |r| reading(&format!("s{c}{r}"), c, r, "static")))
+            .collect();
+        api_a.ingest(&id, Value::Array(survey)).await;
+        let predict = |api: crate::helpers::Api| {
+            let id = id.clone();
+            async move {
+                api.json_ok(
+                    api.post_json(&format!("/v1/fields/{id}/predict"), &json!({}))
+                        .await,
+                )
+                .await
+            }
+        };
+        let resp = api_b
+            .post_json(&format!("/v1/fields/{id}/predict"), &json!({}))
+            .await;
+        assert_eq!(
+            resp.status(),
+            reqwest::StatusCode::CONFLICT,
+            "not fitted yet, as seen from b"
+        );
+        api_b
+            .json_ok(
+                api_b
+                    .post_json(&format!("/v1/fields/{id}/fit"), &json!({"seed": 4}))
+                    .await,
+            )
+            .await;
+        // a sees b's fit; b sees a's new readings.
+        let pa = predict(api_a.clone()).await;
+        assert_eq!(pa["version"], 2);
+        api_a
+            .ingest(
+                &id,
+                json!([
+                    reading("late-1", 1, 5, "static"),
+                    reading("late-2", 2, 6, "mobile")
+                ]),
+            )
+            .await;
+        let pb = predict(api_b.clone()).await;
+        let pa = predict(api_a.clone()).await;
+        assert_eq!(pb["version"], 3);
+        assert_eq!(pa, pb, "both instances answer from the same data");
+        // Duplicates are recognised across instances.
+        assert_eq!(
+            api_b
+                .ingest(&id, json!([reading("late-1", 1, 5, "static")]))
+                .await,
+            (0, 1, 3)
+        );
+        a.stop().await;
+        b.stop().await;
     })
     .await;
 }
