@@ -54,6 +54,14 @@ async fn reading_errors(backend: Backend) {
         )
         .await;
         let mut m = reading("b", 0, 2, "static");
+        m["stdev"] = json!(1.0);
+        assert_problem(
+            post(m).await,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            Some("/measurements/1/stdev"),
+        )
+        .await;
+        let mut m = reading("b", 0, 2, "static");
         m["kind"] = json!("drone");
         assert_problem(
             post(m).await,
@@ -150,6 +158,10 @@ async fn field_errors(backend: Backend) {
             (Box::new(|f| f["features"] = json!([])), "/features"),
             (Box::new(|f| f["plots"] = json!([])), "/plots"),
             (Box::new(|f| f["name"] = json!(" ")), "/name"),
+            (
+                Box::new(|f| f["plots"][2]["holdot"] = json!(true)),
+                "/plots/2/holdot",
+            ),
         ];
         for (edit, pointer) in cases {
             let mut field = test_field(true);

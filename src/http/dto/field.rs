@@ -16,6 +16,7 @@ pub enum LayoutBody {
 
 /// A rows x ranges breeding field (DESIGN.md section 2).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({"plot_columns": 15, "ranges": 25, "alley_every": 5}))]
 pub struct RowsRangesBody {
     /// Number of plot columns (grid width is 2 * plot_columns - 1).
@@ -32,6 +33,7 @@ pub struct RowsRangesBody {
 
 /// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({"column": 0, "range": 1}))]
 pub struct PlotPosition {
     pub column: usize,
@@ -40,6 +42,7 @@ pub struct PlotPosition {
 
 /// A plot as given when creating a field: either `cell` or (rows_ranges only) `position`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({"id": "P-0001", "position": {"column": 0, "range": 1}, "features": [0.0, 1.0, 0.8, 0.41], "holdout": false}))]
 pub struct PlotBody {
     /// The client's id for the plot, unique in the field.
@@ -69,6 +72,7 @@ pub struct PlotInfo {
 
 /// Standard deviations of the two sensors (used for readings that give no `std`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({"static_std": 0.5, "mobile_std": 2.5}))]
 pub struct NoiseBody {
     pub static_std: f64,
@@ -98,6 +102,7 @@ impl Default for MeanBody {
 
 /// Matern 3/2 ARD hyperparameters (one lengthscale per feature) and the nugget variance.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({"outputscale": 4.0, "lengthscales": [3.0, 4.0, 0.3, 0.1], "nugget": 0.01, "mean": "data"}))]
 pub struct GpBody {
     pub outputscale: f64,
@@ -120,6 +125,7 @@ pub enum FusionBody {
 
 /// `POST /v1/fields`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({
     "name": "demo",
     "layout": {"rows_ranges": {"plot_columns": 2, "ranges": 3, "alley_every": 3}},

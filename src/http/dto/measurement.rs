@@ -32,6 +32,7 @@ impl KindBody {
 
 /// One reading posted by a robot.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({"plot_id": "A1", "kind": "static", "value": 112.5, "std": 0.5,
     "measurement_id": "robot7-000123", "robot_id": "robot7", "measured_at": "2026-06-01T10:15:00Z"}))]
 pub struct MeasurementBody {
@@ -55,6 +56,7 @@ pub struct MeasurementBody {
 
 /// `POST /v1/fields/{id}/measurements`: validated whole and stored whole or not at all.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 #[schema(example = json!({"measurements": [
     {"plot_id": "A1", "kind": "static", "value": 112.5, "measurement_id": "r7-1"},
     {"plot_id": "A2", "kind": "mobile", "value": 108.0, "measurement_id": "r7-2"}

@@ -1,0 +1,235 @@
+//! Server benchmark on loopback: ingest throughput (batches of 100, durable on SQLite) and
+//! predict / plan latency percentiles under concurrent clients.
+//!
+//! Targets (DESIGN.md 8): 10,000 readings/s in batches of 100 on SQLite; predict p99 < 10 ms at
+//! 200 requests/s from 50 concurrent clients. Every request goes to 127.0.0.1 only; the run is
+//! bounded in count and time (about 30 s). Prints its figures; asserts nothing.
+//!
+//!   cargo bench --bench server
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use phenoplan::http::{AppState, Limits, router};
+use serde_json::{Value, json};
+
+const PLOT_COLUMNS: usize = 15;
+const RANGES: usize = 25;
+
+fn field_body() -> Value {
+    let mut plots = Vec::new();
+    for c in 0..PLOT_COLUMNS {
+        for r in 1..=RANGES {
+            plots.push(
+                json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
+                "features": [c as f64, r as f64], "holdout": (c * RANGES + r).is_multiple_of(9)}),
+            );
+        }
+    }
+    json!({
+        "name": "bench (paper-sized: 15 x 25, alley every 5)",
+        "layout": {"rows_ranges": {"plot_columns": PLOT_COLUMNS, "ranges": RANGES, "alley_every": 5}},
+        "features": ["column", "range"],
+        "plots": plots,
+        "noise": {"static_std": 0.5, "mobile_std": 2.5},
+        "gp": {"outputscale": 9.0, "lengthscales": [3.0, 4.0], "nugget": 0.01, "mean": "data"},
+    })
+}
+
+fn truth(c: usize, r: usize) -> f64 {
+    50.0 + 8.0 * (c as f64 / 3.0).sin() + 5.0 * (r as f64 / 5.0).cos()
+}
+
+fn batch(tag: &str, b: usize) -> Value {
+    let readings: Vec<Value> = (0..100)
+        .map(|i| {
+            let k = b * 100 + i;
+            let (c, r) = (k % PLOT_COLUMNS, 1 + (k / PLOT_COLUMNS) % RANGES);
+            let kind = if k.is_multiple_of(10) { "static" } else { "mobile" };
+            json!({"measurement_id": format!("{tag}-{b}-{i}"), "plot_id": format!("{c}-{r}"), "kind": kind,
+                "value": truth(c, r) + ((k * 7919) % 13) as f64 * 0.1 - 0.6})
+        })
+        .collect();
+    json!({ "measurements": readings })
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() as f64 - 1.0) * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn report(what: &str, mut ms: Vec<f64>, wall: Duration) {
+    ms.sort_by(f64::total_cmp);
+    println!(
+        "{what:<44} n={:<5} rate={:>7.1}/s  p50={:>7.2} ms  p90={:>7.2} ms  p99={:>7.2} ms  max={:>7.2} ms",
+        ms.len(),
+        ms.len() as f64 / wall.as_secs_f64(),
+        percentile(&ms, 0.5),
+        percentile(&ms, 0.9),
+        percentile(&ms, 0.99),
+        ms.last().copied().unwrap_or(f64::NAN),
+    );
+}
+
+async fn post(client: &reqwest::Client, url: &str, body: &Value) -> Value {
+    let resp = client.post(url).json(body).send().await.expect("request");
+    let status = resp.status();
+    let json: Value = resp.json().await.expect("JSON");
+    assert!(status.is_success(), "{url}: {status} {json}");
+    json
+}
+
+async fn ingest(base: &str, field: &str, clients: usize, batches: usize) {
+    let url = format!("{base}/v1/fields/{field}/measurements");
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for k in 0..clients {
+        let url = url.clone();
+        tasks.push(tokio::spawn(async move {
+            let client = reqwest::Client::builder().no_proxy().build().unwrap();
+            let mut ms = Vec::new();
+            for b in (k..batches).step_by(clients) {
+                let t = Instant::now();
+                let r = post(&client, &url, &batch(&format!("c{clients}"), b)).await;
+                assert_eq!(r["accepted"], 100);
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            ms
+        }));
+    }
+    let mut ms = Vec::new();
+    for t in tasks {
+        ms.extend(t.await.unwrap());
+    }
+    let wall = started.elapsed();
+    println!(
+        "ingest, {clients} client(s), {batches} batches of 100: {:>8.0} readings/s (committed before each response)",
+        (batches * 100) as f64 / wall.as_secs_f64()
+    );
+    report(&format!("  batch latency ({clients} client(s))"), ms, wall);
+}
+
+/// `clients` clients together sending `rate` requests/s for `duration`, each on a fixed schedule.
+async fn paced(
+    base: &str,
+    path: &str,
+    body: Value,
+    clients: usize,
+    rate: f64,
+    duration: Duration,
+) -> (Vec<f64>, Duration) {
+    let url = Arc::new(format!("{base}{path}"));
+    let body = Arc::new(body);
+    let per_client = Duration::from_secs_f64(clients as f64 / rate);
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for k in 0..clients {
+        let (url, body) = (url.clone(), body.clone());
+        tasks.push(tokio::spawn(async move {
+            let client = reqwest::Client::builder().no_proxy().build().unwrap();
+            // Stagger the clients evenly over one period.
+            let mut next = started + per_client.mul_f64(k as f64 / clients as f64);
+            let mut ms = Vec::new();
+            while next < started + duration {
+                tokio::time::sleep_until(next.into()).await;
+                let t = Instant::now();
+                post(&client, &url, &body).await;
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+                next += per_client;
+            }
+            ms
+        }));
+    }
+    let mut ms = Vec::new();
+    for t in tasks {
+        ms.extend(t.await.unwrap());
+    }
+    (ms, started.elapsed())
+}
+
+async fn run() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let db = dir.path().join("bench.db");
+    let store = phenoplan::store::open(db.to_str().unwrap())
+        .await
+        .expect("open SQLite");
+    let state = AppState::new(store, Limits::default(), None);
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let base = format!("http://{}", listener.local_addr().unwrap());
+    let server = tokio::spawn(async move { axum::serve(listener, router(state)).await });
+    let client = reqwest::Client::builder().no_proxy().build().unwrap();
+    println!("phenoplan server benchmark on {base} (SQLite file, WAL, synchronous=FULL)");
+
+    let created = post(&client, &format!("{base}/v1/fields"), &field_body()).await;
+    let field = created["id"].as_str().unwrap().to_string();
+    ingest(&base, &field, 1, 100).await;
+    ingest(&base, &field, 4, 200).await;
+
+    // Warm up the session (replay of the 30,000 readings), then measure.
+    let ids: Vec<String> = (0..20)
+        .map(|k| format!("{}-{}", k % PLOT_COLUMNS, 1 + (k * 7) % RANGES))
+        .collect();
+    let predict_path = format!("/v1/fields/{field}/predict");
+    let t = Instant::now();
+    post(
+        &client,
+        &format!("{base}{predict_path}"),
+        &json!({"plot_ids": ids}),
+    )
+    .await;
+    println!(
+        "first predict after ingest (replays 30,000 readings into the session): {:.1} ms",
+        t.elapsed().as_secs_f64() * 1e3
+    );
+
+    let (ms, wall) = paced(
+        &base,
+        &predict_path,
+        json!({"plot_ids": ids}),
+        50,
+        200.0,
+        Duration::from_secs(10),
+    )
+    .await;
+    report("predict 20 plots, 50 clients at 200 req/s", ms, wall);
+    let (ms, wall) = paced(
+        &base,
+        &predict_path,
+        json!({}),
+        50,
+        200.0,
+        Duration::from_secs(5),
+    )
+    .await;
+    report("predict all 375 plots, 50 clients at 200 req/s", ms, wall);
+
+    let plan_path = format!("{base}/v1/fields/{field}/plan");
+    for (slack, n) in [(0, 30), (15, 10)] {
+        let mut ms = Vec::new();
+        let started = Instant::now();
+        for seed in 0..n {
+            let body = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 4, "slack": slack, "seed": seed});
+            let t = Instant::now();
+            let plan = post(&client, &plan_path, &body).await;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            assert!(plan["score"].as_f64().unwrap().is_finite());
+        }
+        report(
+            &format!("plan p=4 slack={slack} (one client, end to end)"),
+            ms,
+            started.elapsed(),
+        );
+    }
+    server.abort();
+}
+
+fn main() {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    runtime.block_on(run());
+}
