@@ -91,8 +91,8 @@ async fn fetch_update(
     if cached.is_some_and(|c| c.version == version) {
         return Ok(None);
     }
-    // Version first, then readings: readings newer than `stored.version` may come along, which
-    // only means the next catch-up re-checks and finds nothing new.
+    // The field row first, then its readings: readings committed in between (a newer version)
+    // are cut off below and applied by the next catch-up.
     let stored = state
         .store
         .get_field(id)
@@ -114,6 +114,11 @@ async fn fetch_update(
         if !full {
             break;
         }
+    }
+    // Batches committed after `stored` was read wait for the next catch-up, so the session is
+    // exactly at `stored.version` (seq order is version order: a field's writes are serialised).
+    if let Some(cut) = readings.iter().position(|m| m.version > stored.version) {
+        readings.truncate(cut);
     }
     Ok(Some(Update {
         version: stored.version,

@@ -94,7 +94,8 @@ pub async fn plan(
     Ok(Json(response))
 }
 
-fn if_match(headers: &HeaderMap) -> Result<Option<i64>, ApiError> {
+/// The version an `If-Match` header names (`7`, `"7"` or `W/"7"`), if any; 400 otherwise.
+pub(super) fn if_match(headers: &HeaderMap) -> Result<Option<i64>, ApiError> {
     let Some(value) = headers.get(header::IF_MATCH) else {
         return Ok(None);
     };

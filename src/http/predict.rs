@@ -1,11 +1,13 @@
 //! `POST /v1/fields/{id}/predict`: posterior mean and variance of the latent trait per plot,
 //! for given plots, all plots, or the holdout set; with ground truth also the mean absolute
-//! error over the truth's plots.
+//! error over the truth's plots. `If-Match: <version>` answers only at that version (412
+//! otherwise), like plan.
 
 use std::collections::BTreeMap;
 
 use axum::Json;
 use axum::extract::{Path, State};
+use axum::http::HeaderMap;
 
 use super::convert;
 use super::dto::{PredictBody, PredictResponse, PredictionBody};
@@ -17,57 +19,64 @@ use super::state::{AppState, FieldMeta};
 
 /// Predict plots.
 #[utoipa::path(post, path = "/v1/fields/{id}/predict", tag = "model", security(("bearer" = [])),
-    params(("id" = String, Path, description = "Field id")),
+    params(
+        ("id" = String, Path, description = "Field id"),
+        ("If-Match" = Option<String>, Header, description = "Predict only if the field is at this version"),
+    ),
     request_body(content = Option<PredictBody>, description = "Which plots; omitted: all"),
     responses(
         (status = 200, description = "Posterior per plot", body = PredictResponse),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
+        (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Unknown plot id or bad truth value", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn predict(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    headers: HeaderMap,
     OptionalJson(body): OptionalJson<PredictBody>,
 ) -> Result<Json<PredictResponse>, ApiError> {
     let meta = state.field_meta(&id).await?;
     let (wanted, truth) = resolve(&meta, &body)?;
-    let ((predictions, mae), version) = with_session(&state, &id, None, move |session, meta| {
-        if !session.is_fitted() {
-            return Err(convert::not_fitted(&meta.id));
-        }
-        // Predict the requested plots and the truth's plots in one call.
-        let mut plots = wanted.clone();
-        plots.extend(truth.iter().map(|(p, _)| *p));
-        let all = session.predict(&plots)?;
-        if all
-            .iter()
-            .any(|p| !(p.mean.is_finite() && p.variance.is_finite()))
-        {
-            return Err(ApiError::internal(format!(
-                "non-finite posterior in field {}",
-                meta.id
-            )));
-        }
-        let (head, tail) = all.split_at(wanted.len());
-        let mae = (!truth.is_empty()).then(|| {
-            tail.iter()
-                .zip(&truth)
-                .map(|(p, (_, t))| (p.mean - t).abs())
-                .sum::<f64>()
-                / truth.len() as f64
-        });
-        let predictions = head
-            .iter()
-            .map(|p| PredictionBody {
-                plot_id: session.plot_id(p.plot).to_string(),
-                mean: p.mean,
-                variance: p.variance,
-            })
-            .collect();
-        Ok((predictions, mae))
-    })
-    .await?;
+    let expect_version = super::plan::if_match(&headers)?;
+    let ((predictions, mae), version) =
+        with_session(&state, &id, expect_version, move |session, meta| {
+            if !session.is_fitted() {
+                return Err(convert::not_fitted(&meta.id));
+            }
+            // Predict the requested plots and the truth's plots in one call.
+            let mut plots = wanted.clone();
+            plots.extend(truth.iter().map(|(p, _)| *p));
+            let all = session.predict(&plots)?;
+            if all
+                .iter()
+                .any(|p| !(p.mean.is_finite() && p.variance.is_finite()))
+            {
+                return Err(ApiError::internal(format!(
+                    "non-finite posterior in field {}",
+                    meta.id
+                )));
+            }
+            let (head, tail) = all.split_at(wanted.len());
+            let mae = (!truth.is_empty()).then(|| {
+                tail.iter()
+                    .zip(&truth)
+                    .map(|(p, (_, t))| (p.mean - t).abs())
+                    .sum::<f64>()
+                    / truth.len() as f64
+            });
+            let predictions = head
+                .iter()
+                .map(|p| PredictionBody {
+                    plot_id: session.plot_id(p.plot).to_string(),
+                    mean: p.mean,
+                    variance: p.variance,
+                })
+                .collect();
+            Ok((predictions, mae))
+        })
+        .await?;
     Ok(Json(PredictResponse {
         predictions,
         mae,
