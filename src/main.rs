@@ -4,26 +4,39 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use phenoplan::http::{LogFormat, ServeArgs};
 
 #[derive(Parser)]
-#[command(name = "phenoplan", version, about)]
+#[command(
+    name = "phenoplan",
+    version,
+    about = "Adaptive robot-driven crop phenotyping service"
+)]
 struct Cli {
+    /// Log line format on stderr (level via RUST_LOG, default info).
+    #[arg(long, global = true, env = "PHENOPLAN_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the paper's simulation experiments on a ground-truth CSV
+    /// Run the HTTP service.
+    Serve(ServeArgs),
+    /// Print the OpenAPI document (api/openapi.json) to stdout.
+    Openapi,
+    /// Run the paper's simulation experiments on a ground-truth CSV.
     Simulate(Box<phenoplan::sim::SimulateArgs>),
-    /// Write the demo field (CSV ground truth + POST /v1/fields body)
+    /// Write the demo field (CSV ground truth + POST /v1/fields body).
     DemoField(phenoplan::sim::DemoFieldArgs),
 }
 
-fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Simulate(args) => phenoplan::sim::run_simulate(&args).map(|r| {
+/// `simulate`: print the summary table; `demo-field`: list the files written.
+fn run_sim(command: Command) -> Result<(), phenoplan::sim::SimError> {
+    match command {
+        Command::Simulate(args) => {
+            let r = phenoplan::sim::run_simulate(&args)?;
             print!("{}", r.table);
             println!(
                 "{} plots; wrote {}/{{curves.csv,summary.csv,curves.svg}} in {:.2} s",
@@ -31,18 +44,69 @@ fn main() -> ExitCode {
                 args.out.display(),
                 r.elapsed.as_secs_f64()
             );
-        }),
-        Command::DemoField(args) => phenoplan::sim::run_demo_field(&args).map(|files| {
-            for f in files {
+        }
+        Command::DemoField(args) => {
+            for f in phenoplan::sim::run_demo_field(&args)? {
                 println!("wrote {}", f.display());
             }
-        }),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+fn init_tracing(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Json => builder.json().init(),
+        LogFormat::Text => builder.init(),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        command @ (Command::Simulate(_) | Command::DemoField(_)) => match run_sim(command) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Openapi => match phenoplan::http::openapi().to_pretty_json() {
+            Ok(json) => {
+                println!("{json}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: cannot serialise the OpenAPI document: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Serve(args) => {
+            init_tracing(cli.log_format);
+            let runtime = match tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+            {
+                Ok(rt) => rt,
+                Err(e) => {
+                    eprintln!("error: cannot start the async runtime: {e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            match runtime.block_on(phenoplan::http::serve(args)) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    tracing::error!(error = %e, "phenoplan serve failed");
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
         }
     }
 }
