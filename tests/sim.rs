@@ -217,19 +217,40 @@ fn committed_demo_field_is_what_demo_field_writes() {
     let written = run_demo_field(&a).expect("demo field");
     assert_eq!(written.len(), 2);
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
-    for name in ["demo_field.csv", "demo_field.json"] {
-        assert_eq!(
-            read(&out.path().join(name)),
-            read(&root.join(name)),
-            "data/{name} differs from what `phenoplan demo-field --out data/` writes"
+    assert_eq!(
+        read(&out.path().join("demo_field.csv")),
+        read(&root.join("demo_field.csv")),
+        "data/demo_field.csv differs from what `phenoplan demo-field --out data/` writes"
+    );
+    let parse = |p: &Path| -> serde_json::Value {
+        serde_json::from_str(&read(p)).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+    };
+    let mut committed = parse(&root.join("demo_field.json"));
+    let mut fresh = parse(&out.path().join("demo_field.json"));
+    assert_eq!(committed["plots"].as_array().map(Vec::len), Some(200));
+    // The fitted hyperparameters may move in the last digits with the optimiser or the CPU's
+    // SIMD path; everything else must be identical.
+    let (gc, gf) = (committed["gp"].take(), fresh["gp"].take());
+    assert_eq!(
+        committed, fresh,
+        "data/demo_field.json (apart from gp) differs"
+    );
+    let values = |g: &serde_json::Value| -> Vec<f64> {
+        let mut v = vec![
+            g["outputscale"].as_f64().expect("outputscale"),
+            g["nugget"].as_f64().expect("nugget"),
+        ];
+        let ls = g["lengthscales"].as_array().expect("lengthscales");
+        assert_eq!(ls.len(), 4);
+        v.extend(ls.iter().map(|l| l.as_f64().expect("lengthscale")));
+        v
+    };
+    for (c, f) in values(&gc).into_iter().zip(values(&gf)) {
+        assert!(c > 0.0 && f > 0.0, "positive hyperparameters: {c} {f}");
+        assert!(
+            (c - f).abs() <= 0.05 * c,
+            "committed gp {gc} vs fitted {gf}: regenerate with `phenoplan demo-field --out data/`"
         );
     }
-    let body: serde_json::Value =
-        serde_json::from_str(&read(&root.join("demo_field.json"))).expect("valid JSON");
-    assert_eq!(body["plots"].as_array().map(Vec::len), Some(200));
-    let ls = body["gp"]["lengthscales"]
-        .as_array()
-        .expect("fitted lengthscales");
-    assert_eq!(ls.len(), 4);
-    assert!(ls.iter().all(|l| l.as_f64().is_some_and(|v| v > 0.0)));
+    assert_eq!(gc["mean"], "data");
 }
