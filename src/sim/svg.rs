@@ -19,9 +19,17 @@ const COLOURS: [&str; 8] = [
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
 ];
 
-/// Renders all experiments, stacked vertically.
+/// Renders all experiments, stacked vertically; the strategy comparison also gets the paper's
+/// second plot, readings taken against distance.
 pub fn render(experiments: &[ExperimentOutput], target: &str) -> String {
-    let height = PANEL_HEIGHT * experiments.len().max(1) as f64;
+    let panels: Vec<(&ExperimentOutput, bool)> = experiments
+        .iter()
+        .flat_map(|e| {
+            let samples = (e.experiment == "strategies").then_some((e, true));
+            std::iter::once((e, false)).chain(samples)
+        })
+        .collect();
+    let height = PANEL_HEIGHT * panels.len().max(1) as f64;
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -31,17 +39,29 @@ pub fn render(experiments: &[ExperimentOutput], target: &str) -> String {
         s,
         r#"<rect x="0" y="0" width="{WIDTH}" height="{height}" fill="white"/>"#
     );
-    for (i, exp) in experiments.iter().enumerate() {
-        panel(&mut s, exp, target, i as f64 * PANEL_HEIGHT);
+    for (i, &(exp, samples)) in panels.iter().enumerate() {
+        panel(&mut s, exp, target, i as f64 * PANEL_HEIGHT, samples);
     }
     s.push_str("</svg>\n");
     s
 }
 
-fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64) {
+/// One panel: the MAE band and mean per setting, or (`samples`) the mean number of readings.
+fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64, samples: bool) {
     let plot_w = WIDTH - LEFT - RIGHT;
     let plot_h = PANEL_HEIGHT - TOP - BOTTOM;
-    let bands: Vec<_> = exp.settings.iter().map(band).collect();
+    let bands: Vec<Vec<(usize, f64, f64, f64)>> = exp
+        .settings
+        .iter()
+        .map(|st| {
+            let b = band(st);
+            if samples {
+                b.into_iter().map(|(d, _, _, n)| (d, n, 0.0, n)).collect()
+            } else {
+                b
+            }
+        })
+        .collect();
     let sims = exp.settings.first().map_or(0, |st| st.curves.len());
     let x_max = exp.distance.max(1) as f64;
     let mut y_top = bands
@@ -51,7 +71,7 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64) {
         .chain(
             exp.settings
                 .iter()
-                .filter_map(|st| st.paper.map(|p| p.mean + p.std)),
+                .filter_map(|st| st.paper.filter(|_| !samples).map(|p| p.mean + p.std)),
         )
         .filter(|v| v.is_finite())
         .fold(0.0_f64, f64::max);
@@ -64,14 +84,20 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64) {
     let px = |d: f64| LEFT + d / x_max * plot_w;
     let py = |v: f64| y0 + TOP + plot_h - v.clamp(0.0, y_max) / y_max * plot_h;
 
+    let title = if samples {
+        format!("readings taken vs distance (mean over {sims} simulations, pilots included)")
+    } else {
+        format!(
+            "test-set MAE of {} vs distance (mean &#177; std over {sims} simulations)",
+            escape(target)
+        )
+    };
     let _ = writeln!(
         s,
-        r#"<text x="{:.1}" y="{:.1}" font-size="16" font-weight="bold">{}: test-set MAE of {} vs distance (mean &#177; std over {} simulations)</text>"#,
+        r#"<text x="{:.1}" y="{:.1}" font-size="16" font-weight="bold">{}: {title}</text>"#,
         LEFT,
         y0 + 28.0,
         escape(&exp.experiment),
-        escape(target),
-        sims
     );
     // Grid and ticks.
     let mut v = 0.0;
@@ -114,13 +140,18 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64) {
     );
     let _ = writeln!(
         s,
-        r#"<text transform="translate({:.1},{:.1}) rotate(-90)" text-anchor="middle">MAE on the test plots</text>"#,
+        r#"<text transform="translate({:.1},{:.1}) rotate(-90)" text-anchor="middle">{}</text>"#,
         22.0,
-        y0 + TOP + plot_h / 2.0
+        y0 + TOP + plot_h / 2.0,
+        if samples {
+            "readings in the model"
+        } else {
+            "MAE on the test plots"
+        }
     );
     // Bands, then lines on top.
     for (i, b) in bands.iter().enumerate() {
-        if b.is_empty() {
+        if b.is_empty() || samples {
             continue;
         }
         let c = COLOURS[i % COLOURS.len()];
@@ -154,7 +185,7 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64) {
         .settings
         .iter()
         .enumerate()
-        .filter_map(|(i, st)| st.paper.map(|p| (i, p)))
+        .filter_map(|(i, st)| st.paper.filter(|_| !samples).map(|p| (i, p)))
         .collect();
     for (k, &(i, p)) in with_paper.iter().enumerate() {
         let c = COLOURS[i % COLOURS.len()];
@@ -266,7 +297,7 @@ mod tests {
                 ]],
             }],
         };
-        let svg = render(&[exp], "plant_height");
+        let svg = render(std::slice::from_ref(&exp), "plant_height");
         assert!(svg.starts_with("<svg"));
         assert!(svg.trim_end().ends_with("</svg>"));
         assert_eq!(svg.matches("<polygon").count(), 1);
@@ -275,5 +306,15 @@ mod tests {
         assert!(svg.contains("paper, mean"));
         assert!(svg.contains("distance travelled"));
         assert!(!svg.contains("NaN"));
+        // The strategy comparison adds a readings-vs-distance panel (lines, no band, no paper).
+        let strategies = ExperimentOutput {
+            experiment: "strategies".into(),
+            ..exp
+        };
+        let svg = render(&[strategies], "plant_height");
+        assert_eq!(svg.matches("<polyline").count(), 2);
+        assert_eq!(svg.matches("<polygon").count(), 1);
+        assert!(svg.contains("readings in the model"));
+        assert!(svg.contains(r#"height="1000""#));
     }
 }
