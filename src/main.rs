@@ -26,6 +26,10 @@ enum Command {
     Serve(ServeArgs),
     /// Print the OpenAPI document (api/openapi.json) to stdout.
     Openapi,
+    /// Run the paper's simulation experiments on a ground-truth CSV.
+    Simulate(Box<phenoplan::sim::SimulateArgs>),
+    /// Write the demo field (CSV ground truth + POST /v1/fields body).
+    DemoField(phenoplan::sim::DemoFieldArgs),
 }
 
 fn init_tracing(format: LogFormat) {
@@ -43,6 +47,20 @@ fn init_tracing(format: LogFormat) {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Simulate(args) => report(phenoplan::sim::run_simulate(&args).map(|r| {
+            print!("{}", r.table);
+            println!(
+                "{} plots; wrote {}/{{curves.csv,summary.csv,curves.svg}} in {:.2} s",
+                r.plots,
+                args.out.display(),
+                r.elapsed.as_secs_f64()
+            );
+        })),
+        Command::DemoField(args) => report(phenoplan::sim::run_demo_field(&args).map(|files| {
+            for f in files {
+                println!("wrote {}", f.display());
+            }
+        })),
         Command::Openapi => match phenoplan::http::openapi().to_pretty_json() {
             Ok(json) => {
                 println!("{json}");
@@ -73,6 +91,16 @@ fn main() -> ExitCode {
                     ExitCode::FAILURE
                 }
             }
+        }
+    }
+}
+
+fn report<E: std::fmt::Display>(result: Result<(), E>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
         }
     }
 }
