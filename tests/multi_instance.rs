@@ -5,7 +5,8 @@
 //! Checked: concurrent writes to one field through two instances get gap-free, strictly
 //! increasing versions and lose or duplicate nothing; both instances (and a fresh third one)
 //! then list the same readings and give the same predictions; `If-Match` with a version another
-//! instance has moved past is a 412; a fit done through one instance is what the other uses.
+//! instance has moved past is a 412; a delete through one instance is a 404 on the other at once;
+//! a fit done through one instance is what the other uses.
 //! Without PHENOPLAN_TEST_POSTGRES every test prints why and returns (CI sets it).
 
 #[path = "common/pg.rs"]
@@ -542,7 +543,7 @@ async fn assert_stale(inst: &Instance, resp: reqwest::Response, what: &str) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn if_match_with_a_version_another_instance_moved_past_is_412() {
+async fn if_match_with_a_version_another_instance_moved_past_is_412_and_deletes_are_seen() {
     let Some(db) = pg::TestDb::create().await else {
         return;
     };
@@ -613,6 +614,34 @@ async fn if_match_with_a_version_another_instance_moved_past_is_412() {
         )
         .await;
         assert_eq!(b.predict(&id, Some(v3)).await.version, v3);
+
+        // A delete through A is seen by B at once, although B has the field cached.
+        let resp = a
+            .client
+            .delete(a.url(&format!("/v1/fields/{id}")))
+            .send()
+            .await
+            .expect("DELETE");
+        assert!(resp.status().is_success(), "delete on A: {}", resp.status());
+        let gone = [
+            b.get(&format!("/v1/fields/{id}")).await,
+            b.post(&predict, &json!({}), None).await,
+            b.post(&plan_path, &plan, None).await,
+            b.post(
+                &format!("/v1/fields/{id}/measurements"),
+                &json!({"measurements": client_batch(0, 2)}),
+                None,
+            )
+            .await,
+        ];
+        for resp in gone {
+            assert_eq!(
+                resp.status(),
+                StatusCode::NOT_FOUND,
+                "B after the delete: {}",
+                resp.text().await.unwrap_or_default()
+            );
+        }
     })
     .await;
 }
