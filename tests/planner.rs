@@ -472,3 +472,17 @@ fn bad_requests_are_refused() {
         Err(PlanError::InvalidRequest { .. })
     ));
 }
+
+#[test]
+fn large_batches_go_segmented() {
+    let fx = fixture(6, 10, 5, &[2, 30], &[7]);
+    let pose = Pose::new((0, 0), Heading::S);
+    let exact = request(pose, 14, 0, Strategy::MaxEntropy, Planner::Exact);
+    assert!(matches!(
+        plan_next(&fx.field, &fx.model(), &exact),
+        Err(PlanError::InvalidRequest { .. })
+    ));
+    let auto = request(pose, 14, 3, Strategy::MaxEntropy, Planner::Auto);
+    let plan = plan_next(&fx.field, &fx.model(), &auto).unwrap();
+    check_max_entropy_shape(&fx, &auto, &plan);
+}

@@ -313,10 +313,14 @@ fn validate(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> Result<(
             reason: "p must be at least 1".into(),
         });
     }
-    if req.planner == Planner::Exact && req.p > MAX_EXACT_WAYPOINTS && !naive {
+    // Searches over the whole batch carry a bit mask of visited waypoints in their state.
+    let whole_batch = matches!(req.strategy, Strategy::Shortest | Strategy::EquiSample)
+        || (req.strategy == Strategy::MaxEntropy
+            && matches!(req.planner, Planner::Exact | Planner::Enumerate));
+    if whole_batch && req.p > MAX_EXACT_WAYPOINTS {
         return Err(PlanError::InvalidRequest {
             reason: format!(
-                "the exact planner takes at most {MAX_EXACT_WAYPOINTS} waypoints; use segmented or auto"
+                "at most {MAX_EXACT_WAYPOINTS} waypoints for this strategy and planner; use max_entropy with the segmented or auto planner"
             ),
         });
     }

@@ -112,14 +112,13 @@ impl Scorer {
             }
             out
         };
-        let row = |v: &[f64], i: usize| -> Vec<f64> { v[i * d..(i + 1) * d].to_vec() };
         // V = L^-1 K(X_D, R), V_A = L^-1 K(X_D, A): whitened by the GP's factor.
         let l = gp.cholesky_factor();
         let mut v = Mat::from_fn(n, m, |i, j| {
-            kern(&row(&scaled_d, i), &scaled[j * d..(j + 1) * d])
+            kern(&scaled_d[i * d..(i + 1) * d], &scaled[j * d..(j + 1) * d])
         });
         let mut v_a = Mat::from_fn(n, a, |i, j| {
-            kern(&row(&scaled_d, i), &scaled_a[j * d..(j + 1) * d])
+            kern(&scaled_d[i * d..(i + 1) * d], &scaled_a[j * d..(j + 1) * d])
         });
         if n > 0 {
             solve_lower_triangular_in_place(l, v.as_mut(), Par::Seq);

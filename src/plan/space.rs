@@ -221,7 +221,7 @@ impl<'f> Space<'f> {
 
     /// h(x, W) = (max W1 - min W1) + (max W2 - min W2) + min(max W1 - x1, x1 - min W1)
     ///         + min(max W2 - x2, x2 - min W2), over the box of x and the remaining waypoints.
-    fn bounding_box(&self, x: Cell, remaining: u64) -> u32 {
+    pub(crate) fn bounding_box(&self, x: Cell, remaining: u64) -> u32 {
         let (mut r0, mut r1, mut c0, mut c1) = (x.0, x.0, x.1, x.1);
         for (i, &w) in self.waypoints.iter().enumerate() {
             if remaining >> i & 1 == 1 {

@@ -337,7 +337,7 @@ pub(crate) fn naive(
 }
 
 fn default_naive_distance(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> usize {
-    if req.p == 0 {
+    if req.p == 0 || req.p > MAX_EXACT_WAYPOINTS {
         return DEFAULT_NAIVE_DISTANCE;
     }
     select_static_plots(model, req.p)

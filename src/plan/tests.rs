@@ -398,3 +398,26 @@ fn greedy_selection_rules() {
         }
     );
 }
+
+/// The paper's bounding-box bound with its typo fixed (the second line uses the second
+/// coordinate), and that it never exceeds the exact c_min.
+#[test]
+fn bounding_box_bound_is_the_fixed_formula_and_admissible() {
+    let rows: Vec<String> = (0..12).map(|_| ".".repeat(12)).collect();
+    let layout = FieldLayout::from_spec(&LayoutSpec::Grid(rows)).unwrap();
+    let cells = vec![(0, 0), (10, 2), (3, 11), (7, 7)];
+    let field = Field::new(layout, cells).unwrap();
+    let pose = Pose::new((5, 5), Heading::N);
+    let space = Space::new(&field, pose, &[0, 1], 0b11, 0).unwrap();
+    // Box of x = (5, 5) and W = {(0, 0), (10, 2)}: rows 0..10, cols 0..5.
+    // (10 - 0) + (5 - 0) + min(10 - 5, 5 - 0) + min(5 - 5, 5 - 0) = 10 + 5 + 5 + 0 = 20.
+    assert_eq!(space.bounding_box((5, 5), 0b11), 20);
+    assert_eq!(space.bounding_box((5, 5), 0b01), 5 + 5);
+    assert!(space.lower_bound((5, 5), Heading::N, 0) as usize <= space.c_min);
+    assert!(space.c_min >= 20);
+    for (plots, goal) in [(vec![2, 3], 0b11u64), (vec![0, 1, 2, 3], 0b1111)] {
+        let s = Space::new(&field, pose, &plots, goal, 0).unwrap();
+        assert!(s.bounding_box(pose.cell, goal) as usize <= s.c_min);
+        assert!(s.lower_bound(pose.cell, pose.heading, 0) as usize <= s.c_min);
+    }
+}
