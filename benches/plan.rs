@@ -159,10 +159,10 @@ fn paper_field() {
             report(&format!("exact {criterion:?} slack {slack}"), d, &plan);
         }
     }
-    for slack in [0, 5] {
+    for slack in [0, 5, 10, 15] {
         let req = PlanRequest {
             planner: Planner::Enumerate,
-            time_limit: Duration::from_secs(120),
+            time_limit: Duration::from_secs(60),
             max_candidates: u64::MAX,
             ..PlanRequest::new(pose, 4, slack)
         };
