@@ -120,6 +120,29 @@ fn update_observation_equals_from_scratch_for_up_and_down_dates() {
 }
 
 #[test]
+fn downdate_that_loses_definiteness_falls_back_to_a_jittered_refactorisation() {
+    // two exact duplicates: C is singular once both noises reach 0 with no nugget
+    let x = Mat::from_fn(3, 1, |i, _| if i < 2 { 1.0 } else { 3.0 });
+    let h = Hyperparameters {
+        outputscale: 2.0,
+        lengthscales: vec![1.0],
+        nugget: 0.0,
+    };
+    let y = [1.0, 1.2, 3.0];
+    let mut gp = ExactGp::new(h.clone(), MeanSpec::Data, x.as_ref(), &y, &[1.0, 1.0, 1.0]).unwrap();
+    gp.update_observation(0, 1.0, 0.0).unwrap();
+    assert_eq!(gp.jitter(), 0.0);
+    gp.update_observation(1, 1.2, 0.0).unwrap();
+    assert!(
+        gp.jitter() > 0.0,
+        "singular C must have been rebuilt with jitter"
+    );
+    let fresh = ExactGp::new(h, MeanSpec::Data, x.as_ref(), &y, &[0.0, 0.0, 1.0]).unwrap();
+    assert_eq!(gp.jitter(), fresh.jitter());
+    assert_same_gp(&gp, &fresh, &Mat::from_fn(4, 1, |i, _| i as f64));
+}
+
+#[test]
 fn what_if_variance_equals_committing_the_observation() {
     let x = points(25, 2, 5);
     let y = targets(&x);
@@ -184,6 +207,37 @@ fn conditional_variance_chain_equals_appending_each_observation() {
         }
     }
     assert_eq!(cv.conditioned(), 4);
+}
+
+#[test]
+fn large_query_sets_are_processed_in_blocks_with_identical_results() {
+    let x = points(12, 2, 14);
+    let gp = ExactGp::new(
+        hyper(2),
+        MeanSpec::Data,
+        x.as_ref(),
+        &targets(&x),
+        &noise(12),
+    )
+    .unwrap();
+    let q = points(1100, 2, 15);
+    let (mean, var) = gp.posterior_mean_variance(q.as_ref()).unwrap();
+    assert_eq!((mean.len(), var.len()), (1100, 1100));
+    for start in (0..1100).step_by(100) {
+        let (m, v) = gp
+            .posterior_mean_variance(q.as_ref().subrows(start, 100))
+            .unwrap();
+        for j in 0..100 {
+            assert!(close(mean[start + j], m[j], 1e-12));
+            assert!(close(var[start + j], v[j], 1e-12));
+        }
+    }
+    let cov = gp
+        .posterior_covariance(q.as_ref().subrows(1000, 100))
+        .unwrap();
+    for j in 0..100 {
+        assert!(close(cov[(j, j)], var[1000 + j], 1e-9));
+    }
 }
 
 #[test]
