@@ -32,29 +32,6 @@ enum Command {
     DemoField(phenoplan::sim::DemoFieldArgs),
 }
 
-/// `simulate`: print the summary table; `demo-field`: list the files written.
-fn run_sim(command: Command) -> Result<(), phenoplan::sim::SimError> {
-    match command {
-        Command::Simulate(args) => {
-            let r = phenoplan::sim::run_simulate(&args)?;
-            print!("{}", r.table);
-            println!(
-                "{} plots; wrote {}/{{curves.csv,summary.csv,curves.svg}} in {:.2} s",
-                r.plots,
-                args.out.display(),
-                r.elapsed.as_secs_f64()
-            );
-        }
-        Command::DemoField(args) => {
-            for f in phenoplan::sim::run_demo_field(&args)? {
-                println!("wrote {}", f.display());
-            }
-        }
-        _ => {}
-    }
-    Ok(())
-}
-
 fn init_tracing(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -70,13 +47,20 @@ fn init_tracing(format: LogFormat) {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        command @ (Command::Simulate(_) | Command::DemoField(_)) => match run_sim(command) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
+        Command::Simulate(args) => report(phenoplan::sim::run_simulate(&args).map(|r| {
+            print!("{}", r.table);
+            println!(
+                "{} plots; wrote {}/{{curves.csv,summary.csv,curves.svg}} in {:.2} s",
+                r.plots,
+                args.out.display(),
+                r.elapsed.as_secs_f64()
+            );
+        })),
+        Command::DemoField(args) => report(phenoplan::sim::run_demo_field(&args).map(|files| {
+            for f in files {
+                println!("wrote {}", f.display());
             }
-        },
+        })),
         Command::Openapi => match phenoplan::http::openapi().to_pretty_json() {
             Ok(json) => {
                 println!("{json}");
@@ -107,6 +91,16 @@ fn main() -> ExitCode {
                     ExitCode::FAILURE
                 }
             }
+        }
+    }
+}
+
+fn report<E: std::fmt::Display>(result: Result<(), E>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
         }
     }
 }
