@@ -209,6 +209,7 @@ async fn run() {
     let plan_path = format!("{base}/v1/fields/{field}/plan");
     for (slack, n) in [(0, 30), (15, 10)] {
         let mut ms = Vec::new();
+        let mut planner_ms = Vec::new();
         let started = Instant::now();
         for seed in 0..n {
             let body = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 4, "slack": slack, "seed": seed});
@@ -216,12 +217,15 @@ async fn run() {
             let plan = post(&client, &plan_path, &body).await;
             ms.push(t.elapsed().as_secs_f64() * 1e3);
             assert!(plan["score"].as_f64().unwrap().is_finite());
+            planner_ms.push(plan["elapsed_ms"].as_f64().unwrap());
         }
+        let wall = started.elapsed();
         report(
             &format!("plan p=4 slack={slack} (one client, end to end)"),
             ms,
-            started.elapsed(),
+            wall,
         );
+        report("  of which in the planner (elapsed_ms)", planner_ms, wall);
     }
     server.abort();
 }
