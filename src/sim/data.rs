@@ -30,42 +30,43 @@ impl CsvTable {
         Self::parse(&text, &path.display().to_string())
     }
 
-    /// Parses comma-separated numbers under a header line. Blank lines are skipped; quotes around
-    /// a field are stripped; every value must be a finite number.
+    /// Parses comma-separated numbers under a header line (the `csv` crate does the CSV part:
+    /// quoting, trimming, blank lines). Every value must be a finite number.
     pub fn parse(text: &str, source: &str) -> Result<Self, SimError> {
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty());
-        let (_, head) = lines.next().ok_or_else(|| SimError::Csv {
+        let err = |line: u64, message: String| SimError::Csv {
             file: source.to_string(),
-            line: 1,
-            message: "the file is empty (a header line is required)".into(),
-        })?;
-        let header: Vec<String> = head.split(',').map(|s| unquote(s).to_string()).collect();
+            line: line as usize,
+            message,
+        };
+        let mut reader = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .from_reader(text.as_bytes());
+        let header: Vec<String> = reader
+            .headers()
+            .map_err(|e| err(1, e.to_string()))?
+            .iter()
+            .map(str::to_string)
+            .collect();
+        if header.iter().all(String::is_empty) {
+            return Err(err(
+                1,
+                "the file is empty (a header line is required)".into(),
+            ));
+        }
         let mut rows = Vec::new();
-        for (i, line) in lines {
-            let fields: Vec<&str> = line.split(',').collect();
-            if fields.len() != header.len() {
-                return Err(SimError::Csv {
-                    file: source.to_string(),
-                    line: i + 1,
-                    message: format!("{} fields, the header has {}", fields.len(), header.len()),
-                });
-            }
-            let mut row = Vec::with_capacity(fields.len());
-            for (name, field) in header.iter().zip(&fields) {
-                let value: f64 = unquote(field).parse().map_err(|_| SimError::Csv {
-                    file: source.to_string(),
-                    line: i + 1,
-                    message: format!("column `{name}`: `{}` is not a number", unquote(field)),
+        for record in reader.records() {
+            let record = record.map_err(|e| {
+                let line = e.position().map_or(0, |p| p.line());
+                err(line, e.to_string())
+            })?;
+            let line = record.position().map_or(0, |p| p.line());
+            let mut row = Vec::with_capacity(record.len());
+            for (name, field) in header.iter().zip(record.iter()) {
+                let value: f64 = field.parse().map_err(|_| {
+                    err(line, format!("column `{name}`: `{field}` is not a number"))
                 })?;
                 if !value.is_finite() {
-                    return Err(SimError::Csv {
-                        file: source.to_string(),
-                        line: i + 1,
-                        message: format!("column `{name}`: value is not finite"),
-                    });
+                    return Err(err(line, format!("column `{name}`: value is not finite")));
                 }
                 row.push(value);
             }
@@ -84,13 +85,6 @@ impl CsvTable {
                 available: self.header.join(","),
             })
     }
-}
-
-fn unquote(s: &str) -> &str {
-    let t = s.trim();
-    t.strip_prefix('"')
-        .and_then(|u| u.strip_suffix('"'))
-        .unwrap_or(t)
 }
 
 /// How the CSV's (row, range) numbering becomes a `rows_ranges` layout.
