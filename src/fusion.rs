@@ -1,6 +1,6 @@
 //! Per-plot fusion of repeated static and mobile readings into one GP observation per plot
 //! (DESIGN.md section 4). Owns the fusion formulas only; it does not decide which readings are
-//! accepted (the session refuses bad input with [`check_reading`]) and knows nothing of the GP.
+//! accepted (the session refuses bad input before fusing) and knows nothing of the GP.
 //!
 //! `precision` (default): var = 1 / sum(1/sigma_i^2), value = var * sum(y_i / sigma_i^2), so
 //! repeats shrink the variance (DESIGN.md 4, **fix**). `paper`: mean of each kind, then the

@@ -1,0 +1,182 @@
+//! Tests of the session: incremental updates against a rebuilt GP, all-or-nothing batches,
+//! holdout handling, fitting and planning through the session, error pointers.
+
+use super::*;
+use crate::field::{Heading, Pose, RowsRangesSpec};
+use crate::fusion::MeasurementKind;
+use crate::plan::{Criterion, Planner, Strategy};
+use std::time::Duration;
+
+fn config(with_gp: bool) -> FieldConfig {
+    let spec = RowsRangesSpec {
+        plot_columns: 3,
+        ranges: 6,
+        alley_every: Some(3),
+        alleys_after: None,
+    };
+    let layout_spec = LayoutSpec::RowsRanges(spec);
+    let layout = FieldLayout::from_spec(&layout_spec).unwrap();
+    let mut plots = Vec::new();
+    for column in 0..3 {
+        for range in 1..=6 {
+            plots.push(PlotSpec {
+                id: format!("c{column}r{range}"),
+                cell: layout.plot_position_cell(column, range).unwrap(),
+                features: vec![column as f64, range as f64],
+                holdout: column == 2 && range == 6,
+            });
+        }
+    }
+    FieldConfig {
+        name: "test".into(),
+        layout: layout_spec,
+        features: vec!["column".into(), "range".into()],
+        plots,
+        noise: NoiseModel {
+            static_std: 0.5,
+            mobile_std: 2.5,
+        },
+        gp: with_gp.then(|| GpConfig {
+            outputscale: 25.0,
+            lengthscales: vec![1.5, 2.0],
+            nugget: 0.01,
+            mean: MeanSetting::default(),
+        }),
+        fusion: FusionMode::Precision,
+    }
+}
+
+fn reading(plot: usize, kind: MeasurementKind, value: f64) -> Reading {
+    Reading {
+        plot,
+        kind,
+        value,
+        std: None,
+    }
+}
+
+fn truth(plot: usize) -> f64 {
+    50.0 + 5.0 * ((plot % 6) as f64).sin() + (plot / 6) as f64
+}
+
+#[test]
+fn incremental_updates_match_a_rebuilt_gp() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    s.apply_readings(&[
+        reading(0, MeasurementKind::Static, truth(0)),
+        reading(7, MeasurementKind::Mobile, truth(7) + 1.0),
+    ])
+    .unwrap();
+    // plot 7 read again (update), plot 3 new (append)
+    s.apply_readings(&[
+        reading(7, MeasurementKind::Static, truth(7)),
+        reading(3, MeasurementKind::Mobile, truth(3) - 0.5),
+    ])
+    .unwrap();
+    let all: Vec<usize> = (0..s.plot_count()).collect();
+    let incremental = s.predict(&all).unwrap();
+    let mut rebuilt = s.clone();
+    rebuilt.set_gp(s.config().gp.clone().unwrap()).unwrap();
+    for (a, b) in incremental.iter().zip(rebuilt.predict(&all).unwrap()) {
+        assert!((a.mean - b.mean).abs() < 1e-8, "{a:?} vs {b:?}");
+        assert!((a.variance - b.variance).abs() < 1e-8, "{a:?} vs {b:?}");
+    }
+    let f7 = s.fused(7).unwrap();
+    assert!(f7.variance < 0.25, "static + mobile fuse below sigma_s^2");
+}
+
+#[test]
+fn a_bad_batch_changes_nothing() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    s.apply_readings(&[reading(1, MeasurementKind::Static, 40.0)])
+        .unwrap();
+    let before = s.predict(&[1, 2]).unwrap();
+    let bad = [
+        reading(2, MeasurementKind::Static, 41.0),
+        reading(3, MeasurementKind::Mobile, f64::NAN),
+    ];
+    let err = s.apply_readings(&bad).unwrap_err();
+    assert_eq!(err.pointer().as_deref(), Some("/measurements/1/value"));
+    assert_eq!(s.readings().len(), 1);
+    assert!(s.fused(2).is_none());
+    assert_eq!(s.predict(&[1, 2]).unwrap(), before);
+    let unknown = [reading(99, MeasurementKind::Static, 1.0)];
+    let err = s.apply_readings(&unknown).unwrap_err();
+    assert_eq!(err.pointer().as_deref(), Some("/measurements/0/plot_id"));
+}
+
+#[test]
+fn holdout_readings_are_kept_but_not_modelled() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    let holdout = s.plot_index("c2r6").unwrap();
+    assert_eq!(s.holdout_plots(), vec![holdout]);
+    s.apply_readings(&[reading(holdout, MeasurementKind::Static, 99.0)])
+        .unwrap();
+    assert_eq!(s.readings().len(), 1);
+    assert!(s.fused(holdout).is_none());
+}
+
+#[test]
+fn an_unfitted_field_says_so() {
+    let mut s = FieldSession::new(config(false)).unwrap();
+    assert!(!s.is_fitted());
+    assert!(matches!(s.predict(&[0]), Err(SessionError::NotFitted)));
+    let readings: Vec<Reading> = (0..12)
+        .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+        .collect();
+    s.apply_readings(&readings).unwrap();
+    let fit = s.fit(&FitOptions::default()).unwrap();
+    assert!(fit.log_marginal_likelihood.is_finite());
+    let cfg = s.gp_config_from_fit(&fit);
+    s.set_gp(cfg).unwrap();
+    let p = s.predict(&[13]).unwrap();
+    assert!(p[0].mean.is_finite() && p[0].variance > 0.0);
+}
+
+#[test]
+fn plans_from_the_top_left_alley() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    s.apply_readings(&[reading(0, MeasurementKind::Static, truth(0))])
+        .unwrap();
+    let plan = s
+        .plan(&PlanRequest {
+            pose: Pose {
+                cell: (0, 0),
+                heading: Heading::S,
+            },
+            p: 2,
+            slack: 2,
+            strategy: Strategy::MaxEntropy,
+            criterion: Criterion::Entropy,
+            planner: Planner::Auto,
+            max_candidates: 100_000,
+            time_limit: Duration::from_secs(5),
+            seed: 1,
+            distance: None,
+        })
+        .unwrap();
+    assert_eq!(plan.static_plots.len(), 2);
+    assert_eq!(plan.path.first(), Some(&(0, 0)));
+    assert!(plan.length <= plan.budget);
+    assert!(plan.score.is_finite());
+}
+
+#[test]
+fn invalid_configs_point_at_the_field() {
+    let mut c = config(true);
+    c.plots[4].features.pop();
+    let e = FieldSession::new(c).unwrap_err();
+    assert_eq!(e.pointer().as_deref(), Some("/plots/4/features"));
+    let mut c = config(true);
+    c.plots[5].cell = c.plots[4].cell;
+    let e = FieldSession::new(c).unwrap_err();
+    assert_eq!(e.pointer().as_deref(), Some("/plots/5/cell"));
+    let mut c = config(true);
+    c.gp.as_mut().unwrap().lengthscales = vec![1.0];
+    let e = FieldSession::new(c).unwrap_err();
+    assert_eq!(e.pointer().as_deref(), Some("/gp/lengthscales"));
+    let mut c = config(true);
+    c.noise.mobile_std = 0.0;
+    let e = FieldSession::new(c).unwrap_err();
+    assert_eq!(e.pointer().as_deref(), Some("/noise/mobile_std"));
+}
