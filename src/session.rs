@@ -27,36 +27,6 @@ pub struct PlotSpec {
     pub holdout: bool,
 }
 
-/// The constant prior mean: a given number, or `"data"` (the mean of the fused targets).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(untagged)]
-pub enum MeanSetting {
-    Value(f64),
-    Keyword(MeanKeyword),
-}
-
-/// The only keyword a mean accepts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum MeanKeyword {
-    Data,
-}
-
-impl Default for MeanSetting {
-    fn default() -> Self {
-        MeanSetting::Keyword(MeanKeyword::Data)
-    }
-}
-
-impl MeanSetting {
-    fn spec(self) -> MeanSpec {
-        match self {
-            MeanSetting::Value(m) => MeanSpec::Fixed(m),
-            MeanSetting::Keyword(MeanKeyword::Data) => MeanSpec::Data,
-        }
-    }
-}
-
 /// GP hyperparameters as a field stores them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct GpConfig {
@@ -64,8 +34,9 @@ pub struct GpConfig {
     pub lengthscales: Vec<f64>,
     #[serde(default)]
     pub nugget: f64,
+    /// A number, or `"data"` (the mean of the fused targets; the default).
     #[serde(default)]
-    pub mean: MeanSetting,
+    pub mean: MeanSpec,
 }
 
 impl GpConfig {
@@ -215,7 +186,7 @@ fn validate_gp(gp: &GpConfig, dims: usize) -> Result<(), SessionError> {
             "must be a finite number >= 0",
         ));
     }
-    if let MeanSetting::Value(m) = gp.mean
+    if let MeanSpec::Fixed(m) = gp.mean
         && !m.is_finite()
     {
         return Err(invalid("mean", "/gp/mean".into(), "must be finite"));
@@ -468,7 +439,7 @@ impl FieldSession {
         };
         let plots = self.observed_plots();
         let (x, y, v) = self.observations_of(&plots);
-        let gp = ExactGp::new(cfg.hyperparameters(), cfg.mean.spec(), x.as_ref(), &y, &v)?;
+        let gp = ExactGp::new(cfg.hyperparameters(), cfg.mean, x.as_ref(), &y, &v)?;
         for (row, &p) in plots.iter().enumerate() {
             self.gp_row[p] = Some(row);
         }
@@ -507,7 +478,7 @@ impl FieldSession {
             x.as_ref(),
             &y,
             &v,
-            mean.spec(),
+            mean,
             opts,
         )?)
     }

@@ -15,8 +15,9 @@ use super::fields::layout_spec;
 use super::state::{FieldConfigJson, FieldMeta};
 use crate::field::Heading;
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
+use crate::gp::MeanSpec;
 use crate::plan::{Criterion, PlanError, Planner, Strategy};
-use crate::session::{FieldConfig, GpConfig, MeanKeyword, MeanSetting, PlotSpec, SessionError};
+use crate::session::{FieldConfig, GpConfig, PlotSpec, SessionError};
 use crate::store::StoredMeasurement;
 
 pub fn gp_config(gp: &GpBody) -> GpConfig {
@@ -25,8 +26,8 @@ pub fn gp_config(gp: &GpBody) -> GpConfig {
         lengthscales: gp.lengthscales.clone(),
         nugget: gp.nugget,
         mean: match gp.mean {
-            MeanBody::Fixed(m) => MeanSetting::Value(m),
-            MeanBody::Data(DataMean::Data) => MeanSetting::Keyword(MeanKeyword::Data),
+            MeanBody::Fixed(m) => MeanSpec::Fixed(m),
+            MeanBody::Data(DataMean::Data) => MeanSpec::Data,
         },
     }
 }
@@ -37,8 +38,8 @@ pub fn gp_body(gp: &GpConfig) -> GpBody {
         lengthscales: gp.lengthscales.clone(),
         nugget: gp.nugget,
         mean: match gp.mean {
-            MeanSetting::Value(m) => MeanBody::Fixed(m),
-            MeanSetting::Keyword(MeanKeyword::Data) => MeanBody::Data(DataMean::Data),
+            MeanSpec::Fixed(m) => MeanBody::Fixed(m),
+            MeanSpec::Data => MeanBody::Data(DataMean::Data),
         },
     }
 }

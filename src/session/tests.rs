@@ -40,7 +40,7 @@ fn config(with_gp: bool) -> FieldConfig {
             outputscale: 25.0,
             lengthscales: vec![1.5, 2.0],
             nugget: 0.01,
-            mean: MeanSetting::default(),
+            mean: MeanSpec::Data,
         }),
         fusion: FusionMode::Precision,
     }
