@@ -216,7 +216,24 @@ pub(crate) fn shortest(
         }
     });
     let edges = chosen.ok_or(PlanError::NoPathFound { candidates })?;
-    let (path, heading) = space.path_cells(&edges);
+    plan_along_edges(
+        field, model, req, &space, statics, &edges, candidates, complete,
+    )
+}
+
+/// The plan that drives the candidate `edges` of `space`: its cells, observations and score.
+#[allow(clippy::too_many_arguments)]
+fn plan_along_edges(
+    field: &Field,
+    model: &PlanModel<'_>,
+    req: &PlanRequest,
+    space: &Space,
+    statics: Vec<usize>,
+    edges: &[u32],
+    candidates: u64,
+    complete: bool,
+) -> Result<Plan, PlanError> {
+    let (path, heading) = space.path_cells(edges);
     let obs = observations_along(field, model.holdout, &path, &statics);
     let score = score_observations(model, &obs, req.criterion)?;
     Ok(finish(
@@ -274,20 +291,16 @@ pub(crate) fn equi_sample(
         plan.complete = false;
         return Ok(plan);
     };
-    let (path, heading) = space.path_cells(&edges);
-    let obs = observations_along(field, model.holdout, &path, &statics);
-    let score = score_observations(model, &obs, req.criterion)?;
-    Ok(finish(
+    plan_along_edges(
         field,
         model,
+        req,
+        &space,
         statics,
-        path,
-        heading,
-        space.budget,
-        score,
+        &edges,
         candidates,
         complete && best_diff == 0,
-    ))
+    )
 }
 
 /// Serpentine coverage from the pose: down the current column, along the alley to the next free

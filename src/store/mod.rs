@@ -10,6 +10,7 @@
 
 mod migrate;
 mod postgres;
+mod rows;
 mod sqlite;
 
 use std::future::Future;

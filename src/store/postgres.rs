@@ -280,16 +280,7 @@ impl PgStore {
         .bind(field_id)
         .fetch_optional(&self.pool)
         .await?;
-        row.map(|r| {
-            Ok(StoredFit {
-                id: r.try_get("id")?,
-                version: r.try_get("version")?,
-                hyperparameters_json: r.try_get("hyperparameters")?,
-                log_marginal_likelihood: r.try_get("log_marginal_likelihood")?,
-                created_at: r.try_get("created_at")?,
-            })
-        })
-        .transpose()
+        row.as_ref().map(fit_from_row).transpose()
     }
 
     async fn plan(
@@ -332,17 +323,7 @@ impl PgStore {
         .bind(field_id)
         .fetch_optional(&self.pool)
         .await?;
-        row.map(|r| {
-            Ok(StoredPlan {
-                id: r.try_get("id")?,
-                field_id: r.try_get("field_id")?,
-                version: r.try_get("version")?,
-                request_json: r.try_get("request")?,
-                response_json: r.try_get("response")?,
-                created_at: r.try_get("created_at")?,
-            })
-        })
-        .transpose()
+        row.as_ref().map(plan_from_row).transpose()
     }
 
     async fn round_trip(&self) -> Result<(), StoreError> {
@@ -351,94 +332,5 @@ impl PgStore {
     }
 }
 
-fn field_from_row(r: &PgRow) -> Result<StoredField, StoreError> {
-    Ok(StoredField {
-        id: r.try_get("id")?,
-        name: r.try_get("name")?,
-        config_json: r.try_get("config")?,
-        hyperparameters_json: r.try_get("hyperparameters")?,
-        plot_count: r.try_get("plot_count")?,
-        version: r.try_get("version")?,
-        created_at: r.try_get("created_at")?,
-        measurement_count: r.try_get("measurement_count")?,
-        fit_count: r.try_get("fit_count")?,
-        plan_count: r.try_get("plan_count")?,
-    })
-}
-
-fn measurement_from_row(r: &PgRow) -> Result<StoredMeasurement, StoreError> {
-    Ok(StoredMeasurement {
-        seq: r.try_get("seq")?,
-        version: r.try_get("version")?,
-        measurement_id: r.try_get("measurement_id")?,
-        plot_id: r.try_get("plot_id")?,
-        kind: r.try_get("kind")?,
-        value: r.try_get("value")?,
-        std: r.try_get("std")?,
-        robot_id: r.try_get("robot_id")?,
-        measured_at: r.try_get("measured_at")?,
-        received_at: r.try_get("received_at")?,
-    })
-}
-
-impl Store for PgStore {
-    fn backend(&self) -> &'static str {
-        "postgres"
-    }
-    fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
-        Box::pin(self.create(new))
-    }
-    fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
-        Box::pin(self.list())
-    }
-    fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>> {
-        Box::pin(self.get(id))
-    }
-    fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
-        Box::pin(self.delete(id))
-    }
-    fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
-        Box::pin(self.version(id))
-    }
-    fn append_measurements<'a>(
-        &'a self,
-        field_id: &'a str,
-        batch: Vec<NewMeasurement>,
-    ) -> StoreFuture<'a, AppendOutcome> {
-        Box::pin(self.append(field_id, batch))
-    }
-    fn measurements<'a>(
-        &'a self,
-        field_id: &'a str,
-        after_seq: i64,
-        limit: i64,
-    ) -> StoreFuture<'a, Vec<StoredMeasurement>> {
-        Box::pin(self.page(field_id, after_seq, limit))
-    }
-    fn save_fit<'a>(
-        &'a self,
-        field_id: &'a str,
-        hyperparameters_json: String,
-        log_marginal_likelihood: f64,
-    ) -> StoreFuture<'a, i64> {
-        Box::pin(self.fit(field_id, hyperparameters_json, log_marginal_likelihood))
-    }
-    fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
-        Box::pin(self.latest_fit(field_id))
-    }
-    fn save_plan<'a>(
-        &'a self,
-        field_id: &'a str,
-        version: i64,
-        request_json: String,
-        response_json: String,
-    ) -> StoreFuture<'a, i64> {
-        Box::pin(self.plan(field_id, version, request_json, response_json))
-    }
-    fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
-        Box::pin(self.latest_plan(field_id))
-    }
-    fn ping(&self) -> StoreFuture<'_, ()> {
-        Box::pin(self.round_trip())
-    }
-}
+super::rows::row_decoders!(PgRow);
+super::rows::forward_store!(PgStore, "postgres");
