@@ -111,53 +111,50 @@ pub(super) fn if_match(headers: &HeaderMap) -> Result<Option<i64>, ApiError> {
     })
 }
 
+/// A 422 at `/{member}` unless `min <= value <= max` (`flag` is the option that sets `max`).
+fn within(member: &str, flag: &str, value: i128, min: i128, max: i128) -> Result<(), ApiError> {
+    if (min..=max).contains(&value) {
+        return Ok(());
+    }
+    Err(ApiError::validation(
+        format!("/{member}"),
+        format!("{member} must be between {min} and {max} (see {flag}), got {value}"),
+    ))
+}
+
 /// Checks the body against the server's limits and fills in the defaults.
 pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, ApiError> {
     let limits = &state.limits;
     let p = body.p.unwrap_or(DEFAULT_P);
-    if p < 1 || p as u64 > limits.max_p as u64 {
-        return Err(ApiError::validation(
-            "/p",
-            format!(
-                "p must be between 1 and {} (see --max-p), got {p}",
-                limits.max_p
-            ),
-        ));
-    }
+    within("p", "--max-p", p.into(), 1, limits.max_p as i128)?;
     let slack = body.slack.unwrap_or(0);
-    if slack < 0 || slack as u64 > limits.max_slack as u64 {
-        return Err(ApiError::validation(
-            "/slack",
-            format!(
-                "slack must be between 0 and {} (see --max-slack), got {slack}",
-                limits.max_slack
-            ),
-        ));
-    }
+    within(
+        "slack",
+        "--max-slack",
+        slack.into(),
+        0,
+        limits.max_slack as i128,
+    )?;
     let max_candidates = body
         .max_candidates
         .unwrap_or(limits.default_candidates.min(limits.max_candidates));
-    if max_candidates == 0 || max_candidates > limits.max_candidates {
-        return Err(ApiError::validation(
-            "/max_candidates",
-            format!(
-                "max_candidates must be between 1 and {} (see --max-candidates), got {max_candidates}",
-                limits.max_candidates
-            ),
-        ));
-    }
+    within(
+        "max_candidates",
+        "--max-candidates",
+        max_candidates.into(),
+        1,
+        limits.max_candidates.into(),
+    )?;
     let time_limit_ms = body
         .time_limit_ms
         .unwrap_or(limits.default_plan_time_ms.min(limits.max_plan_time_ms));
-    if time_limit_ms == 0 || time_limit_ms > limits.max_plan_time_ms {
-        return Err(ApiError::validation(
-            "/time_limit_ms",
-            format!(
-                "time_limit_ms must be between 1 and {} (see --max-plan-time-ms), got {time_limit_ms}",
-                limits.max_plan_time_ms
-            ),
-        ));
-    }
+    within(
+        "time_limit_ms",
+        "--max-plan-time-ms",
+        time_limit_ms.into(),
+        1,
+        limits.max_plan_time_ms.into(),
+    )?;
     if let Some(d) = body.distance
         && d == 0
     {
