@@ -4,6 +4,8 @@
 use std::time::Duration;
 
 use faer::Mat;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use phenoplan::field::{Cell, Field, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
 use phenoplan::fusion::MeasurementKind;
@@ -42,6 +44,25 @@ fn fixture(
     observed: &[usize],
     holdout: &[usize],
 ) -> Fixture {
+    fixture_with_lengthscales(
+        plot_columns,
+        ranges,
+        alley_every,
+        observed,
+        holdout,
+        [1.5, 3.0],
+    )
+}
+
+/// [`fixture`] with the kernel's lengthscales (plot columns, ranges) given.
+fn fixture_with_lengthscales(
+    plot_columns: usize,
+    ranges: usize,
+    alley_every: usize,
+    observed: &[usize],
+    holdout: &[usize],
+    lengthscales: [f64; 2],
+) -> Fixture {
     let layout = FieldLayout::from_spec(&LayoutSpec::RowsRanges(RowsRangesSpec {
         plot_columns,
         ranges,
@@ -67,7 +88,7 @@ fn fixture(
         .collect();
     let hyper = Hyperparameters {
         outputscale: 2.0,
-        lengthscales: vec![1.5, 3.0],
+        lengthscales: lengthscales.to_vec(),
         nugget: 0.01,
     };
     let gp = ExactGp::new(
@@ -485,4 +506,44 @@ fn large_batches_go_segmented() {
     let auto = request(pose, 14, 3, Strategy::MaxEntropy, Planner::Auto);
     let plan = plan_next(&fx.field, &fx.model(), &auto).unwrap();
     check_max_entropy_shape(&fx, &auto, &plan);
+}
+
+/// Long legs finish exactly: the future bound counts only what a path can still measure on its
+/// way to its goal waypoint, so a leg across the 10,000-plot field of benches/plan.rs prunes
+/// nearly all of its exponentially many equally short routes. The old, goal-blind bound was
+/// still searching when the request's 30 s ran out; the candidate cap here is never reached.
+#[test]
+fn long_legs_finish_exactly_on_a_large_field() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut observed: Vec<usize> = Vec::new();
+    while observed.len() < 500 {
+        let i = rng.random_range(0..10_000);
+        if !observed.contains(&i) {
+            observed.push(i);
+        }
+    }
+    let fx = fixture_with_lengthscales(100, 100, 10, &observed, &[], [8.0, 8.0]);
+    let req = PlanRequest {
+        max_candidates: 5_000,
+        ..request(
+            Pose::new((0, 0), Heading::S),
+            4,
+            4,
+            Strategy::MaxEntropy,
+            Planner::Auto,
+        )
+    };
+    let plan = plan_next(&fx.field, &fx.model(), &req).unwrap();
+    check_max_entropy_shape(&fx, &req, &plan);
+    assert!(
+        plan.complete,
+        "stopped after {} candidates",
+        plan.candidates
+    );
+    assert!(plan.candidates < 100, "{} candidates", plan.candidates);
+    assert!(
+        plan.length > 300,
+        "a path across the field: {}",
+        plan.length
+    );
 }

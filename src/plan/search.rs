@@ -2,8 +2,9 @@
 //! scoring along the search tree. Each edge step appends its mobile observations to one shared
 //! incremental Cholesky factor and backtracking truncates it, so a shared prefix is factored
 //! once. A branch is pruned when its cost plus the admissible cost-to-go exceeds B, or when its
-//! score plus an upper bound on what the remaining budget can add (subadditivity, per edge, see
-//! [`FutureBound`]) cannot reach the best complete score. Children are tried most promising first.
+//! score plus an upper bound on what the rest of the path can add (subadditivity, per edge, over
+//! the edge sequences that still reach a goal waypoint within the budget, see [`FutureBound`])
+//! cannot reach the best complete score. Children are tried most promising first.
 //!
 //! Ties (scores within 1e-9 relative): shorter wins, then the first in canonical heading order
 //! (N, E, S, W, compared move by move), the order the reference enumeration meets candidates
@@ -46,16 +47,26 @@ pub(crate) fn improves(score: f64, length: usize, best: Option<(f64, usize)>) ->
     }
 }
 
-/// Upper bounds on what the rest of a path can add: `edge_gain[e]` bounds the score of the
+/// Upper bounds on what the rest of a path can add. `edge_gain[e]` bounds the score of the
 /// observations of edge e given D, A* (and so given anything more: conditioning only lowers
-/// entropy, so block subadditivity holds edge by edge), and `future[(state, r)]` is the best sum of
-/// edge gains over edge sequences of at most r moves from state = (node, heading), found by
-/// dynamic programming. Within-corridor correlation, which dominates, is thus accounted for.
+/// entropy, so block subadditivity holds edge by edge; within-corridor correlation, which
+/// dominates, is thus accounted for). A table entry `(state, r)` is the best sum of edge gains
+/// over the edge sequences of at most r moves from state = (node, heading) that *end by entering
+/// a goal waypoint*, found by dynamic programming: every completion of a candidate is such a
+/// sequence (it ends the moment its last goal waypoint is entered), so the entry bounds it, and a
+/// state that cannot reach a goal within r moves gets -inf. With few goals there is one table per
+/// goal waypoint and a node with remaining goals R takes the max over R (the last waypoint of a
+/// completion is in R); otherwise one table ends at any goal waypoint.
 pub(crate) struct FutureBound {
     pub edge_gain: Vec<f64>,
-    future: Vec<f64>,
-    width: usize,
+    tables: Vec<GoalTable>,
+    /// Table of each waypoint index (usize::MAX when not a goal), or all 0 with one shared table.
+    table_of: Vec<usize>,
+    goal: u64,
 }
+
+/// Per-goal tables are kept while goals x states x (budget + 1) stays under this many entries.
+const PER_GOAL_TABLE_ENTRIES: usize = 1 << 24;
 
 impl FutureBound {
     pub(crate) fn new(space: &Space<'_>, scorer: &mut Scorer) -> Result<Self, PlanError> {
@@ -86,42 +97,170 @@ impl FutureBound {
             };
             edge_gain[e] = g.max(0.0) + 1e-9 * (1.0 + g.abs());
         }
-        let width = space.budget + 1;
         let states = space.out.len() * 4;
-        let mut future = vec![0.0f64; states * width];
-        for r in 1..width {
-            for node in 0..space.out.len() {
-                for h in Heading::ALL {
-                    let s = node * 4 + h.index();
-                    let mut best = future[s * width + r - 1];
-                    for mv in h.allowed_moves() {
-                        let e = space.out[node][mv.index()];
-                        if e == u32::MAX {
-                            continue;
-                        }
-                        let edge = &space.edges[e as usize];
-                        if edge.length > r {
-                            continue;
-                        }
-                        let t = edge.target as usize * 4 + edge.heading.index();
-                        best =
-                            best.max(edge_gain[e as usize] + future[t * width + r - edge.length]);
-                    }
-                    future[s * width + r] = best;
-                }
+        let goals: Vec<usize> = (0..space.waypoints.len())
+            .filter(|&w| space.goal >> w & 1 == 1)
+            .collect();
+        let per_goal = goals.len() * states * (space.budget + 1) <= PER_GOAL_TABLE_ENTRIES;
+        let mut table_of = vec![usize::MAX; space.waypoints.len()];
+        let targets: Vec<u64> = if per_goal {
+            for (t, &w) in goals.iter().enumerate() {
+                table_of[w] = t;
             }
-        }
+            goals.iter().map(|&w| 1u64 << w).collect()
+        } else {
+            for &w in &goals {
+                table_of[w] = 0;
+            }
+            vec![space.goal]
+        };
+        let tables = targets
+            .iter()
+            .map(|&ends| GoalTable::build(space, &edge_gain, ends))
+            .collect();
         Ok(FutureBound {
             edge_gain,
-            future,
-            width,
+            tables,
+            table_of,
+            goal: space.goal,
         })
     }
 
-    /// Bound on the score still to come from (node, heading) with `room` moves left.
+    /// Bound on the score still to come from (node, heading) with `room` moves left when the
+    /// waypoints of `visited` are done: 0 when no goal remains, -inf when none can be reached.
     #[inline]
-    pub(crate) fn at(&self, node: u32, heading: Heading, room: usize) -> f64 {
-        self.future[(node as usize * 4 + heading.index()) * self.width + room.min(self.width - 1)]
+    pub(crate) fn at(&self, node: u32, heading: Heading, room: usize, visited: u64) -> f64 {
+        let mut remaining = self.goal & !visited;
+        if remaining == 0 {
+            return 0.0;
+        }
+        let (s, r) = (node as usize * 4 + heading.index(), room as u32);
+        if self.tables.len() == 1 {
+            return self.tables[0].get(s, r);
+        }
+        let mut best = f64::NEG_INFINITY;
+        while remaining != 0 {
+            let w = remaining.trailing_zeros() as usize;
+            remaining &= remaining - 1;
+            best = best.max(self.tables[self.table_of[w]].get(s, r));
+        }
+        best
+    }
+}
+
+/// One table of [`FutureBound`]: per state s = (node, heading), the entries for r in
+/// [lo(s), hi(s)] only. Below lo(s) = fewest moves that enter an end waypoint no sequence exists
+/// (-inf); above hi(s) = budget - (fewest moves from the start to s) no search ever asks, because
+/// a search reaches s no earlier than that. On a low-slack plan most states have an empty or a
+/// narrow window, so the table stays small on large fields.
+struct GoalTable {
+    lo: Vec<u32>,
+    hi: Vec<u32>,
+    offset: Vec<usize>,
+    values: Vec<f64>,
+}
+
+impl GoalTable {
+    /// The dynamic programme for sequences that end by entering a waypoint of `ends` (bit mask).
+    fn build(space: &Space<'_>, edge_gain: &[f64], ends: u64) -> Self {
+        let states = space.out.len() * 4;
+        let (mut lo, mut hi, mut offset) = (vec![0; states], vec![0; states], vec![0; states]);
+        let mut len = 0usize;
+        for node in 0..space.out.len() as u32 {
+            for h in Heading::ALL {
+                let s = node as usize * 4 + h.index();
+                let from_start = space.moves_from_start(node, h);
+                let to_end = (0..space.waypoints.len())
+                    .filter(|&w| ends >> w & 1 == 1)
+                    .map(|w| space.moves_to_enter(w, node, h))
+                    .min()
+                    .unwrap_or(UNREACHABLE);
+                offset[s] = len;
+                // lo = UNREACHABLE: -inf everywhere (no end waypoint can be entered from s, or
+                // no search reaches s). Otherwise the window may be empty (hi < lo): every r a
+                // search can ask is then below lo.
+                lo[s] = to_end;
+                if from_start == UNREACHABLE || from_start as usize > space.budget {
+                    lo[s] = UNREACHABLE;
+                    continue;
+                }
+                hi[s] = (space.budget - from_start as usize) as u32;
+                if to_end != UNREACHABLE && hi[s] >= lo[s] {
+                    len += (hi[s] - lo[s] + 1) as usize;
+                }
+            }
+        }
+        let mut table = GoalTable {
+            lo,
+            hi,
+            offset,
+            values: vec![f64::NEG_INFINITY; len],
+        };
+        // The states with a non-empty window, each with its moves (gain, target state, length,
+        // whether the sequence may end on arrival), so the sweep touches nothing else.
+        struct Move {
+            gain: f64,
+            target: usize,
+            length: u32,
+            may_end: bool,
+        }
+        let mut live: Vec<(usize, Vec<Move>)> = Vec::new();
+        for node in 0..space.out.len() {
+            for h in Heading::ALL {
+                let s = node * 4 + h.index();
+                if table.lo[s] == UNREACHABLE || table.hi[s] < table.lo[s] {
+                    continue;
+                }
+                let moves = h
+                    .allowed_moves()
+                    .filter_map(|mv| {
+                        let e = space.out[node][mv.index()];
+                        (e != u32::MAX).then(|| {
+                            let edge = &space.edges[e as usize];
+                            Move {
+                                gain: edge_gain[e as usize],
+                                target: edge.target as usize * 4 + edge.heading.index(),
+                                length: edge.length as u32,
+                                may_end: edge.end_waypoint().is_some_and(|w| ends >> w & 1 == 1),
+                            }
+                        })
+                    })
+                    .collect();
+                live.push((s, moves));
+            }
+        }
+        for r in 1..=space.budget as u32 {
+            for (s, moves) in &live {
+                let s = *s;
+                if r < table.lo[s] || r > table.hi[s] {
+                    continue;
+                }
+                let mut best = table.get(s, r - 1);
+                for m in moves.iter().filter(|m| m.length <= r) {
+                    let mut after = table.get(m.target, r - m.length);
+                    if m.may_end {
+                        after = after.max(0.0); // the sequence may end here
+                    }
+                    best = best.max(m.gain + after);
+                }
+                let i = table.offset[s] + (r - table.lo[s]) as usize;
+                table.values[i] = best;
+            }
+        }
+        table
+    }
+
+    #[inline]
+    fn get(&self, s: usize, r: u32) -> f64 {
+        if r < self.lo[s] {
+            return f64::NEG_INFINITY;
+        }
+        if r > self.hi[s] {
+            // Never asked (see the type's doc); +inf keeps the bound valid if it were.
+            debug_assert!(false, "future bound asked beyond its window");
+            return f64::INFINITY;
+        }
+        self.values[self.offset[s] + (r - self.lo[s]) as usize]
     }
 }
 
@@ -149,7 +288,9 @@ pub(crate) fn exact_search(
     limits: &Limits,
 ) -> Result<SearchOutcome, PlanError> {
     let cap = prefix.len() + space.budget + 1;
+    let bound_start = std::time::Instant::now();
     let bound = FutureBound::new(space, scorer)?;
+    let bound_ms = bound_start.elapsed().as_secs_f64() * 1e3;
     let mut s = Exact {
         space,
         scorer,
@@ -167,8 +308,15 @@ pub(crate) fn exact_search(
     for &i in prefix {
         s.scorer.push(&mut s.chol, &mut s.obs, i, &mut s.cross)?;
     }
+    let root_bound = s
+        .bound
+        .at(space.start_node, space.start.heading, space.budget, 0);
     s.visit(space.start_node, space.start.heading, 0, 0, 0.0)?;
     tracing::debug!(
+        bound_ms,
+        search_ms = bound_start.elapsed().as_secs_f64() * 1e3 - bound_ms,
+        root_bound,
+        best = s.best.as_ref().map(|b| b.score),
         budget = space.budget,
         c_min = space.c_min,
         nodes = space.out.len(),
@@ -255,12 +403,12 @@ impl Exact<'_, '_> {
                     continue;
                 }
             }
-            let rest = if done {
-                0.0
-            } else {
-                self.bound
-                    .at(edge.target, edge.heading, space.budget - new_cost)
-            };
+            let rest = self.bound.at(
+                edge.target,
+                edge.heading,
+                space.budget - new_cost,
+                new_visited,
+            );
             let optimistic = score + self.bound.edge_gain[e as usize] + rest;
             if self.hopeful(optimistic) {
                 children.push(Child {
@@ -318,9 +466,12 @@ impl Exact<'_, '_> {
                 }
             } else if self.hopeful(
                 new_score
-                    + self
-                        .bound
-                        .at(edge.target, edge.heading, space.budget - new_cost),
+                    + self.bound.at(
+                        edge.target,
+                        edge.heading,
+                        space.budget - new_cost,
+                        new_visited,
+                    ),
             ) {
                 self.visit(edge.target, edge.heading, new_cost, new_visited, new_score)?;
             }

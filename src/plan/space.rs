@@ -59,6 +59,8 @@ pub(crate) struct Space<'f> {
     pub goal: u64,
     goal_list: Vec<usize>,
     to_enter: Vec<StateDistances>,
+    /// Fewest moves from the start pose to every state.
+    from_start: StateDistances,
     /// tsp[i * 2^k + mask]: fewest moves to visit every goal waypoint of `mask` (compact goal
     /// bits) right after entering goal waypoint i.
     tsp: Vec<u32>,
@@ -142,6 +144,7 @@ impl<'f> Space<'f> {
             goal,
             goal_list,
             to_enter,
+            from_start: distances_from(layout, start),
             tsp,
             c_min: 0,
             budget: 0,
@@ -161,6 +164,18 @@ impl<'f> Space<'f> {
     pub fn waypoint_at_node(&self, n: u32) -> Option<usize> {
         let w = self.node_waypoint[n as usize];
         (w != NO_WAYPOINT).then_some(w as usize)
+    }
+
+    /// Fewest moves from the start pose to (node `n`, heading `h`); [`UNREACHABLE`] when none.
+    pub fn moves_from_start(&self, n: u32, h: Heading) -> u32 {
+        self.from_start
+            .raw(state_index(self.field.layout(), self.node_cell(n), h))
+    }
+
+    /// Fewest moves from (node `n`, heading `h`) whose last one enters waypoint `w` (>= 1);
+    /// [`UNREACHABLE`] when none.
+    pub fn moves_to_enter(&self, w: usize, n: u32, h: Heading) -> u32 {
+        self.to_enter[w].raw(state_index(self.field.layout(), self.node_cell(n), h))
     }
 
     /// Cell of node `n`.
@@ -297,7 +312,7 @@ impl<'f> Space<'f> {
     /// h such that dist(start -> (c, h)) + min over goal waypoints of dist((c, h) -> w) <= B.
     pub fn region_plots(&self, holdout: &[bool]) -> Vec<usize> {
         let layout = self.field.layout();
-        let fwd = distances_from(layout, self.start);
+        let fwd = &self.from_start;
         let mut plots = Vec::new();
         for (plot, &cell) in self.field.plot_cells().iter().enumerate() {
             if holdout[plot] {

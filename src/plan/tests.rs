@@ -5,13 +5,13 @@ use std::time::{Duration, Instant};
 
 use faer::Mat;
 use proptest::prelude::{
-    Just, ProptestConfig, any, prop_assert, prop_assume, prop_oneof, proptest,
+    Just, ProptestConfig, any, prop_assert, prop_assert_eq, prop_assume, prop_oneof, proptest,
 };
 use proptest::strategy::Strategy as _;
 
 use super::enumerate::enumerate_cells;
 use super::score::Scorer;
-use super::search::exact_search;
+use super::search::{FutureBound, exact_search};
 use super::space::Space;
 use super::*;
 use crate::field::{FieldLayout, LayoutSpec, RowsRangesSpec, pose::step};
@@ -245,42 +245,61 @@ proptest! {
         let model = fx.model();
         let pose = Pose::new(start, Heading::from_index(hd));
         let Ok(statics) = select_static_plots(&model, p) else { return Ok(()) };
-        let goal = (1u64 << statics.len()) - 1;
-        let space = match Space::new(&fx.field, pose, &statics, goal, slack) {
-            Ok(s) => s,
-            Err(PlanError::NoPathFound { .. }) => return Ok(()),
-            Err(e) => panic!("{e}"),
-        };
-        let mut space = space;
-        for criterion in [Criterion::Entropy, Criterion::MutualInformation] {
-            let region = space.region_plots(model.holdout);
-            let mut scorer = Scorer::build(&model, region, &statics, criterion).unwrap();
-            let local = scorer.local_ids(n);
-            space.attach_observations(&local, model.holdout);
-            let (reference, ref_count, ref_done) =
-                enumerate_cells(&space, &mut scorer, &local, model.holdout, &[], &limits(100_000)).unwrap();
-            prop_assume!(ref_done);
-            let outcome = exact_search(&space, &mut scorer, &[], &limits(u64::MAX)).unwrap();
-            prop_assert!(outcome.complete);
-            let reference = reference.expect("c_min is attained");
-            let best = outcome.best.expect("exact finds a path");
-            prop_assert!((best.score - reference.score).abs() <= 1e-9 * (1.0 + reference.score.abs()),
-                "exact {} vs enumeration {} ({} candidates)", best.score, reference.score, ref_count);
-            prop_assert!(outcome.candidates <= ref_count);
-            // The exact path itself is a valid candidate with that score.
-            let (cells, heading) = space.path_cells(&best.edges);
-            let req = PlanRequest { criterion, ..PlanRequest::new(pose, p, slack) };
-            let plan = Plan {
-                static_plots: statics.clone(), length: cells.len() - 1,
-                observations: observations_along(&fx.field, model.holdout, &cells, &statics),
-                path: cells, end_heading: heading, budget: space.budget, score: best.score,
-                candidates: outcome.candidates, complete: true, elapsed: Duration::ZERO,
+        let all = (1u64 << statics.len()) - 1;
+        // The whole batch (the exact planner), then one goal waypoint with the others static on
+        // first entry and a prefix of earlier mobile readings (a segmented leg).
+        let leg_goal = 1u64 << (data_seed as usize % statics.len());
+        for (goal, leg) in [(all, false), (leg_goal, true)] {
+            let mut space = match Space::new(&fx.field, pose, &statics, goal, slack) {
+                Ok(s) => s,
+                Err(PlanError::NoPathFound { .. }) => continue,
+                Err(e) => panic!("{e}"),
             };
-            check_plan(&fx.field, &model, &req, &plan);
-            prop_assert!(plan.length >= space.c_min);
-            let rescored = score_observations(&model, &plan.observations, criterion).unwrap();
-            prop_assert!((rescored - best.score).abs() <= 1e-8 * (1.0 + best.score.abs()),
-                "independent rescoring {} vs {}", rescored, best.score);
+            for criterion in [Criterion::Entropy, Criterion::MutualInformation] {
+                let region = space.region_plots(model.holdout);
+                let mut scorer = Scorer::build(&model, region, &statics, criterion).unwrap();
+                let local = scorer.local_ids(n);
+                space.attach_observations(&local, model.holdout);
+                let prefix: Vec<u32> = if leg {
+                    (0..scorer.plots.len().min(2) as u32).collect()
+                } else {
+                    Vec::new()
+                };
+                let (reference, ref_count, ref_done) = enumerate_cells(
+                    &space, &mut scorer, &local, model.holdout, &prefix, &limits(100_000),
+                ).unwrap();
+                prop_assume!(ref_done);
+                let reference = reference.expect("c_min is attained");
+                // The future bound at the root is admissible.
+                let bound = FutureBound::new(&space, &mut scorer).unwrap();
+                let root = bound.at(space.start_node, pose.heading, space.budget, 0);
+                prop_assert!(root >= reference.score - 1e-9 * (1.0 + reference.score.abs()),
+                    "root bound {} below the optimum {}", root, reference.score);
+                let outcome = exact_search(&space, &mut scorer, &prefix, &limits(u64::MAX)).unwrap();
+                prop_assert!(outcome.complete);
+                let best = outcome.best.expect("exact finds a path");
+                prop_assert!((best.score - reference.score).abs() <= 1e-9 * (1.0 + reference.score.abs()),
+                    "exact {} vs enumeration {} ({} candidates, leg {})", best.score, reference.score, ref_count, leg);
+                prop_assert!(outcome.candidates <= ref_count);
+                prop_assert_eq!(best.length, reference.length);
+                if leg {
+                    continue; // the plan checks below are for whole batches
+                }
+                // The exact path itself is a valid candidate with that score.
+                let (cells, heading) = space.path_cells(&best.edges);
+                let req = PlanRequest { criterion, ..PlanRequest::new(pose, p, slack) };
+                let plan = Plan {
+                    static_plots: statics.clone(), length: cells.len() - 1,
+                    observations: observations_along(&fx.field, model.holdout, &cells, &statics),
+                    path: cells, end_heading: heading, budget: space.budget, score: best.score,
+                    candidates: outcome.candidates, complete: true, elapsed: Duration::ZERO,
+                };
+                check_plan(&fx.field, &model, &req, &plan);
+                prop_assert!(plan.length >= space.c_min);
+                let rescored = score_observations(&model, &plan.observations, criterion).unwrap();
+                prop_assert!((rescored - best.score).abs() <= 1e-8 * (1.0 + best.score.abs()),
+                    "independent rescoring {} vs {}", rescored, best.score);
+            }
         }
     }
 }
