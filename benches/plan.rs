@@ -131,6 +131,11 @@ fn report(label: &str, d: Duration, plan: &Plan) {
 }
 
 fn main() {
+    // RUST_LOG=phenoplan=debug shows the planner's per-search and per-leg figures.
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     // `cargo bench --bench plan -- paper` (or `big`) runs one part only.
     let only: Option<String> = std::env::args()
         .skip(1)
@@ -201,19 +206,13 @@ fn big_field() {
         big.field.layout().width(),
         t.elapsed().as_secs_f64() * 1e3
     );
-    for slack in [0, 5] {
-        for limit_ms in [1000u64, 5000] {
-            let req = PlanRequest {
-                planner: Planner::Auto,
-                time_limit: Duration::from_millis(limit_ms),
-                ..PlanRequest::new(pose, 4, slack)
-            };
-            let (d, plan) = time(&big, &req, 1);
-            report(
-                &format!("auto slack {slack}, time limit {limit_ms} ms"),
-                d,
-                &plan,
-            );
-        }
+    for slack in [0, 5, 10, 15] {
+        let req = PlanRequest {
+            planner: Planner::Auto,
+            time_limit: Duration::from_millis(1000),
+            ..PlanRequest::new(pose, 4, slack)
+        };
+        let (d, plan) = time(&big, &req, 3);
+        report(&format!("auto slack {slack}, time limit 1000 ms"), d, &plan);
     }
 }

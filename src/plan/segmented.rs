@@ -93,6 +93,7 @@ pub(crate) fn plan_segmented(
             .iter()
             .position(|&i| i == target)
             .expect("target unvisited");
+        let leg_start = std::time::Instant::now();
         let mut space = Space::new(field, pose, &leg_plots, 1u64 << goal_bit, leg_slack)?;
         let mut region = space.region_plots(model.holdout);
         region.extend(mobile_plots.iter().copied());
@@ -109,7 +110,19 @@ pub(crate) fn plan_segmented(
             max_candidates: limits.max_candidates.saturating_sub(candidates).max(1),
             deadline: now + share,
         };
+        let built = leg_start.elapsed();
         let outcome = exact_search(&space, &mut scorer, &prefix, &leg_limits)?;
+        tracing::debug!(
+            leg = pos,
+            region = scorer.plots.len(),
+            c_min = space.c_min,
+            slack = leg_slack,
+            build_ms = built.as_secs_f64() * 1e3,
+            total_ms = leg_start.elapsed().as_secs_f64() * 1e3,
+            candidates = outcome.candidates,
+            complete = outcome.complete,
+            "segmented leg"
+        );
         candidates += outcome.candidates;
         complete &= outcome.complete;
         let (leg_cells, leg_heading, leg_len) = match &outcome.best {

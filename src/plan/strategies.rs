@@ -166,6 +166,7 @@ pub(crate) fn max_entropy_with(
             let mut partial = None;
             if statics.len() <= MAX_EXACT_WAYPOINTS {
                 let now = Instant::now();
+                let _span = tracing::debug_span!("auto: exact first").entered();
                 let half = limits.deadline.saturating_duration_since(now) / 2;
                 let first = Limits {
                     max_candidates: limits.max_candidates,
@@ -192,7 +193,13 @@ pub(crate) fn max_entropy(
     req: &PlanRequest,
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
+    let started = Instant::now();
     let statics = select_static_plots(model, req.p)?;
+    tracing::debug!(
+        greedy_ms = started.elapsed().as_secs_f64() * 1e3,
+        p = req.p,
+        "static set selected"
+    );
     max_entropy_with(field, model, req, &statics, limits)
 }
 
