@@ -1,7 +1,8 @@
 //! Planner benchmarks (plain harness, prints figures): one max-entropy plan (p = 4) on the
 //! paper's field (375 plots, 40 readings, features = plot column and range) at slack 0, 5, 10,
 //! 15 with the exact planner, the exhaustive enumeration for comparison, and a 10,000-plot field
-//! (100 plot columns x 100 ranges, alleys every 10, 500 readings) with the auto planner.
+//! (100 plot columns x 100 ranges, alleys every 10, 500 readings) with the auto planner, also
+//! over other reading draws and start poses.
 //! Run: `cargo bench --bench plan`.
 
 use std::time::{Duration, Instant};
@@ -28,6 +29,7 @@ fn setup(
     alley_every: usize,
     readings: usize,
     lengthscales: [f64; 2],
+    seed: u64,
 ) -> Setup {
     let layout = FieldLayout::from_spec(&LayoutSpec::RowsRanges(RowsRangesSpec {
         plot_columns,
@@ -57,7 +59,7 @@ fn setup(
             + bump(0.8 * plot_columns as f64, 0.7 * ranges as f64, 6.0, -3.0)
             + 10.0
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut observed: Vec<usize> = Vec::new();
     while observed.len() < readings {
         let i = rng.random_range(0..n);
@@ -149,7 +151,7 @@ fn main() {
 }
 
 fn paper_field() {
-    let paper = setup(15, 25, 5, 40, [3.0, 5.0]);
+    let paper = setup(15, 25, 5, 40, [3.0, 5.0], 7);
     let pose = Pose::new((0, 0), Heading::S);
     println!("paper field: 31 x 29 grid, 375 plots, 40 readings, p = 4, start (0,0) heading S");
     for criterion in [Criterion::Entropy, Criterion::MutualInformation] {
@@ -199,7 +201,7 @@ fn paper_field() {
 fn big_field() {
     let pose = Pose::new((0, 0), Heading::S);
     let t = Instant::now();
-    let big = setup(100, 100, 10, 500, [8.0, 8.0]);
+    let big = setup(100, 100, 10, 500, [8.0, 8.0], 7);
     println!(
         "\n10,000-plot field: {} x {} grid, 500 readings (setup {:.0} ms)",
         big.field.layout().height(),
@@ -215,4 +217,35 @@ fn big_field() {
         let (d, plan) = time(&big, &req, 3);
         report(&format!("auto slack {slack}, time limit 1000 ms"), d, &plan);
     }
+    // The same field with other reading draws and start poses (corner, middle, far corner).
+    let mut times = Vec::new();
+    let mut incomplete = 0;
+    for seed in [7, 8, 9] {
+        let field = setup(100, 100, 10, 500, [8.0, 8.0], seed);
+        for pose in [
+            Pose::new((0, 0), Heading::S),
+            Pose::new((55, 100), Heading::E),
+            Pose::new((110, 198), Heading::N),
+        ] {
+            for slack in [0, 10] {
+                let req = PlanRequest {
+                    planner: Planner::Auto,
+                    time_limit: Duration::from_millis(1000),
+                    ..PlanRequest::new(pose, 4, slack)
+                };
+                let (d, plan) = time(&field, &req, 1);
+                times.push(d);
+                incomplete += usize::from(!plan.complete);
+            }
+        }
+    }
+    times.sort();
+    println!(
+        "auto, 3 reading draws x 3 start poses x slack 0/10: {} plans, {:.0} to {:.0} ms (median {:.0}), {} incomplete",
+        times.len(),
+        times[0].as_secs_f64() * 1e3,
+        times[times.len() - 1].as_secs_f64() * 1e3,
+        times[times.len() / 2].as_secs_f64() * 1e3,
+        incomplete
+    );
 }
