@@ -8,6 +8,7 @@
 //! stays within `budget` and first-enters every waypoint exactly at its static observation;
 //! every score is finite.
 
+mod bound;
 mod enumerate;
 mod greedy;
 mod score;

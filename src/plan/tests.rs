@@ -9,9 +9,10 @@ use proptest::prelude::{
 };
 use proptest::strategy::Strategy as _;
 
+use super::bound::FutureBound;
 use super::enumerate::enumerate_cells;
 use super::score::Scorer;
-use super::search::{FutureBound, exact_search};
+use super::search::exact_search_with;
 use super::space::Space;
 use super::*;
 use crate::field::{FieldLayout, LayoutSpec, RowsRangesSpec, pose::step};
@@ -270,15 +271,27 @@ proptest! {
                 ).unwrap();
                 prop_assume!(ref_done);
                 let reference = reference.expect("c_min is attained");
-                // The future bound at the root is admissible.
-                let bound = FutureBound::new(&space, &mut scorer).unwrap();
-                let root = bound.at(space.start_node, pose.heading, space.budget, 0);
-                prop_assert!(root >= reference.score - 1e-9 * (1.0 + reference.score.abs()),
-                    "root bound {} below the optimum {}", root, reference.score);
-                let outcome = exact_search(&space, &mut scorer, &prefix, &limits(u64::MAX)).unwrap();
+                // Both kinds of future bound are admissible at the root, the mask-aware one the
+                // tighter; the search with either finds the optimum.
+                let tol = 1e-9 * (1.0 + reference.score.abs());
+                let root = |limit: usize, scorer: &mut Scorer| {
+                    FutureBound::new(&space, scorer, limit)
+                        .unwrap()
+                        .at(space.start_node, pose.heading, space.budget, 0)
+                };
+                let (masks, goals) = (root(64, &mut scorer), root(0, &mut scorer));
+                prop_assert!(masks >= reference.score - tol, "mask bound {} below {}", masks, reference.score);
+                prop_assert!(goals >= reference.score - tol, "goal bound {} below {}", goals, reference.score);
+                prop_assert!(masks <= goals + tol, "mask bound {} above goal bound {}", masks, goals);
+                let other = exact_search_with(&space, &mut scorer, &prefix, &limits(u64::MAX), 0).unwrap();
+                let other_best = other.best.expect("exact finds a path");
+                prop_assert!((other_best.score - reference.score).abs() <= tol,
+                    "per-goal bound: exact {} vs enumeration {}", other_best.score, reference.score);
+                prop_assert_eq!(other_best.length, reference.length);
+                let outcome = exact_search_with(&space, &mut scorer, &prefix, &limits(u64::MAX), 64).unwrap();
                 prop_assert!(outcome.complete);
                 let best = outcome.best.expect("exact finds a path");
-                prop_assert!((best.score - reference.score).abs() <= 1e-9 * (1.0 + reference.score.abs()),
+                prop_assert!((best.score - reference.score).abs() <= tol,
                     "exact {} vs enumeration {} ({} candidates, leg {})", best.score, reference.score, ref_count, leg);
                 prop_assert!(outcome.candidates <= ref_count);
                 prop_assert_eq!(best.length, reference.length);
