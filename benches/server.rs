@@ -231,6 +231,11 @@ async fn run() {
 }
 
 fn main() {
+    // RUST_LOG=phenoplan=debug shows the planner's per-search figures.
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
