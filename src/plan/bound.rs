@@ -101,7 +101,7 @@ impl FutureBound {
         }
         let (s, r) = (node as usize * 4 + heading.index(), room as u32);
         match &self.tables {
-            Tables::Masks(t) => t.get(s * t.masks + t.compact(visited), r),
+            Tables::Masks(t) => t.get(s * t.masks + t.compact(visited & self.goal), r),
             Tables::Goals { tables, .. } if tables.len() == 1 => tables[0].get(s, r),
             Tables::Goals { tables, table_of } => {
                 let mut best = f64::NEG_INFINITY;
@@ -208,14 +208,6 @@ impl Windows {
         }
     }
 
-    fn live(&self, k: usize) -> bool {
-        self.lo[k] != UNREACHABLE && self.hi[k] >= self.lo[k]
-    }
-
-    fn contains(&self, k: usize, r: u32) -> bool {
-        r >= self.lo[k] && r <= self.hi[k]
-    }
-
     #[inline]
     fn get(&self, k: usize, r: u32) -> f64 {
         if r < self.lo[k] {
@@ -229,9 +221,22 @@ impl Windows {
         self.values[self.offset[k] + (r - self.lo[k]) as usize]
     }
 
-    fn set(&mut self, k: usize, r: u32, v: f64) {
-        let i = self.offset[k] + (r - self.lo[k]) as usize;
-        self.values[i] = v;
+    /// Fills every window for r = 1..=budget in increasing r (a value depends only on smaller
+    /// r): entry (k, r) = max(entry (k, r - 1), `step(self, k, r)`).
+    fn fill(&mut self, budget: usize, step: impl Fn(&Windows, usize, u32) -> f64) {
+        let live: Vec<usize> = (0..self.lo.len())
+            .filter(|&k| self.lo[k] != UNREACHABLE && self.hi[k] >= self.lo[k])
+            .collect();
+        for r in 1..=budget as u32 {
+            for &k in &live {
+                if r < self.lo[k] || r > self.hi[k] {
+                    continue;
+                }
+                let v = self.get(k, r - 1).max(step(self, k, r));
+                let i = self.offset[k] + (r - self.lo[k]) as usize;
+                self.values[i] = v;
+            }
+        }
     }
 }
 
@@ -291,26 +296,20 @@ impl MaskTable {
             let lb = space.lower_bound(cell, Heading::from_index(s % 4), visited_bits(m));
             (lb != UNREACHABLE).then(|| (lb, (space.budget - d as usize) as u32))
         });
-        let live: Vec<usize> = (0..states * masks).filter(|&k| windows.live(k)).collect();
-        for r in 1..=space.budget as u32 {
-            for &key in &live {
-                if !windows.contains(key, r) {
-                    continue;
-                }
-                let (s, m) = (key / masks, key % masks);
-                let mut best = windows.get(key, r - 1);
-                for mv in moves[s].iter().filter(|mv| mv.length <= r) {
-                    let nm = m | mv.goal_bit;
-                    let after = if nm == full {
-                        0.0 // the candidate ends on entering its last goal
-                    } else {
-                        windows.get(mv.target * masks + nm, r - mv.length)
-                    };
-                    best = best.max(mv.gain + after);
-                }
-                windows.set(key, r, best);
+        windows.fill(space.budget, |w, key, r| {
+            let (s, m) = (key / masks, key % masks);
+            let mut best = f64::NEG_INFINITY;
+            for mv in moves[s].iter().filter(|mv| mv.length <= r) {
+                let nm = m | mv.goal_bit;
+                let after = if nm == full {
+                    0.0 // the candidate ends on entering its last goal
+                } else {
+                    w.get(mv.target * masks + nm, r - mv.length)
+                };
+                best = best.max(mv.gain + after);
             }
-        }
+            best
+        });
         MaskTable {
             masks,
             bit_of,
@@ -318,13 +317,13 @@ impl MaskTable {
         }
     }
 
-    /// Compact mask of the goals done in `visited`.
-    fn compact(&self, visited: u64) -> usize {
+    /// Compact mask of the goals done in `visited` (which [`FutureBound::at`] has already
+    /// restricted to the goal bits).
+    fn compact(&self, mut visited: u64) -> usize {
         let mut m = 0;
-        for (w, &b) in self.bit_of.iter().enumerate() {
-            if visited >> w & 1 == 1 {
-                m |= b;
-            }
+        while visited != 0 {
+            m |= self.bit_of[visited.trailing_zeros() as usize];
+            visited &= visited - 1;
         }
         m
     }
@@ -365,23 +364,17 @@ impl GoalTable {
                 .unwrap_or(UNREACHABLE);
             (to_end != UNREACHABLE).then(|| (to_end, (space.budget - from_start as usize) as u32))
         });
-        let live: Vec<usize> = (0..states).filter(|&s| windows.live(s)).collect();
-        for r in 1..=space.budget as u32 {
-            for &s in &live {
-                if !windows.contains(s, r) {
-                    continue;
+        windows.fill(space.budget, |w, s, r| {
+            let mut best = f64::NEG_INFINITY;
+            for mv in moves[s].iter().filter(|mv| mv.length <= r) {
+                let mut after = w.get(mv.target, r - mv.length);
+                if mv.goal_bit != 0 {
+                    after = after.max(0.0); // the sequence may end here
                 }
-                let mut best = windows.get(s, r - 1);
-                for mv in moves[s].iter().filter(|mv| mv.length <= r) {
-                    let mut after = windows.get(mv.target, r - mv.length);
-                    if mv.goal_bit != 0 {
-                        after = after.max(0.0); // the sequence may end here
-                    }
-                    best = best.max(mv.gain + after);
-                }
-                windows.set(s, r, best);
+                best = best.max(mv.gain + after);
             }
-        }
+            best
+        });
         GoalTable { windows }
     }
 

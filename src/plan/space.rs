@@ -8,6 +8,7 @@
 //! (the later legs of the segmented planner) still turn their first entry into a static reading.
 //! Owns no scoring (see `score`).
 
+use std::cell::OnceCell;
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap};
 
@@ -59,8 +60,8 @@ pub(crate) struct Space<'f> {
     pub goal: u64,
     goal_list: Vec<usize>,
     to_enter: Vec<StateDistances>,
-    /// Fewest moves from the start pose to every state.
-    from_start: StateDistances,
+    /// Fewest moves from the start pose to every state (computed on first use).
+    from_start: OnceCell<StateDistances>,
     /// tsp[i * 2^k + mask]: fewest moves to visit every goal waypoint of `mask` (compact goal
     /// bits) right after entering goal waypoint i.
     tsp: Vec<u32>,
@@ -144,7 +145,7 @@ impl<'f> Space<'f> {
             goal,
             goal_list,
             to_enter,
-            from_start: distances_from(layout, start),
+            from_start: OnceCell::new(),
             tsp,
             c_min: 0,
             budget: 0,
@@ -166,9 +167,14 @@ impl<'f> Space<'f> {
         (w != NO_WAYPOINT).then_some(w as usize)
     }
 
+    fn distances_from_start(&self) -> &StateDistances {
+        self.from_start
+            .get_or_init(|| distances_from(self.field.layout(), self.start))
+    }
+
     /// Fewest moves from the start pose to (node `n`, heading `h`); [`UNREACHABLE`] when none.
     pub fn moves_from_start(&self, n: u32, h: Heading) -> u32 {
-        self.from_start
+        self.distances_from_start()
             .raw(state_index(self.field.layout(), self.node_cell(n), h))
     }
 
@@ -312,7 +318,7 @@ impl<'f> Space<'f> {
     /// h such that dist(start -> (c, h)) + min over goal waypoints of dist((c, h) -> w) <= B.
     pub fn region_plots(&self, holdout: &[bool]) -> Vec<usize> {
         let layout = self.field.layout();
-        let fwd = &self.from_start;
+        let fwd = self.distances_from_start();
         let mut plots = Vec::new();
         for (plot, &cell) in self.field.plot_cells().iter().enumerate() {
             if holdout[plot] {
