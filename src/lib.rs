@@ -16,3 +16,4 @@ pub mod plan;
 pub mod session;
 pub mod sim;
 pub mod store;
+pub mod work;

@@ -39,7 +39,7 @@ pub async fn fit(
 ) -> Result<Json<FitResponse>, ApiError> {
     let opts = fit_options(&body)?;
     let started = Instant::now();
-    let ((gp, lml, iterations), _) = with_session(&state, &id, None, move |session, _| {
+    let ((gp, lml, iterations), _) = with_session(&state, &id, None, move |session, _, _budget| {
         let result = session.fit(&opts)?;
         let gp = convert::gp_body(&session.gp_config_from_fit(&result));
         Ok((gp, result.log_marginal_likelihood, result.iterations))

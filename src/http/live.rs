@@ -16,6 +16,7 @@ use super::state::{AppState, FieldMeta, unknown_field};
 use crate::fusion::Reading;
 use crate::session::FieldSession;
 use crate::store::StoredMeasurement;
+use crate::work::WorkBudget;
 
 const REPLAY_PAGE: i64 = 10_000;
 
@@ -41,6 +42,10 @@ struct Update {
 /// Brings field `id`'s session up to date with the store, then runs `op` on it on a blocking
 /// thread. Returns `op`'s result and the version it saw. With `expect_version` (If-Match) a
 /// different current version is a 412.
+///
+/// `op` gets the request's [`WorkBudget`] (deadline = the request timeout); it is cancelled when
+/// this future is dropped (the request timed out or the client went away), so work that checks
+/// it stops and releases the field's lock.
 pub async fn with_session<R, F>(
     state: &AppState,
     id: &str,
@@ -49,14 +54,16 @@ pub async fn with_session<R, F>(
 ) -> Result<(R, i64), ApiError>
 where
     R: Send + 'static,
-    F: FnOnce(&FieldSession, &FieldMeta) -> Result<R, ApiError> + Send + 'static,
+    F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
 {
+    let budget = WorkBudget::within(state.limits.request_timeout());
+    let cancel = budget.cancel_on_drop();
     let meta = state.field_meta(id).await?;
     let slot = state.fields.slot(id);
     let mut guard = slot.lock_owned().await;
     let update = fetch_update(state, id, guard.as_ref()).await?;
     let field = id.to_string();
-    tokio::task::spawn_blocking(move || {
+    let result = tokio::task::spawn_blocking(move || {
         // Take the session out while it changes: a failure or panic leaves the slot empty.
         let mut cached = guard.take();
         if let Some(update) = update {
@@ -70,13 +77,15 @@ where
             Some(expected) if expected != version => Err(ApiError::precondition_failed(format!(
                 "If-Match asks for version {expected} but field {field} is at version {version}"
             ))),
-            _ => op(&cached.session, &meta),
+            _ => op(&cached.session, &meta, &budget),
         };
         *guard = Some(cached);
         result.map(|r| (r, version))
     })
     .await
-    .map_err(|e| ApiError::internal(format!("session task failed: {e}")))?
+    .map_err(|e| ApiError::internal(format!("session task failed: {e}")));
+    cancel.disarm();
+    result?
 }
 
 async fn fetch_update(

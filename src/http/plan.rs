@@ -44,8 +44,11 @@ pub async fn plan(
 ) -> Result<Json<PlanResponse>, ApiError> {
     let request = plan_request(&body, &state)?;
     let expect_version = if_match(&headers)?;
-    let (mut response, version) =
-        with_session(&state, &id, expect_version, move |session, meta| {
+    let (mut response, version) = with_session(
+        &state,
+        &id,
+        expect_version,
+        move |session, meta, _budget| {
             if !session.is_fitted() {
                 return Err(convert::not_fitted(&meta.id));
             }
@@ -72,8 +75,9 @@ pub async fn plan(
                 elapsed_ms: plan.elapsed.as_secs_f64() * 1e3,
                 version: 0,
             })
-        })
-        .await?;
+        },
+    )
+    .await?;
     response.version = version;
     if !response.score.is_finite() {
         return Err(ApiError::internal(format!(

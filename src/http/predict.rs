@@ -40,8 +40,11 @@ pub async fn predict(
     let meta = state.field_meta(&id).await?;
     let (wanted, truth) = resolve(&meta, &body)?;
     let expect_version = super::plan::if_match(&headers)?;
-    let ((predictions, mae), version) =
-        with_session(&state, &id, expect_version, move |session, meta| {
+    let ((predictions, mae), version) = with_session(
+        &state,
+        &id,
+        expect_version,
+        move |session, meta, _budget| {
             if !session.is_fitted() {
                 return Err(convert::not_fitted(&meta.id));
             }
@@ -75,8 +78,9 @@ pub async fn predict(
                 })
                 .collect();
             Ok((predictions, mae))
-        })
-        .await?;
+        },
+    )
+    .await?;
     Ok(Json(PredictResponse {
         predictions,
         mae,
