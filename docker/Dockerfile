@@ -7,6 +7,8 @@ COPY src ./src
 COPY migrations ./migrations
 COPY benches ./benches
 COPY api ./api
+# The simulator embeds data/sorghum_2018.csv (include_str!), so the build needs data/.
+COPY data ./data
 RUN cargo build --release --locked --bin phenoplan
 
 FROM debian:bookworm-slim
@@ -21,6 +23,8 @@ WORKDIR /var/lib/phenoplan
 # (or pass --allow-unauthenticated on a trusted network).
 ENV PHENOPLAN_LISTEN=0.0.0.0:8080 \
     DATABASE_URL=/var/lib/phenoplan/phenoplan.db
+# The SQLite file lives here: mount a volume to keep it (docker run -v phenoplan-data:/var/lib/phenoplan).
+VOLUME /var/lib/phenoplan
 EXPOSE 8080
 HEALTHCHECK --interval=15s --timeout=3s --start-period=10s --retries=3 \
   CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1

@@ -1,4 +1,5 @@
-//! The GP engine against scikit-learn's golden vectors (../shared/testdata/gp_golden.json):
+//! The GP engine against scikit-learn's golden vectors (tests/golden/gp_golden.json, made by
+//! tests/golden/gp_golden.py; tests/golden/README.md says how to regenerate them):
 //! zero mean (`MeanSpec::Fixed(0.0)`), nugget 0, per-observation noise variances.
 
 use faer::Mat;
@@ -7,10 +8,7 @@ use phenoplan::gp::{
 };
 use serde::Deserialize;
 
-const GOLDEN: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../shared/testdata/gp_golden.json"
-);
+const GOLDEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/gp_golden.json");
 
 #[derive(Deserialize)]
 struct Golden {

@@ -1,23 +1,12 @@
-//! The simulator end to end: small runs on the sorghum table and on the demo field, the files they
-//! write, MaxEnt against the naive strategies, determinism, and the committed demo files.
+//! The simulator end to end: small runs on the sorghum table (embedded, the default `--data`)
+//! and on the demo field, the files they write, MaxEnt against the naive strategies,
+//! determinism, layout errors, and the committed demo files.
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 use clap::Parser;
 use phenoplan::sim::{DemoFieldArgs, SimulateArgs, run_demo_field, run_simulate};
-
-fn sorghum() -> PathBuf {
-    let p = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/data/sorghum_2018.csv"
-    ));
-    assert!(
-        p.is_file(),
-        "the sorghum CSV must be at {} (../shared beside the crate)",
-        p.display()
-    );
-    p
-}
 
 fn demo_csv() -> PathBuf {
     let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/data/demo_field.csv"));
@@ -29,15 +18,18 @@ fn demo_csv() -> PathBuf {
     p
 }
 
-fn args(data: &Path, out: &Path, extra: &[&str]) -> SimulateArgs {
-    let mut argv: Vec<String> = vec![
-        "simulate".into(),
-        "--data".into(),
-        data.display().to_string(),
+/// `simulate` arguments: `--data` when given (else the embedded sorghum table), the output
+/// directory, no progress bar, then `extra`.
+fn args(data: Option<&Path>, out: &Path, extra: &[&str]) -> SimulateArgs {
+    let mut argv: Vec<String> = vec!["simulate".into()];
+    if let Some(data) = data {
+        argv.extend(["--data".into(), data.display().to_string()]);
+    }
+    argv.extend([
         "--out".into(),
         out.display().to_string(),
         "--no-progress".into(),
-    ];
+    ]);
     argv.extend(extra.iter().map(|s| s.to_string()));
     SimulateArgs::try_parse_from(argv).expect("arguments parse")
 }
@@ -96,7 +88,7 @@ fn check_files(out: &Path, settings: usize, sims: usize, distance: usize) -> Vec
 fn sorghum_strategies_maxent_beats_naive() {
     let out = tempfile::tempdir().expect("temp dir");
     let a = args(
-        &sorghum(),
+        None,
         out.path(),
         &[
             "--experiment",
@@ -138,7 +130,7 @@ fn sorghum_strategies_maxent_beats_naive() {
 fn demo_field_noise_ratio_and_slack() {
     let out = tempfile::tempdir().expect("temp dir");
     let a = args(
-        &demo_csv(),
+        Some(&demo_csv()),
         out.path(),
         &[
             "--experiment",
@@ -175,7 +167,7 @@ fn one_seed_gives_identical_files_whatever_the_threads() {
     let run = |threads: &str, seed: &str| {
         let out = tempfile::tempdir().expect("temp dir");
         let a = args(
-            &demo_csv(),
+            Some(&demo_csv()),
             out.path(),
             &[
                 "--experiment",
@@ -206,6 +198,52 @@ fn one_seed_gives_identical_files_whatever_the_threads() {
         run("1", "8")[0],
         "another seed gives other curves"
     );
+}
+
+/// The real binary, run from an empty directory: the default `--data` (the embedded sorghum
+/// table) works anywhere, and the demo CSV without `--alley-every 5` fails before simulating
+/// with a message that names the assumed layout and the flags to set.
+#[test]
+fn the_binary_simulates_from_any_directory_and_names_a_wrong_layout() {
+    let cwd = tempfile::tempdir().expect("temp dir");
+    let run = |extra: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_phenoplan"))
+            .arg("simulate")
+            .args(["--no-progress", "--out", "out"])
+            .args(extra)
+            .current_dir(cwd.path())
+            .output()
+            .expect("run phenoplan simulate");
+        let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+        (out.status.success(), text(&out.stdout), text(&out.stderr))
+    };
+    let (ok, stdout, stderr) = run(&[
+        "--experiment",
+        "strategies",
+        "--sims",
+        "1",
+        "--distance",
+        "10",
+        "--fit-restarts",
+        "1",
+    ]);
+    assert!(ok, "default data from {}: {stderr}", cwd.path().display());
+    assert!(stdout.contains("347 plots"), "{stdout}");
+    assert!(cwd.path().join("out/summary.csv").is_file());
+
+    let demo = demo_csv();
+    let (ok, stdout, stderr) = run(&["--data", &demo.display().to_string()]);
+    assert!(!ok, "20 ranges with an alley every 7 must fail: {stdout}");
+    for part in [
+        "ranges 15-20 have no alley after them",
+        "10 plot columns",
+        "x 20 ranges",
+        "alley rows after ranges 0,7,14 (--alley-every 7)",
+        "--alley-every must divide 20 (1, 2, 4, 5, 10, 20)",
+        "data/demo_field.csv needs --alley-every 5",
+    ] {
+        assert!(stderr.contains(part), "`{part}` missing from: {stderr}");
+    }
 }
 
 #[test]

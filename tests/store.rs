@@ -1,5 +1,5 @@
 //! Store-level tests against a real SQLite file in a tempdir and a real PostgreSQL database
-//! (one throwaway database per test, from `PHENOPLAN_TEST_POSTGRES`; skipped when unset).
+//! (one throwaway database per test, from `PHENOPLAN_TEST_POSTGRES`; the `postgres::*` tests are nextest-skipped by default).
 //! Every scenario runs on both backends through `Arc<dyn Store>`.
 
 #[path = "common/store_fixtures.rs"]

@@ -122,6 +122,23 @@ pub struct FieldGeometry {
     pub ranges: usize,
     pub alley_every: Option<usize>,
     pub alleys_after: Option<Vec<usize>>,
+    /// The CSV `row` of plot column 0 and the `row` step between plot columns.
+    pub first_row: i64,
+    pub row_step: i64,
+}
+
+impl FieldGeometry {
+    /// The range counts after which an alley row sits (0 = before range 1), sorted.
+    pub fn alleys(&self) -> Vec<usize> {
+        let mut alleys = match (&self.alleys_after, self.alley_every) {
+            (Some(a), _) => a.clone(),
+            (None, Some(every)) if every > 0 => (0..=self.ranges).step_by(every).collect(),
+            (None, _) => vec![0],
+        };
+        alleys.sort_unstable();
+        alleys.dedup();
+        alleys
+    }
 }
 
 /// One plot with its true target value.
@@ -269,10 +286,74 @@ impl GroundTruth {
                 ranges: max_range,
                 alley_every,
                 alleys_after,
+                first_row: layout.first_row,
+                row_step: layout.row_step,
             },
             plots,
             dropped,
         })
+    }
+
+    /// The layout in words, with the flags that set each part: for error messages.
+    pub fn layout_description(&self) -> String {
+        let g = &self.geometry;
+        let alleys = g.alleys();
+        let list = alleys
+            .iter()
+            .map(usize::to_string)
+            .collect::<Vec<_>>()
+            .join(",");
+        let how = match g.alley_every {
+            Some(every) if g.alleys_after.is_none() => format!("--alley-every {every}"),
+            _ => format!("--alleys-after {list}"),
+        };
+        format!(
+            "{source}: {cols} plot columns (plot column = (row - {first}) / {step}: --first-row \
+             {first} --row-step {step}) x {ranges} ranges (--max-range {ranges}), alley rows after \
+             ranges {list} ({how})",
+            source = self.source,
+            cols = g.plot_columns,
+            first = g.first_row,
+            step = g.row_step,
+            ranges = g.ranges,
+        )
+    }
+
+    /// Rejects a layout whose first or last block of ranges has no alley beyond it: its
+    /// corridors are dead ends, and a robot that never reverses cannot leave them, so the
+    /// planner would find no path (typically a CSV laid out with another field's alleys).
+    pub fn check_layout(&self) -> Result<(), SimError> {
+        let g = &self.geometry;
+        let alleys = g.alleys();
+        let first = alleys.first().copied().unwrap_or(0);
+        let last = alleys.last().copied().unwrap_or(0);
+        if first == 0 && last >= g.ranges {
+            return Ok(());
+        }
+        let dead = if first > 0 {
+            format!("ranges 1-{first} have no alley before them")
+        } else {
+            format!(
+                "ranges {}-{} have no alley after them (the robot never reverses, so it cannot \
+                 leave those corridors)",
+                last + 1,
+                g.ranges
+            )
+        };
+        let divisors: Vec<String> = (1..=g.ranges)
+            .filter(|&d| g.ranges.is_multiple_of(d))
+            .map(|d| d.to_string())
+            .collect();
+        Err(SimError::Layout(format!(
+            "{dead}\n  layout assumed: {}\n  an alley must sit before range 1 and after the last \
+             range: --alley-every must divide {} ({}), or give --alleys-after 0,...,{} or a \
+             --max-range that the alleys close; {}",
+            self.layout_description(),
+            g.ranges,
+            divisors.join(", "),
+            g.ranges,
+            super::LAYOUT_FLAGS
+        )))
     }
 
     /// Ground-truth values in plot order.
@@ -349,10 +430,7 @@ mod tests {
 
     #[test]
     fn sorghum_default_layout_keeps_347_plots() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../shared/data/sorghum_2018.csv"
-        );
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/data/sorghum_2018.csv");
         let features: Vec<String> = ["row", "range", "leaf_fill", "vegetation_index"]
             .iter()
             .map(|s| s.to_string())
@@ -367,5 +445,52 @@ mod tests {
         assert_eq!(g.plots.len(), 347);
         assert_eq!(g.dropped, 21);
         assert_eq!(g.geometry.plot_columns, 15);
+        assert_eq!(g.geometry.alleys(), vec![0, 7, 14, 21, 28, 35]);
+        g.check_layout().expect("the sorghum field's own layout");
+        let embedded = CsvTable::parse(super::super::SORGHUM_CSV, "embedded").expect("parse");
+        assert_eq!(embedded, CsvTable::read(Path::new(path)).expect("read"));
+    }
+
+    #[test]
+    fn a_layout_with_dead_end_ranges_names_itself_and_the_flags() {
+        let text: String = std::iter::once("row,range,a,h\n".to_string())
+            .chain((1..=20).map(|r| format!("2,{r},0.5,10\n4,{r},0.5,11\n")))
+            .collect();
+        let t = CsvTable::parse(&text, "t.csv").expect("parse");
+        let g = GroundTruth::from_table(&t, "t.csv", "h", &feats(), &LayoutOptions::default())
+            .expect("layout");
+        let e = g
+            .check_layout()
+            .expect_err("20 ranges, an alley every 7")
+            .to_string();
+        for part in [
+            "ranges 15-20 have no alley after them",
+            "t.csv: 2 plot columns",
+            "x 20 ranges",
+            "alley rows after ranges 0,7,14 (--alley-every 7)",
+            "--first-row 2 --row-step 2",
+            "must divide 20 (1, 2, 4, 5, 10, 20)",
+            "--alleys-after",
+            "--max-range",
+        ] {
+            assert!(e.contains(part), "`{part}` missing from: {e}");
+        }
+        let every5 = LayoutOptions {
+            alley_every: Some(5),
+            ..LayoutOptions::default()
+        };
+        let g = GroundTruth::from_table(&t, "t.csv", "h", &feats(), &every5).expect("layout");
+        g.check_layout().expect("an alley every 5 closes 20 ranges");
+        let after = LayoutOptions {
+            alleys_after: Some(vec![3, 20]),
+            ..LayoutOptions::default()
+        };
+        let g = GroundTruth::from_table(&t, "t.csv", "h", &feats(), &after).expect("layout");
+        let e = g
+            .check_layout()
+            .expect_err("no alley before range 1")
+            .to_string();
+        assert!(e.contains("ranges 1-3 have no alley before them"), "{e}");
+        assert!(e.contains("(--alleys-after 3,20)"), "{e}");
     }
 }

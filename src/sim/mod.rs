@@ -50,10 +50,24 @@ pub enum SimError {
     Session(#[from] SessionError),
     #[error("{0}")]
     Invalid(String),
+    /// The layout the CSV was laid out as cannot be driven (or planning failed on it): the
+    /// message names the assumed layout and the flags that set it.
+    #[error("field layout: {0}")]
+    Layout(String),
 }
 
-/// The sorghum table, relative to the crate root (and the working directory of a checkout).
-pub const DEFAULT_DATA: &str = "../shared/data/sorghum_2018.csv";
+/// The flags that set the simulator's layout, for error messages.
+pub const LAYOUT_FLAGS: &str = "set the layout with --alley-every N (an alley before range 1 and \
+after every N ranges; default 7, the sorghum field's), --alleys-after 0,A,B,... (explicit alleys), \
+--max-range N (keep ranges 1..=N; default 35), --first-row and --row-step (plot column = \
+(row - first_row) / row_step; default 2 and 2); data/demo_field.csv needs --alley-every 5";
+
+/// The sorghum table (`data/sorghum_2018.csv`, MIT-licensed by the paper's authors; see
+/// `data/README.md`), embedded so the default `--data` works from any working directory.
+pub const SORGHUM_CSV: &str = include_str!("../../data/sorghum_2018.csv");
+
+/// The name the embedded sorghum table goes by in messages and outputs.
+pub const SORGHUM_NAME: &str = "data/sorghum_2018.csv";
 
 /// Parses a snake_case enum value the way the HTTP API spells it (through serde).
 fn serde_enum<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, String> {
@@ -66,7 +80,7 @@ fn serde_enum<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, String> {
 #[command(name = "simulate")]
 pub struct SimulateArgs {
     /// Ground-truth CSV with row, range, the features and the target
-    /// [default: ../shared/data/sorghum_2018.csv when present]
+    /// [default: the sorghum table data/sorghum_2018.csv, embedded in the binary]
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Target column (what the GP predicts)
@@ -180,15 +194,19 @@ impl SimulateArgs {
         Ok(())
     }
 
-    /// The data file: --data, else the sorghum table when present.
-    pub fn data_path(&self) -> Result<PathBuf, SimError> {
+    /// The ground truth: the `--data` file, else the embedded sorghum table, laid out as the
+    /// layout flags say.
+    pub fn ground_truth(&self) -> Result<GroundTruth, SimError> {
+        let layout = self.layout();
         match &self.data {
-            Some(p) => Ok(p.clone()),
-            None if Path::new(DEFAULT_DATA).is_file() => Ok(PathBuf::from(DEFAULT_DATA)),
-            None => Err(SimError::Invalid(format!(
-                "no --data given and {DEFAULT_DATA} is not here; pass --data FILE \
-                 (e.g. --data data/demo_field.csv --alley-every 5)"
-            ))),
+            Some(path) => GroundTruth::read(path, &self.target, &self.features, &layout),
+            None => GroundTruth::from_table(
+                &CsvTable::parse(SORGHUM_CSV, SORGHUM_NAME)?,
+                SORGHUM_NAME,
+                &self.target,
+                &self.features,
+                &layout,
+            ),
         }
     }
 
@@ -250,8 +268,9 @@ fn create_dir(path: &Path) -> Result<(), SimError> {
 /// summary.csv and curves.svg into `--out`, and returns the printed table with the results.
 pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
     args.validate()?;
-    let path = args.data_path()?;
-    let truth = GroundTruth::read(&path, &args.target, &args.features, &args.layout())?;
+    let truth = args.ground_truth()?;
+    truth.check_layout()?;
+    let layout = truth.layout_description();
     let field = SimField::new(truth)?;
     let threads = args.threads.unwrap_or_else(|| {
         std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
@@ -266,7 +285,14 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
         progress: !args.no_progress,
     };
     let started = Instant::now();
-    let experiments = experiments::run(&field, &plan)?;
+    // A planning failure on a ground-truth field is almost always a layout that is not the
+    // field's: say which layout was assumed and which flags change it.
+    let experiments = experiments::run(&field, &plan).map_err(|e| match e {
+        SimError::Session(_) => {
+            SimError::Layout(format!("{e}\n  layout assumed: {layout}\n  {LAYOUT_FLAGS}"))
+        }
+        other => other,
+    })?;
     let elapsed = started.elapsed();
     let summary: Vec<SummaryRow> = experiments.iter().flat_map(output::summarize).collect();
     create_dir(&args.out)?;

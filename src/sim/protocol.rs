@@ -1,4 +1,4 @@
-//! One simulation of the paper's protocol (DESIGN.md 7.2), driving `session::FieldSession`
+//! One simulation of the paper's protocol (docs/DESIGN.md 7.2), driving `session::FieldSession`
 //! exactly as a robot client would drive the server.
 //!
 //! Per simulation: a random test set (holdout); hyperparameters fitted on a share of the other

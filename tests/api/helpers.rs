@@ -24,7 +24,8 @@ pub enum Backend {
 }
 
 /// Runs `body` with the URL of a fresh database, then removes it (also when `body` panics).
-/// PostgreSQL without PHENOPLAN_TEST_POSTGRES prints "skipping: ..." and returns.
+/// PostgreSQL without PHENOPLAN_TEST_POSTGRES fails saying so (nextest's default profile leaves
+/// the `postgres::*` tests out).
 pub async fn with_database<F, Fut>(backend: Backend, body: F)
 where
     F: FnOnce(String) -> Fut,

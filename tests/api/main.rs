@@ -1,5 +1,5 @@
 //! Integration tests of the HTTP service: real server on 127.0.0.1, real HTTP client, real
-//! database (a temp SQLite file; PostgreSQL too when PHENOPLAN_TEST_POSTGRES is set).
+//! database (a temp SQLite file; PostgreSQL too, in `postgres::*` tests: `--profile postgres`).
 
 mod helpers;
 

@@ -3,9 +3,12 @@
 //!
 //! `PHENOPLAN_TEST_POSTGRES` names an admin connection (e.g.
 //! `postgres://postgres@127.0.0.1:5432/postgres`). `TestDb::create` makes
-//! `phenoplan_test_<random>` and returns its URL; `TestDb::drop_database` removes it. When the
-//! variable is unset, `create` prints "skipping: PHENOPLAN_TEST_POSTGRES not set" and returns
-//! `None`; when it is set but unusable, the test fails with a clear message.
+//! `phenoplan_test_<random>` and returns its URL; `TestDb::drop_database` removes it.
+//!
+//! Every test that uses it has `postgres` in its name: nextest's default profile leaves those out
+//! (`.config/nextest.toml`), so a run without PostgreSQL reports them as skipped, and the
+//! `postgres` profile runs them. A PostgreSQL test that does run without the variable (or with an
+//! unusable server) fails with a message saying what to set; it never passes without testing.
 #![allow(dead_code)]
 
 use sqlx::{AssertSqlSafe, Connection, Executor, PgConnection};
@@ -23,15 +26,18 @@ pub struct TestDb {
 }
 
 impl TestDb {
-    /// Create a fresh database, or `None` (after printing why) when `PHENOPLAN_TEST_POSTGRES`
-    /// is not set.
+    /// Create a fresh database. Panics, saying what to set, when `PHENOPLAN_TEST_POSTGRES` is
+    /// not set or the server cannot be used. (Always `Some`: the `Option` keeps the callers'
+    /// `let Some(db) = ... else` form.)
     pub async fn create() -> Option<TestDb> {
         let admin_url = match std::env::var(ENV) {
             Ok(url) if !url.trim().is_empty() => url.trim().to_owned(),
-            _ => {
-                eprintln!("skipping: {ENV} not set");
-                return None;
-            }
+            _ => panic!(
+                "{ENV} is not set: this PostgreSQL test needs a server, e.g. \
+                 {ENV}=postgres://postgres@127.0.0.1:5432/postgres. `cargo nextest run` (the \
+                 default profile) leaves the PostgreSQL tests out and counts them as skipped; \
+                 `cargo test` runs them, so there use `cargo test -- --skip postgres`"
+            ),
         };
         let name = format!("phenoplan_test_{:016x}", rand::random::<u64>());
         let mut admin = PgConnection::connect(&admin_url)

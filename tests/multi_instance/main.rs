@@ -7,7 +7,8 @@
 //! then list the same readings and give the same predictions; `If-Match` with a version another
 //! instance has moved past is a 412; a delete through one instance is a 404 on the other at once;
 //! a fit done through one instance is what the other uses.
-//! Without PHENOPLAN_TEST_POSTGRES every test prints why and returns (CI sets it).
+//! Every test needs PHENOPLAN_TEST_POSTGRES and has `postgres` in its name, so nextest's default
+//! profile counts them as skipped and `--profile postgres` runs them (`.config/nextest.toml`).
 
 #[path = "../common/pg.rs"]
 mod pg;
@@ -107,7 +108,7 @@ async fn write_batches(inst: &Instance, field: &str, k: usize) -> (Vec<i64>, Vec
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn concurrent_writers_on_two_instances_agree() {
+async fn postgres_concurrent_writers_on_two_instances_agree() {
     let Some(db) = pg::TestDb::create().await else {
         return;
     };
@@ -271,7 +272,8 @@ async fn assert_stale(inst: &Instance, resp: reqwest::Response, what: &str) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn if_match_with_a_version_another_instance_moved_past_is_412_and_deletes_are_seen() {
+async fn postgres_if_match_with_a_version_another_instance_moved_past_is_412_and_deletes_are_seen()
+{
     let Some(db) = pg::TestDb::create().await else {
         return;
     };
@@ -396,7 +398,7 @@ async fn survey(inst: &Instance, field: &str) -> i64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_fit_through_one_instance_is_used_by_the_other() {
+async fn postgres_a_fit_through_one_instance_is_used_by_the_other() {
     let Some(db) = pg::TestDb::create().await else {
         return;
     };
