@@ -1,5 +1,6 @@
-//! scripts/walkthrough.sh (the README's curl walk-through) runs as written against a fresh
-//! server (the real binary, a temp SQLite file).
+//! The README's curl walk-through against a fresh server (the real binary, a temp SQLite file):
+//! scripts/walkthrough.sh runs as written, and the README's shell block runs as written and
+//! prints the sample outputs the README shows after each command.
 
 use std::process::Command;
 
