@@ -84,7 +84,11 @@ fn main() -> ExitCode {
                     return ExitCode::FAILURE;
                 }
             };
-            match runtime.block_on(phenoplan::http::serve(args)) {
+            let outcome = runtime.block_on(phenoplan::http::serve(args));
+            // `serve` has already waited --shutdown-timeout-ms: do not wait again for blocking
+            // work that ignores its cancelled budget (returning from main ends those threads).
+            runtime.shutdown_timeout(std::time::Duration::from_millis(100));
+            match outcome {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
                     tracing::error!(error = %e, "phenoplan serve failed");

@@ -307,6 +307,42 @@ impl FieldSession {
         self.gp.is_some()
     }
 
+    /// Observations the GP is conditioned on (0 when not fitted).
+    pub fn gp_observations(&self) -> usize {
+        self.gp.as_ref().map_or(0, ExactGp::len)
+    }
+
+    /// Approximate heap bytes this session holds, for a cache budget: the GP (its n x n factor
+    /// with the half again appends may reserve, inputs and targets), the grid and its junction
+    /// graph (about 16 bytes a cell), the plots and every reading (kept twice: in order and per
+    /// plot).
+    pub fn estimated_bytes(&self) -> usize {
+        use std::mem::size_of;
+        let dims = self.features.ncols();
+        let cells = self.field.layout().height() * self.field.layout().width();
+        let plots: usize = self
+            .config
+            .plots
+            .iter()
+            .map(|p| {
+                size_of::<PlotSpec>()
+                    + 2 * p.id.len()
+                    + 16 * p.features.len()
+                    + size_of::<Vec<Reading>>()
+                    + size_of::<Option<FusedObservation>>()
+                    + size_of::<Option<usize>>()
+                    + size_of::<Cell>()
+                    + 48
+            })
+            .sum();
+        let readings = 2 * self.readings.len() * size_of::<Reading>();
+        let gp = self.gp.as_ref().map_or(0, |gp| {
+            let cap = gp.len() + gp.len() / 2;
+            8 * (cap * cap + cap * (2 * dims + 4))
+        });
+        size_of::<Self>() + 16 * cells + plots + readings + gp
+    }
+
     /// Checks a batch without applying it; the error names the first bad reading.
     pub fn validate_readings(&self, readings: &[Reading]) -> Result<(), SessionError> {
         let n = self.plot_count();

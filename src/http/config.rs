@@ -21,6 +21,14 @@ pub const DEFAULT_MAX_PLAN_TIME_MS: u64 = 30_000;
 pub const DEFAULT_PLAN_TIME_MS: u64 = 5_000;
 pub const DEFAULT_REQUEST_TIMEOUT_MS: u64 = 60_000;
 pub const DEFAULT_MAX_PAGE: usize = 10_000;
+pub const DEFAULT_CACHE_BYTES: u64 = 1 << 30;
+pub const DEFAULT_HEAVY_QUEUE_TIMEOUT_MS: u64 = 5_000;
+pub const DEFAULT_HEADER_READ_TIMEOUT_MS: u64 = 10_000;
+pub const DEFAULT_IDLE_TIMEOUT_MS: u64 = 60_000;
+pub const DEFAULT_MAX_CONNECTIONS: usize = 1_024;
+pub const DEFAULT_SHUTDOWN_TIMEOUT_MS: u64 = 10_000;
+/// Upper bound of `--max-connections` (the drain at shutdown counts them in a `u32`).
+pub const MAX_MAX_CONNECTIONS: usize = 1_000_000;
 
 /// Limits on what one request may ask for. Each has a flag and an env var.
 #[derive(Args, Clone, Debug, PartialEq, Eq)]
@@ -58,6 +66,31 @@ pub struct Limits {
     /// Largest page of GET .../measurements.
     #[arg(long, env = "PHENOPLAN_MAX_PAGE", default_value_t = DEFAULT_MAX_PAGE)]
     pub max_page: usize,
+    /// Estimated bytes of live field sessions kept in memory (least recently used evicted first;
+    /// an evicted field is rebuilt from the store on its next use).
+    #[arg(long, env = "PHENOPLAN_CACHE_BYTES", default_value_t = DEFAULT_CACHE_BYTES)]
+    pub cache_bytes: u64,
+    /// CPU-heavy requests (fit, plan, large predict or map, session rebuild) running at once
+    /// (default: the number of CPU cores).
+    #[arg(long, env = "PHENOPLAN_MAX_CONCURRENT_HEAVY")]
+    pub max_concurrent_heavy: Option<usize>,
+    /// How long a heavy request waits for its turn before a 503 with Retry-After.
+    #[arg(long, env = "PHENOPLAN_HEAVY_QUEUE_TIMEOUT_MS", default_value_t = DEFAULT_HEAVY_QUEUE_TIMEOUT_MS)]
+    pub heavy_queue_timeout_ms: u64,
+    /// A connection must deliver a complete request head within this time of opening, or of
+    /// the first byte of the head on a kept-alive connection; else it is closed.
+    #[arg(long, env = "PHENOPLAN_HEADER_READ_TIMEOUT_MS", default_value_t = DEFAULT_HEADER_READ_TIMEOUT_MS)]
+    pub header_read_timeout_ms: u64,
+    /// A kept-alive connection with no request and no traffic for this long is closed.
+    #[arg(long, env = "PHENOPLAN_IDLE_TIMEOUT_MS", default_value_t = DEFAULT_IDLE_TIMEOUT_MS)]
+    pub idle_timeout_ms: u64,
+    /// Open client connections at most; one more is answered 503 and closed.
+    #[arg(long, env = "PHENOPLAN_MAX_CONNECTIONS", default_value_t = DEFAULT_MAX_CONNECTIONS)]
+    pub max_connections: usize,
+    /// Graceful shutdown (SIGTERM, Ctrl-C) waits at most this long for in-flight requests
+    /// (heavy work is cancelled halfway through it), then the process exits.
+    #[arg(long, env = "PHENOPLAN_SHUTDOWN_TIMEOUT_MS", default_value_t = DEFAULT_SHUTDOWN_TIMEOUT_MS)]
+    pub shutdown_timeout_ms: u64,
 }
 
 impl Default for Limits {
@@ -74,6 +107,13 @@ impl Default for Limits {
             default_plan_time_ms: DEFAULT_PLAN_TIME_MS,
             request_timeout_ms: DEFAULT_REQUEST_TIMEOUT_MS,
             max_page: DEFAULT_MAX_PAGE,
+            cache_bytes: DEFAULT_CACHE_BYTES,
+            max_concurrent_heavy: None,
+            heavy_queue_timeout_ms: DEFAULT_HEAVY_QUEUE_TIMEOUT_MS,
+            header_read_timeout_ms: DEFAULT_HEADER_READ_TIMEOUT_MS,
+            idle_timeout_ms: DEFAULT_IDLE_TIMEOUT_MS,
+            max_connections: DEFAULT_MAX_CONNECTIONS,
+            shutdown_timeout_ms: DEFAULT_SHUTDOWN_TIMEOUT_MS,
         }
     }
 }
@@ -81,6 +121,51 @@ impl Default for Limits {
 impl Limits {
     pub fn request_timeout(&self) -> Duration {
         Duration::from_millis(self.request_timeout_ms)
+    }
+
+    /// Heavy requests allowed at once: `--max-concurrent-heavy`, else the number of cores.
+    pub fn heavy_permits(&self) -> usize {
+        self.max_concurrent_heavy.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+        })
+    }
+
+    pub fn heavy_queue_timeout(&self) -> Duration {
+        Duration::from_millis(self.heavy_queue_timeout_ms)
+    }
+
+    pub fn header_read_timeout(&self) -> Duration {
+        Duration::from_millis(self.header_read_timeout_ms)
+    }
+
+    pub fn idle_timeout(&self) -> Duration {
+        Duration::from_millis(self.idle_timeout_ms)
+    }
+
+    pub fn shutdown_timeout(&self) -> Duration {
+        Duration::from_millis(self.shutdown_timeout_ms)
+    }
+
+    /// Refuses settings the server cannot run with (zero permits, zero connections, ...).
+    pub fn check(&self) -> Result<(), String> {
+        if self.max_concurrent_heavy == Some(0) {
+            return Err("--max-concurrent-heavy must be at least 1".into());
+        }
+        if !(1..=MAX_MAX_CONNECTIONS).contains(&self.max_connections) {
+            return Err(format!(
+                "--max-connections must be between 1 and {MAX_MAX_CONNECTIONS}, got {}",
+                self.max_connections
+            ));
+        }
+        for (flag, ms) in [
+            ("--header-read-timeout-ms", self.header_read_timeout_ms),
+            ("--idle-timeout-ms", self.idle_timeout_ms),
+        ] {
+            if ms == 0 {
+                return Err(format!("{flag} must be at least 1"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -127,6 +212,7 @@ impl ServeArgs {
                 self.listen
             ));
         }
+        self.limits.check()?;
         if self.limits.request_timeout_ms <= self.limits.max_plan_time_ms {
             return Err(format!(
                 "--request-timeout-ms ({}) must exceed --max-plan-time-ms ({}) so a plan can finish",

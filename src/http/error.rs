@@ -46,6 +46,8 @@ pub struct ApiError {
     pub title: &'static str,
     pub detail: String,
     pub pointer: Option<String>,
+    /// Seconds for a `Retry-After` header (503s and 507s that a client should retry).
+    pub retry_after: Option<u32>,
 }
 
 impl ApiError {
@@ -61,7 +63,14 @@ impl ApiError {
             title,
             detail: detail.into(),
             pointer: None,
+            retry_after: None,
         }
+    }
+
+    /// Adds a `Retry-After: <seconds>` header.
+    pub fn retry_after(mut self, seconds: u32) -> Self {
+        self.retry_after = Some(seconds);
+        self
     }
 
     /// Attach a JSON pointer to the bad member of the request.
@@ -141,7 +150,7 @@ impl ApiError {
         )
     }
 
-    /// 503: a dependency (the database) is not reachable.
+    /// 503: a dependency (the database) is not reachable; retry in a second.
     pub fn unavailable(detail: impl Into<String>) -> Self {
         Self::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -149,6 +158,51 @@ impl ApiError {
             "Service unavailable",
             detail,
         )
+        .retry_after(1)
+    }
+
+    /// 503 `overloaded`: CPU-heavy work did not get its turn in time.
+    pub fn overloaded(detail: impl Into<String>, retry_after: u32) -> Self {
+        Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded",
+            "The server is busy",
+            detail,
+        )
+        .retry_after(retry_after)
+    }
+
+    /// 503 `shutting-down`: the server is stopping and takes no new work.
+    pub fn shutting_down() -> Self {
+        Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "shutting-down",
+            "The server is shutting down",
+            "the server is shutting down; retry against another instance or after the restart",
+        )
+        .retry_after(1)
+    }
+
+    /// 507 `storage-full`: the database's disk is full; nothing was stored.
+    pub fn storage_full() -> Self {
+        Self::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            "storage-full",
+            "The database's storage is full",
+            "the database's disk is full: nothing of this request was stored; retry once space is freed",
+        )
+        .retry_after(30)
+    }
+
+    /// 503 `read-only`: the database refuses writes.
+    pub fn read_only() -> Self {
+        Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "read-only",
+            "The database is read-only",
+            "the database refuses writes: nothing of this request was stored",
+        )
+        .retry_after(30)
     }
 
     /// 500: logs `detail` and answers without it.
@@ -173,6 +227,7 @@ impl ApiError {
                 ("unsupported-media-type", "Unsupported media type")
             }
             StatusCode::UNAUTHORIZED => ("unauthorized", "Authentication required"),
+            StatusCode::SERVICE_UNAVAILABLE => ("unavailable", "Service unavailable"),
             s if s.is_server_error() => ("internal", "Internal server error"),
             _ => ("about:blank", "Request failed"),
         };
@@ -217,6 +272,9 @@ impl IntoResponse for ApiError {
         let mut response = (self.status, body).into_response();
         let headers = response.headers_mut();
         headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+        if let Some(seconds) = self.retry_after {
+            headers.insert(header::RETRY_AFTER, HeaderValue::from(seconds));
+        }
         if self.status == StatusCode::UNAUTHORIZED {
             headers.insert(
                 header::WWW_AUTHENTICATE,
@@ -243,10 +301,17 @@ impl From<crate::store::StoreError> for ApiError {
                 "The request is not valid",
                 detail,
             ),
-            StoreError::Database(sqlx::Error::PoolTimedOut)
-            | StoreError::Database(sqlx::Error::Io(_)) => {
+            StoreError::Unavailable(_) => {
                 tracing::warn!(error = %err, "store unavailable");
                 ApiError::unavailable("the database is not reachable; retry later")
+            }
+            StoreError::Full(_) => {
+                tracing::error!(error = %err, "store full");
+                ApiError::storage_full()
+            }
+            StoreError::ReadOnly(_) => {
+                tracing::error!(error = %err, "store read-only");
+                ApiError::read_only()
             }
             other => ApiError::internal(other),
         }

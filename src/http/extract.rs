@@ -24,7 +24,7 @@ pub struct ApiJson<T>(pub T);
 impl<S, T> FromRequest<S> for ApiJson<T>
 where
     S: Send + Sync,
-    T: DeserializeOwned,
+    T: DeserializeOwned + Send + 'static,
 {
     type Rejection = ApiError;
 
@@ -37,8 +37,24 @@ where
                 ApiError::malformed(format!("could not read the body: {rejection}"))
             }
         })?;
-        parse_json(&bytes).map(ApiJson)
+        parse_json_off_workers(bytes).await.map(ApiJson)
     }
+}
+
+/// Bodies above this many bytes are parsed on a blocking thread, not on an async worker.
+const BLOCKING_PARSE_BYTES: usize = 64 * 1024;
+
+/// [`parse_json`], on a blocking thread when the body is large (so a few megabyte-sized bodies
+/// cannot stall the requests sharing the async workers).
+async fn parse_json_off_workers<T: DeserializeOwned + Send + 'static>(
+    bytes: Bytes,
+) -> Result<T, ApiError> {
+    if bytes.len() <= BLOCKING_PARSE_BYTES {
+        return parse_json(&bytes);
+    }
+    tokio::task::spawn_blocking(move || parse_json(&bytes))
+        .await
+        .map_err(|e| ApiError::internal(format!("body parsing task failed: {e}")))?
 }
 
 /// Like [`ApiJson`] but an empty body (no content type needed) yields `T::default()`.
@@ -48,7 +64,7 @@ pub struct OptionalJson<T>(pub T);
 impl<S, T> FromRequest<S> for OptionalJson<T>
 where
     S: Send + Sync,
-    T: DeserializeOwned + Default,
+    T: DeserializeOwned + Default + Send + 'static,
 {
     type Rejection = ApiError;
 
@@ -72,7 +88,7 @@ where
                 "a request body needs Content-Type: application/json",
             ));
         }
-        parse_json(&bytes).map(OptionalJson)
+        parse_json_off_workers(bytes).await.map(OptionalJson)
     }
 }
 

@@ -40,14 +40,22 @@ pub async fn create_field(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<CreateField>,
 ) -> Result<impl IntoResponse, ApiError> {
-    let config = validate_field(&body, state.limits.max_plots)?;
-    let hyperparameters_json = config.gp.as_ref().map(to_json).transpose()?;
+    // Validation builds the layout (up to millions of cells): off the async workers.
+    let max_plots = state.limits.max_plots;
+    let (config, config_json, hyperparameters_json) = tokio::task::spawn_blocking(move || {
+        let config = validate_field(&body, max_plots)?;
+        let hyperparameters_json = config.gp.as_ref().map(to_json).transpose()?;
+        let config_json = to_json(&config)?;
+        Ok::<_, ApiError>((config, config_json, hyperparameters_json))
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("field validation task failed: {e}")))??;
     let stored = state
         .store
         .create_field(NewField {
             id: None,
             name: config.name.clone(),
-            config_json: to_json(&config)?,
+            config_json,
             hyperparameters_json,
             plot_count: config.plots.len() as i64,
         })

@@ -14,7 +14,7 @@ use super::convert;
 use super::dto::{FitBody, FitResponse};
 use super::error::{ApiError, Problem};
 use super::extract::OptionalJson;
-use super::live::with_session;
+use super::live::with_session_heavy;
 use super::measurements::MAX_ABS_VALUE;
 use super::state::AppState;
 use crate::gp::FitOptions;
@@ -39,12 +39,13 @@ pub async fn fit(
 ) -> Result<Json<FitResponse>, ApiError> {
     let opts = fit_options(&body)?;
     let started = Instant::now();
-    let ((gp, lml, iterations), _) = with_session(&state, &id, None, move |session, _, _budget| {
-        let result = session.fit(&opts)?;
-        let gp = convert::gp_body(&session.gp_config_from_fit(&result));
-        Ok((gp, result.log_marginal_likelihood, result.iterations))
-    })
-    .await?;
+    let ((gp, lml, iterations), _) =
+        with_session_heavy(&state, &id, None, move |session, _, _budget| {
+            let result = session.fit(&opts)?;
+            let gp = convert::gp_body(&session.gp_config_from_fit(&result));
+            Ok((gp, result.log_marginal_likelihood, result.iterations))
+        })
+        .await?;
     let elapsed = started.elapsed();
     state.metrics.record_fit(elapsed);
     let json = serde_json::to_string(&gp).map_err(ApiError::internal)?;

@@ -1,14 +1,17 @@
-//! Liveness (`/healthz`: the process answers), readiness (`/readyz`: the store answers a ping)
-//! and the Prometheus scrape (`/metrics`). None of them needs authentication.
+//! Liveness (`/healthz`: the process answers), readiness (`/readyz`: the store answers a ping,
+//! and takes writes again after a disk-full failure; not while stopping) and the Prometheus
+//! scrape (`/metrics`). None of them needs authentication.
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::header;
+use axum::http::{StatusCode, header};
 use axum::response::IntoResponse;
 
 use super::dto::{Health, Ready};
 use super::error::{ApiError, Problem};
+use super::metrics::Sample;
 use super::state::AppState;
+use crate::store::StoreError;
 
 /// Liveness: 200 while the process serves requests.
 #[utoipa::path(get, path = "/healthz", tag = "operations",
@@ -23,15 +26,25 @@ pub async fn healthz() -> Json<Health> {
 #[utoipa::path(get, path = "/readyz", tag = "operations",
     responses(
         (status = 200, description = "The store is reachable", body = Ready),
-        (status = 503, description = "The store is not reachable", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "The store is not reachable (`unavailable`), its disk is full (`storage-full`), it is read-only (`read-only`), or the server is stopping (`shutting-down`)", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiError> {
+    if state.work.is_stopping() {
+        return Err(ApiError::shutting_down());
+    }
     state.store.ping().await.map_err(|e| {
         tracing::warn!(error = %e, "readiness check failed");
-        ApiError::unavailable(format!(
-            "the {} store does not answer",
-            state.store.backend()
-        ))
+        match e {
+            StoreError::Full(_) => ApiError {
+                status: StatusCode::SERVICE_UNAVAILABLE,
+                ..ApiError::storage_full()
+            },
+            StoreError::ReadOnly(_) => ApiError::read_only(),
+            _ => ApiError::unavailable(format!(
+                "the {} store does not answer",
+                state.store.backend()
+            )),
+        }
     })?;
     Ok(Json(Ready {
         status: "ready".to_string(),
@@ -55,6 +68,68 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        state.metrics.render(fields),
+        state.metrics.render(fields, &samples(&state)),
     )
+}
+
+/// The cache's and the heavy queue's figures for `/metrics`.
+fn samples(state: &AppState) -> Vec<Sample> {
+    let cache = state.fields.stats();
+    let heavy = &state.heavy;
+    let sample = |name, help, kind, value| Sample {
+        name,
+        help,
+        kind,
+        value,
+    };
+    vec![
+        sample(
+            "phenoplan_session_cache_bytes",
+            "Estimated bytes of the cached field sessions and configurations.",
+            "gauge",
+            cache.bytes as f64,
+        ),
+        sample(
+            "phenoplan_session_cache_budget_bytes",
+            "The cache's bound (--cache-bytes).",
+            "gauge",
+            cache.budget as f64,
+        ),
+        sample(
+            "phenoplan_session_cache_fields",
+            "Fields with an entry in the cache.",
+            "gauge",
+            cache.fields as f64,
+        ),
+        sample(
+            "phenoplan_session_cache_evictions_total",
+            "Cache entries evicted to stay within --cache-bytes.",
+            "counter",
+            cache.evictions as f64,
+        ),
+        sample(
+            "phenoplan_heavy_running",
+            "CPU-heavy requests running now.",
+            "gauge",
+            heavy.running() as f64,
+        ),
+        sample(
+            "phenoplan_heavy_waiting",
+            "CPU-heavy requests waiting for a turn now.",
+            "gauge",
+            heavy.waiting() as f64,
+        ),
+        sample(
+            "phenoplan_heavy_capacity",
+            "CPU-heavy requests allowed at once (--max-concurrent-heavy).",
+            "gauge",
+            heavy.capacity() as f64,
+        ),
+        sample(
+            "phenoplan_heavy_rejected_total",
+            "CPU-heavy requests refused with 503 after waiting --heavy-queue-timeout-ms.",
+            "counter",
+            heavy.rejected() as f64,
+        ),
+    ]
 }

@@ -7,7 +7,8 @@
 //! PostgreSQL database is picked up without losing or double-counting anything. The replay and
 //! the operation run on `spawn_blocking` while the field's own lock is held; other fields proceed
 //! in parallel. A catch-up that fails (or panics) leaves the slot empty, so the next request
-//! rebuilds from scratch rather than trusting a half-updated model.
+//! rebuilds from scratch rather than trusting a half-updated model. Heavy work (see [`Work`])
+//! takes a turn in the heavy queue first; every session's size goes to the bounded cache.
 
 use super::convert;
 use super::dto::GpBody;
@@ -39,13 +40,59 @@ struct Update {
     readings: Vec<StoredMeasurement>,
 }
 
-/// Brings field `id`'s session up to date with the store, then runs `op` on it on a blocking
-/// thread. Returns `op`'s result and the version it saw. With `expect_version` (If-Match) a
-/// different current version is a 412.
-///
-/// `op` gets the request's [`WorkBudget`] (deadline = the request timeout); it is cancelled when
-/// this future is dropped (the request timed out or the client went away), so work that checks
-/// it stops and releases the field's lock.
+/// How much CPU an operation on a session costs; decides whether it takes a turn in the heavy
+/// queue ([`HeavyQueue`](super::admission::HeavyQueue)). A catch-up that rebuilds the session or
+/// refactors a large GP is heavy whatever the operation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Work {
+    /// Cheap on any field (reads of the session's state).
+    Light,
+    /// Always heavy (fit, plan).
+    Heavy,
+    /// The posterior at `plots` plots: heavy when `plots x n^2` (n observations) is large.
+    Predict { plots: usize },
+}
+
+/// Floating-point operations above which work is heavy (tens of milliseconds on one core).
+const HEAVY_FLOPS: f64 = 5e7;
+
+/// Roughly the floating-point operations of catching `cached` up with `update` and then running
+/// `work`.
+fn estimated_flops(
+    work: Work,
+    meta: &FieldMeta,
+    cached: Option<&CachedSession>,
+    update: Option<&Update>,
+) -> f64 {
+    let n = cached.map_or(0, |c| c.session.gp_observations()) as f64;
+    let new = update.map_or(0, |u| u.readings.len()) as f64;
+    let plots = meta.config.plots.len() as f64;
+    let catch_up = match (cached, update) {
+        (_, None) => 0.0,
+        (None, Some(_)) => {
+            let m = new.min(plots);
+            let cells = (meta.config.grid.height * meta.config.grid.width) as f64;
+            m * m * m / 3.0 + 100.0 * cells + 200.0 * new
+        }
+        (Some(_), Some(u)) if u.hyperparameters.is_some() => {
+            let m = n + new.min(plots);
+            m * m * m / 3.0
+        }
+        (Some(_), Some(_)) => {
+            let k = new.min(plots);
+            k * n * n + k * k * k / 3.0 + 200.0 * new
+        }
+    };
+    let n_after = (n + new).min(plots);
+    let op = match work {
+        Work::Light => 0.0,
+        Work::Heavy => f64::INFINITY,
+        Work::Predict { plots } => plots as f64 * (n_after * n_after + 10.0 * n_after),
+    };
+    catch_up + op
+}
+
+/// [`with_session_as`] for work that is light unless the catch-up is heavy.
 pub async fn with_session<R, F>(
     state: &AppState,
     id: &str,
@@ -56,14 +103,61 @@ where
     R: Send + 'static,
     F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
 {
+    with_session_as(state, id, expect_version, Work::Light, op).await
+}
+
+/// [`with_session_as`] for CPU-heavy work (fit, plan): it always waits for a heavy turn.
+pub async fn with_session_heavy<R, F>(
+    state: &AppState,
+    id: &str,
+    expect_version: Option<i64>,
+    op: F,
+) -> Result<(R, i64), ApiError>
+where
+    R: Send + 'static,
+    F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
+{
+    with_session_as(state, id, expect_version, Work::Heavy, op).await
+}
+
+/// Brings field `id`'s session up to date with the store, then runs `op` on it on a blocking
+/// thread. Returns `op`'s result and the version it saw. With `expect_version` (If-Match) a
+/// different current version is a 412.
+///
+/// Heavy work (by `work` and the size of the catch-up) first waits for a turn in the heavy
+/// queue, after the field's lock is taken (503 `overloaded` when none comes in time). `op` gets
+/// the request's [`WorkBudget`] (deadline = the request timeout); it is cancelled when this
+/// future is dropped (the request timed out or the client went away) and at shutdown, so work
+/// that checks it stops and releases the field's lock. Afterwards the session's size goes to
+/// the cache, which evicts what no longer fits.
+pub async fn with_session_as<R, F>(
+    state: &AppState,
+    id: &str,
+    expect_version: Option<i64>,
+    work: Work,
+    op: F,
+) -> Result<(R, i64), ApiError>
+where
+    R: Send + 'static,
+    F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
+{
     let budget = WorkBudget::within(state.limits.request_timeout());
     let cancel = budget.cancel_on_drop();
+    let _registered = state.work.register(&budget)?;
     let meta = state.field_meta(id).await?;
     let slot = state.fields.slot(id);
     let mut guard = slot.lock_owned().await;
     let update = fetch_update(state, id, guard.as_ref()).await?;
+    let flops = estimated_flops(work, &meta, guard.as_ref(), update.as_ref());
+    let permit = if flops > HEAVY_FLOPS {
+        Some(state.heavy.admit().await?)
+    } else {
+        None
+    };
     let field = id.to_string();
     let result = tokio::task::spawn_blocking(move || {
+        // Held until the work is really over, even if the request is gone.
+        let _permit = permit;
         // Take the session out while it changes: a failure or panic leaves the slot empty.
         let mut cached = guard.take();
         if let Some(update) = update {
@@ -79,13 +173,16 @@ where
             ))),
             _ => op(&cached.session, &meta, &budget),
         };
+        let bytes = cached.session.estimated_bytes() as u64;
         *guard = Some(cached);
-        result.map(|r| (r, version))
+        Ok::<_, ApiError>((result.map(|r| (r, version)), bytes))
     })
     .await
     .map_err(|e| ApiError::internal(format!("session task failed: {e}")));
     cancel.disarm();
-    result?
+    let (result, bytes) = result??;
+    state.fields.record_session(id, bytes);
+    result
 }
 
 async fn fetch_update(

@@ -16,7 +16,7 @@ use axum::response::IntoResponse;
 use super::dto::{MapLayer, MapQuery, PlanResponse};
 use super::error::{ApiError, Problem};
 use super::extract::ApiQuery;
-use super::live::with_session;
+use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::fusion::MeasurementKind;
 
@@ -64,7 +64,10 @@ pub async fn map_svg(
     let last_plan = state.store.last_plan(&id).await?;
     let plan: Option<PlanResponse> =
         last_plan.and_then(|p| serde_json::from_str(&p.response_json).ok());
-    let (svg, _) = with_session(&state, &id, None, move |session, meta, _budget| {
+    let work = Work::Predict {
+        plots: state.field_meta(&id).await?.config.plots.len(),
+    };
+    let (svg, _) = with_session_as(&state, &id, None, work, move |session, meta, _budget| {
         let n = session.plot_count();
         let mut statics = vec![0usize; n];
         let mut mobiles = vec![0usize; n];

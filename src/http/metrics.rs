@@ -3,8 +3,9 @@
 //! Counted here: requests by route template, method and status; request latency, plan and fit
 //! durations (histograms); readings accepted and duplicates. The number of fields is read from
 //! the store at scrape time, so several instances on one database report the same figure.
-//! Routes are labelled by their template (`/v1/fields/{id}`), never by the raw path, so the
-//! label set stays bounded.
+//! Routes are labelled by their template (`/v1/fields/{id}`), never by the raw path, and methods
+//! by a fixed list, so the label set stays bounded. Connections are counted by the server loop;
+//! the session cache and the heavy queue report through [`Sample`]s at scrape time.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -75,6 +76,33 @@ pub struct Metrics {
     readings_duplicate: AtomicU64,
     plans_total: AtomicU64,
     fits_total: AtomicU64,
+    connections_open: AtomicU64,
+    connections_total: AtomicU64,
+    connections_refused: AtomicU64,
+    connections_timed_out: AtomicU64,
+}
+
+/// One sample of a gauge or counter kept elsewhere (the cache, the heavy queue), rendered with
+/// the process's own counters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    pub name: &'static str,
+    pub help: &'static str,
+    /// `"gauge"` or `"counter"`.
+    pub kind: &'static str,
+    pub value: f64,
+}
+
+/// The HTTP methods counted under their own name; every other method is `other`.
+const METHODS: [&str; 7] = ["GET", "POST", "PUT", "DELETE", "PATCH", "HEAD", "OPTIONS"];
+
+/// The method label of a request: one of [`METHODS`] or `other`.
+fn method_label(method: &axum::http::Method) -> &'static str {
+    METHODS
+        .iter()
+        .find(|m| **m == method.as_str())
+        .copied()
+        .unwrap_or("other")
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -103,6 +131,23 @@ impl Metrics {
         lock(&self.fit).observe(elapsed.as_secs_f64());
     }
 
+    pub fn record_connection_opened(&self) {
+        self.connections_open.fetch_add(1, Ordering::Relaxed);
+        self.connections_total.fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn record_connection_closed(&self) {
+        self.connections_open.fetch_sub(1, Ordering::Relaxed);
+    }
+
+    pub fn record_connection_refused(&self) {
+        self.connections_refused.fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn record_connection_timed_out(&self) {
+        self.connections_timed_out.fetch_add(1, Ordering::Relaxed);
+    }
+
     pub fn record_readings(&self, accepted: usize, duplicates: usize) {
         self.readings_accepted
             .fetch_add(accepted as u64, Ordering::Relaxed);
@@ -110,8 +155,9 @@ impl Metrics {
             .fetch_add(duplicates as u64, Ordering::Relaxed);
     }
 
-    /// Prometheus text exposition; `fields` is the current number of fields (from the store).
-    pub fn render(&self, fields: Option<usize>) -> String {
+    /// Prometheus text exposition; `fields` is the current number of fields (from the store),
+    /// `samples` the figures kept outside this struct.
+    pub fn render(&self, fields: Option<usize>, samples: &[Sample]) -> String {
         let mut out = String::new();
         out.push_str("# HELP phenoplan_http_requests_total HTTP requests by route template, method and status.\n");
         out.push_str("# TYPE phenoplan_http_requests_total counter\n");
@@ -159,12 +205,43 @@ impl Metrics {
                 "Hyperparameter fits run by this process.",
                 &self.fits_total,
             ),
+            (
+                "phenoplan_connections_total",
+                "Client connections accepted.",
+                &self.connections_total,
+            ),
+            (
+                "phenoplan_connections_refused_total",
+                "Client connections refused (503) because --max-connections were open.",
+                &self.connections_refused,
+            ),
+            (
+                "phenoplan_connections_timed_out_total",
+                "Client connections closed by the header-read or idle timeout.",
+                &self.connections_timed_out,
+            ),
         ];
         for (name, help, value) in counters {
             let _ = writeln!(
                 out,
                 "# HELP {name} {help}\n# TYPE {name} counter\n{name} {}",
                 value.load(Ordering::Relaxed)
+            );
+        }
+        let _ = writeln!(
+            out,
+            "# HELP phenoplan_connections_open Client connections open now.\n\
+             # TYPE phenoplan_connections_open gauge\nphenoplan_connections_open {}",
+            self.connections_open.load(Ordering::Relaxed)
+        );
+        for s in samples {
+            let _ = writeln!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {value}",
+                name = s.name,
+                help = s.help,
+                kind = s.kind,
+                value = s.value
             );
         }
         if let Some(fields) = fields {
@@ -184,7 +261,8 @@ fn escape(label: &str) -> String {
         .replace('\n', "\\n")
 }
 
-/// Middleware: counts every request under its route template (`unmatched` for unknown routes).
+/// Middleware: counts every request under its route template and method, both from closed sets
+/// (`other` for unmatched routes and unknown methods), so no client can grow the label set.
 pub async fn track(
     State(metrics): State<std::sync::Arc<Metrics>>,
     request: Request,
@@ -194,11 +272,11 @@ pub async fn track(
         .extensions()
         .get::<MatchedPath>()
         .map(|p| p.as_str().to_string())
-        .unwrap_or_else(|| "unmatched".to_string());
-    let method = request.method().to_string();
+        .unwrap_or_else(|| "other".to_string());
+    let method = method_label(request.method());
     let start = Instant::now();
     let response = next.run(request).await;
-    metrics.record_request(&route, &method, response.status().as_u16(), start.elapsed());
+    metrics.record_request(&route, method, response.status().as_u16(), start.elapsed());
     response
 }
 
@@ -214,7 +292,23 @@ mod tests {
         m.record_request("/v1/fields/{id}", "GET", 404, Duration::from_millis(1));
         m.record_readings(100, 2);
         m.record_plan(Duration::from_millis(4));
-        let text = m.render(Some(7));
+        let text = m.render(
+            Some(7),
+            &[Sample {
+                name: "phenoplan_session_cache_bytes",
+                help: "h",
+                kind: "gauge",
+                value: 1024.0,
+            }],
+        );
+        assert!(text.contains(
+            "# TYPE phenoplan_session_cache_bytes gauge\nphenoplan_session_cache_bytes 1024\n"
+        ));
+        assert_eq!(method_label(&axum::http::Method::GET), "GET");
+        assert_eq!(
+            method_label(&axum::http::Method::from_bytes(b"BREW").unwrap()),
+            "other"
+        );
         assert!(text.contains("phenoplan_http_requests_total{route=\"/v1/fields/{id}\",method=\"GET\",status=\"200\"} 2"));
         assert!(text.contains("phenoplan_http_requests_total{route=\"/v1/fields/{id}\",method=\"GET\",status=\"404\"} 1"));
         assert!(text.contains("phenoplan_http_request_duration_seconds_bucket{route=\"/v1/fields/{id}\",le=\"0.005\"} 2"));

@@ -3,9 +3,12 @@
 //! [`router`] merges one small router per resource, adds the layers once (request id, tracing,
 //! metrics, problem+json for every error status, panic catcher, timeout, body limit) and takes a
 //! single [`AppState`]. [`openapi`] is the spec generated from the same route list, so the two
-//! never drift. [`serve`] opens the store, binds, and runs until SIGTERM or Ctrl-C.
-//! Handlers do no numerics themselves: fitting and planning run on `spawn_blocking`.
+//! never drift. [`serve`] opens the store, binds, and calls [`run`] until SIGTERM or Ctrl-C;
+//! [`run`] serves through [`server`] (connection limit, header-read and idle timeouts) and
+//! shuts down within `--shutdown-timeout-ms`. Handlers do no numerics themselves: fitting and
+//! planning run on `spawn_blocking`, heavy work behind the [`admission`] queue.
 
+pub mod admission;
 pub mod config;
 pub mod convert;
 pub mod dto;
@@ -21,6 +24,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod plan;
 pub mod predict;
+pub mod server;
 pub mod state;
 
 use std::any::Any;
@@ -156,23 +160,55 @@ async fn problem_for_bare_errors(response: Response) -> Response {
 pub async fn serve(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     args.check_exposure()?;
     let store = crate::store::open(&args.database).await?;
-    let listener = tokio::net::TcpListener::bind(args.listen).await?;
+    let listener = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .map_err(|e| format!("cannot listen on {}: {e}", args.listen))?;
     let addr = listener.local_addr()?;
     if args.token().is_none() {
         tracing::warn!(%addr, "authentication is off (no --auth-token); /v1 is open to anyone who can reach this address");
     }
     tracing::info!(%addr, store = store.backend(), "phenoplan listening");
     let state = AppState::new(store, args.limits.clone(), args.token().map(str::to_string));
-    run(listener, state).await?;
+    run(listener, state, shutdown_signal()).await?;
     tracing::info!("phenoplan stopped");
     Ok(())
 }
 
-/// Serves `state` on an already bound listener until SIGTERM or Ctrl-C (in-flight requests finish).
-pub async fn run(listener: tokio::net::TcpListener, state: AppState) -> std::io::Result<()> {
-    axum::serve(listener, router(state))
-        .with_graceful_shutdown(shutdown_signal())
-        .await
+/// Serves `state` on an already bound listener until `shutdown` completes, then shuts down
+/// gracefully: no new connections or session work, every connection finishes its current
+/// request and closes; heavy work still running halfway through `--shutdown-timeout-ms` is
+/// cancelled; at the timeout this returns even if some work has not stopped (the caller should
+/// then exit without waiting for blocking threads).
+pub async fn run(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+) -> std::io::Result<()> {
+    let limits = state.limits.clone();
+    let server = server::Server::new(&limits, state.metrics.clone());
+    server
+        .accept_until(listener, router(state.clone()), shutdown)
+        .await;
+    state.work.stop_accepting();
+    state.heavy.close();
+    let grace = limits.shutdown_timeout();
+    let half = grace / 2;
+    if !server.drained_within(half).await {
+        let cancelled = state.work.cancel_all();
+        tracing::info!(
+            cancelled,
+            connections = server.open_connections(),
+            "shutdown: cancelled the work still running"
+        );
+        if !server.drained_within(grace - half).await {
+            tracing::warn!(
+                connections = server.open_connections(),
+                timeout_ms = limits.shutdown_timeout_ms,
+                "shutdown timeout reached with requests still open; stopping anyway"
+            );
+        }
+    }
+    Ok(())
 }
 
 async fn shutdown_signal() {

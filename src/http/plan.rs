@@ -15,7 +15,7 @@ use super::convert;
 use super::dto::{PlanBody, PlanResponse, PlannedObservation};
 use super::error::{ApiError, Problem};
 use super::extract::ApiJson;
-use super::live::with_session;
+use super::live::with_session_heavy;
 use super::state::AppState;
 use crate::field::Pose;
 use crate::plan::PlanRequest;
@@ -44,7 +44,7 @@ pub async fn plan(
 ) -> Result<Json<PlanResponse>, ApiError> {
     let request = plan_request(&body, &state)?;
     let expect_version = if_match(&headers)?;
-    let (mut response, version) = with_session(
+    let (mut response, version) = with_session_heavy(
         &state,
         &id,
         expect_version,

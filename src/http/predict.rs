@@ -13,7 +13,7 @@ use super::convert;
 use super::dto::{PredictBody, PredictResponse, PredictionBody};
 use super::error::{ApiError, Problem};
 use super::extract::OptionalJson;
-use super::live::with_session;
+use super::live::{Work, with_session_as};
 use super::measurements::MAX_ABS_VALUE;
 use super::state::{AppState, FieldMeta};
 
@@ -40,10 +40,14 @@ pub async fn predict(
     let meta = state.field_meta(&id).await?;
     let (wanted, truth) = resolve(&meta, &body)?;
     let expect_version = super::plan::if_match(&headers)?;
-    let ((predictions, mae), version) = with_session(
+    let work = Work::Predict {
+        plots: wanted.len() + truth.len(),
+    };
+    let ((predictions, mae), version) = with_session_as(
         &state,
         &id,
         expect_version,
+        work,
         move |session, meta, _budget| {
             if !session.is_fitted() {
                 return Err(convert::not_fitted(&meta.id));

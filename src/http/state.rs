@@ -2,16 +2,18 @@
 //! the per-field cache.
 //!
 //! The store is the source of truth. The cache holds, per field, its parsed configuration (which
-//! never changes after creation) behind its own async mutex, so requests for one field are
-//! serialised while different fields proceed in parallel. Dropping a cache entry never loses
-//! data: everything is rebuilt from the store.
+//! never changes after creation) and its live session behind its own async mutex, so requests
+//! for one field are serialised while different fields proceed in parallel. The cache is bounded
+//! by an estimate of its bytes (`--cache-bytes`, least recently used first); dropping an entry
+//! never loses data: everything is rebuilt from the store.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
 use axum::extract::FromRef;
 use serde::{Deserialize, Serialize};
 
+use super::admission::{HeavyQueue, WorkRegistry};
 use super::config::Limits;
 use super::dto::{FusionBody, GpBody, GridSize, LayoutBody, NoiseBody, PlotInfo};
 use super::error::ApiError;
@@ -79,43 +81,201 @@ impl FieldMeta {
 /// One field's live session slot: `None` until first use (or after a failed catch-up).
 pub type SessionSlot = Arc<tokio::sync::Mutex<Option<CachedSession>>>;
 
-/// Per-field entries; each session slot is locked on its own.
+/// What the cache holds about one field.
+struct Entry {
+    meta: Option<Arc<FieldMeta>>,
+    meta_bytes: u64,
+    slot: SessionSlot,
+    /// The session's [`FieldSession::estimated_bytes`](crate::session::FieldSession::estimated_bytes)
+    /// when it was last used.
+    session_bytes: u64,
+    /// Position in `recency`.
+    tick: u64,
+}
+
+impl Entry {
+    fn bytes(&self) -> u64 {
+        self.meta_bytes + self.session_bytes
+    }
+}
+
 #[derive(Default)]
+struct CacheInner {
+    entries: HashMap<String, Entry>,
+    /// Last use -> field id, oldest first.
+    recency: BTreeMap<u64, String>,
+    tick: u64,
+    bytes: u64,
+    evictions: u64,
+}
+
+impl CacheInner {
+    /// The entry of `id` (created empty), marked as just used.
+    fn touch(&mut self, id: &str) -> &mut Entry {
+        self.tick += 1;
+        let tick = self.tick;
+        let entry = self.entries.entry(id.to_string()).or_insert_with(|| Entry {
+            meta: None,
+            meta_bytes: 0,
+            slot: SessionSlot::default(),
+            session_bytes: 0,
+            tick: 0,
+        });
+        if entry.tick != 0 {
+            self.recency.remove(&entry.tick);
+        }
+        entry.tick = tick;
+        self.recency.insert(tick, id.to_string());
+        entry
+    }
+
+    fn remove(&mut self, id: &str) -> Option<Entry> {
+        let entry = self.entries.remove(id)?;
+        self.recency.remove(&entry.tick);
+        self.bytes = self.bytes.saturating_sub(entry.bytes());
+        Some(entry)
+    }
+
+    /// Drops least recently used entries that no request holds until the estimate fits
+    /// `budget`. Returns the dropped entries so they are freed outside the lock.
+    fn evict_to(&mut self, budget: u64) -> Vec<Entry> {
+        let mut victims = Vec::new();
+        if self.bytes <= budget {
+            return victims;
+        }
+        let mut over = self.bytes - budget;
+        let candidates: Vec<String> = self
+            .recency
+            .values()
+            .filter(|id| {
+                // Only the map holds an idle slot; a request in flight holds a clone.
+                self.entries
+                    .get(id.as_str())
+                    .is_some_and(|e| Arc::strong_count(&e.slot) == 1)
+            })
+            .cloned()
+            .collect();
+        for id in candidates {
+            if over == 0 {
+                break;
+            }
+            if let Some(entry) = self.remove(&id) {
+                over = over.saturating_sub(entry.bytes());
+                self.evictions += 1;
+                victims.push(entry);
+            }
+        }
+        victims
+    }
+}
+
+/// Estimated heap bytes of a field's parsed configuration and plot index.
+fn meta_bytes(meta: &FieldMeta) -> u64 {
+    let plots: usize = meta
+        .config
+        .plots
+        .iter()
+        .map(|p| 2 * p.id.len() + 8 * p.features.len() + 160)
+        .sum();
+    let layout = match &meta.config.layout {
+        LayoutBody::Grid(rows) => rows.iter().map(|r| r.len() + 24).sum(),
+        LayoutBody::RowsRanges(_) => 64,
+    };
+    (1024 + plots + layout) as u64
+}
+
+/// How full the cache is (for `/metrics`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CacheStats {
+    pub fields: usize,
+    pub bytes: u64,
+    pub budget: u64,
+    pub evictions: u64,
+}
+
+/// Per-field entries (configuration and live session), bounded by an estimate of their bytes
+/// (`--cache-bytes`) and evicted least recently used first; each session slot is locked on its
+/// own. Evicting only drops memory: the next request rebuilds the session from the store.
 pub struct FieldCache {
-    metas: Mutex<HashMap<String, Arc<FieldMeta>>>,
-    sessions: Mutex<HashMap<String, SessionSlot>>,
+    budget: u64,
+    inner: Mutex<CacheInner>,
+}
+
+impl Default for FieldCache {
+    fn default() -> Self {
+        Self::new(u64::MAX)
+    }
 }
 
 impl FieldCache {
-    fn metas(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<FieldMeta>>> {
-        self.metas
+    pub fn new(budget: u64) -> Self {
+        Self {
+            budget,
+            inner: Mutex::new(CacheInner::default()),
+        }
+    }
+
+    fn inner(&self) -> std::sync::MutexGuard<'_, CacheInner> {
+        self.inner
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     pub fn cached_meta(&self, id: &str) -> Option<Arc<FieldMeta>> {
-        self.metas().get(id).cloned()
+        let mut inner = self.inner();
+        if !inner.entries.contains_key(id) {
+            return None;
+        }
+        inner.touch(id).meta.clone()
     }
 
     pub fn insert_meta(&self, meta: Arc<FieldMeta>) {
-        self.metas().insert(meta.id.clone(), meta);
+        let bytes = meta_bytes(&meta);
+        let victims = {
+            let mut inner = self.inner();
+            let entry = inner.touch(&meta.id);
+            let old = entry.meta_bytes;
+            entry.meta = Some(meta);
+            entry.meta_bytes = bytes;
+            inner.bytes = inner.bytes.saturating_sub(old) + bytes;
+            inner.evict_to(self.budget)
+        };
+        drop(victims);
     }
 
     /// The session slot of field `id` (created empty on first use).
     pub fn slot(&self, id: &str) -> SessionSlot {
-        let mut sessions = self
-            .sessions
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        sessions.entry(id.to_string()).or_default().clone()
+        self.inner().touch(id).slot.clone()
     }
 
+    /// Records the size of field `id`'s session after a use and evicts what no longer fits
+    /// (this field too, when it alone is over the budget and no other request holds it).
+    pub fn record_session(&self, id: &str, bytes: u64) {
+        let victims = {
+            let mut inner = self.inner();
+            if let Some(entry) = inner.entries.get_mut(id) {
+                let old = std::mem::replace(&mut entry.session_bytes, bytes);
+                inner.bytes = inner.bytes.saturating_sub(old) + bytes;
+            }
+            inner.evict_to(self.budget)
+        };
+        drop(victims);
+    }
+
+    /// Drops everything about field `id` (deleted, or found missing in the store).
     pub fn forget(&self, id: &str) {
-        self.metas().remove(id);
-        self.sessions
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .remove(id);
+        let entry = self.inner().remove(id);
+        drop(entry);
+    }
+
+    pub fn stats(&self) -> CacheStats {
+        let inner = self.inner();
+        CacheStats {
+            fields: inner.entries.len(),
+            bytes: inner.bytes,
+            budget: self.budget,
+            evictions: inner.evictions,
+        }
     }
 }
 
@@ -127,16 +287,25 @@ pub struct AppState {
     pub metrics: Arc<Metrics>,
     pub auth: AuthToken,
     pub fields: Arc<FieldCache>,
+    /// The queue CPU-heavy work waits in.
+    pub heavy: Arc<HeavyQueue>,
+    /// The budgets of in-flight session work (cancelled at shutdown).
+    pub work: Arc<WorkRegistry>,
 }
 
 impl AppState {
     pub fn new(store: Arc<dyn Store>, limits: Limits, auth_token: Option<String>) -> Self {
         Self {
             store,
-            limits: Arc::new(limits),
             metrics: Arc::new(Metrics::default()),
             auth: AuthToken(auth_token.filter(|t| !t.is_empty()).map(Arc::from)),
-            fields: Arc::new(FieldCache::default()),
+            fields: Arc::new(FieldCache::new(limits.cache_bytes)),
+            heavy: Arc::new(HeavyQueue::new(
+                limits.heavy_permits(),
+                limits.heavy_queue_timeout(),
+            )),
+            work: Arc::new(WorkRegistry::default()),
+            limits: Arc::new(limits),
         }
     }
 

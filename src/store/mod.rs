@@ -8,6 +8,7 @@
 //! default, one WAL file) and PostgreSQL (`postgres.rs`, for several service instances); the
 //! migrations live in `migrate.rs`.
 
+mod fault;
 mod migrate;
 mod postgres;
 mod rows;
@@ -38,15 +39,58 @@ pub enum StoreError {
     /// The caller handed the store something it refuses to persist (empty id, NaN value, ...).
     #[error("invalid input: {0}")]
     Invalid(String),
-    /// The database failed (connection, constraint, I/O, pool timeout, ...).
+    /// The database cannot answer right now (connection refused or lost, pool timeout, busy,
+    /// I/O error): retry later.
+    #[error("database unavailable: {0}")]
+    Unavailable(String),
+    /// The database's disk is full: nothing of the failed write was stored.
+    #[error("database storage is full: {0}")]
+    Full(String),
+    /// The database refuses writes (read-only file, mount, connection or server).
+    #[error("database is read-only: {0}")]
+    ReadOnly(String),
+    /// Opening the database at start-up failed; `target` is the path or the URL without its
+    /// password.
+    #[error("cannot open the {backend} database {target}: {reason}")]
+    Open {
+        backend: &'static str,
+        target: String,
+        reason: String,
+    },
+    /// Any other database failure (a bug or a damaged database, not the caller's doing).
     #[error("database error: {0}")]
-    Database(#[from] sqlx::Error),
+    Database(sqlx::Error),
     /// Applying the embedded migrations failed.
     #[error("migration error: {0}")]
     Migration(#[from] sqlx::migrate::MigrateError),
     /// The database string or the options cannot be used.
     #[error("store configuration error: {0}")]
     Config(String),
+}
+
+impl From<sqlx::Error> for StoreError {
+    fn from(err: sqlx::Error) -> Self {
+        fault::classify(err)
+    }
+}
+
+impl StoreError {
+    /// This error as a start-up failure naming the database (`target`) and the cause.
+    fn at_open(self, backend: &'static str, target: &str) -> StoreError {
+        match self {
+            e @ (StoreError::Open { .. } | StoreError::Config(_)) => e,
+            StoreError::ReadOnly(reason) => StoreError::Open {
+                backend,
+                target: target.to_string(),
+                reason: format!("it is read-only ({reason}); the server needs to write to it"),
+            },
+            e => StoreError::Open {
+                backend,
+                target: target.to_string(),
+                reason: e.to_string(),
+            },
+        }
+    }
 }
 
 /// A field to create. `id: None` lets the store generate one (32 hex digits).
@@ -208,7 +252,8 @@ pub trait Store: Send + Sync + 'static {
     ) -> StoreFuture<'a, i64>;
     /// The most recent plan, if any.
     fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>>;
-    /// A round trip to the database (readiness).
+    /// Readiness: a round trip to the database, and while the last write failed because the
+    /// disk was full, a real probe write (`Full` until one commits).
     fn ping(&self) -> StoreFuture<'_, ()>;
 }
 

@@ -9,6 +9,7 @@ use std::str::FromStr;
 use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions, PgRow};
 use sqlx::{Postgres, QueryBuilder, Row};
 
+use super::fault::FullMark;
 use super::{
     AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, Store, StoreError,
     StoreFuture, StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml,
@@ -19,7 +20,12 @@ use super::{
 #[derive(Debug)]
 pub struct PgStore {
     pool: PgPool,
+    /// Set while the last write failed because the disk was full.
+    full: FullMark,
 }
+
+/// Bytes the readiness probe writes.
+const PROBE_BYTES: i32 = 256 * 1024;
 
 /// A timestamptz column rendered as RFC 3339 UTC text with milliseconds (same as SQLite's).
 macro_rules! utc {
@@ -45,15 +51,38 @@ const SELECT_FIELD: &str = concat!(
 impl PgStore {
     /// Connect to `url` (`postgres://...`) with the given pool limits and apply the migrations
     /// (under sqlx's advisory lock, so concurrent starts are safe).
+    /// Errors name the server and database (never the password) and the cause.
     pub async fn connect(url: &str, options: &StoreOptions) -> Result<Self, StoreError> {
-        let connect = PgConnectOptions::from_str(url)?;
+        let connect = PgConnectOptions::from_str(url)
+            .map_err(|e| StoreError::Config(format!("the PostgreSQL URL does not parse: {e}")))?;
+        let target = format!(
+            "{}@{}:{}/{}",
+            connect.get_username(),
+            connect.get_host(),
+            connect.get_port(),
+            connect.get_database().unwrap_or("postgres")
+        );
+        let store = Self::open(connect, options)
+            .await
+            .map_err(|e| e.at_open("PostgreSQL", &target))?;
+        store
+            .probe_write()
+            .await
+            .map_err(|e| e.at_open("PostgreSQL", &target))?;
+        Ok(store)
+    }
+
+    async fn open(connect: PgConnectOptions, options: &StoreOptions) -> Result<Self, StoreError> {
         let pool = PgPoolOptions::new()
             .max_connections(options.max_connections)
             .acquire_timeout(options.acquire_timeout)
             .connect_with(connect)
             .await?;
         super::migrate::postgres().run(&pool).await?;
-        Ok(Self { pool })
+        Ok(Self {
+            pool,
+            full: FullMark::default(),
+        })
     }
 
     async fn create(&self, new: NewField) -> Result<StoredField, StoreError> {
@@ -328,6 +357,20 @@ impl PgStore {
 
     async fn round_trip(&self) -> Result<(), StoreError> {
         let _: i32 = sqlx::query_scalar("SELECT 1").fetch_one(&self.pool).await?;
+        Ok(())
+    }
+
+    /// Rewrites the probe row (one committed write of [`PROBE_BYTES`]).
+    async fn probe_write(&self) -> Result<(), StoreError> {
+        sqlx::query(
+            "INSERT INTO store_probe (id, payload, written_at) \
+             VALUES (1, decode(repeat('00', $1), 'hex'), now()) \
+             ON CONFLICT (id) DO UPDATE SET payload = excluded.payload, \
+             written_at = excluded.written_at",
+        )
+        .bind(PROBE_BYTES)
+        .execute(&self.pool)
+        .await?;
         Ok(())
     }
 }

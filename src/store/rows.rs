@@ -64,7 +64,7 @@ macro_rules! row_decoders {
 
 /// Implements [`Store`](super::Store) for a backend by boxing its inherent async methods
 /// (`create`, `list`, `get`, `delete`, `version`, `append`, `page`, `fit`, `latest_fit`, `plan`,
-/// `latest_plan`, `round_trip`).
+/// `latest_plan`, `round_trip`, `probe_write`); writes go through the backend's `full` mark.
 macro_rules! forward_store {
     ($store:ty, $backend:literal) => {
         impl Store for $store {
@@ -72,7 +72,7 @@ macro_rules! forward_store {
                 $backend
             }
             fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
-                Box::pin(self.create(new))
+                Box::pin(async move { self.full.track(self.create(new).await) })
             }
             fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
                 Box::pin(self.list())
@@ -81,7 +81,7 @@ macro_rules! forward_store {
                 Box::pin(self.get(id))
             }
             fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
-                Box::pin(self.delete(id))
+                Box::pin(async move { self.full.track(self.delete(id).await) })
             }
             fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
                 Box::pin(self.version(id))
@@ -91,7 +91,7 @@ macro_rules! forward_store {
                 field_id: &'a str,
                 batch: Vec<NewMeasurement>,
             ) -> StoreFuture<'a, AppendOutcome> {
-                Box::pin(self.append(field_id, batch))
+                Box::pin(async move { self.full.track(self.append(field_id, batch).await) })
             }
             fn measurements<'a>(
                 &'a self,
@@ -107,7 +107,12 @@ macro_rules! forward_store {
                 hyperparameters_json: String,
                 log_marginal_likelihood: f64,
             ) -> StoreFuture<'a, i64> {
-                Box::pin(self.fit(field_id, hyperparameters_json, log_marginal_likelihood))
+                Box::pin(async move {
+                    self.full.track(
+                        self.fit(field_id, hyperparameters_json, log_marginal_likelihood)
+                            .await,
+                    )
+                })
             }
             fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
                 Box::pin(self.latest_fit(field_id))
@@ -119,13 +124,24 @@ macro_rules! forward_store {
                 request_json: String,
                 response_json: String,
             ) -> StoreFuture<'a, i64> {
-                Box::pin(self.plan(field_id, version, request_json, response_json))
+                Box::pin(async move {
+                    self.full.track(
+                        self.plan(field_id, version, request_json, response_json)
+                            .await,
+                    )
+                })
             }
             fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
                 Box::pin(self.latest_plan(field_id))
             }
             fn ping(&self) -> StoreFuture<'_, ()> {
-                Box::pin(self.round_trip())
+                Box::pin(async move {
+                    self.round_trip().await?;
+                    if self.full.is_set() {
+                        self.full.track(self.probe_write().await)?;
+                    }
+                    Ok(())
+                })
             }
         }
     };

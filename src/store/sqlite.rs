@@ -13,6 +13,7 @@ use sqlx::sqlite::{
 use sqlx::{QueryBuilder, Row, Sqlite};
 use tokio::sync::Mutex;
 
+use super::fault::FullMark;
 use super::{
     AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, Store, StoreError,
     StoreFuture, StoreOptions, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml,
@@ -26,7 +27,13 @@ pub struct SqliteStore {
     /// One writer at a time in this process (SQLite allows one anyway; waiting here is cheaper
     /// than spinning on SQLITE_BUSY).
     writer: Mutex<()>,
+    /// Set while the last write failed because the disk was full.
+    full: FullMark,
 }
+
+/// Bytes the readiness probe writes (enough to need fresh disk pages, not just a page already
+/// allocated to the WAL).
+const PROBE_BYTES: i64 = 256 * 1024;
 
 /// `SELECT` of one field row with its counts (a macro so it can be `concat!`ed into `&'static str`).
 macro_rules! select_field {
@@ -41,8 +48,20 @@ macro_rules! select_field {
 
 impl SqliteStore {
     /// Open (creating if missing) the database named by `database` — a bare path,
-    /// `sqlite://path`, `sqlite::memory:` or `:memory:` — and apply the migrations.
+    /// `sqlite://path`, `sqlite::memory:` or `:memory:` — apply the migrations and check that it
+    /// takes writes. Errors name the database and the cause.
     pub async fn connect(database: &str, options: &StoreOptions) -> Result<Self, StoreError> {
+        let store = Self::open(database, options)
+            .await
+            .map_err(|e| e.at_open("SQLite", database))?;
+        store
+            .probe_write()
+            .await
+            .map_err(|e| e.at_open("SQLite", database))?;
+        Ok(store)
+    }
+
+    async fn open(database: &str, options: &StoreOptions) -> Result<Self, StoreError> {
         let in_memory = database == ":memory:" || database.starts_with("sqlite::memory:");
         let connect = if in_memory {
             SqliteConnectOptions::from_str("sqlite::memory:")?
@@ -76,6 +95,7 @@ impl SqliteStore {
         Ok(Self {
             pool,
             writer: Mutex::new(()),
+            full: FullMark::default(),
         })
     }
 
@@ -339,6 +359,21 @@ impl SqliteStore {
     async fn round_trip(&self) -> Result<(), StoreError> {
         let one: i64 = sqlx::query_scalar("SELECT 1").fetch_one(&self.pool).await?;
         debug_assert_eq!(one, 1);
+        Ok(())
+    }
+
+    /// Rewrites the probe row (one committed write of [`PROBE_BYTES`]).
+    async fn probe_write(&self) -> Result<(), StoreError> {
+        let _writer = self.writer.lock().await;
+        sqlx::query(
+            "INSERT INTO store_probe (id, payload, written_at) \
+             VALUES (1, zeroblob(?), strftime('%Y-%m-%dT%H:%M:%fZ', 'now')) \
+             ON CONFLICT (id) DO UPDATE SET payload = excluded.payload, \
+             written_at = excluded.written_at",
+        )
+        .bind(PROBE_BYTES)
+        .execute(&self.pool)
+        .await?;
         Ok(())
     }
 }

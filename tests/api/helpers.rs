@@ -8,7 +8,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
-use phenoplan::http::{AppState, Limits, router};
+use phenoplan::http::{AppState, Limits};
 use reqwest::{Response, StatusCode};
 use serde_json::{Value, json};
 use tokio::sync::oneshot;
@@ -76,12 +76,11 @@ impl TestApp {
         let addr = listener.local_addr().expect("local addr");
         let (tx, rx) = oneshot::channel::<()>();
         let task = tokio::spawn(async move {
-            axum::serve(listener, router(state))
-                .with_graceful_shutdown(async {
-                    let _ = rx.await;
-                })
-                .await
-                .expect("server runs");
+            phenoplan::http::run(listener, state, async {
+                let _ = rx.await;
+            })
+            .await
+            .expect("server runs");
         });
         TestApp {
             base: format!("http://{addr}"),
