@@ -183,6 +183,42 @@ impl ChildServer {
         }
     }
 
+    /// `host:port` the server listens on.
+    pub fn addr(&self) -> &str {
+        self.base.trim_start_matches("http://")
+    }
+
+    /// The child's resident set size (VmRSS), in bytes.
+    pub fn rss_bytes(&self) -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
+            .expect("read /proc/<pid>/status");
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+            .map(|kb| kb * 1024)
+            .expect("VmRSS in /proc/<pid>/status")
+    }
+
+    /// SIGTERM, then waits up to `max` for the exit; returns (exited successfully, time to exit)
+    /// or `None` when it had to be killed.
+    pub fn terminate_within(mut self, max: Duration) -> Option<(bool, Duration)> {
+        let pid = self.child.id().to_string();
+        let start = std::time::Instant::now();
+        let sent = Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(sent, "could not send SIGTERM to {pid}");
+        while start.elapsed() < max {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some((status.success(), start.elapsed()));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
     /// SIGKILL: no shutdown, no flush, nothing.
     pub fn kill_9(mut self) {
         self.child.kill().expect("kill -9 the server");
@@ -214,6 +250,102 @@ impl Drop for ChildServer {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// Runs `phenoplan serve` on `database` with `extra` flags, expecting it to fail at start-up;
+/// returns its exit status and stderr (panics if it is still running after `max`).
+pub fn serve_until_exit(
+    database: &str,
+    extra: &[&str],
+    max: Duration,
+) -> (std::process::ExitStatus, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_phenoplan"))
+        .args(["serve", "--listen", "127.0.0.1:0", "--database", database])
+        .args(extra)
+        .env_remove("PHENOPLAN_AUTH_TOKEN")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn the phenoplan binary");
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("wait for the child") {
+            let mut stderr = String::new();
+            std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+            return (status, stderr);
+        }
+        if start.elapsed() > max {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("phenoplan serve --database {database} was still running after {max:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The median time of `probes` sequential GET /healthz (each must be 200).
+pub async fn healthz_median(api: &Api, probes: usize) -> Duration {
+    let mut times = Vec::with_capacity(probes);
+    for _ in 0..probes {
+        let start = std::time::Instant::now();
+        let resp = api.get("/healthz").await;
+        assert_eq!(resp.status(), StatusCode::OK);
+        times.push(start.elapsed());
+    }
+    times.sort();
+    times[times.len() / 2]
+}
+
+/// The value of an unlabelled sample `name` on `/metrics`.
+pub async fn metric(api: &Api, name: &str) -> f64 {
+    let text = api
+        .get("/metrics")
+        .await
+        .text()
+        .await
+        .expect("metrics text");
+    text.lines()
+        .find_map(|l| l.strip_prefix(name).and_then(|v| v.strip_prefix(' ')))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no sample {name} in /metrics:\n{text}"))
+}
+
+/// A `columns x ranges` rows_ranges field (alley every 10 ranges), features [column, range],
+/// plot ids `c{c}r{r}` (range from 1), with hyperparameters when `gp`.
+pub fn grid_field(columns: usize, ranges: usize, gp: bool) -> Value {
+    let mut plots = Vec::new();
+    for c in 0..columns {
+        for r in 1..=ranges {
+            plots.push(json!({
+                "id": plot_id(c, r),
+                "position": {"column": c, "range": r},
+                "features": [c as f64, r as f64],
+            }));
+        }
+    }
+    let mut field = json!({
+        "name": format!("{columns}x{ranges}"),
+        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": 10}},
+        "features": ["column", "range"],
+        "plots": plots,
+        "noise": {"static_std": 0.5, "mobile_std": 2.5},
+    });
+    if gp {
+        field["gp"] = json!({"outputscale": 4.0, "lengthscales": [2.0, 3.0], "nugget": 0.01});
+    }
+    field
+}
+
+/// One static reading of every plot of a [`grid_field`], ids prefixed by `tag`.
+pub fn grid_readings(columns: usize, ranges: usize, tag: &str) -> Value {
+    let mut out = Vec::new();
+    for c in 0..columns {
+        for r in 1..=ranges {
+            out.push(reading(&format!("{tag}-{c}-{r}"), c, r, "static"));
+        }
+    }
+    Value::Array(out)
 }
 
 /// A client bound to one server (and its token, if any).

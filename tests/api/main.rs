@@ -10,6 +10,7 @@ mod measurements;
 mod model;
 mod openapi;
 mod operations;
+mod overload;
 mod walkthrough;
 
 /// Defines one `#[tokio::test]` per backend for each listed `async fn name(Backend)`.
