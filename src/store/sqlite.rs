@@ -53,7 +53,7 @@ impl SqliteStore {
     pub async fn connect(database: &str, options: &StoreOptions) -> Result<Self, StoreError> {
         let store = Self::open(database, options)
             .await
-            .map_err(|e| e.at_open("SQLite", database))?;
+            .map_err(|e| diagnosed(e, database).at_open("SQLite", database))?;
         store
             .probe_write()
             .await
@@ -376,6 +376,34 @@ impl SqliteStore {
         .await?;
         Ok(())
     }
+}
+
+/// Adds what the operating system says about `database`'s file to an opening error (SQLite
+/// itself only says "unable to open database file").
+fn diagnosed(err: StoreError, database: &str) -> StoreError {
+    let StoreError::Unavailable(reason) = err else {
+        return err;
+    };
+    let path = database.strip_prefix("sqlite://").unwrap_or(database);
+    let path = std::path::Path::new(path.split('?').next().unwrap_or(path));
+    let os = if path.exists() {
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .err()
+            .map(|e| format!("the file cannot be opened for writing: {e}"))
+    } else {
+        match path.parent() {
+            Some(dir) if !dir.as_os_str().is_empty() && !dir.is_dir() => {
+                Some(format!("the directory {} does not exist", dir.display()))
+            }
+            _ => None,
+        }
+    };
+    StoreError::Unavailable(match os {
+        Some(os) => format!("{reason}; {os}"),
+        None => reason,
+    })
 }
 
 super::rows::row_decoders!(SqliteRow);

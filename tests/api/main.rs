@@ -5,6 +5,7 @@ mod helpers;
 
 mod durability;
 mod errors;
+mod faults;
 mod fields;
 mod measurements;
 mod model;
