@@ -79,6 +79,11 @@ impl StoreError {
     fn at_open(self, backend: &'static str, target: &str) -> StoreError {
         match self {
             e @ (StoreError::Open { .. } | StoreError::Config(_)) => e,
+            StoreError::Unavailable(reason) => StoreError::Open {
+                backend,
+                target: target.to_string(),
+                reason,
+            },
             StoreError::ReadOnly(reason) => StoreError::Open {
                 backend,
                 target: target.to_string(),

@@ -12,6 +12,7 @@ mod model;
 mod openapi;
 mod operations;
 mod overload;
+mod soak;
 mod walkthrough;
 
 /// Defines one `#[tokio::test]` per backend for each listed `async fn name(Backend)`.
