@@ -69,8 +69,10 @@ fn estimated_flops(
     let plots = meta.config.plots.len() as f64;
     let catch_up = match (cached, update) {
         (_, None) => 0.0,
-        (None, Some(_)) => {
-            let m = new.min(plots);
+        (None, Some(u)) => {
+            // A field without hyperparameters has no GP to factor.
+            let fitted = matches!(u.hyperparameters, Some(Some(_)));
+            let m = if fitted { new.min(plots) } else { 0.0 };
             let cells = (meta.config.grid.height * meta.config.grid.width) as f64;
             m * m * m / 3.0 + 100.0 * cells + 200.0 * new
         }

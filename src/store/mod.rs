@@ -6,7 +6,9 @@
 //! one transaction and is acknowledged only after it commits. It knows nothing of the GP, the
 //! planner or HTTP: it never parses the JSON it stores. Backends: SQLite (`sqlite.rs`, the
 //! default, one WAL file) and PostgreSQL (`postgres.rs`, for several service instances); the
-//! migrations live in `migrate.rs`.
+//! migrations live in `migrate.rs`. Driver errors are classified in `fault.rs` (unavailable,
+//! disk full, read-only, conflict) so callers never match `sqlx` errors; opening checks that the
+//! database takes writes and names the database and the cause when it does not.
 
 mod fault;
 mod migrate;
