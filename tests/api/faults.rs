@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use crate::helpers::{ChildServer, assert_problem, reading, serve_until_exit, test_field};
+use crate::helpers::{
+    ChildServer, assert_problem, healthz_median, reading, serve_until_exit, test_field,
+};
 
 /// A tmpfs of `size` mounted on a fresh temp dir, unmounted on drop.
 struct Tmpfs {
@@ -169,7 +171,11 @@ async fn a_full_disk_is_507_storage_full_and_readyz_reports_it_until_space_is_fr
     let ready = api.get("/readyz").await;
     let body = assert_problem(ready, StatusCode::SERVICE_UNAVAILABLE, None).await;
     assert_eq!(body["type"], "urn:phenoplan:problem:storage-full");
-    assert_eq!(api.get("/healthz").await.status(), StatusCode::OK);
+    let median = healthz_median(&api, 5).await;
+    assert!(
+        median < Duration::from_millis(100),
+        "healthz median {median:?} on a full disk"
+    );
 
     std::fs::remove_file(&filler).unwrap();
     let start = Instant::now();

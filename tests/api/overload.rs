@@ -365,6 +365,7 @@ async fn the_session_cache_stays_within_its_bound_and_deleting_frees_it() {
             fields.push(id);
         }
         assert!(metric(&api, "phenoplan_session_cache_evictions_total").await >= 1.0);
+        assert!(healthz_median(&api, 5).await < FAST);
         assert!(metric(&api, "phenoplan_session_cache_fields").await < 30.0);
         // An evicted field is rebuilt from the store with the same answer.
         let again = api
