@@ -340,3 +340,73 @@ impl FromRef<AppState> for AuthToken {
         state.auth.clone()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::http::dto::RowsRangesBody;
+
+    fn meta(id: &str) -> Arc<FieldMeta> {
+        Arc::new(FieldMeta::new(
+            id.to_string(),
+            FieldConfigJson {
+                name: id.to_string(),
+                layout: LayoutBody::RowsRanges(RowsRangesBody {
+                    plot_columns: 1,
+                    ranges: 1,
+                    alley_every: None,
+                    alleys_after: None,
+                }),
+                features: vec!["x".into()],
+                plots: Vec::new(),
+                noise: NoiseBody {
+                    static_std: 1.0,
+                    mobile_std: 1.0,
+                },
+                gp: None,
+                fusion: FusionBody::default(),
+                grid: GridSize {
+                    height: 1,
+                    width: 1,
+                },
+            },
+        ))
+    }
+
+    #[test]
+    fn evicts_least_recently_used_idle_entries_to_fit_the_budget() {
+        let per_meta = meta_bytes(&meta("a"));
+        let cache = FieldCache::new(3 * per_meta + 10_000);
+        for id in ["a", "b", "c"] {
+            cache.insert_meta(meta(id));
+            let _ = cache.slot(id);
+        }
+        assert_eq!(cache.stats().fields, 3);
+        // "a" is used again, "b" is busy (a request holds its slot): "c" goes first.
+        assert!(cache.cached_meta("a").is_some());
+        let busy = cache.slot("b");
+        cache.record_session("a", 10_000);
+        assert_eq!(cache.stats().fields, 3, "still within the budget");
+        // 500 bytes over: dropping "c" (the least recently used idle entry) is enough.
+        cache.record_session("b", 500);
+        let stats = cache.stats();
+        assert!(stats.bytes <= stats.budget, "{stats:?}");
+        assert_eq!(stats.evictions, 1);
+        assert!(
+            cache.cached_meta("c").is_none(),
+            "the least recently used idle entry"
+        );
+        assert!(cache.cached_meta("a").is_some());
+        // Far over: every idle entry goes, the busy one stays.
+        cache.record_session("b", 100_000);
+        assert!(cache.cached_meta("a").is_none());
+        assert!(
+            cache.cached_meta("b").is_some(),
+            "a busy entry is never evicted"
+        );
+        drop(busy);
+        cache.forget("b");
+        assert_eq!(cache.stats().bytes, 0);
+        assert_eq!(cache.stats().fields, 0);
+    }
+}
