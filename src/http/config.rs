@@ -25,7 +25,8 @@ pub const DEFAULT_CACHE_BYTES: u64 = 1 << 30;
 pub const DEFAULT_HEAVY_QUEUE_TIMEOUT_MS: u64 = 5_000;
 pub const DEFAULT_HEADER_READ_TIMEOUT_MS: u64 = 10_000;
 pub const DEFAULT_IDLE_TIMEOUT_MS: u64 = 60_000;
-pub const DEFAULT_MAX_CONNECTIONS: usize = 1_024;
+/// Leaves room under the usual soft limit of 1024 open files (database pool, listener, logs).
+pub const DEFAULT_MAX_CONNECTIONS: usize = 512;
 pub const DEFAULT_SHUTDOWN_TIMEOUT_MS: u64 = 10_000;
 /// Upper bound of `--max-connections` (the drain at shutdown counts them in a `u32`).
 pub const MAX_MAX_CONNECTIONS: usize = 1_000_000;

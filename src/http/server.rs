@@ -367,3 +367,50 @@ fn refuse(stream: TcpStream, refusal: &[u8]) {
     let _ = stream.try_write(refusal);
     drop(stream);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn deadlines_follow_heads_requests_and_idleness() {
+        let (head, idle) = (Duration::from_millis(500), Duration::from_millis(2000));
+        let activity = Arc::new(Activity::new());
+        // A fresh connection must send its head within the header-read timeout.
+        let fresh = activity.deadline(head, idle).unwrap();
+        assert_eq!(fresh, activity.at(0) + head);
+        // No deadline while a request runs.
+        let guard = activity.begin();
+        assert_eq!(activity.deadline(head, idle), None);
+        drop(guard);
+        // After the answer the connection is idle: the idle timeout from the last activity.
+        let after = activity.deadline(head, idle).unwrap();
+        let last = activity.at(activity.last_activity.load(Ordering::Relaxed));
+        assert_eq!(after, last + idle);
+        // The first byte of the next head starts the header-read timeout; more bytes do not
+        // move it.
+        activity.on_read();
+        let since = activity.head_since.load(Ordering::Relaxed);
+        assert_ne!(since, IDLE);
+        activity.on_read();
+        assert_eq!(activity.head_since.load(Ordering::Relaxed), since);
+        assert_eq!(
+            activity.deadline(head, idle),
+            Some(activity.at(since) + head)
+        );
+    }
+
+    #[test]
+    fn the_refusal_is_a_complete_problem_response() {
+        let text = String::from_utf8(refusal(7)).unwrap();
+        let (head, body) = text.split_once("\r\n\r\n").unwrap();
+        assert!(head.starts_with("HTTP/1.1 503 "));
+        assert!(head.contains(&format!("content-length: {}", body.len())));
+        let problem: serde_json::Value = serde_json::from_str(body).unwrap();
+        assert_eq!(
+            problem["type"],
+            "urn:phenoplan:problem:too-many-connections"
+        );
+        assert_eq!(problem["status"], 503);
+    }
+}
