@@ -5,11 +5,14 @@ mod helpers;
 
 mod durability;
 mod errors;
+mod faults;
 mod fields;
 mod measurements;
 mod model;
 mod openapi;
 mod operations;
+mod overload;
+mod soak;
 mod walkthrough;
 
 /// Defines one `#[tokio::test]` per backend for each listed `async fn name(Backend)`.
