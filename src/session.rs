@@ -14,8 +14,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec};
 use crate::fusion::{FusedObservation, FusionMode, NoiseModel, Reading, fuse_measurements};
-use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
-use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, plan_next};
+use crate::gp::{
+    ExactGp, FitOptions, FitResult, GpError, Hyperparameters, LENGTHSCALE_RANGE, MAX_NUGGET,
+    MeanSpec, OUTPUTSCALE_RANGE,
+};
+use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, Strategy, plan_next_within};
+use crate::work::{Interrupted, WorkBudget};
 
 /// A plot as the session sees it: its cell already resolved from any `position`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -98,7 +102,25 @@ pub enum SessionError {
     #[error("planning failed: {0}")]
     Plan(#[from] PlanError),
     #[error("GP computation failed: {0}")]
-    Gp(#[from] GpError),
+    Gp(GpError),
+    /// The request's deadline passed or it was cancelled while `phase` ran.
+    #[error("{cause} ({phase})")]
+    Interrupted {
+        cause: Interrupted,
+        phase: &'static str,
+    },
+}
+
+impl From<GpError> for SessionError {
+    fn from(err: GpError) -> Self {
+        match err {
+            GpError::Interrupted(cause) => SessionError::Interrupted {
+                cause,
+                phase: "GP computation",
+            },
+            other => SessionError::Gp(other),
+        }
+    }
 }
 
 impl SessionError {
@@ -164,8 +186,30 @@ fn check_positive(what: &'static str, pointer: &str, v: f64) -> Result<(), Sessi
     }
 }
 
+fn check_range(
+    what: &'static str,
+    pointer: &str,
+    v: f64,
+    (lo, hi): (f64, f64),
+) -> Result<(), SessionError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(invalid(
+            what,
+            pointer.into(),
+            format!("must lie in [{lo:e}, {hi:e}], got {v:e}"),
+        ))
+    }
+}
+
 fn validate_gp(gp: &GpConfig, dims: usize) -> Result<(), SessionError> {
-    check_positive("outputscale", "/gp/outputscale", gp.outputscale)?;
+    check_range(
+        "outputscale",
+        "/gp/outputscale",
+        gp.outputscale,
+        OUTPUTSCALE_RANGE,
+    )?;
     if gp.lengthscales.len() != dims {
         return Err(invalid(
             "lengthscales",
@@ -177,15 +221,14 @@ fn validate_gp(gp: &GpConfig, dims: usize) -> Result<(), SessionError> {
         ));
     }
     for (d, &l) in gp.lengthscales.iter().enumerate() {
-        check_positive("lengthscale", &format!("/gp/lengthscales/{d}"), l)?;
+        check_range(
+            "lengthscale",
+            &format!("/gp/lengthscales/{d}"),
+            l,
+            LENGTHSCALE_RANGE,
+        )?;
     }
-    if !(gp.nugget.is_finite() && gp.nugget >= 0.0) {
-        return Err(invalid(
-            "nugget",
-            "/gp/nugget".into(),
-            "must be a finite number >= 0",
-        ));
-    }
+    check_range("nugget", "/gp/nugget", gp.nugget, (0.0, MAX_NUGGET))?;
     if let MeanSpec::Fixed(m) = gp.mean
         && !m.is_finite()
     {
@@ -462,9 +505,62 @@ impl FieldSession {
         Mat::from_fn(plots.len(), dims, |i, d| self.features[(plots[i], d)])
     }
 
+    /// Number of observations the GP conditions on (non-holdout plots with readings): the n of
+    /// a fit.
+    pub fn observation_count(&self) -> usize {
+        self.fused.iter().filter(|f| f.is_some()).count()
+    }
+
+    /// Estimated peak working memory of [`FieldSession::fit`] in bytes: the covariance, its
+    /// factor and its inverse (n x n each) plus one scratch matrix.
+    pub fn fit_bytes(&self) -> u64 {
+        let n = self.observation_count() as u64;
+        n.saturating_mul(n).saturating_mul(4 * 8)
+    }
+
+    /// Estimated peak working memory of [`FieldSession::plan`] in bytes, before any of it is
+    /// allocated: the greedy selection's whitened candidates (n x eligible), one exact distance
+    /// table per waypoint and the start (4 headings x cells x u32), and the path covariance of
+    /// the region (at most every plot: n x plots, twice, plus the dense cache); naive plans:
+    /// the covariance of `distance` observations.
+    pub fn plan_bytes(&self, req: &PlanRequest) -> u64 {
+        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let plots = self.plot_count() as u64;
+        let cells = (self.field.layout().height() as u64) * (self.field.layout().width() as u64);
+        let p = req.p as u64;
+        let eligible = self.eligible_static_plots() as u64;
+        let greedy = 8 * n.saturating_mul(eligible);
+        let region = plots;
+        let covariance = 16 * (n + p).saturating_mul(region) + 8 * region.min(2048).pow(2);
+        let tables = (p + 1).saturating_mul(cells).saturating_mul(16);
+        match req.strategy {
+            Strategy::NaiveStatic | Strategy::NaiveMobile => {
+                let k = req.distance.unwrap_or(crate::plan::DEFAULT_NAIVE_DISTANCE) as u64;
+                let naive = 8 * k.saturating_mul(k) + 16 * (n + k).saturating_mul(k);
+                // Without a distance the max-entropy batch's c_min is computed first.
+                if req.distance.is_none() {
+                    naive.saturating_add(greedy).saturating_add(tables)
+                } else {
+                    naive
+                }
+            }
+            _ => greedy.saturating_add(tables).saturating_add(covariance),
+        }
+    }
+
+    /// Estimated peak working memory of predicting `plots` plots, in bytes.
+    pub fn predict_bytes(&self, plots: usize) -> u64 {
+        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let m = plots as u64;
+        let d = self.features.ncols() as u64;
+        8 * n.saturating_mul(512) + 8 * m.saturating_mul(d + 2)
+    }
+
     /// Fits the hyperparameters by maximum marginal likelihood on the current fused data.
-    /// Pure: the caller stores the result and then calls [`FieldSession::set_gp`].
-    pub fn fit(&self, opts: &FitOptions) -> Result<FitResult, SessionError> {
+    /// Pure: the caller stores the result and then calls [`FieldSession::set_gp`]. Stops with
+    /// [`SessionError::Interrupted`] once `budget` runs out (checked before every likelihood
+    /// evaluation).
+    pub fn fit(&self, opts: &FitOptions, budget: &WorkBudget) -> Result<FitResult, SessionError> {
         let plots = self.observed_plots();
         if plots.len() < 2 {
             return Err(SessionError::CannotFit(format!(
@@ -474,13 +570,15 @@ impl FieldSession {
         }
         let mean = self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default();
         let (x, y, v) = self.observations_of(&plots);
-        Ok(crate::gp::fit_hyperparameters(
-            x.as_ref(),
-            &y,
-            &v,
-            mean,
-            opts,
-        )?)
+        crate::gp::fit_hyperparameters_within(x.as_ref(), &y, &v, mean, opts, budget).map_err(|e| {
+            match e {
+                GpError::Interrupted(cause) => SessionError::Interrupted {
+                    cause,
+                    phase: "fitting the hyperparameters",
+                },
+                other => SessionError::Gp(other),
+            }
+        })
     }
 
     /// The GP configuration a fit result becomes, keeping the field's mean setting.
@@ -494,8 +592,9 @@ impl FieldSession {
         }
     }
 
-    /// Plans the next batch from the robot's pose.
-    pub fn plan(&self, req: &PlanRequest) -> Result<Plan, SessionError> {
+    /// Plans the next batch from the robot's pose, within `budget` and the request's own time
+    /// limit.
+    pub fn plan(&self, req: &PlanRequest, budget: &WorkBudget) -> Result<Plan, SessionError> {
         let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
         let model = PlanModel {
             gp,
@@ -505,7 +604,7 @@ impl FieldSession {
             static_var: self.config.noise.static_std.powi(2),
             mobile_var: self.config.noise.mobile_std.powi(2),
         };
-        Ok(plan_next(&self.field, &model, req)?)
+        Ok(plan_next_within(&self.field, &model, req, budget)?)
     }
 
     /// Number of plots a static batch may be chosen from (non-holdout, no static reading yet).
@@ -515,11 +614,24 @@ impl FieldSession {
             .count()
     }
 
-    /// Posterior mean and variance of the latent phenotype at the given plots.
-    pub fn predict(&self, plots: &[usize]) -> Result<Vec<Prediction>, SessionError> {
+    /// Posterior mean and variance of the latent phenotype at the given plots (in blocks,
+    /// checking `budget` before each).
+    pub fn predict(
+        &self,
+        plots: &[usize],
+        budget: &WorkBudget,
+    ) -> Result<Vec<Prediction>, SessionError> {
         let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
         let x = self.gather_features(plots);
-        let (mean, var) = gp.posterior_mean_variance(x.as_ref())?;
+        let (mean, var) = gp
+            .posterior_mean_variance_within(x.as_ref(), budget)
+            .map_err(|e| match e {
+                GpError::Interrupted(cause) => SessionError::Interrupted {
+                    cause,
+                    phase: "predicting",
+                },
+                other => SessionError::Gp(other),
+            })?;
         Ok(plots
             .iter()
             .zip(mean.into_iter().zip(var))

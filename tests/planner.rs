@@ -402,8 +402,9 @@ fn limits_stop_the_search_and_say_so() {
     assert!(!one.complete);
     assert_eq!(one.candidates, 1);
     check_max_entropy_shape(&fx, &req, &one);
-    // No time at all: either the best found in the first steps or a clear NoPathFound.
-    for planner in [Planner::Exact, Planner::Enumerate] {
+    // No time at all: the time limit bounds every phase, so either a path found in the first
+    // steps or a clear TimeLimit naming the phase (NoPathFound when the search had no time).
+    for planner in [Planner::Exact, Planner::Enumerate, Planner::Segmented] {
         let req = PlanRequest {
             time_limit: Duration::ZERO,
             ..request(pose, 4, 8, Strategy::MaxEntropy, planner)
@@ -411,16 +412,10 @@ fn limits_stop_the_search_and_say_so() {
         match plan_next(&fx.field, &fx.model(), &req) {
             Ok(plan) => check_max_entropy_shape(&fx, &req, &plan),
             Err(PlanError::NoPathFound { .. }) => {}
+            Err(PlanError::TimeLimit { phase }) => assert!(!phase.is_empty()),
             Err(e) => panic!("unexpected error {e}"),
         }
     }
-    // Segmented never fails for lack of time: legs fall back to shortest paths.
-    let req = PlanRequest {
-        time_limit: Duration::ZERO,
-        ..request(pose, 4, 8, Strategy::MaxEntropy, Planner::Segmented)
-    };
-    let plan = plan_next(&fx.field, &fx.model(), &req).unwrap();
-    check_max_entropy_shape(&fx, &req, &plan);
 }
 
 #[test]

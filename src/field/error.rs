@@ -20,7 +20,7 @@ pub enum FieldError {
     #[error("the layout has no free cell")]
     NoFreeCell,
     #[error("the layout has {cells} cells, more than the limit of {limit}")]
-    TooLarge { cells: usize, limit: usize },
+    TooLarge { cells: String, limit: usize },
     #[error("rows_ranges: {what} must be at least 1")]
     ZeroDimension { what: &'static str },
     #[error("rows_ranges: give exactly one of alley_every and alleys_after")]

@@ -60,15 +60,57 @@ pub struct FieldLayout {
 }
 
 impl FieldLayout {
-    /// Parses and validates a layout description.
+    /// Parses and validates a layout description (at most [`MAX_CELLS`] cells).
     pub fn from_spec(spec: &LayoutSpec) -> Result<Self, FieldError> {
+        Self::from_spec_within(spec, MAX_CELLS)
+    }
+
+    /// Like [`FieldLayout::from_spec`] with at most `max_cells` cells (capped at [`MAX_CELLS`]).
+    /// The cell count is computed arithmetically (checked) before anything is allocated.
+    pub fn from_spec_within(spec: &LayoutSpec, max_cells: usize) -> Result<Self, FieldError> {
+        let limit = max_cells.min(MAX_CELLS);
         match spec {
-            LayoutSpec::Grid(rows) => Self::from_grid(rows),
-            LayoutSpec::RowsRanges(rr) => Self::from_rows_ranges(rr),
+            LayoutSpec::Grid(rows) => Self::from_grid(rows, limit),
+            LayoutSpec::RowsRanges(rr) => Self::from_rows_ranges(rr, limit),
         }
     }
 
-    fn from_grid(rows: &[String]) -> Result<Self, FieldError> {
+    /// The number of cells a rows_ranges spec with nonzero dimensions describes, from its
+    /// numbers alone (`None`: beyond `usize`).
+    fn rows_ranges_cells(rr: &RowsRangesSpec) -> Result<Option<usize>, FieldError> {
+        let Some(width) = rr
+            .plot_columns
+            .checked_mul(2)
+            .and_then(|w| w.checked_sub(1))
+        else {
+            return Ok(None);
+        };
+        let alleys = match (rr.alley_every, &rr.alleys_after) {
+            (Some(0), None) => {
+                return Err(FieldError::ZeroDimension {
+                    what: "alley_every",
+                });
+            }
+            (Some(every), None) => (rr.ranges / every).checked_add(1),
+            (None, Some(list)) => Some(list.len()),
+            _ => return Err(FieldError::AlleySpec),
+        };
+        Ok(alleys
+            .and_then(|a| rr.ranges.checked_add(a))
+            .and_then(|h| h.checked_mul(width)))
+    }
+
+    fn too_large(cells: Option<usize>, limit: usize) -> Result<usize, FieldError> {
+        match cells {
+            Some(cells) if cells <= limit => Ok(cells),
+            _ => Err(FieldError::TooLarge {
+                cells: cells.map_or_else(|| "more than 2^64".into(), |c| c.to_string()),
+                limit,
+            }),
+        }
+    }
+
+    fn from_grid(rows: &[String], limit: usize) -> Result<Self, FieldError> {
         let height = rows.len();
         if height == 0 {
             return Err(FieldError::EmptyGrid);
@@ -77,13 +119,7 @@ impl FieldLayout {
         if width == 0 {
             return Err(FieldError::NoFreeCell);
         }
-        let cells = height.saturating_mul(width);
-        if cells > MAX_CELLS {
-            return Err(FieldError::TooLarge {
-                cells,
-                limit: MAX_CELLS,
-            });
-        }
+        let cells = Self::too_large(height.checked_mul(width), limit)?;
         let mut free = Vec::with_capacity(cells);
         for (row, line) in rows.iter().enumerate() {
             let len = line.chars().count();
@@ -105,7 +141,7 @@ impl FieldLayout {
         Self::checked(height, width, free, None)
     }
 
-    fn from_rows_ranges(spec: &RowsRangesSpec) -> Result<Self, FieldError> {
+    fn from_rows_ranges(spec: &RowsRangesSpec, limit: usize) -> Result<Self, FieldError> {
         if spec.plot_columns == 0 {
             return Err(FieldError::ZeroDimension {
                 what: "plot_columns",
@@ -115,14 +151,14 @@ impl FieldLayout {
             return Err(FieldError::ZeroDimension { what: "ranges" });
         }
         let ranges = spec.ranges;
+        // The size first, from the numbers alone: nothing below allocates more than it.
+        let cells = Self::too_large(Self::rows_ranges_cells(spec)?, limit)?;
         let alleys: Vec<usize> = match (spec.alley_every, &spec.alleys_after) {
-            (Some(0), None) => {
-                return Err(FieldError::ZeroDimension {
-                    what: "alley_every",
-                });
-            }
             (Some(every), None) => (0..=ranges / every).map(|k| k * every).collect(),
             (None, Some(list)) => {
+                if let Some(&value) = list.iter().find(|&&a| a > ranges) {
+                    return Err(FieldError::AlleyOutOfRange { value, ranges });
+                }
                 let mut sorted = list.clone();
                 sorted.sort_unstable();
                 for pair in sorted.windows(2) {
@@ -130,26 +166,22 @@ impl FieldLayout {
                         return Err(FieldError::DuplicateAlley { value: pair[0] });
                     }
                 }
-                if let Some(&value) = sorted.iter().find(|&&a| a > ranges) {
-                    return Err(FieldError::AlleyOutOfRange { value, ranges });
-                }
                 sorted
             }
             _ => return Err(FieldError::AlleySpec),
         };
         let height = ranges + alleys.len();
         let width = 2 * spec.plot_columns - 1;
-        let cells = height.saturating_mul(width);
-        if cells > MAX_CELLS {
-            return Err(FieldError::TooLarge {
-                cells,
-                limit: MAX_CELLS,
-            });
+        // range r (1-based) sits below every alley placed after fewer than r ranges (one merge
+        // over the sorted alleys, linear in ranges + alleys).
+        let mut range_rows = Vec::with_capacity(ranges);
+        let mut before = 0;
+        for r in 1..=ranges {
+            while before < alleys.len() && alleys[before] < r {
+                before += 1;
+            }
+            range_rows.push((r - 1) + before);
         }
-        // range r (1-based) sits below every alley placed after fewer than r ranges.
-        let range_rows: Vec<usize> = (1..=ranges)
-            .map(|r| (r - 1) + alleys.iter().filter(|&&a| a < r).count())
-            .collect();
         // alley k (sorted) after a ranges sits at grid row a + k.
         let mut alley_row = vec![false; height];
         for (k, &a) in alleys.iter().enumerate() {
@@ -193,6 +225,11 @@ impl FieldLayout {
     /// Number of grid columns.
     pub fn width(&self) -> usize {
         self.width
+    }
+
+    /// Number of free cells.
+    pub fn free_count(&self) -> usize {
+        self.free.iter().filter(|&&f| f).count()
     }
 
     /// True when `c` is inside the grid and free.
@@ -355,6 +392,41 @@ mod tests {
             FieldLayout::from_spec(&rr(0, 5, Some(1), None)),
             Err(FieldError::ZeroDimension { .. })
         ));
+    }
+
+    #[test]
+    fn huge_layouts_are_refused_from_their_numbers() {
+        for (columns, ranges) in [
+            (1, 1_000_000_000_000),
+            (1, 1 << 63),
+            (1, usize::MAX),
+            (usize::MAX, 1),
+            (1 << 62, 3),
+        ] {
+            assert!(
+                matches!(
+                    FieldLayout::from_spec(&rr(columns, ranges, Some(1), None)),
+                    Err(FieldError::TooLarge { .. })
+                ),
+                "{columns} x {ranges}"
+            );
+        }
+        let many = (0..=3000).collect::<Vec<_>>();
+        assert!(matches!(
+            FieldLayout::from_spec_within(&rr(1, 3000, None, Some(many.clone())), 6000),
+            Err(FieldError::TooLarge { .. })
+        ));
+        assert_eq!(
+            FieldLayout::from_spec_within(&rr(1, 3000, None, Some(many)), 6001)
+                .unwrap()
+                .height(),
+            6001
+        );
+        assert!(matches!(
+            FieldLayout::from_spec_within(&rr(2, 10, Some(5), None), 38),
+            Err(FieldError::TooLarge { .. })
+        ));
+        assert!(FieldLayout::from_spec_within(&rr(2, 10, Some(5), None), 39).is_ok());
     }
 
     #[test]

@@ -13,6 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use super::lbfgs::{LbfgsOptions, Objective, minimize};
 use super::lml::{Factored, factorise};
+use crate::work::{Interrupted, WorkBudget};
+
 use super::{
     GpError, Hyperparameters, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
 };
@@ -73,12 +75,17 @@ impl Problem<'_> {
 
     fn hyper(&self, theta: &[f64]) -> Hyperparameters {
         let d = self.dim();
+        // Clamped against exp(ln x) rounding one ulp past the accepted range.
+        let clamp = |v: f64, (lo, hi): (f64, f64)| v.clamp(lo, hi);
         Hyperparameters {
-            outputscale: theta[0].exp(),
-            lengthscales: theta[1..=d].iter().map(|v| v.exp()).collect(),
+            outputscale: clamp(theta[0].exp(), super::OUTPUTSCALE_RANGE),
+            lengthscales: theta[1..=d]
+                .iter()
+                .map(|v| clamp(v.exp(), super::LENGTHSCALE_RANGE))
+                .collect(),
             nugget: match self.fix_nugget {
                 Some(v) => v,
-                None => theta[d + 1].exp(),
+                None => theta[d + 1].exp().min(super::MAX_NUGGET),
             },
         }
     }
@@ -88,10 +95,20 @@ impl Problem<'_> {
 struct NegLml<'p, 'a> {
     problem: &'p Problem<'a>,
     last: Option<(Hyperparameters, Vec<f64>, Factored)>,
+    budget: &'p WorkBudget,
+    /// Set once the budget ran out; every later evaluation fails at once.
+    interrupted: Option<Interrupted>,
 }
 
 impl Objective for NegLml<'_, '_> {
     fn value(&mut self, theta: &[f64]) -> Option<f64> {
+        if let Err(e) = self.budget.check() {
+            self.interrupted = Some(e);
+        }
+        if self.interrupted.is_some() {
+            self.last = None;
+            return None;
+        }
         let h = self.problem.hyper(theta);
         let x_scaled = h.kernel().scaled_rows(self.problem.x_raw);
         let factored = factorise(
@@ -134,6 +151,19 @@ pub fn fit_hyperparameters(
     noise_var: &[f64],
     mean: MeanSpec,
     opts: &FitOptions,
+) -> Result<FitResult, GpError> {
+    fit_hyperparameters_within(x, y, noise_var, mean, opts, &WorkBudget::unlimited())
+}
+
+/// [`fit_hyperparameters`] that checks `budget` before every likelihood evaluation and stops
+/// with [`GpError::Interrupted`] once it has run out.
+pub fn fit_hyperparameters_within(
+    x: MatRef<'_, f64>,
+    y: &[f64],
+    noise_var: &[f64],
+    mean: MeanSpec,
+    opts: &FitOptions,
+    budget: &WorkBudget,
 ) -> Result<FitResult, GpError> {
     let n = x.nrows();
     let d = x.ncols();
@@ -196,7 +226,17 @@ pub fn fit_hyperparameters(
         hi.push((1e3 * vy).ln());
         start.push((1e-3 * vy).ln());
     }
+    // The box never leaves the accepted ranges, so every fit result is a valid configuration.
+    let (s_lo, s_hi) = super::OUTPUTSCALE_RANGE;
+    let (l_lo, l_hi) = super::LENGTHSCALE_RANGE;
     for i in 0..start.len() {
+        let (min, max) = match i {
+            0 => (s_lo, s_hi),
+            i if i <= d => (l_lo, l_hi),
+            _ => (f64::MIN_POSITIVE, super::MAX_NUGGET),
+        };
+        lo[i] = lo[i].clamp(min.ln(), max.ln());
+        hi[i] = hi[i].clamp(min.ln(), max.ln());
         start[i] = start[i].clamp(lo[i], hi[i]);
     }
     let problem = Problem {
@@ -223,6 +263,8 @@ pub fn fit_hyperparameters(
     let mut objective = NegLml {
         problem: &problem,
         last: None,
+        budget,
+        interrupted: None,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let ln10 = std::f64::consts::LN_10;
@@ -243,8 +285,11 @@ pub fn fit_hyperparameters(
         }
         let first = start_index == 0 || best.is_none();
         let settings = if first { &lbfgs } else { &screen };
-        let Some(mut out) = minimize(&mut objective, &theta, &problem.lo, &problem.hi, settings)
-        else {
+        let started = minimize(&mut objective, &theta, &problem.lo, &problem.hi, settings);
+        if let Some(e) = objective.interrupted {
+            return Err(e.into());
+        }
+        let Some(mut out) = started else {
             continue;
         };
         let beats_best = |f: f64| best.as_ref().is_none_or(|(_, b)| f < *b);
@@ -253,8 +298,11 @@ pub fn fit_hyperparameters(
                 max_iterations: opts.max_iterations.saturating_sub(out.iterations),
                 ..lbfgs
             };
-            if let Some(more) = minimize(&mut objective, &out.x, &problem.lo, &problem.hi, &polish)
-            {
+            let polished = minimize(&mut objective, &out.x, &problem.lo, &problem.hi, &polish);
+            if let Some(e) = objective.interrupted {
+                return Err(e.into());
+            }
+            if let Some(more) = polished {
                 out = super::lbfgs::LbfgsOutcome {
                     iterations: out.iterations + more.iterations,
                     evaluations: out.evaluations + more.evaluations,

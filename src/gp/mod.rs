@@ -20,13 +20,22 @@ mod posterior;
 pub use cholesky::IncrementalCholesky;
 pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};
 pub use exact::ExactGp;
-pub use fit::{FitOptions, FitResult, fit_hyperparameters};
+pub use fit::{FitOptions, FitResult, fit_hyperparameters, fit_hyperparameters_within};
 
 pub use kernel::Matern32;
 pub use lml::LmlGradient;
 pub use posterior::ConditionalVariance;
 
 use serde::{Deserialize, Serialize};
+
+/// Accepted outputscales s: below, kernel entries approach the subnormal range and every
+/// factorisation fails; above, s times a squared feature distance overflows.
+pub const OUTPUTSCALE_RANGE: (f64, f64) = (1e-12, 1e24);
+/// Accepted lengthscales l_d: with features of magnitude at most 1e12 the scaled distances
+/// x / l stay finite (and representable when squared) inside this range.
+pub const LENGTHSCALE_RANGE: (f64, f64) = (1e-12, 1e12);
+/// Largest accepted nugget (the square of the largest accepted reading magnitude).
+pub const MAX_NUGGET: f64 = 1e24;
 
 /// Kernel and noise hyperparameters: k(x, x') = s (1 + sqrt(3) r) exp(-sqrt(3) r) with
 /// r^2 = sum_d ((x_d - x'_d) / l_d)^2, plus the nugget sigma_n^2 added to every observation.
@@ -41,7 +50,8 @@ pub struct Hyperparameters {
 }
 
 impl Hyperparameters {
-    /// Checks positivity and finiteness; `dim` is the expected number of lengthscales.
+    /// Checks that every value lies in its accepted range ([`OUTPUTSCALE_RANGE`],
+    /// [`LENGTHSCALE_RANGE`], 0..=[`MAX_NUGGET`]); `dim` is the expected number of lengthscales.
     pub fn validate(&self, dim: usize) -> Result<(), GpError> {
         if self.lengthscales.len() != dim {
             return Err(GpError::Dimension {
@@ -50,21 +60,22 @@ impl Hyperparameters {
                 got: self.lengthscales.len(),
             });
         }
-        if !self.outputscale.is_finite() || self.outputscale <= 0.0 {
+        let within = |v: f64, (lo, hi): (f64, f64)| v.is_finite() && (lo..=hi).contains(&v);
+        if !within(self.outputscale, OUTPUTSCALE_RANGE) {
             return Err(GpError::InvalidHyperparameter {
                 name: "outputscale".into(),
                 value: self.outputscale,
             });
         }
         for (d, &l) in self.lengthscales.iter().enumerate() {
-            if !l.is_finite() || l <= 0.0 {
+            if !within(l, LENGTHSCALE_RANGE) {
                 return Err(GpError::InvalidHyperparameter {
                     name: format!("lengthscales[{d}]"),
                     value: l,
                 });
             }
         }
-        if !self.nugget.is_finite() || self.nugget < 0.0 {
+        if !within(self.nugget, (0.0, MAX_NUGGET)) {
             return Err(GpError::InvalidHyperparameter {
                 name: "nugget".into(),
                 value: self.nugget,
@@ -176,6 +187,9 @@ pub enum GpError {
     /// Fitting could not produce a finite likelihood from any start.
     #[error("hyperparameter fit failed: {reason}")]
     FitFailed { reason: String },
+    /// The request's deadline passed or it was cancelled ([`crate::work::WorkBudget`]).
+    #[error(transparent)]
+    Interrupted(#[from] crate::work::Interrupted),
 }
 
 /// Rejects NaN/inf in a slice.

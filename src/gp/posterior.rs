@@ -6,6 +6,7 @@ use faer::{Accum, Mat, MatRef, Par};
 
 use super::cholesky::{IncrementalCholesky, MIN_PIVOT_REL, solve_lower_in_place};
 use super::{ExactGp, GpError, check_finite_mat, check_finite_slice, check_noise};
+use crate::work::WorkBudget;
 
 /// Query points whitened at once by `posterior_mean_variance`.
 const QUERY_BLOCK: usize = 512;
@@ -39,6 +40,15 @@ impl ExactGp {
         &self,
         x_star: MatRef<'_, f64>,
     ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+        self.posterior_mean_variance_within(x_star, &WorkBudget::unlimited())
+    }
+
+    /// [`ExactGp::posterior_mean_variance`], checking `budget` before every block of queries.
+    pub fn posterior_mean_variance_within(
+        &self,
+        x_star: MatRef<'_, f64>,
+        budget: &WorkBudget,
+    ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
         self.check_query("query points", x_star)?;
         let m = x_star.nrows();
         let s = self.kernel.diag_value();
@@ -52,6 +62,7 @@ impl ExactGp {
         let mut var = Vec::with_capacity(m);
         // query blocks bound the memory of V (n x QUERY_BLOCK) for large query sets
         for block in scaled.chunks(QUERY_BLOCK * d) {
+            budget.check()?;
             let v = self.whiten_scaled(block);
             for j in 0..v.ncols() {
                 let col = v
@@ -181,10 +192,34 @@ struct Step {
 impl<'a> ConditionalVariance<'a> {
     /// Prepares the candidates (rows of `candidates`): O(n^2 m) once.
     pub fn new(gp: &'a ExactGp, candidates: MatRef<'_, f64>) -> Result<Self, GpError> {
+        Self::new_within(gp, candidates, &WorkBudget::unlimited())
+    }
+
+    /// [`ConditionalVariance::new`], whitening the candidates in blocks and checking `budget`
+    /// before each.
+    pub fn new_within(
+        gp: &'a ExactGp,
+        candidates: MatRef<'_, f64>,
+        budget: &WorkBudget,
+    ) -> Result<Self, GpError> {
         gp.check_query("candidate points", candidates)?;
         let candidates_scaled = gp.kernel.scaled_rows(candidates);
         let m = candidates.nrows();
-        let v_c = gp.whiten_scaled(&candidates_scaled);
+        let d = gp.dim().max(1);
+        let v_c = if m <= QUERY_BLOCK {
+            budget.check()?;
+            gp.whiten_scaled(&candidates_scaled)
+        } else {
+            let mut v_c = Mat::<f64>::zeros(gp.len(), m);
+            for (b, block) in candidates_scaled.chunks(QUERY_BLOCK * d).enumerate() {
+                budget.check()?;
+                let v = gp.whiten_scaled(block);
+                v_c.as_mut()
+                    .submatrix_mut(0, b * QUERY_BLOCK, v.nrows(), v.ncols())
+                    .copy_from(v.as_ref());
+            }
+            v_c
+        };
         let s = gp.kernel.diag_value();
         let variances = (0..m)
             .map(|j| {

@@ -21,6 +21,10 @@ pub const DEFAULT_MAX_PLAN_TIME_MS: u64 = 30_000;
 pub const DEFAULT_PLAN_TIME_MS: u64 = 5_000;
 pub const DEFAULT_REQUEST_TIMEOUT_MS: u64 = 60_000;
 pub const DEFAULT_MAX_PAGE: usize = 10_000;
+pub const DEFAULT_MAX_CELLS: usize = crate::field::MAX_CELLS;
+pub const DEFAULT_MAX_DISTANCE: usize = 2_000;
+pub const DEFAULT_MAX_FIT_OBSERVATIONS: usize = 5_000;
+pub const DEFAULT_MAX_REQUEST_BYTES: u64 = 2 * 1024 * 1024 * 1024;
 
 /// Limits on what one request may ask for. Each has a flag and an env var.
 #[derive(Args, Clone, Debug, PartialEq, Eq)]
@@ -58,6 +62,20 @@ pub struct Limits {
     /// Largest page of GET .../measurements.
     #[arg(long, env = "PHENOPLAN_MAX_PAGE", default_value_t = DEFAULT_MAX_PAGE)]
     pub max_page: usize,
+    /// Most grid cells one field's layout may have (at most 4,194,304).
+    #[arg(long, env = "PHENOPLAN_MAX_CELLS", default_value_t = DEFAULT_MAX_CELLS,
+        value_parser = parse_max_cells)]
+    pub max_cells: usize,
+    /// Largest `distance` (moves) of a naive_static / naive_mobile plan.
+    #[arg(long, env = "PHENOPLAN_MAX_DISTANCE", default_value_t = DEFAULT_MAX_DISTANCE)]
+    pub max_distance: usize,
+    /// Most fused observations (plots with readings) a fit may use (422 above).
+    #[arg(long, env = "PHENOPLAN_MAX_FIT_OBSERVATIONS", default_value_t = DEFAULT_MAX_FIT_OBSERVATIONS)]
+    pub max_fit_observations: usize,
+    /// Largest working memory one fit, plan or predict may need, estimated before it starts
+    /// (422 above).
+    #[arg(long, env = "PHENOPLAN_MAX_REQUEST_BYTES", default_value_t = DEFAULT_MAX_REQUEST_BYTES)]
+    pub max_request_bytes: u64,
 }
 
 impl Default for Limits {
@@ -74,7 +92,21 @@ impl Default for Limits {
             default_plan_time_ms: DEFAULT_PLAN_TIME_MS,
             request_timeout_ms: DEFAULT_REQUEST_TIMEOUT_MS,
             max_page: DEFAULT_MAX_PAGE,
+            max_cells: DEFAULT_MAX_CELLS,
+            max_distance: DEFAULT_MAX_DISTANCE,
+            max_fit_observations: DEFAULT_MAX_FIT_OBSERVATIONS,
+            max_request_bytes: DEFAULT_MAX_REQUEST_BYTES,
         }
+    }
+}
+
+/// `--max-cells`: 1 to [`crate::field::MAX_CELLS`].
+fn parse_max_cells(s: &str) -> Result<usize, String> {
+    let v: usize = s.parse().map_err(|e| format!("{e}"))?;
+    if (1..=crate::field::MAX_CELLS).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("must be 1 to {}", crate::field::MAX_CELLS))
     }
 }
 

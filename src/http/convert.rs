@@ -155,6 +155,42 @@ pub fn planner(p: PlannerBody) -> Planner {
     }
 }
 
+/// 422 `time-limit`: a plan's own time limit passed before any path existed.
+pub fn time_limit(detail: String) -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "time-limit",
+        "The plan's time limit was reached before a path was found",
+        format!("{detail}; raise time_limit_ms, or lower p or slack"),
+    )
+    .at("/time_limit_ms")
+}
+
+/// 408 `timeout`: the request's deadline passed (or the request ended) while `phase` ran; the
+/// work was stopped and the field released.
+pub fn timed_out(phase: &str) -> ApiError {
+    ApiError::new(
+        StatusCode::REQUEST_TIMEOUT,
+        "timeout",
+        "The request took too long",
+        format!(
+            "the request timeout (--request-timeout-ms) passed while {phase}; the work was stopped"
+        ),
+    )
+}
+
+/// 422 when the estimated working memory of a request exceeds --max-request-bytes.
+pub fn too_much_memory(pointer: &str, what: &str, bytes: u64, limit: u64) -> ApiError {
+    ApiError::validation(
+        pointer,
+        format!(
+            "{what} would need about {} MiB of working memory, more than the {} MiB this server allows per request (see --max-request-bytes)",
+            bytes.div_ceil(1 << 20),
+            limit / (1 << 20)
+        ),
+    )
+}
+
 /// 409 for a field that cannot plan or predict yet.
 pub fn not_fitted(field: &str) -> ApiError {
     ApiError::conflict(
@@ -176,6 +212,10 @@ impl From<PlanError> for ApiError {
                 "The request is not valid",
                 err.to_string(),
             ),
+            PlanError::DistanceTooLong { .. } => ApiError::validation("/distance", err.to_string()),
+            PlanError::TimeLimit { .. } => time_limit(err.to_string()),
+            PlanError::Cancelled { phase } => timed_out(&phase),
+            PlanError::Gp(crate::gp::GpError::Interrupted(_)) => timed_out("planning"),
             PlanError::NoPathFound { .. } => ApiError::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "no-path",
@@ -193,6 +233,7 @@ impl From<SessionError> for ApiError {
             SessionError::NotFitted => ApiError::conflict("not-fitted", err.to_string()),
             SessionError::CannotFit(reason) => ApiError::conflict("cannot-fit", reason),
             SessionError::Plan(e) => e.into(),
+            SessionError::Interrupted { phase, .. } => timed_out(phase),
             e @ (SessionError::InvalidConfig { .. }
             | SessionError::Field(_)
             | SessionError::InvalidReading { .. }) => {

@@ -13,15 +13,17 @@ use axum::extract::{Path, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::IntoResponse;
 
+use super::config::Limits;
 use super::dto::{
     CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize, LayoutBody, MeanBody,
     PlotInfo,
 };
 use super::error::{ApiError, Problem};
 use super::extract::ApiJson;
-use super::measurements::{MAX_ABS_VALUE, MAX_ID_LEN};
+use super::measurements::{MAX_ABS_VALUE, MAX_ID_LEN, has_control};
 use super::state::{AppState, FieldConfigJson, FieldMeta, unknown_field};
 use crate::field::{Field, FieldError, FieldLayout, LayoutSpec, RowsRangesSpec};
+use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, OUTPUTSCALE_RANGE};
 use crate::store::{NewField, StoredField};
 
 /// Create a field.
@@ -40,7 +42,7 @@ pub async fn create_field(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<CreateField>,
 ) -> Result<impl IntoResponse, ApiError> {
-    let config = validate_field(&body, state.limits.max_plots)?;
+    let config = validate_field(&body, &state.limits)?;
     let hyperparameters_json = config.gp.as_ref().map(to_json).transpose()?;
     let stored = state
         .store
@@ -201,9 +203,28 @@ fn positive(value: f64, pointer: String, what: &str) -> Result<(), ApiError> {
     }
 }
 
+/// A 422 at `pointer` unless `lo <= value <= hi`.
+fn in_range(value: f64, (lo, hi): (f64, f64), pointer: String, what: &str) -> Result<(), ApiError> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(ApiError::validation(
+            pointer,
+            format!(
+                "{what} must lie in [{lo:e}, {hi:e}] (the kernel is not computable beyond), got {value:e}"
+            ),
+        ))
+    }
+}
+
 /// Checks GP hyperparameters for `features` feature dimensions; `at` is the pointer prefix.
 pub fn validate_gp(gp: &GpBody, features: usize, at: &str) -> Result<(), ApiError> {
-    positive(gp.outputscale, format!("{at}/outputscale"), "outputscale")?;
+    in_range(
+        gp.outputscale,
+        OUTPUTSCALE_RANGE,
+        format!("{at}/outputscale"),
+        "outputscale",
+    )?;
     if gp.lengthscales.len() != features {
         return Err(ApiError::validation(
             format!("{at}/lengthscales"),
@@ -214,14 +235,19 @@ pub fn validate_gp(gp: &GpBody, features: usize, at: &str) -> Result<(), ApiErro
         ));
     }
     for (d, l) in gp.lengthscales.iter().enumerate() {
-        positive(*l, format!("{at}/lengthscales/{d}"), "a lengthscale")?;
+        in_range(
+            *l,
+            LENGTHSCALE_RANGE,
+            format!("{at}/lengthscales/{d}"),
+            "a lengthscale",
+        )?;
     }
-    if !(gp.nugget.is_finite() && gp.nugget >= 0.0 && gp.nugget <= MAX_ABS_VALUE) {
-        return Err(ApiError::validation(
-            format!("{at}/nugget"),
-            format!("nugget must be finite and >= 0, got {}", gp.nugget),
-        ));
-    }
+    in_range(
+        gp.nugget,
+        (0.0, MAX_NUGGET),
+        format!("{at}/nugget"),
+        "nugget",
+    )?;
     if let MeanBody::Fixed(m) = gp.mean
         && !(m.is_finite() && m.abs() <= MAX_ABS_VALUE)
     {
@@ -231,6 +257,20 @@ pub fn validate_gp(gp: &GpBody, features: usize, at: &str) -> Result<(), ApiErro
         ));
     }
     Ok(())
+}
+
+/// Where in the create body a layout error points (the member of the layout when known).
+fn layout_pointer(layout: &LayoutBody, err: &FieldError) -> String {
+    match (layout, err) {
+        (LayoutBody::RowsRanges(_), FieldError::ZeroDimension { what }) => {
+            format!("/layout/rows_ranges/{what}")
+        }
+        (LayoutBody::RowsRanges(_), FieldError::AlleyOutOfRange { .. })
+        | (LayoutBody::RowsRanges(_), FieldError::DuplicateAlley { .. }) => {
+            "/layout/rows_ranges/alleys_after".into()
+        }
+        _ => "/layout".into(),
+    }
 }
 
 fn field_error_pointer(err: &FieldError) -> String {
@@ -244,11 +284,12 @@ fn field_error_pointer(err: &FieldError) -> String {
 }
 
 /// Validates a create request and resolves it into the stored configuration.
-pub fn validate_field(body: &CreateField, max_plots: usize) -> Result<FieldConfigJson, ApiError> {
-    if body.name.trim().is_empty() || body.name.len() > MAX_ID_LEN {
+pub fn validate_field(body: &CreateField, limits: &Limits) -> Result<FieldConfigJson, ApiError> {
+    let max_plots = limits.max_plots;
+    if body.name.trim().is_empty() || body.name.len() > MAX_ID_LEN || has_control(&body.name) {
         return Err(ApiError::validation(
             "/name",
-            format!("name must be 1 to {MAX_ID_LEN} bytes and not blank"),
+            format!("name must be 1 to {MAX_ID_LEN} bytes, not blank, without control characters"),
         ));
     }
     if body.features.is_empty() {
@@ -259,10 +300,16 @@ pub fn validate_field(body: &CreateField, max_plots: usize) -> Result<FieldConfi
     }
     let mut names = HashSet::new();
     for (k, name) in body.features.iter().enumerate() {
-        if name.is_empty() || !names.insert(name.as_str()) {
+        if name.is_empty()
+            || name.len() > MAX_ID_LEN
+            || has_control(name)
+            || !names.insert(name.as_str())
+        {
             return Err(ApiError::validation(
                 format!("/features/{k}"),
-                format!("feature name {name:?} is empty or repeated"),
+                format!(
+                    "feature name {name:?} is empty, repeated, longer than {MAX_ID_LEN} bytes or holds a control character"
+                ),
             ));
         }
     }
@@ -294,15 +341,20 @@ pub fn validate_field(body: &CreateField, max_plots: usize) -> Result<FieldConfi
             ),
         ));
     }
-    let layout = FieldLayout::from_spec(&layout_spec(&body.layout))
-        .map_err(|e| ApiError::validation("/layout", e.to_string()))?;
+    let layout = FieldLayout::from_spec_within(&layout_spec(&body.layout), limits.max_cells)
+        .map_err(|e| match e {
+            FieldError::TooLarge { .. } => {
+                ApiError::validation("/layout", format!("{e} (see --max-cells)"))
+            }
+            e => ApiError::validation(layout_pointer(&body.layout, &e), e.to_string()),
+        })?;
     let mut ids = HashMap::new();
     let mut plots = Vec::with_capacity(body.plots.len());
     for (i, p) in body.plots.iter().enumerate() {
-        if p.id.is_empty() || p.id.len() > MAX_ID_LEN {
+        if p.id.is_empty() || p.id.len() > MAX_ID_LEN || has_control(&p.id) {
             return Err(ApiError::validation(
                 format!("/plots/{i}/id"),
-                format!("plot id must be 1 to {MAX_ID_LEN} bytes"),
+                format!("plot id must be 1 to {MAX_ID_LEN} bytes without control characters"),
             ));
         }
         if let Some(first) = ids.insert(p.id.as_str(), i) {

@@ -9,6 +9,7 @@ use std::time::Instant;
 
 use axum::Json;
 use axum::extract::{Path, State};
+use axum::http::StatusCode;
 
 use super::convert;
 use super::dto::{FitBody, FitResponse};
@@ -38,9 +39,29 @@ pub async fn fit(
     OptionalJson(body): OptionalJson<FitBody>,
 ) -> Result<Json<FitResponse>, ApiError> {
     let opts = fit_options(&body)?;
+    let (max_n, max_bytes) = (
+        state.limits.max_fit_observations,
+        state.limits.max_request_bytes,
+    );
     let started = Instant::now();
-    let ((gp, lml, iterations), _) = with_session(&state, &id, None, move |session, _, _budget| {
-        let result = session.fit(&opts)?;
+    let ((gp, lml, iterations), _) = with_session(&state, &id, None, move |session, _, budget| {
+        let n = session.observation_count();
+        if n > max_n {
+            return Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "too-many-observations",
+                "Too many observations to fit",
+                format!(
+                    "the field has {n} observed plots, a fit may use at most {max_n} (see --max-fit-observations)"
+                ),
+            )
+            .at(""));
+        }
+        let bytes = session.fit_bytes();
+        if bytes > max_bytes {
+            return Err(convert::too_much_memory("", "this fit", bytes, max_bytes));
+        }
+        let result = session.fit(&opts, budget)?;
         let gp = convert::gp_body(&session.gp_config_from_fit(&result));
         Ok((gp, result.log_marginal_likelihood, result.iterations))
     })

@@ -64,7 +64,7 @@ pub async fn map_svg(
     let last_plan = state.store.last_plan(&id).await?;
     let plan: Option<PlanResponse> =
         last_plan.and_then(|p| serde_json::from_str(&p.response_json).ok());
-    let (svg, _) = with_session(&state, &id, None, move |session, meta, _budget| {
+    let (svg, _) = with_session(&state, &id, None, move |session, meta, budget| {
         let n = session.plot_count();
         let mut statics = vec![0usize; n];
         let mut mobiles = vec![0usize; n];
@@ -82,7 +82,7 @@ pub async fn map_svg(
             _ => {
                 let all: Vec<usize> = (0..n).collect();
                 session
-                    .predict(&all)?
+                    .predict(&all, budget)?
                     .into_iter()
                     .map(|p| {
                         Some(if layer == MapLayer::Std {

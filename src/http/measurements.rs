@@ -22,6 +22,12 @@ use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
 pub const MAX_ABS_VALUE: f64 = 1e12;
 /// Longest accepted id or timestamp string.
 pub const MAX_ID_LEN: usize = 200;
+
+/// True when `s` holds a control character (NUL, newline, DEL, ...): never valid in an id or a
+/// name (PostgreSQL cannot store NUL in text, and logs would be forged by newlines).
+pub fn has_control(s: &str) -> bool {
+    s.chars().any(char::is_control)
+}
 const DEFAULT_PAGE: usize = 1000;
 
 /// Append a batch of readings.
@@ -102,12 +108,12 @@ pub fn validate_batch(
         ];
         for (member, value) in strings {
             if let Some(s) = value
-                && (s.is_empty() || s.len() > MAX_ID_LEN)
+                && (s.is_empty() || s.len() > MAX_ID_LEN || has_control(s))
             {
                 return Err(ApiError::validation(
                     at(member),
                     format!(
-                        "{member} must be 1 to {MAX_ID_LEN} bytes long, got {}",
+                        "{member} must be 1 to {MAX_ID_LEN} bytes long without control characters, got {} bytes",
                         s.len()
                     ),
                 ));

@@ -43,16 +43,23 @@ pub async fn plan(
     ApiJson(body): ApiJson<PlanBody>,
 ) -> Result<Json<PlanResponse>, ApiError> {
     let request = plan_request(&body, &state)?;
+    let max_bytes = state.limits.max_request_bytes;
     let expect_version = if_match(&headers)?;
-    let (mut response, version) = with_session(
-        &state,
-        &id,
-        expect_version,
-        move |session, meta, _budget| {
+    let (mut response, version) =
+        with_session(&state, &id, expect_version, move |session, meta, budget| {
             if !session.is_fitted() {
                 return Err(convert::not_fitted(&meta.id));
             }
-            let plan = session.plan(&request)?;
+            let bytes = session.plan_bytes(&request);
+            if bytes > max_bytes {
+                let at = if request.distance.is_some() {
+                    "/distance"
+                } else {
+                    "/p"
+                };
+                return Err(convert::too_much_memory(at, "this plan", bytes, max_bytes));
+            }
+            let plan = session.plan(&request, budget)?;
             let id_of = |plot: usize| session.plot_id(plot).to_string();
             Ok(PlanResponse {
                 plan_id: 0,
@@ -75,9 +82,8 @@ pub async fn plan(
                 elapsed_ms: plan.elapsed.as_secs_f64() * 1e3,
                 version: 0,
             })
-        },
-    )
-    .await?;
+        })
+        .await?;
     response.version = version;
     if !response.score.is_finite() {
         return Err(ApiError::internal(format!(
@@ -159,13 +165,14 @@ pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, Ap
         1,
         limits.max_plan_time_ms.into(),
     )?;
-    if let Some(d) = body.distance
-        && d == 0
-    {
-        return Err(ApiError::validation(
-            "/distance",
-            "distance must be at least 1",
-        ));
+    if let Some(d) = body.distance {
+        within(
+            "distance",
+            "--max-distance",
+            d as i128,
+            1,
+            limits.max_distance as i128,
+        )?;
     }
     let [r, c] = body.pose.cell;
     let pose = Pose::new((r, c), convert::heading(body.pose.heading));

@@ -39,19 +39,26 @@ pub async fn predict(
 ) -> Result<Json<PredictResponse>, ApiError> {
     let meta = state.field_meta(&id).await?;
     let (wanted, truth) = resolve(&meta, &body)?;
+    let max_bytes = state.limits.max_request_bytes;
     let expect_version = super::plan::if_match(&headers)?;
-    let ((predictions, mae), version) = with_session(
-        &state,
-        &id,
-        expect_version,
-        move |session, meta, _budget| {
+    let ((predictions, mae), version) =
+        with_session(&state, &id, expect_version, move |session, meta, budget| {
             if !session.is_fitted() {
                 return Err(convert::not_fitted(&meta.id));
             }
             // Predict the requested plots and the truth's plots in one call.
             let mut plots = wanted.clone();
             plots.extend(truth.iter().map(|(p, _)| *p));
-            let all = session.predict(&plots)?;
+            let bytes = session.predict_bytes(plots.len());
+            if bytes > max_bytes {
+                return Err(convert::too_much_memory(
+                    "/plot_ids",
+                    "this prediction",
+                    bytes,
+                    max_bytes,
+                ));
+            }
+            let all = session.predict(&plots, budget)?;
             if all
                 .iter()
                 .any(|p| !(p.mean.is_finite() && p.variance.is_finite()))
@@ -78,9 +85,8 @@ pub async fn predict(
                 })
                 .collect();
             Ok((predictions, mae))
-        },
-    )
-    .await?;
+        })
+        .await?;
     Ok(Json(PredictResponse {
         predictions,
         mae,
@@ -101,18 +107,34 @@ fn resolve(meta: &FieldMeta, body: &PredictBody) -> Result<Targets, ApiError> {
                 "give plot_ids or holdout: true, not both",
             ));
         }
-        Some(ids) => ids
-            .iter()
-            .enumerate()
-            .map(|(i, id)| {
-                meta.plot_index(id).ok_or_else(|| {
+        Some(ids) => {
+            // Bounded before anything is looked up: the answer has at most one row per plot.
+            if ids.len() > plots.len() {
+                return Err(ApiError::validation(
+                    "/plot_ids",
+                    format!(
+                        "{} plot ids given, the field has {} plots",
+                        ids.len(),
+                        plots.len()
+                    ),
+                ));
+            }
+            let mut seen = vec![false; plots.len()];
+            let mut wanted = Vec::with_capacity(ids.len());
+            for (i, id) in ids.iter().enumerate() {
+                let plot = meta.plot_index(id).ok_or_else(|| {
                     ApiError::validation(
                         format!("/plot_ids/{i}"),
                         format!("unknown plot id {id:?}"),
                     )
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?,
+                })?;
+                // Duplicates are answered once, at their first position.
+                if !std::mem::replace(&mut seen[plot], true) {
+                    wanted.push(plot);
+                }
+            }
+            wanted
+        }
         None if body.holdout => (0..plots.len()).filter(|&p| plots[p].holdout).collect(),
         None => (0..plots.len()).collect(),
     };

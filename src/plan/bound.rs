@@ -24,14 +24,17 @@ use crate::field::Heading;
 use crate::field::distance::UNREACHABLE;
 use crate::gp::IncrementalCholesky;
 
-use super::PlanError;
 use super::score::Scorer;
 use super::space::{NO_OBS, OUT_OF_REGION, Space};
+use super::{PlanError, checkpoint};
+use crate::work::WorkBudget;
 
 /// Goal counts up to this use the mask-aware table (2^k masks per state).
 pub(crate) const MASK_GOAL_LIMIT: usize = 6;
 /// Per-goal tables are kept while goals x states x (budget + 1) stays under this many entries.
 const PER_GOAL_TABLE_ENTRIES: usize = 1 << 24;
+
+const PHASE: &str = "building the bound tables";
 
 /// Upper bounds on the score still to come; see the module doc.
 pub(crate) struct FutureBound {
@@ -50,6 +53,7 @@ enum Tables {
 }
 
 impl FutureBound {
+    #[cfg(test)]
     /// The bound of `space`, mask-aware up to `mask_goal_limit` goals (the search passes
     /// [`MASK_GOAL_LIMIT`]; tests compare both kinds).
     pub(crate) fn new(
@@ -57,12 +61,24 @@ impl FutureBound {
         scorer: &mut Scorer,
         mask_goal_limit: usize,
     ) -> Result<Self, PlanError> {
+        Self::new_within(space, scorer, mask_goal_limit, &WorkBudget::unlimited())
+    }
+
+    /// [`FutureBound::new`], checking `budget` while the tables are filled.
+    pub(crate) fn new_within(
+        space: &Space<'_>,
+        scorer: &mut Scorer,
+        mask_goal_limit: usize,
+        budget: &WorkBudget,
+    ) -> Result<Self, PlanError> {
+        checkpoint(budget, PHASE)?;
         let edge_gain = edge_gains(space, scorer)?;
+        checkpoint(budget, PHASE)?;
         let goals: Vec<usize> = (0..space.waypoints.len())
             .filter(|&w| space.goal >> w & 1 == 1)
             .collect();
         let tables = if goals.len() <= mask_goal_limit {
-            Tables::Masks(MaskTable::build(space, &edge_gain, goals))
+            Tables::Masks(MaskTable::build(space, &edge_gain, goals, budget)?)
         } else {
             let states = space.out.len() * 4;
             let per_goal = goals.len() * states * (space.budget + 1) <= PER_GOAL_TABLE_ENTRIES;
@@ -80,8 +96,8 @@ impl FutureBound {
             };
             let tables = ends
                 .iter()
-                .map(|&e| GoalTable::build(space, &edge_gain, e))
-                .collect();
+                .map(|&e| GoalTable::build(space, &edge_gain, e, budget))
+                .collect::<Result<_, _>>()?;
             Tables::Goals { tables, table_of }
         };
         Ok(FutureBound {
@@ -223,11 +239,17 @@ impl Windows {
 
     /// Fills every window for r = 1..=budget in increasing r (a value depends only on smaller
     /// r): entry (k, r) = max(entry (k, r - 1), `step(self, k, r)`).
-    fn fill(&mut self, budget: usize, step: impl Fn(&Windows, usize, u32) -> f64) {
+    fn fill(
+        &mut self,
+        budget: usize,
+        work: &WorkBudget,
+        step: impl Fn(&Windows, usize, u32) -> f64,
+    ) -> Result<(), PlanError> {
         let live: Vec<usize> = (0..self.lo.len())
             .filter(|&k| self.lo[k] != UNREACHABLE && self.hi[k] >= self.lo[k])
             .collect();
         for r in 1..=budget as u32 {
+            checkpoint(work, PHASE)?;
             for &k in &live {
                 if r < self.lo[k] || r > self.hi[k] {
                     continue;
@@ -237,6 +259,7 @@ impl Windows {
                 self.values[i] = v;
             }
         }
+        Ok(())
     }
 }
 
@@ -249,7 +272,12 @@ struct MaskTable {
 }
 
 impl MaskTable {
-    fn build(space: &Space<'_>, edge_gain: &[f64], goals: Vec<usize>) -> Self {
+    fn build(
+        space: &Space<'_>,
+        edge_gain: &[f64],
+        goals: Vec<usize>,
+        work: &WorkBudget,
+    ) -> Result<Self, PlanError> {
         let masks = 1usize << goals.len();
         let full = masks - 1;
         let mut bit_of = vec![0usize; space.waypoints.len()];
@@ -265,7 +293,12 @@ impl MaskTable {
         let start = (space.start_node as usize * 4 + space.start.heading.index()) * masks;
         from_start[start] = 0;
         let mut heap = BinaryHeap::from([Reverse((0u32, start))]);
+        let mut pops = 0u32;
         while let Some(Reverse((d, key))) = heap.pop() {
+            pops = pops.wrapping_add(1);
+            if pops.is_multiple_of(4096) {
+                checkpoint(work, PHASE)?;
+            }
             if d > from_start[key] {
                 continue;
             }
@@ -296,7 +329,7 @@ impl MaskTable {
             let lb = space.lower_bound(cell, Heading::from_index(s % 4), visited_bits(m));
             (lb != UNREACHABLE).then(|| (lb, (space.budget - d as usize) as u32))
         });
-        windows.fill(space.budget, |w, key, r| {
+        windows.fill(space.budget, work, |w, key, r| {
             let (s, m) = (key / masks, key % masks);
             let mut best = f64::NEG_INFINITY;
             for mv in moves[s].iter().filter(|mv| mv.length <= r) {
@@ -309,12 +342,12 @@ impl MaskTable {
                 best = best.max(mv.gain + after);
             }
             best
-        });
-        MaskTable {
+        })?;
+        Ok(MaskTable {
             masks,
             bit_of,
             windows,
-        }
+        })
     }
 
     /// Compact mask of the goals done in `visited` (which [`FutureBound::at`] has already
@@ -342,7 +375,12 @@ struct GoalTable {
 impl GoalTable {
     /// The best sum of edge gains over the edge sequences of at most r moves from s that end by
     /// entering a waypoint of `ends` (bit mask); -inf when there is none.
-    fn build(space: &Space<'_>, edge_gain: &[f64], ends: u64) -> Self {
+    fn build(
+        space: &Space<'_>,
+        edge_gain: &[f64],
+        ends: u64,
+        work: &WorkBudget,
+    ) -> Result<Self, PlanError> {
         let states = space.out.len() * 4;
         // Bit 1 marks an edge whose end may end the sequence.
         let bit_of: Vec<usize> = (0..space.waypoints.len())
@@ -364,7 +402,7 @@ impl GoalTable {
                 .unwrap_or(UNREACHABLE);
             (to_end != UNREACHABLE).then(|| (to_end, (space.budget - from_start as usize) as u32))
         });
-        windows.fill(space.budget, |w, s, r| {
+        windows.fill(space.budget, work, |w, s, r| {
             let mut best = f64::NEG_INFINITY;
             for mv in moves[s].iter().filter(|mv| mv.length <= r) {
                 let mut after = w.get(mv.target, r - mv.length);
@@ -374,8 +412,8 @@ impl GoalTable {
                 best = best.max(mv.gain + after);
             }
             best
-        });
-        GoalTable { windows }
+        })?;
+        Ok(GoalTable { windows })
     }
 
     fn get(&self, s: usize, r: u32) -> f64 {

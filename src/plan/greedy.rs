@@ -8,11 +8,24 @@
 
 use faer::Mat;
 
-use super::{PlanError, PlanModel};
+use super::{PlanError, PlanModel, checkpoint};
 use crate::gp::ConditionalVariance;
+use crate::work::WorkBudget;
+
+const PHASE: &str = "selecting the static plots";
 
 /// The greedy max-entropy static set, in selection order.
 pub fn select_static_plots(model: &PlanModel<'_>, p: usize) -> Result<Vec<usize>, PlanError> {
+    select_static_plots_within(model, p, &WorkBudget::unlimited())
+}
+
+/// [`select_static_plots`], checking `budget` while the candidates are prepared and before
+/// every pick.
+pub fn select_static_plots_within(
+    model: &PlanModel<'_>,
+    p: usize,
+    budget: &WorkBudget,
+) -> Result<Vec<usize>, PlanError> {
     let eligible: Vec<usize> = (0..model.holdout.len())
         .filter(|&i| !model.holdout[i] && !model.has_static[i])
         .collect();
@@ -29,9 +42,11 @@ pub fn select_static_plots(model: &PlanModel<'_>, p: usize) -> Result<Vec<usize>
     let candidates = Mat::from_fn(eligible.len(), features.ncols(), |i, j| {
         features[(eligible[i], j)]
     });
-    let mut cv = ConditionalVariance::new(model.gp, candidates.as_ref())?;
+    let mut cv = ConditionalVariance::new_within(model.gp, candidates.as_ref(), budget)
+        .map_err(|e| PlanError::from_gp(e, PHASE))?;
     let mut chosen_local: Vec<usize> = Vec::with_capacity(p);
     for _ in 0..p {
+        checkpoint(budget, PHASE)?;
         let variances = cv.variances();
         let mut best: Option<usize> = None;
         for (j, &v) in variances.iter().enumerate() {

@@ -27,9 +27,10 @@ use serde::{Deserialize, Serialize};
 use crate::field::{Cell, Field, Heading, Pose};
 use crate::fusion::MeasurementKind;
 use crate::gp::{ExactGp, GpError};
+use crate::work::{Interrupted, WorkBudget};
 
-pub use greedy::select_static_plots;
-pub use score::{observations_along, score_observations};
+pub use greedy::{select_static_plots, select_static_plots_within};
+pub use score::{observations_along, score_observations, score_observations_within};
 
 /// Which plan to make (DESIGN.md 5.9).
 #[derive(
@@ -131,6 +132,10 @@ pub const MAX_WAYPOINTS: usize = 64;
 /// Naive strategies advance this far when there is no max-entropy plan to copy the length from.
 pub const DEFAULT_NAIVE_DISTANCE: usize = 20;
 
+/// A naive plan advances at most this many moves per free cell of the layout (the serpentine
+/// covers the field and turns back at its edges).
+pub const NAIVE_DISTANCE_PER_FREE_CELL: usize = 8;
+
 /// What the planner needs from the model.
 #[derive(Clone, Copy, Debug)]
 pub struct PlanModel<'a> {
@@ -207,6 +212,10 @@ pub enum PlanError {
     PoseNotFree { cell: Cell },
     #[error("invalid plan request: {reason}")]
     InvalidRequest { reason: String },
+    #[error(
+        "distance {distance} exceeds {limit} ({NAIVE_DISTANCE_PER_FREE_CELL} moves per free cell of the layout)"
+    )]
+    DistanceTooLong { distance: usize, limit: usize },
     #[error("the model does not match the field: {reason}")]
     ModelMismatch { reason: String },
     #[error("no path from the pose visits every waypoint (candidates examined: {candidates})")]
@@ -215,33 +224,109 @@ pub enum PlanError {
     Gp(#[from] GpError),
     #[error("internal planner error: {0}")]
     Internal(String),
+    /// The plan's time limit (or the request's deadline) passed before any path existed.
+    #[error("the time limit was reached while {phase}, before a path was found")]
+    TimeLimit { phase: String },
+    /// The request ended (answered, timed out, client gone) while planning.
+    #[error("planning was cancelled while {phase}")]
+    Cancelled { phase: String },
 }
 
-/// Search limits shared by the phases of one request.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Limits {
-    pub max_candidates: u64,
-    pub deadline: Instant,
-}
+impl PlanError {
+    /// The error for work that `phase` could not finish within `budget`.
+    pub(crate) fn interrupted(cause: Interrupted, phase: &str) -> Self {
+        let phase = phase.to_string();
+        match cause {
+            Interrupted::DeadlineExceeded => PlanError::TimeLimit { phase },
+            Interrupted::Cancelled => PlanError::Cancelled { phase },
+        }
+    }
 
-impl Limits {
-    pub(crate) fn expired(&self) -> bool {
-        Instant::now() >= self.deadline
+    /// Maps a GP error of `phase`, turning an interruption into [`PlanError::TimeLimit`] or
+    /// [`PlanError::Cancelled`].
+    pub(crate) fn from_gp(err: GpError, phase: &str) -> Self {
+        match err {
+            GpError::Interrupted(cause) => Self::interrupted(cause, phase),
+            other => PlanError::Gp(other),
+        }
     }
 }
 
-/// Makes the plan the request asks for.
+/// `Err` naming `phase` once `budget` has run out.
+pub(crate) fn checkpoint(budget: &WorkBudget, phase: &str) -> Result<(), PlanError> {
+    budget
+        .check()
+        .map_err(|cause| PlanError::interrupted(cause, phase))
+}
+
+/// Search limits shared by the phases of one request.
+///
+/// `budget` ends at `deadline` (the plan's time limit, or a phase's share of it) or when the
+/// request is cancelled; every phase checks it. `grace` ends a little after the plan's own
+/// deadline: the cheap work that completes a plan once a path exists (shortest fallback legs,
+/// scoring the chosen path) checks it instead, so a plan is answered within
+/// max(5 % of its time limit, 50 ms) of its deadline.
+#[derive(Clone, Debug)]
+pub(crate) struct Limits {
+    pub max_candidates: u64,
+    pub deadline: Instant,
+    pub budget: WorkBudget,
+    pub grace: WorkBudget,
+}
+
+impl Limits {
+    /// Limits ending at `deadline`, within the request's `outer` budget.
+    pub(crate) fn new(max_candidates: u64, deadline: Instant, outer: &WorkBudget) -> Self {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let grace = (left / 20).max(Duration::from_millis(50));
+        Limits {
+            max_candidates,
+            deadline,
+            budget: outer.narrowed(deadline),
+            grace: outer.narrowed(deadline + grace),
+        }
+    }
+
+    /// A phase's own, earlier deadline and candidate share (the grace stays the plan's).
+    pub(crate) fn sub(&self, max_candidates: u64, deadline: Instant) -> Self {
+        Limits {
+            max_candidates,
+            deadline,
+            budget: self.budget.narrowed(deadline),
+            grace: self.grace.clone(),
+        }
+    }
+
+    pub(crate) fn expired(&self) -> bool {
+        self.budget.check().is_err()
+    }
+
+    /// `Err` naming `phase` once the budget has run out.
+    pub(crate) fn check(&self, phase: &str) -> Result<(), PlanError> {
+        checkpoint(&self.budget, phase)
+    }
+}
+
+/// Makes the plan the request asks for (no deadline beyond the request's own time limit).
 pub fn plan_next(
     field: &Field,
     model: &PlanModel<'_>,
     req: &PlanRequest,
 ) -> Result<Plan, PlanError> {
+    plan_next_within(field, model, req, &WorkBudget::unlimited())
+}
+
+/// Makes the plan the request asks for. `budget` is the request's: the plan ends at the
+/// earlier of its deadline and `req.time_limit` from now, and stops when it is cancelled.
+pub fn plan_next_within(
+    field: &Field,
+    model: &PlanModel<'_>,
+    req: &PlanRequest,
+    budget: &WorkBudget,
+) -> Result<Plan, PlanError> {
     let started = Instant::now();
     validate(field, model, req)?;
-    let limits = Limits {
-        max_candidates: req.max_candidates.max(1),
-        deadline: started + req.time_limit,
-    };
+    let limits = Limits::new(req.max_candidates.max(1), started + req.time_limit, budget);
     let mut plan = match req.strategy {
         Strategy::MaxEntropy => strategies::max_entropy(field, model, req, &limits)?,
         Strategy::Shortest => strategies::shortest(field, model, req, &limits)?,
@@ -309,6 +394,15 @@ fn validate(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> Result<(
         });
     }
     let naive = matches!(req.strategy, Strategy::NaiveStatic | Strategy::NaiveMobile);
+    if let Some(distance) = req.distance.filter(|_| naive) {
+        let limit = field
+            .layout()
+            .free_count()
+            .saturating_mul(NAIVE_DISTANCE_PER_FREE_CELL);
+        if distance > limit {
+            return Err(PlanError::DistanceTooLong { distance, limit });
+        }
+    }
     if req.p == 0 && !naive {
         return Err(PlanError::InvalidRequest {
             reason: "p must be at least 1".into(),

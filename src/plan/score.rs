@@ -14,10 +14,11 @@ use std::hash::{BuildHasherDefault, Hasher};
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
 use faer::{Mat, Par};
 
-use super::{Criterion, PathObservation, PlanError, PlanModel};
+use super::{Criterion, PathObservation, PlanError, PlanModel, checkpoint};
 use crate::field::{Cell, Field};
 use crate::fusion::MeasurementKind;
 use crate::gp::{GpError, IncrementalCholesky, Matern32, gaussian_entropy};
+use crate::work::WorkBudget;
 
 /// ln(2 pi e).
 const LN_2PI_E: f64 = 2.837_877_066_409_345_3;
@@ -50,6 +51,11 @@ impl Hasher for PairHasher {
 /// Regions up to this size cache covariances in a dense matrix, larger ones in a hash map.
 const DENSE_CACHE_LIMIT: usize = 2048;
 
+/// Regions larger than this are whitened in blocks of this many plots (deadline checks between).
+const SOLVE_BLOCK: usize = 2048;
+
+const PHASE: &str = "setting up the path covariance";
+
 /// The conditional covariance of a region and the criterion that scores observations of it.
 ///
 /// Sigma(i, j) = k(x_i, x_j) - u_i . u_j with u_i = [L^-1 k(X_D, x_i); L_A^-1 Sigma_D(A, x_i)],
@@ -73,6 +79,7 @@ pub(crate) struct Scorer {
 }
 
 impl Scorer {
+    #[cfg(test)]
     /// Sigma over `plots` given D and the static observations of `statics`.
     pub fn build(
         model: &PlanModel<'_>,
@@ -80,6 +87,19 @@ impl Scorer {
         statics: &[usize],
         criterion: Criterion,
     ) -> Result<Self, PlanError> {
+        Self::build_within(model, plots, statics, criterion, &WorkBudget::unlimited())
+    }
+
+    /// [`Scorer::build`], checking `budget` between blocks of the region.
+    pub fn build_within(
+        model: &PlanModel<'_>,
+        plots: Vec<usize>,
+        statics: &[usize],
+        criterion: Criterion,
+        budget: &WorkBudget,
+    ) -> Result<Self, PlanError> {
+        let check = || checkpoint(budget, PHASE);
+        check()?;
         let gp = model.gp;
         let kernel = gp.kernel().clone();
         let extra = gp.hyperparameters().nugget + gp.jitter();
@@ -121,9 +141,23 @@ impl Scorer {
             kern(&scaled_d[i * d..(i + 1) * d], &scaled_a[j * d..(j + 1) * d])
         });
         if n > 0 {
-            solve_lower_triangular_in_place(l, v.as_mut(), Par::Seq);
+            if m <= SOLVE_BLOCK {
+                solve_lower_triangular_in_place(l, v.as_mut(), Par::Seq);
+            } else {
+                // Large regions in column blocks, so the deadline is checked between them.
+                for start in (0..m).step_by(SOLVE_BLOCK) {
+                    check()?;
+                    let width = SOLVE_BLOCK.min(m - start);
+                    solve_lower_triangular_in_place(
+                        l,
+                        v.as_mut().submatrix_mut(0, start, n, width),
+                        Par::Seq,
+                    );
+                }
+            }
             solve_lower_triangular_in_place(l, v_a.as_mut(), Par::Seq);
         }
+        check()?;
         let dot_cols = |x: &Mat<f64>, i: usize, y: &Mat<f64>, j: usize| -> f64 {
             let (ci, cj) = (x.col(i), y.col(j));
             (0..x.nrows()).map(|t| ci[t] * cj[t]).sum()
@@ -145,6 +179,9 @@ impl Scorer {
         let mut diag = Vec::with_capacity(m);
         let mut sigma_ar = vec![0.0; a];
         for j in 0..m {
+            if j % 256 == 255 {
+                check()?;
+            }
             let pj = &scaled[j * d..(j + 1) * d];
             let col = v.col(j);
             u.extend((0..n).map(|t| col[t]));
@@ -319,6 +356,16 @@ pub fn score_observations(
     observations: &[PathObservation],
     criterion: Criterion,
 ) -> Result<f64, PlanError> {
+    score_observations_within(model, observations, criterion, &WorkBudget::unlimited())
+}
+
+/// [`score_observations`], checking `budget` while the covariance is set up.
+pub fn score_observations_within(
+    model: &PlanModel<'_>,
+    observations: &[PathObservation],
+    criterion: Criterion,
+    budget: &WorkBudget,
+) -> Result<f64, PlanError> {
     let mut statics: Vec<usize> = observations
         .iter()
         .filter(|o| o.kind == MeasurementKind::Static)
@@ -337,7 +384,8 @@ pub fn score_observations(
     let mut region = mobile.clone();
     region.sort_unstable();
     region.dedup();
-    let mut scorer = Scorer::build(model, region.clone(), &statics, criterion)?;
+    let mut scorer = Scorer::build_within(model, region.clone(), &statics, criterion, budget)?;
+    checkpoint(budget, "scoring the path")?;
     let ids: Vec<u32> = mobile
         .iter()
         .map(|p| region.binary_search(p).expect("in region") as u32)

@@ -83,7 +83,7 @@ pub(crate) fn exact_search_with(
 ) -> Result<SearchOutcome, PlanError> {
     let cap = prefix.len() + space.budget + 1;
     let bound_start = std::time::Instant::now();
-    let bound = FutureBound::new(space, scorer, mask_goal_limit)?;
+    let bound = FutureBound::new_within(space, scorer, mask_goal_limit, &limits.budget)?;
     let bound_ms = bound_start.elapsed().as_secs_f64() * 1e3;
     let mut s = Exact {
         space,

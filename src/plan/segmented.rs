@@ -12,10 +12,10 @@ use crate::field::distance::{UNREACHABLE, state_index};
 use crate::field::{Cell, Field, Heading, Pose, distances_from, distances_to_enter};
 use crate::fusion::MeasurementKind;
 
-use super::score::{Scorer, observations_along};
+use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::exact_search;
 use super::space::Space;
-use super::{Limits, PlanError, PlanModel, PlanRequest};
+use super::{Limits, PathObservation, PlanError, PlanModel, PlanRequest, checkpoint};
 
 /// A finished multi-leg path.
 pub(crate) struct Segmented {
@@ -81,6 +81,8 @@ pub(crate) fn plan_segmented(
     let mut score = 0.0;
     let mut candidates = 0u64;
     let mut complete = true;
+    // Some leg was not planned (out of time): the score is computed over the whole path.
+    let mut unscored = false;
     for (pos, &target) in order.iter().enumerate() {
         if visited[target] {
             continue;
@@ -94,22 +96,53 @@ pub(crate) fn plan_segmented(
             .position(|&i| i == target)
             .expect("target unvisited");
         let leg_start = std::time::Instant::now();
-        let mut space = Space::new(field, pose, &leg_plots, 1u64 << goal_bit, leg_slack)?;
-        let mut region = space.region_plots(model.holdout);
-        region.extend(mobile_plots.iter().copied());
-        region.sort_unstable();
-        region.dedup();
-        let mut scorer = Scorer::build(model, region, statics, req.criterion)?;
-        let local = scorer.local_ids(field.plot_count());
-        space.attach_observations(&local, model.holdout);
+        // Legs are planned while the plan's time lasts; once it is out (or a leg's set-up runs
+        // out of it), the rest are shortest paths, within the plan's grace.
+        let built = if limits.expired() {
+            None
+        } else {
+            match build_leg(
+                field,
+                model,
+                req,
+                statics,
+                &leg_plots,
+                goal_bit,
+                pose,
+                leg_slack,
+                &mobile_plots,
+                limits,
+            ) {
+                Ok(built) => Some(built),
+                Err(PlanError::TimeLimit { .. }) => None,
+                Err(e) => return Err(e),
+            }
+        };
+        let Some((space, mut scorer, local)) = built else {
+            checkpoint(
+                &limits.grace,
+                "completing the segmented path with shortest legs",
+            )?;
+            let (leg_cells, leg_heading) =
+                shortest_leg(field, pose, field.plot_cell(statics[target]))?;
+            complete = false;
+            unscored = true;
+            budget += leg_cells.len() - 1;
+            let leg_obs = observations_along(field, model.holdout, &leg_cells, &leg_plots);
+            mark_leg(&leg_obs, statics, &mut visited, &mut mobile_plots);
+            path.extend_from_slice(&leg_cells[1..]);
+            end_heading = leg_heading;
+            pose = Pose::new(*path.last().expect("non-empty"), end_heading);
+            continue;
+        };
         let prefix: Vec<u32> = mobile_plots.iter().map(|&p| local[p]).collect();
         // Each leg gets an even share of the time left, so one long leg cannot starve the rest.
         let now = std::time::Instant::now();
         let share = limits.deadline.saturating_duration_since(now) / legs_left as u32;
-        let leg_limits = Limits {
-            max_candidates: limits.max_candidates.saturating_sub(candidates).max(1),
-            deadline: now + share,
-        };
+        let leg_limits = limits.sub(
+            limits.max_candidates.saturating_sub(candidates).max(1),
+            now + share,
+        );
         let built = leg_start.elapsed();
         let outcome = exact_search(&space, &mut scorer, &prefix, &leg_limits)?;
         tracing::debug!(
@@ -142,19 +175,8 @@ pub(crate) fn plan_segmented(
         slack_left -= leg_len.saturating_sub(space.c_min).min(slack_left);
         // Mark the waypoints this leg first-entered and collect its mobile samples.
         let leg_obs = observations_along(field, model.holdout, &leg_cells, &leg_plots);
-        for o in &leg_obs {
-            match o.kind {
-                MeasurementKind::Static => {
-                    let i = statics
-                        .iter()
-                        .position(|&s| s == o.plot)
-                        .expect("static is a waypoint");
-                    visited[i] = true;
-                }
-                MeasurementKind::Mobile => mobile_plots.push(o.plot),
-            }
-        }
-        if outcome.best.is_none() {
+        mark_leg(&leg_obs, statics, &mut visited, &mut mobile_plots);
+        if outcome.best.is_none() && !unscored {
             // The fallback leg was not scored by a search: score it now, given the earlier legs.
             let ids: Vec<u32> = mobile_plots.iter().map(|&p| local[p]).collect();
             score += scorer.score_from_scratch(&ids)? - scorer.score_from_scratch(&prefix)?;
@@ -162,6 +184,10 @@ pub(crate) fn plan_segmented(
         path.extend_from_slice(&leg_cells[1..]);
         end_heading = leg_heading;
         pose = Pose::new(*path.last().expect("non-empty"), end_heading);
+    }
+    if unscored {
+        let observations = observations_along(field, model.holdout, &path, statics);
+        score = score_observations_within(model, &observations, req.criterion, &limits.grace)?;
     }
     Ok(Segmented {
         path,
@@ -171,6 +197,60 @@ pub(crate) fn plan_segmented(
         candidates,
         complete,
     })
+}
+
+/// Marks the waypoints a leg first-entered as visited and collects its mobile samples.
+fn mark_leg(
+    leg_obs: &[PathObservation],
+    statics: &[usize],
+    visited: &mut [bool],
+    mobile_plots: &mut Vec<usize>,
+) {
+    for o in leg_obs {
+        match o.kind {
+            MeasurementKind::Static => {
+                let i = statics
+                    .iter()
+                    .position(|&s| s == o.plot)
+                    .expect("static is a waypoint");
+                visited[i] = true;
+            }
+            MeasurementKind::Mobile => mobile_plots.push(o.plot),
+        }
+    }
+}
+
+/// One leg's space (goal: waypoint `goal_bit` of `leg_plots`) and its scorer over the leg's
+/// region plus the earlier legs' mobile plots, built within the plan's budget.
+#[allow(clippy::too_many_arguments)]
+fn build_leg<'f>(
+    field: &'f Field,
+    model: &PlanModel<'_>,
+    req: &PlanRequest,
+    statics: &[usize],
+    leg_plots: &[usize],
+    goal_bit: usize,
+    pose: Pose,
+    leg_slack: usize,
+    mobile_plots: &[usize],
+    limits: &Limits,
+) -> Result<(Space<'f>, Scorer, Vec<u32>), PlanError> {
+    let mut space = Space::new_within(
+        field,
+        pose,
+        leg_plots,
+        1u64 << goal_bit,
+        leg_slack,
+        &limits.budget,
+    )?;
+    let mut region = space.region_plots(model.holdout);
+    region.extend(mobile_plots.iter().copied());
+    region.sort_unstable();
+    region.dedup();
+    let scorer = Scorer::build_within(model, region, statics, req.criterion, &limits.budget)?;
+    let local = scorer.local_ids(field.plot_count());
+    space.attach_observations(&local, model.holdout);
+    Ok((space, scorer, local))
 }
 
 /// A shortest path from `from` until entering `to`, following the exact distance table

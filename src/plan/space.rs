@@ -14,11 +14,12 @@ use std::collections::{BinaryHeap, HashMap};
 
 use petgraph::graph::NodeIndex;
 
-use super::PlanError;
+use super::{PlanError, checkpoint};
 use crate::field::distance::{UNREACHABLE, state_index};
 use crate::field::{
     Cell, Field, Heading, JunctionGraph, Pose, StateDistances, distances_from, distances_to_enter,
 };
+use crate::work::WorkBudget;
 
 /// A cell entered along an edge measures nothing (no plot, or a holdout plot).
 pub(crate) const NO_OBS: u32 = u32::MAX;
@@ -75,6 +76,7 @@ pub(crate) struct Space<'f> {
 }
 
 impl<'f> Space<'f> {
+    #[cfg(test)]
     /// Builds the space; `goal` is a bit mask over `waypoint_plots`. Errors with
     /// [`PlanError::NoPathFound`] when no path visits the goal.
     pub fn new(
@@ -84,6 +86,27 @@ impl<'f> Space<'f> {
         goal: u64,
         slack: usize,
     ) -> Result<Self, PlanError> {
+        Self::new_within(
+            field,
+            start,
+            waypoint_plots,
+            goal,
+            slack,
+            &WorkBudget::unlimited(),
+        )
+    }
+
+    /// [`Space::new`], checking `budget` before every waypoint's distance table.
+    pub fn new_within(
+        field: &'f Field,
+        start: Pose,
+        waypoint_plots: &[usize],
+        goal: u64,
+        slack: usize,
+        budget: &WorkBudget,
+    ) -> Result<Self, PlanError> {
+        let phase = "building the distance tables";
+        checkpoint(budget, phase)?;
         let layout = field.layout();
         if !layout.is_free(start.cell) {
             return Err(PlanError::PoseNotFree { cell: start.cell });
@@ -116,8 +139,12 @@ impl<'f> Space<'f> {
         }
         let to_enter: Vec<StateDistances> = waypoints
             .iter()
-            .map(|&c| distances_to_enter(layout, c))
-            .collect();
+            .map(|&c| {
+                checkpoint(budget, phase)?;
+                Ok(distances_to_enter(layout, c))
+            })
+            .collect::<Result<_, PlanError>>()?;
+        checkpoint(budget, phase)?;
         let tsp = tsp_table(&goal_list, &waypoints, &to_enter);
         let mut out = vec![[u32::MAX; 4]; graph.node_count()];
         let mut edges = Vec::with_capacity(graph.edge_count());

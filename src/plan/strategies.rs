@@ -11,8 +11,8 @@ use crate::field::{Cell, Field, Heading, Pose, pose::step};
 use crate::fusion::MeasurementKind;
 
 use super::enumerate::enumerate_cells;
-use super::greedy::select_static_plots;
-use super::score::{Scorer, observations_along, score_observations};
+use super::greedy::select_static_plots_within;
+use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::{exact_search, for_each_candidate};
 use super::segmented::plan_segmented;
 use super::space::Space;
@@ -61,8 +61,16 @@ fn full_space<'f>(
     model: &PlanModel<'_>,
     req: &PlanRequest,
     statics: &[usize],
+    limits: &Limits,
 ) -> Result<(Space<'f>, Scorer, Vec<u32>), PlanError> {
-    let mut space = Space::new(field, req.pose, statics, all_bits(statics.len()), req.slack)?;
+    let mut space = Space::new_within(
+        field,
+        req.pose,
+        statics,
+        all_bits(statics.len()),
+        req.slack,
+        &limits.budget,
+    )?;
     let region = space.region_plots(model.holdout);
     if region.len() > MAX_EXACT_REGION {
         return Err(PlanError::InvalidRequest {
@@ -72,7 +80,7 @@ fn full_space<'f>(
             ),
         });
     }
-    let scorer = Scorer::build(model, region, statics, req.criterion)?;
+    let scorer = Scorer::build_within(model, region, statics, req.criterion, &limits.budget)?;
     let local = scorer.local_ids(field.plot_count());
     space.attach_observations(&local, model.holdout);
     Ok((space, scorer, local))
@@ -85,7 +93,7 @@ fn exact_plan(
     statics: &[usize],
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
-    let (space, mut scorer, _) = full_space(field, model, req, statics)?;
+    let (space, mut scorer, _) = full_space(field, model, req, statics, limits)?;
     let outcome = exact_search(&space, &mut scorer, &[], limits)?;
     let best = outcome.best.ok_or(PlanError::NoPathFound {
         candidates: outcome.candidates,
@@ -111,7 +119,7 @@ fn enumerate_plan(
     statics: &[usize],
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
-    let (space, mut scorer, local) = full_space(field, model, req, statics)?;
+    let (space, mut scorer, local) = full_space(field, model, req, statics, limits)?;
     let (best, candidates, complete) =
         enumerate_cells(&space, &mut scorer, &local, model.holdout, &[], limits)?;
     let best = best.ok_or(PlanError::NoPathFound { candidates })?;
@@ -168,14 +176,13 @@ pub(crate) fn max_entropy_with(
                 let now = Instant::now();
                 let _span = tracing::debug_span!("auto: exact first").entered();
                 let half = limits.deadline.saturating_duration_since(now) / 2;
-                let first = Limits {
-                    max_candidates: limits.max_candidates,
-                    deadline: now + half,
-                };
+                let first = limits.sub(limits.max_candidates, now + half);
                 match exact_plan(field, model, req, statics, &first) {
                     Ok(plan) if plan.complete => return Ok(plan),
                     Ok(plan) => partial = Some(plan),
                     Err(PlanError::InvalidRequest { .. }) | Err(PlanError::NoPathFound { .. }) => {}
+                    // The exact half ran out while setting up: the segmented planner gets the rest.
+                    Err(PlanError::TimeLimit { .. }) if !limits.expired() => {}
                     Err(e) => return Err(e),
                 }
             }
@@ -194,7 +201,7 @@ pub(crate) fn max_entropy(
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
     let started = Instant::now();
-    let statics = select_static_plots(model, req.p)?;
+    let statics = select_static_plots_within(model, req.p, &limits.budget)?;
     tracing::debug!(
         greedy_ms = started.elapsed().as_secs_f64() * 1e3,
         p = req.p,
@@ -210,8 +217,15 @@ pub(crate) fn shortest(
     req: &PlanRequest,
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
-    let statics = select_static_plots(model, req.p)?;
-    let mut space = Space::new(field, req.pose, &statics, all_bits(statics.len()), 0)?;
+    let statics = select_static_plots_within(model, req.p, &limits.budget)?;
+    let mut space = Space::new_within(
+        field,
+        req.pose,
+        &statics,
+        all_bits(statics.len()),
+        0,
+        &limits.budget,
+    )?;
     space.attach_observations(&vec![0; field.plot_count()], model.holdout);
     let mut rng = ChaCha8Rng::seed_from_u64(req.seed);
     let mut chosen: Option<Vec<u32>> = None;
@@ -224,7 +238,7 @@ pub(crate) fn shortest(
     });
     let edges = chosen.ok_or(PlanError::NoPathFound { candidates })?;
     plan_along_edges(
-        field, model, req, &space, statics, &edges, candidates, complete,
+        field, model, req, &space, statics, &edges, candidates, complete, limits,
     )
 }
 
@@ -239,10 +253,11 @@ fn plan_along_edges(
     edges: &[u32],
     candidates: u64,
     complete: bool,
+    limits: &Limits,
 ) -> Result<Plan, PlanError> {
     let (path, heading) = space.path_cells(edges);
     let obs = observations_along(field, model.holdout, &path, &statics);
-    let score = score_observations(model, &obs, req.criterion)?;
+    let score = score_observations_within(model, &obs, req.criterion, &limits.grace)?;
     Ok(finish(
         field,
         model,
@@ -264,16 +279,26 @@ pub(crate) fn equi_sample(
     req: &PlanRequest,
     limits: &Limits,
 ) -> Result<Plan, PlanError> {
-    let statics = select_static_plots(model, req.p)?;
+    let statics = select_static_plots_within(model, req.p, &limits.budget)?;
     let reference = max_entropy_with(field, model, req, &statics, limits)?;
     let want = reference.mobile_count();
-    let mut space = Space::new(
+    let space = Space::new_within(
         field,
         req.pose,
         &statics,
         all_bits(statics.len()),
         req.slack,
-    )?;
+        &limits.grace,
+    );
+    // Out of time after the reference plan: the reference has the wanted count by definition.
+    let mut space = match space {
+        Err(PlanError::TimeLimit { .. }) => {
+            let mut plan = reference;
+            plan.complete = false;
+            return Ok(plan);
+        }
+        other => other?,
+    };
     space.attach_observations(&vec![0; field.plot_count()], model.holdout);
     let mut rng = ChaCha8Rng::seed_from_u64(req.seed);
     let mut chosen: Option<Vec<u32>> = None;
@@ -307,6 +332,7 @@ pub(crate) fn equi_sample(
         &edges,
         candidates,
         complete && best_diff == 0,
+        limits,
     )
 }
 
@@ -317,14 +343,15 @@ pub(crate) fn naive(
     field: &Field,
     model: &PlanModel<'_>,
     req: &PlanRequest,
-    _limits: &Limits,
+    limits: &Limits,
     kind: MeasurementKind,
 ) -> Result<Plan, PlanError> {
     let distance = match req.distance {
         Some(d) => d,
-        None => default_naive_distance(field, model, req),
+        None => default_naive_distance(field, model, req, limits),
     };
     let (path, end_heading) = serpentine(field, req.pose, distance);
+    limits.check("walking the serpentine")?;
     let mut observations = Vec::new();
     for &cell in path.iter().skip(1) {
         if let Some(plot) = field.plot_at(cell)
@@ -341,7 +368,7 @@ pub(crate) fn naive(
             }
         }
     }
-    let score = score_observations(model, &observations, req.criterion)?;
+    let score = score_observations_within(model, &observations, req.criterion, &limits.budget)?;
     Ok(Plan {
         static_plots,
         length: path.len() - 1,
@@ -356,13 +383,29 @@ pub(crate) fn naive(
     })
 }
 
-fn default_naive_distance(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> usize {
+fn default_naive_distance(
+    field: &Field,
+    model: &PlanModel<'_>,
+    req: &PlanRequest,
+    limits: &Limits,
+) -> usize {
     if req.p == 0 || req.p > MAX_EXACT_WAYPOINTS {
         return DEFAULT_NAIVE_DISTANCE;
     }
-    select_static_plots(model, req.p)
+    let budget = &limits.budget;
+    select_static_plots_within(model, req.p, budget)
         .ok()
-        .and_then(|statics| Space::new(field, req.pose, &statics, all_bits(statics.len()), 0).ok())
+        .and_then(|statics| {
+            Space::new_within(
+                field,
+                req.pose,
+                &statics,
+                all_bits(statics.len()),
+                0,
+                budget,
+            )
+            .ok()
+        })
         .map_or(DEFAULT_NAIVE_DISTANCE, |s| s.c_min)
 }
 

@@ -98,10 +98,11 @@ pub(super) fn paper_field() -> Field {
 }
 
 fn limits(max_candidates: u64) -> Limits {
-    Limits {
+    Limits::new(
         max_candidates,
-        deadline: Instant::now() + Duration::from_secs(60),
-    }
+        Instant::now() + Duration::from_secs(60),
+        &crate::work::WorkBudget::unlimited(),
+    )
 }
 
 /// Path invariants: starts at the pose, contiguous, no reversal, length within budget, every

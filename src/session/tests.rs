@@ -5,6 +5,7 @@ use super::*;
 use crate::field::{Heading, Pose, RowsRangesSpec};
 use crate::fusion::MeasurementKind;
 use crate::plan::{Criterion, Planner, Strategy};
+use crate::work::WorkBudget;
 use std::time::Duration;
 
 fn config(with_gp: bool) -> FieldConfig {
@@ -74,10 +75,13 @@ fn incremental_updates_match_a_rebuilt_gp() {
     ])
     .unwrap();
     let all: Vec<usize> = (0..s.plot_count()).collect();
-    let incremental = s.predict(&all).unwrap();
+    let incremental = s.predict(&all, &WorkBudget::unlimited()).unwrap();
     let mut rebuilt = s.clone();
     rebuilt.set_gp(s.config().gp.clone().unwrap()).unwrap();
-    for (a, b) in incremental.iter().zip(rebuilt.predict(&all).unwrap()) {
+    for (a, b) in incremental
+        .iter()
+        .zip(rebuilt.predict(&all, &WorkBudget::unlimited()).unwrap())
+    {
         assert!((a.mean - b.mean).abs() < 1e-8, "{a:?} vs {b:?}");
         assert!((a.variance - b.variance).abs() < 1e-8, "{a:?} vs {b:?}");
     }
@@ -90,7 +94,7 @@ fn a_bad_batch_changes_nothing() {
     let mut s = FieldSession::new(config(true)).unwrap();
     s.apply_readings(&[reading(1, MeasurementKind::Static, 40.0)])
         .unwrap();
-    let before = s.predict(&[1, 2]).unwrap();
+    let before = s.predict(&[1, 2], &WorkBudget::unlimited()).unwrap();
     let bad = [
         reading(2, MeasurementKind::Static, 41.0),
         reading(3, MeasurementKind::Mobile, f64::NAN),
@@ -99,7 +103,10 @@ fn a_bad_batch_changes_nothing() {
     assert_eq!(err.pointer().as_deref(), Some("/measurements/1/value"));
     assert_eq!(s.readings().len(), 1);
     assert!(s.fused(2).is_none());
-    assert_eq!(s.predict(&[1, 2]).unwrap(), before);
+    assert_eq!(
+        s.predict(&[1, 2], &WorkBudget::unlimited()).unwrap(),
+        before
+    );
     let unknown = [reading(99, MeasurementKind::Static, 1.0)];
     let err = s.apply_readings(&unknown).unwrap_err();
     assert_eq!(err.pointer().as_deref(), Some("/measurements/0/plot_id"));
@@ -120,16 +127,21 @@ fn holdout_readings_are_kept_but_not_modelled() {
 fn an_unfitted_field_says_so() {
     let mut s = FieldSession::new(config(false)).unwrap();
     assert!(!s.is_fitted());
-    assert!(matches!(s.predict(&[0]), Err(SessionError::NotFitted)));
+    assert!(matches!(
+        s.predict(&[0], &WorkBudget::unlimited()),
+        Err(SessionError::NotFitted)
+    ));
     let readings: Vec<Reading> = (0..12)
         .map(|p| reading(p, MeasurementKind::Static, truth(p)))
         .collect();
     s.apply_readings(&readings).unwrap();
-    let fit = s.fit(&FitOptions::default()).unwrap();
+    let fit = s
+        .fit(&FitOptions::default(), &WorkBudget::unlimited())
+        .unwrap();
     assert!(fit.log_marginal_likelihood.is_finite());
     let cfg = s.gp_config_from_fit(&fit);
     s.set_gp(cfg).unwrap();
-    let p = s.predict(&[13]).unwrap();
+    let p = s.predict(&[13], &WorkBudget::unlimited()).unwrap();
     assert!(p[0].mean.is_finite() && p[0].variance > 0.0);
 }
 
@@ -139,21 +151,24 @@ fn plans_from_the_top_left_alley() {
     s.apply_readings(&[reading(0, MeasurementKind::Static, truth(0))])
         .unwrap();
     let plan = s
-        .plan(&PlanRequest {
-            pose: Pose {
-                cell: (0, 0),
-                heading: Heading::S,
+        .plan(
+            &PlanRequest {
+                pose: Pose {
+                    cell: (0, 0),
+                    heading: Heading::S,
+                },
+                p: 2,
+                slack: 2,
+                strategy: Strategy::MaxEntropy,
+                criterion: Criterion::Entropy,
+                planner: Planner::Auto,
+                max_candidates: 100_000,
+                time_limit: Duration::from_secs(5),
+                seed: 1,
+                distance: None,
             },
-            p: 2,
-            slack: 2,
-            strategy: Strategy::MaxEntropy,
-            criterion: Criterion::Entropy,
-            planner: Planner::Auto,
-            max_candidates: 100_000,
-            time_limit: Duration::from_secs(5),
-            seed: 1,
-            distance: None,
-        })
+            &WorkBudget::unlimited(),
+        )
         .unwrap();
     assert_eq!(plan.static_plots.len(), 2);
     assert_eq!(plan.path.first(), Some(&(0, 0)));

@@ -14,6 +14,7 @@ pub mod protocol;
 pub mod runner;
 pub mod svg;
 
+use crate::work::WorkBudget;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -352,10 +353,13 @@ pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
         })
         .collect();
     session.apply_readings(&readings)?;
-    let fit = session.fit(&FitOptions {
-        seed: args.seed,
-        ..FitOptions::default()
-    })?;
+    let fit = session.fit(
+        &FitOptions {
+            seed: args.seed,
+            ..FitOptions::default()
+        },
+        &WorkBudget::unlimited(),
+    )?;
     let h = fit.hyperparameters;
     let gp = serde_json::json!({
         "outputscale": round_sig(h.outputscale),

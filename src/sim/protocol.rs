@@ -9,6 +9,7 @@
 //! test-set MAE of the posterior mean is recorded every `record_every` cells of true travel.
 //! Owns no modelling: fusion, GP and planning are the engine's.
 
+use crate::work::WorkBudget;
 use std::time::Duration;
 
 use rand::SeedableRng;
@@ -224,11 +225,14 @@ fn shared_start(
     };
     let mut fit_session = FieldSession::new(field.config(&holdout, noise, None, opts.fusion))?;
     fit_session.apply_readings(&fit_readings)?;
-    let fit = fit_session.fit(&FitOptions {
-        restarts: opts.fit_restarts,
-        seed: labelled_seed(seed, "fit", &[]),
-        ..FitOptions::default()
-    })?;
+    let fit = fit_session.fit(
+        &FitOptions {
+            restarts: opts.fit_restarts,
+            seed: labelled_seed(seed, "fit", &[]),
+            ..FitOptions::default()
+        },
+        &WorkBudget::unlimited(),
+    )?;
     // The field's default mean setting: the mean of the fused targets.
     let gp = fit_session.gp_config_from_fit(&fit);
     // Pilots: random non-test plots, static, no travel.
@@ -258,7 +262,7 @@ fn shared_start(
 
 /// Mean absolute error of the posterior mean on the test plots.
 fn test_mae(session: &FieldSession, test: &[usize], truth: &[f64]) -> Result<f64, SimError> {
-    let predictions = session.predict(test)?;
+    let predictions = session.predict(test, &WorkBudget::unlimited())?;
     let total: f64 = predictions
         .iter()
         .map(|p| (p.mean - truth[p.plot]).abs())
@@ -336,7 +340,7 @@ fn run_setting(
             seed: labelled_seed(seed, &key, &[batch]),
             distance: naive.then(|| opts.distance - travelled),
         };
-        let plan = match session.plan(&request) {
+        let plan = match session.plan(&request, &WorkBudget::unlimited()) {
             Ok(plan) => plan,
             // Nothing left to plan for (every eligible plot measured): the robot stops.
             Err(crate::session::SessionError::Plan(crate::plan::PlanError::NotEnoughPlots {

@@ -274,7 +274,7 @@ pub fn reference_prediction(detail: &Value, readings: &[Value], version: i64) ->
     session.apply_readings(&replay).expect("replay");
     let plots: Vec<usize> = (0..session.plot_count()).collect();
     let by_plot = session
-        .predict(&plots)
+        .predict(&plots, &phenoplan::work::WorkBudget::unlimited())
         .expect("reference predict")
         .into_iter()
         .map(|p| (session.plot_id(p.plot).to_string(), (p.mean, p.variance)))
