@@ -535,7 +535,13 @@ impl FieldSession {
         let tables = (p + 1).saturating_mul(cells).saturating_mul(16);
         match req.strategy {
             Strategy::NaiveStatic | Strategy::NaiveMobile => {
-                let k = req.distance.unwrap_or(crate::plan::DEFAULT_NAIVE_DISTANCE) as u64;
+                // Beyond the field's own bound the planner refuses the distance unplanned.
+                let most =
+                    self.field.layout().free_count() * crate::plan::NAIVE_DISTANCE_PER_FREE_CELL;
+                let k = req
+                    .distance
+                    .unwrap_or(crate::plan::DEFAULT_NAIVE_DISTANCE)
+                    .min(most) as u64;
                 let naive = 8 * k.saturating_mul(k) + 16 * (n + k).saturating_mul(k);
                 // Without a distance the max-entropy batch's c_min is computed first.
                 if req.distance.is_none() {

@@ -11,6 +11,10 @@ use crate::work::WorkBudget;
 /// Query points whitened at once by `posterior_mean_variance`.
 const QUERY_BLOCK: usize = 512;
 
+/// Candidate sets larger than [`QUERY_BLOCK`] are whitened this many at a time, with a deadline
+/// check before each block.
+const CHECK_BLOCK: usize = 128;
+
 impl ExactGp {
     fn check_query(&self, what: &str, x: MatRef<'_, f64>) -> Result<(), GpError> {
         if x.ncols() != self.dim() {
@@ -211,11 +215,11 @@ impl<'a> ConditionalVariance<'a> {
             gp.whiten_scaled(&candidates_scaled)
         } else {
             let mut v_c = Mat::<f64>::zeros(gp.len(), m);
-            for (b, block) in candidates_scaled.chunks(QUERY_BLOCK * d).enumerate() {
+            for (b, block) in candidates_scaled.chunks(CHECK_BLOCK * d).enumerate() {
                 budget.check()?;
                 let v = gp.whiten_scaled(block);
                 v_c.as_mut()
-                    .submatrix_mut(0, b * QUERY_BLOCK, v.nrows(), v.ncols())
+                    .submatrix_mut(0, b * CHECK_BLOCK, v.nrows(), v.ncols())
                     .copy_from(v.as_ref());
             }
             v_c

@@ -265,7 +265,8 @@ pub(crate) fn checkpoint(budget: &WorkBudget, phase: &str) -> Result<(), PlanErr
 /// request is cancelled; every phase checks it. `grace` ends a little after the plan's own
 /// deadline: the cheap work that completes a plan once a path exists (shortest fallback legs,
 /// scoring the chosen path) checks it instead, so a plan is answered within
-/// max(5 % of its time limit, 50 ms) of its deadline.
+/// max(1/12 of its time limit, 80 ms) of its deadline (inside the 10 % or 100 ms the API
+/// promises).
 #[derive(Clone, Debug)]
 pub(crate) struct Limits {
     pub max_candidates: u64,
@@ -278,7 +279,7 @@ impl Limits {
     /// Limits ending at `deadline`, within the request's `outer` budget.
     pub(crate) fn new(max_candidates: u64, deadline: Instant, outer: &WorkBudget) -> Self {
         let left = deadline.saturating_duration_since(Instant::now());
-        let grace = (left / 20).max(Duration::from_millis(50));
+        let grace = (left / 12).max(Duration::from_millis(80));
         Limits {
             max_candidates,
             deadline,

@@ -13,7 +13,7 @@ use crate::field::{Cell, Field, Heading, Pose, distances_from, distances_to_ente
 use crate::fusion::MeasurementKind;
 
 use super::score::{Scorer, observations_along, score_observations_within};
-use super::search::exact_search;
+use super::search::{SearchOutcome, exact_search};
 use super::space::Space;
 use super::{Limits, PathObservation, PlanError, PlanModel, PlanRequest, checkpoint};
 
@@ -144,7 +144,16 @@ pub(crate) fn plan_segmented(
             now + share,
         );
         let built = leg_start.elapsed();
-        let outcome = exact_search(&space, &mut scorer, &prefix, &leg_limits)?;
+        let outcome = match exact_search(&space, &mut scorer, &prefix, &leg_limits) {
+            // The leg's share ran out while its bound was built: a shortest leg, like a search
+            // that found nothing in time.
+            Err(PlanError::TimeLimit { .. }) => SearchOutcome {
+                best: None,
+                candidates: 0,
+                complete: false,
+            },
+            other => other?,
+        };
         tracing::debug!(
             leg = pos,
             region = scorer.plots.len(),

@@ -3,6 +3,7 @@
 
 mod helpers;
 
+mod bounds;
 mod durability;
 mod errors;
 mod fields;
