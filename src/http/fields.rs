@@ -20,7 +20,7 @@ use super::dto::{
 };
 use super::error::{ApiError, Problem};
 use super::extract::ApiJson;
-use super::measurements::{MAX_ABS_VALUE, MAX_ID_LEN, has_control};
+use super::measurements::{MAX_ABS_VALUE, MAX_ID_LEN, check_field_id, has_control};
 use super::state::{AppState, FieldConfigJson, FieldMeta, unknown_field};
 use crate::field::{Field, FieldError, FieldLayout, LayoutSpec, RowsRangesSpec};
 use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, OUTPUTSCALE_RANGE};
@@ -99,6 +99,7 @@ pub async fn get_field(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<FieldDetail>, ApiError> {
+    check_field_id(&id)?;
     let stored = state
         .store
         .get_field(&id)
@@ -126,6 +127,7 @@ pub async fn delete_field(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
+    check_field_id(&id)?;
     let existed = state.store.delete_field(&id).await?;
     state.fields.forget(&id);
     if existed {

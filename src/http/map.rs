@@ -61,6 +61,7 @@ pub async fn map_svg(
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<impl IntoResponse, ApiError> {
     let layer = query.layer.unwrap_or_default();
+    super::measurements::check_field_id(&id)?;
     let last_plan = state.store.last_plan(&id).await?;
     let plan: Option<PlanResponse> =
         last_plan.and_then(|p| serde_json::from_str(&p.response_json).ok());

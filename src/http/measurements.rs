@@ -28,6 +28,15 @@ pub const MAX_ID_LEN: usize = 200;
 pub fn has_control(s: &str) -> bool {
     s.chars().any(char::is_control)
 }
+
+/// 404 for a field id from a path that holds a control character: no field has one (ids are
+/// generated), and PostgreSQL could not even compare it.
+pub fn check_field_id(id: &str) -> Result<(), ApiError> {
+    if has_control(id) {
+        return Err(super::state::unknown_field(id));
+    }
+    Ok(())
+}
 const DEFAULT_PAGE: usize = 1000;
 
 /// Append a batch of readings.
@@ -146,6 +155,7 @@ pub async fn list_measurements(
     Path(id): Path<String>,
     ApiQuery(query): ApiQuery<PageQuery>,
 ) -> Result<Json<MeasurementPage>, ApiError> {
+    check_field_id(&id)?;
     let max = state.limits.max_page;
     let limit = query.limit.unwrap_or(DEFAULT_PAGE.min(max));
     if limit == 0 || limit > max {

@@ -142,6 +142,7 @@ impl AppState {
 
     /// The field's configuration, from the cache or the store; 404 if there is no such field.
     pub async fn field_meta(&self, id: &str) -> Result<Arc<FieldMeta>, ApiError> {
+        super::measurements::check_field_id(id)?;
         if let Some(meta) = self.fields.cached_meta(id) {
             return Ok(meta);
         }

@@ -365,6 +365,12 @@ async fn control_characters_are_refused(backend: crate::helpers::Backend) {
             )
             .await;
         }
+        // A field id with a control character names no field (on PostgreSQL too).
+        for path in ["/v1/fields/a%00b", "/v1/fields/a%00b/measurements"] {
+            assert_problem(api.get(path).await, StatusCode::NOT_FOUND, None).await;
+        }
+        let resp = api.post_json("/v1/fields/a%00b/predict", &json!({})).await;
+        assert_problem(resp, StatusCode::NOT_FOUND, None).await;
         // Nothing was stored by the refused batches; the field still works.
         assert!(api.all_measurements(&id, 100).await.is_empty());
         api.ingest(&id, json!([reading("m-1", 1, 2, "static")]))
