@@ -195,3 +195,63 @@ fn invalid_configs_point_at_the_field() {
     let e = FieldSession::new(c).unwrap_err();
     assert_eq!(e.pointer().as_deref(), Some("/noise/mobile_std"));
 }
+
+#[test]
+fn a_spent_budget_stops_fit_plan_and_predict() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    let readings: Vec<Reading> = (0..12)
+        .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+        .collect();
+    s.apply_readings(&readings).unwrap();
+    assert_eq!(s.observation_count(), 12);
+    let cancelled = WorkBudget::unlimited();
+    cancelled.cancel();
+    let expired = WorkBudget::until(std::time::Instant::now());
+    for budget in [&cancelled, &expired] {
+        assert!(matches!(
+            s.fit(&FitOptions::default(), budget),
+            Err(SessionError::Interrupted { .. })
+        ));
+        assert!(matches!(
+            s.predict(&[0, 1], budget),
+            Err(SessionError::Interrupted { .. })
+        ));
+        let request = PlanRequest::new(Pose::new((0, 0), Heading::S), 2, 2);
+        assert!(matches!(
+            s.plan(&request, budget),
+            Err(SessionError::Plan(
+                PlanError::Cancelled { .. } | PlanError::TimeLimit { .. }
+            ))
+        ));
+    }
+    // The same calls with time to spare answer.
+    let ample = WorkBudget::within(Duration::from_secs(60));
+    assert!(s.fit(&FitOptions::default(), &ample).is_ok());
+    assert_eq!(s.predict(&[0, 1], &ample).unwrap().len(), 2);
+    let request = PlanRequest::new(Pose::new((0, 0), Heading::S), 2, 2);
+    assert!(s.plan(&request, &ample).unwrap().complete);
+}
+
+#[test]
+fn estimates_grow_with_the_work() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    let request = |p| PlanRequest::new(Pose::new((0, 0), Heading::S), p, 2);
+    let empty_fit = s.fit_bytes();
+    let small = s.plan_bytes(&request(1));
+    assert!(s.plan_bytes(&request(4)) > small);
+    let readings: Vec<Reading> = (0..12)
+        .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+        .collect();
+    s.apply_readings(&readings).unwrap();
+    assert_eq!(s.fit_bytes(), 12 * 12 * 32);
+    assert!(s.fit_bytes() > empty_fit);
+    assert!(s.predict_bytes(100) > s.predict_bytes(1));
+    let naive = |distance| PlanRequest {
+        strategy: Strategy::NaiveMobile,
+        distance: Some(distance),
+        ..request(1)
+    };
+    // Beyond the field's own bound the estimate stops growing (the planner refuses it).
+    assert!(s.plan_bytes(&naive(50)) > s.plan_bytes(&naive(10)));
+    assert_eq!(s.plan_bytes(&naive(1 << 40)), s.plan_bytes(&naive(1 << 30)));
+}
