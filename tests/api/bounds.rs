@@ -540,3 +540,41 @@ async fn a_timed_out_fit_stops_and_releases_the_field() {
     })
     .await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_goes_away_cancels_its_work() {
+    with_database(crate::helpers::Backend::Sqlite, |db| async move {
+        let server = ChildServer::spawn(&db, &[]);
+        let api = server.api();
+        let id = big_field(&api, 30, 100, 5).await;
+        // Minutes of fitting, abandoned by the client after 500 ms.
+        let impatient = reqwest::Client::builder()
+            .timeout(Duration::from_millis(500))
+            .no_proxy()
+            .build()
+            .unwrap();
+        let gone = impatient
+            .post(api.url(&format!("/v1/fields/{id}/fit")))
+            .json(&json!({"restarts": 20, "max_iterations": 5000}))
+            .send()
+            .await;
+        assert!(gone.is_err_and(|e| e.is_timeout()));
+        // The server noticed, stopped the fit and released the field.
+        let started = Instant::now();
+        let resp = api
+            .post_json(
+                &format!("/v1/fields/{id}/predict"),
+                &json!({"plot_ids": ["c1r1"]}),
+            )
+            .await;
+        api.json_ok(resp).await;
+        let waited = started.elapsed();
+        assert!(waited < Duration::from_secs(2), "predict waited {waited:?}");
+        let field = api
+            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
+            .await;
+        assert_eq!(field["fit_count"], json!(0));
+        healthy(&api).await;
+    })
+    .await;
+}
