@@ -14,11 +14,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec};
 use crate::fusion::{FusedObservation, FusionMode, NoiseModel, Reading, fuse_measurements};
-use crate::gp::{
-    ExactGp, FitOptions, FitResult, GpError, Hyperparameters, LENGTHSCALE_RANGE, MAX_NUGGET,
-    MeanSpec, OUTPUTSCALE_RANGE,
-};
-use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, Strategy, plan_next_within};
+use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
+use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, plan_next_within};
 use crate::work::{Interrupted, WorkBudget};
 
 /// A plot as the session sees it: its cell already resolved from any `position`.
@@ -154,88 +151,7 @@ pub struct FieldSession {
     gp_row: Vec<Option<usize>>,
 }
 
-/// Where in the create-field body a layout or plot error points.
-fn field_error_pointer(e: &FieldError) -> String {
-    match e {
-        FieldError::PlotOutOfBounds { plot, .. }
-        | FieldError::PlotOnBlockedCell { plot, .. }
-        | FieldError::DuplicatePlotCell { second: plot, .. }
-        | FieldError::UnreachablePlot { plot, .. } => format!("/plots/{plot}/cell"),
-        FieldError::PlotPositionOutOfRange { .. } | FieldError::NotRowsRanges => "/plots".into(),
-        _ => "/layout".into(),
-    }
-}
-
-fn invalid(what: &'static str, pointer: String, reason: impl Into<String>) -> SessionError {
-    SessionError::InvalidConfig {
-        what,
-        pointer,
-        reason: reason.into(),
-    }
-}
-
-fn check_positive(what: &'static str, pointer: &str, v: f64) -> Result<(), SessionError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(
-            what,
-            pointer.into(),
-            format!("must be a finite number > 0, got {v}"),
-        ))
-    }
-}
-
-fn check_range(
-    what: &'static str,
-    pointer: &str,
-    v: f64,
-    (lo, hi): (f64, f64),
-) -> Result<(), SessionError> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(invalid(
-            what,
-            pointer.into(),
-            format!("must lie in [{lo:e}, {hi:e}], got {v:e}"),
-        ))
-    }
-}
-
-fn validate_gp(gp: &GpConfig, dims: usize) -> Result<(), SessionError> {
-    check_range(
-        "outputscale",
-        "/gp/outputscale",
-        gp.outputscale,
-        OUTPUTSCALE_RANGE,
-    )?;
-    if gp.lengthscales.len() != dims {
-        return Err(invalid(
-            "lengthscales",
-            "/gp/lengthscales".into(),
-            format!(
-                "expected {dims} (one per feature), got {}",
-                gp.lengthscales.len()
-            ),
-        ));
-    }
-    for (d, &l) in gp.lengthscales.iter().enumerate() {
-        check_range(
-            "lengthscale",
-            &format!("/gp/lengthscales/{d}"),
-            l,
-            LENGTHSCALE_RANGE,
-        )?;
-    }
-    check_range("nugget", "/gp/nugget", gp.nugget, (0.0, MAX_NUGGET))?;
-    if let MeanSpec::Fixed(m) = gp.mean
-        && !m.is_finite()
-    {
-        return Err(invalid("mean", "/gp/mean".into(), "must be finite"));
-    }
-    Ok(())
-}
+use validate::{check_positive, field_error_pointer, invalid, validate_gp};
 
 impl FieldSession {
     /// Validates the configuration and builds an empty session (no readings yet).
@@ -511,57 +427,6 @@ impl FieldSession {
         self.fused.iter().filter(|f| f.is_some()).count()
     }
 
-    /// Estimated peak working memory of [`FieldSession::fit`] in bytes: the covariance, its
-    /// factor and its inverse (n x n each) plus one scratch matrix.
-    pub fn fit_bytes(&self) -> u64 {
-        let n = self.observation_count() as u64;
-        n.saturating_mul(n).saturating_mul(4 * 8)
-    }
-
-    /// Estimated peak working memory of [`FieldSession::plan`] in bytes, before any of it is
-    /// allocated: the greedy selection's whitened candidates (n x eligible), one exact distance
-    /// table per waypoint and the start (4 headings x cells x u32), and the path covariance of
-    /// the region (at most every plot: n x plots, twice, plus the dense cache); naive plans:
-    /// the covariance of `distance` observations.
-    pub fn plan_bytes(&self, req: &PlanRequest) -> u64 {
-        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
-        let plots = self.plot_count() as u64;
-        let cells = (self.field.layout().height() as u64) * (self.field.layout().width() as u64);
-        let p = req.p as u64;
-        let eligible = self.eligible_static_plots() as u64;
-        let greedy = 8 * n.saturating_mul(eligible);
-        let region = plots;
-        let covariance = 16 * (n + p).saturating_mul(region) + 8 * region.min(2048).pow(2);
-        let tables = (p + 1).saturating_mul(cells).saturating_mul(16);
-        match req.strategy {
-            Strategy::NaiveStatic | Strategy::NaiveMobile => {
-                // Beyond the field's own bound the planner refuses the distance unplanned.
-                let most =
-                    self.field.layout().free_count() * crate::plan::NAIVE_DISTANCE_PER_FREE_CELL;
-                let k = req
-                    .distance
-                    .unwrap_or(crate::plan::DEFAULT_NAIVE_DISTANCE)
-                    .min(most) as u64;
-                let naive = 8 * k.saturating_mul(k) + 16 * (n + k).saturating_mul(k);
-                // Without a distance the max-entropy batch's c_min is computed first.
-                if req.distance.is_none() {
-                    naive.saturating_add(greedy).saturating_add(tables)
-                } else {
-                    naive
-                }
-            }
-            _ => greedy.saturating_add(tables).saturating_add(covariance),
-        }
-    }
-
-    /// Estimated peak working memory of predicting `plots` plots, in bytes.
-    pub fn predict_bytes(&self, plots: usize) -> u64 {
-        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
-        let m = plots as u64;
-        let d = self.features.ncols() as u64;
-        8 * n.saturating_mul(512) + 8 * m.saturating_mul(d + 2)
-    }
-
     /// Fits the hyperparameters by maximum marginal likelihood on the current fused data.
     /// Pure: the caller stores the result and then calls [`FieldSession::set_gp`]. Stops with
     /// [`SessionError::Interrupted`] once `budget` runs out (checked before every likelihood
@@ -666,5 +531,7 @@ struct Snapshot {
     has_static: Vec<bool>,
 }
 
+mod estimate;
 #[cfg(test)]
 mod tests;
+mod validate;

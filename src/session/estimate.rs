@@ -1,0 +1,61 @@
+//! Up-front estimates of the working memory a session operation needs, so a request can be
+//! refused before anything is allocated (`--max-request-bytes` in the server).
+//!
+//! Each estimate is an upper bound from sizes alone (observations n, plots, cells, p, distance),
+//! computed with saturating arithmetic; nothing here allocates or touches the GP.
+
+use super::FieldSession;
+use crate::plan::{PlanRequest, Strategy};
+
+impl FieldSession {
+    /// Estimated peak working memory of [`FieldSession::fit`] in bytes: the covariance, its
+    /// factor and its inverse (n x n each) plus one scratch matrix.
+    pub fn fit_bytes(&self) -> u64 {
+        let n = self.observation_count() as u64;
+        n.saturating_mul(n).saturating_mul(4 * 8)
+    }
+
+    /// Estimated peak working memory of [`FieldSession::plan`] in bytes, before any of it is
+    /// allocated: the greedy selection's whitened candidates (n x eligible), one exact distance
+    /// table per waypoint and the start (4 headings x cells x u32), and the path covariance of
+    /// the region (at most every plot: n x plots, twice, plus the dense cache); naive plans:
+    /// the covariance of `distance` observations.
+    pub fn plan_bytes(&self, req: &PlanRequest) -> u64 {
+        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let plots = self.plot_count() as u64;
+        let cells = (self.field.layout().height() as u64) * (self.field.layout().width() as u64);
+        let p = req.p as u64;
+        let eligible = self.eligible_static_plots() as u64;
+        let greedy = 8 * n.saturating_mul(eligible);
+        let region = plots;
+        let covariance = 16 * (n + p).saturating_mul(region) + 8 * region.min(2048).pow(2);
+        let tables = (p + 1).saturating_mul(cells).saturating_mul(16);
+        match req.strategy {
+            Strategy::NaiveStatic | Strategy::NaiveMobile => {
+                // Beyond the field's own bound the planner refuses the distance unplanned.
+                let most =
+                    self.field.layout().free_count() * crate::plan::NAIVE_DISTANCE_PER_FREE_CELL;
+                let k = req
+                    .distance
+                    .unwrap_or(crate::plan::DEFAULT_NAIVE_DISTANCE)
+                    .min(most) as u64;
+                let naive = 8 * k.saturating_mul(k) + 16 * (n + k).saturating_mul(k);
+                // Without a distance the max-entropy batch's c_min is computed first.
+                if req.distance.is_none() {
+                    naive.saturating_add(greedy).saturating_add(tables)
+                } else {
+                    naive
+                }
+            }
+            _ => greedy.saturating_add(tables).saturating_add(covariance),
+        }
+    }
+
+    /// Estimated peak working memory of predicting `plots` plots, in bytes.
+    pub fn predict_bytes(&self, plots: usize) -> u64 {
+        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let m = plots as u64;
+        let d = self.features.ncols() as u64;
+        8 * n.saturating_mul(512) + 8 * m.saturating_mul(d + 2)
+    }
+}
