@@ -7,6 +7,9 @@
 //! A waypoint first entered during an earlier leg is measured static there and its own leg is
 //! skipped. Each leg gets an even share of the remaining time; when a limit stops a leg before
 //! any candidate, that leg falls back to a shortest path (and the plan says `complete: false`).
+//! Once the plan's own time is out, the remaining legs are shortest paths without a search and
+//! the whole path is scored at the end; past the plan's grace this is a
+//! [`PlanError::TimeLimit`] naming the phase.
 
 use crate::field::distance::{UNREACHABLE, state_index};
 use crate::field::{Cell, Field, Heading, Pose, distances_from, distances_to_enter};

@@ -255,3 +255,43 @@ fn estimates_grow_with_the_work() {
     assert!(s.plan_bytes(&naive(50)) > s.plan_bytes(&naive(10)));
     assert_eq!(s.plan_bytes(&naive(1 << 40)), s.plan_bytes(&naive(1 << 30)));
 }
+
+#[test]
+fn the_edges_of_the_accepted_ranges_stay_computable() {
+    for (outputscale, lengthscales, nugget, std) in [
+        (1e-12, vec![1e-12, 1e12], 0.0, 1e-300),
+        (1e24, vec![1e12, 1e12], 0.0, 1e-300),
+        (1e24, vec![1e-12, 1e-12], 1e24, 1e12),
+    ] {
+        let mut cfg = config(true);
+        cfg.gp = Some(GpConfig {
+            outputscale,
+            lengthscales,
+            nugget,
+            mean: MeanSpec::Data,
+        });
+        cfg.noise = NoiseModel {
+            static_std: std,
+            mobile_std: std,
+        };
+        // Two plots with identical features make an exactly singular kernel matrix.
+        cfg.plots[1].features = cfg.plots[0].features.clone();
+        let mut s = FieldSession::new(cfg).unwrap();
+        let readings: Vec<Reading> = (0..6)
+            .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+            .chain([reading(1, MeasurementKind::Mobile, truth(1) + 1.0)])
+            .collect();
+        s.apply_readings(&readings).unwrap();
+        let all: Vec<usize> = (0..s.plot_count()).collect();
+        for p in s.predict(&all, &WorkBudget::unlimited()).unwrap() {
+            assert!(p.mean.is_finite() && p.variance.is_finite(), "{p:?}");
+        }
+        let request = PlanRequest::new(Pose::new((0, 0), Heading::S), 2, 2);
+        match s.plan(&request, &WorkBudget::unlimited()) {
+            Ok(plan) => assert!(plan.score.is_finite()),
+            // Zero mobile noise and nugget: refused with a reason (a 422), never a failure.
+            Err(SessionError::Plan(PlanError::InvalidRequest { .. })) => assert_eq!(nugget, 0.0),
+            Err(e) => panic!("{e}"),
+        }
+    }
+}
