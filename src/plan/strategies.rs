@@ -24,6 +24,18 @@ use super::{
 /// Regions larger than this are not given to the exact planner (dense covariance of the region).
 pub(crate) const MAX_EXACT_REGION: usize = 3000;
 
+/// No path found: because the time ran out ([`PlanError::TimeLimit`]) or because none exists
+/// within the other limits.
+fn no_path(candidates: u64, limits: &Limits) -> PlanError {
+    if limits.expired() {
+        PlanError::TimeLimit {
+            phase: format!("searching the paths ({candidates} candidates examined)"),
+        }
+    } else {
+        PlanError::NoPathFound { candidates }
+    }
+}
+
 fn all_bits(n: usize) -> u64 {
     if n >= 64 { u64::MAX } else { (1u64 << n) - 1 }
 }
@@ -95,9 +107,9 @@ fn exact_plan(
 ) -> Result<Plan, PlanError> {
     let (space, mut scorer, _) = full_space(field, model, req, statics, limits)?;
     let outcome = exact_search(&space, &mut scorer, &[], limits)?;
-    let best = outcome.best.ok_or(PlanError::NoPathFound {
-        candidates: outcome.candidates,
-    })?;
+    let best = outcome
+        .best
+        .ok_or_else(|| no_path(outcome.candidates, limits))?;
     let (path, heading) = space.path_cells(&best.edges);
     Ok(finish(
         field,
@@ -122,7 +134,7 @@ fn enumerate_plan(
     let (space, mut scorer, local) = full_space(field, model, req, statics, limits)?;
     let (best, candidates, complete) =
         enumerate_cells(&space, &mut scorer, &local, model.holdout, &[], limits)?;
-    let best = best.ok_or(PlanError::NoPathFound { candidates })?;
+    let best = best.ok_or_else(|| no_path(candidates, limits))?;
     Ok(finish(
         field,
         model,
@@ -236,7 +248,7 @@ pub(crate) fn shortest(
             chosen = Some(edges.to_vec());
         }
     });
-    let edges = chosen.ok_or(PlanError::NoPathFound { candidates })?;
+    let edges = chosen.ok_or_else(|| no_path(candidates, limits))?;
     plan_along_edges(
         field, model, req, &space, statics, &edges, candidates, complete, limits,
     )
