@@ -23,7 +23,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run the HTTP service.
-    Serve(ServeArgs),
+    Serve(Box<ServeArgs>),
     /// Print the OpenAPI document (api/openapi.json) to stdout.
     Openapi,
     /// Run the paper's simulation experiments on a ground-truth CSV.
@@ -84,7 +84,7 @@ fn main() -> ExitCode {
                     return ExitCode::FAILURE;
                 }
             };
-            let outcome = runtime.block_on(phenoplan::http::serve(args));
+            let outcome = runtime.block_on(phenoplan::http::serve(*args));
             // `serve` has already waited --shutdown-timeout-ms: do not wait again for blocking
             // work that ignores its cancelled budget (returning from main ends those threads).
             runtime.shutdown_timeout(std::time::Duration::from_millis(100));

@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec};
 use crate::fusion::{FusedObservation, FusionMode, NoiseModel, Reading, fuse_measurements};
 use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
-use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, plan_next};
+use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, plan_next_within};
+use crate::work::{Interrupted, WorkBudget};
 
 /// A plot as the session sees it: its cell already resolved from any `position`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -98,7 +99,25 @@ pub enum SessionError {
     #[error("planning failed: {0}")]
     Plan(#[from] PlanError),
     #[error("GP computation failed: {0}")]
-    Gp(#[from] GpError),
+    Gp(GpError),
+    /// The request's deadline passed or it was cancelled while `phase` ran.
+    #[error("{cause} ({phase})")]
+    Interrupted {
+        cause: Interrupted,
+        phase: &'static str,
+    },
+}
+
+impl From<GpError> for SessionError {
+    fn from(err: GpError) -> Self {
+        match err {
+            GpError::Interrupted(cause) => SessionError::Interrupted {
+                cause,
+                phase: "GP computation",
+            },
+            other => SessionError::Gp(other),
+        }
+    }
 }
 
 impl SessionError {
@@ -132,67 +151,7 @@ pub struct FieldSession {
     gp_row: Vec<Option<usize>>,
 }
 
-/// Where in the create-field body a layout or plot error points.
-fn field_error_pointer(e: &FieldError) -> String {
-    match e {
-        FieldError::PlotOutOfBounds { plot, .. }
-        | FieldError::PlotOnBlockedCell { plot, .. }
-        | FieldError::DuplicatePlotCell { second: plot, .. }
-        | FieldError::UnreachablePlot { plot, .. } => format!("/plots/{plot}/cell"),
-        FieldError::PlotPositionOutOfRange { .. } | FieldError::NotRowsRanges => "/plots".into(),
-        _ => "/layout".into(),
-    }
-}
-
-fn invalid(what: &'static str, pointer: String, reason: impl Into<String>) -> SessionError {
-    SessionError::InvalidConfig {
-        what,
-        pointer,
-        reason: reason.into(),
-    }
-}
-
-fn check_positive(what: &'static str, pointer: &str, v: f64) -> Result<(), SessionError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(
-            what,
-            pointer.into(),
-            format!("must be a finite number > 0, got {v}"),
-        ))
-    }
-}
-
-fn validate_gp(gp: &GpConfig, dims: usize) -> Result<(), SessionError> {
-    check_positive("outputscale", "/gp/outputscale", gp.outputscale)?;
-    if gp.lengthscales.len() != dims {
-        return Err(invalid(
-            "lengthscales",
-            "/gp/lengthscales".into(),
-            format!(
-                "expected {dims} (one per feature), got {}",
-                gp.lengthscales.len()
-            ),
-        ));
-    }
-    for (d, &l) in gp.lengthscales.iter().enumerate() {
-        check_positive("lengthscale", &format!("/gp/lengthscales/{d}"), l)?;
-    }
-    if !(gp.nugget.is_finite() && gp.nugget >= 0.0) {
-        return Err(invalid(
-            "nugget",
-            "/gp/nugget".into(),
-            "must be a finite number >= 0",
-        ));
-    }
-    if let MeanSpec::Fixed(m) = gp.mean
-        && !m.is_finite()
-    {
-        return Err(invalid("mean", "/gp/mean".into(), "must be finite"));
-    }
-    Ok(())
-}
+use validate::{check_positive, field_error_pointer, invalid, validate_gp};
 
 impl FieldSession {
     /// Validates the configuration and builds an empty session (no readings yet).
@@ -498,9 +457,17 @@ impl FieldSession {
         Mat::from_fn(plots.len(), dims, |i, d| self.features[(plots[i], d)])
     }
 
+    /// Number of observations the GP conditions on (non-holdout plots with readings): the n of
+    /// a fit.
+    pub fn observation_count(&self) -> usize {
+        self.fused.iter().filter(|f| f.is_some()).count()
+    }
+
     /// Fits the hyperparameters by maximum marginal likelihood on the current fused data.
-    /// Pure: the caller stores the result and then calls [`FieldSession::set_gp`].
-    pub fn fit(&self, opts: &FitOptions) -> Result<FitResult, SessionError> {
+    /// Pure: the caller stores the result and then calls [`FieldSession::set_gp`]. Stops with
+    /// [`SessionError::Interrupted`] once `budget` runs out (checked before every likelihood
+    /// evaluation).
+    pub fn fit(&self, opts: &FitOptions, budget: &WorkBudget) -> Result<FitResult, SessionError> {
         let plots = self.observed_plots();
         if plots.len() < 2 {
             return Err(SessionError::CannotFit(format!(
@@ -510,13 +477,15 @@ impl FieldSession {
         }
         let mean = self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default();
         let (x, y, v) = self.observations_of(&plots);
-        Ok(crate::gp::fit_hyperparameters(
-            x.as_ref(),
-            &y,
-            &v,
-            mean,
-            opts,
-        )?)
+        crate::gp::fit_hyperparameters_within(x.as_ref(), &y, &v, mean, opts, budget).map_err(|e| {
+            match e {
+                GpError::Interrupted(cause) => SessionError::Interrupted {
+                    cause,
+                    phase: "fitting the hyperparameters",
+                },
+                other => SessionError::Gp(other),
+            }
+        })
     }
 
     /// The GP configuration a fit result becomes, keeping the field's mean setting.
@@ -530,8 +499,9 @@ impl FieldSession {
         }
     }
 
-    /// Plans the next batch from the robot's pose.
-    pub fn plan(&self, req: &PlanRequest) -> Result<Plan, SessionError> {
+    /// Plans the next batch from the robot's pose, within `budget` and the request's own time
+    /// limit.
+    pub fn plan(&self, req: &PlanRequest, budget: &WorkBudget) -> Result<Plan, SessionError> {
         let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
         let model = PlanModel {
             gp,
@@ -541,7 +511,7 @@ impl FieldSession {
             static_var: self.config.noise.static_std.powi(2),
             mobile_var: self.config.noise.mobile_std.powi(2),
         };
-        Ok(plan_next(&self.field, &model, req)?)
+        Ok(plan_next_within(&self.field, &model, req, budget)?)
     }
 
     /// Number of plots a static batch may be chosen from (non-holdout, no static reading yet).
@@ -551,11 +521,24 @@ impl FieldSession {
             .count()
     }
 
-    /// Posterior mean and variance of the latent phenotype at the given plots.
-    pub fn predict(&self, plots: &[usize]) -> Result<Vec<Prediction>, SessionError> {
+    /// Posterior mean and variance of the latent phenotype at the given plots (in blocks,
+    /// checking `budget` before each).
+    pub fn predict(
+        &self,
+        plots: &[usize],
+        budget: &WorkBudget,
+    ) -> Result<Vec<Prediction>, SessionError> {
         let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
         let x = self.gather_features(plots);
-        let (mean, var) = gp.posterior_mean_variance(x.as_ref())?;
+        let (mean, var) = gp
+            .posterior_mean_variance_within(x.as_ref(), budget)
+            .map_err(|e| match e {
+                GpError::Interrupted(cause) => SessionError::Interrupted {
+                    cause,
+                    phase: "predicting",
+                },
+                other => SessionError::Gp(other),
+            })?;
         Ok(plots
             .iter()
             .zip(mean.into_iter().zip(var))
@@ -584,5 +567,7 @@ struct Snapshot {
     has_static: Vec<bool>,
 }
 
+mod estimate;
 #[cfg(test)]
 mod tests;
+mod validate;

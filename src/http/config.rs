@@ -30,6 +30,10 @@ pub const DEFAULT_MAX_CONNECTIONS: usize = 512;
 pub const DEFAULT_SHUTDOWN_TIMEOUT_MS: u64 = 10_000;
 /// Upper bound of `--max-connections` (the drain at shutdown counts them in a `u32`).
 pub const MAX_MAX_CONNECTIONS: usize = 1_000_000;
+pub const DEFAULT_MAX_CELLS: usize = crate::field::MAX_CELLS;
+pub const DEFAULT_MAX_DISTANCE: usize = 2_000;
+pub const DEFAULT_MAX_FIT_OBSERVATIONS: usize = 5_000;
+pub const DEFAULT_MAX_REQUEST_BYTES: u64 = 2 * 1024 * 1024 * 1024;
 
 /// Limits on what one request may ask for. Each has a flag and an env var.
 #[derive(Args, Clone, Debug, PartialEq, Eq)]
@@ -92,6 +96,20 @@ pub struct Limits {
     /// (heavy work is cancelled halfway through it), then the process exits.
     #[arg(long, env = "PHENOPLAN_SHUTDOWN_TIMEOUT_MS", default_value_t = DEFAULT_SHUTDOWN_TIMEOUT_MS)]
     pub shutdown_timeout_ms: u64,
+    /// Most grid cells one field's layout may have (at most 4,194,304).
+    #[arg(long, env = "PHENOPLAN_MAX_CELLS", default_value_t = DEFAULT_MAX_CELLS,
+        value_parser = parse_max_cells)]
+    pub max_cells: usize,
+    /// Largest `distance` (moves) of a naive_static / naive_mobile plan.
+    #[arg(long, env = "PHENOPLAN_MAX_DISTANCE", default_value_t = DEFAULT_MAX_DISTANCE)]
+    pub max_distance: usize,
+    /// Most fused observations (plots with readings) a fit may use (422 above).
+    #[arg(long, env = "PHENOPLAN_MAX_FIT_OBSERVATIONS", default_value_t = DEFAULT_MAX_FIT_OBSERVATIONS)]
+    pub max_fit_observations: usize,
+    /// Largest working memory one fit, plan or predict may need, estimated before it starts
+    /// (422 above).
+    #[arg(long, env = "PHENOPLAN_MAX_REQUEST_BYTES", default_value_t = DEFAULT_MAX_REQUEST_BYTES)]
+    pub max_request_bytes: u64,
 }
 
 impl Default for Limits {
@@ -115,7 +133,21 @@ impl Default for Limits {
             idle_timeout_ms: DEFAULT_IDLE_TIMEOUT_MS,
             max_connections: DEFAULT_MAX_CONNECTIONS,
             shutdown_timeout_ms: DEFAULT_SHUTDOWN_TIMEOUT_MS,
+            max_cells: DEFAULT_MAX_CELLS,
+            max_distance: DEFAULT_MAX_DISTANCE,
+            max_fit_observations: DEFAULT_MAX_FIT_OBSERVATIONS,
+            max_request_bytes: DEFAULT_MAX_REQUEST_BYTES,
         }
+    }
+}
+
+/// `--max-cells`: 1 to [`crate::field::MAX_CELLS`].
+fn parse_max_cells(s: &str) -> Result<usize, String> {
+    let v: usize = s.parse().map_err(|e| format!("{e}"))?;
+    if (1..=crate::field::MAX_CELLS).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("must be 1 to {}", crate::field::MAX_CELLS))
     }
 }
 

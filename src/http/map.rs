@@ -61,13 +61,14 @@ pub async fn map_svg(
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<impl IntoResponse, ApiError> {
     let layer = query.layer.unwrap_or_default();
+    super::measurements::check_field_id(&id)?;
     let last_plan = state.store.last_plan(&id).await?;
     let plan: Option<PlanResponse> =
         last_plan.and_then(|p| serde_json::from_str(&p.response_json).ok());
     let work = Work::Predict {
         plots: state.field_meta(&id).await?.config.plots.len(),
     };
-    let (svg, _) = with_session_as(&state, &id, None, work, move |session, meta, _budget| {
+    let (svg, _) = with_session_as(&state, &id, None, work, move |session, meta, budget| {
         let n = session.plot_count();
         let mut statics = vec![0usize; n];
         let mut mobiles = vec![0usize; n];
@@ -85,7 +86,7 @@ pub async fn map_svg(
             _ => {
                 let all: Vec<usize> = (0..n).collect();
                 session
-                    .predict(&all)?
+                    .predict(&all, budget)?
                     .into_iter()
                     .map(|p| {
                         Some(if layer == MapLayer::Std {

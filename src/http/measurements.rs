@@ -22,6 +22,21 @@ use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
 pub const MAX_ABS_VALUE: f64 = 1e12;
 /// Longest accepted id or timestamp string.
 pub const MAX_ID_LEN: usize = 200;
+
+/// True when `s` holds a control character (NUL, newline, DEL, ...): never valid in an id or a
+/// name (PostgreSQL cannot store NUL in text, and logs would be forged by newlines).
+pub fn has_control(s: &str) -> bool {
+    s.chars().any(char::is_control)
+}
+
+/// 404 for a field id from a path that holds a control character: no field has one (ids are
+/// generated), and PostgreSQL could not even compare it.
+pub fn check_field_id(id: &str) -> Result<(), ApiError> {
+    if has_control(id) {
+        return Err(super::state::unknown_field(id));
+    }
+    Ok(())
+}
 const DEFAULT_PAGE: usize = 1000;
 
 /// Append a batch of readings.
@@ -102,12 +117,12 @@ pub fn validate_batch(
         ];
         for (member, value) in strings {
             if let Some(s) = value
-                && (s.is_empty() || s.len() > MAX_ID_LEN)
+                && (s.is_empty() || s.len() > MAX_ID_LEN || has_control(s))
             {
                 return Err(ApiError::validation(
                     at(member),
                     format!(
-                        "{member} must be 1 to {MAX_ID_LEN} bytes long, got {}",
+                        "{member} must be 1 to {MAX_ID_LEN} bytes long without control characters, got {} bytes",
                         s.len()
                     ),
                 ));
@@ -140,6 +155,7 @@ pub async fn list_measurements(
     Path(id): Path<String>,
     ApiQuery(query): ApiQuery<PageQuery>,
 ) -> Result<Json<MeasurementPage>, ApiError> {
+    check_field_id(&id)?;
     let max = state.limits.max_page;
     let limit = query.limit.unwrap_or(DEFAULT_PAGE.min(max));
     if limit == 0 || limit > max {
