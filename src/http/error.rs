@@ -32,8 +32,10 @@ pub struct Problem {
     pub status: u16,
     /// What went wrong with this request, for a person.
     pub detail: String,
-    /// JSON pointer to the member of the request body or query that is wrong.
+    /// JSON pointer to the member of the request body or query that is wrong (present only
+    /// when one member is to blame).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub pointer: Option<String>,
 }
 

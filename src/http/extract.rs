@@ -4,6 +4,9 @@
 //! `ApiJson` insists on a JSON content type (415 otherwise), maps an oversized body to 413, a
 //! body that is not JSON to 400, and JSON of the wrong shape (missing member, wrong type, number
 //! out of f64 range) to 422 pointing at the member.
+//!
+//! [`ETag`] is the response header that carries a field version (`"7"`), the value a client
+//! sends back in `If-Match`.
 
 use std::sync::Arc;
 
@@ -41,7 +44,8 @@ where
     }
 }
 
-/// Like [`ApiJson`] but an empty body (no content type needed) yields `T::default()`.
+/// Like [`ApiJson`] but an absent or empty body (no content type needed) and a JSON `null`
+/// yield `T::default()`: the document marks these bodies `required: false`.
 #[derive(Clone, Debug)]
 pub struct OptionalJson<T>(pub T);
 
@@ -72,7 +76,8 @@ where
                 "a request body needs Content-Type: application/json",
             ));
         }
-        parse_json(&bytes).map(OptionalJson)
+        let body: Option<T> = parse_json(&bytes)?;
+        Ok(OptionalJson(body.unwrap_or_default()))
     }
 }
 
@@ -143,6 +148,25 @@ fn path_pointer(path: &serde_path_to_error::Path) -> String {
         })
         .collect();
     super::error::pointer(segments)
+}
+
+/// The strong entity tag of a field version, `"<version>"`, sent as `ETag` by the field, fit,
+/// plan and predict responses; `If-Match` accepts it back (and the bare version).
+pub struct ETag(pub i64);
+
+impl axum::response::IntoResponseParts for ETag {
+    type Error = std::convert::Infallible;
+
+    fn into_response_parts(
+        self,
+        mut res: axum::response::ResponseParts,
+    ) -> Result<axum::response::ResponseParts, Self::Error> {
+        // A quoted integer is always a valid header value.
+        if let Ok(value) = axum::http::HeaderValue::from_str(&format!("\"{}\"", self.0)) {
+            res.headers_mut().insert(header::ETAG, value);
+        }
+        Ok(res)
+    }
 }
 
 /// A query string deserialised with problem+json rejections (422 with a pointer to the parameter).

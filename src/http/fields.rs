@@ -18,7 +18,7 @@ use super::dto::{
     PlotInfo,
 };
 use super::error::{ApiError, Problem};
-use super::extract::ApiJson;
+use super::extract::{ApiJson, ETag};
 use super::measurements::{MAX_ABS_VALUE, MAX_ID_LEN};
 use super::state::{AppState, FieldConfigJson, FieldMeta, unknown_field};
 use crate::field::{Field, FieldError, FieldLayout, LayoutSpec, RowsRangesSpec};
@@ -30,7 +30,8 @@ use crate::store::{NewField, StoredField};
     security(("bearer" = [])),
     responses(
         (status = 201, description = "Created; `Location` names the new field", body = FieldDetail,
-            headers(("location" = String, description = "/v1/fields/{id}"))),
+            headers(("location" = String, description = "/v1/fields/{id}"),
+                ("etag" = String, description = "The field version as a strong entity tag, `\"0\"`"))),
         (status = 400, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body too large", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not application/json", body = Problem, content_type = "application/problem+json"),
@@ -63,7 +64,8 @@ pub async fn create_field(
             .map_err(|e| ApiError::internal(format!("location header: {e}")))?,
     );
     tracing::info!(field = %stored.id, plots = meta.config.plots.len(), "field created");
-    Ok((StatusCode::CREATED, headers, Json(detail)))
+    let etag = ETag(detail.version);
+    Ok((StatusCode::CREATED, headers, etag, Json(detail)))
 }
 
 /// List the fields.
@@ -90,13 +92,14 @@ pub async fn list_fields(State(state): State<AppState>) -> Result<Json<FieldList
 #[utoipa::path(get, path = "/v1/fields/{id}", tag = "fields", security(("bearer" = [])),
     params(("id" = String, Path, description = "Field id")),
     responses(
-        (status = 200, description = "The field", body = FieldDetail),
+        (status = 200, description = "The field", body = FieldDetail,
+            headers(("etag" = String, description = "The field version as a strong entity tag, `\"<version>\"`: send it back as `If-Match`"))),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn get_field(
     State(state): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<FieldDetail>, ApiError> {
+) -> Result<(ETag, Json<FieldDetail>), ApiError> {
     let stored = state
         .store
         .get_field(&id)
@@ -110,7 +113,8 @@ pub async fn get_field(
             meta
         }
     };
-    Ok(Json(detail(&stored, &meta)?))
+    let detail = detail(&stored, &meta)?;
+    Ok((ETag(detail.version), Json(detail)))
 }
 
 /// Delete a field with its readings, fits and plans.
@@ -245,10 +249,10 @@ fn field_error_pointer(err: &FieldError) -> String {
 
 /// Validates a create request and resolves it into the stored configuration.
 pub fn validate_field(body: &CreateField, max_plots: usize) -> Result<FieldConfigJson, ApiError> {
-    if body.name.trim().is_empty() || body.name.len() > MAX_ID_LEN {
+    if body.name.trim().is_empty() || body.name.chars().count() > MAX_ID_LEN {
         return Err(ApiError::validation(
             "/name",
-            format!("name must be 1 to {MAX_ID_LEN} bytes and not blank"),
+            format!("name must be 1 to {MAX_ID_LEN} characters and not blank"),
         ));
     }
     if body.features.is_empty() {
@@ -299,10 +303,10 @@ pub fn validate_field(body: &CreateField, max_plots: usize) -> Result<FieldConfi
     let mut ids = HashMap::new();
     let mut plots = Vec::with_capacity(body.plots.len());
     for (i, p) in body.plots.iter().enumerate() {
-        if p.id.is_empty() || p.id.len() > MAX_ID_LEN {
+        if p.id.is_empty() || p.id.chars().count() > MAX_ID_LEN {
             return Err(ApiError::validation(
                 format!("/plots/{i}/id"),
-                format!("plot id must be 1 to {MAX_ID_LEN} bytes"),
+                format!("plot id must be 1 to {MAX_ID_LEN} characters"),
             ));
         }
         if let Some(first) = ids.insert(p.id.as_str(), i) {

@@ -13,7 +13,7 @@ use axum::extract::{Path, State};
 use super::convert;
 use super::dto::{FitBody, FitResponse};
 use super::error::{ApiError, Problem};
-use super::extract::OptionalJson;
+use super::extract::{ETag, OptionalJson};
 use super::live::with_session;
 use super::measurements::MAX_ABS_VALUE;
 use super::state::AppState;
@@ -25,9 +25,10 @@ const MAX_ITERATIONS: usize = 5000;
 /// Fit the GP hyperparameters on the field's readings.
 #[utoipa::path(post, path = "/v1/fields/{id}/fit", tag = "model", security(("bearer" = [])),
     params(("id" = String, Path, description = "Field id")),
-    request_body(content = Option<FitBody>, description = "Optional fit options"),
+    request_body(content = FitBody, description = "Optional fit options: absent, empty or `null` means all defaults"),
     responses(
-        (status = 200, description = "Fitted and stored", body = FitResponse),
+        (status = 200, description = "Fitted and stored", body = FitResponse,
+            headers(("etag" = String, description = "The new field version as a strong entity tag"))),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Not enough data to fit (urn:phenoplan:problem:cannot-fit)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Bad options", body = Problem, content_type = "application/problem+json"),
@@ -36,7 +37,7 @@ pub async fn fit(
     State(state): State<AppState>,
     Path(id): Path<String>,
     OptionalJson(body): OptionalJson<FitBody>,
-) -> Result<Json<FitResponse>, ApiError> {
+) -> Result<(ETag, Json<FitResponse>), ApiError> {
     let opts = fit_options(&body)?;
     let started = Instant::now();
     let ((gp, lml, iterations), _) = with_session(&state, &id, None, move |session, _, _budget| {
@@ -50,13 +51,16 @@ pub async fn fit(
     let json = serde_json::to_string(&gp).map_err(ApiError::internal)?;
     let version = state.store.save_fit(&id, json, lml).await?;
     tracing::info!(field = %id, lml, iterations, elapsed_ms = elapsed.as_secs_f64() * 1e3, "fitted");
-    Ok(Json(FitResponse {
-        hyperparameters: gp,
-        log_marginal_likelihood: lml,
-        iterations,
-        elapsed_ms: elapsed.as_secs_f64() * 1e3,
-        version,
-    }))
+    Ok((
+        ETag(version),
+        Json(FitResponse {
+            hyperparameters: gp,
+            log_marginal_likelihood: lml,
+            iterations,
+            elapsed_ms: elapsed.as_secs_f64() * 1e3,
+            version,
+        }),
+    ))
 }
 
 fn fit_options(body: &FitBody) -> Result<FitOptions, ApiError> {

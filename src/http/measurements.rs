@@ -20,7 +20,7 @@ use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
 /// Largest magnitude accepted for a reading's value or std (and for plot features): beyond it
 /// squares overflow in the GP, and no phenotype is measured in such units.
 pub const MAX_ABS_VALUE: f64 = 1e12;
-/// Longest accepted id or timestamp string.
+/// Longest accepted id or timestamp string, in characters (the schemas' `maxLength`).
 pub const MAX_ID_LEN: usize = 200;
 const DEFAULT_PAGE: usize = 1000;
 
@@ -102,13 +102,13 @@ pub fn validate_batch(
         ];
         for (member, value) in strings {
             if let Some(s) = value
-                && (s.is_empty() || s.len() > MAX_ID_LEN)
+                && (s.is_empty() || s.chars().count() > MAX_ID_LEN)
             {
                 return Err(ApiError::validation(
                     at(member),
                     format!(
-                        "{member} must be 1 to {MAX_ID_LEN} bytes long, got {}",
-                        s.len()
+                        "{member} must be 1 to {MAX_ID_LEN} characters long, got {}",
+                        s.chars().count()
                     ),
                 ));
             }

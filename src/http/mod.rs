@@ -72,10 +72,12 @@ fn ops_routes() -> OpenApiRouter<AppState> {
 
 /// The OpenAPI document of the service (what `/openapi.json` serves and api/openapi.json holds).
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
-        .merge(v1_routes())
-        .merge(ops_routes())
-        .into_openapi()
+    openapi::finish(
+        OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+            .merge(v1_routes())
+            .merge(ops_routes())
+            .into_openapi(),
+    )
 }
 
 /// The complete application: routes, docs, layers.
@@ -90,7 +92,7 @@ pub fn router(state: AppState) -> Router {
         .split_for_parts();
     let app = routes
         .with_state(state.clone())
-        .merge(SwaggerUi::new("/docs").url("/openapi.json", api));
+        .merge(SwaggerUi::new("/docs").url("/openapi.json", openapi::finish(api)));
     with_layers(app, &state.limits, state.metrics.clone())
 }
 

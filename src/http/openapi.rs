@@ -1,15 +1,44 @@
-//! The OpenAPI document's frame (info, tags, the bearer security scheme). Paths and schemas
-//! come from the handlers' `#[utoipa::path]` attributes through `utoipa_axum::routes!`, so the
-//! router and the spec cannot disagree; `api/openapi.json` is the serialised result of
-//! [`super::openapi`] (`phenoplan openapi > api/openapi.json`).
+//! The OpenAPI document: its frame (info, tags, the bearer security scheme) and [`finish`], the
+//! pass that adds what every operation shares. Paths and schemas come from the handlers'
+//! `#[utoipa::path]` attributes through `utoipa_axum::routes!`, so the router and the spec
+//! cannot disagree; `api/openapi.json` is the serialised result of [`super::openapi`]
+//! (`phenoplan openapi > api/openapi.json`).
+//!
+//! [`finish`] makes the contract exact where the attributes cannot: bearer security is optional
+//! (`[{bearer: []}, {}]`, auth is off by default) and 401 is documented on every `/v1`
+//! operation; every operation with a body documents 400, 413, 415 and 422; every operation has a
+//! `default` problem+json response for the statuses any request can meet (408, 500, 503, ...);
+//! the fit and predict bodies are `required: false`; and the 201 of create-field links to the
+//! operations on the new field's id.
 
-use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
+use utoipa::openapi::content::ContentBuilder;
+use utoipa::openapi::link::LinkBuilder;
+use utoipa::openapi::path::Operation;
+use utoipa::openapi::response::{Response, ResponseBuilder};
+use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityRequirement, SecurityScheme};
+use utoipa::openapi::{Ref, RefOr, Required};
 use utoipa::{Modify, OpenApi};
 
-use super::error::Problem;
+use super::dto::MapLayer;
+use super::error::{PROBLEM_JSON, Problem};
 
 /// Name of the bearer security scheme referenced by every `/v1` path.
 pub const BEARER: &str = "bearer";
+
+/// Operations whose JSON body may be left out (or sent empty, or `null`).
+const OPTIONAL_BODIES: [&str; 2] = ["fit", "predict"];
+
+/// The operations on a field's id that create-field's 201 links to (operationId, link name).
+const FIELD_LINKS: [(&str, &str); 8] = [
+    ("get_field", "GetField"),
+    ("delete_field", "DeleteField"),
+    ("post_measurements", "PostMeasurements"),
+    ("list_measurements", "ListMeasurements"),
+    ("fit", "Fit"),
+    ("plan", "Plan"),
+    ("predict", "Predict"),
+    ("map_svg", "MapSvg"),
+];
 
 #[derive(OpenApi)]
 #[openapi(
@@ -21,7 +50,11 @@ max-entropy path through the field's corridors.\n\n\
 Errors are application/problem+json (RFC 9457) with `type`, `title`, `status`, `detail` and, for \
 400/422, a JSON `pointer` to the bad member. A field without GP hyperparameters answers plan and \
 predict with 409 (`urn:phenoplan:problem:not-fitted`) until `POST /v1/fields/{id}/fit` has run. \
-When the server has a token, every /v1 route needs `Authorization: Bearer <token>`.",
+Field, fit, plan and predict responses carry the field version as a strong `ETag` (`\"7\"`); \
+plan and predict take it back in `If-Match` (412 when the field has moved on). \
+When the server has a token, every /v1 route needs `Authorization: Bearer <token>` (401 otherwise). \
+The bounds in the schemas are the server's defaults; an operator can lower or raise them \
+(`phenoplan serve --help`), and a request beyond the configured limit is a 422.",
         license(name = "MIT"),
     ),
     tags(
@@ -30,7 +63,7 @@ When the server has a token, every /v1 route needs `Authorization: Bearer <token
         (name = "model", description = "Fit, plan, predict and the map"),
         (name = "operations", description = "Health, readiness and metrics"),
     ),
-    components(schemas(Problem)),
+    components(schemas(Problem, MapLayer)),
     modifiers(&BearerScheme),
 )]
 pub struct ApiDoc;
@@ -45,4 +78,104 @@ impl Modify for BearerScheme {
             SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
         );
     }
+}
+
+/// Adds the shared responses, optional security, optional bodies and links (see the module doc)
+/// to the document the routes produced.
+pub fn finish(mut api: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi {
+    for (path, item) in api.paths.paths.iter_mut() {
+        let v1 = path.starts_with("/v1/");
+        let operations = [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.patch,
+        ];
+        for operation in operations.into_iter().flatten() {
+            finish_operation(operation, v1);
+        }
+    }
+    api
+}
+
+fn finish_operation(operation: &mut Operation, v1: bool) {
+    let id = operation.operation_id.clone().unwrap_or_default();
+    if v1 {
+        operation.security = Some(vec![
+            SecurityRequirement::new::<_, [&str; 0], &str>(BEARER, []),
+            SecurityRequirement::default(),
+        ]);
+        add_problem(
+            operation,
+            "401",
+            "The server has a token and the request has no valid `Authorization: Bearer <token>` \
+             (urn:phenoplan:problem:unauthorized)",
+        );
+    }
+    if let Some(RefOr::T(body)) = &mut operation.request_body {
+        if OPTIONAL_BODIES.contains(&id.as_str()) {
+            body.required = Some(Required::False);
+        } else {
+            body.required = Some(Required::True);
+        }
+        add_problem(operation, "400", "The body is not JSON");
+        add_problem(
+            operation,
+            "413",
+            "The body is larger than the server's --max-body-bytes",
+        );
+        add_problem(
+            operation,
+            "415",
+            "A body without `Content-Type: application/json`",
+        );
+        add_problem(
+            operation,
+            "422",
+            "The body is JSON of the wrong shape; `pointer` names the member",
+        );
+    }
+    add_problem(
+        operation,
+        "default",
+        "Any other error, as problem+json: 400 an unreadable path or query, 408 the request \
+         took longer than the server's --request-timeout-ms, 500 an internal error, 503 the \
+         database is not reachable",
+    );
+    if id == "create_field"
+        && let Some(RefOr::T(created)) = operation.responses.responses.get_mut("201")
+    {
+        for (operation_id, name) in FIELD_LINKS {
+            let link = LinkBuilder::new()
+                .operation_id(operation_id)
+                .parameter("id", "$response.body#/id")
+                .description(format!(
+                    "`{operation_id}` on the new field: its `id` is the 201 body's `id`"
+                ))
+                .build();
+            created.links.insert(name.to_string(), RefOr::T(link));
+        }
+    }
+}
+
+/// Documents `status` as a problem+json response unless the operation already does.
+fn add_problem(operation: &mut Operation, status: &str, description: &str) {
+    operation
+        .responses
+        .responses
+        .entry(status.to_string())
+        .or_insert_with(|| RefOr::T(problem_response(description)));
+}
+
+fn problem_response(description: &str) -> Response {
+    ResponseBuilder::new()
+        .description(description)
+        .content(
+            PROBLEM_JSON,
+            ContentBuilder::new()
+                .schema(Some(Ref::from_schema_name("Problem")))
+                .build(),
+        )
+        .build()
 }

@@ -14,7 +14,7 @@ use axum::http::{HeaderMap, header};
 use super::convert;
 use super::dto::{PlanBody, PlanResponse, PlannedObservation};
 use super::error::{ApiError, Problem};
-use super::extract::ApiJson;
+use super::extract::{ApiJson, ETag};
 use super::live::with_session;
 use super::state::AppState;
 use crate::field::Pose;
@@ -26,11 +26,13 @@ const DEFAULT_P: i64 = 4;
 #[utoipa::path(post, path = "/v1/fields/{id}/plan", tag = "model", security(("bearer" = [])),
     params(
         ("id" = String, Path, description = "Field id"),
-        ("If-Match" = Option<String>, Header, description = "Plan only if the field is at this version"),
+        ("If-Match" = Option<String>, Header, description = "Plan only if the field is at this version: its ETag (`\"7\"`) or the bare version (`7`); `*` matches any"),
     ),
     request_body = PlanBody,
     responses(
-        (status = 200, description = "The plan (stored)", body = PlanResponse),
+        (status = 200, description = "The plan (stored)", body = PlanResponse,
+            headers(("etag" = String, description = "The field version the plan was computed against, as a strong entity tag"))),
+        (status = 400, description = "Not JSON, or If-Match is not a version", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
         (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
@@ -41,7 +43,7 @@ pub async fn plan(
     Path(id): Path<String>,
     headers: HeaderMap,
     ApiJson(body): ApiJson<PlanBody>,
-) -> Result<Json<PlanResponse>, ApiError> {
+) -> Result<(ETag, Json<PlanResponse>), ApiError> {
     let request = plan_request(&body, &state)?;
     let expect_version = if_match(&headers)?;
     let (mut response, version) = with_session(
@@ -95,15 +97,19 @@ pub async fn plan(
         .await?;
     tracing::info!(field = %id, plan = response.plan_id, length = response.length, candidates = response.candidates,
         complete = response.complete, elapsed_ms = response.elapsed_ms, "planned");
-    Ok(Json(response))
+    Ok((ETag(response.version), Json(response)))
 }
 
-/// The version an `If-Match` header names (`7`, `"7"` or `W/"7"`), if any; 400 otherwise.
+/// The version an `If-Match` header names (`7`, `"7"` or `W/"7"`), if any (`*`: none); 400
+/// otherwise.
 pub(super) fn if_match(headers: &HeaderMap) -> Result<Option<i64>, ApiError> {
     let Some(value) = headers.get(header::IF_MATCH) else {
         return Ok(None);
     };
     let text = value.to_str().unwrap_or("").trim();
+    if text == "*" {
+        return Ok(None);
+    }
     let text = text.strip_prefix("W/").unwrap_or(text).trim_matches('"');
     text.parse::<i64>().map(Some).map_err(|_| {
         ApiError::new(

@@ -12,7 +12,7 @@ use axum::http::HeaderMap;
 use super::convert;
 use super::dto::{PredictBody, PredictResponse, PredictionBody};
 use super::error::{ApiError, Problem};
-use super::extract::OptionalJson;
+use super::extract::{ETag, OptionalJson};
 use super::live::with_session;
 use super::measurements::MAX_ABS_VALUE;
 use super::state::{AppState, FieldMeta};
@@ -21,11 +21,13 @@ use super::state::{AppState, FieldMeta};
 #[utoipa::path(post, path = "/v1/fields/{id}/predict", tag = "model", security(("bearer" = [])),
     params(
         ("id" = String, Path, description = "Field id"),
-        ("If-Match" = Option<String>, Header, description = "Predict only if the field is at this version"),
+        ("If-Match" = Option<String>, Header, description = "Predict only if the field is at this version: its ETag (`\"7\"`) or the bare version (`7`); `*` matches any"),
     ),
-    request_body(content = Option<PredictBody>, description = "Which plots; omitted: all"),
+    request_body(content = PredictBody, description = "Which plots; absent, empty or `null`: all plots"),
     responses(
-        (status = 200, description = "Posterior per plot", body = PredictResponse),
+        (status = 200, description = "Posterior per plot", body = PredictResponse,
+            headers(("etag" = String, description = "The field version the posterior belongs to, as a strong entity tag"))),
+        (status = 400, description = "Not JSON, or If-Match is not a version", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
         (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
@@ -36,7 +38,7 @@ pub async fn predict(
     Path(id): Path<String>,
     headers: HeaderMap,
     OptionalJson(body): OptionalJson<PredictBody>,
-) -> Result<Json<PredictResponse>, ApiError> {
+) -> Result<(ETag, Json<PredictResponse>), ApiError> {
     let meta = state.field_meta(&id).await?;
     let (wanted, truth) = resolve(&meta, &body)?;
     let expect_version = super::plan::if_match(&headers)?;
@@ -81,11 +83,14 @@ pub async fn predict(
         },
     )
     .await?;
-    Ok(Json(PredictResponse {
-        predictions,
-        mae,
-        version,
-    }))
+    Ok((
+        ETag(version),
+        Json(PredictResponse {
+            predictions,
+            mae,
+            version,
+        }),
+    ))
 }
 
 /// The plot indices to predict and the (plot, truth) pairs, validated against the field.

@@ -277,10 +277,10 @@ fn check_id(what: &str, id: &str) -> Result<(), StoreError> {
     if id.is_empty() {
         return Err(StoreError::Invalid(format!("{what} must not be empty")));
     }
-    if id.len() > MAX_ID_LEN {
+    let chars = id.chars().count();
+    if chars > MAX_ID_LEN {
         return Err(StoreError::Invalid(format!(
-            "{what} is {} bytes long, at most {MAX_ID_LEN} allowed",
-            id.len()
+            "{what} is {chars} characters long, at most {MAX_ID_LEN} allowed"
         )));
     }
     Ok(())

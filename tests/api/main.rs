@@ -3,6 +3,7 @@
 
 mod helpers;
 
+mod contract;
 mod durability;
 mod errors;
 mod fields;
@@ -10,6 +11,7 @@ mod measurements;
 mod model;
 mod openapi;
 mod operations;
+mod versions;
 mod walkthrough;
 
 /// Defines one `#[tokio::test]` per backend for each listed `async fn name(Backend)`.

@@ -3,14 +3,18 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::{Bounded, Cell, FeatureName, Positive};
+
 /// The occupancy grid of a field: `{"grid": [...]}` or `{"rows_ranges": {...}}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 #[schema(example = json!({"rows_ranges": {"plot_columns": 10, "ranges": 20, "alley_every": 5}}))]
 pub enum LayoutBody {
     /// One string per grid row, north first: `.` free, `#` blocked.
+    #[schema(title = "GridLayout")]
     Grid(Vec<String>),
     /// The standard breeding field: plot columns on even grid columns, alleys as full rows.
+    #[schema(title = "RowsRangesLayout")]
     RowsRanges(RowsRangesBody),
 }
 
@@ -45,15 +49,18 @@ pub struct PlotPosition {
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"id": "P-0001", "position": {"column": 0, "range": 1}, "features": [0.0, 1.0, 0.8, 0.41], "holdout": false}))]
 pub struct PlotBody {
-    /// The client's id for the plot, unique in the field.
+    /// The client's id for the plot, unique in the field (1 to 200 characters).
+    #[schema(min_length = 1, max_length = 200)]
     pub id: String,
     /// `[row, col]` of the free cell where the robot measures this plot.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Cell>, inline)]
     pub cell: Option<[usize; 2]>,
     /// Instead of `cell`, for rows_ranges layouts.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub position: Option<PlotPosition>,
-    /// Feature values, in the field's feature order.
+    /// Feature values, in the field's feature order (finite, magnitude at most 1e12).
+    #[schema(value_type = Vec<Bounded>, inline)]
     pub features: Vec<f64>,
     /// Never planned for, never entering the model: kept for evaluation.
     #[serde(default)]
@@ -65,6 +72,7 @@ pub struct PlotBody {
 #[schema(example = json!({"id": "P-0001", "cell": [1, 0], "features": [0.0, 1.0, 0.8, 0.41], "holdout": false}))]
 pub struct PlotInfo {
     pub id: String,
+    #[schema(value_type = Cell, inline)]
     pub cell: [usize; 2],
     pub features: Vec<f64>,
     pub holdout: bool,
@@ -75,7 +83,9 @@ pub struct PlotInfo {
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"static_std": 0.5, "mobile_std": 2.5}))]
 pub struct NoiseBody {
+    #[schema(exclusive_minimum = 0.0, maximum = 1e12)]
     pub static_std: f64,
+    #[schema(exclusive_minimum = 0.0, maximum = 1e12)]
     pub mobile_std: f64,
 }
 
@@ -105,8 +115,12 @@ impl Default for MeanBody {
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"outputscale": 4.0, "lengthscales": [3.0, 4.0, 0.3, 0.1], "nugget": 0.01, "mean": "data"}))]
 pub struct GpBody {
+    #[schema(exclusive_minimum = 0.0, maximum = 1e12)]
     pub outputscale: f64,
+    /// One per feature, each positive.
+    #[schema(value_type = Vec<Positive>, inline)]
     pub lengthscales: Vec<f64>,
+    #[schema(minimum = 0.0, maximum = 1e12)]
     pub nugget: f64,
     #[serde(default)]
     pub mean: MeanBody,
@@ -140,10 +154,15 @@ pub enum FusionBody {
     "fusion": "precision"
 }))]
 pub struct CreateField {
+    /// 1 to 200 characters, not blank.
+    #[schema(min_length = 1, max_length = 200, pattern = r"\S")]
     pub name: String,
     pub layout: LayoutBody,
-    /// Feature names; every plot gives one value per name, in this order.
+    /// Feature names, distinct and not empty; every plot gives one value per name, in this order.
+    #[schema(min_items = 1, value_type = Vec<FeatureName>, inline)]
     pub features: Vec<String>,
+    /// 1 to the server's --max-plots (default 20000) plots.
+    #[schema(min_items = 1, max_items = 20000)]
     pub plots: Vec<PlotBody>,
     pub noise: NoiseBody,
     /// Without hyperparameters the field must be fitted (`POST .../fit`) before it can plan or predict.
@@ -162,6 +181,7 @@ pub struct FieldSummary {
     pub name: String,
     /// Bumped by every accepted batch of readings and every fit.
     pub version: i64,
+    #[schema(format = DateTime)]
     pub created_at: String,
     pub plot_count: i64,
     pub measurement_count: i64,
@@ -188,7 +208,9 @@ pub struct FieldList {
 pub struct FieldDetail {
     pub id: String,
     pub name: String,
+    /// Bumped by every accepted batch of readings and every fit; also sent as the `ETag`.
     pub version: i64,
+    #[schema(format = DateTime)]
     pub created_at: String,
     pub plot_count: i64,
     pub holdout_count: usize,
@@ -202,6 +224,7 @@ pub struct FieldDetail {
     pub features: Vec<String>,
     pub noise: NoiseBody,
     /// Current hyperparameters (null until given or fitted).
+    #[schema(required = true)]
     pub gp: Option<GpBody>,
     pub fusion: FusionBody,
     pub plots: Vec<PlotInfo>,

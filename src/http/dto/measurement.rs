@@ -36,21 +36,28 @@ impl KindBody {
 #[schema(example = json!({"plot_id": "A1", "kind": "static", "value": 112.5, "std": 0.5,
     "measurement_id": "robot7-000123", "robot_id": "robot7", "measured_at": "2026-06-01T10:15:00Z"}))]
 pub struct MeasurementBody {
+    /// The id of one of the field's plots.
+    #[schema(min_length = 1, max_length = 200)]
     pub plot_id: String,
     pub kind: KindBody,
-    /// The measured trait value (finite).
+    /// The measured trait value (finite, magnitude at most 1e12).
+    #[schema(minimum = -1e12, maximum = 1e12)]
     pub value: f64,
     /// Standard deviation of this reading (positive); default: the field's static_std or mobile_std.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 1e12)]
     pub std: Option<f64>,
     /// Client-chosen idempotency key: a reading whose id the field has seen is not stored again.
     /// When omitted the server assigns one (and a retry would be stored twice).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 200)]
     pub measurement_id: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 200)]
     pub robot_id: Option<String>,
-    /// Client timestamp, stored verbatim.
+    /// Client timestamp, stored verbatim (RFC 3339 recommended; 1 to 200 characters).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 200)]
     pub measured_at: Option<String>,
 }
 
@@ -62,6 +69,8 @@ pub struct MeasurementBody {
     {"plot_id": "A2", "kind": "mobile", "value": 108.0, "measurement_id": "r7-2"}
 ]}))]
 pub struct MeasurementBatch {
+    /// At most the server's --max-batch (default 10000) readings.
+    #[schema(max_items = 10000)]
     pub measurements: Vec<MeasurementBody>,
 }
 
@@ -88,9 +97,16 @@ pub struct StoredMeasurementBody {
     pub plot_id: String,
     pub kind: KindBody,
     pub value: f64,
+    /// The reading's own std (null: the field's default for its kind).
+    #[schema(required = true)]
     pub std: Option<f64>,
+    #[schema(required = true)]
     pub robot_id: Option<String>,
+    /// The client's timestamp, verbatim.
+    #[schema(required = true)]
     pub measured_at: Option<String>,
+    /// When the server stored the reading.
+    #[schema(format = DateTime)]
     pub received_at: String,
     /// The field version the batch holding this reading produced.
     pub version: i64,
@@ -102,6 +118,7 @@ pub struct StoredMeasurementBody {
 pub struct MeasurementPage {
     pub measurements: Vec<StoredMeasurementBody>,
     /// Pass as `cursor` to get the next page; null on the last page.
+    #[schema(required = true)]
     pub next: Option<String>,
 }
 
@@ -109,7 +126,8 @@ pub struct MeasurementPage {
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct PageQuery {
-    /// Page size (default 1000, at most the server's --max-page).
+    /// Page size (default 1000, at most the server's --max-page, default 10000).
+    #[param(minimum = 1, maximum = 10000)]
     pub limit: Option<usize>,
     /// The `next` of the previous page.
     pub cursor: Option<String>,

@@ -14,8 +14,91 @@ pub use field::*;
 pub use measurement::*;
 pub use model::*;
 
+use std::borrow::Cow;
+
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
+use utoipa::openapi::RefOr;
+use utoipa::openapi::schema::{
+    ArrayBuilder, KnownFormat, ObjectBuilder, Schema, SchemaFormat, Type,
+};
+use utoipa::{PartialSchema, ToSchema};
+
+/// The schema of a grid cell `[row, col]`: exactly two non-negative integers. Wire types hold
+/// cells as `[usize; 2]` and name this type with `#[schema(value_type = Cell)]`.
+pub struct Cell;
+
+impl PartialSchema for Cell {
+    fn schema() -> RefOr<Schema> {
+        let index = ObjectBuilder::new()
+            .schema_type(Type::Integer)
+            .minimum(Some(0));
+        ArrayBuilder::new()
+            .items(index)
+            .min_items(Some(2))
+            .max_items(Some(2))
+            .description(Some(
+                "A grid cell `[row, col]`, both 0-based, row 0 the north edge.",
+            ))
+            .examples([serde_json::json!([1, 0])])
+            .into()
+    }
+}
+
+impl ToSchema for Cell {
+    fn name() -> Cow<'static, str> {
+        Cow::Borrowed("Cell")
+    }
+}
+
+/// The largest magnitude the server accepts for a value, std, feature or hyperparameter
+/// (`measurements::MAX_ABS_VALUE`; the contract test checks the two agree).
+pub const SCHEMA_MAX_ABS: f64 = 1e12;
+
+/// Schema of a finite number of magnitude at most 1e12 (item type of feature values).
+pub struct Bounded;
+
+impl PartialSchema for Bounded {
+    fn schema() -> RefOr<Schema> {
+        ObjectBuilder::new()
+            .schema_type(Type::Number)
+            .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
+            .minimum(Some(-SCHEMA_MAX_ABS))
+            .maximum(Some(SCHEMA_MAX_ABS))
+            .into()
+    }
+}
+
+impl ToSchema for Bounded {}
+
+/// Schema of a positive finite number at most 1e12 (item type of lengthscales).
+pub struct Positive;
+
+impl PartialSchema for Positive {
+    fn schema() -> RefOr<Schema> {
+        ObjectBuilder::new()
+            .schema_type(Type::Number)
+            .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
+            .exclusive_minimum(Some(0.0))
+            .maximum(Some(SCHEMA_MAX_ABS))
+            .into()
+    }
+}
+
+impl ToSchema for Positive {}
+
+/// Schema of a feature name: a non-empty string.
+pub struct FeatureName;
+
+impl PartialSchema for FeatureName {
+    fn schema() -> RefOr<Schema> {
+        ObjectBuilder::new()
+            .schema_type(Type::String)
+            .min_length(Some(1))
+            .into()
+    }
+}
+
+impl ToSchema for FeatureName {}
 
 /// `GET /healthz`: the process is up.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use super::{GpBody, KindBody};
+use super::{Bounded, Cell, GpBody, KindBody};
 
 /// `POST /v1/fields/{id}/fit` (the body is optional).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -14,12 +14,15 @@ use super::{GpBody, KindBody};
 pub struct FitBody {
     /// Optimiser starts in total: the data-driven one plus random ones (default 3, 1 to 20).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 20)]
     pub restarts: Option<usize>,
     /// Fix the nugget variance to this value instead of learning it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, maximum = 1e12)]
     pub fix_nugget: Option<f64>,
-    /// Optimiser iterations per start (default 200, at most 5000).
+    /// Optimiser iterations per start (default 200, 1 to 5000).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 5000)]
     pub max_iterations: Option<usize>,
     /// Seed of the restarts (default 0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -52,6 +55,7 @@ pub enum HeadingBody {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"cell": [0, 0], "heading": "S"}))]
 pub struct PoseBody {
+    #[schema(value_type = Cell, inline)]
     pub cell: [usize; 2],
     pub heading: HeadingBody,
 }
@@ -98,11 +102,14 @@ pub enum PlannerBody {
     "criterion": "entropy", "planner": "auto", "max_candidates": 1000000, "time_limit_ms": 2000, "seed": 7}))]
 pub struct PlanBody {
     pub pose: PoseBody,
-    /// Static plots (waypoints) to visit (default 4).
+    /// Static plots (waypoints) to visit (default 4, 1 to the server's --max-p, default 64).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 64)]
     pub p: Option<i64>,
-    /// Extra path length allowed over the shortest tour of the waypoints (default 0).
+    /// Extra path length allowed over the shortest tour of the waypoints (default 0, at most
+    /// the server's --max-slack, default 30).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0, maximum = 30)]
     pub slack: Option<i64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub strategy: Option<StrategyBody>,
@@ -110,17 +117,22 @@ pub struct PlanBody {
     pub criterion: Option<CriterionBody>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub planner: Option<PlannerBody>,
-    /// Most candidate paths to examine (default: the server's --plan-candidates).
+    /// Most candidate paths to examine (default: the server's --plan-candidates; at most its
+    /// --max-candidates, default 50000000).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 50000000)]
     pub max_candidates: Option<u64>,
-    /// Time budget of the search in ms (default: the server's --plan-time-ms).
+    /// Time budget of the search in ms (default: the server's --plan-time-ms; at most its
+    /// --max-plan-time-ms, default 30000).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 30000)]
     pub time_limit_ms: Option<u64>,
     /// Seed of the randomised strategies (default 0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
-    /// Distance budget: truncate the path after this many moves.
+    /// Distance budget: truncate the path after this many moves (at least 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1)]
     pub distance: Option<usize>,
 }
 
@@ -143,6 +155,7 @@ pub struct PlanResponse {
     /// Plot ids chosen for static readings (A*).
     pub static_plots: Vec<String>,
     /// Cells `[row, col]` of the path, the start included.
+    #[schema(value_type = Vec<Cell>, inline)]
     pub path: Vec<[usize; 2]>,
     pub end_heading: HeadingBody,
     /// The readings to take, in path order.
@@ -174,6 +187,7 @@ pub struct PredictBody {
     pub holdout: bool,
     /// Ground truth by plot id; the response then has the mean absolute error over those plots.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<BTreeMap<String, Bounded>>, inline)]
     pub truth: Option<BTreeMap<String, f64>>,
 }
 
@@ -191,9 +205,11 @@ pub struct PredictionBody {
 #[schema(example = json!({"predictions": [{"plot_id": "B1", "mean": 103.7, "variance": 1.9}], "mae": 0.5, "version": 3}))]
 pub struct PredictResponse {
     pub predictions: Vec<PredictionBody>,
-    /// Mean absolute error against `truth` (only when truth was given).
+    /// Mean absolute error against `truth` (present only when truth was given).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
     pub mae: Option<f64>,
+    /// The field version the posterior belongs to (also the `ETag`).
     pub version: i64,
 }
 
