@@ -14,7 +14,27 @@ PINS=(
   "schemathesis==4.32.5"
   "python-dateutil==2.9.0.post0"
 )
-PYTHON="${PYTHON:-python3}"
+# The newest Python 3.12+ there is (CPython 3.11 before 3.11.8 can fail inside hypothesis with
+# "AST constructor recursion depth mismatch"), else python3; $PYTHON overrides.
+pick_python() {
+  local root candidates=()
+  root="$(pyenv root 2>/dev/null || true)"
+  [[ -n "${PYTHON:-}" ]] && candidates+=("$PYTHON")
+  candidates+=(python3.13 python3.12)
+  if [[ -n "$root" ]]; then
+    candidates+=($(ls -d "$root"/versions/3.13*/bin/python3 "$root"/versions/3.12*/bin/python3 2>/dev/null | sort -rV))
+  fi
+  candidates+=(python3)
+  for candidate in "${candidates[@]}"; do
+    if "$candidate" -c 'import sys, venv; sys.exit(sys.version_info < (3, 10))' >/dev/null 2>&1; then
+      echo "$candidate"
+      return
+    fi
+  done
+  echo "scripts/pyenv.sh: no Python 3.10 or newer found" >&2
+  exit 1
+}
+PYTHON="$(pick_python)"
 key="$(printf '%s\n' "$("$PYTHON" --version 2>&1)" "${PINS[@]}" | sha256sum | cut -c1-16)"
 venv="$PWD/target/pyenv/$key"
 

@@ -40,12 +40,13 @@ where
                 ApiError::malformed(format!("could not read the body: {rejection}"))
             }
         })?;
-        parse_json(&bytes).map(ApiJson)
+        parse_object(&bytes).map(ApiJson)
     }
 }
 
-/// Like [`ApiJson`] but an absent or empty body (no content type needed) and a JSON `null`
-/// yield `T::default()`: the document marks these bodies `required: false`.
+/// Like [`ApiJson`] but an absent or empty body (no content type needed) yields `T::default()`:
+/// the document marks these bodies `required: false`. A JSON `null` is not an object (422),
+/// as the document says.
 #[derive(Clone, Debug)]
 pub struct OptionalJson<T>(pub T);
 
@@ -76,8 +77,7 @@ where
                 "a request body needs Content-Type: application/json",
             ));
         }
-        let body: Option<T> = parse_json(&bytes)?;
-        Ok(OptionalJson(body.unwrap_or_default()))
+        parse_object(&bytes).map(OptionalJson)
     }
 }
 
@@ -104,6 +104,17 @@ fn require_json_content_type(headers: &axum::http::HeaderMap) -> Result<(), ApiE
             "expected Content-Type: application/json, got {essence:?}"
         )))
     }
+}
+
+/// Parses a request body, which must be a JSON object (serde would also read a struct from an
+/// array of its members in order, which the document does not allow): 400 when it is not JSON,
+/// 422 when it is JSON but not an object.
+fn parse_object<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    if bytes.trim_ascii_start().first() != Some(&b'{') {
+        parse_json::<serde::de::IgnoredAny>(bytes)?;
+        return Err(ApiError::validation("", "the body must be a JSON object"));
+    }
+    parse_json(bytes)
 }
 
 /// Parses `bytes` as JSON into `T`; errors carry a JSON pointer to the failing member.
@@ -264,6 +275,17 @@ mod tests {
         assert_eq!(err.status, StatusCode::BAD_REQUEST);
         let err = parse_json::<Batch>(br#"{"measurements": []} trailing"#).unwrap_err();
         assert_eq!(err.status, StatusCode::BAD_REQUEST);
+    }
+
+    #[test]
+    fn a_body_must_be_an_object() {
+        let err = parse_object::<Item>(br#"["a", 1]"#).unwrap_err();
+        assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(err.pointer.as_deref(), Some(""));
+        let err = parse_object::<Item>(b"[}").unwrap_err();
+        assert_eq!(err.status, StatusCode::BAD_REQUEST);
+        let item = parse_object::<Item>(br#" {"plot_id": "a", "value": 1}"#).unwrap();
+        assert_eq!(item.value, 1.0);
     }
 
     #[test]

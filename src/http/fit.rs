@@ -25,12 +25,12 @@ const MAX_ITERATIONS: usize = 5000;
 /// Fit the GP hyperparameters on the field's readings.
 #[utoipa::path(post, path = "/v1/fields/{id}/fit", tag = "model", security(("bearer" = [])),
     params(("id" = String, Path, description = "Field id")),
-    request_body(content = FitBody, description = "Optional fit options: absent, empty or `null` means all defaults"),
+    request_body(content = FitBody, description = "Optional fit options: absent or empty means all defaults"),
     responses(
         (status = 200, description = "Fitted and stored", body = FitResponse,
             headers(("etag" = String, description = "The new field version as a strong entity tag"))),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "Not enough data to fit (urn:phenoplan:problem:cannot-fit)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Not enough data to fit, or the fitted hyperparameters leave the accepted range (urn:phenoplan:problem:cannot-fit)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Bad options", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn fit(
@@ -48,6 +48,17 @@ pub async fn fit(
     .await?;
     let elapsed = started.elapsed();
     state.metrics.record_fit(elapsed);
+    // What is stored must be what a client may send back (POST /v1/fields checks these bounds).
+    if let Err(e) = super::fields::validate_gp(&gp, gp.lengthscales.len(), "") {
+        return Err(ApiError::conflict(
+            "cannot-fit",
+            format!(
+                "the fitted hyperparameters leave the accepted range ({}); rescale the readings \
+                 or fix the nugget",
+                e.detail
+            ),
+        ));
+    }
     let json = serde_json::to_string(&gp).map_err(ApiError::internal)?;
     let version = state.store.save_fit(&id, json, lml).await?;
     tracing::info!(field = %id, lml, iterations, elapsed_ms = elapsed.as_secs_f64() * 1e3, "fitted");

@@ -26,7 +26,7 @@ const DEFAULT_P: i64 = 4;
 #[utoipa::path(post, path = "/v1/fields/{id}/plan", tag = "model", security(("bearer" = [])),
     params(
         ("id" = String, Path, description = "Field id"),
-        ("If-Match" = Option<String>, Header, description = "Plan only if the field is at this version: its ETag (`\"7\"`) or the bare version (`7`); `*` matches any"),
+        ("If-Match" = Option<String>, Header, nullable = false, pattern = r#"^(\*|(W/)?"[0-9]{1,18}"|[0-9]{1,18})$"#, description = "Plan only if the field is at this version: its ETag (`\"7\"`) or the bare version (`7`); `*` matches any"),
     ),
     request_body = PlanBody,
     responses(

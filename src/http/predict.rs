@@ -21,9 +21,9 @@ use super::state::{AppState, FieldMeta};
 #[utoipa::path(post, path = "/v1/fields/{id}/predict", tag = "model", security(("bearer" = [])),
     params(
         ("id" = String, Path, description = "Field id"),
-        ("If-Match" = Option<String>, Header, description = "Predict only if the field is at this version: its ETag (`\"7\"`) or the bare version (`7`); `*` matches any"),
+        ("If-Match" = Option<String>, Header, nullable = false, pattern = r#"^(\*|(W/)?"[0-9]{1,18}"|[0-9]{1,18})$"#, description = "Predict only if the field is at this version: its ETag (`\"7\"`) or the bare version (`7`); `*` matches any"),
     ),
-    request_body(content = PredictBody, description = "Which plots; absent, empty or `null`: all plots"),
+    request_body(content = PredictBody, description = "Which plots; absent or empty: all plots"),
     responses(
         (status = 200, description = "Posterior per plot", body = PredictResponse,
             headers(("etag" = String, description = "The field version the posterior belongs to, as a strong entity tag"))),

@@ -244,11 +244,13 @@ fn a_generated_python_client_drives_the_whole_loop() {
         "openapi-python-client warned about the document:\n{log}"
     );
     let db = work.path().join("client.db");
-    let server = ChildServer::spawn(db.to_str().unwrap(), &[]);
+    let token = "contract-test-token";
+    let server = ChildServer::spawn(db.to_str().unwrap(), &["--auth-token", token]);
     let mut command = Command::new(venv.join("bin/python"));
     command
         .arg(format!("{ROOT}/tests/api/clients/drive_loop.py"))
         .arg(&server.base)
+        .arg(token)
         .env("PYTHONPATH", work.path())
         .env("PYTHONDONTWRITEBYTECODE", "1");
     let out = run(

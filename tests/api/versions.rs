@@ -1,6 +1,7 @@
 //! The contract's HTTP behaviour: field, fit, plan and predict responses carry the version as a
 //! strong `ETag`; `If-Match` takes it back (quoted, bare or `*`); the optional fit and predict
-//! bodies may be absent, empty or `null`; members documented as always sent are sent.
+//! bodies may be absent or empty, but what is sent is an object (not `null`, not an array);
+//! members documented as always sent are sent.
 
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -10,7 +11,7 @@ use crate::helpers::*;
 
 backend_tests!(
     etags_name_the_version_and_if_match_takes_them_back,
-    optional_bodies_may_be_absent_empty_or_null
+    optional_bodies_may_be_absent_or_empty_but_not_null
 );
 
 fn etag(resp: &reqwest::Response) -> String {
@@ -43,8 +44,8 @@ async fn etags_name_the_version_and_if_match_takes_them_back(backend: Backend) {
             .as_str()
             .unwrap()
             .to_string();
-        api.ingest(&id, json!([reading("r1", 0, 1, "static")]))
-            .await;
+        let batch = json!([reading("r1", 0, 1, "static"), reading("r2", 1, 2, "static")]);
+        api.ingest(&id, batch).await;
         let resp = api.get(&format!("/v1/fields/{id}")).await;
         assert_eq!(resp.status(), StatusCode::OK);
         let tag = etag(&resp);
@@ -84,7 +85,7 @@ async fn etags_name_the_version_and_if_match_takes_them_back(backend: Backend) {
     .await;
 }
 
-async fn optional_bodies_may_be_absent_empty_or_null(backend: Backend) {
+async fn optional_bodies_may_be_absent_or_empty_but_not_null(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
         let api = app.api();
@@ -111,36 +112,26 @@ async fn optional_bodies_may_be_absent_empty_or_null(backend: Backend) {
                 .await
                 .unwrap();
             assert_eq!(empty.status(), StatusCode::OK, "{op} with an empty body");
-            let null = api
-                .client
-                .post(&url)
-                .header("content-type", "application/json")
-                .body("null")
-                .send()
-                .await
-                .unwrap();
-            assert_eq!(null.status(), StatusCode::OK, "{op} with a null body");
-            let body: Value = null.json().await.unwrap();
+            let body: Value = empty.json().await.unwrap();
             if op == "predict" {
                 let n = body["predictions"].as_array().unwrap().len();
-                assert_eq!(n, COLUMNS * RANGES, "null predicts every plot");
+                assert_eq!(n, COLUMNS * RANGES, "no body predicts every plot");
             } else {
-                assert!(
-                    body["log_marginal_likelihood"]
-                        .as_f64()
-                        .unwrap()
-                        .is_finite()
-                );
+                let lml = body["log_marginal_likelihood"].as_f64().unwrap();
+                assert!(lml.is_finite(), "{body}");
             }
-            let resp = api
-                .client
-                .post(&url)
-                .header("content-type", "application/json")
-                .body("[]")
-                .send()
-                .await
-                .unwrap();
-            assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, None).await;
+            for not_an_object in ["null", "[]", "[1]", "3"] {
+                let resp = api
+                    .client
+                    .post(&url)
+                    .header("content-type", "application/json")
+                    .body(not_an_object)
+                    .send()
+                    .await
+                    .unwrap();
+                let p = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("")).await;
+                assert!(p["detail"].as_str().unwrap().contains("object"), "{p}");
+            }
         }
         let page = api
             .json_ok(api.get(&format!("/v1/fields/{id}/measurements")).await)

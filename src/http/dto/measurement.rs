@@ -130,5 +130,6 @@ pub struct PageQuery {
     #[param(minimum = 1, maximum = 10000)]
     pub limit: Option<usize>,
     /// The `next` of the previous page.
+    #[param(pattern = r"^[0-9]{0,18}$")]
     pub cursor: Option<String>,
 }
