@@ -118,15 +118,61 @@ fn parse_object<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
 }
 
 /// Parses `bytes` as JSON into `T`; errors carry a JSON pointer to the failing member.
+///
+/// An integer member may be written with a zero fraction (`3.0`), as JSON Schema's `integer`
+/// allows: when serde refuses such a number, the body is read again with every integral float
+/// (below 2^53 in magnitude) written as an integer.
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    match parse_once(bytes) {
+        Ok(value) => Ok(value),
+        Err((err, pointer)) if err.to_string().starts_with("invalid type: floating point") => {
+            let Some(value) = serde_json::from_slice::<serde_json::Value>(bytes)
+                .ok()
+                .and_then(|mut value| integral_floats_as_integers(&mut value).then_some(value))
+            else {
+                return Err(json_error(err, pointer));
+            };
+            serde_path_to_error::deserialize(value).map_err(|again| {
+                let pointer = path_pointer(again.path());
+                json_error(again.into_inner(), pointer)
+            })
+        }
+        Err((err, pointer)) => Err(json_error(err, pointer)),
+    }
+}
+
+/// One strict pass of serde over `bytes`; the error comes with the pointer to its member.
+fn parse_once<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, (serde_json::Error, String)> {
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let value = serde_path_to_error::deserialize(&mut de).map_err(|err| {
         let pointer = path_pointer(err.path());
-        let inner = err.into_inner();
-        json_error(inner, pointer)
+        (err.into_inner(), pointer)
     })?;
-    de.end().map_err(|err| json_error(err, String::new()))?;
+    de.end().map_err(|err| (err, String::new()))?;
     Ok(value)
+}
+
+/// Rewrites every float of `value` with a zero fraction and magnitude below 2^53 as an integer;
+/// returns whether it rewrote any.
+fn integral_floats_as_integers(value: &mut serde_json::Value) -> bool {
+    use serde_json::Value;
+    const EXACT: f64 = 9_007_199_254_740_992.0; // 2^53
+    match value {
+        Value::Number(n) => match n.as_f64() {
+            Some(f) if n.is_f64() && f.fract() == 0.0 && f.abs() < EXACT => {
+                *value = Value::from(f as i64);
+                true
+            }
+            _ => false,
+        },
+        Value::Array(items) => items
+            .iter_mut()
+            .fold(false, |any, item| integral_floats_as_integers(item) | any),
+        Value::Object(members) => members
+            .values_mut()
+            .fold(false, |any, item| integral_floats_as_integers(item) | any),
+        _ => false,
+    }
 }
 
 fn json_error(err: serde_json::Error, pointer: String) -> ApiError {
@@ -286,6 +332,24 @@ mod tests {
         assert_eq!(err.status, StatusCode::BAD_REQUEST);
         let item = parse_object::<Item>(br#" {"plot_id": "a", "value": 1}"#).unwrap();
         assert_eq!(item.value, 1.0);
+    }
+
+    #[derive(Debug, Deserialize)]
+    struct Counts {
+        restarts: usize,
+        seed: Option<u64>,
+        value: f64,
+    }
+
+    #[test]
+    fn integers_may_have_a_zero_fraction() {
+        let c = parse_json::<Counts>(br#"{"restarts": 3.0, "seed": 7e3, "value": 2.0}"#).unwrap();
+        assert_eq!((c.restarts, c.seed, c.value), (3, Some(7000), 2.0));
+        let err = parse_json::<Counts>(br#"{"restarts": 3.5, "value": 1}"#).unwrap_err();
+        assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(err.pointer.as_deref(), Some("/restarts"));
+        let err = parse_json::<Counts>(br#"{"restarts": -2.0, "value": 1}"#).unwrap_err();
+        assert_eq!(err.pointer.as_deref(), Some("/restarts"));
     }
 
     #[test]
