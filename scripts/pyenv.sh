@@ -38,13 +38,17 @@ PYTHON="$(pick_python)"
 key="$(printf '%s\n' "$("$PYTHON" --version 2>&1)" "${PINS[@]}" | sha256sum | cut -c1-16)"
 venv="$PWD/target/pyenv/$key"
 
+# One maker at a time (tests run in parallel); the others wait and then find it made.
+mkdir -p "$PWD/target/pyenv"
+exec 9>"$PWD/target/pyenv/.lock"
+flock 9
+
 if [[ -f "$venv/.complete" ]]; then
   echo "$venv"
   exit 0
 fi
 
 rm -rf "$venv"
-mkdir -p "$(dirname "$venv")"
 "$PYTHON" -m venv "$venv" >&2
 if ! "$venv/bin/pip" install --disable-pip-version-check --quiet "${PINS[@]}" >&2; then
   echo "scripts/pyenv.sh: pip could not install ${PINS[*]}; it needs PyPI (the package index) to be reachable" >&2

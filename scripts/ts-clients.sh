@@ -15,6 +15,10 @@ PINS=(
 )
 key="$(printf '%s\n' "$(node --version)" "${PINS[@]}" | sha256sum | cut -c1-16)"
 env_dir="$root/target/tsenv/$key"
+# One run at a time: the install and the output directory are shared.
+mkdir -p "$root/target/tsenv"
+exec 9>"$root/target/tsenv/.lock"
+flock 9
 if [[ ! -f "$env_dir/.complete" ]]; then
   rm -rf "$env_dir"
   mkdir -p "$env_dir"
