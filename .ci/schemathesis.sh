@@ -37,14 +37,16 @@ for _ in $(seq 1 300); do
 done
 curl -fsS "$base/healthz" >/dev/null
 
+# Run from the temporary directory: schemathesis keeps a cache (.schemathesis/) where it runs.
 status=0
-"$venv/bin/st" --config-file .ci/schemathesis.toml run "$base/openapi.json" \
+config="$PWD/.ci/schemathesis.toml"
+(cd "$work" && "$venv/bin/st" --config-file "$config" run "$base/openapi.json" \
   --phases examples,coverage,fuzzing,stateful \
   --max-time "$seconds" \
   --request-timeout 30 \
   --workers 2 \
   --generation-database none \
-  --no-color || status=$?
+  --no-color) || status=$?
 
 if ! kill -0 "$server_pid" 2>/dev/null; then
   echo ".ci/schemathesis.sh: the server died during the run" >&2

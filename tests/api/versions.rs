@@ -133,6 +133,14 @@ async fn optional_bodies_may_be_absent_or_empty_but_not_null(backend: Backend) {
                 assert!(p["detail"].as_str().unwrap().contains("object"), "{p}");
             }
         }
+        // Integers may carry a zero fraction (JSON Schema's `integer`); seeds stay in int64.
+        let fit = format!("/v1/fields/{id}/fit");
+        let resp = api.post_json(&fit, &json!({"restarts": 1.0})).await;
+        assert_eq!(resp.status(), StatusCode::OK);
+        let resp = api
+            .post_json(&fit, &json!({"seed": 9_223_372_036_854_775_808_u64}))
+            .await;
+        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/seed")).await;
         let page = api
             .json_ok(api.get(&format!("/v1/fields/{id}/measurements")).await)
             .await;

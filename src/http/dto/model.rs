@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::{Bounded, Cell, GpBody, KindBody};
@@ -24,9 +24,25 @@ pub struct FitBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1, maximum = 5000)]
     pub max_iterations: Option<usize>,
-    /// Seed of the restarts (default 0).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Seed of the restarts (default 0; 0 to 2^63 - 1, the range of `format: int64`).
+    #[serde(
+        default,
+        deserialize_with = "signed_range_seed",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub seed: Option<u64>,
+}
+
+/// A seed within what the schema's `format: int64` promises (a larger one is a 422 at `/seed`).
+fn signed_range_seed<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Option<u64>, D::Error> {
+    let seed = Option::<u64>::deserialize(deserializer)?;
+    match seed {
+        Some(s) if s > i64::MAX as u64 => Err(serde::de::Error::custom(format!(
+            "seed must be at most {} (a signed 64-bit integer), got {s}",
+            i64::MAX
+        ))),
+        seed => Ok(seed),
+    }
 }
 
 /// The stored result of a fit.
@@ -127,8 +143,13 @@ pub struct PlanBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1, maximum = 30000)]
     pub time_limit_ms: Option<u64>,
-    /// Seed of the randomised strategies (default 0).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Seed of the randomised strategies (default 0; 0 to 2^63 - 1, the range of
+    /// `format: int64`).
+    #[serde(
+        default,
+        deserialize_with = "signed_range_seed",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub seed: Option<u64>,
     /// Distance budget: truncate the path after this many moves (at least 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
