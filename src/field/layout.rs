@@ -115,6 +115,15 @@ impl FieldLayout {
             return Err(FieldError::ZeroDimension { what: "ranges" });
         }
         let ranges = spec.ranges;
+        // Every range is a grid row and every plot column a grid column: refuse a field that is
+        // too large before anything sized by it (the alley list, the grid) is allocated.
+        let at_least = ranges.saturating_mul(spec.plot_columns.saturating_mul(2) - 1);
+        if at_least > MAX_CELLS {
+            return Err(FieldError::TooLarge {
+                cells: at_least,
+                limit: MAX_CELLS,
+            });
+        }
         let alleys: Vec<usize> = match (spec.alley_every, &spec.alleys_after) {
             (Some(0), None) => {
                 return Err(FieldError::ZeroDimension {
@@ -281,6 +290,18 @@ mod tests {
         assert!(l.plot_position_cell(15, 1).is_err());
         assert!(l.plot_position_cell(0, 26).is_err());
         assert!(l.plot_position_cell(0, 0).is_err());
+    }
+
+    #[test]
+    fn a_huge_field_is_refused_before_anything_is_allocated() {
+        for spec in [
+            rr(2_444_817, 1 << 63, Some(112), None),
+            rr(usize::MAX, 3, Some(1), None),
+            rr(2, usize::MAX, Some(1), None),
+        ] {
+            let err = FieldLayout::from_spec(&spec).unwrap_err();
+            assert!(matches!(err, FieldError::TooLarge { .. }), "{err}");
+        }
     }
 
     #[test]
