@@ -321,6 +321,18 @@ mod tests {
     }
 
     #[test]
+    fn a_huge_field_is_refused_before_anything_is_allocated() {
+        for spec in [
+            rr(2_444_817, 1 << 63, Some(112), None),
+            rr(usize::MAX, 3, Some(1), None),
+            rr(2, usize::MAX, Some(1), None),
+        ] {
+            let err = FieldLayout::from_spec(&spec).unwrap_err();
+            assert!(matches!(err, FieldError::TooLarge { .. }), "{err}");
+        }
+    }
+
+    #[test]
     fn alleys_after_matches_alley_every() {
         let a = FieldLayout::from_spec(&rr(4, 12, Some(5), None)).unwrap();
         let b = FieldLayout::from_spec(&rr(4, 12, None, Some(vec![10, 0, 5]))).unwrap();

@@ -4,6 +4,9 @@
 //! `ApiJson` insists on a JSON content type (415 otherwise), maps an oversized body to 413, a
 //! body that is not JSON to 400, and JSON of the wrong shape (missing member, wrong type, number
 //! out of f64 range) to 422 pointing at the member.
+//!
+//! [`ETag`] is the response header that carries a field version (`"7"`), the value a client
+//! sends back in `If-Match`.
 
 use std::sync::Arc;
 
@@ -37,27 +40,29 @@ where
                 ApiError::malformed(format!("could not read the body: {rejection}"))
             }
         })?;
-        parse_json_off_workers(bytes).await.map(ApiJson)
+        parse_object_off_workers(bytes).await.map(ApiJson)
     }
 }
 
 /// Bodies above this many bytes are parsed on a blocking thread, not on an async worker.
 const BLOCKING_PARSE_BYTES: usize = 64 * 1024;
 
-/// [`parse_json`], on a blocking thread when the body is large (so a few megabyte-sized bodies
+/// [`parse_object`], on a blocking thread when the body is large (so a few megabyte-sized bodies
 /// cannot stall the requests sharing the async workers).
-async fn parse_json_off_workers<T: DeserializeOwned + Send + 'static>(
+async fn parse_object_off_workers<T: DeserializeOwned + Send + 'static>(
     bytes: Bytes,
 ) -> Result<T, ApiError> {
     if bytes.len() <= BLOCKING_PARSE_BYTES {
-        return parse_json(&bytes);
+        return parse_object(&bytes);
     }
-    tokio::task::spawn_blocking(move || parse_json(&bytes))
+    tokio::task::spawn_blocking(move || parse_object(&bytes))
         .await
         .map_err(|e| ApiError::internal(format!("body parsing task failed: {e}")))?
 }
 
-/// Like [`ApiJson`] but an empty body (no content type needed) yields `T::default()`.
+/// Like [`ApiJson`] but an absent or empty body (no content type needed) yields `T::default()`:
+/// the document marks these bodies `required: false`. A JSON `null` is not an object (422),
+/// as the document says.
 #[derive(Clone, Debug)]
 pub struct OptionalJson<T>(pub T);
 
@@ -88,7 +93,7 @@ where
                 "a request body needs Content-Type: application/json",
             ));
         }
-        parse_json_off_workers(bytes).await.map(OptionalJson)
+        parse_object_off_workers(bytes).await.map(OptionalJson)
     }
 }
 
@@ -117,16 +122,73 @@ fn require_json_content_type(headers: &axum::http::HeaderMap) -> Result<(), ApiE
     }
 }
 
+/// Parses a request body, which must be a JSON object (serde would also read a struct from an
+/// array of its members in order, which the document does not allow): 400 when it is not JSON,
+/// 422 when it is JSON but not an object.
+fn parse_object<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    if bytes.trim_ascii_start().first() != Some(&b'{') {
+        parse_json::<serde::de::IgnoredAny>(bytes)?;
+        return Err(ApiError::validation("", "the body must be a JSON object"));
+    }
+    parse_json(bytes)
+}
+
 /// Parses `bytes` as JSON into `T`; errors carry a JSON pointer to the failing member.
+///
+/// An integer member may be written with a zero fraction (`3.0`), as JSON Schema's `integer`
+/// allows: when serde refuses such a number, the body is read again with every integral float
+/// (below 2^53 in magnitude) written as an integer.
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    match parse_once(bytes) {
+        Ok(value) => Ok(value),
+        Err((err, pointer)) if err.to_string().starts_with("invalid type: floating point") => {
+            let Some(value) = serde_json::from_slice::<serde_json::Value>(bytes)
+                .ok()
+                .and_then(|mut value| integral_floats_as_integers(&mut value).then_some(value))
+            else {
+                return Err(json_error(err, pointer));
+            };
+            serde_path_to_error::deserialize(value).map_err(|again| {
+                let pointer = path_pointer(again.path());
+                json_error(again.into_inner(), pointer)
+            })
+        }
+        Err((err, pointer)) => Err(json_error(err, pointer)),
+    }
+}
+
+/// One strict pass of serde over `bytes`; the error comes with the pointer to its member.
+fn parse_once<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, (serde_json::Error, String)> {
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let value = serde_path_to_error::deserialize(&mut de).map_err(|err| {
         let pointer = path_pointer(err.path());
-        let inner = err.into_inner();
-        json_error(inner, pointer)
+        (err.into_inner(), pointer)
     })?;
-    de.end().map_err(|err| json_error(err, String::new()))?;
+    de.end().map_err(|err| (err, String::new()))?;
     Ok(value)
+}
+
+/// Rewrites every float of `value` with a zero fraction and magnitude below 2^53 as an integer;
+/// returns whether it rewrote any.
+fn integral_floats_as_integers(value: &mut serde_json::Value) -> bool {
+    use serde_json::Value;
+    const EXACT: f64 = 9_007_199_254_740_992.0; // 2^53
+    match value {
+        Value::Number(n) => match n.as_f64() {
+            Some(f) if n.is_f64() && f.fract() == 0.0 && f.abs() < EXACT => {
+                *value = Value::from(f as i64);
+                true
+            }
+            _ => false,
+        },
+        Value::Array(items) => items
+            .iter_mut()
+            .fold(false, |any, item| integral_floats_as_integers(item) | any),
+        Value::Object(members) => members
+            .values_mut()
+            .fold(false, |any, item| integral_floats_as_integers(item) | any),
+        _ => false,
+    }
 }
 
 fn json_error(err: serde_json::Error, pointer: String) -> ApiError {
@@ -159,6 +221,25 @@ fn path_pointer(path: &serde_path_to_error::Path) -> String {
         })
         .collect();
     super::error::pointer(segments)
+}
+
+/// The strong entity tag of a field version, `"<version>"`, sent as `ETag` by the field, fit,
+/// plan and predict responses; `If-Match` accepts it back (and the bare version).
+pub struct ETag(pub i64);
+
+impl axum::response::IntoResponseParts for ETag {
+    type Error = std::convert::Infallible;
+
+    fn into_response_parts(
+        self,
+        mut res: axum::response::ResponseParts,
+    ) -> Result<axum::response::ResponseParts, Self::Error> {
+        // A quoted integer is always a valid header value.
+        if let Ok(value) = axum::http::HeaderValue::from_str(&format!("\"{}\"", self.0)) {
+            res.headers_mut().insert(header::ETAG, value);
+        }
+        Ok(res)
+    }
 }
 
 /// A query string deserialised with problem+json rejections (422 with a pointer to the parameter).
@@ -256,6 +337,35 @@ mod tests {
         assert_eq!(err.status, StatusCode::BAD_REQUEST);
         let err = parse_json::<Batch>(br#"{"measurements": []} trailing"#).unwrap_err();
         assert_eq!(err.status, StatusCode::BAD_REQUEST);
+    }
+
+    #[test]
+    fn a_body_must_be_an_object() {
+        let err = parse_object::<Item>(br#"["a", 1]"#).unwrap_err();
+        assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(err.pointer.as_deref(), Some(""));
+        let err = parse_object::<Item>(b"[}").unwrap_err();
+        assert_eq!(err.status, StatusCode::BAD_REQUEST);
+        let item = parse_object::<Item>(br#" {"plot_id": "a", "value": 1}"#).unwrap();
+        assert_eq!(item.value, 1.0);
+    }
+
+    #[derive(Debug, Deserialize)]
+    struct Counts {
+        restarts: usize,
+        seed: Option<u64>,
+        value: f64,
+    }
+
+    #[test]
+    fn integers_may_have_a_zero_fraction() {
+        let c = parse_json::<Counts>(br#"{"restarts": 3.0, "seed": 7e3, "value": 2.0}"#).unwrap();
+        assert_eq!((c.restarts, c.seed, c.value), (3, Some(7000), 2.0));
+        let err = parse_json::<Counts>(br#"{"restarts": 3.5, "value": 1}"#).unwrap_err();
+        assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(err.pointer.as_deref(), Some("/restarts"));
+        let err = parse_json::<Counts>(br#"{"restarts": -2.0, "value": 1}"#).unwrap_err();
+        assert_eq!(err.pointer.as_deref(), Some("/restarts"));
     }
 
     #[test]

@@ -20,7 +20,7 @@ use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
 /// Largest magnitude accepted for a reading's value or std (and for plot features): beyond it
 /// squares overflow in the GP, and no phenotype is measured in such units.
 pub const MAX_ABS_VALUE: f64 = 1e12;
-/// Longest accepted id or timestamp string.
+/// Longest accepted id or timestamp string, in characters (the schemas' `maxLength`).
 pub const MAX_ID_LEN: usize = 200;
 
 /// True when `s` holds a control character (NUL, newline, DEL, ...): never valid in an id or a
@@ -117,13 +117,13 @@ pub fn validate_batch(
         ];
         for (member, value) in strings {
             if let Some(s) = value
-                && (s.is_empty() || s.len() > MAX_ID_LEN || has_control(s))
+                && (s.is_empty() || s.chars().count() > MAX_ID_LEN || has_control(s))
             {
                 return Err(ApiError::validation(
                     at(member),
                     format!(
-                        "{member} must be 1 to {MAX_ID_LEN} bytes long without control characters, got {} bytes",
-                        s.len()
+                        "{member} must be 1 to {MAX_ID_LEN} characters long without control characters, got {}",
+                        s.chars().count()
                     ),
                 ));
             }

@@ -4,6 +4,7 @@
 mod helpers;
 
 mod bounds;
+mod contract;
 mod durability;
 mod errors;
 mod faults;
@@ -14,6 +15,7 @@ mod openapi;
 mod operations;
 mod overload;
 mod soak;
+mod versions;
 mod walkthrough;
 
 /// Defines one `#[tokio::test]` per backend for each listed `async fn name(Backend)`.
