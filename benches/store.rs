@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use divan::Bencher;
 use divan::counter::ItemsCount;
-use phenoplan::store::{NewField, NewMeasurement, Store, open};
+use phenoplan::store::{MeasurementKind, NewField, NewMeasurement, Store, open};
 
 const BATCH: usize = 100;
 const REPLAY: usize = 10_000;
@@ -36,7 +36,11 @@ fn batch() -> Vec<NewMeasurement> {
         .map(|i| NewMeasurement {
             measurement_id: format!("b{b}-{i}"),
             plot_id: format!("plot-{}", i % 40),
-            kind: if i % 4 == 0 { "static" } else { "mobile" }.to_owned(),
+            kind: if i % 4 == 0 {
+                MeasurementKind::Static
+            } else {
+                MeasurementKind::Mobile
+            },
             value: 10.0 + i as f64 * 0.25,
             std: (i % 2 == 0).then_some(0.5),
             robot_id: Some("robot-1".into()),

@@ -31,6 +31,38 @@ pub enum MeasurementKind {
     Mobile,
 }
 
+impl MeasurementKind {
+    /// The kind's one spelling, on the wire and in the store: `"static"` or `"mobile"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MeasurementKind::Static => "static",
+            MeasurementKind::Mobile => "mobile",
+        }
+    }
+}
+
+impl std::fmt::Display for MeasurementKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A text that names no [`MeasurementKind`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("kind '{0}' is neither 'static' nor 'mobile'")]
+pub struct UnknownKind(pub String);
+
+impl std::str::FromStr for MeasurementKind {
+    type Err = UnknownKind;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        [MeasurementKind::Static, MeasurementKind::Mobile]
+            .into_iter()
+            .find(|kind| kind.as_str() == s)
+            .ok_or_else(|| UnknownKind(s.to_string()))
+    }
+}
+
 /// Which fusion formula to use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -238,6 +270,21 @@ mod tests {
             value,
             std: None,
         }
+    }
+
+    #[test]
+    fn a_kind_has_one_spelling_in_text_and_json() {
+        for kind in [MeasurementKind::Static, MeasurementKind::Mobile] {
+            assert_eq!(kind.as_str().parse::<MeasurementKind>(), Ok(kind));
+            assert_eq!(kind.to_string(), kind.as_str());
+            let json = serde_json::to_string(&kind).unwrap();
+            assert_eq!(json, format!("\"{}\"", kind.as_str()));
+        }
+        let err = "sideways".parse::<MeasurementKind>().unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "kind 'sideways' is neither 'static' nor 'mobile'"
+        );
     }
 
     #[test]

@@ -224,7 +224,6 @@ async fn bad_batches_store_nothing(url: String) {
     for bad in [
         reading("x", "p1", "static", f64::NAN),
         reading("x", "p1", "static", f64::INFINITY),
-        reading("x", "p1", "sideways", 1.0),
         reading("", "p1", "static", 1.0),
         reading("x", "", "static", 1.0),
         NewMeasurement {

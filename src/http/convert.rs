@@ -98,14 +98,9 @@ pub fn kind_body(kind: MeasurementKind) -> KindBody {
 /// (cannot happen for readings ingested through this server, which validates plot ids).
 pub fn reading(meta: &FieldMeta, m: &StoredMeasurement) -> Option<Reading> {
     let plot = meta.plot_index(&m.plot_id)?;
-    let kind = match m.kind.as_str() {
-        "static" => MeasurementKind::Static,
-        "mobile" => MeasurementKind::Mobile,
-        _ => return None,
-    };
     Some(Reading {
         plot,
-        kind,
+        kind: m.kind,
         value: m.value,
         std: m.std,
     })

@@ -9,8 +9,9 @@
 use axum::Json;
 use axum::extract::{Path, State};
 
+use super::convert;
 use super::dto::{
-    IngestResult, KindBody, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody,
+    IngestResult, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody,
 };
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ApiQuery};
@@ -131,7 +132,7 @@ pub fn validate_batch(
         rows.push(NewMeasurement {
             measurement_id: m.measurement_id.clone().unwrap_or_else(generate_id),
             plot_id: m.plot_id.clone(),
-            kind: m.kind.as_str().to_string(),
+            kind: convert::kind(m.kind),
             value: m.value,
             std: m.std,
             robot_id: m.robot_id.clone(),
@@ -184,27 +185,21 @@ pub async fn list_measurements(
     } else {
         None
     };
-    let measurements = rows
-        .into_iter()
-        .map(stored_to_body)
-        .collect::<Result<Vec<_>, _>>()?;
+    let measurements = rows.into_iter().map(stored_to_body).collect();
     Ok(Json(MeasurementPage { measurements, next }))
 }
 
-fn stored_to_body(m: StoredMeasurement) -> Result<StoredMeasurementBody, ApiError> {
-    let kind = KindBody::parse(&m.kind).ok_or_else(|| {
-        ApiError::internal(format!("stored reading {} has kind {:?}", m.seq, m.kind))
-    })?;
-    Ok(StoredMeasurementBody {
+fn stored_to_body(m: StoredMeasurement) -> StoredMeasurementBody {
+    StoredMeasurementBody {
         seq: m.seq,
         measurement_id: m.measurement_id,
         plot_id: m.plot_id,
-        kind,
+        kind: convert::kind_body(m.kind),
         value: m.value,
         std: m.std,
         robot_id: m.robot_id,
         measured_at: m.measured_at,
         received_at: m.received_at,
         version: m.version,
-    })
+    }
 }

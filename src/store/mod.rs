@@ -4,16 +4,20 @@
 //! The store persists fields (their configuration as a JSON text blob the caller owns), readings
 //! (`measurements`, the source of truth a session is rebuilt from), fits and plans. Every write is
 //! one transaction and is acknowledged only after it commits. It knows nothing of the GP, the
-//! planner or HTTP: it never parses the JSON it stores. Backends: SQLite (`sqlite.rs`, the
-//! default, one WAL file) and PostgreSQL (`postgres.rs`, for several service instances); the
+//! planner or HTTP: it never parses the JSON it stores. One implementation serves both backends:
+//! `engine.rs` runs every operation generically over the sqlx driver, with the statements written
+//! once in `sql.rs` and a small dialect for what SQLite and PostgreSQL spell differently (the
+//! timestamp rendering, the row lock, the transaction openings). `sqlite.rs` (the default, one
+//! WAL file) and `postgres.rs` (for several service instances) only open their pools; the
 //! migrations live in `migrate.rs`. Driver errors are classified in `fault.rs` (unavailable,
 //! disk full, read-only, conflict) so callers never match `sqlx` errors; opening checks that the
 //! database takes writes and names the database and the cause when it does not.
 
+mod engine;
 mod fault;
 mod migrate;
 mod postgres;
-mod rows;
+mod sql;
 mod sqlite;
 
 use std::future::Future;
@@ -23,8 +27,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-pub use postgres::PgStore;
-pub use sqlite::SqliteStore;
+pub use crate::fusion::MeasurementKind;
 
 /// The boxed future every `Store` method returns (keeps the trait object-safe).
 pub type StoreFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, StoreError>> + Send + 'a>>;
@@ -148,8 +151,7 @@ pub struct FieldSummaryRow {
 pub struct NewMeasurement {
     pub measurement_id: String,
     pub plot_id: String,
-    /// `"static"` or `"mobile"`.
-    pub kind: String,
+    pub kind: MeasurementKind,
     pub value: f64,
     pub std: Option<f64>,
     pub robot_id: Option<String>,
@@ -166,7 +168,7 @@ pub struct StoredMeasurement {
     pub version: i64,
     pub measurement_id: String,
     pub plot_id: String,
-    pub kind: String,
+    pub kind: MeasurementKind,
     pub value: f64,
     pub std: Option<f64>,
     pub robot_id: Option<String>,
@@ -307,14 +309,14 @@ pub async fn open_with(
         ));
     }
     if database.starts_with("postgres://") || database.starts_with("postgresql://") {
-        Ok(Arc::new(PgStore::connect(database, options).await?))
+        Ok(Arc::new(postgres::connect(database, options).await?))
     } else if database.contains("://") && !database.starts_with("sqlite://") {
         Err(StoreError::Config(format!(
             "unsupported database URL scheme in '{}': use sqlite://, postgres:// or a file path",
             database.split("://").next().unwrap_or_default()
         )))
     } else {
-        Ok(Arc::new(SqliteStore::connect(database, options).await?))
+        Ok(Arc::new(sqlite::connect(database, options).await?))
     }
 }
 
@@ -356,12 +358,6 @@ fn validate_batch(batch: &[NewMeasurement]) -> Result<(), StoreError> {
         let bad = |msg: String| StoreError::Invalid(format!("reading {i}: {msg}"));
         check_id("measurement_id", &m.measurement_id).map_err(|e| bad(e.to_string()))?;
         check_id("plot_id", &m.plot_id).map_err(|e| bad(e.to_string()))?;
-        if m.kind != "static" && m.kind != "mobile" {
-            return Err(bad(format!(
-                "kind '{}' is neither 'static' nor 'mobile'",
-                m.kind
-            )));
-        }
         if !m.value.is_finite() {
             return Err(bad(format!("value {} is not finite", m.value)));
         }
@@ -446,7 +442,7 @@ mod tests {
         NewMeasurement {
             measurement_id: id.into(),
             plot_id: "p1".into(),
-            kind: "static".into(),
+            kind: MeasurementKind::Static,
             value: 1.5,
             std: None,
             robot_id: None,
@@ -466,12 +462,6 @@ mod tests {
             err.contains("reading 1") && err.contains("not finite"),
             "{err}"
         );
-        let mut kind = reading("a");
-        kind.kind = "drone".into();
-        assert!(matches!(
-            validate_batch(&[kind]),
-            Err(StoreError::Invalid(_))
-        ));
         let mut std = reading("a");
         std.std = Some(0.0);
         assert!(matches!(

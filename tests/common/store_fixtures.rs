@@ -20,7 +20,7 @@ pub fn reading(id: &str, plot: &str, kind: &str, value: f64) -> NewMeasurement {
     NewMeasurement {
         measurement_id: id.to_owned(),
         plot_id: plot.to_owned(),
-        kind: kind.to_owned(),
+        kind: kind.parse().expect("static or mobile"),
         value,
         std: None,
         robot_id: None,

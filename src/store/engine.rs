@@ -1,0 +1,500 @@
+//! The store's one implementation, generic over the sqlx driver: every operation's transaction,
+//! statements (from [`sql`](super::sql)) and row decoding are written here once and run on
+//! SQLite and PostgreSQL alike. What differs between the two is the [`Dialect`]: the SQL details
+//! and whether writers queue on an in-process mutex (SQLite) or on the field's row lock
+//! (PostgreSQL). Every write is one transaction, acknowledged only after it commits, and passes
+//! through the disk-full mark that readiness reports.
+
+use std::collections::HashMap;
+
+use sqlx::{
+    ColumnIndex, Database, Decode, Encode, Executor, IntoArguments, Pool, QueryBuilder, Row,
+    Transaction, Type,
+};
+use tokio::sync::{Mutex, MutexGuard};
+
+use super::fault::FullMark;
+use super::sql::{Dialect, Statements};
+use super::{
+    AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, Store, StoreError,
+    StoreFuture, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml, check_paging,
+    field_not_found, generate_id, split_outcome, validate_batch, validate_new_field,
+};
+
+/// Bytes the readiness probe writes (enough to need fresh disk pages, not just a page already
+/// allocated to the WAL).
+const PROBE_BYTES: i32 = 256 * 1024;
+
+/// A pool of one backend with that backend's statements.
+#[derive(Debug)]
+pub(super) struct Engine<DB: Database> {
+    pub(super) pool: Pool<DB>,
+    dialect: Dialect,
+    sql: &'static Statements,
+    /// One writer at a time in this process, where the dialect wants it.
+    writer: Option<Mutex<()>>,
+    /// Set while the last write failed because the disk was full.
+    full: FullMark,
+}
+
+impl<DB> Engine<DB>
+where
+    DB: Database,
+    DB::Arguments: IntoArguments<DB>,
+    for<'c> &'c mut DB::Connection: Executor<'c, Database = DB>,
+    usize: ColumnIndex<DB::Row>,
+    for<'a> &'a str: ColumnIndex<DB::Row> + Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
+    for<'a> Option<&'a str>: Encode<'a, DB>,
+    for<'a> String: Decode<'a, DB> + Type<DB>,
+    for<'a> i64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
+    for<'a> f64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
+    for<'a> Option<f64>: Encode<'a, DB>,
+    for<'a> i32: Encode<'a, DB> + Type<DB>,
+    for<'a> bool: Decode<'a, DB> + Type<DB>,
+{
+    /// The store over `pool`, which the caller has migrated.
+    pub(super) fn new(pool: Pool<DB>, dialect: Dialect) -> Self {
+        Self {
+            pool,
+            dialect,
+            sql: dialect.statements(),
+            writer: dialect.serialises_writers().then(|| Mutex::new(())),
+            full: FullMark::default(),
+        }
+    }
+
+    /// Waits for this process's other writers, where the dialect serialises them.
+    async fn writer(&self) -> Option<MutexGuard<'_, ()>> {
+        match &self.writer {
+            Some(mutex) => Some(mutex.lock().await),
+            None => None,
+        }
+    }
+
+    async fn begin(
+        &self,
+        opening: Option<&'static str>,
+    ) -> Result<Transaction<'static, DB>, StoreError> {
+        Ok(match opening {
+            Some(statement) => self.pool.begin_with(statement).await?,
+            None => self.pool.begin().await?,
+        })
+    }
+
+    pub(super) async fn create_field(&self, new: NewField) -> Result<StoredField, StoreError> {
+        self.full.track(self.insert_field(new).await)
+    }
+
+    async fn insert_field(&self, new: NewField) -> Result<StoredField, StoreError> {
+        validate_new_field(&new)?;
+        let id = new.id.clone().unwrap_or_else(generate_id);
+        let _writer = self.writer().await;
+        let mut tx = self.begin(self.dialect.begin_write()).await?;
+        let inserted = sqlx::query(self.sql.insert_field.as_str())
+            .bind(id.as_str())
+            .bind(new.name.as_str())
+            .bind(new.config_json.as_str())
+            .bind(new.hyperparameters_json.as_deref())
+            .bind(new.plot_count)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if inserted.is_none() {
+            return Err(StoreError::Conflict(format!("field '{id}' already exists")));
+        }
+        let row = sqlx::query(self.sql.select_field.as_str())
+            .bind(id.as_str())
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Self::field_from_row(&row)
+    }
+
+    pub(super) async fn list_fields(&self) -> Result<Vec<FieldSummaryRow>, StoreError> {
+        let rows = sqlx::query(self.sql.list_fields.as_str())
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(Self::summary_from_row).collect()
+    }
+
+    pub(super) async fn get_field(&self, id: &str) -> Result<Option<StoredField>, StoreError> {
+        let row = sqlx::query(self.sql.select_field.as_str())
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.as_ref().map(Self::field_from_row).transpose()
+    }
+
+    pub(super) async fn delete_field(&self, id: &str) -> Result<bool, StoreError> {
+        let _writer = self.writer().await;
+        let deleted = sqlx::query(self.sql.delete_field.as_str())
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await;
+        Ok(self
+            .full
+            .track(deleted.map_err(StoreError::from))?
+            .is_some())
+    }
+
+    pub(super) async fn field_version(&self, id: &str) -> Result<Option<i64>, StoreError> {
+        Ok(sqlx::query_scalar(self.sql.field_version.as_str())
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?)
+    }
+
+    pub(super) async fn append_measurements(
+        &self,
+        field_id: &str,
+        batch: Vec<NewMeasurement>,
+    ) -> Result<AppendOutcome, StoreError> {
+        self.full.track(self.insert_readings(field_id, batch).await)
+    }
+
+    async fn insert_readings(
+        &self,
+        field_id: &str,
+        batch: Vec<NewMeasurement>,
+    ) -> Result<AppendOutcome, StoreError> {
+        validate_batch(&batch)?;
+        let _writer = self.writer().await;
+        let mut tx = self.begin(self.dialect.begin_write()).await?;
+        let current: i64 = sqlx::query_scalar(self.sql.lock_field.as_str())
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .ok_or_else(|| field_not_found(field_id))?;
+        let version = current + 1;
+        let mut inserted = HashMap::with_capacity(batch.len());
+        for chunk in batch.chunks(INSERT_CHUNK) {
+            let mut insert = QueryBuilder::<DB>::new(self.sql.insert_readings.as_str());
+            insert.push_values(chunk, |mut row, m| {
+                row.push_bind(field_id)
+                    .push_bind(m.measurement_id.as_str())
+                    .push_bind(m.plot_id.as_str())
+                    .push_bind(m.kind.as_str())
+                    .push_bind(m.value)
+                    .push_bind(m.std)
+                    .push_bind(m.robot_id.as_deref())
+                    .push_bind(m.measured_at.as_deref())
+                    .push_bind(version);
+            });
+            insert.push(self.sql.insert_readings_tail.as_str());
+            for row in insert.build().fetch_all(&mut *tx).await? {
+                inserted.insert(
+                    row.try_get::<String, _>("measurement_id")?,
+                    (row.try_get("seq")?, row.try_get("received_at")?),
+                );
+            }
+        }
+        let (accepted, duplicates) = split_outcome(batch, version, inserted);
+        if accepted.is_empty() {
+            tx.rollback().await?;
+            return Ok(AppendOutcome {
+                accepted,
+                duplicates,
+                version: current,
+            });
+        }
+        sqlx::query(self.sql.count_readings.as_str())
+            .bind(version)
+            .bind(accepted.len() as i64)
+            .bind(field_id)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(AppendOutcome {
+            accepted,
+            duplicates,
+            version,
+        })
+    }
+
+    pub(super) async fn measurements(
+        &self,
+        field_id: &str,
+        after_seq: i64,
+        limit: i64,
+    ) -> Result<Vec<StoredMeasurement>, StoreError> {
+        check_paging(after_seq, limit)?;
+        // One snapshot: the existence check and the page agree.
+        let mut tx = self.begin(self.dialect.begin_snapshot()).await?;
+        let exists = sqlx::query(self.sql.field_exists.as_str())
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if exists.is_none() {
+            return Err(field_not_found(field_id));
+        }
+        let rows = sqlx::query(self.sql.page_readings.as_str())
+            .bind(field_id)
+            .bind(after_seq)
+            .bind(limit)
+            .fetch_all(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        rows.iter().map(Self::measurement_from_row).collect()
+    }
+
+    pub(super) async fn save_fit(
+        &self,
+        field_id: &str,
+        hyperparameters_json: String,
+        log_marginal_likelihood: f64,
+    ) -> Result<i64, StoreError> {
+        let saved = self
+            .insert_fit(field_id, &hyperparameters_json, log_marginal_likelihood)
+            .await;
+        self.full.track(saved)
+    }
+
+    async fn insert_fit(
+        &self,
+        field_id: &str,
+        hyperparameters_json: &str,
+        log_marginal_likelihood: f64,
+    ) -> Result<i64, StoreError> {
+        check_lml(log_marginal_likelihood)?;
+        let _writer = self.writer().await;
+        let mut tx = self.begin(self.dialect.begin_write()).await?;
+        // The UPDATE takes the field's write lock as `append` does, so versions stay gap-free.
+        let version: i64 = sqlx::query_scalar(self.sql.bump_for_fit.as_str())
+            .bind(hyperparameters_json)
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .ok_or_else(|| field_not_found(field_id))?;
+        sqlx::query(self.sql.insert_fit.as_str())
+            .bind(field_id)
+            .bind(version)
+            .bind(hyperparameters_json)
+            .bind(log_marginal_likelihood)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(version)
+    }
+
+    pub(super) async fn last_fit(&self, field_id: &str) -> Result<Option<StoredFit>, StoreError> {
+        let row = sqlx::query(self.sql.last_fit.as_str())
+            .bind(field_id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.as_ref().map(Self::fit_from_row).transpose()
+    }
+
+    pub(super) async fn save_plan(
+        &self,
+        field_id: &str,
+        version: i64,
+        request_json: String,
+        response_json: String,
+    ) -> Result<i64, StoreError> {
+        let saved = self
+            .insert_plan(field_id, version, &request_json, &response_json)
+            .await;
+        self.full.track(saved)
+    }
+
+    async fn insert_plan(
+        &self,
+        field_id: &str,
+        version: i64,
+        request_json: &str,
+        response_json: &str,
+    ) -> Result<i64, StoreError> {
+        let _writer = self.writer().await;
+        let mut tx = self.begin(self.dialect.begin_write()).await?;
+        // The field cannot be deleted under us; other plans need not wait.
+        let exists = sqlx::query(self.sql.keep_field.as_str())
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if exists.is_none() {
+            return Err(field_not_found(field_id));
+        }
+        let id: i64 = sqlx::query_scalar(self.sql.insert_plan.as_str())
+            .bind(field_id)
+            .bind(version)
+            .bind(request_json)
+            .bind(response_json)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(id)
+    }
+
+    pub(super) async fn last_plan(&self, field_id: &str) -> Result<Option<StoredPlan>, StoreError> {
+        let row = sqlx::query(self.sql.last_plan.as_str())
+            .bind(field_id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.as_ref().map(Self::plan_from_row).transpose()
+    }
+
+    /// Readiness: a round trip to the database, and while the last write failed because the
+    /// disk was full, a real probe write.
+    pub(super) async fn ping(&self) -> Result<(), StoreError> {
+        sqlx::query("SELECT 1").fetch_one(&self.pool).await?;
+        if self.full.is_set() {
+            self.full.track(self.probe_write().await)?;
+        }
+        Ok(())
+    }
+
+    /// Rewrites the probe row (one committed write of [`PROBE_BYTES`]).
+    pub(super) async fn probe_write(&self) -> Result<(), StoreError> {
+        let _writer = self.writer().await;
+        sqlx::query(self.sql.probe.as_str())
+            .bind(PROBE_BYTES)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    // The row decoders: column names are the ones both migrations create.
+
+    fn field_from_row(r: &DB::Row) -> Result<StoredField, StoreError> {
+        Ok(StoredField {
+            id: r.try_get("id")?,
+            name: r.try_get("name")?,
+            config_json: r.try_get("config")?,
+            hyperparameters_json: r.try_get("hyperparameters")?,
+            plot_count: r.try_get("plot_count")?,
+            version: r.try_get("version")?,
+            created_at: r.try_get("created_at")?,
+            measurement_count: r.try_get("measurement_count")?,
+            fit_count: r.try_get("fit_count")?,
+            plan_count: r.try_get("plan_count")?,
+        })
+    }
+
+    fn summary_from_row(r: &DB::Row) -> Result<FieldSummaryRow, StoreError> {
+        Ok(FieldSummaryRow {
+            id: r.try_get("id")?,
+            name: r.try_get("name")?,
+            plot_count: r.try_get("plot_count")?,
+            version: r.try_get("version")?,
+            created_at: r.try_get("created_at")?,
+            measurement_count: r.try_get("measurement_count")?,
+            has_hyperparameters: r.try_get("has_hyperparameters")?,
+        })
+    }
+
+    fn measurement_from_row(r: &DB::Row) -> Result<StoredMeasurement, StoreError> {
+        let kind: &str = r.try_get("kind")?;
+        Ok(StoredMeasurement {
+            seq: r.try_get("seq")?,
+            version: r.try_get("version")?,
+            measurement_id: r.try_get("measurement_id")?,
+            plot_id: r.try_get("plot_id")?,
+            kind: kind
+                .parse()
+                .map_err(|e| StoreError::Database(sqlx::Error::Decode(Box::new(e))))?,
+            value: r.try_get("value")?,
+            std: r.try_get("std")?,
+            robot_id: r.try_get("robot_id")?,
+            measured_at: r.try_get("measured_at")?,
+            received_at: r.try_get("received_at")?,
+        })
+    }
+
+    fn fit_from_row(r: &DB::Row) -> Result<StoredFit, StoreError> {
+        Ok(StoredFit {
+            id: r.try_get("id")?,
+            version: r.try_get("version")?,
+            hyperparameters_json: r.try_get("hyperparameters")?,
+            log_marginal_likelihood: r.try_get("log_marginal_likelihood")?,
+            created_at: r.try_get("created_at")?,
+        })
+    }
+
+    fn plan_from_row(r: &DB::Row) -> Result<StoredPlan, StoreError> {
+        Ok(StoredPlan {
+            id: r.try_get("id")?,
+            field_id: r.try_get("field_id")?,
+            version: r.try_get("version")?,
+            request_json: r.try_get("request")?,
+            response_json: r.try_get("response")?,
+            created_at: r.try_get("created_at")?,
+        })
+    }
+}
+
+/// The object-safe face of the engine (the bounds are the engine's own, repeated because Rust
+/// does not imply them; SQLite and PostgreSQL meet them).
+impl<DB> Store for Engine<DB>
+where
+    DB: Database,
+    DB::Arguments: IntoArguments<DB>,
+    for<'c> &'c mut DB::Connection: Executor<'c, Database = DB>,
+    usize: ColumnIndex<DB::Row>,
+    for<'a> &'a str: ColumnIndex<DB::Row> + Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
+    for<'a> Option<&'a str>: Encode<'a, DB>,
+    for<'a> String: Decode<'a, DB> + Type<DB>,
+    for<'a> i64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
+    for<'a> f64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
+    for<'a> Option<f64>: Encode<'a, DB>,
+    for<'a> i32: Encode<'a, DB> + Type<DB>,
+    for<'a> bool: Decode<'a, DB> + Type<DB>,
+{
+    fn backend(&self) -> &'static str {
+        self.dialect.name()
+    }
+    fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
+        Box::pin(self.create_field(new))
+    }
+    fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
+        Box::pin(self.list_fields())
+    }
+    fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>> {
+        Box::pin(self.get_field(id))
+    }
+    fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
+        Box::pin(self.delete_field(id))
+    }
+    fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
+        Box::pin(self.field_version(id))
+    }
+    fn append_measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        batch: Vec<NewMeasurement>,
+    ) -> StoreFuture<'a, AppendOutcome> {
+        Box::pin(self.append_measurements(field_id, batch))
+    }
+    fn measurements<'a>(
+        &'a self,
+        field_id: &'a str,
+        after_seq: i64,
+        limit: i64,
+    ) -> StoreFuture<'a, Vec<StoredMeasurement>> {
+        Box::pin(self.measurements(field_id, after_seq, limit))
+    }
+    fn save_fit<'a>(
+        &'a self,
+        field_id: &'a str,
+        hyperparameters_json: String,
+        log_marginal_likelihood: f64,
+    ) -> StoreFuture<'a, i64> {
+        Box::pin(self.save_fit(field_id, hyperparameters_json, log_marginal_likelihood))
+    }
+    fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
+        Box::pin(self.last_fit(field_id))
+    }
+    fn save_plan<'a>(
+        &'a self,
+        field_id: &'a str,
+        version: i64,
+        request_json: String,
+        response_json: String,
+    ) -> StoreFuture<'a, i64> {
+        Box::pin(self.save_plan(field_id, version, request_json, response_json))
+    }
+    fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
+        Box::pin(self.last_plan(field_id))
+    }
+    fn ping(&self) -> StoreFuture<'_, ()> {
+        Box::pin(self.ping())
+    }
+}

@@ -1,0 +1,244 @@
+//! Every SQL statement of the store, written once for both backends, and the [`Dialect`] that
+//! fills in the few places where SQLite and PostgreSQL differ.
+//!
+//! Placeholders are `$n` everywhere (sqlx's SQLite driver binds `$n` by number as PostgreSQL
+//! does). The dialect supplies the rest: how a stored timestamp is rendered as RFC 3339 UTC text,
+//! the row-lock clause (PostgreSQL locks the field row with `FOR UPDATE` / `FOR SHARE`; SQLite
+//! takes the database write lock with `BEGIN IMMEDIATE` instead), the transaction openings, and
+//! the readiness probe's zero payload and clock. The statements are built once per dialect, on
+//! first use, and live for the whole process, so sqlx gets the `&'static str` it asks for.
+
+use std::sync::LazyLock;
+
+/// The SQL spoken by one backend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Dialect {
+    Sqlite,
+    Postgres,
+}
+
+impl Dialect {
+    /// `"sqlite"` or `"postgres"`.
+    pub(super) fn name(self) -> &'static str {
+        match self {
+            Dialect::Sqlite => "sqlite",
+            Dialect::Postgres => "postgres",
+        }
+    }
+
+    /// The statements in this dialect.
+    pub(super) fn statements(self) -> &'static Statements {
+        static SQLITE: LazyLock<Statements> = LazyLock::new(|| Statements::new(Dialect::Sqlite));
+        static POSTGRES: LazyLock<Statements> =
+            LazyLock::new(|| Statements::new(Dialect::Postgres));
+        match self {
+            Dialect::Sqlite => &SQLITE,
+            Dialect::Postgres => &POSTGRES,
+        }
+    }
+
+    /// The opening of a transaction that writes a field, or `None` for the default `BEGIN`.
+    /// SQLite takes the database's write lock up front (and the store serialises its own writers
+    /// behind a mutex, see [`Dialect::serialises_writers`]); PostgreSQL locks the field row.
+    pub(super) fn begin_write(self) -> Option<&'static str> {
+        match self {
+            Dialect::Sqlite => Some("BEGIN IMMEDIATE"),
+            Dialect::Postgres => None,
+        }
+    }
+
+    /// The opening of a read transaction whose statements all see one snapshot (a deferred
+    /// SQLite transaction already does).
+    pub(super) fn begin_snapshot(self) -> Option<&'static str> {
+        match self {
+            Dialect::Sqlite => None,
+            Dialect::Postgres => Some("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY"),
+        }
+    }
+
+    /// Whether writers wait for each other in the process (one SQLite file has one writer
+    /// anyway; waiting on a mutex is cheaper than spinning on `SQLITE_BUSY`).
+    pub(super) fn serialises_writers(self) -> bool {
+        self == Dialect::Sqlite
+    }
+
+    /// The clause that locks the selected field row against concurrent writers.
+    fn for_update(self) -> &'static str {
+        match self {
+            Dialect::Sqlite => "",
+            Dialect::Postgres => " FOR UPDATE",
+        }
+    }
+
+    /// The clause that keeps the selected field row from being deleted, without blocking other
+    /// readers of it.
+    fn for_share(self) -> &'static str {
+        match self {
+            Dialect::Sqlite => "",
+            Dialect::Postgres => " FOR SHARE",
+        }
+    }
+
+    /// A timestamp column as RFC 3339 UTC text with milliseconds, named after the column.
+    /// SQLite stores that text already.
+    fn utc(self, column: &str) -> String {
+        match self {
+            Dialect::Sqlite => column.to_string(),
+            Dialect::Postgres => format!(
+                "to_char({column} AT TIME ZONE 'UTC', 'YYYY-MM-DD\"T\"HH24:MI:SS.MS\"Z\"') \
+                 AS {column}"
+            ),
+        }
+    }
+
+    /// A blob of `$n` zero bytes.
+    fn zeros(self, parameter: &str) -> String {
+        match self {
+            Dialect::Sqlite => format!("zeroblob({parameter})"),
+            Dialect::Postgres => format!("decode(repeat('00', {parameter}), 'hex')"),
+        }
+    }
+
+    /// The current time as the backend stores timestamps.
+    fn now(self) -> &'static str {
+        match self {
+            Dialect::Sqlite => "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')",
+            Dialect::Postgres => "now()",
+        }
+    }
+}
+
+/// The store's statements in one dialect (see the module doc).
+#[derive(Debug)]
+pub(super) struct Statements {
+    /// `$1..$5`: id, name, config, hyperparameters, plot count; returns `id` unless it is taken.
+    pub insert_field: String,
+    /// `$1`: field id; one field row with its counts.
+    pub select_field: String,
+    /// Every field's summary, by creation time then id.
+    pub list_fields: String,
+    /// `$1`: field id; returns `id` when a row was deleted.
+    pub delete_field: String,
+    /// `$1`: field id; its version.
+    pub field_version: String,
+    /// `$1`: field id; its version, with the field row locked for this transaction's writes.
+    pub lock_field: String,
+    /// `$1`: field id; a row if the field exists.
+    pub field_exists: String,
+    /// `$1`: field id; a row if the field exists, which then stays until the transaction ends.
+    pub keep_field: String,
+    /// The head of the multi-row insert of readings (the `VALUES` follow, 9 per row).
+    pub insert_readings: String,
+    /// The tail of that insert: skip known `measurement_id`s, return what was stored.
+    pub insert_readings_tail: String,
+    /// `$1..$3`: new version, readings accepted, field id.
+    pub count_readings: String,
+    /// `$1..$3`: field id, after seq, limit; one page of readings in storage order.
+    pub page_readings: String,
+    /// `$1..$2`: hyperparameters, field id; bumps the version and returns it.
+    pub bump_for_fit: String,
+    /// `$1..$4`: field id, version, hyperparameters, log marginal likelihood.
+    pub insert_fit: String,
+    /// `$1`: field id; its most recent fit.
+    pub last_fit: String,
+    /// `$1..$4`: field id, version, request, response; returns the plan id.
+    pub insert_plan: String,
+    /// `$1`: field id; its most recent plan.
+    pub last_plan: String,
+    /// `$1`: payload bytes; rewrites the probe row.
+    pub probe: String,
+}
+
+impl Statements {
+    fn new(d: Dialect) -> Self {
+        Statements {
+            insert_field: "INSERT INTO fields (id, name, config, hyperparameters, plot_count) \
+                           VALUES ($1, $2, $3, $4, $5) ON CONFLICT (id) DO NOTHING RETURNING id"
+                .into(),
+            select_field: format!(
+                "SELECT id, name, config, hyperparameters, plot_count, version, {}, \
+                 measurement_count, \
+                 (SELECT COUNT(*) FROM fits WHERE fits.field_id = fields.id) AS fit_count, \
+                 (SELECT COUNT(*) FROM plans WHERE plans.field_id = fields.id) AS plan_count \
+                 FROM fields WHERE id = $1",
+                d.utc("created_at")
+            ),
+            list_fields: format!(
+                "SELECT id, name, plot_count, version, {}, measurement_count, \
+                 hyperparameters IS NOT NULL AS has_hyperparameters \
+                 FROM fields ORDER BY fields.created_at, id",
+                d.utc("created_at")
+            ),
+            delete_field: "DELETE FROM fields WHERE id = $1 RETURNING id".into(),
+            field_version: "SELECT version FROM fields WHERE id = $1".into(),
+            lock_field: format!("SELECT version FROM fields WHERE id = $1{}", d.for_update()),
+            field_exists: "SELECT id FROM fields WHERE id = $1".into(),
+            keep_field: format!("SELECT id FROM fields WHERE id = $1{}", d.for_share()),
+            insert_readings: "INSERT INTO measurements (field_id, measurement_id, plot_id, kind, \
+                              value, std, robot_id, measured_at, version) "
+                .into(),
+            insert_readings_tail: format!(
+                " ON CONFLICT (field_id, measurement_id) DO NOTHING \
+                 RETURNING measurement_id, seq, {}",
+                d.utc("received_at")
+            ),
+            count_readings: "UPDATE fields SET version = $1, \
+                             measurement_count = measurement_count + $2 WHERE id = $3"
+                .into(),
+            page_readings: format!(
+                "SELECT seq, version, measurement_id, plot_id, kind, value, std, robot_id, \
+                 measured_at, {} FROM measurements \
+                 WHERE field_id = $1 AND seq > $2 ORDER BY seq LIMIT $3",
+                d.utc("received_at")
+            ),
+            bump_for_fit: "UPDATE fields SET version = version + 1, hyperparameters = $1 \
+                           WHERE id = $2 RETURNING version"
+                .into(),
+            insert_fit: "INSERT INTO fits (field_id, version, hyperparameters, \
+                         log_marginal_likelihood) VALUES ($1, $2, $3, $4)"
+                .into(),
+            last_fit: format!(
+                "SELECT id, version, hyperparameters, log_marginal_likelihood, {} \
+                 FROM fits WHERE field_id = $1 ORDER BY id DESC LIMIT 1",
+                d.utc("created_at")
+            ),
+            insert_plan: "INSERT INTO plans (field_id, version, request, response) \
+                          VALUES ($1, $2, $3, $4) RETURNING id"
+                .into(),
+            last_plan: format!(
+                "SELECT id, field_id, version, request, response, {} \
+                 FROM plans WHERE field_id = $1 ORDER BY id DESC LIMIT 1",
+                d.utc("created_at")
+            ),
+            probe: format!(
+                "INSERT INTO store_probe (id, payload, written_at) VALUES (1, {}, {}) \
+                 ON CONFLICT (id) DO UPDATE SET payload = excluded.payload, \
+                 written_at = excluded.written_at",
+                d.zeros("$1"),
+                d.now()
+            ),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_dialects_differ_only_where_the_backends_do() {
+        let (s, p) = (Dialect::Sqlite.statements(), Dialect::Postgres.statements());
+        assert_eq!(s.insert_field, p.insert_field);
+        assert_eq!(s.lock_field, "SELECT version FROM fields WHERE id = $1");
+        assert!(p.lock_field.ends_with(" FOR UPDATE"));
+        assert!(p.keep_field.ends_with(" FOR SHARE"));
+        assert!(s.page_readings.contains("measured_at, received_at FROM"));
+        assert!(
+            p.page_readings.contains(
+                "AT TIME ZONE 'UTC', 'YYYY-MM-DD\"T\"HH24:MI:SS.MS\"Z\"') AS received_at"
+            )
+        );
+        assert!(s.probe.contains("zeroblob($1)") && p.probe.contains("repeat('00', $1)"));
+        assert!(std::ptr::eq(s, Dialect::Sqlite.statements()), "built once");
+    }
+}
