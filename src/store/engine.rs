@@ -421,8 +421,9 @@ where
     }
 }
 
-/// The object-safe face of the engine (the bounds are the engine's own, repeated because Rust
-/// does not imply them; SQLite and PostgreSQL meet them).
+/// The object-safe face of the engine: each method boxes the engine's inherent method of the
+/// same name (inherent methods win the lookup). The bounds are the engine's own, repeated because
+/// Rust does not imply them; SQLite and PostgreSQL meet them.
 impl<DB> Store for Engine<DB>
 where
     DB: Database,

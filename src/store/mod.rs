@@ -212,7 +212,8 @@ pub struct StoredPlan {
     pub created_at: String,
 }
 
-/// The persistence interface, used as `Arc<dyn Store>`.
+/// The persistence interface, used as `Arc<dyn Store>`; `engine.rs` implements it once for both
+/// backends.
 pub trait Store: Send + Sync + 'static {
     /// `"sqlite"` or `"postgres"` (for logs and readiness output).
     fn backend(&self) -> &'static str;
