@@ -13,23 +13,6 @@ pub enum KindBody {
     Mobile,
 }
 
-impl KindBody {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            KindBody::Static => "static",
-            KindBody::Mobile => "mobile",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "static" => Some(KindBody::Static),
-            "mobile" => Some(KindBody::Mobile),
-            _ => None,
-        }
-    }
-}
-
 /// One reading posted by a robot.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
