@@ -470,8 +470,12 @@ async fn a_plan_is_bounded_by_its_time_limit_in_every_phase() {
             );
             let body: Value = serde_json::from_str(&text).unwrap();
             match status {
-                // A search cut by the limit answers its best path, saying so.
-                StatusCode::OK if elapsed >= Duration::from_millis(limit_ms) => {
+                // A search cut by the limit answers its best path, saying so. Judged by the
+                // planner's own clock (the round trip adds HTTP and scheduling time), with a margin
+                // for the last expansions after the deadline check.
+                StatusCode::OK
+                    if body["elapsed_ms"].as_f64().unwrap() >= (limit_ms + 50) as f64 =>
+                {
                     assert_eq!(body["complete"], json!(false), "{body}")
                 }
                 StatusCode::OK => {}
