@@ -189,9 +189,19 @@ impl IncrementalCholesky {
             });
         }
         super::check_finite_slice("IncrementalCholesky::push cross", cross)?;
-        let z = self.solve_lower(cross);
-        let pivot2 = diag - z.iter().map(|v| v * v).sum::<f64>();
+        // The new row z = L^-1 cross, solved in place in the packed storage (no allocation once
+        // the capacity is reserved); on failure the storage is cut back.
+        let start = self.data.len();
+        self.data.extend_from_slice(cross);
+        for i in 0..n {
+            let (done, new_row) = self.data.split_at_mut(start);
+            let row = &done[i * (i + 1) / 2..i * (i + 1) / 2 + i + 1];
+            let s: f64 = row[..i].iter().zip(&new_row[..i]).map(|(a, b)| a * b).sum();
+            new_row[i] = (new_row[i] - s) / row[i];
+        }
+        let pivot2 = diag - self.data[start..].iter().map(|v| v * v).sum::<f64>();
         if !(pivot2.is_finite() && pivot2 > 0.0 && pivot2 >= MIN_PIVOT_REL * diag.abs()) {
+            self.data.truncate(start);
             return Err(GpError::NotPositiveDefinite {
                 what: "incremental covariance".into(),
                 index: n,
@@ -199,7 +209,6 @@ impl IncrementalCholesky {
             });
         }
         let gain = pivot2.ln();
-        self.data.extend_from_slice(&z);
         self.data.push(pivot2.sqrt());
         let prev = self.logdet();
         self.logdet_prefix.push(prev + gain);

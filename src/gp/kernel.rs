@@ -1,5 +1,7 @@
 //! The Matérn nu = 3/2 kernel with ARD lengthscales (DESIGN.md section 3):
 //! k(x, x') = s (1 + sqrt(3) r) exp(-sqrt(3) r), r^2 = sum_d ((x_d - x'_d) / l_d)^2.
+//! [`Kernel`] is what the rest of the engine (and the planner, through
+//! `gp::ConditionalCovariance`) needs of a covariance function; [`Matern32`] implements it.
 //! Owns kernel evaluation only; validation of the hyperparameters lives in `Hyperparameters`.
 
 use faer::{Mat, MatRef};
@@ -40,6 +42,22 @@ pub(crate) fn exp_nonpositive(x: f64) -> f64 {
     let k = shifted.to_bits().wrapping_sub(MAGIC.to_bits()) as i64;
     let scale = f64::from_bits(((k + 1023) as u64) << 52);
     if x >= -708.0 { p * scale } else { 0.0 }
+}
+
+/// A stationary covariance function evaluated on points embedded in the kernel's own
+/// coordinates (for ARD kernels: each feature divided by its lengthscale), so that a point
+/// met many times is embedded once.
+pub trait Kernel {
+    /// Number of features of a raw point.
+    fn dim(&self) -> usize;
+    /// k(x, x), the same for every x.
+    fn prior_variance(&self) -> f64;
+    /// Appends the embedding of the raw point `x` (`dim()` entries) to `out`.
+    fn embed_into(&self, x: &[f64], out: &mut Vec<f64>);
+    /// k between two embedded points.
+    fn eval_embedded(&self, a: &[f64], b: &[f64]) -> f64;
+    /// k(a, b) for two raw points.
+    fn eval(&self, a: &[f64], b: &[f64]) -> f64;
 }
 
 /// Matérn-3/2 kernel with outputscale s and one lengthscale per feature.
@@ -96,6 +114,13 @@ impl Matern32 {
         out
     }
 
+    /// k between two scaled points (see `scaled_rows`).
+    #[inline]
+    pub(crate) fn value_scaled(&self, a: &[f64], b: &[f64]) -> f64 {
+        let r2: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+        self.of_distance(r2.sqrt())
+    }
+
     /// Kernel matrix between scaled row-major point sets (see `scaled_rows`).
     pub(crate) fn matrix_scaled(&self, a: &[f64], b: &[f64]) -> Mat<f64> {
         let d = self.dim();
@@ -144,6 +169,30 @@ impl Matern32 {
         let sa = self.scaled_rows(a);
         let sb = self.scaled_rows(b);
         self.matrix_scaled(&sa, &sb)
+    }
+}
+
+impl Kernel for Matern32 {
+    fn dim(&self) -> usize {
+        Matern32::dim(self)
+    }
+
+    fn prior_variance(&self) -> f64 {
+        self.diag_value()
+    }
+
+    fn embed_into(&self, x: &[f64], out: &mut Vec<f64>) {
+        debug_assert_eq!(x.len(), Matern32::dim(self));
+        out.extend(x.iter().zip(&self.lengthscales).map(|(x, l)| x / l));
+    }
+
+    #[inline]
+    fn eval_embedded(&self, a: &[f64], b: &[f64]) -> f64 {
+        self.value_scaled(a, b)
+    }
+
+    fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
+        self.value(a, b)
     }
 }
 

@@ -1,12 +1,15 @@
-//! Gaussian-process engine: the Matérn-3/2 ARD kernel, the exact GP with per-observation noise
-//! and a shared nugget, incremental Cholesky conditioning, Gaussian entropy, the log marginal
-//! likelihood with its analytic gradient, and hyperparameter fitting (small box-bounded L-BFGS).
+//! Gaussian-process engine: the [`Kernel`] trait and its Matérn-3/2 ARD implementation, the
+//! exact GP with per-observation noise and a shared nugget, incremental Cholesky conditioning,
+//! the conditional covariance of candidates given the data and hypothetical observations
+//! ([`ConditionalCovariance`]), Gaussian entropy, the log marginal likelihood with its analytic
+//! gradient, and hyperparameter fitting (small box-bounded L-BFGS).
 //!
 //! Owns only numerics: no I/O, no fusion (see `crate::fusion`), no planning (see `crate::plan`).
 //! Inputs are faer matrices with one ROW per point. Invariant: no NaN or infinity ever leaves
 //! this module; non-finite inputs are rejected with [`GpError::NonFinite`].
 
 mod cholesky;
+mod conditional;
 mod entropy;
 mod exact;
 mod fit;
@@ -22,9 +25,9 @@ pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};
 pub use exact::ExactGp;
 pub use fit::{FitOptions, FitResult, fit_hyperparameters, fit_hyperparameters_within};
 
-pub use kernel::Matern32;
+pub use conditional::ConditionalCovariance;
+pub use kernel::{Kernel, Matern32};
 pub use lml::LmlGradient;
-pub use posterior::ConditionalVariance;
 
 use serde::{Deserialize, Serialize};
 

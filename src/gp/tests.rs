@@ -175,7 +175,7 @@ fn conditional_variance_chain_equals_appending_each_observation() {
     let v = noise(15);
     let gp = ExactGp::new(hyper(3), MeanSpec::Data, x.as_ref(), &y, &v).unwrap();
     let cands = points(12, 3, 8);
-    let mut cv = ConditionalVariance::new(&gp, cands.as_ref()).unwrap();
+    let mut cv = ConditionalCovariance::new(&gp, cands.as_ref(), 0).unwrap();
     let mut reference = gp.clone();
     // two candidates (one repeated: a second reading of the same plot) and one free point
     let steps: [(Option<usize>, [f64; 3], f64); 4] = [
@@ -477,4 +477,40 @@ proptest! {
             prop_assert!(after[j] >= 0.0);
         }
     }
+}
+
+#[test]
+fn conditional_covariance_entries_equal_the_posterior_with_the_hypotheticals_appended() {
+    let x = points(10, 2, 21);
+    let v = noise(10);
+    let gp = ExactGp::new(hyper(2), MeanSpec::Data, x.as_ref(), &targets(&x), &v).unwrap();
+    let cands = points(6, 2, 22);
+    let extra = points(3, 2, 23);
+    // no room reserved: the rows are re-laid out as hypotheticals arrive
+    let mut cov = ConditionalCovariance::new(&gp, cands.as_ref(), 0).unwrap();
+    cov.condition_on_points(extra.as_ref(), 0.3).unwrap();
+    cov.condition_on_candidate(4, 0.7).unwrap();
+    assert_eq!(cov.conditioned(), 4);
+    let mut reference = gp.clone();
+    let added = Mat::from_fn(
+        4,
+        2,
+        |i, k| {
+            if i < 3 { extra[(i, k)] } else { cands[(4, k)] }
+        },
+    );
+    reference
+        .append_observations(added.as_ref(), &[0.0; 4], &[0.3, 0.3, 0.3, 0.7])
+        .unwrap();
+    let want = reference.posterior_covariance(cands.as_ref()).unwrap();
+    for i in 0..6 {
+        assert!(close(cov.variance(i), want[(i, i)], 1e-9), "variance {i}");
+        for j in 0..6 {
+            if i != j {
+                assert!(close(cov.entry(i, j), want[(i, j)], 1e-9), "entry {i} {j}");
+            }
+        }
+    }
+    assert!(cov.condition_on_candidate(6, 0.1).is_err());
+    assert_eq!(cov.conditioned(), 4);
 }

@@ -34,9 +34,9 @@ pub(crate) fn enumerate_cells(
     prefix: &[u32],
     limits: &Limits,
 ) -> Result<(Option<CellBest>, u64, bool), PlanError> {
-    struct Walk<'s, 'f> {
+    struct Walk<'s, 'f, 'g> {
         space: &'s Space<'f>,
-        scorer: &'s mut Scorer,
+        scorer: &'s mut Scorer<'g>,
         local: &'s [u32],
         holdout: &'s [bool],
         limits: &'s Limits,
@@ -48,7 +48,7 @@ pub(crate) fn enumerate_cells(
         expansions: u64,
         stopped: bool,
     }
-    impl Walk<'_, '_> {
+    impl Walk<'_, '_, '_> {
         fn visit(
             &mut self,
             cell: Cell,

@@ -9,7 +9,7 @@
 use faer::Mat;
 
 use super::{PlanError, PlanModel, checkpoint};
-use crate::gp::ConditionalVariance;
+use crate::gp::ConditionalCovariance;
 use crate::work::WorkBudget;
 
 const PHASE: &str = "selecting the static plots";
@@ -42,7 +42,7 @@ pub fn select_static_plots_within(
     let candidates = Mat::from_fn(eligible.len(), features.ncols(), |i, j| {
         features[(eligible[i], j)]
     });
-    let mut cv = ConditionalVariance::new_within(model.gp, candidates.as_ref(), budget)
+    let mut cv = ConditionalCovariance::new_within(model.gp, candidates.as_ref(), p, budget)
         .map_err(|e| PlanError::from_gp(e, PHASE))?;
     let mut chosen_local: Vec<usize> = Vec::with_capacity(p);
     for _ in 0..p {

@@ -11,13 +11,12 @@
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 
-use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
-use faer::{Mat, Par};
+use faer::Mat;
 
 use super::{Criterion, PathObservation, PlanError, PlanModel, checkpoint};
 use crate::field::{Cell, Field};
 use crate::fusion::MeasurementKind;
-use crate::gp::{GpError, IncrementalCholesky, Matern32, gaussian_entropy};
+use crate::gp::{ConditionalCovariance, IncrementalCholesky, gaussian_entropy};
 use crate::work::WorkBudget;
 
 /// ln(2 pi e).
@@ -51,38 +50,28 @@ impl Hasher for PairHasher {
 /// Regions up to this size cache covariances in a dense matrix, larger ones in a hash map.
 const DENSE_CACHE_LIMIT: usize = 2048;
 
-/// Regions larger than this are whitened in blocks of this many plots (deadline checks between).
-const SOLVE_BLOCK: usize = 2048;
-
 const PHASE: &str = "setting up the path covariance";
 
 /// The conditional covariance of a region and the criterion that scores observations of it.
 ///
-/// Sigma(i, j) = k(x_i, x_j) - u_i . u_j with u_i = [L^-1 k(X_D, x_i); L_A^-1 Sigma_D(A, x_i)],
-/// L the GP's factor and L_A the factor of Sigma_D(A, A) + (sigma_s^2 + nugget) I. Entries are
-/// computed on first use and cached, so a search pays only for the pairs it meets (the region of
-/// a large field would not fit a dense matrix).
-pub(crate) struct Scorer {
+/// Sigma = the region's [`ConditionalCovariance`] given D and the static observations of A*
+/// (sigma_s^2 each). Off-diagonal entries are computed on first use and cached, so a search pays
+/// only for the pairs it meets (the region of a large field would not fit a dense matrix).
+pub(crate) struct Scorer<'g> {
     /// Region plot ids (local id = position).
     pub plots: Vec<usize>,
-    kernel: Matern32,
-    /// Scaled features (x / l), row-major, one row per local id.
-    scaled: Vec<f64>,
-    /// u_i, row-major, `q` entries per local id.
-    u: Vec<f64>,
-    q: usize,
-    diag: Vec<f64>,
+    cov: ConditionalCovariance<'g>,
     cache: Cache,
     /// sigma^2 of one mobile observation (sigma_m^2 + nugget + the GP's jitter).
     pub noise: f64,
     pub criterion: Criterion,
 }
 
-impl Scorer {
+impl<'g> Scorer<'g> {
     #[cfg(test)]
     /// Sigma over `plots` given D and the static observations of `statics`.
     pub fn build(
-        model: &PlanModel<'_>,
+        model: &PlanModel<'g>,
         plots: Vec<usize>,
         statics: &[usize],
         criterion: Criterion,
@@ -92,112 +81,28 @@ impl Scorer {
 
     /// [`Scorer::build`], checking `budget` between blocks of the region.
     pub fn build_within(
-        model: &PlanModel<'_>,
+        model: &PlanModel<'g>,
         plots: Vec<usize>,
         statics: &[usize],
         criterion: Criterion,
         budget: &WorkBudget,
     ) -> Result<Self, PlanError> {
-        let check = || checkpoint(budget, PHASE);
-        check()?;
-        let gp = model.gp;
-        let kernel = gp.kernel().clone();
-        let extra = gp.hyperparameters().nugget + gp.jitter();
-        let noise = model.mobile_var + extra;
-        let (m, a, d) = (plots.len(), statics.len(), model.plot_features.ncols());
+        checkpoint(budget, PHASE)?;
         let feats = model.plot_features;
-        let scale = |rows: &[usize]| -> Vec<f64> {
-            let mut out = Vec::with_capacity(rows.len() * d);
-            for &p in rows {
-                for (k, l) in kernel.lengthscales.iter().enumerate() {
-                    out.push(feats[(p, k)] / l);
-                }
-            }
-            out
-        };
-        let kern = |pa: &[f64], pb: &[f64]| {
-            let r2: f64 = pa.iter().zip(pb).map(|(x, y)| (x - y) * (x - y)).sum();
-            kernel.of_distance(r2.sqrt())
-        };
-        let scaled = scale(&plots);
-        let scaled_a = scale(statics);
-        let (x_d, _, _) = gp.observations();
-        let n = gp.len();
-        let scaled_d: Vec<f64> = {
-            let mut out = Vec::with_capacity(n * d);
-            for i in 0..n {
-                for (k, l) in kernel.lengthscales.iter().enumerate() {
-                    out.push(x_d[(i, k)] / l);
-                }
-            }
-            out
-        };
-        // V = L^-1 K(X_D, R), V_A = L^-1 K(X_D, A): whitened by the GP's factor.
-        let l = gp.cholesky_factor();
-        let mut v = Mat::from_fn(n, m, |i, j| {
-            kern(&scaled_d[i * d..(i + 1) * d], &scaled[j * d..(j + 1) * d])
-        });
-        let mut v_a = Mat::from_fn(n, a, |i, j| {
-            kern(&scaled_d[i * d..(i + 1) * d], &scaled_a[j * d..(j + 1) * d])
-        });
-        if n > 0 {
-            if m <= SOLVE_BLOCK {
-                solve_lower_triangular_in_place(l, v.as_mut(), Par::Seq);
-            } else {
-                // Large regions in column blocks, so the deadline is checked between them.
-                for start in (0..m).step_by(SOLVE_BLOCK) {
-                    check()?;
-                    let width = SOLVE_BLOCK.min(m - start);
-                    solve_lower_triangular_in_place(
-                        l,
-                        v.as_mut().submatrix_mut(0, start, n, width),
-                        Par::Seq,
-                    );
-                }
-            }
-            solve_lower_triangular_in_place(l, v_a.as_mut(), Par::Seq);
-        }
-        check()?;
-        let dot_cols = |x: &Mat<f64>, i: usize, y: &Mat<f64>, j: usize| -> f64 {
-            let (ci, cj) = (x.col(i), y.col(j));
-            (0..x.nrows()).map(|t| ci[t] * cj[t]).sum()
-        };
-        // W = L_A^-1 Sigma_D(A, R).
-        let mut chol = IncrementalCholesky::with_capacity(a);
-        for s in 0..a {
-            let cross: Vec<f64> = (0..s)
-                .map(|t| {
-                    kern(&scaled_a[s * d..(s + 1) * d], &scaled_a[t * d..(t + 1) * d])
-                        - dot_cols(&v_a, s, &v_a, t)
-                })
-                .collect();
-            let var = kernel.diag_value() - dot_cols(&v_a, s, &v_a, s);
-            chol.push(&cross, var.max(0.0) + model.static_var + extra)?;
-        }
-        let q = n + a;
-        let mut u = Vec::with_capacity(m * q);
-        let mut diag = Vec::with_capacity(m);
-        let mut sigma_ar = vec![0.0; a];
-        for j in 0..m {
-            if j % 256 == 255 {
-                check()?;
-            }
-            let pj = &scaled[j * d..(j + 1) * d];
-            let col = v.col(j);
-            u.extend((0..n).map(|t| col[t]));
-            for (s, slot) in sigma_ar.iter_mut().enumerate() {
-                *slot = kern(&scaled_a[s * d..(s + 1) * d], pj) - dot_cols(&v_a, s, &v, j);
-            }
-            u.extend(chol.solve_lower(&sigma_ar));
-            let uj = &u[j * q..(j + 1) * q];
-            diag.push((kernel.diag_value() - uj.iter().map(|x| x * x).sum::<f64>()).max(0.0));
-        }
-        if !u.iter().chain(&diag).all(|x| x.is_finite()) {
-            return Err(GpError::NonFinite {
-                what: "planning covariance".into(),
-            }
-            .into());
-        }
+        let rows =
+            |ids: &[usize]| Mat::from_fn(ids.len(), feats.ncols(), |i, k| feats[(ids[i], k)]);
+        let gp_err = |e| PlanError::from_gp(e, PHASE);
+        let mut cov = ConditionalCovariance::new_within(
+            model.gp,
+            rows(&plots).as_ref(),
+            statics.len(),
+            budget,
+        )
+        .map_err(gp_err)?;
+        checkpoint(budget, PHASE)?;
+        cov.condition_on_points_within(rows(statics).as_ref(), model.static_var, budget)
+            .map_err(gp_err)?;
+        let m = plots.len();
         let cache = if m <= DENSE_CACHE_LIMIT {
             Cache::Dense(vec![f64::NAN; m * m])
         } else {
@@ -205,29 +110,11 @@ impl Scorer {
         };
         Ok(Scorer {
             plots,
-            kernel,
-            scaled,
-            u,
-            q,
-            diag,
+            noise: cov.observation_noise(model.mobile_var),
+            cov,
             cache,
-            noise,
             criterion,
         })
-    }
-
-    fn compute(&self, i: usize, j: usize) -> f64 {
-        let d = self.kernel.lengthscales.len();
-        let (pi, pj) = (
-            &self.scaled[i * d..(i + 1) * d],
-            &self.scaled[j * d..(j + 1) * d],
-        );
-        let r2: f64 = pi.iter().zip(pj).map(|(x, y)| (x - y) * (x - y)).sum();
-        let (ui, uj) = (
-            &self.u[i * self.q..(i + 1) * self.q],
-            &self.u[j * self.q..(j + 1) * self.q],
-        );
-        self.kernel.of_distance(r2.sqrt()) - ui.iter().zip(uj).map(|(x, y)| x * y).sum::<f64>()
     }
 
     /// Local id of every plot (`OUT_OF_REGION` for plots outside the region).
@@ -244,7 +131,7 @@ impl Scorer {
     pub fn cov(&mut self, i: u32, j: u32) -> f64 {
         let (i, j) = (i as usize, j as usize);
         if i == j {
-            return self.diag[i];
+            return self.cov.variance(i);
         }
         let m = self.plots.len();
         let (lo, hi) = if i < j { (i, j) } else { (j, i) };
@@ -257,7 +144,7 @@ impl Scorer {
             }
             Cache::Dense(_) => {}
         }
-        let v = self.compute(lo, hi);
+        let v = self.cov.entry(lo, hi);
         match &mut self.cache {
             Cache::Dense(c) => c[lo * m + hi] = v,
             Cache::Sparse(c) => {
@@ -290,7 +177,7 @@ impl Scorer {
             let c = self.cov(i, j);
             cross.push(c);
         }
-        let ln_pivot2 = chol.push(cross, self.diag[i as usize] + self.noise)?;
+        let ln_pivot2 = chol.push(cross, self.cov.variance(i as usize) + self.noise)?;
         obs.push(i);
         Ok(self.gain(ln_pivot2))
     }

@@ -47,9 +47,9 @@ pub(crate) fn improves(score: f64, length: usize, best: Option<(f64, usize)>) ->
     }
 }
 
-struct Exact<'s, 'f> {
+struct Exact<'s, 'f, 'g> {
     space: &'s Space<'f>,
-    scorer: &'s mut Scorer,
+    scorer: &'s mut Scorer<'g>,
     limits: &'s Limits,
     bound: FutureBound,
     chol: IncrementalCholesky,
@@ -132,7 +132,7 @@ struct Child {
     optimistic: f64,
 }
 
-impl Exact<'_, '_> {
+impl Exact<'_, '_, '_> {
     fn tolerance(b: f64) -> f64 {
         1e-9 * (1.0 + b.abs())
     }

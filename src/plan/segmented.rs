@@ -235,9 +235,9 @@ fn mark_leg(
 /// One leg's space (goal: waypoint `goal_bit` of `leg_plots`) and its scorer over the leg's
 /// region plus the earlier legs' mobile plots, built within the plan's budget.
 #[allow(clippy::too_many_arguments)]
-fn build_leg<'f>(
+fn build_leg<'f, 'g>(
     field: &'f Field,
-    model: &PlanModel<'_>,
+    model: &PlanModel<'g>,
     req: &PlanRequest,
     statics: &[usize],
     leg_plots: &[usize],
@@ -246,7 +246,7 @@ fn build_leg<'f>(
     leg_slack: usize,
     mobile_plots: &[usize],
     limits: &Limits,
-) -> Result<(Space<'f>, Scorer, Vec<u32>), PlanError> {
+) -> Result<(Space<'f>, Scorer<'g>, Vec<u32>), PlanError> {
     let mut space = Space::new_within(
         field,
         pose,

@@ -68,13 +68,13 @@ fn finish(
 }
 
 /// The full-batch space with its scorer attached.
-fn full_space<'f>(
+fn full_space<'f, 'g>(
     field: &'f Field,
-    model: &PlanModel<'_>,
+    model: &PlanModel<'g>,
     req: &PlanRequest,
     statics: &[usize],
     limits: &Limits,
-) -> Result<(Space<'f>, Scorer, Vec<u32>), PlanError> {
+) -> Result<(Space<'f>, Scorer<'g>, Vec<u32>), PlanError> {
     let mut space = Space::new_within(
         field,
         req.pose,
