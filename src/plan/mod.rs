@@ -18,6 +18,7 @@ mod space;
 mod strategies;
 #[cfg(test)]
 mod tests;
+mod walk;
 
 use std::time::{Duration, Instant};
 

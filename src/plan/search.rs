@@ -7,16 +7,15 @@
 //!
 //! Ties (scores within 1e-9 relative): shorter wins, then the first in canonical heading order
 //! (N, E, S, W, compared move by move), the order the reference enumeration meets candidates
-//! in. Also here: the plain visitor over all candidates on the graph that the shortest and
-//! equi_sample strategies draw from.
+//! in. Both this search and the plain visitor over all candidates that the shortest and
+//! equi_sample strategies draw from are sinks of the one walk in `super::walk`.
 
-use crate::field::Heading;
-use crate::field::distance::UNREACHABLE;
 use crate::gp::IncrementalCholesky;
 
 use super::bound::{FutureBound, MASK_GOAL_LIMIT};
 use super::score::Scorer;
 use super::space::{NO_OBS, OUT_OF_REGION, Space};
+use super::walk::{Flow, Sink, Step, walk};
 use super::{Limits, PlanError};
 
 /// The best complete candidate of a search.
@@ -47,26 +46,24 @@ pub(crate) fn improves(score: f64, length: usize, best: Option<(f64, usize)>) ->
     }
 }
 
+/// The exact search as a sink of the walk: scores along the tree, prunes by the bound.
 struct Exact<'s, 'f, 'g> {
     space: &'s Space<'f>,
     scorer: &'s mut Scorer<'g>,
-    limits: &'s Limits,
     bound: FutureBound,
     chol: IncrementalCholesky,
     obs: Vec<u32>,
     cross: Vec<f64>,
-    edges: Vec<u32>,
+    /// Score of the path so far after each entered edge, with the observation count before it.
+    stack: Vec<(f64, usize)>,
     best: Option<Best>,
-    candidates: u64,
-    expansions: u64,
-    stopped: bool,
 }
 
 /// Branch and bound for the max-score candidate. `prefix` = mobile observations (local ids)
 /// already taken before this search (earlier legs); they condition the scores but do not count.
 pub(crate) fn exact_search(
     space: &Space<'_>,
-    scorer: &mut Scorer,
+    scorer: &mut Scorer<'_>,
     prefix: &[u32],
     limits: &Limits,
 ) -> Result<SearchOutcome, PlanError> {
@@ -76,7 +73,7 @@ pub(crate) fn exact_search(
 /// [`exact_search`] whose bound uses the mask-aware table only up to `mask_goal_limit` goals.
 pub(crate) fn exact_search_with(
     space: &Space<'_>,
-    scorer: &mut Scorer,
+    scorer: &mut Scorer<'_>,
     prefix: &[u32],
     limits: &Limits,
     mask_goal_limit: usize,
@@ -88,16 +85,12 @@ pub(crate) fn exact_search_with(
     let mut s = Exact {
         space,
         scorer,
-        limits,
         bound,
         chol: IncrementalCholesky::with_capacity(cap),
         obs: Vec::with_capacity(cap),
         cross: Vec::with_capacity(cap),
-        edges: Vec::new(),
+        stack: Vec::with_capacity(space.budget + 1),
         best: None,
-        candidates: 0,
-        expansions: 0,
-        stopped: false,
     };
     for &i in prefix {
         s.scorer.push(&mut s.chol, &mut s.obs, i, &mut s.cross)?;
@@ -105,7 +98,7 @@ pub(crate) fn exact_search_with(
     let root_bound = s
         .bound
         .at(space.start_node, space.start.heading, space.budget, 0);
-    s.visit(space.start_node, space.start.heading, 0, 0, 0.0)?;
+    let end = walk(space, limits, &mut s)?;
     tracing::debug!(
         bound_ms,
         search_ms = bound_start.elapsed().as_secs_f64() * 1e3 - bound_ms,
@@ -114,22 +107,16 @@ pub(crate) fn exact_search_with(
         budget = space.budget,
         c_min = space.c_min,
         nodes = space.out.len(),
-        expansions = s.expansions,
-        candidates = s.candidates,
-        complete = !s.stopped,
+        expansions = end.expansions,
+        candidates = end.candidates,
+        complete = end.complete,
         "exact search"
     );
     Ok(SearchOutcome {
         best: s.best,
-        candidates: s.candidates,
-        complete: !s.stopped,
+        candidates: end.candidates,
+        complete: end.complete,
     })
-}
-
-/// A child of a search node that passed the budget test.
-struct Child {
-    edge: u32,
-    optimistic: f64,
 }
 
 impl Exact<'_, '_, '_> {
@@ -145,7 +132,7 @@ impl Exact<'_, '_, '_> {
     }
 
     /// The tie rule: higher score, then shorter, then first in canonical heading order.
-    fn better_than_best(&self, score: f64, length: usize) -> bool {
+    fn better_than_best(&self, edges: &[u32], score: f64, length: usize) -> bool {
         let Some(b) = &self.best else { return true };
         let tol = Self::tolerance(b.score);
         if score > b.score + tol {
@@ -163,117 +150,23 @@ impl Exact<'_, '_, '_> {
                 .map(|&e| self.space.edges[e as usize].heading.index())
                 .collect()
         };
-        key(&self.edges) < key(&b.edges)
+        key(edges) < key(&b.edges)
     }
 
-    fn visit(
-        &mut self,
-        node: u32,
-        heading: Heading,
-        cost: usize,
-        visited: u64,
-        score: f64,
-    ) -> Result<(), PlanError> {
-        let space = self.space;
-        let mut children: Vec<Child> = Vec::with_capacity(3);
-        for mv in heading.allowed_moves() {
-            let e = space.out[node as usize][mv.index()];
-            if e == u32::MAX {
-                continue;
-            }
-            let edge = &space.edges[e as usize];
-            let new_cost = cost + edge.length;
-            if new_cost > space.budget {
-                continue;
-            }
-            let mut new_visited = visited;
-            if let Some(w) = edge.end_waypoint() {
-                new_visited |= 1 << w;
-            }
-            let done = space.goal & !new_visited == 0;
-            if !done {
-                let lb = space.lower_bound(space.node_cell(edge.target), edge.heading, new_visited);
-                if lb == UNREACHABLE || new_cost + lb as usize > space.budget {
-                    continue;
-                }
-            }
-            let rest = self.bound.at(
-                edge.target,
-                edge.heading,
-                space.budget - new_cost,
-                new_visited,
-            );
-            let optimistic = score + self.bound.edge_gain[e as usize] + rest;
-            if self.hopeful(optimistic) {
-                children.push(Child {
-                    edge: e,
-                    optimistic,
-                });
-            }
-        }
-        // Most promising first (a good incumbent early prunes more); stable, so ties keep N, E, S, W.
-        children.sort_by(|a, b| b.optimistic.total_cmp(&a.optimistic));
-        for child in children {
-            if self.stopped {
-                return Ok(());
-            }
-            if !self.hopeful(child.optimistic) {
-                continue;
-            }
-            let e = child.edge;
-            let edge = &space.edges[e as usize];
-            let new_cost = cost + edge.length;
-            let mut new_visited = visited;
-            let mut end_static = false;
-            if let Some(w) = edge.end_waypoint()
-                && visited >> w & 1 == 0
-            {
-                new_visited |= 1 << w;
-                end_static = true;
-            }
-            let done = space.goal & !new_visited == 0;
-            self.expansions += 1;
-            if self.expansions.is_multiple_of(256) && self.limits.expired() {
-                self.stopped = true;
-                return Ok(());
-            }
-            let mark = self.obs.len();
-            let mut new_score = score;
-            for &o in &edge.corridor {
-                new_score += self.observe(o)?;
-            }
-            if edge.end != NO_OBS && !end_static {
-                new_score += self.observe(edge.end)?;
-            }
-            self.edges.push(e);
-            if done {
-                self.candidates += 1;
-                if self.better_than_best(new_score, new_cost) {
-                    self.best = Some(Best {
-                        edges: self.edges.clone(),
-                        score: new_score,
-                        length: new_cost,
-                    });
-                }
-                if self.candidates >= self.limits.max_candidates {
-                    self.stopped = true;
-                }
-            } else if self.hopeful(
-                new_score
-                    + self.bound.at(
-                        edge.target,
-                        edge.heading,
-                        space.budget - new_cost,
-                        new_visited,
-                    ),
-            ) {
-                self.visit(edge.target, edge.heading, new_cost, new_visited, new_score)?;
-            }
-            self.edges.pop();
-            self.chol.truncate(mark);
-            self.obs.truncate(mark);
-        }
-        Ok(())
+    /// Score of the path walked so far.
+    fn score(&self) -> f64 {
+        self.stack.last().map_or(0.0, |&(score, _)| score)
+    }
+
+    /// Score bound of what the rest of a path can add after `step`.
+    fn rest(&self, step: &Step) -> f64 {
+        let edge = &self.space.edges[step.edge as usize];
+        self.bound.at(
+            edge.target,
+            edge.heading,
+            self.space.budget - step.cost,
+            step.visited,
+        )
     }
 
     fn observe(&mut self, o: u32) -> Result<f64, PlanError> {
@@ -287,87 +180,94 @@ impl Exact<'_, '_, '_> {
     }
 }
 
+impl Sink for Exact<'_, '_, '_> {
+    fn promise(&mut self, step: &Step) -> Option<f64> {
+        let optimistic = self.score() + self.bound.edge_gain[step.edge as usize] + self.rest(step);
+        self.hopeful(optimistic).then_some(optimistic)
+    }
+
+    fn still_wanted(&mut self, step: &Step) -> bool {
+        self.hopeful(step.promise)
+    }
+
+    fn edge(&mut self, step: &Step, _edges: &[u32]) -> Result<Flow, PlanError> {
+        let space = self.space;
+        let edge = &space.edges[step.edge as usize];
+        let mark = self.obs.len();
+        let mut score = self.score();
+        for &o in &edge.corridor {
+            score += self.observe(o)?;
+        }
+        if edge.end != NO_OBS && !step.end_static {
+            score += self.observe(edge.end)?;
+        }
+        self.stack.push((score, mark));
+        let descend = !step.done && self.hopeful(score + self.rest(step));
+        Ok(if descend { Flow::Descend } else { Flow::Prune })
+    }
+
+    fn complete(&mut self, step: &Step, edges: &[u32]) {
+        let score = self.score();
+        if self.better_than_best(edges, score, step.cost) {
+            self.best = Some(Best {
+                edges: edges.to_vec(),
+                score,
+                length: step.cost,
+            });
+        }
+    }
+
+    fn leave(&mut self, _step: &Step) {
+        if let Some((_, mark)) = self.stack.pop() {
+            self.chol.truncate(mark);
+            self.obs.truncate(mark);
+        }
+    }
+}
+
+/// The plain visitor as a sink: counts the mobile observations along the path.
+struct Visit<'v, 's, 'f> {
+    space: &'s Space<'f>,
+    visitor: &'v mut dyn FnMut(&[u32], usize, usize),
+    /// Mobile observations after each entered edge.
+    mobile: Vec<usize>,
+}
+
+impl Sink for Visit<'_, '_, '_> {
+    fn edge(&mut self, step: &Step, _edges: &[u32]) -> Result<Flow, PlanError> {
+        let edge = &self.space.edges[step.edge as usize];
+        let mut mobile = self.mobile.last().copied().unwrap_or(0)
+            + edge.corridor.iter().filter(|&&o| o != NO_OBS).count();
+        if edge.end != NO_OBS && !step.end_static {
+            mobile += 1;
+        }
+        self.mobile.push(mobile);
+        Ok(Flow::Descend)
+    }
+
+    fn complete(&mut self, step: &Step, edges: &[u32]) {
+        let mobile = self.mobile.last().copied().unwrap_or(0);
+        (self.visitor)(edges, step.cost, mobile);
+    }
+
+    fn leave(&mut self, _step: &Step) {
+        self.mobile.pop();
+    }
+}
+
 /// Visits every candidate (cost <= `space.budget`) in canonical order, handing the visitor the
-/// edge list, the length and the number of mobile observations. Returns (candidates, complete).
+/// edge list, the length and the number of mobile observations. Returns (candidates, complete);
+/// never fails (the walk's `Result` is the sinks').
 pub(crate) fn for_each_candidate(
     space: &Space<'_>,
     limits: &Limits,
     visitor: &mut dyn FnMut(&[u32], usize, usize),
-) -> (u64, bool) {
-    struct Walk<'a, 's, 'f> {
-        space: &'s Space<'f>,
-        limits: &'s Limits,
-        visitor: &'a mut dyn FnMut(&[u32], usize, usize),
-        edges: Vec<u32>,
-        candidates: u64,
-        expansions: u64,
-        stopped: bool,
-    }
-    impl Walk<'_, '_, '_> {
-        fn visit(&mut self, node: u32, heading: Heading, cost: usize, visited: u64, mobile: usize) {
-            let space = self.space;
-            for mv in heading.allowed_moves() {
-                if self.stopped {
-                    return;
-                }
-                let e = space.out[node as usize][mv.index()];
-                if e == u32::MAX {
-                    continue;
-                }
-                let edge = &space.edges[e as usize];
-                let new_cost = cost + edge.length;
-                if new_cost > space.budget {
-                    continue;
-                }
-                let mut new_visited = visited;
-                let mut end_static = false;
-                if let Some(w) = edge.end_waypoint()
-                    && visited >> w & 1 == 0
-                {
-                    new_visited |= 1 << w;
-                    end_static = true;
-                }
-                let done = space.goal & !new_visited == 0;
-                if !done {
-                    let lb =
-                        space.lower_bound(space.node_cell(edge.target), edge.heading, new_visited);
-                    if lb == UNREACHABLE || new_cost + lb as usize > space.budget {
-                        continue;
-                    }
-                }
-                self.expansions += 1;
-                if self.expansions.is_multiple_of(256) && self.limits.expired() {
-                    self.stopped = true;
-                    return;
-                }
-                let mut new_mobile =
-                    mobile + edge.corridor.iter().filter(|&&o| o != NO_OBS).count();
-                if edge.end != NO_OBS && !end_static {
-                    new_mobile += 1;
-                }
-                self.edges.push(e);
-                if done {
-                    self.candidates += 1;
-                    (self.visitor)(&self.edges, new_cost, new_mobile);
-                    if self.candidates >= self.limits.max_candidates {
-                        self.stopped = true;
-                    }
-                } else {
-                    self.visit(edge.target, edge.heading, new_cost, new_visited, new_mobile);
-                }
-                self.edges.pop();
-            }
-        }
-    }
-    let mut w = Walk {
+) -> Result<(u64, bool), PlanError> {
+    let mut sink = Visit {
         space,
-        limits,
         visitor,
-        edges: Vec::new(),
-        candidates: 0,
-        expansions: 0,
-        stopped: false,
+        mobile: Vec::with_capacity(space.budget + 1),
     };
-    w.visit(space.start_node, space.start.heading, 0, 0, 0);
-    (w.candidates, !w.stopped)
+    let end = walk(space, limits, &mut sink)?;
+    Ok((end.candidates, end.complete))
 }

@@ -247,7 +247,7 @@ pub(crate) fn shortest(
         if rng.random_range(0..seen) == 0 {
             chosen = Some(edges.to_vec());
         }
-    });
+    })?;
     let edges = chosen.ok_or_else(|| no_path(candidates, limits))?;
     plan_along_edges(
         field, model, req, &space, statics, &edges, candidates, complete, limits,
@@ -328,7 +328,7 @@ pub(crate) fn equi_sample(
                 chosen = Some(edges.to_vec());
             }
         }
-    });
+    })?;
     let Some(edges) = chosen else {
         // No candidate examined in time: the max-entropy path itself has the wanted count.
         let mut plan = reference;
