@@ -52,6 +52,27 @@ pub enum Strategy {
     NaiveMobile,
 }
 
+impl Strategy {
+    /// The kind every plot entered is measured with, for the naive serpentine strategies.
+    pub fn naive_kind(self) -> Option<MeasurementKind> {
+        match self {
+            Strategy::NaiveStatic => Some(MeasurementKind::Static),
+            Strategy::NaiveMobile => Some(MeasurementKind::Mobile),
+            _ => None,
+        }
+    }
+
+    /// Whether the strategy searches the whole batch at once with `planner`, carrying a bit
+    /// mask of visited waypoints (so at most [`MAX_EXACT_WAYPOINTS`] of them).
+    pub fn searches_whole_batch(self, planner: Planner) -> bool {
+        match self {
+            Strategy::Shortest | Strategy::EquiSample => true,
+            Strategy::MaxEntropy => matches!(planner, Planner::Exact | Planner::Enumerate),
+            Strategy::NaiveStatic | Strategy::NaiveMobile => false,
+        }
+    }
+}
+
 /// How a path is scored (DESIGN.md 5.5).
 #[derive(
     Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
@@ -309,6 +330,36 @@ impl Limits {
     }
 }
 
+/// A path a planner found, before its observations are read off.
+pub(crate) struct Found {
+    pub path: Vec<Cell>,
+    pub end_heading: Heading,
+    pub budget: usize,
+    pub score: f64,
+    pub candidates: u64,
+    pub complete: bool,
+}
+
+/// What every phase of one plan request reads: the field, the model, the request and the
+/// limits of the phase (one argument instead of four).
+#[derive(Clone, Copy)]
+pub(crate) struct Ctx<'c, 'm> {
+    pub field: &'c Field,
+    pub model: PlanModel<'m>,
+    pub req: &'c PlanRequest,
+    pub limits: &'c Limits,
+}
+
+impl<'c, 'm> Ctx<'c, 'm> {
+    /// The same request within other `limits` (a phase's share of the time).
+    pub(crate) fn within<'d>(&self, limits: &'d Limits) -> Ctx<'d, 'm>
+    where
+        'c: 'd,
+    {
+        Ctx { limits, ..*self }
+    }
+}
+
 /// Makes the plan the request asks for (no deadline beyond the request's own time limit).
 pub fn plan_next(
     field: &Field,
@@ -329,16 +380,18 @@ pub fn plan_next_within(
     let started = Instant::now();
     validate(field, model, req)?;
     let limits = Limits::new(req.max_candidates.max(1), started + req.time_limit, budget);
+    let cx = Ctx {
+        field,
+        model: *model,
+        req,
+        limits: &limits,
+    };
     let mut plan = match req.strategy {
-        Strategy::MaxEntropy => strategies::max_entropy(field, model, req, &limits)?,
-        Strategy::Shortest => strategies::shortest(field, model, req, &limits)?,
-        Strategy::EquiSample => strategies::equi_sample(field, model, req, &limits)?,
-        Strategy::NaiveStatic => {
-            strategies::naive(field, model, req, &limits, MeasurementKind::Static)?
-        }
-        Strategy::NaiveMobile => {
-            strategies::naive(field, model, req, &limits, MeasurementKind::Mobile)?
-        }
+        Strategy::MaxEntropy => strategies::max_entropy(&cx)?,
+        Strategy::Shortest => strategies::shortest(&cx)?,
+        Strategy::EquiSample => strategies::equi_sample(&cx)?,
+        Strategy::NaiveStatic => strategies::naive(&cx, MeasurementKind::Static)?,
+        Strategy::NaiveMobile => strategies::naive(&cx, MeasurementKind::Mobile)?,
     };
     plan.elapsed = started.elapsed();
     if !plan.score.is_finite() {
@@ -395,7 +448,7 @@ fn validate(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> Result<(
             reason: format!("p = {} exceeds the limit of {MAX_WAYPOINTS}", req.p),
         });
     }
-    let naive = matches!(req.strategy, Strategy::NaiveStatic | Strategy::NaiveMobile);
+    let naive = req.strategy.naive_kind().is_some();
     if let Some(distance) = req.distance.filter(|_| naive) {
         let limit = field
             .layout()
@@ -411,10 +464,7 @@ fn validate(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> Result<(
         });
     }
     // Searches over the whole batch carry a bit mask of visited waypoints in their state.
-    let whole_batch = matches!(req.strategy, Strategy::Shortest | Strategy::EquiSample)
-        || (req.strategy == Strategy::MaxEntropy
-            && matches!(req.planner, Planner::Exact | Planner::Enumerate));
-    if whole_batch && req.p > MAX_EXACT_WAYPOINTS {
+    if req.strategy.searches_whole_batch(req.planner) && req.p > MAX_EXACT_WAYPOINTS {
         return Err(PlanError::InvalidRequest {
             reason: format!(
                 "at most {MAX_EXACT_WAYPOINTS} waypoints for this strategy and planner; use max_entropy with the segmented or auto planner"

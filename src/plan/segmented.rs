@@ -18,17 +18,7 @@ use crate::fusion::MeasurementKind;
 use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::{SearchOutcome, exact_search};
 use super::space::Space;
-use super::{Limits, PathObservation, PlanError, PlanModel, PlanRequest, checkpoint};
-
-/// A finished multi-leg path.
-pub(crate) struct Segmented {
-    pub path: Vec<Cell>,
-    pub end_heading: Heading,
-    pub score: f64,
-    pub budget: usize,
-    pub candidates: u64,
-    pub complete: bool,
-}
+use super::{Ctx, Found, PathObservation, PlanError, checkpoint};
 
 /// Nearest-neighbour order of `statics` (indices into it) from `pose` on exact distances.
 pub(crate) fn nearest_neighbour_order(
@@ -65,89 +55,138 @@ pub(crate) fn nearest_neighbour_order(
     Ok(order)
 }
 
+/// The path so far while the batch is planned leg by leg.
+struct Legs<'x, 'c, 'm> {
+    cx: &'x Ctx<'c, 'm>,
+    statics: &'x [usize],
+    visited: Vec<bool>,
+    pose: Pose,
+    path: Vec<Cell>,
+    end_heading: Heading,
+    mobile_plots: Vec<usize>,
+    slack_left: usize,
+    budget: usize,
+    score: f64,
+    candidates: u64,
+    complete: bool,
+    /// Some leg was not planned (out of time): the score is computed over the whole path.
+    unscored: bool,
+}
+
+/// One leg: its target (index into the statics), the waypoints not yet entered and the goal's
+/// bit among them, its share of the slack and how many legs are left including it.
+struct Leg {
+    target: usize,
+    plots: Vec<usize>,
+    goal_bit: usize,
+    slack: usize,
+    legs_left: usize,
+}
+
 /// Plans the batch leg by leg.
-pub(crate) fn plan_segmented(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    statics: &[usize],
-    limits: &Limits,
-) -> Result<Segmented, PlanError> {
-    let order = nearest_neighbour_order(field, req.pose, statics)?;
-    let mut visited = vec![false; statics.len()];
-    let mut pose = req.pose;
-    let mut path = vec![req.pose.cell];
-    let mut end_heading = req.pose.heading;
-    let mut mobile_plots: Vec<usize> = Vec::new();
-    let mut slack_left = req.slack;
-    let mut budget = 0usize;
-    let mut score = 0.0;
-    let mut candidates = 0u64;
-    let mut complete = true;
-    // Some leg was not planned (out of time): the score is computed over the whole path.
-    let mut unscored = false;
+pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Found, PlanError> {
+    let req = cx.req;
+    let order = nearest_neighbour_order(cx.field, req.pose, statics)?;
+    let mut legs = Legs {
+        cx,
+        statics,
+        visited: vec![false; statics.len()],
+        pose: req.pose,
+        path: vec![req.pose.cell],
+        end_heading: req.pose.heading,
+        mobile_plots: Vec::new(),
+        slack_left: req.slack,
+        budget: 0,
+        score: 0.0,
+        candidates: 0,
+        complete: true,
+        unscored: false,
+    };
     for (pos, &target) in order.iter().enumerate() {
-        if visited[target] {
+        if legs.visited[target] {
             continue;
         }
-        let legs_left = order[pos..].iter().filter(|&&t| !visited[t]).count();
-        let leg_slack = slack_left / legs_left;
-        let unvisited: Vec<usize> = (0..statics.len()).filter(|&i| !visited[i]).collect();
-        let leg_plots: Vec<usize> = unvisited.iter().map(|&i| statics[i]).collect();
-        let goal_bit = unvisited
-            .iter()
-            .position(|&i| i == target)
-            .expect("target unvisited");
+        let leg = legs.next_leg(&order[pos..], target);
         let leg_start = std::time::Instant::now();
         // Legs are planned while the plan's time lasts; once it is out (or a leg's set-up runs
         // out of it), the rest are shortest paths, within the plan's grace.
-        let built = if limits.expired() {
+        let built = if cx.limits.expired() {
             None
         } else {
-            match build_leg(
-                field,
-                model,
-                req,
-                statics,
-                &leg_plots,
-                goal_bit,
-                pose,
-                leg_slack,
-                &mobile_plots,
-                limits,
-            ) {
+            match legs.build_leg(&leg) {
                 Ok(built) => Some(built),
                 Err(PlanError::TimeLimit { .. }) => None,
                 Err(e) => return Err(e),
             }
         };
-        let Some((space, mut scorer, local)) = built else {
-            checkpoint(
-                &limits.grace,
-                "completing the segmented path with shortest legs",
-            )?;
-            let (leg_cells, leg_heading) =
-                shortest_leg(field, pose, field.plot_cell(statics[target]))?;
-            complete = false;
-            unscored = true;
-            budget += leg_cells.len() - 1;
-            let leg_obs = observations_along(field, model.holdout, &leg_cells, &leg_plots);
-            mark_leg(&leg_obs, statics, &mut visited, &mut mobile_plots);
-            path.extend_from_slice(&leg_cells[1..]);
-            end_heading = leg_heading;
-            pose = Pose::new(*path.last().expect("non-empty"), end_heading);
-            continue;
-        };
-        let prefix: Vec<u32> = mobile_plots.iter().map(|&p| local[p]).collect();
+        match built {
+            Some((space, mut scorer, local)) => {
+                legs.search_leg(&leg, pos, leg_start, &space, &mut scorer, &local)?
+            }
+            None => legs.shortest_fallback(&leg)?,
+        }
+    }
+    legs.finish()
+}
+
+impl<'c, 'm> Legs<'_, 'c, 'm> {
+    fn next_leg(&self, order_left: &[usize], target: usize) -> Leg {
+        let legs_left = order_left.iter().filter(|&&t| !self.visited[t]).count();
+        let unvisited: Vec<usize> = (0..self.statics.len())
+            .filter(|&i| !self.visited[i])
+            .collect();
+        Leg {
+            target,
+            plots: unvisited.iter().map(|&i| self.statics[i]).collect(),
+            goal_bit: unvisited
+                .iter()
+                .position(|&i| i == target)
+                .expect("target unvisited"),
+            slack: self.slack_left / legs_left,
+            legs_left,
+        }
+    }
+
+    /// Out of time: the leg is a shortest path, scored with the whole path at the end.
+    fn shortest_fallback(&mut self, leg: &Leg) -> Result<(), PlanError> {
+        let (field, statics) = (self.cx.field, self.statics);
+        checkpoint(
+            &self.cx.limits.grace,
+            "completing the segmented path with shortest legs",
+        )?;
+        let (leg_cells, leg_heading) =
+            shortest_leg(field, self.pose, field.plot_cell(statics[leg.target]))?;
+        self.complete = false;
+        self.unscored = true;
+        self.budget += leg_cells.len() - 1;
+        let leg_obs = observations_along(field, self.cx.model.holdout, &leg_cells, &leg.plots);
+        mark_leg(&leg_obs, statics, &mut self.visited, &mut self.mobile_plots);
+        self.append(&leg_cells, leg_heading);
+        Ok(())
+    }
+
+    /// The leg's exact search within its share of the time (a shortest leg when it finds
+    /// nothing), appended to the path.
+    fn search_leg(
+        &mut self,
+        leg: &Leg,
+        pos: usize,
+        leg_start: std::time::Instant,
+        space: &Space<'_>,
+        scorer: &mut Scorer<'_>,
+        local: &[u32],
+    ) -> Result<(), PlanError> {
+        let (field, limits, statics) = (self.cx.field, self.cx.limits, self.statics);
+        let prefix: Vec<u32> = self.mobile_plots.iter().map(|&p| local[p]).collect();
         // Each leg gets an even share of the time left, so one long leg cannot starve the rest.
         let now = std::time::Instant::now();
-        let share = limits.deadline.saturating_duration_since(now) / legs_left as u32;
+        let share = limits.deadline.saturating_duration_since(now) / leg.legs_left as u32;
         let leg_limits = limits.sub(
-            limits.max_candidates.saturating_sub(candidates).max(1),
+            limits.max_candidates.saturating_sub(self.candidates).max(1),
             now + share,
         );
         let built = leg_start.elapsed();
-        let outcome = match exact_search(&space, &mut scorer, &prefix, &leg_limits) {
+        let outcome = match exact_search(space, scorer, &prefix, &leg_limits) {
             // The leg's share ran out while its bound was built: a shortest leg, like a search
             // that found nothing in time.
             Err(PlanError::TimeLimit { .. }) => SearchOutcome {
@@ -161,54 +200,99 @@ pub(crate) fn plan_segmented(
             leg = pos,
             region = scorer.plots.len(),
             c_min = space.c_min,
-            slack = leg_slack,
+            slack = leg.slack,
             build_ms = built.as_secs_f64() * 1e3,
             total_ms = leg_start.elapsed().as_secs_f64() * 1e3,
             candidates = outcome.candidates,
             complete = outcome.complete,
             "segmented leg"
         );
-        candidates += outcome.candidates;
-        complete &= outcome.complete;
+        self.candidates += outcome.candidates;
+        self.complete &= outcome.complete;
         let (leg_cells, leg_heading, leg_len) = match &outcome.best {
             Some(best) => {
-                score += best.score;
+                self.score += best.score;
                 let (cells, h) = space.path_cells(&best.edges);
                 (cells, h, best.length)
             }
             None => {
-                complete = false;
-                let (cells, h) = shortest_leg(field, pose, field.plot_cell(statics[target]))?;
+                self.complete = false;
+                let (cells, h) =
+                    shortest_leg(field, self.pose, field.plot_cell(statics[leg.target]))?;
                 let len = cells.len() - 1;
                 (cells, h, len)
             }
         };
-        budget += space.c_min;
-        slack_left -= leg_len.saturating_sub(space.c_min).min(slack_left);
+        self.budget += space.c_min;
+        self.slack_left -= leg_len.saturating_sub(space.c_min).min(self.slack_left);
         // Mark the waypoints this leg first-entered and collect its mobile samples.
-        let leg_obs = observations_along(field, model.holdout, &leg_cells, &leg_plots);
-        mark_leg(&leg_obs, statics, &mut visited, &mut mobile_plots);
-        if outcome.best.is_none() && !unscored {
+        let leg_obs = observations_along(field, self.cx.model.holdout, &leg_cells, &leg.plots);
+        mark_leg(&leg_obs, statics, &mut self.visited, &mut self.mobile_plots);
+        if outcome.best.is_none() && !self.unscored {
             // The fallback leg was not scored by a search: score it now, given the earlier legs.
-            let ids: Vec<u32> = mobile_plots.iter().map(|&p| local[p]).collect();
-            score += scorer.score_from_scratch(&ids)? - scorer.score_from_scratch(&prefix)?;
+            let ids: Vec<u32> = self.mobile_plots.iter().map(|&p| local[p]).collect();
+            self.score += scorer.score_from_scratch(&ids)? - scorer.score_from_scratch(&prefix)?;
         }
-        path.extend_from_slice(&leg_cells[1..]);
-        end_heading = leg_heading;
-        pose = Pose::new(*path.last().expect("non-empty"), end_heading);
+        self.append(&leg_cells, leg_heading);
+        Ok(())
     }
-    if unscored {
-        let observations = observations_along(field, model.holdout, &path, statics);
-        score = score_observations_within(model, &observations, req.criterion, &limits.grace)?;
+
+    fn append(&mut self, leg_cells: &[Cell], leg_heading: Heading) {
+        self.path.extend_from_slice(&leg_cells[1..]);
+        self.end_heading = leg_heading;
+        self.pose = Pose::new(*self.path.last().expect("non-empty"), self.end_heading);
     }
-    Ok(Segmented {
-        path,
-        end_heading,
-        score,
-        budget: budget + req.slack,
-        candidates,
-        complete,
-    })
+
+    fn finish(self) -> Result<Found, PlanError> {
+        let cx = self.cx;
+        let mut score = self.score;
+        if self.unscored {
+            let observations =
+                observations_along(cx.field, cx.model.holdout, &self.path, self.statics);
+            score = score_observations_within(
+                &cx.model,
+                &observations,
+                cx.req.criterion,
+                &cx.limits.grace,
+            )?;
+        }
+        Ok(Found {
+            path: self.path,
+            end_heading: self.end_heading,
+            score,
+            budget: self.budget + cx.req.slack,
+            candidates: self.candidates,
+            complete: self.complete,
+        })
+    }
+
+    /// One leg's space (goal: its target) and its scorer over the leg's region plus the earlier
+    /// legs' mobile plots, built within the plan's budget.
+    fn build_leg(&self, leg: &Leg) -> Result<(Space<'c>, Scorer<'m>, Vec<u32>), PlanError> {
+        let Ctx {
+            field,
+            model,
+            req,
+            limits,
+        } = *self.cx;
+        let mut space = Space::new_within(
+            field,
+            self.pose,
+            &leg.plots,
+            1u64 << leg.goal_bit,
+            leg.slack,
+            &limits.budget,
+        )?;
+        let mut region = space.region_plots(model.holdout);
+        region.extend(self.mobile_plots.iter().copied());
+        region.sort_unstable();
+        region.dedup();
+        let scorer =
+            Scorer::build_within(&model, region, self.statics, req.criterion, &limits.budget)?;
+        let local = scorer.local_ids(field.plot_count());
+        space.attach_observations(&local, model.holdout);
+        Ok((space, scorer, local))
+    }
 }
 
 /// Marks the waypoints a leg first-entered as visited and collects its mobile samples.
@@ -230,39 +314,6 @@ fn mark_leg(
             MeasurementKind::Mobile => mobile_plots.push(o.plot),
         }
     }
-}
-
-/// One leg's space (goal: waypoint `goal_bit` of `leg_plots`) and its scorer over the leg's
-/// region plus the earlier legs' mobile plots, built within the plan's budget.
-#[allow(clippy::too_many_arguments)]
-fn build_leg<'f, 'g>(
-    field: &'f Field,
-    model: &PlanModel<'g>,
-    req: &PlanRequest,
-    statics: &[usize],
-    leg_plots: &[usize],
-    goal_bit: usize,
-    pose: Pose,
-    leg_slack: usize,
-    mobile_plots: &[usize],
-    limits: &Limits,
-) -> Result<(Space<'f>, Scorer<'g>, Vec<u32>), PlanError> {
-    let mut space = Space::new_within(
-        field,
-        pose,
-        leg_plots,
-        1u64 << goal_bit,
-        leg_slack,
-        &limits.budget,
-    )?;
-    let mut region = space.region_plots(model.holdout);
-    region.extend(mobile_plots.iter().copied());
-    region.sort_unstable();
-    region.dedup();
-    let scorer = Scorer::build_within(model, region, statics, req.criterion, &limits.budget)?;
-    let local = scorer.local_ids(field.plot_count());
-    space.attach_observations(&local, model.holdout);
-    Ok((space, scorer, local))
 }
 
 /// A shortest path from `from` until entering `to`, following the exact distance table

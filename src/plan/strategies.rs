@@ -1,6 +1,7 @@
 //! The strategies of DESIGN.md 5.9, each returning the same [`Plan`] shape: max_entropy (with the
 //! exact, enumerate, segmented and auto planners), shortest, equi_sample and the naive
-//! serpentine coverage. Seeded choices use `ChaCha8Rng::seed_from_u64(req.seed)`.
+//! serpentine coverage. Each takes the request's [`Ctx`]. Seeded choices use
+//! `ChaCha8Rng::seed_from_u64(req.seed)`.
 
 use std::time::Instant;
 
@@ -17,8 +18,8 @@ use super::search::{exact_search, for_each_candidate};
 use super::segmented::plan_segmented;
 use super::space::Space;
 use super::{
-    DEFAULT_NAIVE_DISTANCE, Limits, MAX_EXACT_WAYPOINTS, PathObservation, Plan, PlanError,
-    PlanModel, PlanRequest, Planner,
+    Ctx, DEFAULT_NAIVE_DISTANCE, Found, Limits, MAX_EXACT_WAYPOINTS, PathObservation, Plan,
+    PlanError, Planner,
 };
 
 /// Regions larger than this are not given to the exact planner (dense covariance of the region).
@@ -40,41 +41,52 @@ fn all_bits(n: usize) -> u64 {
     if n >= 64 { u64::MAX } else { (1u64 << n) - 1 }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn finish(
-    field: &Field,
-    model: &PlanModel<'_>,
-    static_plots: Vec<usize>,
-    path: Vec<Cell>,
-    end_heading: Heading,
-    budget: usize,
-    score: f64,
-    candidates: u64,
-    complete: bool,
-) -> Plan {
-    let observations = observations_along(field, model.holdout, &path, &static_plots);
+fn finish(cx: &Ctx<'_, '_>, static_plots: Vec<usize>, found: Found) -> Plan {
+    let observations = observations_along(cx.field, cx.model.holdout, &found.path, &static_plots);
     Plan {
         static_plots,
-        length: path.len() - 1,
-        path,
-        end_heading,
+        length: found.path.len() - 1,
+        path: found.path,
+        end_heading: found.end_heading,
         observations,
-        budget,
-        score,
-        candidates,
-        complete,
+        budget: found.budget,
+        score: found.score,
+        candidates: found.candidates,
+        complete: found.complete,
         elapsed: Default::default(),
     }
 }
 
-/// The full-batch space with its scorer attached.
-fn full_space<'f, 'g>(
-    field: &'f Field,
-    model: &PlanModel<'g>,
-    req: &PlanRequest,
+/// The whole batch's space (slack `slack`) without a scorer: every plot observed as id 0.
+fn unscored_space<'c>(
+    cx: &Ctx<'c, '_>,
     statics: &[usize],
-    limits: &Limits,
-) -> Result<(Space<'f>, Scorer<'g>, Vec<u32>), PlanError> {
+    slack: usize,
+    budget: &crate::work::WorkBudget,
+) -> Result<Space<'c>, PlanError> {
+    let mut space = Space::new_within(
+        cx.field,
+        cx.req.pose,
+        statics,
+        all_bits(statics.len()),
+        slack,
+        budget,
+    )?;
+    space.attach_observations(&vec![0; cx.field.plot_count()], cx.model.holdout);
+    Ok(space)
+}
+
+/// The full-batch space with its scorer attached.
+fn full_space<'c, 'm>(
+    cx: &Ctx<'c, 'm>,
+    statics: &[usize],
+) -> Result<(Space<'c>, Scorer<'m>, Vec<u32>), PlanError> {
+    let Ctx {
+        field,
+        model,
+        req,
+        limits,
+    } = *cx;
     let mut space = Space::new_within(
         field,
         req.pose,
@@ -92,96 +104,65 @@ fn full_space<'f, 'g>(
             ),
         });
     }
-    let scorer = Scorer::build_within(model, region, statics, req.criterion, &limits.budget)?;
+    let scorer = Scorer::build_within(&model, region, statics, req.criterion, &limits.budget)?;
     let local = scorer.local_ids(field.plot_count());
     space.attach_observations(&local, model.holdout);
     Ok((space, scorer, local))
 }
 
-fn exact_plan(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    statics: &[usize],
-    limits: &Limits,
-) -> Result<Plan, PlanError> {
-    let (space, mut scorer, _) = full_space(field, model, req, statics, limits)?;
-    let outcome = exact_search(&space, &mut scorer, &[], limits)?;
+fn exact_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
+    let (space, mut scorer, _) = full_space(cx, statics)?;
+    let outcome = exact_search(&space, &mut scorer, &[], cx.limits)?;
     let best = outcome
         .best
-        .ok_or_else(|| no_path(outcome.candidates, limits))?;
-    let (path, heading) = space.path_cells(&best.edges);
-    Ok(finish(
-        field,
-        model,
-        statics.to_vec(),
+        .ok_or_else(|| no_path(outcome.candidates, cx.limits))?;
+    let (path, end_heading) = space.path_cells(&best.edges);
+    let found = Found {
         path,
-        heading,
-        space.budget,
-        best.score,
-        outcome.candidates,
-        outcome.complete,
-    ))
+        end_heading,
+        budget: space.budget,
+        score: best.score,
+        candidates: outcome.candidates,
+        complete: outcome.complete,
+    };
+    Ok(finish(cx, statics.to_vec(), found))
 }
 
-fn enumerate_plan(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    statics: &[usize],
-    limits: &Limits,
-) -> Result<Plan, PlanError> {
-    let (space, mut scorer, local) = full_space(field, model, req, statics, limits)?;
-    let (best, candidates, complete) =
-        enumerate_cells(&space, &mut scorer, &local, model.holdout, &[], limits)?;
-    let best = best.ok_or_else(|| no_path(candidates, limits))?;
-    Ok(finish(
-        field,
-        model,
-        statics.to_vec(),
-        best.path,
-        best.end_heading,
-        space.budget,
-        best.score,
+fn enumerate_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
+    let (space, mut scorer, local) = full_space(cx, statics)?;
+    let (best, candidates, complete) = enumerate_cells(
+        &space,
+        &mut scorer,
+        &local,
+        cx.model.holdout,
+        &[],
+        cx.limits,
+    )?;
+    let best = best.ok_or_else(|| no_path(candidates, cx.limits))?;
+    let found = Found {
+        path: best.path,
+        end_heading: best.end_heading,
+        budget: space.budget,
+        score: best.score,
         candidates,
         complete,
-    ))
+    };
+    Ok(finish(cx, statics.to_vec(), found))
 }
 
-fn segmented_plan(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    statics: &[usize],
-    limits: &Limits,
-) -> Result<Plan, PlanError> {
-    let s = plan_segmented(field, model, req, statics, limits)?;
-    Ok(finish(
-        field,
-        model,
-        statics.to_vec(),
-        s.path,
-        s.end_heading,
-        s.budget,
-        s.score,
-        s.candidates,
-        s.complete,
-    ))
+fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
+    let found = plan_segmented(cx, statics)?;
+    Ok(finish(cx, statics.to_vec(), found))
 }
 
 /// max_entropy with the requested planner. `auto`: exact within half the remaining time (when the
 /// batch and the region are small enough), else segmented with what is left.
-pub(crate) fn max_entropy_with(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    statics: &[usize],
-    limits: &Limits,
-) -> Result<Plan, PlanError> {
-    match req.planner {
-        Planner::Exact => exact_plan(field, model, req, statics, limits),
-        Planner::Enumerate => enumerate_plan(field, model, req, statics, limits),
-        Planner::Segmented => segmented_plan(field, model, req, statics, limits),
+pub(crate) fn max_entropy_with(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
+    let limits = cx.limits;
+    match cx.req.planner {
+        Planner::Exact => exact_plan(cx, statics),
+        Planner::Enumerate => enumerate_plan(cx, statics),
+        Planner::Segmented => segmented_plan(cx, statics),
         Planner::Auto => {
             let mut partial = None;
             if statics.len() <= MAX_EXACT_WAYPOINTS {
@@ -189,7 +170,7 @@ pub(crate) fn max_entropy_with(
                 let _span = tracing::debug_span!("auto: exact first").entered();
                 let half = limits.deadline.saturating_duration_since(now) / 2;
                 let first = limits.sub(limits.max_candidates, now + half);
-                match exact_plan(field, model, req, statics, &first) {
+                match exact_plan(&cx.within(&first), statics) {
                     Ok(plan) if plan.complete => return Ok(plan),
                     Ok(plan) => partial = Some(plan),
                     Err(PlanError::InvalidRequest { .. }) | Err(PlanError::NoPathFound { .. }) => {}
@@ -198,7 +179,7 @@ pub(crate) fn max_entropy_with(
                     Err(e) => return Err(e),
                 }
             }
-            match segmented_plan(field, model, req, statics, limits) {
+            match segmented_plan(cx, statics) {
                 Ok(plan) => Ok(plan),
                 Err(e) => partial.ok_or(e),
             }
@@ -206,40 +187,23 @@ pub(crate) fn max_entropy_with(
     }
 }
 
-pub(crate) fn max_entropy(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    limits: &Limits,
-) -> Result<Plan, PlanError> {
+pub(crate) fn max_entropy(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
     let started = Instant::now();
-    let statics = select_static_plots_within(model, req.p, &limits.budget)?;
+    let statics = select_static_plots_within(&cx.model, cx.req.p, &cx.limits.budget)?;
     tracing::debug!(
         greedy_ms = started.elapsed().as_secs_f64() * 1e3,
-        p = req.p,
+        p = cx.req.p,
         "static set selected"
     );
-    max_entropy_with(field, model, req, &statics, limits)
+    max_entropy_with(cx, &statics)
 }
 
 /// A uniformly drawn (seeded) minimum-cost path through the greedy static set.
-pub(crate) fn shortest(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    limits: &Limits,
-) -> Result<Plan, PlanError> {
-    let statics = select_static_plots_within(model, req.p, &limits.budget)?;
-    let mut space = Space::new_within(
-        field,
-        req.pose,
-        &statics,
-        all_bits(statics.len()),
-        0,
-        &limits.budget,
-    )?;
-    space.attach_observations(&vec![0; field.plot_count()], model.holdout);
-    let mut rng = ChaCha8Rng::seed_from_u64(req.seed);
+pub(crate) fn shortest(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
+    let limits = cx.limits;
+    let statics = select_static_plots_within(&cx.model, cx.req.p, &limits.budget)?;
+    let space = unscored_space(cx, &statics, 0, &limits.budget)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cx.req.seed);
     let mut chosen: Option<Vec<u32>> = None;
     let mut seen = 0u64;
     let (candidates, complete) = for_each_candidate(&space, limits, &mut |edges, _, _| {
@@ -249,61 +213,41 @@ pub(crate) fn shortest(
         }
     })?;
     let edges = chosen.ok_or_else(|| no_path(candidates, limits))?;
-    plan_along_edges(
-        field, model, req, &space, statics, &edges, candidates, complete, limits,
-    )
+    plan_along_edges(cx, &space, statics, &edges, candidates, complete)
 }
 
 /// The plan that drives the candidate `edges` of `space`: its cells, observations and score.
-#[allow(clippy::too_many_arguments)]
 fn plan_along_edges(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
+    cx: &Ctx<'_, '_>,
     space: &Space,
     statics: Vec<usize>,
     edges: &[u32],
     candidates: u64,
     complete: bool,
-    limits: &Limits,
 ) -> Result<Plan, PlanError> {
-    let (path, heading) = space.path_cells(edges);
-    let obs = observations_along(field, model.holdout, &path, &statics);
-    let score = score_observations_within(model, &obs, req.criterion, &limits.grace)?;
-    Ok(finish(
-        field,
-        model,
-        statics,
+    let (path, end_heading) = space.path_cells(edges);
+    let obs = observations_along(cx.field, cx.model.holdout, &path, &statics);
+    let score = score_observations_within(&cx.model, &obs, cx.req.criterion, &cx.limits.grace)?;
+    let found = Found {
         path,
-        heading,
-        space.budget,
+        end_heading,
+        budget: space.budget,
         score,
         candidates,
         complete,
-    ))
+    };
+    Ok(finish(cx, statics, found))
 }
 
 /// A uniformly drawn (seeded) candidate with as many mobile samples as the max-entropy plan
 /// (or, if a limit or the segmented planner makes that count unattainable, the closest count).
-pub(crate) fn equi_sample(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    limits: &Limits,
-) -> Result<Plan, PlanError> {
-    let statics = select_static_plots_within(model, req.p, &limits.budget)?;
-    let reference = max_entropy_with(field, model, req, &statics, limits)?;
+pub(crate) fn equi_sample(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
+    let limits = cx.limits;
+    let statics = select_static_plots_within(&cx.model, cx.req.p, &limits.budget)?;
+    let reference = max_entropy_with(cx, &statics)?;
     let want = reference.mobile_count();
-    let space = Space::new_within(
-        field,
-        req.pose,
-        &statics,
-        all_bits(statics.len()),
-        req.slack,
-        &limits.grace,
-    );
     // Out of time after the reference plan: the reference has the wanted count by definition.
-    let mut space = match space {
+    let space = match unscored_space(cx, &statics, cx.req.slack, &limits.grace) {
         Err(PlanError::TimeLimit { .. }) => {
             let mut plan = reference;
             plan.complete = false;
@@ -311,8 +255,7 @@ pub(crate) fn equi_sample(
         }
         other => other?,
     };
-    space.attach_observations(&vec![0; field.plot_count()], model.holdout);
-    let mut rng = ChaCha8Rng::seed_from_u64(req.seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(cx.req.seed);
     let mut chosen: Option<Vec<u32>> = None;
     let mut best_diff = usize::MAX;
     let mut ties = 0u64;
@@ -335,32 +278,23 @@ pub(crate) fn equi_sample(
         plan.complete = false;
         return Ok(plan);
     };
-    plan_along_edges(
-        field,
-        model,
-        req,
-        &space,
-        statics,
-        &edges,
-        candidates,
-        complete && best_diff == 0,
-        limits,
-    )
+    let complete = complete && best_diff == 0;
+    plan_along_edges(cx, &space, statics, &edges, candidates, complete)
 }
 
 /// Serpentine coverage from the pose: down the current column, along the alley to the next free
 /// column, up it, and so on (reversing the sweep at the field's edge). Every plot entered is
 /// measured with `kind`; advances `req.distance` cells (default: the max-entropy batch's c_min).
-pub(crate) fn naive(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    limits: &Limits,
-    kind: MeasurementKind,
-) -> Result<Plan, PlanError> {
+pub(crate) fn naive(cx: &Ctx<'_, '_>, kind: MeasurementKind) -> Result<Plan, PlanError> {
+    let Ctx {
+        field,
+        model,
+        req,
+        limits,
+    } = *cx;
     let distance = match req.distance {
         Some(d) => d,
-        None => default_naive_distance(field, model, req, limits),
+        None => default_naive_distance(cx),
     };
     let (path, end_heading) = serpentine(field, req.pose, distance);
     limits.check("walking the serpentine")?;
@@ -380,7 +314,7 @@ pub(crate) fn naive(
             }
         }
     }
-    let score = score_observations_within(model, &observations, req.criterion, &limits.budget)?;
+    let score = score_observations_within(&model, &observations, req.criterion, &limits.budget)?;
     Ok(Plan {
         static_plots,
         length: path.len() - 1,
@@ -395,17 +329,18 @@ pub(crate) fn naive(
     })
 }
 
-fn default_naive_distance(
-    field: &Field,
-    model: &PlanModel<'_>,
-    req: &PlanRequest,
-    limits: &Limits,
-) -> usize {
+fn default_naive_distance(cx: &Ctx<'_, '_>) -> usize {
+    let Ctx {
+        field,
+        model,
+        req,
+        limits,
+    } = *cx;
     if req.p == 0 || req.p > MAX_EXACT_WAYPOINTS {
         return DEFAULT_NAIVE_DISTANCE;
     }
     let budget = &limits.budget;
-    select_static_plots_within(model, req.p, budget)
+    select_static_plots_within(&model, req.p, budget)
         .ok()
         .and_then(|statics| {
             Space::new_within(
