@@ -2,6 +2,12 @@
 //! branch-and-bound search, the exhaustive reference enumeration, the segmented planner and the
 //! strategies of the paper (DESIGN.md section 5).
 //!
+//! Shape: `greedy` and `score` read the model only through `gp::ConditionalCovariance` (no
+//! kernel parameters here); `space` builds the junction graph of a request, `walk` is the one
+//! depth-first walk over it, of which `search` (the exact search, the plain candidate visitor)
+//! holds the sinks; `enumerate` walks the cell grid on its own as the tests' oracle;
+//! `strategies` and `segmented` assemble plans, every phase reading one `Ctx`.
+//!
 //! Owns *what to measure next and along which path*; it reads the model (a GP conditioned on
 //! the fused data D) but never changes it, and knows nothing of HTTP, storage or fusion.
 //! Invariants: every returned path starts at the request's pose, is contiguous, never reverses,

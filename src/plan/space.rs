@@ -146,23 +146,7 @@ impl<'f> Space<'f> {
             .collect::<Result<_, PlanError>>()?;
         checkpoint(budget, phase)?;
         let tsp = tsp_table(&goal_list, &waypoints, &to_enter);
-        let mut out = vec![[u32::MAX; 4]; graph.node_count()];
-        let mut edges = Vec::with_capacity(graph.edge_count());
-        for (n, slots) in out.iter_mut().enumerate() {
-            for h in Heading::ALL {
-                if let Some((_, run, target)) = graph.run(NodeIndex::new(n), h) {
-                    slots[h.index()] = edges.len() as u32;
-                    edges.push(EdgeInfo {
-                        heading: run.heading,
-                        length: run.length,
-                        target: target.index() as u32,
-                        corridor: Vec::new(),
-                        end: NO_OBS,
-                        end_waypoint: node_waypoint[target.index()],
-                    });
-                }
-            }
-        }
+        let (out, edges) = edge_table(&graph, &node_waypoint);
         let mut space = Space {
             field,
             graph,
@@ -465,4 +449,26 @@ fn tsp_table(goal_list: &[usize], waypoints: &[Cell], to_enter: &[StateDistances
         }
     }
     tsp
+}
+
+/// The edge ids out of every node (one slot per heading, `u32::MAX` = none) and the edges.
+fn edge_table(graph: &JunctionGraph, node_waypoint: &[u8]) -> (Vec<[u32; 4]>, Vec<EdgeInfo>) {
+    let mut out = vec![[u32::MAX; 4]; graph.node_count()];
+    let mut edges = Vec::with_capacity(graph.edge_count());
+    for (n, slots) in out.iter_mut().enumerate() {
+        for h in Heading::ALL {
+            if let Some((_, run, target)) = graph.run(NodeIndex::new(n), h) {
+                slots[h.index()] = edges.len() as u32;
+                edges.push(EdgeInfo {
+                    heading: run.heading,
+                    length: run.length,
+                    target: target.index() as u32,
+                    corridor: Vec::new(),
+                    end: NO_OBS,
+                    end_waypoint: node_waypoint[target.index()],
+                });
+            }
+        }
+    }
+    (out, edges)
 }

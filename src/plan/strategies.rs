@@ -1,6 +1,6 @@
 //! The strategies of DESIGN.md 5.9, each returning the same [`Plan`] shape: max_entropy (with the
 //! exact, enumerate, segmented and auto planners), shortest, equi_sample and the naive
-//! serpentine coverage. Each takes the request's [`Ctx`]. Seeded choices use
+//! serpentine coverage. Each takes the request's `Ctx`. Seeded choices use
 //! `ChaCha8Rng::seed_from_u64(req.seed)`.
 
 use std::time::Instant;
