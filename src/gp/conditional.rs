@@ -16,8 +16,12 @@ use super::kernel::Kernel;
 use super::{ExactGp, GpError, check_finite_slice, check_noise};
 use crate::work::WorkBudget;
 
-/// Candidate sets larger than this are whitened in column blocks, the budget checked between.
-const SOLVE_BLOCK: usize = 2048;
+/// Candidate sets up to this size are whitened in one solve.
+const ONE_SOLVE: usize = 512;
+
+/// Larger sets are whitened this many candidates at a time, the budget checked before each
+/// block (a column of the solve does not depend on the others: the results are the same).
+const SOLVE_BLOCK: usize = 128;
 
 /// The budget is checked every this many candidates while a hypothetical is conditioned on.
 const CHECK_EVERY: usize = 256;
@@ -33,7 +37,9 @@ pub struct ConditionalCovariance<'a> {
     stride: usize,
     /// Number of candidates.
     m: usize,
-    /// Sigma(c, c), clamped at 0 against round-off.
+    /// |u_c|^2, accumulated entry by entry in order.
+    sumsq: Vec<f64>,
+    /// Sigma(c, c) = k(c, c) - |u_c|^2, clamped at 0 against round-off.
     variances: Vec<f64>,
     /// Embedded hypotheticals, row-major.
     hyp_embedded: Vec<f64>,
@@ -70,11 +76,15 @@ impl<'a> ConditionalCovariance<'a> {
         let v = whitened(gp, &embedded, m, budget)?;
         let stride = n + reserve;
         let mut u = vec![0.0; m * stride];
-        for (j, row) in u.chunks_exact_mut(stride.max(1)).enumerate().take(m) {
+        let mut sumsq = Vec::with_capacity(m);
+        for j in 0..m {
             let col = v.col(j);
-            for (t, slot) in row[..n].iter_mut().enumerate() {
+            let row = &mut u[j * stride..j * stride + n];
+            for (t, slot) in row.iter_mut().enumerate() {
                 *slot = col[t];
             }
+            sumsq.push(row.iter().map(|x| x * x).sum::<f64>());
+            check_finite_slice("conditional covariance", row)?;
         }
         let mut cov = Self {
             gp,
@@ -82,6 +92,7 @@ impl<'a> ConditionalCovariance<'a> {
             u,
             stride,
             m,
+            sumsq,
             variances: Vec::with_capacity(m),
             hyp_embedded: Vec::with_capacity(reserve * gp.dim()),
             hyp_whitened: Vec::with_capacity(reserve * n),
@@ -258,9 +269,18 @@ impl<'a> ConditionalCovariance<'a> {
             self.scratch.push(k - dot(w, uc));
         }
         for c in 0..m {
-            let uc = &mut self.u[c * self.stride..c * self.stride + n + t + 1];
-            let s: f64 = row[..t].iter().zip(&uc[n..n + t]).map(|(a, b)| a * b).sum();
-            uc[n + t] = (self.scratch[c] - s) / row[t];
+            let uc = &self.u[c * self.stride + n..c * self.stride + n + t];
+            let s: f64 = row[..t].iter().zip(uc).map(|(a, b)| a * b).sum();
+            self.scratch[c] = (self.scratch[c] - s) / row[t];
+        }
+        if let Err(e) = check_finite_slice("conditional covariance", &self.scratch) {
+            self.factor.truncate(t);
+            return Err(e);
+        }
+        for c in 0..m {
+            let value = self.scratch[c];
+            self.u[c * self.stride + n + t] = value;
+            self.sumsq[c] += value * value;
         }
         self.hyp_embedded.extend_from_slice(point);
         self.hyp_whitened.extend_from_slice(w);
@@ -279,23 +299,18 @@ impl<'a> ConditionalCovariance<'a> {
         self.stride = stride;
     }
 
-    /// Sigma(c, c) = k(c, c) - |u_c|^2 for every candidate; rejects non-finite rows.
+    /// Sigma(c, c) = k(c, c) - |u_c|^2 for every candidate.
     fn refresh_variances(&mut self) -> Result<(), GpError> {
-        let q = self.gp.len() + self.conditioned();
         let prior = self.gp.kernel.prior_variance();
         self.variances.clear();
-        for c in 0..self.m {
-            let uc = &self.u[c * self.stride..c * self.stride + q];
-            check_finite_slice("conditional covariance", uc)?;
-            self.variances
-                .push((prior - uc.iter().map(|x| x * x).sum::<f64>()).max(0.0));
-        }
+        self.variances
+            .extend(self.sumsq.iter().map(|sq| (prior - sq).max(0.0)));
         check_finite_slice("conditional covariance", &self.variances)
     }
 }
 
 /// V = L^-1 K(X_D, P) for `m` embedded points (n x m), in column blocks with `budget` checked
-/// between them.
+/// before each.
 fn whitened(
     gp: &ExactGp,
     embedded: &[f64],
@@ -303,24 +318,26 @@ fn whitened(
     budget: &WorkBudget,
 ) -> Result<Mat<f64>, GpError> {
     let (n, d) = (gp.len(), gp.dim());
-    let kernel = &gp.kernel;
-    let mut v = Mat::from_fn(n, m, |i, j| {
-        kernel.eval_embedded(
-            &gp.x_scaled[i * d..(i + 1) * d],
-            &embedded[j * d..(j + 1) * d],
-        )
-    });
-    if n > 0 {
-        for start in (0..m).step_by(SOLVE_BLOCK) {
-            if start > 0 {
-                budget.check()?;
-            }
-            let width = SOLVE_BLOCK.min(m - start);
-            solve_lower_in_place(
-                gp.cholesky_factor(),
-                v.as_mut().submatrix_mut(0, start, n, width),
-            );
+    let mut v = Mat::<f64>::zeros(n, m);
+    if n == 0 {
+        return Ok(v);
+    }
+    let block = if m <= ONE_SOLVE {
+        m.max(1)
+    } else {
+        SOLVE_BLOCK
+    };
+    for start in (0..m).step_by(block) {
+        budget.check()?;
+        let width = block.min(m - start);
+        let points = &embedded[start * d..(start + width) * d];
+        let mut part = v.as_mut().submatrix_mut(0, start, n, width);
+        if d > 0 {
+            part.copy_from(gp.kernel.matrix_scaled(&gp.x_scaled, points).as_ref());
+        } else {
+            part.fill(gp.kernel.prior_variance());
         }
+        solve_lower_in_place(gp.cholesky_factor(), part);
     }
     Ok(v)
 }

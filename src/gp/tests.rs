@@ -514,3 +514,28 @@ fn conditional_covariance_entries_equal_the_posterior_with_the_hypotheticals_app
     assert!(cov.condition_on_candidate(6, 0.1).is_err());
     assert_eq!(cov.conditioned(), 4);
 }
+
+#[test]
+fn conditional_covariance_of_a_large_set_equals_that_of_its_parts_exactly() {
+    let x = points(40, 2, 31);
+    let gp = ExactGp::new(
+        hyper(2),
+        MeanSpec::Data,
+        x.as_ref(),
+        &targets(&x),
+        &noise(40),
+    )
+    .unwrap();
+    let cands = points(700, 2, 32);
+    let extra = points(2, 2, 33);
+    // 700 candidates are whitened in blocks, 300 in one solve: the same numbers
+    let mut whole = ConditionalCovariance::new(&gp, cands.as_ref(), 2).unwrap();
+    let mut part = ConditionalCovariance::new(&gp, cands.as_ref().subrows(200, 300), 2).unwrap();
+    whole.condition_on_points(extra.as_ref(), 0.2).unwrap();
+    part.condition_on_points(extra.as_ref(), 0.2).unwrap();
+    assert_eq!(&whole.variances()[200..500], part.variances());
+    assert_eq!(
+        whole.entry(210, 420).to_bits(),
+        part.entry(10, 220).to_bits()
+    );
+}
