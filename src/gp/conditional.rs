@@ -73,16 +73,12 @@ impl<'a> ConditionalCovariance<'a> {
         budget.check()?;
         let (m, n) = (candidates.nrows(), gp.len());
         let embedded = gp.kernel.scaled_rows(candidates);
-        let v = whitened(gp, &embedded, m, budget)?;
         let stride = n + reserve;
         let mut u = vec![0.0; m * stride];
+        whiten_into(gp, &embedded, &mut u, stride, budget)?;
         let mut sumsq = Vec::with_capacity(m);
         for j in 0..m {
-            let col = v.col(j);
-            let row = &mut u[j * stride..j * stride + n];
-            for (t, slot) in row.iter_mut().enumerate() {
-                *slot = col[t];
-            }
+            let row = &u[j * stride..j * stride + n];
             sumsq.push(row.iter().map(|x| x * x).sum::<f64>());
             check_finite_slice("conditional covariance", row)?;
         }
@@ -168,10 +164,12 @@ impl<'a> ConditionalCovariance<'a> {
         check_noise("hypothetical noise variance", &[noise_var])?;
         let (a, d) = (points.nrows(), self.gp.dim());
         let embedded = self.gp.kernel.scaled_rows(points);
-        let v = whitened(self.gp, &embedded, a, budget)?;
+        let n = self.gp.len();
+        let mut v = vec![0.0; a * n];
+        whiten_into(self.gp, &embedded, &mut v, n, budget)?;
         for s in 0..a {
-            let w: Vec<f64> = (0..self.gp.len()).map(|t| v.col(s)[t]).collect();
-            self.append(&embedded[s * d..(s + 1) * d], &w, noise_var, budget)?;
+            let w = &v[s * n..(s + 1) * n];
+            self.append(&embedded[s * d..(s + 1) * d], w, noise_var, budget)?;
         }
         self.refresh_variances()
     }
@@ -309,19 +307,22 @@ impl<'a> ConditionalCovariance<'a> {
     }
 }
 
-/// V = L^-1 K(X_D, P) for `m` embedded points (n x m), in column blocks with `budget` checked
-/// before each.
-fn whitened(
+/// Writes L^-1 k(X_D, p) for every embedded point p into the first n entries of its row of
+/// `out` (`stride` entries per row), whitening blocks of points with `budget` checked before
+/// each.
+fn whiten_into(
     gp: &ExactGp,
     embedded: &[f64],
-    m: usize,
+    out: &mut [f64],
+    stride: usize,
     budget: &WorkBudget,
-) -> Result<Mat<f64>, GpError> {
+) -> Result<(), GpError> {
     let (n, d) = (gp.len(), gp.dim());
-    let mut v = Mat::<f64>::zeros(n, m);
     if n == 0 {
-        return Ok(v);
+        return Ok(());
     }
+    // stride >= n > 0
+    let m = out.len() / stride;
     let block = if m <= ONE_SOLVE {
         m.max(1)
     } else {
@@ -330,14 +331,20 @@ fn whitened(
     for start in (0..m).step_by(block) {
         budget.check()?;
         let width = block.min(m - start);
-        let points = &embedded[start * d..(start + width) * d];
-        let mut part = v.as_mut().submatrix_mut(0, start, n, width);
-        if d > 0 {
-            part.copy_from(gp.kernel.matrix_scaled(&gp.x_scaled, points).as_ref());
+        let mut part = if d > 0 {
+            gp.kernel
+                .matrix_scaled(&gp.x_scaled, &embedded[start * d..(start + width) * d])
         } else {
-            part.fill(gp.kernel.prior_variance());
+            Mat::from_fn(n, width, |_, _| gp.kernel.prior_variance())
+        };
+        solve_lower_in_place(gp.cholesky_factor(), part.as_mut());
+        for j in 0..width {
+            let col = part.col(j);
+            let row = &mut out[(start + j) * stride..(start + j) * stride + n];
+            for (t, slot) in row.iter_mut().enumerate() {
+                *slot = col[t];
+            }
         }
-        solve_lower_in_place(gp.cholesky_factor(), part);
     }
-    Ok(v)
+    Ok(())
 }
