@@ -2,8 +2,9 @@
 //! with the path and the reason; a full disk is a 507 `storage-full` that stores nothing of the
 //! batch, `/readyz` reports it, and both recover once space is freed.
 //!
-//! The full and read-only filesystems are real: a small tmpfs mounted for the test (this needs
-//! root; without it those two cases print "skipping" and return).
+//! The full and read-only filesystems are real: a small tmpfs mounted for the test. Those two
+//! tests (`tmpfs_*`) need root to mount it: nextest's default profile counts them as skipped, the
+//! `ci` profile runs them and they fail loudly where no tmpfs can be mounted.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -23,18 +24,20 @@ struct Tmpfs {
 }
 
 impl Tmpfs {
-    fn mount(size: &str) -> Option<Tmpfs> {
-        let dir = tempfile::tempdir().ok()?;
+    fn mount(size: &str) -> Tmpfs {
+        let dir = tempfile::tempdir().expect("a temp dir for the tmpfs");
         let ok = Command::new("mount")
             .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
             .arg(dir.path())
             .status()
             .is_ok_and(|s| s.success());
-        if !ok {
-            eprintln!("skipping: cannot mount a tmpfs here (needs root)");
-            return None;
-        }
-        Some(Tmpfs { dir, mounted: true })
+        assert!(
+            ok,
+            "cannot mount a tmpfs on {} (the tmpfs_* tests need root; run them as root or leave \
+             them out, as nextest's default profile does)",
+            dir.path().display()
+        );
+        Tmpfs { dir, mounted: true }
     }
 
     fn path(&self, name: &str) -> PathBuf {
@@ -106,10 +109,8 @@ async fn a_database_opened_read_only_stops_start_up() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_database_on_a_read_only_filesystem_stops_start_up() {
-    let Some(fs) = Tmpfs::mount("8m") else {
-        return;
-    };
+async fn tmpfs_a_database_on_a_read_only_filesystem_stops_start_up() {
+    let fs = Tmpfs::mount("8m");
     let path = fs.path("field.db");
     create_database(&path).await;
     fs.remount_read_only().await;
@@ -134,10 +135,8 @@ fn batch(tag: &str, n: usize) -> Value {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_full_disk_is_507_storage_full_and_readyz_reports_it_until_space_is_freed() {
-    let Some(fs) = Tmpfs::mount("4m") else {
-        return;
-    };
+async fn tmpfs_a_full_disk_is_507_storage_full_and_readyz_reports_it_until_space_is_freed() {
+    let fs = Tmpfs::mount("4m");
     let path = fs.path("field.db");
     let server = ChildServer::spawn(path.to_str().unwrap(), &[]);
     let api = server.api();
