@@ -179,6 +179,19 @@ fn schema_bounds_are_the_server_defaults() {
     assert_eq!(plan["time_limit_ms"]["maximum"], DEFAULT_MAX_PLAN_TIME_MS);
     let create = &schemas["CreateField"]["properties"];
     assert_eq!(create["plots"]["maxItems"], DEFAULT_MAX_PLOTS as u64);
+    // The GP's accepted ranges (create-field checks them, fit results stay inside them).
+    let gp = &schemas["GpBody"]["properties"];
+    let (low, high) = phenoplan::gp::OUTPUTSCALE_RANGE;
+    assert_eq!(gp["outputscale"]["minimum"].as_f64(), Some(low));
+    assert_eq!(gp["outputscale"]["maximum"].as_f64(), Some(high));
+    let (low, high) = phenoplan::gp::LENGTHSCALE_RANGE;
+    assert_eq!(gp["lengthscales"]["items"]["minimum"].as_f64(), Some(low));
+    assert_eq!(gp["lengthscales"]["items"]["maximum"].as_f64(), Some(high));
+    assert_eq!(gp["nugget"]["minimum"].as_f64(), Some(0.0));
+    assert_eq!(
+        gp["nugget"]["maximum"].as_f64(),
+        Some(phenoplan::gp::MAX_NUGGET)
+    );
     let batch = &schemas["MeasurementBatch"]["properties"];
     assert_eq!(batch["measurements"]["maxItems"], DEFAULT_MAX_BATCH as u64);
     let value = &schemas["MeasurementBody"]["properties"]["value"];

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::{Bounded, Cell, FeatureName, Positive};
+use super::{Bounded, Cell, FeatureName, Lengthscale};
 
 /// The occupancy grid of a field: `{"grid": [...]}` or `{"rows_ranges": {...}}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -115,12 +115,14 @@ impl Default for MeanBody {
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"outputscale": 4.0, "lengthscales": [3.0, 4.0, 0.3, 0.1], "nugget": 0.01, "mean": "data"}))]
 pub struct GpBody {
-    #[schema(exclusive_minimum = 0.0, maximum = 1e12)]
+    /// Kernel outputscale s, between 1e-12 and 1e24.
+    #[schema(minimum = 1e-12, maximum = 1e24)]
     pub outputscale: f64,
-    /// One per feature, each positive.
-    #[schema(value_type = Vec<Positive>, inline)]
+    /// One per feature, each between 1e-12 and 1e12.
+    #[schema(value_type = Vec<Lengthscale>, inline)]
     pub lengthscales: Vec<f64>,
-    #[schema(minimum = 0.0, maximum = 1e12)]
+    /// Nugget variance added to every observation, between 0 and 1e24.
+    #[schema(minimum = 0.0, maximum = 1e24)]
     pub nugget: f64,
     #[serde(default)]
     pub mean: MeanBody,

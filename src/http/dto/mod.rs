@@ -70,21 +70,22 @@ impl PartialSchema for Bounded {
 
 impl ToSchema for Bounded {}
 
-/// Schema of a positive finite number at most 1e12 (item type of lengthscales).
-pub struct Positive;
+/// Schema of a lengthscale: within [`crate::gp::LENGTHSCALE_RANGE`] (item type of lengthscales).
+pub struct Lengthscale;
 
-impl PartialSchema for Positive {
+impl PartialSchema for Lengthscale {
     fn schema() -> RefOr<Schema> {
+        let (low, high) = crate::gp::LENGTHSCALE_RANGE;
         ObjectBuilder::new()
             .schema_type(Type::Number)
             .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
-            .exclusive_minimum(Some(0.0))
-            .maximum(Some(SCHEMA_MAX_ABS))
+            .minimum(Some(low))
+            .maximum(Some(high))
             .into()
     }
 }
 
-impl ToSchema for Positive {}
+impl ToSchema for Lengthscale {}
 
 /// Schema of a feature name: a non-empty string.
 pub struct FeatureName;
