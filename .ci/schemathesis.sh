@@ -4,6 +4,7 @@
 # fuzzing and stateful phases (the stateful phase follows the document's links from
 # create-field) for a bounded time. Exits non-zero on any failure schemathesis reports.
 #   bash .ci/schemathesis.sh [SECONDS]      (default 180; PHENOPLAN_SCHEMATHESIS_SECONDS too)
+# The seed is fixed (PHENOPLAN_SCHEMATHESIS_SEED overrides it), so a CI run is reproducible.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -43,6 +44,7 @@ config="$PWD/.ci/schemathesis.toml"
 (cd "$work" && "$venv/bin/st" --config-file "$config" run "$base/openapi.json" \
   --phases examples,coverage,fuzzing,stateful \
   --max-time "$seconds" \
+  --seed "${PHENOPLAN_SCHEMATHESIS_SEED:-20261215}" \
   --request-timeout 30 \
   --workers 2 \
   --generation-database none \
