@@ -1,11 +1,15 @@
-//! Test harness: a database per test (temp SQLite file, or a fresh PostgreSQL database when
-//! PHENOPLAN_TEST_POSTGRES is set), the app on a real TCP listener on 127.0.0.1:0 (in process, or
-//! the real binary as a child process), and a small reqwest client that reads like the README.
+//! The test harness, once for every module of the binary: a database per test (temp SQLite
+//! file, or a fresh PostgreSQL database when PHENOPLAN_TEST_POSTGRES is set); the app on a real
+//! TCP listener on 127.0.0.1:0, either in process ([`TestApp`], through the library's own
+//! `phenoplan::http::run(listener, state, shutdown)`) or as the real binary ([`ChildServer`],
+//! also on a temp SQLite file it owns); a small reqwest client per server ([`Api`]) that reads
+//! like the README; the problem+json check; and the field and reading fixtures.
 #![allow(dead_code)]
 
+use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 use phenoplan::http::{AppState, Limits};
@@ -35,14 +39,7 @@ where
         Backend::Sqlite => {
             let dir = tempfile::tempdir().expect("create a temp dir");
             let url = dir.path().join("api.db").to_string_lossy().into_owned();
-            let outcome = tokio::spawn(body(url)).await;
-            drop(dir);
-            if let Err(e) = outcome {
-                match e.try_into_panic() {
-                    Ok(panic) => std::panic::resume_unwind(panic),
-                    Err(e) => panic!("test task failed: {e}"),
-                }
-            }
+            pg::run_then_clean_up(body(url), async move { drop(dir) }).await;
         }
         Backend::Postgres => {
             if let Some(db) = pg::TestDb::create().await {
@@ -54,9 +51,7 @@ where
 
 /// The app served in this process on 127.0.0.1:0.
 pub struct TestApp {
-    pub base: String,
-    pub client: reqwest::Client,
-    pub token: Option<String>,
+    api: Api,
     shutdown: Option<oneshot::Sender<()>>,
     task: Option<tokio::task::JoinHandle<()>>,
 }
@@ -84,9 +79,7 @@ impl TestApp {
             .expect("server runs");
         });
         TestApp {
-            base: format!("http://{addr}"),
-            client: client(),
-            token: token.map(str::to_string),
+            api: Api::new(&format!("http://{addr}"), token),
             shutdown: Some(tx),
             task: Some(task),
         }
@@ -102,32 +95,42 @@ impl TestApp {
         }
     }
 
+    /// A client of this server (all share one connection pool).
     pub fn api(&self) -> Api {
-        Api {
-            base: self.base.clone(),
-            client: self.client.clone(),
-            token: self.token.clone(),
-        }
+        self.api.clone()
     }
 }
 
-fn client() -> reqwest::Client {
-    reqwest::Client::builder()
-        .timeout(Duration::from_secs(60))
-        .no_proxy()
-        .build()
-        .expect("reqwest client")
-}
+/// How many of a child server's last stderr lines are kept for failure messages.
+const LOG_LINES: usize = 200;
 
-/// The real `phenoplan serve` binary as a child process.
+/// The real `phenoplan serve` binary as a child process on 127.0.0.1:<a port it picked>, killed
+/// when dropped. Its last stderr lines are kept for failure messages.
 pub struct ChildServer {
     pub base: String,
+    /// The database it serves.
+    pub database: String,
     child: Child,
+    log: Arc<Mutex<VecDeque<String>>>,
+    /// The temp dir of its SQLite file, when the server owns it ([`ChildServer::on_fresh_sqlite`]);
+    /// removed after the child is killed.
+    database_dir: Option<tempfile::TempDir>,
 }
 
-impl ChildServer {
-    /// Starts `phenoplan serve --listen 127.0.0.1:0 --database <url>` and waits for it to listen.
-    pub fn spawn(database: &str, extra: &[&str]) -> ChildServer {
+/// A started child that has not reported its address yet.
+struct Launch {
+    database: String,
+    child: Child,
+    log: Arc<Mutex<VecDeque<String>>>,
+}
+
+/// How long a child server may take to report that it listens.
+const LISTEN_WITHIN: Duration = Duration::from_secs(30);
+
+impl Launch {
+    /// Starts `phenoplan serve --listen 127.0.0.1:0 --database <database> <extra>`; the
+    /// receiver gets the address it listens on.
+    fn start(database: &str, extra: &[&str]) -> (Launch, mpsc::Receiver<String>) {
         let mut child = Command::new(env!("CARGO_BIN_EXE_phenoplan"))
             .args([
                 "--log-format",
@@ -140,6 +143,8 @@ impl ChildServer {
             ])
             .args(extra)
             .env_remove("PHENOPLAN_AUTH_TOKEN")
+            .env_remove("PHENOPLAN_LISTEN")
+            .env_remove("DATABASE_URL")
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -147,7 +152,9 @@ impl ChildServer {
             .spawn()
             .expect("spawn the phenoplan binary");
         let stderr = child.stderr.take().expect("child stderr");
-        let (tx, rx) = mpsc::channel::<String>();
+        let log: Arc<Mutex<VecDeque<String>>> = Arc::default();
+        let (tx, addr) = mpsc::channel::<String>();
+        let lines = log.clone();
         std::thread::spawn(move || {
             // Keep draining stderr so the child never blocks on a full pipe.
             let mut sent = false;
@@ -160,33 +167,96 @@ impl ChildServer {
                     let _ = tx.send(addr.to_string());
                     sent = true;
                 }
+                let mut lines = lines.lock().unwrap_or_else(|e| e.into_inner());
+                if lines.len() == LOG_LINES {
+                    lines.pop_front();
+                }
+                lines.push_back(line);
             }
         });
-        let addr = match rx.recv_timeout(Duration::from_secs(30)) {
-            Ok(addr) => addr,
-            Err(_) => {
-                let _ = child.kill();
-                let status = child.wait().ok();
-                panic!("phenoplan serve did not report listening within 30 s (exit: {status:?})");
-            }
-        };
-        ChildServer {
-            base: format!("http://{addr}"),
+        let launch = Launch {
+            database: database.to_string(),
             child,
+            log,
+        };
+        (launch, addr)
+    }
+
+    /// The server once it reported its address (`addr` is what the wait for it gave).
+    fn listening(mut self, addr: Result<String, mpsc::RecvTimeoutError>) -> ChildServer {
+        match addr {
+            Ok(addr) => ChildServer {
+                base: format!("http://{addr}"),
+                database: self.database,
+                child: self.child,
+                log: self.log,
+                database_dir: None,
+            },
+            Err(_) => {
+                let _ = self.child.kill();
+                let status = self.child.wait().ok();
+                let log = self.log.lock().unwrap_or_else(|e| e.into_inner());
+                panic!(
+                    "phenoplan serve --database {} did not report listening within {LISTEN_WITHIN:?} \
+                     (exit: {status:?}); its log:\n{}",
+                    self.database,
+                    Vec::from(log.clone()).join("\n")
+                );
+            }
         }
+    }
+}
+
+impl ChildServer {
+    /// Starts `phenoplan serve --listen 127.0.0.1:0 --database <url> <extra>` and waits for it
+    /// to listen.
+    pub fn spawn(database: &str, extra: &[&str]) -> ChildServer {
+        let (launch, addr) = Launch::start(database, extra);
+        launch.listening(addr.recv_timeout(LISTEN_WITHIN))
+    }
+
+    /// [`ChildServer::spawn`] without blocking the runtime: servers started in one
+    /// `tokio::join!` start at the same time.
+    pub async fn start(database: &str, extra: &[&str]) -> ChildServer {
+        let (launch, addr) = Launch::start(database, extra);
+        let addr = tokio::task::spawn_blocking(move || addr.recv_timeout(LISTEN_WITHIN))
+            .await
+            .expect("wait for the child's address");
+        launch.listening(addr)
+    }
+
+    /// [`ChildServer::spawn`] on a fresh SQLite file in a temp dir, removed with the server.
+    pub fn on_fresh_sqlite(extra: &[&str]) -> ChildServer {
+        let dir = tempfile::tempdir().expect("create a temp dir");
+        let database = dir.path().join("api.db").to_string_lossy().into_owned();
+        let mut server = ChildServer::spawn(&database, extra);
+        server.database_dir = Some(dir);
+        server
+    }
+
+    /// Kills this server (SIGKILL) and starts another on the same database with `extra`.
+    pub fn respawn(mut self, extra: &[&str]) -> ChildServer {
+        let dir = self.database_dir.take();
+        let database = std::mem::take(&mut self.database);
+        drop(self);
+        let mut server = ChildServer::spawn(&database, extra);
+        server.database_dir = dir;
+        server
     }
 
     pub fn api(&self) -> Api {
-        Api {
-            base: self.base.clone(),
-            client: client(),
-            token: None,
-        }
+        Api::new(&self.base, None)
     }
 
     /// `host:port` the server listens on.
     pub fn addr(&self) -> &str {
         self.base.trim_start_matches("http://")
+    }
+
+    /// The last lines the server wrote to stderr.
+    pub fn log_text(&self) -> String {
+        let log = self.log.lock().unwrap_or_else(|e| e.into_inner());
+        Vec::from(log.clone()).join("\n")
     }
 
     /// The child's resident set size (VmRSS), in bytes.
@@ -312,52 +382,39 @@ pub async fn metric(api: &Api, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("no sample {name} in /metrics:\n{text}"))
 }
 
-/// A `columns x ranges` rows_ranges field (alley every 10 ranges), features [column, range],
-/// plot ids `c{c}r{r}` (range from 1), with hyperparameters when `gp`.
-pub fn grid_field(columns: usize, ranges: usize, gp: bool) -> Value {
-    let mut plots = Vec::new();
-    for c in 0..columns {
-        for r in 1..=ranges {
-            plots.push(json!({
-                "id": plot_id(c, r),
-                "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64],
-            }));
-        }
-    }
-    let mut field = json!({
-        "name": format!("{columns}x{ranges}"),
-        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": 10}},
-        "features": ["column", "range"],
-        "plots": plots,
-        "noise": {"static_std": 0.5, "mobile_std": 2.5},
-    });
-    if gp {
-        field["gp"] = json!({"outputscale": 4.0, "lengthscales": [2.0, 3.0], "nugget": 0.01});
-    }
-    field
-}
-
-/// One static reading of every plot of a [`grid_field`], ids prefixed by `tag`.
-pub fn grid_readings(columns: usize, ranges: usize, tag: &str) -> Value {
-    let mut out = Vec::new();
-    for c in 0..columns {
-        for r in 1..=ranges {
-            out.push(reading(&format!("{tag}-{c}-{r}"), c, r, "static"));
-        }
-    }
-    Value::Array(out)
-}
-
-/// A client bound to one server (and its token, if any).
+/// A client bound to one server (and its token, if any); `name` says which server in failure
+/// messages.
 #[derive(Clone)]
 pub struct Api {
     pub base: String,
     pub client: reqwest::Client,
     pub token: Option<String>,
+    pub name: String,
 }
 
 impl Api {
+    /// A client of the server at `base` (named by its address).
+    pub fn new(base: &str, token: Option<&str>) -> Api {
+        Api {
+            base: base.to_string(),
+            client: reqwest::Client::builder()
+                .timeout(Duration::from_secs(60))
+                .no_proxy()
+                .build()
+                .expect("reqwest client"),
+            token: token.map(str::to_string),
+            name: base.trim_start_matches("http://").to_string(),
+        }
+    }
+
+    /// The same client, named `name` in failure messages.
+    pub fn named(self, name: &str) -> Api {
+        Api {
+            name: name.to_string(),
+            ..self
+        }
+    }
+
     pub fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
     }
@@ -369,26 +426,44 @@ impl Api {
         }
     }
 
-    pub async fn get(&self, path: &str) -> Response {
-        self.auth(self.client.get(self.url(path)))
+    async fn send(&self, rb: reqwest::RequestBuilder, what: &str) -> Response {
+        self.auth(rb)
             .send()
             .await
-            .expect("GET")
+            .unwrap_or_else(|e| panic!("{}: {what}: {e}", self.name))
+    }
+
+    pub async fn get(&self, path: &str) -> Response {
+        self.send(self.client.get(self.url(path)), &format!("GET {path}"))
+            .await
     }
 
     pub async fn delete(&self, path: &str) -> Response {
-        self.auth(self.client.delete(self.url(path)))
-            .send()
-            .await
-            .expect("DELETE")
+        self.send(
+            self.client.delete(self.url(path)),
+            &format!("DELETE {path}"),
+        )
+        .await
     }
 
     pub async fn post_json(&self, path: &str, body: &Value) -> Response {
-        self.auth(self.client.post(self.url(path)))
-            .json(body)
-            .send()
-            .await
-            .expect("POST")
+        self.send(
+            self.client.post(self.url(path)).json(body),
+            &format!("POST {path}"),
+        )
+        .await
+    }
+
+    /// POST `body` with `If-Match: <if_match>`.
+    pub async fn post_json_if_match(&self, path: &str, body: &Value, if_match: &str) -> Response {
+        self.send(
+            self.client
+                .post(self.url(path))
+                .header("if-match", if_match)
+                .json(body),
+            &format!("POST {path}"),
+        )
+        .await
     }
 
     /// POST with a raw body and content type.
@@ -398,30 +473,40 @@ impl Api {
         content_type: &str,
         body: impl Into<reqwest::Body>,
     ) -> Response {
-        self.auth(self.client.post(self.url(path)))
-            .header("content-type", content_type)
-            .body(body)
-            .send()
-            .await
-            .expect("POST")
+        self.send(
+            self.client
+                .post(self.url(path))
+                .header("content-type", content_type)
+                .body(body),
+            &format!("POST {path}"),
+        )
+        .await
     }
 
     /// Creates a field; returns its id and the response body.
     pub async fn create_field(&self, body: &Value) -> (String, Value) {
         let resp = self.post_json("/v1/fields", body).await;
-        let status = resp.status();
         let location = resp
             .headers()
             .get("location")
             .map(|v| v.to_str().unwrap().to_string());
-        let json: Value = resp.json().await.expect("JSON body");
-        assert_eq!(status, StatusCode::CREATED, "create field: {json}");
+        let json = self
+            .expect_status(resp, StatusCode::CREATED, "create field")
+            .await;
         let id = json["id"].as_str().expect("field id").to_string();
         assert_eq!(
             location.as_deref(),
-            Some(format!("/v1/fields/{id}").as_str())
+            Some(format!("/v1/fields/{id}").as_str()),
+            "{}: Location of the new field",
+            self.name
         );
         (id, json)
+    }
+
+    /// `GET /v1/fields/{field}`, which must answer 200.
+    pub async fn field(&self, field: &str) -> Value {
+        let resp = self.get(&format!("/v1/fields/{field}")).await;
+        self.expect_status(resp, StatusCode::OK, "get field").await
     }
 
     pub async fn post_measurements(&self, field: &str, measurements: Value) -> Response {
@@ -435,17 +520,16 @@ impl Api {
     /// Posts a batch that must succeed; returns (accepted, duplicates, version).
     pub async fn ingest(&self, field: &str, measurements: Value) -> (u64, u64, i64) {
         let resp = self.post_measurements(field, measurements).await;
-        let status = resp.status();
-        let json: Value = resp.json().await.expect("JSON body");
-        assert_eq!(status, StatusCode::OK, "ingest: {json}");
+        let json = self.expect_status(resp, StatusCode::OK, "ingest").await;
         (
-            json["accepted"].as_u64().unwrap(),
-            json["duplicates"].as_u64().unwrap(),
-            json["version"].as_i64().unwrap(),
+            json["accepted"].as_u64().expect("accepted"),
+            json["duplicates"].as_u64().expect("duplicates"),
+            json["version"].as_i64().expect("version"),
         )
     }
 
-    /// Every stored reading of `field`, following the cursors.
+    /// Every stored reading of `field`, following the cursors with pages of `page` (each page
+    /// at most that long).
     pub async fn all_measurements(&self, field: &str, page: usize) -> Vec<Value> {
         let mut out = Vec::new();
         let mut cursor: Option<String> = None;
@@ -455,9 +539,14 @@ impl Api {
                 path.push_str(&format!("&cursor={c}"));
             }
             let resp = self.get(&path).await;
-            assert_eq!(resp.status(), StatusCode::OK);
-            let json: Value = resp.json().await.unwrap();
-            out.extend(json["measurements"].as_array().unwrap().iter().cloned());
+            let json = self.expect_status(resp, StatusCode::OK, "page").await;
+            let rows = json["measurements"].as_array().expect("measurements array");
+            assert!(
+                rows.len() <= page,
+                "{}: page longer than its limit",
+                self.name
+            );
+            out.extend(rows.iter().cloned());
             match json["next"].as_str() {
                 Some(next) => cursor = Some(next.to_string()),
                 None => return out,
@@ -465,14 +554,36 @@ impl Api {
         }
     }
 
+    /// The JSON body of a response that must be a success.
     pub async fn json_ok(&self, resp: Response) -> Value {
         let status = resp.status();
         let json: Value = resp.json().await.expect("JSON body");
         assert!(
             status.is_success(),
-            "expected success, got {status}: {json}"
+            "{}: expected success, got {status}: {json}",
+            self.name
         );
         json
+    }
+
+    /// The JSON body of a response that must have `status` (`what` names it in failures).
+    pub async fn expect_status(&self, resp: Response, status: StatusCode, what: &str) -> Value {
+        let got = resp.status();
+        let text = resp.text().await.expect("response body");
+        assert_eq!(got, status, "{}: {what}: {text}", self.name);
+        serde_json::from_str(&text)
+            .unwrap_or_else(|e| panic!("{}: {what}: not JSON ({e}): {text}", self.name))
+    }
+
+    /// The server still answers `GET /healthz` with 200.
+    pub async fn assert_healthy(&self) {
+        let resp = self.get("/healthz").await;
+        assert_eq!(
+            resp.status(),
+            StatusCode::OK,
+            "{}: the server must survive",
+            self.name
+        );
     }
 }
 
@@ -522,32 +633,85 @@ pub fn truth(c: usize, r: usize) -> f64 {
     10.0 + 2.0 * (c as f64 * 0.9).sin() + 0.5 * r as f64
 }
 
-/// A 4 x 6 rows_ranges field (alley every 3 ranges), features [column, range]; plots c0r6 and
-/// c3r1 are holdout. With `gp` the hyperparameters are given, else the field must be fitted.
-pub fn test_field(gp: bool) -> Value {
+/// A create body for a `columns x ranges` rows_ranges field named `name`, an alley every
+/// `alley_every` ranges, features [column, range]: plot `c{c}r{r}` (range from 1) at column `c`,
+/// range `r`, held out where `holdout(c, r)`; noise 0.5 static, 2.5 mobile; no hyperparameters.
+pub fn rows_ranges_field(
+    name: &str,
+    columns: usize,
+    ranges: usize,
+    alley_every: usize,
+    holdout: impl Fn(usize, usize) -> bool,
+) -> Value {
     let mut plots = Vec::new();
-    for c in 0..COLUMNS {
-        for r in 1..=RANGES {
+    for c in 0..columns {
+        for r in 1..=ranges {
             plots.push(json!({
                 "id": plot_id(c, r),
                 "position": {"column": c, "range": r},
                 "features": [c as f64, r as f64],
-                "holdout": (c == 0 && r == RANGES) || (c == COLUMNS - 1 && r == 1),
+                "holdout": holdout(c, r),
             }));
         }
     }
-    let mut field = json!({
-        "name": "test field",
-        "layout": {"rows_ranges": {"plot_columns": COLUMNS, "ranges": RANGES, "alley_every": 3}},
+    json!({
+        "name": name,
+        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": alley_every}},
         "features": ["column", "range"],
         "plots": plots,
         "noise": {"static_std": 0.5, "mobile_std": 2.5},
-    });
+    })
+}
+
+/// Hyperparameters for fields over [column, range] (with the data mean when `data_mean`).
+pub fn test_gp(data_mean: bool) -> Value {
+    let mut gp = json!({"outputscale": 4.0, "lengthscales": [2.0, 3.0], "nugget": 0.01});
+    if data_mean {
+        gp["mean"] = json!("data");
+    }
+    gp
+}
+
+/// Whether plot column `c`, range `r` of the test field is held out (c0r6 and c3r1).
+pub fn test_holdout(c: usize, r: usize) -> bool {
+    (c == 0 && r == RANGES) || (c == COLUMNS - 1 && r == 1)
+}
+
+/// The test field: 4 x 6 (alley every 3 ranges), the [`test_holdout`] plots held out. With `gp`
+/// the hyperparameters are given (data mean), else the field must be fitted.
+pub fn test_field(gp: bool) -> Value {
+    let mut field = rows_ranges_field("test field", COLUMNS, RANGES, 3, test_holdout);
     if gp {
-        field["gp"] =
-            json!({"outputscale": 4.0, "lengthscales": [2.0, 3.0], "nugget": 0.01, "mean": "data"});
+        field["gp"] = test_gp(true);
     }
     field
+}
+
+/// A `columns x ranges` field (alley every 10 ranges, no holdout), with hyperparameters when
+/// `gp`.
+pub fn grid_field(columns: usize, ranges: usize, gp: bool) -> Value {
+    let mut field = rows_ranges_field(
+        &format!("{columns}x{ranges}"),
+        columns,
+        ranges,
+        10,
+        |_, _| false,
+    );
+    if gp {
+        field["gp"] = test_gp(false);
+    }
+    field
+}
+
+/// One static reading of every plot of a [`grid_field`], ids prefixed by `tag`.
+pub fn grid_readings(columns: usize, ranges: usize, tag: &str) -> Value {
+    let mut out = Vec::new();
+    for c in 0..columns {
+        for r in 1..=ranges {
+            out.push(reading(&format!("{tag}-{c}-{r}"), c, r, "static"));
+        }
+    }
+    Value::Array(out)
 }
 
 /// One reading of the truth (deterministic offset instead of noise), with an id.

@@ -1,5 +1,8 @@
-//! Integration tests of the HTTP service: real server on 127.0.0.1, real HTTP client, real
-//! database (a temp SQLite file; PostgreSQL too, in `postgres::*` tests: `--profile postgres`).
+//! Integration tests of the HTTP service, one binary: real server on 127.0.0.1 (in process
+//! through `phenoplan::http::run`, or the real binary as a child process), real HTTP client, real
+//! database (a temp SQLite file; PostgreSQL too, in the tests with `postgres` in their names:
+//! `--profile postgres`). The harness, the clients and the field fixtures live once, in
+//! `helpers`; each other module is one area of the service.
 
 mod helpers;
 
@@ -11,6 +14,7 @@ mod faults;
 mod fields;
 mod measurements;
 mod model;
+mod multi_instance;
 mod openapi;
 mod operations;
 mod overload;

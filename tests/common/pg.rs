@@ -82,13 +82,24 @@ impl TestDb {
         F: FnOnce(String) -> Fut,
         Fut: std::future::Future<Output = ()> + Send + 'static,
     {
-        let outcome = tokio::spawn(body(self.url.clone())).await;
-        self.drop_database().await;
-        if let Err(e) = outcome {
-            match e.try_into_panic() {
-                Ok(panic) => std::panic::resume_unwind(panic),
-                Err(e) => panic!("test task failed: {e}"),
-            }
+        let url = self.url.clone();
+        run_then_clean_up(body(url), self.drop_database()).await;
+    }
+}
+
+/// Runs `body` on a task of its own, then `clean_up` whether or not `body` panicked, then
+/// re-raises `body`'s panic.
+pub async fn run_then_clean_up<B, C>(body: B, clean_up: C)
+where
+    B: std::future::Future<Output = ()> + Send + 'static,
+    C: std::future::Future<Output = ()>,
+{
+    let outcome = tokio::spawn(body).await;
+    clean_up.await;
+    if let Err(e) = outcome {
+        match e.try_into_panic() {
+            Ok(panic) => std::panic::resume_unwind(panic),
+            Err(e) => panic!("test task failed: {e}"),
         }
     }
 }

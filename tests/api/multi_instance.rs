@@ -9,50 +9,80 @@
 //! a fit done through one instance is what the other uses.
 //! Every test needs PHENOPLAN_TEST_POSTGRES and has `postgres` in its name, so nextest's default
 //! profile counts them as skipped and `--profile postgres` runs them (`.config/nextest.toml`).
+//! Here too: predict responses compared up to rounding, and the in-process reference model.
 
-#[path = "../common/pg.rs"]
-mod pg;
+use std::collections::{BTreeMap, HashMap, HashSet};
 
-mod harness;
-
-use std::collections::{HashMap, HashSet};
-
+use phenoplan::fusion::{MeasurementKind, Reading};
+use phenoplan::session::{FieldConfig, FieldSession};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use harness::{Instance, Prediction, reference_prediction};
+use crate::helpers::{
+    Api, Backend, COLUMNS, ChildServer, RANGES, plot_id, rows_ranges_field, test_gp, truth,
+    with_database,
+};
 
-const COLUMNS: usize = 4;
-const RANGES: usize = 6;
-
-fn plot_id(c: usize, r: usize) -> String {
-    format!("c{c}r{r}")
+/// One named `phenoplan serve` process (killed when dropped) and its client.
+struct Instance {
+    /// Kept for its lifetime: the process ends with the instance.
+    _server: ChildServer,
+    api: Api,
 }
 
-fn truth(c: usize, r: usize) -> f64 {
-    10.0 + 2.0 * (c as f64 * 0.9).sin() + 0.5 * r as f64
+impl std::ops::Deref for Instance {
+    type Target = Api;
+
+    fn deref(&self) -> &Api {
+        &self.api
+    }
 }
 
-/// A 4 x 6 rows_ranges field, features [column, range], plot c3r1 held out; with `gp` the
-/// hyperparameters are given, else it must be fitted first.
-fn test_field(gp: bool) -> Value {
-    let plots: Vec<Value> = (0..COLUMNS)
-        .flat_map(|c| (1..=RANGES).map(move |r| (c, r)))
-        .map(|(c, r)| {
-            json!({"id": plot_id(c, r), "position": {"column": c, "range": r},
-                   "features": [c as f64, r as f64], "holdout": c == COLUMNS - 1 && r == 1})
-        })
-        .collect();
-    let mut field = json!({
-        "name": "shared field",
-        "layout": {"rows_ranges": {"plot_columns": COLUMNS, "ranges": RANGES, "alley_every": 3}},
-        "features": ["column", "range"],
-        "plots": plots,
-        "noise": {"static_std": 0.5, "mobile_std": 2.5},
+impl Instance {
+    /// Starts the real binary on `database`; instances started in one `tokio::join!` start at
+    /// the same time.
+    async fn start(name: &str, database: &str) -> Instance {
+        let server = ChildServer::start(database, &[]).await;
+        let api = server.api().named(name);
+        Instance {
+            _server: server,
+            api,
+        }
+    }
+
+    /// Instances "A" and "B" on `database`, started at the same time.
+    async fn pair(database: &str) -> (Instance, Instance) {
+        tokio::join!(
+            Instance::start("A", database),
+            Instance::start("B", database)
+        )
+    }
+
+    /// POST `body`, with `If-Match: <version>` when given.
+    async fn post(&self, path: &str, body: &Value, if_match: Option<i64>) -> reqwest::Response {
+        match if_match {
+            Some(v) => self.post_json_if_match(path, body, &v.to_string()).await,
+            None => self.post_json(path, body).await,
+        }
+    }
+
+    /// `POST /predict` for all plots; must succeed.
+    async fn predict(&self, field: &str, if_match: Option<i64>) -> Prediction {
+        let resp = self
+            .post(&format!("/v1/fields/{field}/predict"), &json!({}), if_match)
+            .await;
+        Prediction::from_json(&self.expect_status(resp, StatusCode::OK, "predict").await)
+    }
+}
+
+/// The 4 x 6 test layout with only c3r1 held out; with `gp` the hyperparameters are given,
+/// else it must be fitted first.
+fn shared_field(gp: bool) -> Value {
+    let mut field = rows_ranges_field("shared field", COLUMNS, RANGES, 3, |c, r| {
+        c == COLUMNS - 1 && r == 1
     });
     if gp {
-        field["gp"] =
-            json!({"outputscale": 4.0, "lengthscales": [2.0, 3.0], "nugget": 0.01, "mean": "data"});
+        field["gp"] = test_gp(true);
     }
     field
 }
@@ -74,7 +104,7 @@ fn client_reading(k: usize, b: usize, i: usize) -> Value {
 const BATCHES: usize = 20;
 const PER_BATCH: usize = 5;
 
-fn client_batch(k: usize, b: usize) -> Vec<Value> {
+fn client_batch(k: usize, b: usize) -> Value {
     (0..PER_BATCH).map(|i| client_reading(k, b, i)).collect()
 }
 
@@ -109,17 +139,10 @@ async fn write_batches(inst: &Instance, field: &str, k: usize) -> (Vec<i64>, Vec
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_concurrent_writers_on_two_instances_agree() {
-    let Some(db) = pg::TestDb::create().await else {
-        return;
-    };
-    db.run(|url| async move {
-        let logs = tempfile::tempdir().expect("log dir");
+    with_database(Backend::Postgres, |url| async move {
         // Both start at once on the fresh database: the migrations must apply exactly once.
-        let (a, b) = tokio::join!(
-            Instance::start("A", &url, logs.path()),
-            Instance::start("B", &url, logs.path())
-        );
-        let id = a.create_field(&test_field(true)).await;
+        let (a, b) = Instance::pair(&url).await;
+        let (id, _) = a.create_field(&shared_field(true)).await;
         // B builds its cached session at version 0 before anyone writes.
         assert_eq!(b.predict(&id, None).await.version, 0);
 
@@ -204,7 +227,7 @@ async fn postgres_concurrent_writers_on_two_instances_agree() {
         let pb = b.predict(&id, None).await;
         assert_eq!(pa.version, total);
         assert_eq!(pa.by_plot.len(), COLUMNS * RANGES);
-        let c = Instance::start("C", &url, logs.path()).await;
+        let c = Instance::start("C", &url).await;
         let pc = c.predict(&id, None).await;
         pa.assert_matches(&pb, "A vs B");
         pa.assert_matches(&pc, "A vs fresh C");
@@ -245,7 +268,7 @@ async fn postgres_concurrent_writers_on_two_instances_agree() {
             let resp = inst
                 .post(&format!("/v1/fields/{id}/plan"), &plan, Some(total))
                 .await;
-            let body = inst.expect(resp, StatusCode::OK, "plan").await;
+            let body = inst.expect_status(resp, StatusCode::OK, "plan").await;
             assert_eq!(body["version"], total, "{}: {body}", inst.name);
         }
     })
@@ -261,7 +284,7 @@ async fn assert_stale(inst: &Instance, resp: reqwest::Response, what: &str) {
         .unwrap_or_default()
         .to_string();
     let body = inst
-        .expect(resp, StatusCode::PRECONDITION_FAILED, what)
+        .expect_status(resp, StatusCode::PRECONDITION_FAILED, what)
         .await;
     assert_eq!(content_type, "application/problem+json", "{what}");
     assert_eq!(body["status"], 412, "{what}: {body}");
@@ -274,14 +297,9 @@ async fn assert_stale(inst: &Instance, resp: reqwest::Response, what: &str) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_if_match_with_a_version_another_instance_moved_past_is_412_and_deletes_are_seen()
 {
-    let Some(db) = pg::TestDb::create().await else {
-        return;
-    };
-    db.run(|url| async move {
-        let logs = tempfile::tempdir().expect("log dir");
-        let a = Instance::start("A", &url, logs.path()).await;
-        let b = Instance::start("B", &url, logs.path()).await;
-        let id = a.create_field(&test_field(true)).await;
+    with_database(Backend::Postgres, |url| async move {
+        let (a, b) = Instance::pair(&url).await;
+        let (id, _) = a.create_field(&shared_field(true)).await;
         let (_, _, v1) = a.ingest(&id, client_batch(0, 0)).await;
         assert_eq!(v1, 1);
         // B's client sees version 1 and predicts against it.
@@ -313,9 +331,9 @@ async fn postgres_if_match_with_a_version_another_instance_moved_past_is_412_and
         // With the current version both instances answer, and plan identically.
         assert_eq!(b.predict(&id, Some(v2)).await.version, v2);
         let resp = b.post(&plan_path, &plan, Some(v2)).await;
-        let plan_b = b.expect(resp, StatusCode::OK, "plan on B").await;
+        let plan_b = b.expect_status(resp, StatusCode::OK, "plan on B").await;
         let resp = a.post(&plan_path, &plan, Some(v2)).await;
-        let plan_a = a.expect(resp, StatusCode::OK, "plan on A").await;
+        let plan_a = a.expect_status(resp, StatusCode::OK, "plan on A").await;
         assert_eq!(plan_b["version"], v2);
         for key in ["static_plots", "path", "observations", "length"] {
             assert_eq!(plan_a[key], plan_b[key], "plans differ in {key}");
@@ -334,7 +352,7 @@ async fn postgres_if_match_with_a_version_another_instance_moved_past_is_412_and
                 None,
             )
             .await;
-        let fit = a.expect(resp, StatusCode::OK, "fit on A").await;
+        let fit = a.expect_status(resp, StatusCode::OK, "fit on A").await;
         let v3 = fit["version"].as_i64().expect("fit version");
         assert_eq!(v3, v2 + 1);
         assert_stale(
@@ -346,12 +364,7 @@ async fn postgres_if_match_with_a_version_another_instance_moved_past_is_412_and
         assert_eq!(b.predict(&id, Some(v3)).await.version, v3);
 
         // A delete through A is seen by B at once, although B has the field cached.
-        let resp = a
-            .client
-            .delete(a.url(&format!("/v1/fields/{id}")))
-            .send()
-            .await
-            .expect("DELETE");
+        let resp = a.delete(&format!("/v1/fields/{id}")).await;
         assert!(resp.status().is_success(), "delete on A: {}", resp.status());
         let gone = [
             b.get(&format!("/v1/fields/{id}")).await,
@@ -394,19 +407,14 @@ async fn survey(inst: &Instance, field: &str) -> i64 {
                              "kind": "mobile", "value": truth(1, r) - 0.3}),
         );
     }
-    inst.ingest(field, readings).await.2
+    inst.ingest(field, Value::Array(readings)).await.2
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_a_fit_through_one_instance_is_used_by_the_other() {
-    let Some(db) = pg::TestDb::create().await else {
-        return;
-    };
-    db.run(|url| async move {
-        let logs = tempfile::tempdir().expect("log dir");
-        let a = Instance::start("A", &url, logs.path()).await;
-        let b = Instance::start("B", &url, logs.path()).await;
-        let id = a.create_field(&test_field(false)).await;
+    with_database(Backend::Postgres, |url| async move {
+        let (a, b) = Instance::pair(&url).await;
+        let (id, _) = a.create_field(&shared_field(false)).await;
         let v1 = survey(&a, &id).await;
         // B caches the unfitted session: it cannot predict yet.
         let resp = b
@@ -427,7 +435,7 @@ async fn postgres_a_fit_through_one_instance_is_used_by_the_other() {
                 None,
             )
             .await;
-        let fit = a.expect(resp, StatusCode::OK, "fit on A").await;
+        let fit = a.expect_status(resp, StatusCode::OK, "fit on A").await;
         let version = fit["version"].as_i64().expect("fit version");
         assert_eq!(version, v1 + 1);
         let hyper = &fit["hyperparameters"];
@@ -446,7 +454,7 @@ async fn postgres_a_fit_through_one_instance_is_used_by_the_other() {
         let pb = b.predict(&id, Some(version)).await;
         let pa = a.predict(&id, Some(version)).await;
         pa.assert_matches(&pb, "after the fit, A vs B");
-        let c = Instance::start("C", &url, logs.path()).await;
+        let c = Instance::start("C", &url).await;
         pa.assert_matches(&c.predict(&id, None).await, "after the fit, A vs fresh C");
         // The fitted model is not the creation-time prior: it learnt the field's scale.
         let (mean, _) = pb.by_plot[&plot_id(2, 4)];
@@ -464,7 +472,7 @@ async fn postgres_a_fit_through_one_instance_is_used_by_the_other() {
                 None,
             )
             .await;
-        let refit = b.expect(resp, StatusCode::OK, "fit on B").await;
+        let refit = b.expect_status(resp, StatusCode::OK, "fit on B").await;
         assert_eq!(refit["version"], version + 1);
         let nugget = refit["hyperparameters"]["nugget"].as_f64().expect("nugget");
         assert!(
@@ -478,4 +486,89 @@ async fn postgres_a_fit_through_one_instance_is_used_by_the_other() {
         pa.assert_matches(&c.predict(&id, None).await, "after the refit, A vs C");
     })
     .await;
+}
+
+/// A predict response: version and (mean, variance) by plot id.
+#[derive(Debug)]
+pub struct Prediction {
+    pub version: i64,
+    pub by_plot: BTreeMap<String, (f64, f64)>,
+}
+
+impl Prediction {
+    pub fn from_json(json: &Value) -> Prediction {
+        let by_plot = json["predictions"]
+            .as_array()
+            .expect("predictions array")
+            .iter()
+            .map(|p| {
+                let mean = p["mean"].as_f64().expect("finite mean");
+                let variance = p["variance"].as_f64().expect("finite variance");
+                assert!(variance >= 0.0, "negative variance in {p}");
+                (
+                    p["plot_id"].as_str().expect("plot_id").to_string(),
+                    (mean, variance),
+                )
+            })
+            .collect();
+        Prediction {
+            version: json["version"].as_i64().expect("version"),
+            by_plot,
+        }
+    }
+
+    /// Same version, same plots, and the same posterior up to rounding (instances that caught
+    /// up in different chunks extend their Cholesky factors in a different order).
+    pub fn assert_matches(&self, other: &Prediction, what: &str) {
+        assert_eq!(self.version, other.version, "{what}: versions differ");
+        if let Some(diff) = self.difference(other) {
+            panic!("{what}: {diff}");
+        }
+    }
+
+    /// Where the posteriors differ beyond rounding, if anywhere.
+    pub fn difference(&self, other: &Prediction) -> Option<String> {
+        if self.by_plot.keys().ne(other.by_plot.keys()) {
+            return Some("plot sets differ".into());
+        }
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-8 * (1.0 + a.abs().max(b.abs()));
+        self.by_plot.iter().find_map(|(plot, &(m1, v1))| {
+            let (m2, v2) = other.by_plot[plot];
+            (!(close(m1, m2) && close(v1, v2)))
+                .then(|| format!("plot {plot}: ({m1}, {v1}) vs ({m2}, {v2})"))
+        })
+    }
+}
+
+/// The posterior the service must report at `version`: a session built in this process from the
+/// field's stored configuration (`GET /v1/fields/{id}`) and exactly the readings of versions up
+/// to `version` (`GET .../measurements`, in storage order).
+pub fn reference_prediction(detail: &Value, readings: &[Value], version: i64) -> Prediction {
+    let config: FieldConfig = serde_json::from_value(json!({
+        "name": detail["name"], "layout": detail["layout"], "features": detail["features"],
+        "plots": detail["plots"], "noise": detail["noise"], "gp": detail["gp"], "fusion": detail["fusion"],
+    }))
+    .expect("the field detail describes a session config");
+    let mut session = FieldSession::new(config).expect("reference session");
+    let replay: Vec<Reading> = readings
+        .iter()
+        .filter(|m| m["version"].as_i64().expect("version") <= version)
+        .map(|m| Reading {
+            plot: session
+                .plot_index(m["plot_id"].as_str().expect("plot_id"))
+                .expect("known plot"),
+            kind: serde_json::from_value::<MeasurementKind>(m["kind"].clone()).expect("kind"),
+            value: m["value"].as_f64().expect("value"),
+            std: m["std"].as_f64(),
+        })
+        .collect();
+    session.apply_readings(&replay).expect("replay");
+    let plots: Vec<usize> = (0..session.plot_count()).collect();
+    let by_plot = session
+        .predict(&plots, &phenoplan::work::WorkBudget::unlimited())
+        .expect("reference predict")
+        .into_iter()
+        .map(|p| (session.plot_id(p.plot).to_string(), (p.mean, p.variance)))
+        .collect();
+    Prediction { version, by_plot }
 }
