@@ -10,15 +10,9 @@ use serde_json::{Value, json};
 
 use crate::backend_tests;
 use crate::helpers::{
-    Api, COLUMNS, ChildServer, RANGES, assert_problem, plot_id, reading, test_field, truth,
-    with_database,
+    Api, Backend, COLUMNS, ChildServer, RANGES, assert_problem, plot_id, reading,
+    rows_ranges_field, test_field, test_holdout, truth, with_database,
 };
-
-/// The server still answers.
-async fn healthy(api: &Api) {
-    let resp = api.get("/healthz").await;
-    assert_eq!(resp.status(), StatusCode::OK, "the server must survive");
-}
 
 /// A create body with `layout` and a single plot at cell [0, 0].
 fn field_with_layout(layout: Value) -> Value {
@@ -36,10 +30,9 @@ fn survey() -> Value {
     let mut out = Vec::new();
     for c in 0..COLUMNS {
         for r in 1..=RANGES {
-            if (c == 0 && r == RANGES) || (c == COLUMNS - 1 && r == 1) {
-                continue;
+            if !test_holdout(c, r) {
+                out.push(reading(&format!("s-{c}-{r}"), c, r, "static"));
             }
-            out.push(reading(&format!("s-{c}-{r}"), c, r, "static"));
         }
     }
     Value::Array(out)
@@ -47,297 +40,281 @@ fn survey() -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn huge_layouts_are_refused_from_their_numbers() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(&db, &["--max-cells", "100"]);
-        let api = server.api();
-        let rr = |columns: Value, ranges: Value, extra: Value| {
-            let mut spec = json!({"plot_columns": columns, "ranges": ranges});
-            for (k, v) in extra.as_object().unwrap() {
-                spec[k] = v.clone();
-            }
-            field_with_layout(json!({ "rows_ranges": spec }))
-        };
-        let every = json!({"alley_every": 1});
-        let hostile = [
-            // Aborted the process (the alley list was collected before the cell check).
-            rr(json!(1), json!(1_000_000_000_000u64), every.clone()),
-            // A 500 "capacity overflow".
-            rr(json!(1), json!(1u64 << 63), every.clone()),
-            rr(json!(1), json!(u64::MAX), every.clone()),
-            rr(json!(u64::MAX), json!(1), every.clone()),
-            // 760 MB before its 422.
-            rr(json!(1), json!(100_000_000u64), every.clone()),
-            // A long alley list is counted, not built.
-            rr(
-                json!(1),
-                json!(60),
-                json!({"alleys_after": (0..=60).collect::<Vec<_>>()}),
-            ),
-            field_with_layout(json!({"grid": vec![".".repeat(11); 10]})),
-        ];
-        for body in &hostile {
-            let resp = api.post_json("/v1/fields", body).await;
-            let problem =
-                assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/layout")).await;
-            assert!(
-                problem["detail"].as_str().unwrap().contains("--max-cells"),
-                "{problem}"
-            );
-            healthy(&api).await;
+    let server = ChildServer::on_fresh_sqlite(&["--max-cells", "100"]);
+    let api = server.api();
+    let rr = |columns: Value, ranges: Value, extra: Value| {
+        let mut spec = json!({"plot_columns": columns, "ranges": ranges});
+        for (k, v) in extra.as_object().unwrap() {
+            spec[k] = v.clone();
         }
-        // At the limit it is accepted.
-        let (_, created) = api
-            .create_field(&field_with_layout(
-                json!({"grid": vec![".".repeat(10); 10]}),
-            ))
-            .await;
-        assert_eq!(created["grid"], json!({"height": 10, "width": 10}));
-        // Other layout errors still point into the layout.
-        let resp = api
-            .post_json(
-                "/v1/fields",
-                &rr(json!(2), json!(5), json!({"alleys_after": [0, 9]})),
-            )
-            .await;
-        assert_problem(
-            resp,
-            StatusCode::UNPROCESSABLE_ENTITY,
-            Some("/layout/rows_ranges/alleys_after"),
+        field_with_layout(json!({ "rows_ranges": spec }))
+    };
+    let every = json!({"alley_every": 1});
+    let hostile = [
+        // Aborted the process (the alley list was collected before the cell check).
+        rr(json!(1), json!(1_000_000_000_000u64), every.clone()),
+        // A 500 "capacity overflow".
+        rr(json!(1), json!(1u64 << 63), every.clone()),
+        rr(json!(1), json!(u64::MAX), every.clone()),
+        rr(json!(u64::MAX), json!(1), every.clone()),
+        // 760 MB before its 422.
+        rr(json!(1), json!(100_000_000u64), every.clone()),
+        // A long alley list is counted, not built.
+        rr(
+            json!(1),
+            json!(60),
+            json!({"alleys_after": (0..=60).collect::<Vec<_>>()}),
+        ),
+        field_with_layout(json!({"grid": vec![".".repeat(11); 10]})),
+    ];
+    for body in &hostile {
+        let resp = api.post_json("/v1/fields", body).await;
+        let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/layout")).await;
+        assert!(
+            problem["detail"].as_str().unwrap().contains("--max-cells"),
+            "{problem}"
+        );
+        api.assert_healthy().await;
+    }
+    // At the limit it is accepted.
+    let (_, created) = api
+        .create_field(&field_with_layout(
+            json!({"grid": vec![".".repeat(10); 10]}),
+        ))
+        .await;
+    assert_eq!(created["grid"], json!({"height": 10, "width": 10}));
+    // Other layout errors still point into the layout.
+    let resp = api
+        .post_json(
+            "/v1/fields",
+            &rr(json!(2), json!(5), json!({"alleys_after": [0, 9]})),
         )
         .await;
-        healthy(&api).await;
-    })
+    assert_problem(
+        resp,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        Some("/layout/rows_ranges/alleys_after"),
+    )
     .await;
+    api.assert_healthy().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn naive_distance_is_bounded() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(&db, &["--max-distance", "100000"]);
-        let api = server.api();
-        let (id, _) = api.create_field(&test_field(true)).await;
-        let plan = |distance: Value| {
-            json!({"pose": {"cell": [0, 0], "heading": "S"}, "strategy": "naive_mobile", "distance": distance})
-        };
-        let path = format!("/v1/fields/{id}/plan");
-        // Grew the serpentine until SIGABRT; then one above the server option.
-        for distance in [json!(u64::MAX), json!(100_001)] {
-            let resp = api.post_json(&path, &plan(distance)).await;
-            let problem =
-                assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/distance")).await;
-            assert!(problem["detail"].as_str().unwrap().contains("--max-distance"));
-            healthy(&api).await;
-        }
-        // Within the option but far beyond the field (an m x m matrix of 6.1 GB at 26,000).
-        let resp = api.post_json(&path, &plan(json!(26_000))).await;
+    let server = ChildServer::on_fresh_sqlite(&["--max-distance", "100000"]);
+    let api = server.api();
+    let (id, _) = api.create_field(&test_field(true)).await;
+    let plan = |distance: Value| json!({"pose": {"cell": [0, 0], "heading": "S"}, "strategy": "naive_mobile", "distance": distance});
+    let path = format!("/v1/fields/{id}/plan");
+    // Grew the serpentine until SIGABRT; then one above the server option.
+    for distance in [json!(u64::MAX), json!(100_001)] {
+        let resp = api.post_json(&path, &plan(distance)).await;
         let problem =
             assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/distance")).await;
         assert!(
-            problem["detail"].as_str().unwrap().contains("free cell"),
-            "{problem}"
+            problem["detail"]
+                .as_str()
+                .unwrap()
+                .contains("--max-distance")
         );
-        healthy(&api).await;
-        // A distance the field can hold is planned.
-        let resp = api.post_json(&path, &plan(json!(60))).await;
-        let body = api.json_ok(resp).await;
-        assert_eq!(body["length"], json!(60));
-    })
-    .await;
+        api.assert_healthy().await;
+    }
+    // Within the option but far beyond the field (an m x m matrix of 6.1 GB at 26,000).
+    let resp = api.post_json(&path, &plan(json!(26_000))).await;
+    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/distance")).await;
+    assert!(
+        problem["detail"].as_str().unwrap().contains("free cell"),
+        "{problem}"
+    );
+    api.assert_healthy().await;
+    // A distance the field can hold is planned.
+    let resp = api.post_json(&path, &plan(json!(60))).await;
+    let body = api.json_ok(resp).await;
+    assert_eq!(body["length"], json!(60));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plan_and_predict_memory_is_estimated_up_front() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        // 1 MB per request: a p x cells distance table budget of about three tables here.
-        let server = ChildServer::spawn(&db, &["--max-request-bytes", "1000000"]);
-        let api = server.api();
-        let plots: Vec<Value> = (0..8)
-            .map(|k| {
-                json!({"id": format!("p{k}"), "position": {"column": 10 * k, "range": 1 + 10 * k},
-                    "features": [k as f64, (10 * k) as f64]})
-            })
-            .collect();
-        let body = json!({
-            "name": "wide",
-            "layout": {"rows_ranges": {"plot_columns": 100, "ranges": 100, "alley_every": 10}},
-            "features": ["column", "range"],
-            "plots": plots,
-            "noise": {"static_std": 0.5, "mobile_std": 2.5},
-            "gp": {"outputscale": 4.0, "lengthscales": [20.0, 20.0], "nugget": 0.01},
-        });
-        let (id, created) = api.create_field(&body).await;
-        assert_eq!(created["grid"], json!({"height": 111, "width": 199}));
-        let path = format!("/v1/fields/{id}/plan");
-        // 9 tables of 199 x 111 cells x 4 headings x 4 bytes: about 3.2 MB.
-        let resp = api
-            .post_json(
-                &path,
-                &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 8}),
-            )
-            .await;
-        let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/p")).await;
-        assert!(
-            problem["detail"]
-                .as_str()
-                .unwrap()
-                .contains("--max-request-bytes"),
-            "{problem}"
-        );
-        healthy(&api).await;
-        // One waypoint fits.
-        let resp = api
-            .post_json(
-                &path,
-                &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 1}),
-            )
-            .await;
-        let plan = api.json_ok(resp).await;
-        assert_eq!(plan["static_plots"].as_array().unwrap().len(), 1);
-        // Predict: at most one row per plot, duplicates answered once.
-        let predict = format!("/v1/fields/{id}/predict");
-        let too_many: Vec<String> = (0..9).map(|k| format!("p{}", k % 8)).collect();
-        let resp = api
-            .post_json(&predict, &json!({"plot_ids": too_many}))
-            .await;
-        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/plot_ids")).await;
-        let resp = api
-            .post_json(
-                &predict,
-                &json!({"plot_ids": ["p3", "p1", "p3", "p3", "p1"]}),
-            )
-            .await;
-        let body = api.json_ok(resp).await;
-        let ids: Vec<&str> = body["predictions"]
-            .as_array()
+    // 1 MB per request: a p x cells distance table budget of about three tables here.
+    let server = ChildServer::on_fresh_sqlite(&["--max-request-bytes", "1000000"]);
+    let api = server.api();
+    let plots: Vec<Value> = (0..8)
+        .map(|k| {
+            json!({"id": format!("p{k}"), "position": {"column": 10 * k, "range": 1 + 10 * k},
+                "features": [k as f64, (10 * k) as f64]})
+        })
+        .collect();
+    let body = json!({
+        "name": "wide",
+        "layout": {"rows_ranges": {"plot_columns": 100, "ranges": 100, "alley_every": 10}},
+        "features": ["column", "range"],
+        "plots": plots,
+        "noise": {"static_std": 0.5, "mobile_std": 2.5},
+        "gp": {"outputscale": 4.0, "lengthscales": [20.0, 20.0], "nugget": 0.01},
+    });
+    let (id, created) = api.create_field(&body).await;
+    assert_eq!(created["grid"], json!({"height": 111, "width": 199}));
+    let path = format!("/v1/fields/{id}/plan");
+    // 9 tables of 199 x 111 cells x 4 headings x 4 bytes: about 3.2 MB.
+    let resp = api
+        .post_json(
+            &path,
+            &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 8}),
+        )
+        .await;
+    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/p")).await;
+    assert!(
+        problem["detail"]
+            .as_str()
             .unwrap()
-            .iter()
-            .map(|p| p["plot_id"].as_str().unwrap())
-            .collect();
-        assert_eq!(ids, ["p3", "p1"]);
-        healthy(&api).await;
-    })
-    .await;
+            .contains("--max-request-bytes"),
+        "{problem}"
+    );
+    api.assert_healthy().await;
+    // One waypoint fits.
+    let resp = api
+        .post_json(
+            &path,
+            &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 1}),
+        )
+        .await;
+    let plan = api.json_ok(resp).await;
+    assert_eq!(plan["static_plots"].as_array().unwrap().len(), 1);
+    // Predict: at most one row per plot, duplicates answered once.
+    let predict = format!("/v1/fields/{id}/predict");
+    let too_many: Vec<String> = (0..9).map(|k| format!("p{}", k % 8)).collect();
+    let resp = api
+        .post_json(&predict, &json!({"plot_ids": too_many}))
+        .await;
+    assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/plot_ids")).await;
+    let resp = api
+        .post_json(
+            &predict,
+            &json!({"plot_ids": ["p3", "p1", "p3", "p3", "p1"]}),
+        )
+        .await;
+    let body = api.json_ok(resp).await;
+    let ids: Vec<&str> = body["predictions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["plot_id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, ["p3", "p1"]);
+    api.assert_healthy().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fit_observations_and_memory_are_bounded() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(&db, &["--max-fit-observations", "10"]);
-        let api = server.api();
-        let (id, _) = api.create_field(&test_field(false)).await;
-        api.ingest(&id, survey()).await;
-        let resp = api
-            .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
-            .await;
-        let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("")).await;
-        assert_eq!(
-            problem["type"],
-            "urn:phenoplan:problem:too-many-observations"
-        );
-        assert!(
-            problem["detail"].as_str().unwrap().contains("22"),
-            "{problem}"
-        );
-        assert!(
-            problem["detail"]
-                .as_str()
-                .unwrap()
-                .contains("--max-fit-observations"),
-            "{problem}"
-        );
-        healthy(&api).await;
-        drop(server);
+    let server = ChildServer::on_fresh_sqlite(&["--max-fit-observations", "10"]);
+    let api = server.api();
+    let (id, _) = api.create_field(&test_field(false)).await;
+    api.ingest(&id, survey()).await;
+    let resp = api
+        .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
+        .await;
+    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("")).await;
+    assert_eq!(
+        problem["type"],
+        "urn:phenoplan:problem:too-many-observations"
+    );
+    assert!(
+        problem["detail"].as_str().unwrap().contains("22"),
+        "{problem}"
+    );
+    assert!(
+        problem["detail"]
+            .as_str()
+            .unwrap()
+            .contains("--max-fit-observations"),
+        "{problem}"
+    );
+    api.assert_healthy().await;
 
-        // The same data under a memory limit below its n x n matrices.
-        let server = ChildServer::spawn(&db, &["--max-request-bytes", "10000"]);
-        let api = server.api();
-        let resp = api
-            .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
-            .await;
-        let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("")).await;
-        assert!(
-            problem["detail"]
-                .as_str()
-                .unwrap()
-                .contains("--max-request-bytes"),
-            "{problem}"
-        );
-        healthy(&api).await;
-        drop(server);
+    // The same data under a memory limit below its n x n matrices.
+    let server = server.respawn(&["--max-request-bytes", "10000"]);
+    let api = server.api();
+    let resp = api
+        .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
+        .await;
+    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("")).await;
+    assert!(
+        problem["detail"]
+            .as_str()
+            .unwrap()
+            .contains("--max-request-bytes"),
+        "{problem}"
+    );
+    api.assert_healthy().await;
 
-        // With the defaults it fits, and the result lies in the accepted ranges.
-        let server = ChildServer::spawn(&db, &[]);
-        let api = server.api();
-        let resp = api
-            .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
-            .await;
-        let fit = api.json_ok(resp).await;
-        let h = &fit["hyperparameters"];
-        let s = h["outputscale"].as_f64().unwrap();
-        assert!((1e-12..=1e24).contains(&s), "{fit}");
-        for l in h["lengthscales"].as_array().unwrap() {
-            assert!((1e-12..=1e12).contains(&l.as_f64().unwrap()), "{fit}");
-        }
-    })
-    .await;
+    // With the defaults it fits, and the result lies in the accepted ranges.
+    let server = server.respawn(&[]);
+    let api = server.api();
+    let resp = api
+        .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
+        .await;
+    let fit = api.json_ok(resp).await;
+    let h = &fit["hyperparameters"];
+    let s = h["outputscale"].as_f64().unwrap();
+    assert!((1e-12..=1e24).contains(&s), "{fit}");
+    for l in h["lengthscales"].as_array().unwrap() {
+        assert!((1e-12..=1e12).contains(&l.as_f64().unwrap()), "{fit}");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn degenerate_hyperparameters_are_refused() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(&db, &[]);
-        let api = server.api();
-        let cases = [
-            ("outputscale", json!(5e-324), "/gp/outputscale"),
-            ("outputscale", json!(1e300), "/gp/outputscale"),
-            ("lengthscales", json!([5e-324, 1.0]), "/gp/lengthscales/0"),
-            ("lengthscales", json!([1.0, 1e300]), "/gp/lengthscales/1"),
-            ("nugget", json!(1e300), "/gp/nugget"),
-        ];
-        for (member, value, pointer) in cases {
-            let mut body = test_field(true);
-            body["gp"][member] = value;
-            let resp = api.post_json("/v1/fields", &body).await;
-            assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
-        }
-        healthy(&api).await;
-        // The edges of the ranges keep every computation finite.
+    let server = ChildServer::on_fresh_sqlite(&[]);
+    let api = server.api();
+    let cases = [
+        ("outputscale", json!(5e-324), "/gp/outputscale"),
+        ("outputscale", json!(1e300), "/gp/outputscale"),
+        ("lengthscales", json!([5e-324, 1.0]), "/gp/lengthscales/0"),
+        ("lengthscales", json!([1.0, 1e300]), "/gp/lengthscales/1"),
+        ("nugget", json!(1e300), "/gp/nugget"),
+    ];
+    for (member, value, pointer) in cases {
         let mut body = test_field(true);
-        body["gp"] = json!({"outputscale": 1e-12, "lengthscales": [1e-12, 1e12], "nugget": 0.0});
-        let (id, _) = api.create_field(&body).await;
-        let some = json!([
-            reading("a", 0, 1, "static"),
-            reading("b", 1, 2, "static"),
-            reading("c", 2, 5, "mobile"),
-            reading("d", 3, 3, "static"),
-        ]);
-        api.ingest(&id, some).await;
-        let resp = api
-            .post_json(&format!("/v1/fields/{id}/predict"), &json!({}))
-            .await;
-        let predicted = api.json_ok(resp).await;
-        for p in predicted["predictions"].as_array().unwrap() {
-            assert!(p["mean"].as_f64().unwrap().is_finite(), "{p}");
-            assert!(p["variance"].as_f64().unwrap() >= 0.0, "{p}");
-        }
-        let resp = api
-            .post_json(
-                &format!("/v1/fields/{id}/plan"),
-                &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 1}),
-            )
-            .await;
-        let plan = api.json_ok(resp).await;
-        assert!(plan["score"].as_f64().unwrap().is_finite());
-        let resp = api.get(&format!("/v1/fields/{id}/map.svg")).await;
-        assert_eq!(resp.status(), StatusCode::OK);
-    })
-    .await;
+        body["gp"][member] = value;
+        let resp = api.post_json("/v1/fields", &body).await;
+        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
+    }
+    api.assert_healthy().await;
+    // The edges of the ranges keep every computation finite.
+    let mut body = test_field(true);
+    body["gp"] = json!({"outputscale": 1e-12, "lengthscales": [1e-12, 1e12], "nugget": 0.0});
+    let (id, _) = api.create_field(&body).await;
+    let some = json!([
+        reading("a", 0, 1, "static"),
+        reading("b", 1, 2, "static"),
+        reading("c", 2, 5, "mobile"),
+        reading("d", 3, 3, "static"),
+    ]);
+    api.ingest(&id, some).await;
+    let resp = api
+        .post_json(&format!("/v1/fields/{id}/predict"), &json!({}))
+        .await;
+    let predicted = api.json_ok(resp).await;
+    for p in predicted["predictions"].as_array().unwrap() {
+        assert!(p["mean"].as_f64().unwrap().is_finite(), "{p}");
+        assert!(p["variance"].as_f64().unwrap() >= 0.0, "{p}");
+    }
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{id}/plan"),
+            &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 1}),
+        )
+        .await;
+    let plan = api.json_ok(resp).await;
+    assert!(plan["score"].as_f64().unwrap().is_finite());
+    let resp = api.get(&format!("/v1/fields/{id}/map.svg")).await;
+    assert_eq!(resp.status(), StatusCode::OK);
 }
 
 /// An edit of a create-field body.
 type Edit = fn(&mut Value);
 
-async fn control_characters_are_refused(backend: crate::helpers::Backend) {
+async fn control_characters_are_refused(backend: Backend) {
     with_database(backend, |db| async move {
         let server = ChildServer::spawn(&db, &[]);
         let api = server.api();
@@ -384,7 +361,7 @@ async fn control_characters_are_refused(backend: crate::helpers::Backend) {
             )
             .await;
         api.json_ok(resp).await;
-        healthy(&api).await;
+        api.assert_healthy().await;
     })
     .await;
 }
@@ -394,27 +371,17 @@ backend_tests!(control_characters_are_refused);
 /// A field of `columns` x `ranges` plots (features column, range) with given hyperparameters,
 /// and static readings of every `every`-th plot.
 async fn big_field(api: &Api, columns: usize, ranges: usize, every: usize) -> String {
-    let mut plots = Vec::new();
+    let mut body = rows_ranges_field("big", columns, ranges, 10, |_, _| false);
+    body["gp"] = json!({"outputscale": 1.0, "lengthscales": [3.0, 5.0], "nugget": 0.01});
     let mut readings = Vec::new();
     for c in 0..columns {
         for r in 1..=ranges {
-            let id = format!("c{c}r{r}");
-            plots.push(json!({"id": id, "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64]}));
             if (c * ranges + r).is_multiple_of(every) {
                 let value = 10.0 + (c as f64 * 0.3).sin() + 0.05 * r as f64;
-                readings.push(json!({"plot_id": id, "kind": "static", "value": value}));
+                readings.push(json!({"plot_id": plot_id(c, r), "kind": "static", "value": value}));
             }
         }
     }
-    let body = json!({
-        "name": "big",
-        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": 10}},
-        "features": ["column", "range"],
-        "plots": plots,
-        "noise": {"static_std": 0.5, "mobile_std": 2.5},
-        "gp": {"outputscale": 1.0, "lengthscales": [3.0, 5.0], "nugget": 0.01},
-    });
     let (id, _) = api.create_field(&body).await;
     for chunk in readings.chunks(5000) {
         api.ingest(&id, Value::Array(chunk.to_vec())).await;
@@ -424,161 +391,148 @@ async fn big_field(api: &Api, columns: usize, ranges: usize, every: usize) -> St
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_plan_is_bounded_by_its_time_limit_in_every_phase() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(&db, &[]);
-        let api = server.api();
-        // 4,000 plots, 800 readings: greedy, covariance and tables alone outlast the limit.
-        let id = big_field(&api, 40, 100, 5).await;
-        let path = format!("/v1/fields/{id}/plan");
-        // Catch the session up first, so the timings below are the plan's alone.
-        let resp = api
-            .post_json(
-                &format!("/v1/fields/{id}/predict"),
-                &json!({"plot_ids": ["c0r1"]}),
-            )
-            .await;
-        api.json_ok(resp).await;
-        // Few readings: the greedy selection is quick and the segmented legs run out instead.
-        let sparse = big_field(&api, 40, 100, 50).await;
-        let resp = api
-            .post_json(
-                &format!("/v1/fields/{sparse}/predict"),
-                &json!({"plot_ids": ["c0r1"]}),
-            )
-            .await;
-        api.json_ok(resp).await;
-        let sparse_path = format!("/v1/fields/{sparse}/plan");
-        let cases = [
-            ("segmented", 32, 400u64, &path),
-            ("auto", 32, 400, &path),
-            ("segmented", 32, 1000, &sparse_path),
-            ("auto", 32, 1000, &sparse_path),
-            ("auto", 6, 1000, &sparse_path),
-        ];
-        for (planner, p, limit_ms, path) in cases {
-            let body = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": p, "slack": 30,
-                "planner": planner, "time_limit_ms": limit_ms});
-            let started = Instant::now();
-            let resp = api.post_json(path, &body).await;
-            let elapsed = started.elapsed();
-            let status = resp.status();
-            let text = resp.text().await.unwrap();
-            // Generous for a loaded 2-core CI machine; the plan's own grace is max(T / 12, 80 ms).
-            assert!(
-                elapsed < Duration::from_millis(limit_ms + 500),
-                "{planner}: answered after {elapsed:?} with {status}: {text}"
-            );
-            let body: Value = serde_json::from_str(&text).unwrap();
-            match status {
-                // A search cut by the limit answers its best path, saying so. Judged by the
-                // planner's own clock (the round trip adds HTTP and scheduling time), with a margin
-                // for the last expansions after the deadline check.
-                StatusCode::OK
-                    if body["elapsed_ms"].as_f64().unwrap() >= (limit_ms + 50) as f64 =>
-                {
-                    assert_eq!(body["complete"], json!(false), "{body}")
-                }
-                StatusCode::OK => {}
-                StatusCode::UNPROCESSABLE_ENTITY => {
-                    assert_eq!(body["type"], "urn:phenoplan:problem:time-limit", "{body}");
-                    assert_eq!(body["pointer"], "/time_limit_ms", "{body}");
-                }
-                other => panic!("{planner}: unexpected {other}: {body}"),
-            }
-        }
-        // The field is free right after.
+    let server = ChildServer::on_fresh_sqlite(&[]);
+    let api = server.api();
+    // 4,000 plots, 800 readings: greedy, covariance and tables alone outlast the limit.
+    let id = big_field(&api, 40, 100, 5).await;
+    let path = format!("/v1/fields/{id}/plan");
+    // Catch the session up first, so the timings below are the plan's alone.
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"plot_ids": ["c0r1"]}),
+        )
+        .await;
+    api.json_ok(resp).await;
+    // Few readings: the greedy selection is quick and the segmented legs run out instead.
+    let sparse = big_field(&api, 40, 100, 50).await;
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{sparse}/predict"),
+            &json!({"plot_ids": ["c0r1"]}),
+        )
+        .await;
+    api.json_ok(resp).await;
+    let sparse_path = format!("/v1/fields/{sparse}/plan");
+    let cases = [
+        ("segmented", 32, 400u64, &path),
+        ("auto", 32, 400, &path),
+        ("segmented", 32, 1000, &sparse_path),
+        ("auto", 32, 1000, &sparse_path),
+        ("auto", 6, 1000, &sparse_path),
+    ];
+    for (planner, p, limit_ms, path) in cases {
+        let body = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": p, "slack": 30,
+            "planner": planner, "time_limit_ms": limit_ms});
         let started = Instant::now();
-        let resp = api
-            .post_json(
-                &format!("/v1/fields/{id}/predict"),
-                &json!({"plot_ids": ["c0r1"]}),
-            )
-            .await;
-        api.json_ok(resp).await;
-        assert!(started.elapsed() < Duration::from_secs(5));
-        healthy(&api).await;
-    })
-    .await;
+        let resp = api.post_json(path, &body).await;
+        let elapsed = started.elapsed();
+        let status = resp.status();
+        let text = resp.text().await.unwrap();
+        // Generous for a loaded 2-core CI machine; the plan's own grace is max(T / 12, 80 ms).
+        assert!(
+            elapsed < Duration::from_millis(limit_ms + 500),
+            "{planner}: answered after {elapsed:?} with {status}: {text}"
+        );
+        let body: Value = serde_json::from_str(&text).unwrap();
+        match status {
+            // A search cut by the limit answers its best path, saying so. Judged by the
+            // planner's own clock (the round trip adds HTTP and scheduling time), with a margin
+            // for the last expansions after the deadline check.
+            StatusCode::OK if body["elapsed_ms"].as_f64().unwrap() >= (limit_ms + 50) as f64 => {
+                assert_eq!(body["complete"], json!(false), "{body}")
+            }
+            StatusCode::OK => {}
+            StatusCode::UNPROCESSABLE_ENTITY => {
+                assert_eq!(body["type"], "urn:phenoplan:problem:time-limit", "{body}");
+                assert_eq!(body["pointer"], "/time_limit_ms", "{body}");
+            }
+            other => panic!("{planner}: unexpected {other}: {body}"),
+        }
+    }
+    // The field is free right after.
+    let started = Instant::now();
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"plot_ids": ["c0r1"]}),
+        )
+        .await;
+    api.json_ok(resp).await;
+    assert!(started.elapsed() < Duration::from_secs(5));
+    api.assert_healthy().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_timed_out_fit_stops_and_releases_the_field() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(
-            &db,
-            &["--request-timeout-ms", "1500", "--max-plan-time-ms", "1000"],
-        );
-        let api = server.api();
-        // 600 observations, 20 restarts of up to 5,000 iterations: minutes of work unbounded.
-        let id = big_field(&api, 30, 100, 5).await;
-        let started = Instant::now();
-        let resp = api
-            .post_json(
-                &format!("/v1/fields/{id}/fit"),
-                &json!({"restarts": 20, "max_iterations": 5000}),
-            )
-            .await;
-        let elapsed = started.elapsed();
-        assert_problem(resp, StatusCode::REQUEST_TIMEOUT, None).await;
-        assert!(elapsed < Duration::from_secs(5), "408 after {elapsed:?}");
-        // The fit was stopped: the field answers a predict at once, not after the fit.
-        let started = Instant::now();
-        let resp = api
-            .post_json(
-                &format!("/v1/fields/{id}/predict"),
-                &json!({"plot_ids": ["c1r1"]}),
-            )
-            .await;
-        api.json_ok(resp).await;
-        let waited = started.elapsed();
-        assert!(
-            waited < Duration::from_millis(1000),
-            "predict waited {waited:?}"
-        );
-        // Nothing was stored by the cut fit.
-        let field = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
-        assert_eq!(field["fit_count"], json!(0));
-        healthy(&api).await;
-    })
-    .await;
+    let server = ChildServer::on_fresh_sqlite(&[
+        "--request-timeout-ms",
+        "1500",
+        "--max-plan-time-ms",
+        "1000",
+    ]);
+    let api = server.api();
+    // 600 observations, 20 restarts of up to 5,000 iterations: minutes of work unbounded.
+    let id = big_field(&api, 30, 100, 5).await;
+    let started = Instant::now();
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{id}/fit"),
+            &json!({"restarts": 20, "max_iterations": 5000}),
+        )
+        .await;
+    let elapsed = started.elapsed();
+    assert_problem(resp, StatusCode::REQUEST_TIMEOUT, None).await;
+    assert!(elapsed < Duration::from_secs(5), "408 after {elapsed:?}");
+    // The fit was stopped: the field answers a predict at once, not after the fit.
+    let started = Instant::now();
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"plot_ids": ["c1r1"]}),
+        )
+        .await;
+    api.json_ok(resp).await;
+    let waited = started.elapsed();
+    assert!(
+        waited < Duration::from_millis(1000),
+        "predict waited {waited:?}"
+    );
+    // Nothing was stored by the cut fit.
+    let field = api.field(&id).await;
+    assert_eq!(field["fit_count"], json!(0));
+    api.assert_healthy().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_client_that_goes_away_cancels_its_work() {
-    with_database(crate::helpers::Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(&db, &[]);
-        let api = server.api();
-        let id = big_field(&api, 30, 100, 5).await;
-        // Minutes of fitting, abandoned by the client after 500 ms.
-        let impatient = reqwest::Client::builder()
-            .timeout(Duration::from_millis(500))
-            .no_proxy()
-            .build()
-            .unwrap();
-        let gone = impatient
-            .post(api.url(&format!("/v1/fields/{id}/fit")))
-            .json(&json!({"restarts": 20, "max_iterations": 5000}))
-            .send()
-            .await;
-        assert!(gone.is_err_and(|e| e.is_timeout()));
-        // The server noticed, stopped the fit and released the field.
-        let started = Instant::now();
-        let resp = api
-            .post_json(
-                &format!("/v1/fields/{id}/predict"),
-                &json!({"plot_ids": ["c1r1"]}),
-            )
-            .await;
-        api.json_ok(resp).await;
-        let waited = started.elapsed();
-        assert!(waited < Duration::from_secs(2), "predict waited {waited:?}");
-        let field = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
-        assert_eq!(field["fit_count"], json!(0));
-        healthy(&api).await;
-    })
-    .await;
+    let server = ChildServer::on_fresh_sqlite(&[]);
+    let api = server.api();
+    let id = big_field(&api, 30, 100, 5).await;
+    // Minutes of fitting, abandoned by the client after 500 ms.
+    let impatient = reqwest::Client::builder()
+        .timeout(Duration::from_millis(500))
+        .no_proxy()
+        .build()
+        .unwrap();
+    let gone = impatient
+        .post(api.url(&format!("/v1/fields/{id}/fit")))
+        .json(&json!({"restarts": 20, "max_iterations": 5000}))
+        .send()
+        .await;
+    assert!(gone.is_err_and(|e| e.is_timeout()));
+    // The server noticed, stopped the fit and released the field.
+    let started = Instant::now();
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"plot_ids": ["c1r1"]}),
+        )
+        .await;
+    api.json_ok(resp).await;
+    let waited = started.elapsed();
+    assert!(waited < Duration::from_secs(2), "predict waited {waited:?}");
+    let field = api.field(&id).await;
+    assert_eq!(field["fit_count"], json!(0));
+    api.assert_healthy().await;
 }

@@ -10,9 +10,7 @@ use std::time::{Duration, Instant};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use crate::helpers::{
-    Api, Backend, ChildServer, grid_field, grid_readings, reading, test_field, with_database,
-};
+use crate::helpers::{Api, ChildServer, grid_field, grid_readings, reading, test_field};
 
 const SOAK: Duration = Duration::from_secs(60);
 const CACHE_BYTES: u64 = 64 << 20;
@@ -147,88 +145,109 @@ async fn reader_client(api: Api, fields: Vec<String>, deadline: Instant, shared:
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn soak_heavy_and_small_requests_from_several_clients() {
-    with_database(Backend::Sqlite, |db| async move {
-        let server = ChildServer::spawn(
-            &db,
-            &[
-                "--max-concurrent-heavy",
-                "1",
-                "--heavy-queue-timeout-ms",
-                "1000",
-                "--cache-bytes",
-                &CACHE_BYTES.to_string(),
-            ],
-        );
-        let api = server.api();
-        let mut heavy = Vec::new();
-        for i in 0..2 {
-            let (id, _) = api.create_field(&grid_field(10, 20, true)).await;
-            api.ingest(&id, grid_readings(10, 20, &format!("seed{i}"))).await;
-            heavy.push(id);
-        }
-        let mut light = Vec::new();
-        for _ in 0..4 {
-            light.push(api.create_field(&test_field(true)).await.0);
-        }
-        let shared: Shared = Arc::default();
-        let deadline = Instant::now() + SOAK;
-        let mut tasks = Vec::new();
-        for field in &heavy {
-            for _ in 0..2 {
-                tasks.push(tokio::spawn(heavy_client(server.api(), field.clone(), deadline, shared.clone())));
-            }
-        }
-        for c in 0..3 {
-            // The heavy fields take readings too, so heavy work includes catch-ups.
-            let mut fields = light.clone();
-            fields.push(heavy[c % 2].clone());
-            tasks.push(tokio::spawn(ingest_client(server.api(), format!("ing{c}"), fields, deadline, shared.clone())));
-        }
+    let server = ChildServer::on_fresh_sqlite(&[
+        "--max-concurrent-heavy",
+        "1",
+        "--heavy-queue-timeout-ms",
+        "1000",
+        "--cache-bytes",
+        &CACHE_BYTES.to_string(),
+    ]);
+    let api = server.api();
+    let mut heavy = Vec::new();
+    for i in 0..2 {
+        let (id, _) = api.create_field(&grid_field(10, 20, true)).await;
+        api.ingest(&id, grid_readings(10, 20, &format!("seed{i}")))
+            .await;
+        heavy.push(id);
+    }
+    let mut light = Vec::new();
+    for _ in 0..4 {
+        light.push(api.create_field(&test_field(true)).await.0);
+    }
+    let shared: Shared = Arc::default();
+    let deadline = Instant::now() + SOAK;
+    let mut tasks = Vec::new();
+    for field in &heavy {
         for _ in 0..2 {
-            tasks.push(tokio::spawn(reader_client(server.api(), light.clone(), deadline, shared.clone())));
+            tasks.push(tokio::spawn(heavy_client(
+                server.api(),
+                field.clone(),
+                deadline,
+                shared.clone(),
+            )));
         }
-        let mut max_rss = 0;
-        while Instant::now() < deadline {
-            max_rss = max_rss.max(server.rss_bytes());
-            tokio::time::sleep(Duration::from_millis(250)).await;
-        }
-        for task in tasks {
-            tokio::time::timeout(Duration::from_secs(60), task)
-                .await
-                .expect("a client did not finish")
-                .expect("client task");
-        }
+    }
+    for c in 0..3 {
+        // The heavy fields take readings too, so heavy work includes catch-ups.
+        let mut fields = light.clone();
+        fields.push(heavy[c % 2].clone());
+        tasks.push(tokio::spawn(ingest_client(
+            server.api(),
+            format!("ing{c}"),
+            fields,
+            deadline,
+            shared.clone(),
+        )));
+    }
+    for _ in 0..2 {
+        tasks.push(tokio::spawn(reader_client(
+            server.api(),
+            light.clone(),
+            deadline,
+            shared.clone(),
+        )));
+    }
+    let mut max_rss = 0;
+    while Instant::now() < deadline {
         max_rss = max_rss.max(server.rss_bytes());
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    for task in tasks {
+        tokio::time::timeout(Duration::from_secs(60), task)
+            .await
+            .expect("a client did not finish")
+            .expect("client task");
+    }
+    max_rss = max_rss.max(server.rss_bytes());
 
-        let mut l = std::mem::take(&mut *log(&shared));
-        assert!(l.violations.is_empty(), "forbidden 5xx: {:?}", l.violations);
-        assert!(l.heavy_ok > 0, "no heavy request succeeded");
-        let mut small = std::mem::take(&mut l.small);
-        small.sort();
-        let p99 = small[small.len() * 99 / 100];
-        eprintln!(
-            "soak: {} small requests, p50 {:?}, p99 {p99:?}; heavy {} ok, {} refused; max RSS {} MiB",
-            small.len(),
-            small[small.len() / 2],
-            l.heavy_ok,
-            l.heavy_refused,
-            max_rss >> 20
+    let mut l = std::mem::take(&mut *log(&shared));
+    assert!(l.violations.is_empty(), "forbidden 5xx: {:?}", l.violations);
+    assert!(l.heavy_ok > 0, "no heavy request succeeded");
+    let mut small = std::mem::take(&mut l.small);
+    small.sort();
+    let p99 = small[small.len() * 99 / 100];
+    eprintln!(
+        "soak: {} small requests, p50 {:?}, p99 {p99:?}; heavy {} ok, {} refused; max RSS {} MiB",
+        small.len(),
+        small[small.len() / 2],
+        l.heavy_ok,
+        l.heavy_refused,
+        max_rss >> 20
+    );
+    assert!(
+        p99 < Duration::from_millis(100),
+        "small-request p99 {p99:?}"
+    );
+    assert!(max_rss < RSS_BOUND, "RSS {max_rss} above {RSS_BOUND}");
+    let acknowledged = std::mem::take(&mut l.acknowledged);
+    for (field, ids) in acknowledged {
+        let stored = api.all_measurements(&field, 10_000).await;
+        let stored_ids: Vec<&str> = stored
+            .iter()
+            .map(|m| m["measurement_id"].as_str().unwrap())
+            .collect();
+        let unique: HashSet<&str> = stored_ids.iter().copied().collect();
+        assert_eq!(
+            unique.len(),
+            stored_ids.len(),
+            "a reading stored twice in {field}"
         );
-        assert!(p99 < Duration::from_millis(100), "small-request p99 {p99:?}");
-        assert!(max_rss < RSS_BOUND, "RSS {max_rss} above {RSS_BOUND}");
-        let acknowledged = std::mem::take(&mut l.acknowledged);
-        for (field, ids) in acknowledged {
-            let stored = api.all_measurements(&field, 10_000).await;
-            let stored_ids: Vec<&str> = stored
-                .iter()
-                .map(|m| m["measurement_id"].as_str().unwrap())
-                .collect();
-            let unique: HashSet<&str> = stored_ids.iter().copied().collect();
-            assert_eq!(unique.len(), stored_ids.len(), "a reading stored twice in {field}");
-            for id in &ids {
-                assert!(unique.contains(id.as_str()), "acknowledged reading {id} missing in {field}");
-            }
+        for id in &ids {
+            assert!(
+                unique.contains(id.as_str()),
+                "acknowledged reading {id} missing in {field}"
+            );
         }
-    })
-    .await;
+    }
 }
