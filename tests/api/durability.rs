@@ -37,9 +37,7 @@ async fn restart_keeps_every_reading(backend: Backend) {
         let after = api.all_measurements(&id, 7).await;
         assert_eq!(after, before);
         assert_eq!(after.len(), 50);
-        let field = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
+        let field = api.field(&id).await;
         assert_eq!(field["version"], 5);
         app.stop().await;
     })

@@ -31,9 +31,7 @@ async fn create_read_list_delete(backend: Backend) {
         assert_eq!(plots[3]["cell"], json!([5, 0]));
         assert_eq!(plots[RANGES]["cell"], json!([1, 2]));
 
-        let got = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
+        let got = api.field(&id).await;
         assert_eq!(got, created);
 
         let (id2, _) = api.create_field(&test_field(false)).await;
@@ -75,9 +73,7 @@ async fn field_without_gp_says_it_is_not_fitted(backend: Backend) {
         let (id, created) = api.create_field(&test_field(false)).await;
         assert_eq!(created["fitted"], false);
         assert!(created["gp"].is_null());
-        let got = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
+        let got = api.field(&id).await;
         assert_eq!(got["fitted"], false);
         app.stop().await;
     })

@@ -43,7 +43,7 @@ async fn ingest_is_idempotent_and_paged_in_storage_order(backend: Backend) {
         assert_eq!(page["measurements"].as_array().unwrap().len(), 5);
         assert!(page["next"].is_null());
 
-        let field = api.json_ok(api.get(&format!("/v1/fields/{id}")).await).await;
+        let field = api.field(&id).await;
         assert_eq!(field["version"], 3);
         assert_eq!(field["measurement_count"], 5);
         app.stop().await;
@@ -80,9 +80,7 @@ async fn a_bad_reading_stores_nothing(backend: Backend) {
         .await;
         assert!(problem["detail"].as_str().unwrap().contains("nope"));
         assert!(api.all_measurements(&id, 100).await.is_empty());
-        let field = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
+        let field = api.field(&id).await;
         assert_eq!(field["version"], 0);
         app.stop().await;
     })

@@ -192,9 +192,7 @@ async fn full_loop(backend: Backend) {
             .get(&format!("/v1/fields/{id}/map.svg?layer=height"))
             .await;
         assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/layer")).await;
-        let field = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
+        let field = api.field(&id).await;
         assert_eq!(field["plan_count"], 2);
         app.stop().await;
     })
@@ -245,9 +243,7 @@ async fn unfitted_field_fits_then_plans(backend: Backend) {
         );
         assert_eq!(fit["hyperparameters"]["nugget"], 0.001);
         assert_eq!(fit["version"], 2);
-        let field = api
-            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
-            .await;
+        let field = api.field(&id).await;
         assert_eq!(field["fitted"], true);
         assert_eq!(field["gp"], fit["hyperparameters"]);
         let planned = plan(&api, &id, pose.clone()).await;
@@ -338,22 +334,10 @@ async fn plan_limits_and_errors(backend: Backend) {
         }
         // If-Match: only against the version the client has seen.
         let resp = api
-            .client
-            .post(api.url(&path))
-            .header("if-match", "\"7\"")
-            .json(&with(json!({})))
-            .send()
-            .await
-            .unwrap();
+            .post_json_if_match(&path, &with(json!({})), "\"7\"")
+            .await;
         assert_problem(resp, StatusCode::PRECONDITION_FAILED, None).await;
-        let resp = api
-            .client
-            .post(api.url(&path))
-            .header("if-match", "0")
-            .json(&with(json!({})))
-            .send()
-            .await
-            .unwrap();
+        let resp = api.post_json_if_match(&path, &with(json!({})), "0").await;
         assert_eq!(resp.status(), StatusCode::OK);
         let resp = api
             .post_json("/v1/fields/nope/plan", &with(json!({})))

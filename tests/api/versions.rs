@@ -23,16 +23,6 @@ fn etag(resp: &reqwest::Response) -> String {
         .to_string()
 }
 
-async fn post_if_match(api: &Api, path: &str, body: &Value, if_match: &str) -> reqwest::Response {
-    api.client
-        .post(api.url(path))
-        .header("if-match", if_match)
-        .json(body)
-        .send()
-        .await
-        .expect("POST")
-}
-
 async fn etags_name_the_version_and_if_match_takes_them_back(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
@@ -56,23 +46,27 @@ async fn etags_name_the_version_and_if_match_takes_them_back(backend: Backend) {
         let plan_path = format!("/v1/fields/{id}/plan");
         let pose = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 2});
         for if_match in [tag.as_str(), "1", "W/\"1\"", "*"] {
-            let resp = post_if_match(&api, &plan_path, &pose, if_match).await;
+            let resp = api.post_json_if_match(&plan_path, &pose, if_match).await;
             assert_eq!(resp.status(), StatusCode::OK, "If-Match: {if_match}");
             assert_eq!(etag(&resp), tag);
         }
-        let resp = post_if_match(&api, &plan_path, &pose, "\"0\"").await;
+        let resp = api.post_json_if_match(&plan_path, &pose, "\"0\"").await;
         assert_problem(resp, StatusCode::PRECONDITION_FAILED, None).await;
-        let resp = post_if_match(&api, &plan_path, &pose, "\"v1\"").await;
+        let resp = api.post_json_if_match(&plan_path, &pose, "\"v1\"").await;
         let p = assert_problem(resp, StatusCode::BAD_REQUEST, None).await;
         assert_eq!(p["type"], "urn:phenoplan:problem:bad-if-match");
 
         let predict_path = format!("/v1/fields/{id}/predict");
-        let resp = post_if_match(&api, &predict_path, &json!({}), &tag).await;
+        let resp = api
+            .post_json_if_match(&predict_path, &json!({}), &tag)
+            .await;
         assert_eq!(resp.status(), StatusCode::OK);
         assert_eq!(etag(&resp), tag);
         let body: Value = resp.json().await.unwrap();
         assert!(body.get("mae").is_none(), "no truth, no mae: {body}");
-        let resp = post_if_match(&api, &predict_path, &json!({}), "\"7\"").await;
+        let resp = api
+            .post_json_if_match(&predict_path, &json!({}), "\"7\"")
+            .await;
         assert_problem(resp, StatusCode::PRECONDITION_FAILED, None).await;
 
         let resp = api
