@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use clap::Parser;
-use phenoplan::sim::{DemoFieldArgs, SimulateArgs, run_demo_field, run_simulate};
+use phenoplan::sim::{DemoFieldArgs, SimulateArgs, SimulateReport, run_demo_field, run_simulate};
 
 fn demo_csv() -> PathBuf {
     let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/data/demo_field.csv"));
@@ -84,12 +84,34 @@ fn check_files(out: &Path, settings: usize, sims: usize, distance: usize) -> Vec
         .collect()
 }
 
+/// Runs `simulate` with `extra` (and `--data` when given, else the embedded sorghum table) into
+/// a fresh temp dir; returns the dir and the report.
+fn simulate(data: Option<&Path>, extra: &[&str]) -> (tempfile::TempDir, SimulateReport) {
+    let out = tempfile::tempdir().expect("temp dir");
+    let report = run_simulate(&args(data, out.path(), extra)).expect("simulation runs");
+    (out, report)
+}
+
+/// [`simulate`] on the demo field (alley every 5 ranges, 20 test plots, one fit restart).
+fn simulate_demo(extra: &[&str]) -> (tempfile::TempDir, SimulateReport) {
+    let demo: Vec<&str> = [
+        "--alley-every",
+        "5",
+        "--test-plots",
+        "20",
+        "--fit-restarts",
+        "1",
+    ]
+    .into_iter()
+    .chain(extra.iter().copied())
+    .collect();
+    simulate(Some(&demo_csv()), &demo)
+}
+
 #[test]
 fn sorghum_strategies_maxent_beats_naive() {
-    let out = tempfile::tempdir().expect("temp dir");
-    let a = args(
+    let (out, report) = simulate(
         None,
-        out.path(),
         &[
             "--experiment",
             "strategies",
@@ -101,7 +123,6 @@ fn sorghum_strategies_maxent_beats_naive() {
             "2",
         ],
     );
-    let report = run_simulate(&a).expect("simulation runs");
     assert_eq!(report.plots, 347);
     let means = check_files(out.path(), 5, 2, 60);
     let mae = |name: &str| {
@@ -128,26 +149,7 @@ fn sorghum_strategies_maxent_beats_naive() {
 
 #[test]
 fn demo_field_noise_ratio_and_slack() {
-    let out = tempfile::tempdir().expect("temp dir");
-    let a = args(
-        Some(&demo_csv()),
-        out.path(),
-        &[
-            "--experiment",
-            "all",
-            "--sims",
-            "2",
-            "--distance",
-            "45",
-            "--alley-every",
-            "5",
-            "--test-plots",
-            "20",
-            "--fit-restarts",
-            "1",
-        ],
-    );
-    let report = run_simulate(&a).expect("simulation runs");
+    let (out, report) = simulate_demo(&["--experiment", "all", "--sims", "2", "--distance", "45"]);
     assert_eq!(report.plots, 200);
     let means = check_files(out.path(), 5 + 4 + 4, 2, 45);
     // max_entropy, k=5 and slack=0 are one setting simulated once.
@@ -165,30 +167,18 @@ fn demo_field_noise_ratio_and_slack() {
 #[test]
 fn one_seed_gives_identical_files_whatever_the_threads() {
     let run = |threads: &str, seed: &str| {
-        let out = tempfile::tempdir().expect("temp dir");
-        let a = args(
-            Some(&demo_csv()),
-            out.path(),
-            &[
-                "--experiment",
-                "strategies",
-                "--sims",
-                "2",
-                "--distance",
-                "20",
-                "--fit-restarts",
-                "1",
-                "--alley-every",
-                "5",
-                "--test-plots",
-                "20",
-                "--threads",
-                threads,
-                "--seed",
-                seed,
-            ],
-        );
-        run_simulate(&a).expect("simulation runs");
+        let (out, _) = simulate_demo(&[
+            "--experiment",
+            "strategies",
+            "--sims",
+            "2",
+            "--distance",
+            "20",
+            "--threads",
+            threads,
+            "--seed",
+            seed,
+        ]);
         ["curves.csv", "summary.csv", "curves.svg"].map(|f| read(&out.path().join(f)))
     };
     let first = run("1", "7");
