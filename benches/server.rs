@@ -10,7 +10,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use phenoplan::http::{AppState, Limits, router};
+use phenoplan::http::{AppState, Limits};
 use serde_json::{Value, json};
 
 const PLOT_COLUMNS: usize = 15;
@@ -159,7 +159,12 @@ async fn run() {
     let state = AppState::new(store, Limits::default(), None);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
-    let server = tokio::spawn(async move { axum::serve(listener, router(state)).await });
+    // The library's own serving loop (connection limits and timeouts, graceful shutdown), as
+    // `phenoplan serve` runs it, stopped by `stop` instead of a signal.
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(phenoplan::http::run(listener, state, async {
+        let _ = stopped.await;
+    }));
     let client = reqwest::Client::builder().no_proxy().build().unwrap();
     println!("phenoplan server benchmark on {base} (SQLite file, WAL, synchronous=FULL)");
 
@@ -227,7 +232,12 @@ async fn run() {
         );
         report("  of which in the planner (elapsed_ms)", planner_ms, wall);
     }
-    server.abort();
+    drop(client);
+    let _ = stop.send(());
+    server
+        .await
+        .expect("server task")
+        .expect("the server shuts down");
 }
 
 fn main() {
