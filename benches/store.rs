@@ -55,6 +55,7 @@ async fn field(store: &dyn Store) {
             id: Some("bench".into()),
             name: "bench".into(),
             config_json: "{}".into(),
+            config_format: 2,
             hyperparameters_json: None,
             plot_count: 40,
         })

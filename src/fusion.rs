@@ -1,6 +1,9 @@
-//! Per-plot fusion of repeated static and mobile readings into one GP observation per plot
-//! (DESIGN.md section 4). Owns the fusion formulas only; it does not decide which readings are
-//! accepted (the session refuses bad input before fusing) and knows nothing of the GP.
+//! Readings and their per-plot fusion into one GP observation per plot (DESIGN.md section 4).
+//!
+//! Owns the one rule set a reading must pass to be accepted ([`check_value`], [`check_std`],
+//! [`check_label`], with [`MAX_ABS_VALUE`] and [`MAX_ID_LEN`]; the kind is typed as
+//! [`MeasurementKind`]), used alike by the HTTP edge, the session and the store, and the fusion
+//! formulas. Knows nothing of the GP, of HTTP or of SQL.
 //!
 //! `precision` (default): var = 1 / sum(1/sigma_i^2), value = var * sum(y_i / sigma_i^2), so
 //! repeats shrink the variance (DESIGN.md 4, **fix**). `paper`: mean of each kind, then the
@@ -23,6 +26,7 @@ use serde::{Deserialize, Serialize};
     Ord,
     Serialize,
     Deserialize,
+    // Only while `plan::PlannedObservation` (an engine type) still derives a schema.
     utoipa::ToSchema,
 )]
 #[serde(rename_all = "snake_case")]
@@ -63,8 +67,105 @@ impl std::str::FromStr for MeasurementKind {
     }
 }
 
+/// Largest magnitude accepted for a reading's value or std (and for plot features, noise and a
+/// fixed GP mean): beyond it squares overflow in the GP, and no phenotype is measured in such
+/// units.
+pub const MAX_ABS_VALUE: f64 = 1e12;
+/// Longest accepted id, name or timestamp string, in characters.
+pub const MAX_ID_LEN: usize = 200;
+
+/// The member of a reading a rule is about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReadingMember {
+    PlotId,
+    Value,
+    Std,
+    MeasurementId,
+    RobotId,
+    MeasuredAt,
+}
+
+impl ReadingMember {
+    /// The member's name (as the API and the store spell it).
+    pub fn name(self) -> &'static str {
+        match self {
+            ReadingMember::PlotId => "plot_id",
+            ReadingMember::Value => "value",
+            ReadingMember::Std => "std",
+            ReadingMember::MeasurementId => "measurement_id",
+            ReadingMember::RobotId => "robot_id",
+            ReadingMember::MeasuredAt => "measured_at",
+        }
+    }
+}
+
+/// Why a reading is refused: the member and a reason for the client.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{reason}")]
+pub struct ReadingProblem {
+    pub member: ReadingMember,
+    pub reason: String,
+}
+
+/// True when `s` holds a control character (NUL, newline, DEL, ...): never valid in an id or a
+/// name (PostgreSQL cannot store NUL in text, and logs would be forged by newlines).
+pub fn has_control(s: &str) -> bool {
+    s.chars().any(char::is_control)
+}
+
+/// True for an acceptable id or label: 1 to [`MAX_ID_LEN`] characters, no control character.
+pub fn is_label(s: &str) -> bool {
+    !s.is_empty() && s.chars().count() <= MAX_ID_LEN && !has_control(s)
+}
+
+/// A reading's value: finite, of magnitude at most [`MAX_ABS_VALUE`].
+pub fn check_value(value: f64) -> Result<(), ReadingProblem> {
+    if value.is_finite() && value.abs() <= MAX_ABS_VALUE {
+        return Ok(());
+    }
+    Err(ReadingProblem {
+        member: ReadingMember::Value,
+        reason: format!(
+            "value {value} is not a finite number of magnitude at most {MAX_ABS_VALUE:e}"
+        ),
+    })
+}
+
+/// A reading's own standard deviation, when it gives one: finite, > 0, at most
+/// [`MAX_ABS_VALUE`].
+pub fn check_std(std: Option<f64>) -> Result<(), ReadingProblem> {
+    match std {
+        Some(s) if !(s.is_finite() && s > 0.0 && s <= MAX_ABS_VALUE) => Err(ReadingProblem {
+            member: ReadingMember::Std,
+            reason: format!("std {s} must be a positive finite number"),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// An id or timestamp string of a reading ([`is_label`]).
+pub fn check_label(member: ReadingMember, s: &str) -> Result<(), ReadingProblem> {
+    if is_label(s) {
+        return Ok(());
+    }
+    let name = member.name();
+    Err(ReadingProblem {
+        member,
+        reason: format!(
+            "{name} must be 1 to {MAX_ID_LEN} characters long without control characters, got {}",
+            s.chars().count()
+        ),
+    })
+}
+
+/// Value and std of a reading ([`check_value`], [`check_std`]).
+pub fn check_measure(value: f64, std: Option<f64>) -> Result<(), ReadingProblem> {
+    check_value(value)?;
+    check_std(std)
+}
+
 /// Which fusion formula to use.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FusionMode {
     #[default]
@@ -73,7 +174,7 @@ pub enum FusionMode {
 }
 
 /// The field's default reading noise (standard deviations) per measurement kind.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseModel {
     pub static_std: f64,
     pub mobile_std: f64,

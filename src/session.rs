@@ -1,7 +1,10 @@
-//! One field's live state: layout, plots, readings, fused data, the GP and the planner.
+//! One field's model and live state: its configuration ([`FieldConfig`], the one field model,
+//! validated by one rule set in `validate.rs`, stored as its serde JSON under
+//! [`FieldConfig::FORMAT`]), layout, plots, readings, fused data, the GP and the planner.
 //!
 //! Owns the in-memory model of a field and nothing else: it does no I/O and knows nothing of HTTP
-//! or SQL, so the server and the simulator drive exactly the same code. The store is the source of
+//! or SQL (errors carry a typed [`ConfigLocation`] or [`ReadingMember`], which the server renders
+//! as JSON pointers), so the server and the simulator drive exactly the same code. The store is the source of
 //! truth; a session is rebuilt by replaying the stored readings into [`FieldSession::apply_readings`].
 //!
 //! Invariant: `gp` (when present) holds exactly one observation per non-holdout plot that has
@@ -12,8 +15,11 @@ use std::collections::HashMap;
 use faer::Mat;
 use serde::{Deserialize, Serialize};
 
-use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec};
-use crate::fusion::{FusedObservation, FusionMode, NoiseModel, Reading, fuse_measurements};
+use crate::field::{Cell, Field, FieldError, LayoutSpec};
+use crate::fusion::{
+    FusedObservation, FusionMode, NoiseModel, Reading, ReadingMember, ReadingProblem,
+    check_measure, fuse_measurements,
+};
 use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
 use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, plan_next_within};
 use crate::work::{Interrupted, WorkBudget};
@@ -29,7 +35,7 @@ pub struct PlotSpec {
 }
 
 /// GP hyperparameters as a field stores them.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GpConfig {
     pub outputscale: f64,
     pub lengthscales: Vec<f64>,
@@ -50,7 +56,8 @@ impl GpConfig {
     }
 }
 
-/// Everything that defines a field, as stored and replayed.
+/// Everything that defines a field, as stored and replayed: the one field model. Built by
+/// [`FieldConfig::validate`]; stored as its serde JSON under [`FieldConfig::FORMAT`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldConfig {
     pub name: String,
@@ -64,6 +71,34 @@ pub struct FieldConfig {
     pub fusion: FusionMode,
 }
 
+impl FieldConfig {
+    /// The format tag of [`FieldConfig::to_stored_json`]. Format 1 was the same members plus a
+    /// `grid` size (derived from the layout, so ignored on reading).
+    pub const FORMAT: i64 = 2;
+
+    /// The JSON a field's configuration is stored as (format [`FieldConfig::FORMAT`]).
+    pub fn to_stored_json(&self) -> Result<String, serde_json::Error> {
+        serde_json::to_string(self)
+    }
+
+    /// Reads a stored configuration of format 1 or 2.
+    pub fn from_stored_json(format: i64, json: &str) -> Result<Self, StoredConfigError> {
+        match format {
+            1 | Self::FORMAT => serde_json::from_str(json).map_err(StoredConfigError::Parse),
+            other => Err(StoredConfigError::UnknownFormat(other)),
+        }
+    }
+}
+
+/// Why a stored configuration cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum StoredConfigError {
+    #[error("unknown configuration format {0}")]
+    UnknownFormat(i64),
+    #[error("the configuration does not parse: {0}")]
+    Parse(serde_json::Error),
+}
+
 /// The posterior of one plot's latent phenotype.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Prediction {
@@ -74,22 +109,24 @@ pub struct Prediction {
 
 /// Why a session could not be built or could not answer.
 ///
-/// Each variant knows the JSON pointer of the offending input ([`SessionError::pointer`]), relative
-/// to the create-field body or to the measurement batch.
+/// Errors about the input say where it lies: a [`ConfigLocation`] in the field's configuration,
+/// or a reading's index and [`ReadingMember`].
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
-    #[error("invalid {what}: {reason}")]
-    InvalidConfig {
-        what: &'static str,
-        pointer: String,
-        reason: String,
+    #[error("invalid configuration: {reason}")]
+    InvalidConfig { at: ConfigLocation, reason: String },
+    /// The layout or the placement of the plots on it.
+    #[error("invalid layout or plots: {error}")]
+    Field {
+        at: ConfigLocation,
+        error: FieldError,
     },
-    #[error("invalid layout or plots: {0}")]
-    Field(#[from] FieldError),
+    #[error("{given} plots given, at most {max} allowed")]
+    TooManyPlots { given: usize, max: usize },
     #[error("reading {index}: {reason}")]
     InvalidReading {
         index: usize,
-        member: &'static str,
+        member: ReadingMember,
         reason: String,
     },
     #[error("the field has no GP hyperparameters yet: give them at creation or POST .../fit first")]
@@ -120,20 +157,6 @@ impl From<GpError> for SessionError {
     }
 }
 
-impl SessionError {
-    /// The JSON pointer of the input this error is about, when there is one.
-    pub fn pointer(&self) -> Option<String> {
-        match self {
-            SessionError::InvalidConfig { pointer, .. } => Some(pointer.clone()),
-            SessionError::InvalidReading { index, member, .. } => {
-                Some(format!("/measurements/{index}/{member}"))
-            }
-            SessionError::Field(e) => Some(field_error_pointer(e)),
-            _ => None,
-        }
-    }
-}
-
 /// One field's live model.
 #[derive(Clone, Debug)]
 pub struct FieldSession {
@@ -151,71 +174,33 @@ pub struct FieldSession {
     gp_row: Vec<Option<usize>>,
 }
 
-use validate::{check_positive, field_error_pointer, invalid, validate_gp};
+pub use validate::{
+    ConfigLimits, ConfigLocation, FieldDraft, GpMember, LayoutMember, NoiseMember, PlotDraft,
+    PlotMember, PlotPosition, RowsRangesMember,
+};
 
 impl FieldSession {
-    /// Validates the configuration and builds an empty session (no readings yet).
+    /// Validates the configuration ([`FieldConfig::validate`]) and builds an empty session (no
+    /// readings yet).
     pub fn new(config: FieldConfig) -> Result<Self, SessionError> {
-        let dims = config.features.len();
-        if dims == 0 {
-            return Err(invalid(
-                "features",
-                "/features".into(),
-                "at least one feature is needed",
-            ));
-        }
-        if config.plots.is_empty() {
-            return Err(invalid(
-                "plots",
-                "/plots".into(),
-                "a field needs at least one plot",
-            ));
-        }
-        check_positive("static_std", "/noise/static_std", config.noise.static_std)?;
-        check_positive("mobile_std", "/noise/mobile_std", config.noise.mobile_std)?;
-        if let Some(gp) = &config.gp {
-            validate_gp(gp, dims)?;
-        }
+        let (config, field) = FieldConfig::validate(config.into(), &ConfigLimits::default())?;
+        Self::from_validated(config, field)
+    }
+
+    /// The empty session of a validated configuration and the field it built.
+    fn with_field(config: FieldConfig, field: Field) -> Self {
         let n = config.plots.len();
+        let dims = config.features.len();
         let mut index = HashMap::with_capacity(n);
         let mut features = Mat::<f64>::zeros(n, dims);
         for (i, plot) in config.plots.iter().enumerate() {
-            if plot.id.is_empty() {
-                return Err(invalid(
-                    "plot id",
-                    format!("/plots/{i}/id"),
-                    "must not be empty",
-                ));
-            }
-            if index.insert(plot.id.clone(), i).is_some() {
-                return Err(invalid(
-                    "plot id",
-                    format!("/plots/{i}/id"),
-                    format!("plot id {:?} appears twice", plot.id),
-                ));
-            }
-            if plot.features.len() != dims {
-                return Err(invalid(
-                    "plot features",
-                    format!("/plots/{i}/features"),
-                    format!("expected {dims} features, got {}", plot.features.len()),
-                ));
-            }
+            index.insert(plot.id.clone(), i);
             for (d, &v) in plot.features.iter().enumerate() {
-                if !v.is_finite() {
-                    return Err(invalid(
-                        "plot feature",
-                        format!("/plots/{i}/features/{d}"),
-                        "must be finite",
-                    ));
-                }
                 features[(i, d)] = v;
             }
         }
-        let layout = FieldLayout::from_spec(&config.layout)?;
-        let field = Field::new(layout, config.plots.iter().map(|p| p.cell).collect())?;
         let holdout = config.plots.iter().map(|p| p.holdout).collect();
-        let mut session = FieldSession {
+        FieldSession {
             field,
             index,
             features,
@@ -227,7 +212,13 @@ impl FieldSession {
             gp: None,
             gp_row: vec![None; n],
             config,
-        };
+        }
+    }
+
+    /// [`FieldSession::new`] on a configuration that already passed [`FieldConfig::validate`]
+    /// (with the field it built), with its GP built when it has hyperparameters.
+    pub fn from_validated(config: FieldConfig, field: Field) -> Result<Self, SessionError> {
+        let mut session = Self::with_field(config, field);
         session.rebuild_gp()?;
         Ok(session)
     }
@@ -306,22 +297,18 @@ impl FieldSession {
     pub fn validate_readings(&self, readings: &[Reading]) -> Result<(), SessionError> {
         let n = self.plot_count();
         for (index, r) in readings.iter().enumerate() {
-            let bad = |member, reason: String| SessionError::InvalidReading {
+            let bad = |p: ReadingProblem| SessionError::InvalidReading {
                 index,
-                member,
-                reason,
+                member: p.member,
+                reason: p.reason,
             };
             if r.plot >= n {
-                return Err(bad("plot_id", format!("unknown plot index {}", r.plot)));
+                return Err(bad(ReadingProblem {
+                    member: ReadingMember::PlotId,
+                    reason: format!("unknown plot index {}", r.plot),
+                }));
             }
-            if !r.value.is_finite() {
-                return Err(bad("value", "must be a finite number".into()));
-            }
-            if let Some(s) = r.std
-                && !(s.is_finite() && s > 0.0)
-            {
-                return Err(bad("std", format!("must be a finite number > 0, got {s}")));
-            }
+            check_measure(r.value, r.std).map_err(bad)?;
         }
         Ok(())
     }
@@ -410,7 +397,7 @@ impl FieldSession {
 
     /// Replaces the hyperparameters and rebuilds the GP on the current data.
     pub fn set_gp(&mut self, gp: GpConfig) -> Result<(), SessionError> {
-        validate_gp(&gp, self.config.features.len())?;
+        gp.validate(self.config.features.len())?;
         let old = self.config.gp.replace(gp);
         if let Err(e) = self.rebuild_gp() {
             self.config.gp = old;

@@ -11,6 +11,7 @@ use std::collections::HashSet;
 use std::sync::Arc;
 
 use fixtures::{connect, new_field, reading};
+use phenoplan::session::FieldConfig;
 use phenoplan::store::{NewMeasurement, Store, StoreError};
 
 async fn create_list_get_delete(url: String) {
@@ -21,6 +22,7 @@ async fn create_list_get_delete(url: String) {
         .unwrap();
     assert_eq!(a.id, "alpha");
     assert_eq!(a.version, 0);
+    assert_eq!(a.config_format, 2, "the caller's format tag is kept");
     assert_eq!(a.plot_count, 3);
     assert_eq!((a.measurement_count, a.fit_count, a.plan_count), (0, 0, 0));
     assert!(
@@ -412,6 +414,148 @@ async fn concurrent_appends_are_gapless(url: String) {
     );
     let field = first.get_field("f").await.unwrap().unwrap();
     assert_eq!((field.version, field.measurement_count), (40, 200));
+}
+
+/// A field's configuration as the server stored it before migration 0003 (format 1: the field
+/// model's members plus the derived grid size), and its hyperparameters.
+const LEGACY_CONFIG: &str = r#"{"name":"legacy","layout":{"rows_ranges":{"plot_columns":2,"ranges":3,"alley_every":3}},"features":["row","range"],"plots":[{"id":"A1","cell":[1,0],"features":[0.0,1.0],"holdout":false},{"id":"B1","cell":[1,2],"features":[1.0,1e-12],"holdout":true}],"noise":{"static_std":0.5,"mobile_std":2.5},"gp":{"outputscale":1e24,"lengthscales":[1.0,2.0],"nugget":0.01,"mean":-3.5},"fusion":"paper","grid":{"height":5,"width":3}}"#;
+const LEGACY_GP: &str =
+    r#"{"outputscale":4.0,"lengthscales":[3.0,0.3],"nugget":0.0,"mean":"data"}"#;
+const INSERT_LEGACY: &str = "INSERT INTO fields (id, name, config, hyperparameters, plot_count) \
+                             VALUES ('legacy', 'legacy', $1, $2, 2)";
+
+/// The migrations up to 0002 (as released before the configuration got a format tag).
+fn migrator_to_0002(init: &'static str, probe: &'static str) -> sqlx::migrate::Migrator {
+    use sqlx::SqlSafeStr;
+    use sqlx::migrate::{Migration, MigrationType, Migrator};
+    let migration = |version, description: &'static str, sql: &'static str| {
+        Migration::new(
+            version,
+            description.into(),
+            MigrationType::Simple,
+            sql.into_sql_str(),
+            false,
+        )
+    };
+    Migrator::with_migrations(vec![
+        migration(1, "init", init),
+        migration(2, "store probe", probe),
+    ])
+}
+
+/// The field model `LEGACY_CONFIG` describes.
+fn legacy_model() -> FieldConfig {
+    use phenoplan::field::{LayoutSpec, RowsRangesSpec};
+    use phenoplan::fusion::{FusionMode, NoiseModel};
+    use phenoplan::gp::MeanSpec;
+    use phenoplan::session::{GpConfig, PlotSpec};
+    let plot = |id: &str, cell, features, holdout| PlotSpec {
+        id: id.into(),
+        cell,
+        features,
+        holdout,
+    };
+    FieldConfig {
+        name: "legacy".into(),
+        layout: LayoutSpec::RowsRanges(RowsRangesSpec {
+            plot_columns: 2,
+            ranges: 3,
+            alley_every: Some(3),
+            alleys_after: None,
+        }),
+        features: vec!["row".into(), "range".into()],
+        plots: vec![
+            plot("A1", (1, 0), vec![0.0, 1.0], false),
+            plot("B1", (1, 2), vec![1.0, 1e-12], true),
+        ],
+        noise: NoiseModel {
+            static_std: 0.5,
+            mobile_std: 2.5,
+        },
+        gp: Some(GpConfig {
+            outputscale: 1e24,
+            lengthscales: vec![1.0, 2.0],
+            nugget: 0.01,
+            mean: MeanSpec::Fixed(-3.5),
+        }),
+        fusion: FusionMode::Paper,
+    }
+}
+
+/// Opens (so migrates) a database holding the legacy field and reads the field back.
+async fn legacy_field_reads_back_after_migrating(url: &str) {
+    let store = connect(url).await;
+    let got = store.get_field("legacy").await.unwrap().expect("kept");
+    assert_eq!(got.config_format, FieldConfig::FORMAT);
+    let config: serde_json::Value = serde_json::from_str(&got.config_json).unwrap();
+    assert!(config.get("grid").is_none(), "{config}");
+    let model = FieldConfig::from_stored_json(got.config_format, &got.config_json).unwrap();
+    assert_eq!(model, legacy_model());
+    assert_eq!(got.hyperparameters_json.as_deref(), Some(LEGACY_GP));
+    assert_eq!((got.version, got.plot_count), (0, 2));
+    // What a new field stores is read back by the same rule.
+    let fresh = store
+        .create_field(new_field(Some("fresh"), "Fresh"))
+        .await
+        .unwrap();
+    assert_eq!(fresh.config_format, 2);
+    // Opening again applies nothing more.
+    drop(store);
+    let again = connect(url).await;
+    let still = again.get_field("legacy").await.unwrap().expect("kept");
+    assert_eq!(still.config_json, got.config_json);
+}
+
+#[tokio::test]
+async fn sqlite_migration_converts_stored_configurations() {
+    use sqlx::sqlite::{SqliteConnectOptions, SqlitePool};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("legacy.db");
+    let options = SqliteConnectOptions::new()
+        .filename(&path)
+        .create_if_missing(true);
+    let pool = SqlitePool::connect_with(options).await.unwrap();
+    migrator_to_0002(
+        include_str!("../migrations/sqlite/0001_init.sql"),
+        include_str!("../migrations/sqlite/0002_store_probe.sql"),
+    )
+    .run(&pool)
+    .await
+    .unwrap();
+    sqlx::query(INSERT_LEGACY)
+        .bind(LEGACY_CONFIG)
+        .bind(LEGACY_GP)
+        .execute(&pool)
+        .await
+        .unwrap();
+    pool.close().await;
+    legacy_field_reads_back_after_migrating(path.to_str().unwrap()).await;
+}
+
+#[tokio::test]
+async fn postgres_migration_converts_stored_configurations() {
+    let Some(db) = pg::TestDb::create().await else {
+        return;
+    };
+    db.run(|url| async move {
+        let pool = sqlx::PgPool::connect(&url).await.unwrap();
+        migrator_to_0002(
+            include_str!("../migrations/postgres/0001_init.sql"),
+            include_str!("../migrations/postgres/0002_store_probe.sql"),
+        )
+        .run(&pool)
+        .await
+        .unwrap();
+        sqlx::query(INSERT_LEGACY)
+            .bind(LEGACY_CONFIG)
+            .bind(LEGACY_GP)
+            .execute(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+        legacy_field_reads_back_after_migrating(&url).await;
+    })
+    .await;
 }
 
 macro_rules! on_both_backends {

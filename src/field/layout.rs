@@ -18,7 +18,7 @@ use super::{Cell, FieldError};
 pub const MAX_CELLS: usize = 1 << 22;
 
 /// How a client describes a layout. JSON: `{"grid": [..]}` or `{"rows_ranges": {..}}`.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LayoutSpec {
     /// One string per grid row, `.` free, `#` blocked; row 0 is the north edge.
@@ -28,7 +28,7 @@ pub enum LayoutSpec {
 }
 
 /// The standard breeding field (see the module doc for the exact cell mapping).
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RowsRangesSpec {
     /// Number of plot columns (grid width is `2 * plot_columns - 1`).
     pub plot_columns: usize,
@@ -40,6 +40,27 @@ pub struct RowsRangesSpec {
     /// Explicit alley positions: range counts after which an alley row sits (0 = before range 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub alleys_after: Option<Vec<usize>>,
+}
+
+impl LayoutSpec {
+    /// `(height, width)` of the grid this spec builds, from its numbers alone (nothing is
+    /// allocated). Meaningful for a spec [`FieldLayout::from_spec`] accepts.
+    pub fn grid_size(&self) -> (usize, usize) {
+        match self {
+            LayoutSpec::Grid(rows) => (rows.len(), rows.first().map_or(0, |r| r.chars().count())),
+            LayoutSpec::RowsRanges(rr) => {
+                let alleys = match (rr.alley_every, &rr.alleys_after) {
+                    (Some(every), None) if every > 0 => rr.ranges / every + 1,
+                    (_, Some(list)) => list.len(),
+                    _ => 0,
+                };
+                (
+                    rr.ranges.saturating_add(alleys),
+                    rr.plot_columns.saturating_mul(2).saturating_sub(1),
+                )
+            }
+        }
+    }
 }
 
 /// Geometry of a rows_ranges layout, kept for [`FieldLayout::plot_position_cell`].
@@ -294,6 +315,24 @@ mod tests {
             alley_every: every,
             alleys_after: after,
         })
+    }
+
+    #[test]
+    fn grid_size_is_the_size_of_the_built_grid() {
+        let specs = [
+            rr(3, 7, Some(3), None),
+            rr(1, 1, None, Some(vec![0, 1])),
+            rr(4, 5, None, Some(vec![])),
+            LayoutSpec::Grid(vec!["..#".into(), "...".into()]),
+        ];
+        for spec in specs {
+            let layout = FieldLayout::from_spec(&spec).unwrap();
+            assert_eq!(
+                spec.grid_size(),
+                (layout.height(), layout.width()),
+                "{spec:?}"
+            );
+        }
     }
 
     #[test]

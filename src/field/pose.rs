@@ -11,19 +11,7 @@ use serde::{Deserialize, Serialize};
 pub type Cell = (usize, usize);
 
 /// Compass heading of the robot (north = up = decreasing row).
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    Hash,
-    PartialOrd,
-    Ord,
-    Serialize,
-    Deserialize,
-    utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Heading {
     N,
     E,
@@ -80,9 +68,8 @@ impl Heading {
 }
 
 /// Where the robot is and which way it faces. JSON: `{"cell":[r,c],"heading":"S"}`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct Pose {
-    #[schema(value_type = Vec<usize>)]
     pub cell: Cell,
     pub heading: Heading,
 }

@@ -1,5 +1,7 @@
 //! Conversions between the wire types (`dto`) and the engine's types (`session`, `field`,
-//! `fusion`, `plan`, `gp`), and the mapping of engine errors to problem+json.
+//! `fusion`, `plan`, `gp`), and the mapping of engine errors to problem+json: the one place where
+//! a typed location of the domain ([`ConfigLocation`], [`ReadingMember`]) becomes a JSON pointer
+//! ([`config_pointer`], [`reading_pointer`]).
 //!
 //! Kept in one place so handlers stay "extract, call the session, map" and so a change of an
 //! engine type touches one file.
@@ -7,17 +9,21 @@
 use axum::http::StatusCode;
 
 use super::dto::{
-    CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, MeanBody, NoiseBody,
-    PlannerBody, StrategyBody,
+    CreateField, CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, LayoutBody,
+    MeanBody, NoiseBody, PlannerBody, PlotInfo, RowsRangesBody, StrategyBody,
 };
 use super::error::ApiError;
-use super::fields::layout_spec;
-use super::state::{FieldConfigJson, FieldMeta};
-use crate::field::Heading;
-use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
+use super::state::FieldMeta;
+use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
+use crate::fusion::{
+    FusionMode, MeasurementKind, NoiseModel, Reading, ReadingMember, ReadingProblem,
+};
 use crate::gp::MeanSpec;
 use crate::plan::{Criterion, PlanError, Planner, Strategy};
-use crate::session::{FieldConfig, GpConfig, PlotSpec, SessionError};
+use crate::session::{
+    ConfigLocation, FieldDraft, GpConfig, GpMember, LayoutMember, NoiseMember, PlotDraft,
+    PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError,
+};
 use crate::store::StoredMeasurement;
 
 pub fn gp_config(gp: &GpBody) -> GpConfig {
@@ -44,40 +50,135 @@ pub fn gp_body(gp: &GpConfig) -> GpBody {
     }
 }
 
-pub fn noise_model(noise: &NoiseBody) -> NoiseModel {
-    NoiseModel {
+pub fn noise_body(noise: &NoiseModel) -> NoiseBody {
+    NoiseBody {
         static_std: noise.static_std,
         mobile_std: noise.mobile_std,
     }
 }
 
-pub fn fusion_mode(fusion: FusionBody) -> FusionMode {
+pub fn fusion_body(fusion: FusionMode) -> FusionBody {
     match fusion {
-        FusionBody::Precision => FusionMode::Precision,
-        FusionBody::Paper => FusionMode::Paper,
+        FusionMode::Precision => FusionBody::Precision,
+        FusionMode::Paper => FusionBody::Paper,
     }
 }
 
-/// The session configuration of a stored field with the given current hyperparameters.
-pub fn field_config(config: &FieldConfigJson, gp: Option<&GpBody>) -> FieldConfig {
-    FieldConfig {
-        name: config.name.clone(),
-        layout: layout_spec(&config.layout),
-        features: config.features.clone(),
-        plots: config
-            .plots
-            .iter()
-            .map(|p| PlotSpec {
-                id: p.id.clone(),
-                cell: (p.cell[0], p.cell[1]),
-                features: p.features.clone(),
-                holdout: p.holdout,
-            })
-            .collect(),
-        noise: noise_model(&config.noise),
-        gp: gp.map(gp_config),
-        fusion: fusion_mode(config.fusion),
+/// The engine's layout spec for a wire layout.
+pub fn layout_spec(layout: LayoutBody) -> LayoutSpec {
+    match layout {
+        LayoutBody::Grid(rows) => LayoutSpec::Grid(rows),
+        LayoutBody::RowsRanges(r) => LayoutSpec::RowsRanges(RowsRangesSpec {
+            plot_columns: r.plot_columns,
+            ranges: r.ranges,
+            alley_every: r.alley_every,
+            alleys_after: r.alleys_after,
+        }),
     }
+}
+
+/// The wire layout of an engine layout spec.
+pub fn layout_body(layout: &LayoutSpec) -> LayoutBody {
+    match layout {
+        LayoutSpec::Grid(rows) => LayoutBody::Grid(rows.clone()),
+        LayoutSpec::RowsRanges(r) => LayoutBody::RowsRanges(RowsRangesBody {
+            plot_columns: r.plot_columns,
+            ranges: r.ranges,
+            alley_every: r.alley_every,
+            alleys_after: r.alleys_after.clone(),
+        }),
+    }
+}
+
+pub fn plot_info(plot: &PlotSpec) -> PlotInfo {
+    PlotInfo {
+        id: plot.id.clone(),
+        cell: [plot.cell.0, plot.cell.1],
+        features: plot.features.clone(),
+        holdout: plot.holdout,
+    }
+}
+
+/// A create request as the domain's draft of a field: a change of types only; every rule is
+/// [`crate::session::FieldConfig::validate`]'s.
+impl From<CreateField> for FieldDraft {
+    fn from(body: CreateField) -> Self {
+        FieldDraft {
+            name: body.name,
+            layout: layout_spec(body.layout),
+            features: body.features,
+            plots: body
+                .plots
+                .into_iter()
+                .map(|p| PlotDraft {
+                    id: p.id,
+                    cell: p.cell.map(|[r, c]| (r, c)),
+                    position: p.position.map(|pos| PlotPosition {
+                        column: pos.column,
+                        range: pos.range,
+                    }),
+                    features: p.features,
+                    holdout: p.holdout,
+                })
+                .collect(),
+            noise: NoiseModel {
+                static_std: body.noise.static_std,
+                mobile_std: body.noise.mobile_std,
+            },
+            gp: body.gp.as_ref().map(gp_config),
+            fusion: match body.fusion.unwrap_or_default() {
+                FusionBody::Precision => FusionMode::Precision,
+                FusionBody::Paper => FusionMode::Paper,
+            },
+        }
+    }
+}
+
+/// The JSON pointer into the create-field body of a configuration location.
+pub fn config_pointer(at: &ConfigLocation) -> String {
+    match *at {
+        ConfigLocation::Name => "/name".into(),
+        ConfigLocation::Features => "/features".into(),
+        ConfigLocation::Feature(k) => format!("/features/{k}"),
+        ConfigLocation::Plots => "/plots".into(),
+        ConfigLocation::Plot { index, member } => match member {
+            PlotMember::Whole => format!("/plots/{index}"),
+            PlotMember::Id => format!("/plots/{index}/id"),
+            PlotMember::Cell => format!("/plots/{index}/cell"),
+            PlotMember::Position => format!("/plots/{index}/position"),
+            PlotMember::Features => format!("/plots/{index}/features"),
+            PlotMember::Feature(k) => format!("/plots/{index}/features/{k}"),
+        },
+        ConfigLocation::Layout(LayoutMember::Whole) => "/layout".into(),
+        ConfigLocation::Layout(LayoutMember::RowsRanges(member)) => {
+            let name = match member {
+                RowsRangesMember::PlotColumns => "plot_columns",
+                RowsRangesMember::Ranges => "ranges",
+                RowsRangesMember::AlleyEvery => "alley_every",
+                RowsRangesMember::AlleysAfter => "alleys_after",
+            };
+            format!("/layout/rows_ranges/{name}")
+        }
+        ConfigLocation::Noise(NoiseMember::StaticStd) => "/noise/static_std".into(),
+        ConfigLocation::Noise(NoiseMember::MobileStd) => "/noise/mobile_std".into(),
+        ConfigLocation::Gp(member) => match member {
+            GpMember::Outputscale => "/gp/outputscale".into(),
+            GpMember::Lengthscales => "/gp/lengthscales".into(),
+            GpMember::Lengthscale(d) => format!("/gp/lengthscales/{d}"),
+            GpMember::Nugget => "/gp/nugget".into(),
+            GpMember::Mean => "/gp/mean".into(),
+        },
+    }
+}
+
+/// The JSON pointer into a measurement batch of reading `index`'s `member`.
+pub fn reading_pointer(index: usize, member: ReadingMember) -> String {
+    format!("/measurements/{index}/{}", member.name())
+}
+
+/// 422 for reading `index` of a batch.
+pub fn reading_problem(index: usize, problem: ReadingProblem) -> ApiError {
+    ApiError::validation(reading_pointer(index, problem.member), problem.reason)
 }
 
 pub fn kind(kind: KindBody) -> MeasurementKind {
@@ -229,11 +330,22 @@ impl From<SessionError> for ApiError {
             SessionError::CannotFit(reason) => ApiError::conflict("cannot-fit", reason),
             SessionError::Plan(e) => e.into(),
             SessionError::Interrupted { phase, .. } => timed_out(phase),
-            e @ (SessionError::InvalidConfig { .. }
-            | SessionError::Field(_)
-            | SessionError::InvalidReading { .. }) => {
-                let pointer = e.pointer().unwrap_or_default();
-                ApiError::validation(pointer, e.to_string())
+            SessionError::InvalidConfig { at, reason } => {
+                ApiError::validation(config_pointer(&at), reason)
+            }
+            SessionError::Field {
+                at,
+                error: e @ FieldError::TooLarge { .. },
+            } => ApiError::validation(config_pointer(&at), format!("{e} (see --max-cells)")),
+            SessionError::Field { at, error } => {
+                ApiError::validation(config_pointer(&at), error.to_string())
+            }
+            SessionError::TooManyPlots { given, max } => ApiError::validation(
+                "/plots",
+                format!("{given} plots given, at most {max} allowed (see --max-plots)"),
+            ),
+            e @ SessionError::InvalidReading { index, member, .. } => {
+                ApiError::validation(reading_pointer(index, member), e.to_string())
             }
             other => ApiError::internal(other),
         }

@@ -1,11 +1,12 @@
 //! `POST/GET /v1/fields` and `GET/DELETE /v1/fields/{id}`.
 //!
-//! Creating a field validates the whole request (plot ids, feature counts, finite numbers,
-//! positive noise and hyperparameters, the layout, every plot on a free reachable cell) and
-//! resolves rows_ranges positions to cells before anything is stored; errors are 422 with a
-//! pointer into the request. The stored configuration is [`FieldConfigJson`].
+//! Creating a field turns the body into the domain's [`FieldDraft`] and runs the domain's one
+//! rule set, [`FieldConfig::validate`] (plot ids, feature counts, finite numbers, positive noise
+//! and hyperparameters, the layout, every plot on a free reachable cell; rows_ranges positions
+//! resolved to cells) before anything is stored; errors are 422 with a pointer into the request.
+//! The store keeps the [`FieldConfig`] (its serde JSON, format [`FieldConfig::FORMAT`]); the
+//! field detail is rebuilt from it.
 
-use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use axum::Json;
@@ -13,17 +14,13 @@ use axum::extract::{Path, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::IntoResponse;
 
-use super::config::Limits;
-use super::dto::{
-    CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize, LayoutBody, MeanBody,
-    PlotInfo,
-};
+use super::convert;
+use super::dto::{CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize};
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ETag};
-use super::measurements::{MAX_ABS_VALUE, MAX_ID_LEN, check_field_id, has_control};
-use super::state::{AppState, FieldConfigJson, FieldMeta, unknown_field};
-use crate::field::{Field, FieldError, FieldLayout, LayoutSpec, RowsRangesSpec};
-use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, OUTPUTSCALE_RANGE};
+use super::measurements::check_field_id;
+use super::state::{AppState, FieldMeta, unknown_field};
+use crate::session::{ConfigLimits, FieldConfig, FieldDraft, GpConfig};
 use crate::store::{NewField, StoredField};
 
 /// Create a field.
@@ -44,11 +41,14 @@ pub async fn create_field(
     ApiJson(body): ApiJson<CreateField>,
 ) -> Result<impl IntoResponse, ApiError> {
     // Validation builds the layout (up to millions of cells): off the async workers.
-    let limits = state.limits.clone();
+    let limits = ConfigLimits {
+        max_plots: state.limits.max_plots,
+        max_cells: state.limits.max_cells,
+    };
     let (config, config_json, hyperparameters_json) = tokio::task::spawn_blocking(move || {
-        let config = validate_field(&body, &limits)?;
+        let (config, _) = FieldConfig::validate(FieldDraft::from(body), &limits)?;
         let hyperparameters_json = config.gp.as_ref().map(to_json).transpose()?;
-        let config_json = to_json(&config)?;
+        let config_json = config.to_stored_json().map_err(ApiError::internal)?;
         Ok::<_, ApiError>((config, config_json, hyperparameters_json))
     })
     .await
@@ -59,6 +59,7 @@ pub async fn create_field(
             id: None,
             name: config.name.clone(),
             config_json,
+            config_format: FieldConfig::FORMAT,
             hyperparameters_json,
             plot_count: config.plots.len() as i64,
         })
@@ -155,7 +156,7 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<String, ApiError> {
 }
 
 /// The current hyperparameters of a stored field (None: not fitted).
-pub fn stored_gp(stored: &StoredField) -> Result<Option<GpBody>, ApiError> {
+pub fn stored_gp(stored: &StoredField) -> Result<Option<GpConfig>, ApiError> {
     stored
         .hyperparameters_json
         .as_deref()
@@ -172,6 +173,7 @@ pub fn stored_gp(stored: &StoredField) -> Result<Option<GpBody>, ApiError> {
 
 fn detail(stored: &StoredField, meta: &FieldMeta) -> Result<FieldDetail, ApiError> {
     let c = &meta.config;
+    let gp: Option<GpBody> = stored_gp(stored)?.as_ref().map(convert::gp_body);
     Ok(FieldDetail {
         id: stored.id.clone(),
         name: stored.name.clone(),
@@ -183,257 +185,15 @@ fn detail(stored: &StoredField, meta: &FieldMeta) -> Result<FieldDetail, ApiErro
         fit_count: stored.fit_count,
         plan_count: stored.plan_count,
         fitted: stored.hyperparameters_json.is_some(),
-        grid: c.grid,
-        layout: c.layout.clone(),
+        grid: GridSize {
+            height: meta.grid.0,
+            width: meta.grid.1,
+        },
+        layout: convert::layout_body(&c.layout),
         features: c.features.clone(),
-        noise: c.noise,
-        gp: stored_gp(stored)?,
-        fusion: c.fusion,
-        plots: c.plots.clone(),
-    })
-}
-
-/// The engine's layout spec for a wire layout.
-pub fn layout_spec(layout: &LayoutBody) -> LayoutSpec {
-    match layout {
-        LayoutBody::Grid(rows) => LayoutSpec::Grid(rows.clone()),
-        LayoutBody::RowsRanges(r) => LayoutSpec::RowsRanges(RowsRangesSpec {
-            plot_columns: r.plot_columns,
-            ranges: r.ranges,
-            alley_every: r.alley_every,
-            alleys_after: r.alleys_after.clone(),
-        }),
-    }
-}
-
-fn positive(value: f64, pointer: String, what: &str) -> Result<(), ApiError> {
-    if value.is_finite() && value > 0.0 && value <= MAX_ABS_VALUE {
-        Ok(())
-    } else {
-        Err(ApiError::validation(
-            pointer,
-            format!("{what} must be a positive finite number, got {value}"),
-        ))
-    }
-}
-
-/// A 422 at `pointer` unless `lo <= value <= hi`.
-fn in_range(value: f64, (lo, hi): (f64, f64), pointer: String, what: &str) -> Result<(), ApiError> {
-    if value.is_finite() && (lo..=hi).contains(&value) {
-        Ok(())
-    } else {
-        Err(ApiError::validation(
-            pointer,
-            format!(
-                "{what} must lie in [{lo:e}, {hi:e}] (the kernel is not computable beyond), got {value:e}"
-            ),
-        ))
-    }
-}
-
-/// Checks GP hyperparameters for `features` feature dimensions; `at` is the pointer prefix.
-pub fn validate_gp(gp: &GpBody, features: usize, at: &str) -> Result<(), ApiError> {
-    in_range(
-        gp.outputscale,
-        OUTPUTSCALE_RANGE,
-        format!("{at}/outputscale"),
-        "outputscale",
-    )?;
-    if gp.lengthscales.len() != features {
-        return Err(ApiError::validation(
-            format!("{at}/lengthscales"),
-            format!(
-                "{} lengthscales given, the field has {features} features",
-                gp.lengthscales.len()
-            ),
-        ));
-    }
-    for (d, l) in gp.lengthscales.iter().enumerate() {
-        in_range(
-            *l,
-            LENGTHSCALE_RANGE,
-            format!("{at}/lengthscales/{d}"),
-            "a lengthscale",
-        )?;
-    }
-    in_range(
-        gp.nugget,
-        (0.0, MAX_NUGGET),
-        format!("{at}/nugget"),
-        "nugget",
-    )?;
-    if let MeanBody::Fixed(m) = gp.mean
-        && !(m.is_finite() && m.abs() <= MAX_ABS_VALUE)
-    {
-        return Err(ApiError::validation(
-            format!("{at}/mean"),
-            format!("mean must be a finite number or \"data\", got {m}"),
-        ));
-    }
-    Ok(())
-}
-
-/// Where in the create body a layout error points (the member of the layout when known).
-fn layout_pointer(layout: &LayoutBody, err: &FieldError) -> String {
-    match (layout, err) {
-        (LayoutBody::RowsRanges(_), FieldError::ZeroDimension { what }) => {
-            format!("/layout/rows_ranges/{what}")
-        }
-        (LayoutBody::RowsRanges(_), FieldError::AlleyOutOfRange { .. })
-        | (LayoutBody::RowsRanges(_), FieldError::DuplicateAlley { .. }) => {
-            "/layout/rows_ranges/alleys_after".into()
-        }
-        _ => "/layout".into(),
-    }
-}
-
-fn field_error_pointer(err: &FieldError) -> String {
-    match err {
-        FieldError::PlotOutOfBounds { plot, .. }
-        | FieldError::PlotOnBlockedCell { plot, .. }
-        | FieldError::UnreachablePlot { plot, .. } => format!("/plots/{plot}/cell"),
-        FieldError::DuplicatePlotCell { second, .. } => format!("/plots/{second}/cell"),
-        _ => "/layout".to_string(),
-    }
-}
-
-/// Validates a create request and resolves it into the stored configuration.
-pub fn validate_field(body: &CreateField, limits: &Limits) -> Result<FieldConfigJson, ApiError> {
-    let max_plots = limits.max_plots;
-    if body.name.trim().is_empty()
-        || body.name.chars().count() > MAX_ID_LEN
-        || has_control(&body.name)
-    {
-        return Err(ApiError::validation(
-            "/name",
-            format!(
-                "name must be 1 to {MAX_ID_LEN} characters, not blank, without control characters"
-            ),
-        ));
-    }
-    if body.features.is_empty() {
-        return Err(ApiError::validation(
-            "/features",
-            "a field needs at least one feature",
-        ));
-    }
-    let mut names = HashSet::new();
-    for (k, name) in body.features.iter().enumerate() {
-        if name.is_empty()
-            || name.len() > MAX_ID_LEN
-            || has_control(name)
-            || !names.insert(name.as_str())
-        {
-            return Err(ApiError::validation(
-                format!("/features/{k}"),
-                format!(
-                    "feature name {name:?} is empty, repeated, longer than {MAX_ID_LEN} bytes or holds a control character"
-                ),
-            ));
-        }
-    }
-    positive(
-        body.noise.static_std,
-        "/noise/static_std".into(),
-        "static_std",
-    )?;
-    positive(
-        body.noise.mobile_std,
-        "/noise/mobile_std".into(),
-        "mobile_std",
-    )?;
-    if let Some(gp) = &body.gp {
-        validate_gp(gp, body.features.len(), "/gp")?;
-    }
-    if body.plots.is_empty() {
-        return Err(ApiError::validation(
-            "/plots",
-            "a field needs at least one plot",
-        ));
-    }
-    if body.plots.len() > max_plots {
-        return Err(ApiError::validation(
-            "/plots",
-            format!(
-                "{} plots given, at most {max_plots} allowed (see --max-plots)",
-                body.plots.len()
-            ),
-        ));
-    }
-    let layout = FieldLayout::from_spec_within(&layout_spec(&body.layout), limits.max_cells)
-        .map_err(|e| match e {
-            FieldError::TooLarge { .. } => {
-                ApiError::validation("/layout", format!("{e} (see --max-cells)"))
-            }
-            e => ApiError::validation(layout_pointer(&body.layout, &e), e.to_string()),
-        })?;
-    let mut ids = HashMap::new();
-    let mut plots = Vec::with_capacity(body.plots.len());
-    for (i, p) in body.plots.iter().enumerate() {
-        if p.id.is_empty() || p.id.chars().count() > MAX_ID_LEN || has_control(&p.id) {
-            return Err(ApiError::validation(
-                format!("/plots/{i}/id"),
-                format!("plot id must be 1 to {MAX_ID_LEN} characters without control characters"),
-            ));
-        }
-        if let Some(first) = ids.insert(p.id.as_str(), i) {
-            return Err(ApiError::validation(
-                format!("/plots/{i}/id"),
-                format!("plot id {:?} is also used by plot {first}", p.id),
-            ));
-        }
-        if p.features.len() != body.features.len() {
-            return Err(ApiError::validation(
-                format!("/plots/{i}/features"),
-                format!(
-                    "{} feature values given, the field has {} features",
-                    p.features.len(),
-                    body.features.len()
-                ),
-            ));
-        }
-        for (k, x) in p.features.iter().enumerate() {
-            if !(x.is_finite() && x.abs() <= MAX_ABS_VALUE) {
-                return Err(ApiError::validation(
-                    format!("/plots/{i}/features/{k}"),
-                    format!("feature value {x} is not a finite number"),
-                ));
-            }
-        }
-        let cell = match (p.cell, p.position) {
-            (Some([r, c]), None) => (r, c),
-            (None, Some(pos)) => layout
-                .plot_position_cell(pos.column, pos.range)
-                .map_err(|e| ApiError::validation(format!("/plots/{i}/position"), e.to_string()))?,
-            _ => {
-                return Err(ApiError::validation(
-                    format!("/plots/{i}"),
-                    "give exactly one of cell and position",
-                ));
-            }
-        };
-        plots.push(PlotInfo {
-            id: p.id.clone(),
-            cell: [cell.0, cell.1],
-            features: p.features.clone(),
-            holdout: p.holdout,
-        });
-    }
-    let grid = GridSize {
-        height: layout.height(),
-        width: layout.width(),
-    };
-    let cells = plots.iter().map(|p| (p.cell[0], p.cell[1])).collect();
-    Field::new(layout, cells)
-        .map_err(|e| ApiError::validation(field_error_pointer(&e), e.to_string()))?;
-    Ok(FieldConfigJson {
-        name: body.name.clone(),
-        layout: body.layout.clone(),
-        features: body.features.clone(),
-        plots,
-        noise: body.noise,
-        gp: body.gp.clone(),
-        fusion: body.fusion.unwrap_or_default(),
-        grid,
+        noise: convert::noise_body(&c.noise),
+        gp,
+        fusion: convert::fusion_body(c.fusion),
+        plots: c.plots.iter().map(convert::plot_info).collect(),
     })
 }

@@ -15,10 +15,11 @@ use super::convert;
 use super::dto::{FitBody, FitResponse};
 use super::error::{ApiError, Problem};
 use super::extract::{ETag, OptionalJson};
-use super::live::with_session_heavy;
+use super::live::{Work, with_session_as};
 use super::measurements::MAX_ABS_VALUE;
 use super::state::AppState;
 use crate::gp::FitOptions;
+use crate::session::SessionError;
 
 const MAX_RESTARTS: usize = 20;
 const MAX_ITERATIONS: usize = 5000;
@@ -46,7 +47,7 @@ pub async fn fit(
     );
     let started = Instant::now();
     let ((gp, lml, iterations), _) =
-        with_session_heavy(&state, &id, None, move |session, _, budget| {
+        with_session_as(&state, &id, None, Work::Heavy, move |session, _, budget| {
             let n = session.observation_count();
             if n > max_n {
                 return Err(ApiError::new(
@@ -64,20 +65,23 @@ pub async fn fit(
                 return Err(convert::too_much_memory("", "this fit", bytes, max_bytes));
             }
             let result = session.fit(&opts, budget)?;
-            let gp = convert::gp_body(&session.gp_config_from_fit(&result));
+            let gp = session.gp_config_from_fit(&result);
             Ok((gp, result.log_marginal_likelihood, result.iterations))
         })
         .await?;
     let elapsed = started.elapsed();
     state.metrics.record_fit(elapsed);
     // What is stored must be what a client may send back (POST /v1/fields checks these bounds).
-    if let Err(e) = super::fields::validate_gp(&gp, gp.lengthscales.len(), "") {
+    if let Err(e) = gp.validate(gp.lengthscales.len()) {
+        let reason = match e {
+            SessionError::InvalidConfig { reason, .. } => reason,
+            other => other.to_string(),
+        };
         return Err(ApiError::conflict(
             "cannot-fit",
             format!(
-                "the fitted hyperparameters leave the accepted range ({}); rescale the readings \
-                 or fix the nugget",
-                e.detail
+                "the fitted hyperparameters leave the accepted range ({reason}); rescale the \
+                 readings or fix the nugget"
             ),
         ));
     }
@@ -87,7 +91,7 @@ pub async fn fit(
     Ok((
         ETag(version),
         Json(FitResponse {
-            hyperparameters: gp,
+            hyperparameters: convert::gp_body(&gp),
             log_marginal_likelihood: lml,
             iterations,
             elapsed_ms: elapsed.as_secs_f64() * 1e3,

@@ -11,11 +11,10 @@
 //! takes a turn in the heavy queue first; every session's size goes to the bounded cache.
 
 use super::convert;
-use super::dto::GpBody;
 use super::error::ApiError;
 use super::state::{AppState, FieldMeta, unknown_field};
 use crate::fusion::Reading;
-use crate::session::FieldSession;
+use crate::session::{FieldConfig, FieldSession, GpConfig};
 use crate::store::StoredMeasurement;
 use crate::work::WorkBudget;
 
@@ -73,7 +72,7 @@ fn estimated_flops(
             // A field without hyperparameters has no GP to factor.
             let fitted = matches!(u.hyperparameters, Some(Some(_)));
             let m = if fitted { new.min(plots) } else { 0.0 };
-            let cells = (meta.config.grid.height * meta.config.grid.width) as f64;
+            let cells = (meta.grid.0 * meta.grid.1) as f64;
             m * m * m / 3.0 + 100.0 * cells + 200.0 * new
         }
         (Some(_), Some(u)) if u.hyperparameters.is_some() => {
@@ -92,34 +91,6 @@ fn estimated_flops(
         Work::Predict { plots } => plots as f64 * (n_after * n_after + 10.0 * n_after),
     };
     catch_up + op
-}
-
-/// [`with_session_as`] for work that is light unless the catch-up is heavy.
-pub async fn with_session<R, F>(
-    state: &AppState,
-    id: &str,
-    expect_version: Option<i64>,
-    op: F,
-) -> Result<(R, i64), ApiError>
-where
-    R: Send + 'static,
-    F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
-{
-    with_session_as(state, id, expect_version, Work::Light, op).await
-}
-
-/// [`with_session_as`] for CPU-heavy work (fit, plan): it always waits for a heavy turn.
-pub async fn with_session_heavy<R, F>(
-    state: &AppState,
-    id: &str,
-    expect_version: Option<i64>,
-    op: F,
-) -> Result<(R, i64), ApiError>
-where
-    R: Send + 'static,
-    F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
-{
-    with_session_as(state, id, expect_version, Work::Heavy, op).await
 }
 
 /// Brings field `id`'s session up to date with the store, then runs `op` on it on a blocking
@@ -235,7 +206,7 @@ async fn fetch_update(
     }))
 }
 
-fn parse_gp(json: &str) -> Result<GpBody, ApiError> {
+fn parse_gp(json: &str) -> Result<GpConfig, ApiError> {
     serde_json::from_str(json)
         .map_err(|e| ApiError::internal(format!("stored hyperparameters do not parse: {e}")))
 }
@@ -249,7 +220,7 @@ fn apply_update(
         Some(mut c) => {
             if let Some(json) = update.hyperparameters {
                 if let Some(gp) = json.as_deref().map(parse_gp).transpose()? {
-                    c.session.set_gp(convert::gp_config(&gp))?;
+                    c.session.set_gp(gp)?;
                 }
                 c.hyperparameters_json = json;
             }
@@ -257,8 +228,11 @@ fn apply_update(
         }
         None => {
             let json = update.hyperparameters.unwrap_or(None);
-            let gp = json.as_deref().map(parse_gp).transpose()?;
-            let session = FieldSession::new(convert::field_config(&meta.config, gp.as_ref()))?;
+            let config = FieldConfig {
+                gp: json.as_deref().map(parse_gp).transpose()?,
+                ..meta.config.clone()
+            };
+            let session = FieldSession::new(config)?;
             CachedSession {
                 session,
                 version: 0,

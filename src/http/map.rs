@@ -110,7 +110,7 @@ pub async fn map_svg(
             .enumerate()
             .map(|(p, spec)| MapPlot {
                 id: spec.id.clone(),
-                cell: (spec.cell[0], spec.cell[1]),
+                cell: spec.cell,
                 value: values[p],
                 static_readings: statics[p],
                 mobile_readings: mobiles[p],
@@ -122,10 +122,7 @@ pub async fn map_svg(
                 plan.path.iter().map(|&[r, c]| (r, c)).collect(),
                 plan.static_plots
                     .iter()
-                    .filter_map(|id| {
-                        meta.plot_index(id)
-                            .map(|p| (meta.config.plots[p].cell[0], meta.config.plots[p].cell[1]))
-                    })
+                    .filter_map(|id| meta.plot_index(id).map(|p| meta.config.plots[p].cell))
                     .collect(),
             ),
             None => (Vec::new(), Vec::new()),

@@ -1,8 +1,8 @@
 //! `POST /v1/fields/{id}/measurements` (ingest) and `GET` (paged listing).
 //!
 //! A batch is validated whole against the field's configuration before anything is written
-//! (unknown plot, non-finite or huge value, non-positive std, over-long ids: 422 with a pointer
-//! to the reading), then appended in one store transaction that is committed before the response.
+//! (unknown plot, then the readings' own rules of [`crate::fusion`]: non-finite or huge value,
+//! non-positive std, over-long ids; 422 with a pointer to the reading), then appended in one store transaction that is committed before the response.
 //! Idempotency is the store's: a `measurement_id` the field has seen is counted as a duplicate.
 //! Ingest does not touch the model; sessions catch up from the store when next used.
 
@@ -16,19 +16,10 @@ use super::dto::{
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ApiQuery};
 use super::state::{AppState, FieldMeta};
+use crate::fusion::{ReadingMember, check_label, check_measure};
 use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
 
-/// Largest magnitude accepted for a reading's value or std (and for plot features): beyond it
-/// squares overflow in the GP, and no phenotype is measured in such units.
-pub const MAX_ABS_VALUE: f64 = 1e12;
-/// Longest accepted id or timestamp string, in characters (the schemas' `maxLength`).
-pub const MAX_ID_LEN: usize = 200;
-
-/// True when `s` holds a control character (NUL, newline, DEL, ...): never valid in an id or a
-/// name (PostgreSQL cannot store NUL in text, and logs would be forged by newlines).
-pub fn has_control(s: &str) -> bool {
-    s.chars().any(char::is_control)
-}
+pub use crate::fusion::{MAX_ABS_VALUE, MAX_ID_LEN, has_control};
 
 /// 404 for a field id from a path that holds a control character: no field has one (ids are
 /// generated), and PostgreSQL could not even compare it.
@@ -87,48 +78,25 @@ pub fn validate_batch(
     }
     let mut rows = Vec::with_capacity(batch.measurements.len());
     for (i, m) in batch.measurements.iter().enumerate() {
-        let at = |member: &str| format!("/measurements/{i}/{member}");
         if meta.plot_index(&m.plot_id).is_none() {
             return Err(ApiError::validation(
-                at("plot_id"),
+                convert::reading_pointer(i, ReadingMember::PlotId),
                 format!("unknown plot id {:?} in field {}", m.plot_id, meta.id),
             ));
         }
-        if !m.value.is_finite() || m.value.abs() > MAX_ABS_VALUE {
-            return Err(ApiError::validation(
-                at("value"),
-                format!(
-                    "value {} is not a finite number of magnitude at most {MAX_ABS_VALUE:e}",
-                    m.value
-                ),
-            ));
-        }
-        if let Some(std) = m.std
-            && !(std.is_finite() && std > 0.0 && std <= MAX_ABS_VALUE)
-        {
-            return Err(ApiError::validation(
-                at("std"),
-                format!("std {std} must be a positive finite number"),
-            ));
-        }
-        let strings = [
-            ("measurement_id", &m.measurement_id),
-            ("robot_id", &m.robot_id),
-            ("measured_at", &m.measured_at),
+        let labels = [
+            (ReadingMember::MeasurementId, &m.measurement_id),
+            (ReadingMember::RobotId, &m.robot_id),
+            (ReadingMember::MeasuredAt, &m.measured_at),
         ];
-        for (member, value) in strings {
-            if let Some(s) = value
-                && (s.is_empty() || s.chars().count() > MAX_ID_LEN || has_control(s))
-            {
-                return Err(ApiError::validation(
-                    at(member),
-                    format!(
-                        "{member} must be 1 to {MAX_ID_LEN} characters long without control characters, got {}",
-                        s.chars().count()
-                    ),
-                ));
-            }
-        }
+        check_measure(m.value, m.std)
+            .and_then(|()| {
+                labels
+                    .into_iter()
+                    .filter_map(|(member, s)| s.as_deref().map(|s| check_label(member, s)))
+                    .collect::<Result<(), _>>()
+            })
+            .map_err(|e| super::convert::reading_problem(i, e))?;
         rows.push(NewMeasurement {
             measurement_id: m.measurement_id.clone().unwrap_or_else(generate_id),
             plot_id: m.plot_id.clone(),

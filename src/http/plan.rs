@@ -15,7 +15,7 @@ use super::convert;
 use super::dto::{PlanBody, PlanResponse, PlannedObservation};
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ETag};
-use super::live::with_session_heavy;
+use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::field::Pose;
 use crate::plan::PlanRequest;
@@ -47,8 +47,12 @@ pub async fn plan(
     let request = plan_request(&body, &state)?;
     let max_bytes = state.limits.max_request_bytes;
     let expect_version = if_match(&headers)?;
-    let (mut response, version) =
-        with_session_heavy(&state, &id, expect_version, move |session, meta, budget| {
+    let (mut response, version) = with_session_as(
+        &state,
+        &id,
+        expect_version,
+        Work::Heavy,
+        move |session, meta, budget| {
             if !session.is_fitted() {
                 return Err(convert::not_fitted(&meta.id));
             }
@@ -84,8 +88,9 @@ pub async fn plan(
                 elapsed_ms: plan.elapsed.as_secs_f64() * 1e3,
                 version: 0,
             })
-        })
-        .await?;
+        },
+    )
+    .await?;
     response.version = version;
     if !response.score.is_finite() {
         return Err(ApiError::internal(format!(

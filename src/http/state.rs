@@ -10,45 +10,31 @@
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
-use axum::extract::FromRef;
-use serde::{Deserialize, Serialize};
-
 use super::admission::{HeavyQueue, WorkRegistry};
 use super::config::Limits;
-use super::dto::{FusionBody, GpBody, GridSize, LayoutBody, NoiseBody, PlotInfo};
 use super::error::ApiError;
 use super::extract::AuthToken;
 use super::live::CachedSession;
 use super::metrics::Metrics;
+use crate::field::LayoutSpec;
+use crate::session::FieldConfig;
 use crate::store::{Store, StoredField};
+use axum::extract::FromRef;
 
-/// The configuration of a field as the HTTP layer stores it (`fields.config_json`): the create
-/// request with every plot's cell resolved. The current hyperparameters live beside it in
-/// `fields.hyperparameters_json` (a [`GpBody`]).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FieldConfigJson {
-    pub name: String,
-    pub layout: LayoutBody,
-    pub features: Vec<String>,
-    pub plots: Vec<PlotInfo>,
-    pub noise: NoiseBody,
-    /// The hyperparameters given at creation (the current ones are in the store's column).
-    pub gp: Option<GpBody>,
-    pub fusion: FusionBody,
-    /// Size of the occupancy grid the layout builds.
-    pub grid: GridSize,
-}
-
-/// What the cache keeps about a field that never changes: its configuration and plot index.
+/// What the cache keeps about a field that never changes: its configuration (the domain's
+/// [`FieldConfig`], as created: the current hyperparameters are the store's), grid size and plot
+/// index.
 #[derive(Debug)]
 pub struct FieldMeta {
     pub id: String,
-    pub config: FieldConfigJson,
+    pub config: FieldConfig,
+    /// `(height, width)` of the occupancy grid the layout builds.
+    pub grid: (usize, usize),
     plot_index: HashMap<String, usize>,
 }
 
 impl FieldMeta {
-    pub fn new(id: String, config: FieldConfigJson) -> Self {
+    pub fn new(id: String, config: FieldConfig) -> Self {
         let plot_index = config
             .plots
             .iter()
@@ -57,6 +43,7 @@ impl FieldMeta {
             .collect();
         Self {
             id,
+            grid: config.layout.grid_size(),
             config,
             plot_index,
         }
@@ -64,12 +51,8 @@ impl FieldMeta {
 
     /// Parses the stored configuration of `field`.
     pub fn from_stored(field: &StoredField) -> Result<Self, ApiError> {
-        let config: FieldConfigJson = serde_json::from_str(&field.config_json).map_err(|e| {
-            ApiError::internal(format!(
-                "stored config of field {} does not parse: {e}",
-                field.id
-            ))
-        })?;
+        let config = FieldConfig::from_stored_json(field.config_format, &field.config_json)
+            .map_err(|e| ApiError::internal(format!("stored config of field {}: {e}", field.id)))?;
         Ok(Self::new(field.id.clone(), config))
     }
 
@@ -178,8 +161,8 @@ fn meta_bytes(meta: &FieldMeta) -> u64 {
         .map(|p| 2 * p.id.len() + 8 * p.features.len() + 160)
         .sum();
     let layout = match &meta.config.layout {
-        LayoutBody::Grid(rows) => rows.iter().map(|r| r.len() + 24).sum(),
-        LayoutBody::RowsRanges(_) => 64,
+        LayoutSpec::Grid(rows) => rows.iter().map(|r| r.len() + 24).sum(),
+        LayoutSpec::RowsRanges(_) => 64,
     };
     (1024 + plots + layout) as u64
 }
@@ -345,14 +328,15 @@ impl FromRef<AppState> for AuthToken {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::http::dto::RowsRangesBody;
+    use crate::field::RowsRangesSpec;
+    use crate::fusion::{FusionMode, NoiseModel};
 
     fn meta(id: &str) -> Arc<FieldMeta> {
         Arc::new(FieldMeta::new(
             id.to_string(),
-            FieldConfigJson {
+            FieldConfig {
                 name: id.to_string(),
-                layout: LayoutBody::RowsRanges(RowsRangesBody {
+                layout: LayoutSpec::RowsRanges(RowsRangesSpec {
                     plot_columns: 1,
                     ranges: 1,
                     alley_every: None,
@@ -360,16 +344,12 @@ mod tests {
                 }),
                 features: vec!["x".into()],
                 plots: Vec::new(),
-                noise: NoiseBody {
+                noise: NoiseModel {
                     static_std: 1.0,
                     mobile_std: 1.0,
                 },
                 gp: None,
-                fusion: FusionBody::default(),
-                grid: GridSize {
-                    height: 1,
-                    width: 1,
-                },
+                fusion: FusionMode::default(),
             },
         ))
     }

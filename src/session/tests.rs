@@ -1,8 +1,9 @@
 //! Tests of the session: incremental updates against a rebuilt GP, all-or-nothing batches,
-//! holdout handling, fitting and planning through the session, error pointers.
+//! holdout handling, fitting and planning through the session, error locations, the stored
+//! configuration format.
 
 use super::*;
-use crate::field::{Heading, Pose, RowsRangesSpec};
+use crate::field::{FieldLayout, Heading, Pose, RowsRangesSpec};
 use crate::fusion::MeasurementKind;
 use crate::plan::{Criterion, Planner, Strategy};
 use crate::work::WorkBudget;
@@ -100,7 +101,17 @@ fn a_bad_batch_changes_nothing() {
         reading(3, MeasurementKind::Mobile, f64::NAN),
     ];
     let err = s.apply_readings(&bad).unwrap_err();
-    assert_eq!(err.pointer().as_deref(), Some("/measurements/1/value"));
+    assert!(
+        matches!(
+            err,
+            SessionError::InvalidReading {
+                index: 1,
+                member: ReadingMember::Value,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
     assert_eq!(s.readings().len(), 1);
     assert!(s.fused(2).is_none());
     assert_eq!(
@@ -109,7 +120,17 @@ fn a_bad_batch_changes_nothing() {
     );
     let unknown = [reading(99, MeasurementKind::Static, 1.0)];
     let err = s.apply_readings(&unknown).unwrap_err();
-    assert_eq!(err.pointer().as_deref(), Some("/measurements/0/plot_id"));
+    assert!(
+        matches!(
+            err,
+            SessionError::InvalidReading {
+                index: 0,
+                member: ReadingMember::PlotId,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
 }
 
 #[test]
@@ -176,24 +197,102 @@ fn plans_from_the_top_left_alley() {
     assert!(plan.score.is_finite());
 }
 
+/// Where a configuration error lies.
+fn location(e: &SessionError) -> Option<ConfigLocation> {
+    match e {
+        SessionError::InvalidConfig { at, .. } | SessionError::Field { at, .. } => Some(*at),
+        _ => None,
+    }
+}
+
 #[test]
 fn invalid_configs_point_at_the_field() {
+    let plot = |index, member| Some(ConfigLocation::Plot { index, member });
     let mut c = config(true);
     c.plots[4].features.pop();
     let e = FieldSession::new(c).unwrap_err();
-    assert_eq!(e.pointer().as_deref(), Some("/plots/4/features"));
+    assert_eq!(location(&e), plot(4, PlotMember::Features));
     let mut c = config(true);
     c.plots[5].cell = c.plots[4].cell;
     let e = FieldSession::new(c).unwrap_err();
-    assert_eq!(e.pointer().as_deref(), Some("/plots/5/cell"));
+    assert_eq!(location(&e), plot(5, PlotMember::Cell));
     let mut c = config(true);
     c.gp.as_mut().unwrap().lengthscales = vec![1.0];
     let e = FieldSession::new(c).unwrap_err();
-    assert_eq!(e.pointer().as_deref(), Some("/gp/lengthscales"));
+    assert_eq!(
+        location(&e),
+        Some(ConfigLocation::Gp(GpMember::Lengthscales))
+    );
     let mut c = config(true);
     c.noise.mobile_std = 0.0;
     let e = FieldSession::new(c).unwrap_err();
-    assert_eq!(e.pointer().as_deref(), Some("/noise/mobile_std"));
+    assert_eq!(
+        location(&e),
+        Some(ConfigLocation::Noise(NoiseMember::MobileStd))
+    );
+    let mut c = config(true);
+    c.plots[2].id = c.plots[1].id.clone();
+    let e = FieldSession::new(c).unwrap_err();
+    assert_eq!(location(&e), plot(2, PlotMember::Id));
+    let mut c = config(true);
+    c.name = " ".into();
+    let e = FieldSession::new(c).unwrap_err();
+    assert_eq!(location(&e), Some(ConfigLocation::Name));
+}
+
+#[test]
+fn positions_resolve_to_cells_and_bad_ones_point_at_the_plot() {
+    let stored = config(false);
+    let mut draft = FieldDraft::from(stored.clone());
+    for (p, d) in draft.plots.iter_mut().enumerate() {
+        d.cell = None;
+        d.position = Some(PlotPosition {
+            column: p / 6,
+            range: p % 6 + 1,
+        });
+    }
+    let (resolved, _) = FieldConfig::validate(draft.clone(), &ConfigLimits::default()).unwrap();
+    assert_eq!(resolved, stored);
+    draft.plots[3].position = Some(PlotPosition {
+        column: 9,
+        range: 1,
+    });
+    let e = FieldConfig::validate(draft.clone(), &ConfigLimits::default()).unwrap_err();
+    assert_eq!(
+        location(&e),
+        Some(ConfigLocation::Plot {
+            index: 3,
+            member: PlotMember::Position
+        })
+    );
+    draft.plots[3].cell = Some((1, 0));
+    let e = FieldConfig::validate(draft, &ConfigLimits::default()).unwrap_err();
+    assert_eq!(
+        location(&e),
+        Some(ConfigLocation::Plot {
+            index: 3,
+            member: PlotMember::Whole
+        })
+    );
+}
+
+#[test]
+fn the_stored_configuration_reads_back_in_both_formats() {
+    let c = config(true);
+    let json = c.to_stored_json().unwrap();
+    assert_eq!(
+        FieldConfig::from_stored_json(FieldConfig::FORMAT, &json).unwrap(),
+        c
+    );
+    // Format 1 carried the grid size beside the same members.
+    let mut legacy: serde_json::Value = serde_json::from_str(&json).unwrap();
+    legacy["grid"] = serde_json::json!({"height": 8, "width": 5});
+    let legacy = legacy.to_string();
+    assert_eq!(FieldConfig::from_stored_json(1, &legacy).unwrap(), c);
+    assert!(matches!(
+        FieldConfig::from_stored_json(3, &json),
+        Err(StoredConfigError::UnknownFormat(3))
+    ));
 }
 
 #[test]

@@ -1,98 +1,436 @@
-//! Validation of a session's configuration: the error constructors and pointers, positive
-//! noise, and GP hyperparameters within the ranges that keep the kernel computable
-//! ([`crate::gp::OUTPUTSCALE_RANGE`], [`crate::gp::LENGTHSCALE_RANGE`], [`crate::gp::MAX_NUGGET`]).
+//! The one rule set of a field's configuration, and where its errors lie.
+//!
+//! [`FieldConfig::validate`] turns a [`FieldDraft`] (a field as a client describes it, plots
+//! placed by cell or by rows_ranges position) into a [`FieldConfig`] and its built [`Field`], or
+//! says what is wrong and where: a [`ConfigLocation`] (plot i's cell, the noise's mobile_std, a
+//! lengthscale, ...). The HTTP layer renders a location as a JSON pointer; nothing here knows
+//! JSON. The same rules run when a field is created and when a stored one is rebuilt, and
+//! [`GpConfig::validate`] keeps hyperparameters within the ranges that keep the kernel
+//! computable ([`crate::gp::OUTPUTSCALE_RANGE`], [`crate::gp::LENGTHSCALE_RANGE`],
+//! [`crate::gp::MAX_NUGGET`]).
 
-use super::{GpConfig, SessionError};
-use crate::field::FieldError;
+use std::collections::{HashMap, HashSet};
+
+use super::{FieldConfig, GpConfig, PlotSpec, SessionError};
+use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec, MAX_CELLS};
+use crate::fusion::{FusionMode, MAX_ABS_VALUE, MAX_ID_LEN, NoiseModel, has_control, is_label};
 use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, MeanSpec, OUTPUTSCALE_RANGE};
 
-/// Where in the create-field body a layout or plot error points.
-pub(super) fn field_error_pointer(e: &FieldError) -> String {
-    match e {
-        FieldError::PlotOutOfBounds { plot, .. }
-        | FieldError::PlotOnBlockedCell { plot, .. }
-        | FieldError::DuplicatePlotCell { second: plot, .. }
-        | FieldError::UnreachablePlot { plot, .. } => format!("/plots/{plot}/cell"),
-        FieldError::PlotPositionOutOfRange { .. } | FieldError::NotRowsRanges => "/plots".into(),
-        _ => "/layout".into(),
+/// Where in a field's configuration a problem lies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConfigLocation {
+    Name,
+    /// The list of feature names as a whole.
+    Features,
+    /// One feature name.
+    Feature(usize),
+    /// The list of plots as a whole.
+    Plots,
+    Plot {
+        index: usize,
+        member: PlotMember,
+    },
+    Layout(LayoutMember),
+    Noise(NoiseMember),
+    Gp(GpMember),
+}
+
+/// A member of one plot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlotMember {
+    /// The plot as a whole (e.g. both or neither of cell and position).
+    Whole,
+    Id,
+    Cell,
+    Position,
+    /// The list of feature values.
+    Features,
+    /// One feature value.
+    Feature(usize),
+}
+
+/// A member of the layout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LayoutMember {
+    /// The layout as a whole.
+    Whole,
+    /// A member of a rows_ranges layout.
+    RowsRanges(RowsRangesMember),
+}
+
+/// A member of a rows_ranges layout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RowsRangesMember {
+    PlotColumns,
+    Ranges,
+    AlleyEvery,
+    AlleysAfter,
+}
+
+/// A member of the noise model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NoiseMember {
+    StaticStd,
+    MobileStd,
+}
+
+/// A member of the GP hyperparameters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GpMember {
+    Outputscale,
+    /// The list of lengthscales as a whole.
+    Lengthscales,
+    Lengthscale(usize),
+    Nugget,
+    Mean,
+}
+
+/// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PlotPosition {
+    pub column: usize,
+    pub range: usize,
+}
+
+/// A plot as a client describes it: exactly one of `cell` and `position` must be given.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlotDraft {
+    pub id: String,
+    pub cell: Option<Cell>,
+    pub position: Option<PlotPosition>,
+    pub features: Vec<f64>,
+    pub holdout: bool,
+}
+
+/// A field as a client describes it, before [`FieldConfig::validate`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct FieldDraft {
+    pub name: String,
+    pub layout: LayoutSpec,
+    pub features: Vec<String>,
+    pub plots: Vec<PlotDraft>,
+    pub noise: NoiseModel,
+    pub gp: Option<GpConfig>,
+    pub fusion: FusionMode,
+}
+
+/// The sizes a deployment allows beyond the rules themselves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConfigLimits {
+    pub max_plots: usize,
+    /// Capped at [`MAX_CELLS`].
+    pub max_cells: usize,
+}
+
+impl Default for ConfigLimits {
+    fn default() -> Self {
+        Self {
+            max_plots: usize::MAX,
+            max_cells: MAX_CELLS,
+        }
     }
 }
 
-pub(super) fn invalid(
-    what: &'static str,
-    pointer: String,
-    reason: impl Into<String>,
-) -> SessionError {
+impl From<FieldConfig> for FieldDraft {
+    fn from(config: FieldConfig) -> Self {
+        FieldDraft {
+            name: config.name,
+            layout: config.layout,
+            features: config.features,
+            plots: config
+                .plots
+                .into_iter()
+                .map(|p| PlotDraft {
+                    id: p.id,
+                    cell: Some(p.cell),
+                    position: None,
+                    features: p.features,
+                    holdout: p.holdout,
+                })
+                .collect(),
+            noise: config.noise,
+            gp: config.gp,
+            fusion: config.fusion,
+        }
+    }
+}
+
+pub(super) fn invalid(at: ConfigLocation, reason: impl Into<String>) -> SessionError {
     SessionError::InvalidConfig {
-        what,
-        pointer,
+        at,
         reason: reason.into(),
     }
 }
 
-pub(super) fn check_positive(
-    what: &'static str,
-    pointer: &str,
-    v: f64,
-) -> Result<(), SessionError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(
-            what,
-            pointer.into(),
-            format!("must be a finite number > 0, got {v}"),
-        ))
+impl FieldConfig {
+    /// The rule set of a field: name, feature names, noise, hyperparameters, plot count, the
+    /// layout, every plot's id, features and placement, and every plot on a distinct free
+    /// reachable cell. Resolves positions to cells. Returns the configuration with the field it
+    /// builds.
+    pub fn validate(
+        draft: FieldDraft,
+        limits: &ConfigLimits,
+    ) -> Result<(FieldConfig, Field), SessionError> {
+        check_name(&draft.name)?;
+        check_feature_names(&draft.features)?;
+        check_noise(&draft.noise)?;
+        if let Some(gp) = &draft.gp {
+            gp.validate(draft.features.len())?;
+        }
+        if draft.plots.is_empty() {
+            return Err(invalid(
+                ConfigLocation::Plots,
+                "a field needs at least one plot",
+            ));
+        }
+        if draft.plots.len() > limits.max_plots {
+            return Err(SessionError::TooManyPlots {
+                given: draft.plots.len(),
+                max: limits.max_plots,
+            });
+        }
+        let layout =
+            FieldLayout::from_spec_within(&draft.layout, limits.max_cells).map_err(|error| {
+                SessionError::Field {
+                    at: layout_location(&draft.layout, &error),
+                    error,
+                }
+            })?;
+        let dims = draft.features.len();
+        let mut ids = HashMap::with_capacity(draft.plots.len());
+        let mut cells = Vec::with_capacity(draft.plots.len());
+        for (index, p) in draft.plots.iter().enumerate() {
+            check_plot(index, p, dims, &mut ids)?;
+            cells.push(place(index, p, &layout)?);
+        }
+        drop(ids);
+        let plots: Vec<PlotSpec> = draft
+            .plots
+            .into_iter()
+            .zip(cells)
+            .map(|(p, cell)| PlotSpec {
+                id: p.id,
+                cell,
+                features: p.features,
+                holdout: p.holdout,
+            })
+            .collect();
+        let field =
+            Field::new(layout, plots.iter().map(|p| p.cell).collect()).map_err(|error| {
+                SessionError::Field {
+                    at: plot_location(&error),
+                    error,
+                }
+            })?;
+        let config = FieldConfig {
+            name: draft.name,
+            layout: draft.layout,
+            features: draft.features,
+            plots,
+            noise: draft.noise,
+            gp: draft.gp,
+            fusion: draft.fusion,
+        };
+        Ok((config, field))
     }
 }
 
-pub(super) fn check_range(
-    what: &'static str,
-    pointer: &str,
-    v: f64,
-    (lo, hi): (f64, f64),
-) -> Result<(), SessionError> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(invalid(
-            what,
-            pointer.into(),
-            format!("must lie in [{lo:e}, {hi:e}], got {v:e}"),
-        ))
-    }
-}
-
-pub(super) fn validate_gp(gp: &GpConfig, dims: usize) -> Result<(), SessionError> {
-    check_range(
-        "outputscale",
-        "/gp/outputscale",
-        gp.outputscale,
-        OUTPUTSCALE_RANGE,
-    )?;
-    if gp.lengthscales.len() != dims {
+fn check_name(name: &str) -> Result<(), SessionError> {
+    if name.trim().is_empty() || !is_label(name) {
         return Err(invalid(
-            "lengthscales",
-            "/gp/lengthscales".into(),
+            ConfigLocation::Name,
             format!(
-                "expected {dims} (one per feature), got {}",
-                gp.lengthscales.len()
+                "name must be 1 to {MAX_ID_LEN} characters, not blank, without control characters"
             ),
         ));
     }
-    for (d, &l) in gp.lengthscales.iter().enumerate() {
-        check_range(
-            "lengthscale",
-            &format!("/gp/lengthscales/{d}"),
-            l,
-            LENGTHSCALE_RANGE,
-        )?;
+    Ok(())
+}
+
+fn check_feature_names(features: &[String]) -> Result<(), SessionError> {
+    if features.is_empty() {
+        return Err(invalid(
+            ConfigLocation::Features,
+            "a field needs at least one feature",
+        ));
     }
-    check_range("nugget", "/gp/nugget", gp.nugget, (0.0, MAX_NUGGET))?;
-    if let MeanSpec::Fixed(m) = gp.mean
-        && !m.is_finite()
-    {
-        return Err(invalid("mean", "/gp/mean".into(), "must be finite"));
+    let mut names = HashSet::new();
+    for (k, name) in features.iter().enumerate() {
+        if name.is_empty()
+            || name.len() > MAX_ID_LEN
+            || has_control(name)
+            || !names.insert(name.as_str())
+        {
+            return Err(invalid(
+                ConfigLocation::Feature(k),
+                format!(
+                    "feature name {name:?} is empty, repeated, longer than {MAX_ID_LEN} bytes or holds a control character"
+                ),
+            ));
+        }
     }
     Ok(())
+}
+
+fn check_noise(noise: &NoiseModel) -> Result<(), SessionError> {
+    let stds = [
+        (NoiseMember::StaticStd, "static_std", noise.static_std),
+        (NoiseMember::MobileStd, "mobile_std", noise.mobile_std),
+    ];
+    for (member, what, value) in stds {
+        if !(value.is_finite() && value > 0.0 && value <= MAX_ABS_VALUE) {
+            return Err(invalid(
+                ConfigLocation::Noise(member),
+                format!("{what} must be a positive finite number, got {value}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Id (present, unique), feature count and finite feature values of plot `index`.
+fn check_plot<'a>(
+    index: usize,
+    p: &'a PlotDraft,
+    dims: usize,
+    ids: &mut HashMap<&'a str, usize>,
+) -> Result<(), SessionError> {
+    let at = |member| ConfigLocation::Plot { index, member };
+    if !is_label(&p.id) {
+        return Err(invalid(
+            at(PlotMember::Id),
+            format!("plot id must be 1 to {MAX_ID_LEN} characters without control characters"),
+        ));
+    }
+    if let Some(first) = ids.insert(p.id.as_str(), index) {
+        return Err(invalid(
+            at(PlotMember::Id),
+            format!("plot id {:?} is also used by plot {first}", p.id),
+        ));
+    }
+    if p.features.len() != dims {
+        return Err(invalid(
+            at(PlotMember::Features),
+            format!(
+                "{} feature values given, the field has {dims} features",
+                p.features.len()
+            ),
+        ));
+    }
+    for (k, x) in p.features.iter().enumerate() {
+        if !(x.is_finite() && x.abs() <= MAX_ABS_VALUE) {
+            return Err(invalid(
+                at(PlotMember::Feature(k)),
+                format!("feature value {x} is not a finite number"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The cell of plot `index`: its own, or its position's on a rows_ranges layout.
+fn place(index: usize, p: &PlotDraft, layout: &FieldLayout) -> Result<Cell, SessionError> {
+    let at = |member| ConfigLocation::Plot { index, member };
+    match (p.cell, p.position) {
+        (Some(cell), None) => Ok(cell),
+        (None, Some(pos)) => layout
+            .plot_position_cell(pos.column, pos.range)
+            .map_err(|error| SessionError::Field {
+                at: at(PlotMember::Position),
+                error,
+            }),
+        _ => Err(invalid(
+            at(PlotMember::Whole),
+            "give exactly one of cell and position",
+        )),
+    }
+}
+
+/// Where a layout error lies (the member of a rows_ranges layout when known).
+fn layout_location(layout: &LayoutSpec, err: &FieldError) -> ConfigLocation {
+    let member = match (layout, err) {
+        (LayoutSpec::RowsRanges(_), FieldError::ZeroDimension { what }) => match *what {
+            "plot_columns" => LayoutMember::RowsRanges(RowsRangesMember::PlotColumns),
+            "ranges" => LayoutMember::RowsRanges(RowsRangesMember::Ranges),
+            "alley_every" => LayoutMember::RowsRanges(RowsRangesMember::AlleyEvery),
+            _ => LayoutMember::Whole,
+        },
+        (
+            LayoutSpec::RowsRanges(_),
+            FieldError::AlleyOutOfRange { .. } | FieldError::DuplicateAlley { .. },
+        ) => LayoutMember::RowsRanges(RowsRangesMember::AlleysAfter),
+        _ => LayoutMember::Whole,
+    };
+    ConfigLocation::Layout(member)
+}
+
+/// Where an error of placing the plots on the layout lies.
+fn plot_location(err: &FieldError) -> ConfigLocation {
+    match err {
+        FieldError::PlotOutOfBounds { plot, .. }
+        | FieldError::PlotOnBlockedCell { plot, .. }
+        | FieldError::DuplicatePlotCell { second: plot, .. }
+        | FieldError::UnreachablePlot { plot, .. } => ConfigLocation::Plot {
+            index: *plot,
+            member: PlotMember::Cell,
+        },
+        _ => ConfigLocation::Layout(LayoutMember::Whole),
+    }
+}
+
+/// A 422-style problem at GP member `member` unless `lo <= value <= hi`.
+fn in_range(
+    member: GpMember,
+    what: &str,
+    value: f64,
+    (lo, hi): (f64, f64),
+) -> Result<(), SessionError> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        return Ok(());
+    }
+    Err(invalid(
+        ConfigLocation::Gp(member),
+        format!(
+            "{what} must lie in [{lo:e}, {hi:e}] (the kernel is not computable beyond), got {value:e}"
+        ),
+    ))
+}
+
+impl GpConfig {
+    /// Checks the hyperparameters for `features` feature dimensions.
+    pub fn validate(&self, features: usize) -> Result<(), SessionError> {
+        in_range(
+            GpMember::Outputscale,
+            "outputscale",
+            self.outputscale,
+            OUTPUTSCALE_RANGE,
+        )?;
+        if self.lengthscales.len() != features {
+            return Err(invalid(
+                ConfigLocation::Gp(GpMember::Lengthscales),
+                format!(
+                    "{} lengthscales given, the field has {features} features",
+                    self.lengthscales.len()
+                ),
+            ));
+        }
+        for (d, &l) in self.lengthscales.iter().enumerate() {
+            in_range(
+                GpMember::Lengthscale(d),
+                "a lengthscale",
+                l,
+                LENGTHSCALE_RANGE,
+            )?;
+        }
+        in_range(GpMember::Nugget, "nugget", self.nugget, (0.0, MAX_NUGGET))?;
+        if let MeanSpec::Fixed(m) = self.mean
+            && !(m.is_finite() && m.abs() <= MAX_ABS_VALUE)
+        {
+            return Err(invalid(
+                ConfigLocation::Gp(GpMember::Mean),
+                format!("mean must be a finite number or \"data\", got {m}"),
+            ));
+        }
+        Ok(())
+    }
 }

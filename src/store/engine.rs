@@ -94,6 +94,7 @@ where
             .bind(id.as_str())
             .bind(new.name.as_str())
             .bind(new.config_json.as_str())
+            .bind(new.config_format)
             .bind(new.hyperparameters_json.as_deref())
             .bind(new.plot_count)
             .fetch_optional(&mut *tx)
@@ -359,6 +360,7 @@ where
             id: r.try_get("id")?,
             name: r.try_get("name")?,
             config_json: r.try_get("config")?,
+            config_format: r.try_get("config_format")?,
             hyperparameters_json: r.try_get("hyperparameters")?,
             plot_count: r.try_get("plot_count")?,
             version: r.try_get("version")?,

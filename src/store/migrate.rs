@@ -19,6 +19,11 @@ const SQLITE: &[(i64, &str, &str)] = &[
         "store probe",
         include_str!("../../migrations/sqlite/0002_store_probe.sql"),
     ),
+    (
+        3,
+        "config format",
+        include_str!("../../migrations/sqlite/0003_config_format.sql"),
+    ),
 ];
 
 /// (version, description, SQL) of each PostgreSQL migration, in order.
@@ -32,6 +37,11 @@ const POSTGRES: &[(i64, &str, &str)] = &[
         2,
         "store probe",
         include_str!("../../migrations/postgres/0002_store_probe.sql"),
+    ),
+    (
+        3,
+        "config format",
+        include_str!("../../migrations/postgres/0003_config_format.sql"),
     ),
 ];
 

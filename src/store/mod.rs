@@ -1,7 +1,8 @@
 //! Persistence: the `Store` trait, its row types, and `open`, which picks a backend from a
 //! database string and applies the embedded migrations.
 //!
-//! The store persists fields (their configuration as a JSON text blob the caller owns), readings
+//! The store persists fields (their configuration as a JSON text blob the caller owns, with the
+//! caller's format tag; migration 0003 converted the blobs of format 1 to format 2), readings
 //! (`measurements`, the source of truth a session is rebuilt from), fits and plans. Every write is
 //! one transaction and is acknowledged only after it commits. It knows nothing of the GP, the
 //! planner or HTTP: it never parses the JSON it stores. One implementation serves both backends:
@@ -28,6 +29,7 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 pub use crate::fusion::MeasurementKind;
+use crate::fusion::{MAX_ID_LEN, ReadingMember, check_label, check_measure, is_label};
 
 /// The boxed future every `Store` method returns (keeps the trait object-safe).
 pub type StoreFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, StoreError>> + Send + 'a>>;
@@ -110,6 +112,9 @@ pub struct NewField {
     pub name: String,
     /// The field configuration, JSON text owned by the caller (stored verbatim).
     pub config_json: String,
+    /// The caller's tag of `config_json`'s format (stored beside it; migrations convert old
+    /// formats).
+    pub config_format: i64,
     /// Initial GP hyperparameters as JSON text, or `None` to fit later.
     pub hyperparameters_json: Option<String>,
     /// Number of plots in the configuration (for listings; the store does not parse the JSON).
@@ -122,6 +127,8 @@ pub struct StoredField {
     pub id: String,
     pub name: String,
     pub config_json: String,
+    /// The format tag of `config_json`.
+    pub config_format: i64,
     pub hyperparameters_json: Option<String>,
     pub plot_count: i64,
     /// 0 at creation; +1 for every accepted batch of readings and every saved fit.
@@ -326,19 +333,14 @@ pub fn generate_id() -> String {
     format!("{:032x}", rand::random::<u128>())
 }
 
-const MAX_ID_LEN: usize = 200;
-
 fn check_id(what: &str, id: &str) -> Result<(), StoreError> {
-    if id.is_empty() {
-        return Err(StoreError::Invalid(format!("{what} must not be empty")));
+    if is_label(id) {
+        return Ok(());
     }
-    let chars = id.chars().count();
-    if chars > MAX_ID_LEN {
-        return Err(StoreError::Invalid(format!(
-            "{what} is {chars} characters long, at most {MAX_ID_LEN} allowed"
-        )));
-    }
-    Ok(())
+    Err(StoreError::Invalid(format!(
+        "{what} must be 1 to {MAX_ID_LEN} characters without control characters, got {}",
+        id.chars().count()
+    )))
 }
 
 fn validate_new_field(new: &NewField) -> Result<(), StoreError> {
@@ -353,20 +355,25 @@ fn validate_new_field(new: &NewField) -> Result<(), StoreError> {
     Ok(())
 }
 
-/// Refuse a batch that cannot be stored whole, naming the first bad reading by position.
+/// Refuse a batch that cannot be stored whole, naming the first bad reading by position. The
+/// rules are the readings' own ([`crate::fusion`]): the same the API and the session apply.
 fn validate_batch(batch: &[NewMeasurement]) -> Result<(), StoreError> {
     for (i, m) in batch.iter().enumerate() {
-        let bad = |msg: String| StoreError::Invalid(format!("reading {i}: {msg}"));
-        check_id("measurement_id", &m.measurement_id).map_err(|e| bad(e.to_string()))?;
-        check_id("plot_id", &m.plot_id).map_err(|e| bad(e.to_string()))?;
-        if !m.value.is_finite() {
-            return Err(bad(format!("value {} is not finite", m.value)));
-        }
-        if let Some(std) = m.std
-            && !(std.is_finite() && std > 0.0)
-        {
-            return Err(bad(format!("std {std} is not a positive finite number")));
-        }
+        let labels = [
+            (
+                ReadingMember::MeasurementId,
+                Some(m.measurement_id.as_str()),
+            ),
+            (ReadingMember::PlotId, Some(m.plot_id.as_str())),
+            (ReadingMember::RobotId, m.robot_id.as_deref()),
+            (ReadingMember::MeasuredAt, m.measured_at.as_deref()),
+        ];
+        labels
+            .into_iter()
+            .filter_map(|(member, s)| s.map(|s| check_label(member, s)))
+            .chain([check_measure(m.value, m.std)])
+            .collect::<Result<(), _>>()
+            .map_err(|e| StoreError::Invalid(format!("reading {i}: {e}")))?;
     }
     Ok(())
 }
@@ -460,7 +467,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("reading 1") && err.contains("not finite"),
+            err.contains("reading 1") && err.contains("not a finite number"),
             "{err}"
         );
         let mut std = reading("a");

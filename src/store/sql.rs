@@ -111,7 +111,8 @@ impl Dialect {
 /// The store's statements in one dialect (see the module doc).
 #[derive(Debug)]
 pub(super) struct Statements {
-    /// `$1..$5`: id, name, config, hyperparameters, plot count; returns `id` unless it is taken.
+    /// `$1..$6`: id, name, config, config format, hyperparameters, plot count; returns `id`
+    /// unless it is taken.
     pub insert_field: String,
     /// `$1`: field id; one field row with its counts.
     pub select_field: String,
@@ -152,11 +153,12 @@ pub(super) struct Statements {
 impl Statements {
     fn new(d: Dialect) -> Self {
         Statements {
-            insert_field: "INSERT INTO fields (id, name, config, hyperparameters, plot_count) \
-                           VALUES ($1, $2, $3, $4, $5) ON CONFLICT (id) DO NOTHING RETURNING id"
+            insert_field: "INSERT INTO fields (id, name, config, config_format, hyperparameters, \
+                           plot_count) VALUES ($1, $2, $3, $4, $5, $6) \
+                           ON CONFLICT (id) DO NOTHING RETURNING id"
                 .into(),
             select_field: format!(
-                "SELECT id, name, config, hyperparameters, plot_count, version, {}, \
+                "SELECT id, name, config, config_format, hyperparameters, plot_count, version, {}, \
                  measurement_count, \
                  (SELECT COUNT(*) FROM fits WHERE fits.field_id = fields.id) AS fit_count, \
                  (SELECT COUNT(*) FROM plans WHERE plans.field_id = fields.id) AS plan_count \

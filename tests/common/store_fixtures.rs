@@ -11,6 +11,7 @@ pub fn new_field(id: Option<&str>, name: &str) -> NewField {
         id: id.map(str::to_owned),
         name: name.to_owned(),
         config_json: format!(r#"{{"name":"{name}","plots":[{{"id":"p1"}}],"ü":"✓"}}"#),
+        config_format: 2,
         hyperparameters_json: None,
         plot_count: 3,
     }
