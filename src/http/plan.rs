@@ -143,6 +143,19 @@ fn within(member: &str, flag: &str, value: i128, min: i128, max: i128) -> Result
     ))
 }
 
+/// `given`, or the server's default (at most `max`), which must lie in `1..=max`; `(member,
+/// flag)` name the member and the option that sets `max`.
+fn given_or_default(
+    (member, flag): (&str, &str),
+    given: Option<u64>,
+    default: u64,
+    max: u64,
+) -> Result<u64, ApiError> {
+    let value = given.unwrap_or(default.min(max));
+    within(member, flag, value.into(), 1, max.into())?;
+    Ok(value)
+}
+
 /// Checks the body against the server's limits and fills in the defaults.
 pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, ApiError> {
     let limits = &state.limits;
@@ -156,25 +169,17 @@ pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, Ap
         0,
         limits.max_slack as i128,
     )?;
-    let max_candidates = body
-        .max_candidates
-        .unwrap_or(limits.default_candidates.min(limits.max_candidates));
-    within(
-        "max_candidates",
-        "--max-candidates",
-        max_candidates.into(),
-        1,
-        limits.max_candidates.into(),
+    let max_candidates = given_or_default(
+        ("max_candidates", "--max-candidates"),
+        body.max_candidates,
+        limits.default_candidates,
+        limits.max_candidates,
     )?;
-    let time_limit_ms = body
-        .time_limit_ms
-        .unwrap_or(limits.default_plan_time_ms.min(limits.max_plan_time_ms));
-    within(
-        "time_limit_ms",
-        "--max-plan-time-ms",
-        time_limit_ms.into(),
-        1,
-        limits.max_plan_time_ms.into(),
+    let time_limit_ms = given_or_default(
+        ("time_limit_ms", "--max-plan-time-ms"),
+        body.time_limit_ms,
+        limits.default_plan_time_ms,
+        limits.max_plan_time_ms,
     )?;
     if let Some(d) = body.distance {
         within(

@@ -423,81 +423,73 @@ where
     }
 }
 
-/// The object-safe face of the engine: each method boxes the engine's inherent method of the
-/// same name (inherent methods win the lookup). The bounds are the engine's own, repeated because
-/// Rust does not imply them; SQLite and PostgreSQL meet them.
-impl<DB> Store for Engine<DB>
-where
-    DB: Database,
-    DB::Arguments: IntoArguments<DB>,
-    for<'c> &'c mut DB::Connection: Executor<'c, Database = DB>,
-    usize: ColumnIndex<DB::Row>,
-    for<'a> &'a str: ColumnIndex<DB::Row> + Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
-    for<'a> Option<&'a str>: Encode<'a, DB>,
-    for<'a> String: Decode<'a, DB> + Type<DB>,
-    for<'a> i64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
-    for<'a> f64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
-    for<'a> Option<f64>: Encode<'a, DB>,
-    for<'a> i32: Encode<'a, DB> + Type<DB>,
-    for<'a> bool: Decode<'a, DB> + Type<DB>,
-{
-    fn backend(&self) -> &'static str {
-        self.dialect.name()
-    }
-    fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
-        Box::pin(self.create_field(new))
-    }
-    fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
-        Box::pin(self.list_fields())
-    }
-    fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>> {
-        Box::pin(self.get_field(id))
-    }
-    fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
-        Box::pin(self.delete_field(id))
-    }
-    fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
-        Box::pin(self.field_version(id))
-    }
-    fn append_measurements<'a>(
-        &'a self,
-        field_id: &'a str,
-        batch: Vec<NewMeasurement>,
-    ) -> StoreFuture<'a, AppendOutcome> {
-        Box::pin(self.append_measurements(field_id, batch))
-    }
-    fn measurements<'a>(
-        &'a self,
-        field_id: &'a str,
-        after_seq: i64,
-        limit: i64,
-    ) -> StoreFuture<'a, Vec<StoredMeasurement>> {
-        Box::pin(self.measurements(field_id, after_seq, limit))
-    }
-    fn save_fit<'a>(
-        &'a self,
-        field_id: &'a str,
-        hyperparameters_json: String,
-        log_marginal_likelihood: f64,
-    ) -> StoreFuture<'a, i64> {
-        Box::pin(self.save_fit(field_id, hyperparameters_json, log_marginal_likelihood))
-    }
-    fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
-        Box::pin(self.last_fit(field_id))
-    }
-    fn save_plan<'a>(
-        &'a self,
-        field_id: &'a str,
-        version: i64,
-        request_json: String,
-        response_json: String,
-    ) -> StoreFuture<'a, i64> {
-        Box::pin(self.save_plan(field_id, version, request_json, response_json))
-    }
-    fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
-        Box::pin(self.last_plan(field_id))
-    }
-    fn ping(&self) -> StoreFuture<'_, ()> {
-        Box::pin(self.ping())
-    }
+/// The object-safe face of the engine, once per backend: each method boxes the engine's inherent
+/// method of the same name (inherent methods win the lookup). Implemented for the two concrete
+/// backends, which meet the engine's bounds, so the bound list is written once (above).
+macro_rules! store_for_backends {
+    ($($db:ty),+) => {$(
+        impl Store for Engine<$db> {
+            fn backend(&self) -> &'static str {
+                self.dialect.name()
+            }
+            fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
+                Box::pin(self.create_field(new))
+            }
+            fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
+                Box::pin(self.list_fields())
+            }
+            fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>> {
+                Box::pin(self.get_field(id))
+            }
+            fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
+                Box::pin(self.delete_field(id))
+            }
+            fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
+                Box::pin(self.field_version(id))
+            }
+            fn append_measurements<'a>(
+                &'a self,
+                field_id: &'a str,
+                batch: Vec<NewMeasurement>,
+            ) -> StoreFuture<'a, AppendOutcome> {
+                Box::pin(self.append_measurements(field_id, batch))
+            }
+            fn measurements<'a>(
+                &'a self,
+                field_id: &'a str,
+                after_seq: i64,
+                limit: i64,
+            ) -> StoreFuture<'a, Vec<StoredMeasurement>> {
+                Box::pin(self.measurements(field_id, after_seq, limit))
+            }
+            fn save_fit<'a>(
+                &'a self,
+                field_id: &'a str,
+                hyperparameters_json: String,
+                log_marginal_likelihood: f64,
+            ) -> StoreFuture<'a, i64> {
+                Box::pin(self.save_fit(field_id, hyperparameters_json, log_marginal_likelihood))
+            }
+            fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
+                Box::pin(self.last_fit(field_id))
+            }
+            fn save_plan<'a>(
+                &'a self,
+                field_id: &'a str,
+                version: i64,
+                request_json: String,
+                response_json: String,
+            ) -> StoreFuture<'a, i64> {
+                Box::pin(self.save_plan(field_id, version, request_json, response_json))
+            }
+            fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
+                Box::pin(self.last_plan(field_id))
+            }
+            fn ping(&self) -> StoreFuture<'_, ()> {
+                Box::pin(self.ping())
+            }
+        }
+    )+};
 }
+
+store_for_backends!(sqlx::Sqlite, sqlx::Postgres);
