@@ -184,6 +184,34 @@ impl Metrics {
         out.push_str("# HELP phenoplan_fit_duration_seconds Time spent fitting hyperparameters.\n");
         out.push_str("# TYPE phenoplan_fit_duration_seconds histogram\n");
         lock(&self.fit).render(&mut out, "phenoplan_fit_duration_seconds", "");
+        self.render_counters(&mut out);
+        let _ = writeln!(
+            out,
+            "# HELP phenoplan_connections_open Client connections open now.\n\
+             # TYPE phenoplan_connections_open gauge\nphenoplan_connections_open {}",
+            self.connections_open.load(Ordering::Relaxed)
+        );
+        for s in samples {
+            let _ = writeln!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {value}",
+                name = s.name,
+                help = s.help,
+                kind = s.kind,
+                value = s.value
+            );
+        }
+        if let Some(fields) = fields {
+            let _ = writeln!(
+                out,
+                "# HELP phenoplan_fields Fields in the store.\n# TYPE phenoplan_fields gauge\nphenoplan_fields {fields}"
+            );
+        }
+        out
+    }
+
+    /// The process's counters, in exposition format.
+    fn render_counters(&self, out: &mut String) {
         let counters = [
             (
                 "phenoplan_readings_accepted_total",
@@ -228,29 +256,6 @@ impl Metrics {
                 value.load(Ordering::Relaxed)
             );
         }
-        let _ = writeln!(
-            out,
-            "# HELP phenoplan_connections_open Client connections open now.\n\
-             # TYPE phenoplan_connections_open gauge\nphenoplan_connections_open {}",
-            self.connections_open.load(Ordering::Relaxed)
-        );
-        for s in samples {
-            let _ = writeln!(
-                out,
-                "# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {value}",
-                name = s.name,
-                help = s.help,
-                kind = s.kind,
-                value = s.value
-            );
-        }
-        if let Some(fields) = fields {
-            let _ = writeln!(
-                out,
-                "# HELP phenoplan_fields Fields in the store.\n# TYPE phenoplan_fields gauge\nphenoplan_fields {fields}"
-            );
-        }
-        out
     }
 }
 
