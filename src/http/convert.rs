@@ -351,3 +351,63 @@ impl From<SessionError> for ApiError {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn locations_render_as_pointers_into_the_create_body() {
+        let plot = |index, member| ConfigLocation::Plot { index, member };
+        let cases = [
+            (ConfigLocation::Name, "/name"),
+            (ConfigLocation::Feature(1), "/features/1"),
+            (ConfigLocation::Plots, "/plots"),
+            (plot(2, PlotMember::Whole), "/plots/2"),
+            (plot(3, PlotMember::Position), "/plots/3/position"),
+            (plot(0, PlotMember::Feature(4)), "/plots/0/features/4"),
+            (
+                ConfigLocation::Layout(LayoutMember::RowsRanges(RowsRangesMember::AlleysAfter)),
+                "/layout/rows_ranges/alleys_after",
+            ),
+            (ConfigLocation::Layout(LayoutMember::Whole), "/layout"),
+            (
+                ConfigLocation::Noise(NoiseMember::StaticStd),
+                "/noise/static_std",
+            ),
+            (
+                ConfigLocation::Gp(GpMember::Lengthscale(1)),
+                "/gp/lengthscales/1",
+            ),
+        ];
+        for (at, pointer) in cases {
+            assert_eq!(config_pointer(&at), pointer, "{at:?}");
+        }
+        assert_eq!(
+            reading_pointer(3, ReadingMember::MeasuredAt),
+            "/measurements/3/measured_at"
+        );
+    }
+
+    #[test]
+    fn layouts_cross_the_wire_unchanged() {
+        let bodies = [
+            LayoutBody::Grid(vec!["..".into(), "#.".into()]),
+            LayoutBody::RowsRanges(RowsRangesBody {
+                plot_columns: 2,
+                ranges: 3,
+                alley_every: None,
+                alleys_after: Some(vec![0, 3]),
+            }),
+        ];
+        for body in bodies {
+            let spec = layout_spec(body.clone());
+            assert_eq!(layout_body(&spec), body);
+            assert_eq!(
+                serde_json::to_value(&spec).unwrap(),
+                serde_json::to_value(&body).unwrap(),
+                "the stored layout keeps the wire's shape"
+            );
+        }
+    }
+}
