@@ -111,14 +111,17 @@ impl ExactGp {
         self.hyper.lengthscales.len()
     }
 
+    /// The hyperparameters the GP was built with (validated, `dim()` lengthscales).
     pub fn hyperparameters(&self) -> &Hyperparameters {
         &self.hyper
     }
 
+    /// The Matérn-3/2 kernel of [`ExactGp::hyperparameters`].
     pub fn kernel(&self) -> &Matern32 {
         &self.kernel
     }
 
+    /// How the prior mean is chosen; [`ExactGp::mean_value`] is the value it gives now.
     pub fn mean_spec(&self) -> MeanSpec {
         self.mean_spec
     }

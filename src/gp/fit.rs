@@ -49,7 +49,9 @@ impl Default for FitOptions {
 /// The best hyperparameters found and their log marginal likelihood.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitResult {
+    /// The best hyperparameters over all starts, inside their accepted ranges.
     pub hyperparameters: Hyperparameters,
+    /// Log marginal likelihood (nats) of the training data at `hyperparameters`.
     pub log_marginal_likelihood: f64,
     /// L-BFGS iterations summed over all starts.
     pub iterations: usize,
@@ -339,8 +341,8 @@ pub fn fit_hyperparameters_within(
     })
 }
 
-/// Kernel-only helper for callers that want the fitted kernel directly.
 impl FitResult {
+    /// The Matérn-3/2 kernel of the fitted hyperparameters (the nugget is not part of it).
     pub fn kernel(&self) -> Matern32 {
         self.hyperparameters.kernel()
     }

@@ -63,7 +63,9 @@ pub trait Kernel {
 /// Matérn-3/2 kernel with outputscale s and one lengthscale per feature.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Matern32 {
+    /// Outputscale s: the prior variance k(x, x), > 0.
     pub outputscale: f64,
+    /// ARD lengthscales l_d, one per feature, each > 0, in the units of that feature.
     pub lengthscales: Vec<f64>,
 }
 

@@ -16,8 +16,11 @@ const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// Gradient of the log marginal likelihood w.r.t. the log-hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LmlGradient {
+    /// dLML / d log s.
     pub log_outputscale: f64,
+    /// dLML / d log l_d, one entry per feature.
     pub log_lengthscales: Vec<f64>,
+    /// dLML / d log sigma_n^2 (the nugget); 0 when the nugget is 0.
     pub log_nugget: f64,
 }
 

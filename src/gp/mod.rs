@@ -102,7 +102,9 @@ impl Hyperparameters {
 /// of the fused training targets, recomputed whenever the data change; never a fit parameter).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub enum MeanSpec {
+    /// A fixed, finite prior mean in the units of the targets.
     Fixed(f64),
+    /// The mean of the fused training targets (0 while there are none).
     #[default]
     Data,
 }
@@ -167,29 +169,51 @@ pub enum GpError {
         "{what} is not positive definite (pivot {index} failed, after jitter up to {jitter:e})"
     )]
     NotPositiveDefinite {
+        /// Which matrix failed (e.g. "training covariance").
         what: String,
+        /// Row/column of the pivot that was not positive.
         index: usize,
+        /// Largest diagonal jitter added before giving up (0 when none is tried).
         jitter: f64,
     },
     /// An input or an intermediate result was NaN or infinite.
     #[error("non-finite value in {what}")]
-    NonFinite { what: String },
+    NonFinite {
+        /// Which input or result held the value, with its position where known.
+        what: String,
+    },
     /// Shapes do not agree.
     #[error("dimension mismatch in {what}: expected {expected}, got {got}")]
     Dimension {
+        /// Which input has the wrong shape.
         what: String,
+        /// The length or count the other inputs imply.
         expected: usize,
+        /// The length or count given.
         got: usize,
     },
     /// A hyperparameter or noise variance is out of its domain.
     #[error("invalid {name}: {value}")]
-    InvalidHyperparameter { name: String, value: f64 },
+    InvalidHyperparameter {
+        /// The parameter, e.g. `outputscale`, `lengthscales[1]` or `noise[3]`.
+        name: String,
+        /// The rejected value.
+        value: f64,
+    },
     /// An observation index does not exist.
     #[error("observation index {index} out of range (have {len})")]
-    IndexOutOfRange { index: usize, len: usize },
+    IndexOutOfRange {
+        /// The index asked for.
+        index: usize,
+        /// The number of observations held (valid indices are `0..len`).
+        len: usize,
+    },
     /// Fitting could not produce a finite likelihood from any start.
     #[error("hyperparameter fit failed: {reason}")]
-    FitFailed { reason: String },
+    FitFailed {
+        /// Why no start produced a usable optimum.
+        reason: String,
+    },
     /// The request's deadline passed or it was cancelled ([`crate::work::WorkBudget`]).
     #[error(transparent)]
     Interrupted(#[from] crate::work::Interrupted),
