@@ -16,6 +16,7 @@ use super::{Cell, FieldLayout, Heading, pose::step};
 /// A node of the junction graph.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct JunctionNode {
+    /// The free cell the node sits on (at most one node per cell).
     pub cell: Cell,
 }
 
@@ -121,10 +122,12 @@ impl JunctionGraph {
         &self.graph
     }
 
+    /// Number of nodes; node indices are `0..node_count()`.
     pub fn node_count(&self) -> usize {
         self.graph.node_count()
     }
 
+    /// Number of directed runs (at most four per node, one per leaving heading).
     pub fn edge_count(&self) -> usize {
         self.graph.edge_count()
     }
@@ -138,6 +141,7 @@ impl JunctionGraph {
         (id != NO_NODE).then(|| NodeIndex::new(id as usize))
     }
 
+    /// The cell of node `n`. Panics if `n` is not a node of this graph.
     pub fn node_cell(&self, n: NodeIndex) -> Cell {
         self.graph[n].cell
     }

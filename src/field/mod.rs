@@ -68,10 +68,12 @@ impl Field {
         })
     }
 
+    /// The occupancy grid the plots lie on.
     pub fn layout(&self) -> &FieldLayout {
         &self.layout
     }
 
+    /// Number of plots; plot indices are `0..plot_count()`.
     pub fn plot_count(&self) -> usize {
         self.plot_cells.len()
     }
@@ -81,6 +83,7 @@ impl Field {
         self.plot_cells[plot]
     }
 
+    /// Every plot's cell, indexed by plot (all distinct, all free).
     pub fn plot_cells(&self) -> &[Cell] {
         &self.plot_cells
     }

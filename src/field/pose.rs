@@ -25,9 +25,13 @@ pub type Cell = (usize, usize);
     utoipa::ToSchema,
 )]
 pub enum Heading {
+    /// North: up, towards row 0.
     N,
+    /// East: right, towards higher columns.
     E,
+    /// South: down, towards higher rows.
     S,
+    /// West: left, towards column 0.
     W,
 }
 
@@ -82,12 +86,15 @@ impl Heading {
 /// Where the robot is and which way it faces. JSON: `{"cell":[r,c],"heading":"S"}`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Pose {
+    /// The cell the robot stands on, `[row, col]`.
     #[schema(value_type = Vec<usize>)]
     pub cell: Cell,
+    /// The way the robot faces (the direction of its last move); it may not move opposite to it.
     pub heading: Heading,
 }
 
 impl Pose {
+    /// The robot on `cell` facing `heading`.
     pub fn new(cell: Cell, heading: Heading) -> Self {
         Pose { cell, heading }
     }
