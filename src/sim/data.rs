@@ -118,12 +118,18 @@ impl Default for LayoutOptions {
 /// The `rows_ranges` geometry the ground truth lives on.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FieldGeometry {
+    /// Number of plot columns: one more than the largest plot column of any kept record.
     pub plot_columns: usize,
+    /// Number of ranges kept (ranges 1..=ranges).
     pub ranges: usize,
+    /// An alley before range 1 and after every `alley_every` ranges (None when
+    /// `alleys_after` is given).
     pub alley_every: Option<usize>,
+    /// Explicit alley positions: range counts after which an alley sits (0 = before range 1).
     pub alleys_after: Option<Vec<usize>>,
-    /// The CSV `row` of plot column 0 and the `row` step between plot columns.
+    /// The CSV `row` of plot column 0.
     pub first_row: i64,
+    /// The CSV `row` step between plot columns (> 0).
     pub row_step: i64,
 }
 
@@ -163,9 +169,13 @@ pub struct TruthPlot {
 pub struct GroundTruth {
     /// Where the table came from (for messages and the README table).
     pub source: String,
+    /// Name of the CSV column holding the target (what the GP predicts).
     pub target: String,
+    /// Names of the CSV columns used as GP features, in [`TruthPlot::features`] order.
     pub feature_names: Vec<String>,
+    /// The rows_ranges layout the plots lie on.
     pub geometry: FieldGeometry,
+    /// The kept plots, in CSV order; each (column, range) appears once.
     pub plots: Vec<TruthPlot>,
     /// Records of the file that lie outside the kept ranges.
     pub dropped: usize,

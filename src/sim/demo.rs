@@ -14,10 +14,16 @@ use serde_json::{Value, json};
 /// Shape and seed of the demo field.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DemoOptions {
+    /// Number of plot columns (CSV rows 2, 4, .., 2 * plot_columns).
     pub plot_columns: usize,
+    /// Number of ranges (1..=ranges); every (column, range) holds one plot.
     pub ranges: usize,
+    /// An alley before range 1 and after every `alley_every` ranges (>= 1).
     pub alley_every: usize,
+    /// Number of Gaussian bumps summed into the smooth height field (and into the vegetation
+    /// index field).
     pub bumps: usize,
+    /// Generator seed: equal options give byte-identical output.
     pub seed: u64,
 }
 
@@ -36,15 +42,21 @@ impl Default for DemoOptions {
 /// One plot of the demo field (sorghum CSV numbering: row = 2 + 2 * column).
 #[derive(Clone, Debug, PartialEq)]
 pub struct DemoPlot {
+    /// The CSV's row number, `2 + 2 * column`.
     pub row: i64,
+    /// Range (1-based).
     pub range: usize,
+    /// Vegetation index, in 0.01..=0.2 (5 decimals).
     pub vegetation_index: f64,
+    /// Leaf fill fraction, in 0.02..=0.98 (5 decimals).
     pub leaf_fill: f64,
+    /// The ground-truth target, in 15..=90 (3 decimals).
     pub plant_height: f64,
 }
 
 impl DemoPlot {
-    pub fn column(&self) -> usize {
+    /// Plot column j (0-based) of the rows_ranges layout.
+    fn column(&self) -> usize {
         ((self.row - 2) / 2) as usize
     }
 

@@ -15,13 +15,18 @@ use crate::plan::Strategy;
 /// `--experiment` choices.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ExperimentChoice {
+    /// The five strategies compared at sigma_s, sigma_m, slack 0
     Strategies,
+    /// MaxEnt with sigma_m = k sigma_s, k in {1, 2, 5, 10} (the paper's Table 1)
     NoiseRatio,
+    /// MaxEnt with slack xi in {0, 5, 10, 15} (the paper's Table 2)
     Slack,
+    /// All three experiments; settings they share are simulated once
     All,
 }
 
 impl ExperimentChoice {
+    /// The experiments this choice runs, in report order.
     pub fn experiments(self) -> Vec<Experiment> {
         match self {
             Self::Strategies => vec![Experiment::Strategies],
@@ -65,10 +70,13 @@ const PAPER_SLACK: [(usize, f64, f64); 4] = [
 
 /// A setting with the name it is reported under.
 #[derive(Clone, Debug, PartialEq)]
-pub struct NamedSetting {
-    pub name: String,
-    pub setting: Setting,
-    pub paper: Option<PaperValue>,
+struct NamedSetting {
+    /// The name the setting is reported under (e.g. `max_entropy`, `k=5`, `slack=0`).
+    name: String,
+    /// What is simulated.
+    setting: Setting,
+    /// The paper's MAE for this setting, when the run matches the paper's conditions.
+    paper: Option<PaperValue>,
 }
 
 impl Experiment {
@@ -83,7 +91,7 @@ impl Experiment {
 
     /// The settings, with the paper's numbers attached only when the run matches the paper's
     /// conditions (sigma_s 0.5, 250 units; sigma_m 2.5 for the slack table).
-    pub fn settings(self, opts: &ProtocolOptions, mobile_std: f64) -> Vec<NamedSetting> {
+    fn settings(self, opts: &ProtocolOptions, mobile_std: f64) -> Vec<NamedSetting> {
         let paper_conditions = opts.static_std == 0.5 && opts.distance == 250;
         match self {
             Self::Strategies => [
@@ -136,11 +144,18 @@ impl Experiment {
 /// A whole run: which experiments, how many simulations, the run seed, the threads.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunPlan {
+    /// The experiments to run, in report order.
     pub experiments: Vec<Experiment>,
+    /// Simulations per setting (>= 1).
     pub sims: usize,
+    /// Run seed; simulation i's seed is derived from it and i.
     pub seed: u64,
+    /// Worker threads (results do not depend on it).
     pub threads: usize,
+    /// sigma_m of mobile readings for the strategies and slack experiments (noise-ratio uses
+    /// k * sigma_s).
     pub mobile_std: f64,
+    /// The per-simulation protocol shared by every setting.
     pub protocol: ProtocolOptions,
     /// Draw a progress bar on stderr (when it is a terminal).
     pub progress: bool,

@@ -31,24 +31,40 @@ use protocol::{ProtocolOptions, SimField};
 /// Everything that can go wrong in a simulation run.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {
+        /// The file or directory.
         path: String,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// A CSV line could not be parsed or mapped onto the field.
     #[error("{file}, line {line}: {message}")]
     Csv {
+        /// The CSV's name as given (a path, or the embedded table's name).
         file: String,
+        /// The 1-based line number (1 is the header; 0 when unknown).
         line: usize,
+        /// What is wrong on that line.
         message: String,
     },
+    /// A column the options name is not in the CSV header.
     #[error("column `{column}` not in the CSV (it has: {available})")]
-    MissingColumn { column: String, available: String },
+    MissingColumn {
+        /// The column asked for.
+        column: String,
+        /// The header's column names, comma-separated.
+        available: String,
+    },
+    /// The ground truth's layout or plots were rejected by `field`.
     #[error("field layout: {0}")]
     Field(#[from] FieldError),
+    /// The engine refused the session's configuration or a request of the protocol.
     #[error("session: {0}")]
     Session(#[from] SessionError),
+    /// An invalid option or input, or a run that could not finish; the message says which.
     #[error("{0}")]
     Invalid(String),
     /// The layout the CSV was laid out as cannot be driven (or planning failed on it): the
@@ -244,10 +260,15 @@ impl SimulateArgs {
 /// What a `simulate` run produced.
 #[derive(Clone, Debug)]
 pub struct SimulateReport {
+    /// Every experiment's curves, in run order (also written to curves.csv).
     pub experiments: Vec<ExperimentOutput>,
+    /// One row per experiment setting (also written to summary.csv).
     pub summary: Vec<SummaryRow>,
+    /// The summary as the aligned text table the command prints.
     pub table: String,
+    /// Wall-clock time of the experiments (loading and writing excluded).
     pub elapsed: Duration,
+    /// Number of plots of the ground-truth field.
     pub plots: usize,
 }
 

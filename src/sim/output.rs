@@ -12,7 +12,9 @@ use std::fmt::Write as _;
 /// One recorded point of a simulation: the test-set MAE after `distance` units of travel.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CurvePoint {
+    /// Cells travelled since the start (0 = after the pilots, before the first batch).
     pub distance: usize,
+    /// Mean absolute error of the posterior mean over the test plots, in target units.
     pub mae: f64,
     /// Readings in the model (pilots included) at that distance.
     pub samples: usize,
@@ -21,14 +23,19 @@ pub struct CurvePoint {
 /// A number the paper reports: mean (std) over its 20 simulations.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PaperValue {
+    /// Mean MAE over the paper's simulations.
     pub mean: f64,
+    /// Std of the MAE over the paper's simulations.
     pub std: f64,
 }
 
 /// All simulations of one setting (e.g. `max_entropy`, `k=5`, `slack=10`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SettingResults {
+    /// The name the setting is reported under (the `setting` column of the outputs).
     pub name: String,
+    /// The paper's number for the setting; None when it gives none or the run's conditions
+    /// differ from the paper's.
     pub paper: Option<PaperValue>,
     /// One curve per simulation, simulation order.
     pub curves: Vec<Vec<CurvePoint>>,
@@ -41,18 +48,26 @@ pub struct ExperimentOutput {
     pub experiment: String,
     /// The distance budget (the final recorded distance).
     pub distance: usize,
+    /// The experiment's settings, in report order.
     pub settings: Vec<SettingResults>,
 }
 
 /// One line of `summary.csv`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SummaryRow {
+    /// `strategies`, `noise-ratio` or `slack`.
     pub experiment: String,
+    /// The setting's name (e.g. `max_entropy`, `k=5`).
     pub setting: String,
+    /// Simulations with a recorded MAE at `distance`.
     pub sims: usize,
+    /// The distance the MAE is taken at (the experiment's budget).
     pub distance: usize,
+    /// Mean MAE at `distance` over the simulations.
     pub mae_mean: f64,
+    /// Population std of the MAE at `distance` over the simulations.
     pub mae_std: f64,
+    /// The paper's number for the setting, if any (see [`SettingResults::paper`]).
     pub paper: Option<PaperValue>,
 }
 

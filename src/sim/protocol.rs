@@ -51,19 +51,34 @@ impl Setting {
 /// Protocol parameters shared by all settings of a run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ProtocolOptions {
+    /// sigma_s of static readings (drawn and modelled), > 0, in target units.
     pub static_std: f64,
+    /// Plots held out as the test set the MAE is measured on.
     pub test_plots: usize,
+    /// Share of the non-test plots, in (0, 1], read once to fit the hyperparameters (at
+    /// least 2 plots).
     pub fit_fraction: f64,
+    /// Random restarts of the hyperparameter fit.
     pub fit_restarts: usize,
+    /// Static pilot readings of random non-test plots before the first batch (no travel).
     pub pilots: usize,
+    /// Static plots per planned batch (fewer when fewer are left).
     pub p: usize,
+    /// Distance budget in cells; the last path is cut at it.
     pub distance: usize,
+    /// Record the test-set MAE every this many cells of travel (and at the budget).
     pub record_every: usize,
+    /// How repeated readings of a plot are fused.
     pub fusion: FusionMode,
+    /// Path score of every plan.
     pub criterion: Criterion,
+    /// Path planner of every plan.
     pub planner: Planner,
+    /// Candidate paths per plan before the planner answers with the best so far.
     pub max_candidates: u64,
+    /// Time limit per plan (a plan cut by time is not reproducible).
     pub time_limit: Duration,
+    /// The robot's pose at the start of every setting.
     pub start: Pose,
 }
 
@@ -95,7 +110,9 @@ impl Default for ProtocolOptions {
 /// The ground truth resolved onto a layout, ready to build sessions from.
 #[derive(Clone, Debug)]
 pub struct SimField {
+    /// The plots with their true values, features and (column, range) positions.
     pub truth: GroundTruth,
+    /// The rows_ranges layout of `truth.geometry`.
     pub layout: LayoutSpec,
     /// Plot cells, plot index order.
     pub cells: Vec<Cell>,
@@ -156,6 +173,7 @@ impl SimField {
         }
     }
 
+    /// Number of plots of the ground truth (plot indices are `0..plot_count()`).
     pub fn plot_count(&self) -> usize {
         self.truth.plots.len()
     }
