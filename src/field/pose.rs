@@ -13,9 +13,13 @@ pub type Cell = (usize, usize);
 /// Compass heading of the robot (north = up = decreasing row).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Heading {
+    /// North: up, towards row 0.
     N,
+    /// East: right, towards higher columns.
     E,
+    /// South: down, towards higher rows.
     S,
+    /// West: left, towards column 0.
     W,
 }
 
@@ -70,11 +74,14 @@ impl Heading {
 /// Where the robot is and which way it faces. JSON: `{"cell":[r,c],"heading":"S"}`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct Pose {
+    /// The cell the robot stands on, `[row, col]`.
     pub cell: Cell,
+    /// The way the robot faces (the direction of its last move); it may not move opposite to it.
     pub heading: Heading,
 }
 
 impl Pose {
+    /// The robot on `cell` facing `heading`.
     pub fn new(cell: Cell, heading: Heading) -> Self {
         Pose { cell, heading }
     }
