@@ -10,29 +10,49 @@ use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 
+/// Default of `--max-body-bytes`.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 8 * 1024 * 1024;
+/// Default of `--max-plots`.
 pub const DEFAULT_MAX_PLOTS: usize = 20_000;
+/// Default of `--max-batch`.
 pub const DEFAULT_MAX_BATCH: usize = 10_000;
+/// Default of `--max-p`.
 pub const DEFAULT_MAX_P: usize = 64;
+/// Default of `--max-slack`.
 pub const DEFAULT_MAX_SLACK: usize = 30;
+/// Default of `--max-candidates`.
 pub const DEFAULT_MAX_CANDIDATES: u64 = 50_000_000;
+/// Default of `--default-candidates`.
 pub const DEFAULT_PLAN_CANDIDATES: u64 = 1_000_000;
+/// Default of `--max-plan-time-ms`.
 pub const DEFAULT_MAX_PLAN_TIME_MS: u64 = 30_000;
+/// Default of `--default-plan-time-ms`.
 pub const DEFAULT_PLAN_TIME_MS: u64 = 5_000;
+/// Default of `--request-timeout-ms`.
 pub const DEFAULT_REQUEST_TIMEOUT_MS: u64 = 60_000;
+/// Default of `--max-page`.
 pub const DEFAULT_MAX_PAGE: usize = 10_000;
+/// Default of `--cache-bytes`.
 pub const DEFAULT_CACHE_BYTES: u64 = 1 << 30;
+/// Default of `--heavy-queue-timeout-ms`.
 pub const DEFAULT_HEAVY_QUEUE_TIMEOUT_MS: u64 = 5_000;
+/// Default of `--header-read-timeout-ms`.
 pub const DEFAULT_HEADER_READ_TIMEOUT_MS: u64 = 10_000;
+/// Default of `--idle-timeout-ms`.
 pub const DEFAULT_IDLE_TIMEOUT_MS: u64 = 60_000;
 /// Leaves room under the usual soft limit of 1024 open files (database pool, listener, logs).
 pub const DEFAULT_MAX_CONNECTIONS: usize = 512;
+/// Default of `--shutdown-timeout-ms`.
 pub const DEFAULT_SHUTDOWN_TIMEOUT_MS: u64 = 10_000;
 /// Upper bound of `--max-connections` (the drain at shutdown counts them in a `u32`).
 pub const MAX_MAX_CONNECTIONS: usize = 1_000_000;
+/// Default of `--max-cells`.
 pub const DEFAULT_MAX_CELLS: usize = crate::field::MAX_CELLS;
+/// Default of `--max-distance`.
 pub const DEFAULT_MAX_DISTANCE: usize = 2_000;
+/// Default of `--max-fit-observations`.
 pub const DEFAULT_MAX_FIT_OBSERVATIONS: usize = 5_000;
+/// Default of `--max-request-bytes`.
 pub const DEFAULT_MAX_REQUEST_BYTES: u64 = 2 * 1024 * 1024 * 1024;
 
 /// Limits on what one request may ask for. Each has a flag and an env var.
@@ -152,6 +172,7 @@ fn parse_max_cells(s: &str) -> Result<usize, String> {
 }
 
 impl Limits {
+    /// `--request-timeout-ms` as a duration.
     pub fn request_timeout(&self) -> Duration {
         Duration::from_millis(self.request_timeout_ms)
     }
@@ -163,18 +184,22 @@ impl Limits {
         })
     }
 
+    /// `--heavy-queue-timeout-ms` as a duration.
     pub fn heavy_queue_timeout(&self) -> Duration {
         Duration::from_millis(self.heavy_queue_timeout_ms)
     }
 
+    /// `--header-read-timeout-ms` as a duration.
     pub fn header_read_timeout(&self) -> Duration {
         Duration::from_millis(self.header_read_timeout_ms)
     }
 
+    /// `--idle-timeout-ms` as a duration.
     pub fn idle_timeout(&self) -> Duration {
         Duration::from_millis(self.idle_timeout_ms)
     }
 
+    /// `--shutdown-timeout-ms` as a duration.
     pub fn shutdown_timeout(&self) -> Duration {
         Duration::from_millis(self.shutdown_timeout_ms)
     }
@@ -205,8 +230,10 @@ impl Limits {
 /// How log lines are written to stderr.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
 pub enum LogFormat {
+    /// Human-readable lines.
     #[default]
     Text,
+    /// One JSON object per line (for log collectors).
     Json,
 }
 
@@ -225,6 +252,7 @@ pub struct ServeArgs {
     /// Allow listening on a non-loopback address without --auth-token.
     #[arg(long, env = "PHENOPLAN_ALLOW_UNAUTHENTICATED")]
     pub allow_unauthenticated: bool,
+    /// What one request may ask for.
     #[command(flatten)]
     pub limits: Limits,
 }

@@ -13,7 +13,7 @@ use super::dto::{
     MeanBody, NoiseBody, PlannerBody, PlotInfo, RowsRangesBody, StrategyBody,
 };
 use super::error::ApiError;
-use super::state::FieldMeta;
+use super::cache::FieldMeta;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
 use crate::fusion::{
     FusionMode, MeasurementKind, NoiseModel, Reading, ReadingMember, ReadingProblem,

@@ -320,6 +320,11 @@ impl From<crate::store::StoreError> for ApiError {
     }
 }
 
+/// 404 `no field with id ...`.
+pub fn unknown_field(id: &str) -> ApiError {
+    ApiError::not_found(format!("no field with id {id:?}"))
+}
+
 /// Builds a JSON pointer from path segments, escaping `~` and `/` (RFC 6901).
 pub fn pointer<I, S>(segments: I) -> String
 where

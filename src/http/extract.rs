@@ -18,7 +18,7 @@ use axum::response::{IntoResponse, Response};
 use serde::de::DeserializeOwned;
 use subtle::ConstantTimeEq;
 
-use super::error::ApiError;
+use super::error::{ApiError, unknown_field};
 
 /// A JSON request body, deserialised with a pointer to the first bad member on failure.
 #[derive(Clone, Debug)]
@@ -242,6 +242,43 @@ impl axum::response::IntoResponseParts for ETag {
     }
 }
 
+/// The `If-Match` header of a plan or predict request, read as the field version it names.
+///
+/// Extracting never fails: the header is parsed by [`IfMatch::version`], inside the handler, so a
+/// request with a bad body and a bad header reports the body first, as every handler does.
+pub struct IfMatch(Option<axum::http::HeaderValue>);
+
+impl<S: Send + Sync> FromRequestParts<S> for IfMatch {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
+        Ok(IfMatch(parts.headers.get(header::IF_MATCH).cloned()))
+    }
+}
+
+impl IfMatch {
+    /// The version the header names (`7`, `"7"` or `W/"7"`), if any (absent or `*`: none); 400
+    /// `bad-if-match` otherwise.
+    pub fn version(&self) -> Result<Option<i64>, ApiError> {
+        let Some(value) = &self.0 else {
+            return Ok(None);
+        };
+        let text = value.to_str().unwrap_or("").trim();
+        if text == "*" {
+            return Ok(None);
+        }
+        let text = text.strip_prefix("W/").unwrap_or(text).trim_matches('"');
+        text.parse::<i64>().map(Some).map_err(|_| {
+            ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "bad-if-match",
+                "Bad If-Match header",
+                format!("If-Match must be a field version number, got {text:?}"),
+            )
+        })
+    }
+}
+
 /// A query string deserialised with problem+json rejections (422 with a pointer to the parameter).
 #[derive(Clone, Debug)]
 pub struct ApiQuery<T>(pub T);
@@ -295,6 +332,15 @@ pub async fn require_bearer(
         }
         Some(_) => ApiError::unauthorized("the bearer token is not valid").into_response(),
     }
+}
+
+/// 404 for a field id from a path that holds a control character: no field has one (ids are
+/// generated), and PostgreSQL could not even compare it.
+pub fn check_field_id(id: &str) -> Result<(), ApiError> {
+    if crate::fusion::has_control(id) {
+        return Err(unknown_field(id));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

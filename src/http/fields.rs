@@ -18,10 +18,21 @@ use super::convert;
 use super::dto::{CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize};
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ETag};
-use super::measurements::check_field_id;
-use super::state::{AppState, FieldMeta, unknown_field};
+use super::cache::FieldMeta;
+use super::extract::check_field_id;
+use super::error::unknown_field;
+use super::state::AppState;
 use crate::session::{ConfigLimits, FieldConfig, FieldDraft, GpConfig};
 use crate::store::{NewField, StoredField};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+/// This resource's routes, merged into `/v1` by [`super::router`].
+pub(super) fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(create_field, list_fields))
+        .routes(routes!(get_field, delete_field))
+}
+
 
 /// Create a field.
 #[utoipa::path(post, path = "/v1/fields", tag = "fields",

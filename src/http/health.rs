@@ -12,6 +12,16 @@ use super::error::{ApiError, Problem};
 use super::metrics::Sample;
 use super::state::AppState;
 use crate::store::StoreError;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+/// The operational routes (unauthenticated): liveness, readiness, metrics.
+pub(super) fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(healthz))
+        .routes(routes!(readyz))
+        .routes(routes!(metrics))
+}
+
 
 /// Liveness: 200 while the process serves requests.
 #[utoipa::path(get, path = "/healthz", tag = "operations",

@@ -12,24 +12,15 @@
 
 use super::convert;
 use super::error::ApiError;
-use super::state::{AppState, FieldMeta, unknown_field};
+use super::cache::{CachedSession, FieldMeta};
+use super::error::unknown_field;
+use super::state::AppState;
 use crate::fusion::Reading;
 use crate::session::{FieldConfig, FieldSession, GpConfig};
 use crate::store::StoredMeasurement;
 use crate::work::WorkBudget;
 
 const REPLAY_PAGE: i64 = 10_000;
-
-/// A field's session and how far into the store it has read.
-pub struct CachedSession {
-    pub session: FieldSession,
-    /// The store's field version this session reflects (at least).
-    pub version: i64,
-    /// The highest `seq` applied.
-    pub last_seq: i64,
-    /// The hyperparameters JSON the session's GP was built with.
-    pub hyperparameters_json: Option<String>,
-}
 
 /// What the store has that the cached session lacks.
 struct Update {

@@ -19,6 +19,14 @@ use super::extract::ApiQuery;
 use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::fusion::MeasurementKind;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+/// This resource's routes, merged into `/v1` by [`super::router`].
+pub(super) fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(map_svg))
+}
+
 
 /// What one plot looks like on the map.
 #[derive(Clone, Debug, PartialEq)]
@@ -61,7 +69,7 @@ pub async fn map_svg(
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<impl IntoResponse, ApiError> {
     let layer = query.layer.unwrap_or_default();
-    super::measurements::check_field_id(&id)?;
+    super::extract::check_field_id(&id)?;
     let last_plan = state.store.last_plan(&id).await?;
     let plan: Option<PlanResponse> =
         last_plan.and_then(|p| serde_json::from_str(&p.response_json).ok());

@@ -14,21 +14,21 @@ use super::dto::{
     IngestResult, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody,
 };
 use super::error::{ApiError, Problem};
-use super::extract::{ApiJson, ApiQuery};
-use super::state::{AppState, FieldMeta};
+use super::extract::{ApiJson, ApiQuery, check_field_id};
+use super::cache::FieldMeta;
+use super::state::AppState;
 use crate::fusion::{ReadingMember, check_label, check_measure};
 use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
-
-pub use crate::fusion::{MAX_ABS_VALUE, MAX_ID_LEN, has_control};
-
-/// 404 for a field id from a path that holds a control character: no field has one (ids are
-/// generated), and PostgreSQL could not even compare it.
-pub fn check_field_id(id: &str) -> Result<(), ApiError> {
-    if has_control(id) {
-        return Err(super::state::unknown_field(id));
-    }
-    Ok(())
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+/// This resource's routes, merged into `/v1` by [`super::router`].
+pub(super) fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(post_measurements, list_measurements))
 }
+
+
+
 const DEFAULT_PAGE: usize = 1000;
 
 /// Append a batch of readings.

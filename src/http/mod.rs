@@ -8,24 +8,25 @@
 //! shuts down within `--shutdown-timeout-ms`. Handlers do no numerics themselves: fitting and
 //! planning run on `spawn_blocking`, heavy work behind the [`admission`] queue.
 
-pub mod admission;
+mod admission;
+mod cache;
 pub mod config;
-pub mod convert;
-pub mod dto;
-pub mod error;
-pub mod extract;
-pub mod fields;
-pub mod fit;
-pub mod health;
-pub mod live;
-pub mod map;
-pub mod measurements;
-pub mod metrics;
-pub mod openapi;
-pub mod plan;
-pub mod predict;
-pub mod server;
-pub mod state;
+mod convert;
+mod dto;
+mod error;
+mod extract;
+mod fields;
+mod fit;
+mod health;
+mod live;
+mod map;
+mod measurements;
+mod metrics;
+mod openapi;
+mod plan;
+mod predict;
+mod server;
+mod state;
 
 use std::any::Any;
 
@@ -44,34 +45,28 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
 use utoipa::OpenApi as _;
 use utoipa_axum::router::OpenApiRouter;
-use utoipa_axum::routes;
 use utoipa_swagger_ui::SwaggerUi;
 
 pub use config::{Limits, LogFormat, ServeArgs};
-pub use error::{ApiError, Problem};
+use error::ApiError;
+
+pub use dto::SCHEMA_MAX_ABS;
 pub use state::AppState;
 
-/// The `/v1` routes (all behind the bearer check when a token is configured).
+/// The `/v1` routes (all behind the bearer check when a token is configured): one router per
+/// resource, merged.
 fn v1_routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(fields::create_field, fields::list_fields))
-        .routes(routes!(fields::get_field, fields::delete_field))
-        .routes(routes!(
-            measurements::post_measurements,
-            measurements::list_measurements
-        ))
-        .routes(routes!(fit::fit))
-        .routes(routes!(plan::plan))
-        .routes(routes!(predict::predict))
-        .routes(routes!(map::map_svg))
+    fields::routes()
+        .merge(measurements::routes())
+        .merge(fit::routes())
+        .merge(plan::routes())
+        .merge(predict::routes())
+        .merge(map::routes())
 }
 
 /// Unauthenticated operational routes.
 fn ops_routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(health::healthz))
-        .routes(routes!(health::readyz))
-        .routes(routes!(health::metrics))
+    health::routes()
 }
 
 /// The OpenAPI document of the service (what `/openapi.json` serves and api/openapi.json holds).

@@ -9,16 +9,23 @@ use std::time::Duration;
 
 use axum::Json;
 use axum::extract::{Path, State};
-use axum::http::{HeaderMap, header};
 
 use super::convert;
 use super::dto::{PlanBody, PlanResponse, PlannedObservation};
 use super::error::{ApiError, Problem};
-use super::extract::{ApiJson, ETag};
+use super::extract::{ApiJson, ETag, IfMatch};
 use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::field::Pose;
 use crate::plan::PlanRequest;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+/// This resource's routes, merged into `/v1` by [`super::router`].
+pub(super) fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(plan))
+}
+
 
 const DEFAULT_P: i64 = 4;
 
@@ -41,12 +48,12 @@ const DEFAULT_P: i64 = 4;
 pub async fn plan(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
+    if_match: IfMatch,
     ApiJson(body): ApiJson<PlanBody>,
 ) -> Result<(ETag, Json<PlanResponse>), ApiError> {
     let request = plan_request(&body, &state)?;
     let max_bytes = state.limits.max_request_bytes;
-    let expect_version = if_match(&headers)?;
+    let expect_version = if_match.version()?;
     let (mut response, version) = with_session_as(
         &state,
         &id,
@@ -109,27 +116,6 @@ pub async fn plan(
     tracing::info!(field = %id, plan = response.plan_id, length = response.length, candidates = response.candidates,
         complete = response.complete, elapsed_ms = response.elapsed_ms, "planned");
     Ok((ETag(response.version), Json(response)))
-}
-
-/// The version an `If-Match` header names (`7`, `"7"` or `W/"7"`), if any (`*`: none); 400
-/// otherwise.
-pub(super) fn if_match(headers: &HeaderMap) -> Result<Option<i64>, ApiError> {
-    let Some(value) = headers.get(header::IF_MATCH) else {
-        return Ok(None);
-    };
-    let text = value.to_str().unwrap_or("").trim();
-    if text == "*" {
-        return Ok(None);
-    }
-    let text = text.strip_prefix("W/").unwrap_or(text).trim_matches('"');
-    text.parse::<i64>().map(Some).map_err(|_| {
-        ApiError::new(
-            axum::http::StatusCode::BAD_REQUEST,
-            "bad-if-match",
-            "Bad If-Match header",
-            format!("If-Match must be a field version number, got {text:?}"),
-        )
-    })
 }
 
 /// A 422 at `/{member}` unless `min <= value <= max` (`flag` is the option that sets `max`).

@@ -7,15 +7,23 @@ use std::collections::BTreeMap;
 
 use axum::Json;
 use axum::extract::{Path, State};
-use axum::http::HeaderMap;
 
 use super::convert;
 use super::dto::{PredictBody, PredictResponse, PredictionBody};
 use super::error::{ApiError, Problem};
-use super::extract::{ETag, OptionalJson};
+use super::extract::{ETag, IfMatch, OptionalJson};
 use super::live::{Work, with_session_as};
-use super::measurements::MAX_ABS_VALUE;
-use super::state::{AppState, FieldMeta};
+use crate::fusion::MAX_ABS_VALUE;
+use super::cache::FieldMeta;
+use super::state::AppState;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+/// This resource's routes, merged into `/v1` by [`super::router`].
+pub(super) fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(predict))
+}
+
 
 /// Predict plots.
 #[utoipa::path(post, path = "/v1/fields/{id}/predict", tag = "model", security(("bearer" = [])),
@@ -36,13 +44,13 @@ use super::state::{AppState, FieldMeta};
 pub async fn predict(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
+    if_match: IfMatch,
     OptionalJson(body): OptionalJson<PredictBody>,
 ) -> Result<(ETag, Json<PredictResponse>), ApiError> {
     let meta = state.field_meta(&id).await?;
     let (wanted, truth) = resolve(&meta, &body)?;
     let max_bytes = state.limits.max_request_bytes;
-    let expect_version = super::plan::if_match(&headers)?;
+    let expect_version = if_match.version()?;
     let work = Work::Predict {
         plots: wanted.len() + truth.len(),
     };

@@ -197,16 +197,16 @@ fn schema_bounds_are_the_server_defaults() {
     let value = &schemas["MeasurementBody"]["properties"]["value"];
     assert_eq!(
         value["maximum"].as_f64(),
-        Some(phenoplan::http::measurements::MAX_ABS_VALUE)
+        Some(phenoplan::fusion::MAX_ABS_VALUE)
     );
     assert_eq!(
-        phenoplan::http::dto::SCHEMA_MAX_ABS,
-        phenoplan::http::measurements::MAX_ABS_VALUE
+        phenoplan::http::SCHEMA_MAX_ABS,
+        phenoplan::fusion::MAX_ABS_VALUE
     );
     let id = &schemas["MeasurementBody"]["properties"]["plot_id"];
     assert_eq!(
         id["maxLength"],
-        phenoplan::http::measurements::MAX_ID_LEN as u64
+        phenoplan::fusion::MAX_ID_LEN as u64
     );
     let std = &schemas["MeasurementBody"]["properties"]["std"];
     assert_eq!(std["exclusiveMinimum"], 0.0);
