@@ -1,9 +1,11 @@
 //! Planner benchmarks (plain harness, prints figures): one max-entropy plan (p = 4) on the
 //! paper's field (375 plots, 40 readings, features = plot column and range) at slack 0, 5, 10,
-//! 15 with the exact planner, the exhaustive enumeration for comparison, and a 10,000-plot field
-//! (100 plot columns x 100 ranges, alleys every 10, 500 readings) with the auto planner, also
-//! over other reading draws and start poses.
-//! Run: `cargo bench --bench plan`.
+//! 15 with the exact planner, the exhaustive enumeration for comparison and the segmented
+//! planner (same budget c_min + slack); a 10,000-plot field (100 plot columns x 100 ranges,
+//! alleys every 10, 500 readings) with the auto planner, also over other reading draws and start
+//! poses; and the latency table of `auto` with default limits on fields of 2,500 to 20,000 plots
+//! with 500 to 2,000 readings, against the exact optimum (30 s limit) where it finishes.
+//! Run: `cargo bench --bench plan` (`-- paper`, `-- big` or `-- latency` for one part).
 
 use std::time::{Duration, Instant};
 
@@ -11,18 +13,13 @@ use faer::Mat;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use phenoplan::field::{Field, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
+use phenoplan::field::{Heading, Pose};
 use phenoplan::gp::{ExactGp, Hyperparameters, MeanSpec};
-use phenoplan::plan::{Criterion, Plan, PlanModel, PlanRequest, Planner, plan_next};
+use phenoplan::plan::fixture::{PlanFixture as Setup, rows_ranges_field};
+use phenoplan::plan::{Criterion, Plan, PlanRequest, Planner, plan_next, score_observations};
 
-struct Setup {
-    field: Field,
-    features: Mat<f64>,
-    gp: ExactGp,
-    holdout: Vec<bool>,
-    has_static: Vec<bool>,
-}
-
+/// A `rows_ranges` field with features (plot column, range) and a GP on `readings` random plots
+/// of a smooth synthetic truth.
 fn setup(
     plot_columns: usize,
     ranges: usize,
@@ -31,27 +28,11 @@ fn setup(
     lengthscales: [f64; 2],
     seed: u64,
 ) -> Setup {
-    let layout = FieldLayout::from_spec(&LayoutSpec::RowsRanges(RowsRangesSpec {
-        plot_columns,
-        ranges,
-        alley_every: Some(alley_every),
-        alleys_after: None,
-    }))
-    .expect("layout");
-    let mut cells = Vec::new();
-    let mut feats = Vec::new();
-    for column in 0..plot_columns {
-        for range in 1..=ranges {
-            cells.push(layout.plot_position_cell(column, range).expect("cell"));
-            feats.push([column as f64, range as f64]);
-        }
-    }
-    let n = cells.len();
-    let field = Field::new(layout, cells).expect("field");
-    let features = Mat::from_fn(n, 2, |i, j| feats[i][j]);
+    let (field, features) = rows_ranges_field(plot_columns, ranges, alley_every);
+    let n = field.plot_count();
     // Smooth synthetic truth: a sum of Gaussian bumps over (column, range).
     let truth = |i: usize| {
-        let (c, r) = (feats[i][0], feats[i][1]);
+        let (c, r) = (features[(i, 0)], features[(i, 1)]);
         let bump = |c0: f64, r0: f64, s: f64, a: f64| {
             a * (-((c - c0).powi(2) + (r - r0).powi(2)) / (2.0 * s * s)).exp()
         };
@@ -61,9 +42,11 @@ fn setup(
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut observed: Vec<usize> = Vec::new();
+    let mut seen = vec![false; n];
     while observed.len() < readings {
         let i = rng.random_range(0..n);
-        if !observed.contains(&i) {
+        if !seen[i] {
+            seen[i] = true;
             observed.push(i);
         }
     }
@@ -79,30 +62,7 @@ fn setup(
         nugget: 0.01,
     };
     let gp = ExactGp::new(hyper, MeanSpec::Data, x.as_ref(), &y, &noise).expect("gp");
-    let mut has_static = vec![false; n];
-    for &i in &observed {
-        has_static[i] = true;
-    }
-    Setup {
-        field,
-        features,
-        gp,
-        holdout: vec![false; n],
-        has_static,
-    }
-}
-
-impl Setup {
-    fn model(&self) -> PlanModel<'_> {
-        PlanModel {
-            gp: &self.gp,
-            plot_features: self.features.as_ref(),
-            holdout: &self.holdout,
-            has_static: &self.has_static,
-            static_var: 0.25,
-            mobile_var: 6.25,
-        }
-    }
+    Setup::new(field, features, gp, &observed, &[])
 }
 
 /// Median wall time over `reps` runs, and the last plan.
@@ -121,11 +81,12 @@ fn time(setup: &Setup, req: &PlanRequest, reps: usize) -> (Duration, Plan) {
 
 fn report(label: &str, d: Duration, plan: &Plan) {
     println!(
-        "{label:<44} {:>10.3} ms  candidates {:>9}  length {:>4} (budget {:>4})  mobile {:>3}  score {:>9.4}  complete {}",
+        "{label:<44} {:>10.3} ms  candidates {:>9}  length {:>4} (budget {:>4} = c_min {:>4} + slack)  mobile {:>3}  score {:>9.4}  complete {}",
         d.as_secs_f64() * 1e3,
         plan.candidates,
         plan.length,
         plan.budget,
+        plan.c_min,
         plan.mobile_count(),
         plan.score,
         plan.complete
@@ -138,15 +99,19 @@ fn main() {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
-    // `cargo bench --bench plan -- paper` (or `big`) runs one part only.
+    // `cargo bench --bench plan -- paper` (or `big`, `latency`) runs one part only.
     let only: Option<String> = std::env::args()
         .skip(1)
-        .find(|a| a == "paper" || a == "big");
-    if only.as_deref() != Some("big") {
+        .find(|a| a == "paper" || a == "big" || a == "latency");
+    let run = |part: &str| only.as_deref().is_none_or(|o| o == part);
+    if run("paper") {
         paper_field();
     }
-    if only.as_deref() != Some("paper") {
+    if run("big") {
         big_field();
+    }
+    if run("latency") {
+        latency();
     }
 }
 
@@ -188,7 +153,7 @@ fn paper_field() {
         let (d, plan) = time(&paper, &req, 5);
         report(&format!("auto slack {slack}"), d, &plan);
     }
-    for slack in [0, 15] {
+    for slack in [0, 5, 10, 15] {
         let req = PlanRequest {
             planner: Planner::Segmented,
             ..PlanRequest::new(pose, 4, slack)
@@ -247,5 +212,83 @@ fn big_field() {
         times[times.len() - 1].as_secs_f64() * 1e3,
         times[times.len() / 2].as_secs_f64() * 1e3,
         incomplete
+    );
+}
+
+/// `auto` with default limits (p = 4, slack 5) on fields of 2,500 to 20,000 plots with 500 to
+/// 2,000 readings from three start poses (corner, middle, far corner), against the exact
+/// optimum with a 30 s limit where it finishes; both plans re-scored from their observations.
+fn latency() {
+    println!(
+        "\nauto, default limits, p = 4, slack 5 (exact: 30 s limit, - where it cannot finish)"
+    );
+    println!(
+        "{:>7} {:>8}  {:<16} {:>9} {:>9}  {:>9} {:>9}  {:>8}",
+        "plots", "readings", "pose", "auto ms", "complete", "exact ms", "complete", "ratio"
+    );
+    let mut times = Vec::new();
+    let mut worst_ratio = f64::INFINITY;
+    for (columns, ranges, readings) in [
+        (50, 50, 500),
+        (50, 50, 1000),
+        (50, 100, 500),
+        (100, 100, 500),
+        (100, 100, 2000),
+        (100, 200, 500),
+    ] {
+        let fx = setup(columns, ranges, 10, readings, [8.0, 8.0], 7);
+        let (h, w) = (fx.field.layout().height(), fx.field.layout().width());
+        let middle_alley = (h - 1) / 2 / 11 * 11;
+        for pose in [
+            Pose::new((0, 0), Heading::S),
+            Pose::new((middle_alley, (w - 1) / 4 * 2), Heading::E),
+            Pose::new((h - 1, w - 1), Heading::N),
+        ] {
+            let auto = PlanRequest::new(pose, 4, 5);
+            let (d, plan) = time(&fx, &auto, 1);
+            times.push(d);
+            let rescore = |plan: &Plan| {
+                score_observations(&fx.model(), &plan.observations, auto.criterion).expect("score")
+            };
+            let exact = PlanRequest {
+                planner: Planner::Exact,
+                time_limit: Duration::from_secs(30),
+                ..auto.clone()
+            };
+            let t = Instant::now();
+            let optimum = plan_next(&fx.field, &fx.model(), &exact)
+                .ok()
+                .filter(|p| p.complete);
+            let exact_ms = t.elapsed().as_secs_f64() * 1e3;
+            let (exact_col, ratio_col) = match &optimum {
+                Some(best) => {
+                    let ratio = rescore(&plan) / rescore(best);
+                    worst_ratio = worst_ratio.min(ratio);
+                    assert_eq!(best.budget, plan.budget, "one budget, c_min + slack");
+                    (
+                        format!("{exact_ms:>9.0} {:>9}", true),
+                        format!("{ratio:>8.4}"),
+                    )
+                }
+                None => (format!("{:>9} {:>9}", "-", "-"), format!("{:>8}", "-")),
+            };
+            println!(
+                "{:>7} {:>8}  {:<16} {:>9.0} {:>9}  {exact_col}  {ratio_col}",
+                fx.field.plot_count(),
+                readings,
+                format!("({},{}) {:?}", pose.cell.0, pose.cell.1, pose.heading),
+                d.as_secs_f64() * 1e3,
+                plan.complete,
+            );
+        }
+    }
+    times.sort();
+    println!(
+        "auto: {} plans, {:.0} to {:.0} ms (median {:.0}); worst re-scored ratio to the exact optimum {:.4}",
+        times.len(),
+        times[0].as_secs_f64() * 1e3,
+        times[times.len() - 1].as_secs_f64() * 1e3,
+        times[times.len() / 2].as_secs_f64() * 1e3,
+        worst_ratio
     );
 }

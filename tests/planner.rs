@@ -7,34 +7,14 @@ use faer::Mat;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use phenoplan::field::{Cell, Field, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
+use phenoplan::field::{Cell, Heading, Pose};
 use phenoplan::fusion::MeasurementKind;
 use phenoplan::gp::{ExactGp, Hyperparameters, MeanSpec};
+use phenoplan::plan::fixture::{PlanFixture as Fixture, rows_ranges_field};
 use phenoplan::plan::{
     Criterion, Plan, PlanError, PlanModel, PlanRequest, Planner, Strategy, observations_along,
     plan_next, score_observations,
 };
-
-struct Fixture {
-    field: Field,
-    features: Mat<f64>,
-    gp: ExactGp,
-    holdout: Vec<bool>,
-    has_static: Vec<bool>,
-}
-
-impl Fixture {
-    fn model(&self) -> PlanModel<'_> {
-        PlanModel {
-            gp: &self.gp,
-            plot_features: self.features.as_ref(),
-            holdout: &self.holdout,
-            has_static: &self.has_static,
-            static_var: 0.25,
-            mobile_var: 6.25,
-        }
-    }
-}
 
 /// A rows_ranges field; features (plot column, range); readings on `observed`.
 fn fixture(
@@ -63,28 +43,11 @@ fn fixture_with_lengthscales(
     holdout: &[usize],
     lengthscales: [f64; 2],
 ) -> Fixture {
-    let layout = FieldLayout::from_spec(&LayoutSpec::RowsRanges(RowsRangesSpec {
-        plot_columns,
-        ranges,
-        alley_every: Some(alley_every),
-        alleys_after: None,
-    }))
-    .unwrap();
-    let mut cells = Vec::new();
-    let mut feats = Vec::new();
-    for column in 0..plot_columns {
-        for range in 1..=ranges {
-            cells.push(layout.plot_position_cell(column, range).unwrap());
-            feats.push([column as f64, range as f64]);
-        }
-    }
-    let n = cells.len();
-    let field = Field::new(layout, cells).unwrap();
-    let features = Mat::from_fn(n, 2, |i, j| feats[i][j]);
+    let (field, features) = rows_ranges_field(plot_columns, ranges, alley_every);
     let x = Mat::from_fn(observed.len(), 2, |i, j| features[(observed[i], j)]);
     let y: Vec<f64> = observed
         .iter()
-        .map(|&i| (feats[i][0] * 0.7).sin() + (feats[i][1] * 0.3).cos())
+        .map(|&i| (features[(i, 0)] * 0.7).sin() + (features[(i, 1)] * 0.3).cos())
         .collect();
     let hyper = Hyperparameters {
         outputscale: 2.0,
@@ -99,21 +62,7 @@ fn fixture_with_lengthscales(
         &vec![0.25; observed.len()],
     )
     .unwrap();
-    let mut has_static = vec![false; n];
-    for &i in observed {
-        has_static[i] = true;
-    }
-    let mut hold = vec![false; n];
-    for &i in holdout {
-        hold[i] = true;
-    }
-    Fixture {
-        field,
-        features,
-        gp,
-        holdout: hold,
-        has_static,
-    }
+    Fixture::new(field, features, gp, observed, holdout)
 }
 
 fn request(
@@ -501,12 +450,17 @@ fn large_batches_go_segmented() {
     let auto = request(pose, 14, 3, Strategy::MaxEntropy, Planner::Auto);
     let plan = plan_next(&fx.field, &fx.model(), &auto).unwrap();
     check_max_entropy_shape(&fx, &auto, &plan);
+    // Beyond the exact tour: c_min is the best tour found, named as such, and still the budget.
+    assert!(!plan.c_min_exact);
+    assert_eq!(plan.budget, plan.c_min + 3);
+    assert!(!plan.complete, "not known to be the optimum");
 }
 
 /// Long legs finish exactly: the future bound counts only what a path can still measure on its
 /// way to its goal waypoint, so a leg across the 10,000-plot field of benches/plan.rs prunes
 /// nearly all of its exponentially many equally short routes. The old, goal-blind bound was
 /// still searching when the request's 30 s ran out; the candidate cap here is never reached.
+/// (The segmented planner itself: `auto` would stop its searches at 1/16 of the time limit.)
 #[test]
 fn long_legs_finish_exactly_on_a_large_field() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -525,7 +479,7 @@ fn long_legs_finish_exactly_on_a_large_field() {
             4,
             4,
             Strategy::MaxEntropy,
-            Planner::Auto,
+            Planner::Segmented,
         )
     };
     let plan = plan_next(&fx.field, &fx.model(), &req).unwrap();
@@ -541,4 +495,40 @@ fn long_legs_finish_exactly_on_a_large_field() {
         "a path across the field: {}",
         plan.length
     );
+}
+
+/// The case: on the paper's 15 x 25 field with 40 readings, over 3 poses x 4 slacks, the
+/// segmented planner's budget is the exact planner's (c_min + slack), and auto's plan is the
+/// exact optimum whenever it says `complete`.
+#[test]
+fn segmented_and_auto_budget_like_exact_on_the_paper_field() {
+    let observed: Vec<usize> = (0..375).step_by(9).take(40).collect();
+    let fx = fixture_with_lengthscales(15, 25, 5, &observed, &[], [3.0, 5.0]);
+    for pose in [
+        Pose::new((0, 0), Heading::S),
+        Pose::new((12, 14), Heading::E),
+        Pose::new((18, 6), Heading::W),
+    ] {
+        for slack in [0, 5, 10, 15] {
+            let plan = |planner| {
+                let req = request(pose, 4, slack, Strategy::MaxEntropy, planner);
+                let plan = plan_next(&fx.field, &fx.model(), &req).unwrap();
+                check_max_entropy_shape(&fx, &req, &plan);
+                plan
+            };
+            let exact = plan(Planner::Exact);
+            let segmented = plan(Planner::Segmented);
+            let auto = plan(Planner::Auto);
+            assert_eq!(exact.budget, exact.c_min + slack);
+            for other in [&segmented, &auto] {
+                assert_eq!(other.c_min, exact.c_min, "{pose:?} slack {slack}");
+                assert_eq!(other.budget, exact.budget, "{pose:?} slack {slack}");
+                assert_eq!(other.slack_unused, other.budget - other.length);
+                assert!(other.score <= exact.score + 1e-9 * (1.0 + exact.score.abs()));
+            }
+            if auto.complete {
+                assert_eq!(auto.path, exact.path, "{pose:?} slack {slack}");
+            }
+        }
+    }
 }

@@ -335,7 +335,12 @@ impl MaskTable {
             for mv in moves[s].iter().filter(|mv| mv.length <= r) {
                 let nm = m | mv.goal_bit;
                 let after = if nm == full {
-                    0.0 // the candidate ends on entering its last goal
+                    // The candidate ends on entering its last goal, if its tail fits.
+                    if space.tail_fits(mv.target % 4, r - mv.length) {
+                        0.0
+                    } else {
+                        f64::NEG_INFINITY
+                    }
                 } else {
                     w.get(mv.target * masks + nm, r - mv.length)
                 };
@@ -406,7 +411,7 @@ impl GoalTable {
             let mut best = f64::NEG_INFINITY;
             for mv in moves[s].iter().filter(|mv| mv.length <= r) {
                 let mut after = w.get(mv.target, r - mv.length);
-                if mv.goal_bit != 0 {
+                if mv.goal_bit != 0 && space.tail_fits(mv.target % 4, r - mv.length) {
                     after = after.max(0.0); // the sequence may end here
                 }
                 best = best.max(mv.gain + after);

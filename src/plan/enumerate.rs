@@ -96,6 +96,9 @@ impl CellWalk<'_, '_, '_> {
                 is_static = true;
             }
             let done = self.space.goal & !new_visited == 0;
+            if done && !self.space.ends_within(cost + 1, mv) {
+                continue;
+            }
             if !done {
                 let lb = self.space.lower_bound(next, mv, new_visited);
                 if lb == UNREACHABLE || cost + 1 + lb as usize > self.space.budget {

@@ -16,6 +16,8 @@
 
 mod bound;
 mod enumerate;
+#[doc(hidden)]
+pub mod fixture;
 mod greedy;
 mod score;
 mod search;
@@ -24,6 +26,7 @@ mod space;
 mod strategies;
 #[cfg(test)]
 mod tests;
+mod tour;
 mod walk;
 
 use std::time::{Duration, Instant};
@@ -202,6 +205,14 @@ pub struct Plan {
     pub length: usize,
     /// The budget the path respects (c_min + slack; naive: the distance).
     pub budget: usize,
+    /// Moves of the shortest path from the pose through the batch (naive: the distance).
+    pub c_min: usize,
+    /// False when `c_min` is the shortest tour found rather than the proven minimum (the
+    /// segmented planner over more than 12 waypoints): an upper bound.
+    pub c_min_exact: bool,
+    /// Moves of the budget the path does not use (`budget - length`): the best path may be
+    /// shorter, and the segmented planner's last leg may be unable to spend what is left.
+    pub slack_unused: usize,
     /// The criterion's value of the mobile observations given D and the static ones.
     pub score: f64,
     /// Complete candidate paths examined.
@@ -341,6 +352,8 @@ pub(crate) struct Found {
     pub path: Vec<Cell>,
     pub end_heading: Heading,
     pub budget: usize,
+    pub c_min: usize,
+    pub c_min_exact: bool,
     pub score: f64,
     pub candidates: u64,
     pub complete: bool,

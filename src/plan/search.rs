@@ -57,6 +57,9 @@ struct Exact<'s, 'f, 'g> {
     /// Score of the path so far after each entered edge, with the observation count before it.
     stack: Vec<(f64, usize)>,
     best: Option<Best>,
+    /// A score some other plan already reaches: only candidates within the tie tolerance of
+    /// it or better count (-inf: none).
+    floor: f64,
 }
 
 /// Branch and bound for the max-score candidate. `prefix` = mobile observations (local ids)
@@ -67,16 +70,37 @@ pub(crate) fn exact_search(
     prefix: &[u32],
     limits: &Limits,
 ) -> Result<SearchOutcome, PlanError> {
-    exact_search_with(space, scorer, prefix, limits, MASK_GOAL_LIMIT)
+    exact_search_with(
+        space,
+        scorer,
+        prefix,
+        limits,
+        MASK_GOAL_LIMIT,
+        f64::NEG_INFINITY,
+    )
 }
 
-/// [`exact_search`] whose bound uses the mask-aware table only up to `mask_goal_limit` goals.
+/// [`exact_search`] for a candidate scoring at least `floor` (within the tie tolerance): the
+/// score of a plan found another way, which prunes from the root on. `best: None` with
+/// `complete: true` means no candidate beats `floor`.
+pub(crate) fn exact_search_above(
+    space: &Space<'_>,
+    scorer: &mut Scorer<'_>,
+    limits: &Limits,
+    floor: f64,
+) -> Result<SearchOutcome, PlanError> {
+    exact_search_with(space, scorer, &[], limits, MASK_GOAL_LIMIT, floor)
+}
+
+/// [`exact_search`] whose bound uses the mask-aware table only up to `mask_goal_limit` goals,
+/// above `floor` (see [`exact_search_above`]).
 pub(crate) fn exact_search_with(
     space: &Space<'_>,
     scorer: &mut Scorer<'_>,
     prefix: &[u32],
     limits: &Limits,
     mask_goal_limit: usize,
+    floor: f64,
 ) -> Result<SearchOutcome, PlanError> {
     let cap = prefix.len() + space.budget + 1;
     let bound_start = std::time::Instant::now();
@@ -91,6 +115,7 @@ pub(crate) fn exact_search_with(
         cross: Vec::with_capacity(cap),
         stack: Vec::with_capacity(space.budget + 1),
         best: None,
+        floor,
     };
     for &i in prefix {
         s.scorer.push(&mut s.chol, &mut s.obs, i, &mut s.cross)?;
@@ -124,16 +149,24 @@ impl Exact<'_, '_, '_> {
         1e-9 * (1.0 + b.abs())
     }
 
+    /// Could a score reach `target` within the tie tolerance?
+    fn reaches(score: f64, target: f64) -> bool {
+        target == f64::NEG_INFINITY || score >= target - Self::tolerance(target)
+    }
+
     /// Could a path reaching `optimistic` still win (or tie) against the incumbent?
     fn hopeful(&self, optimistic: f64) -> bool {
-        self.best
-            .as_ref()
-            .is_none_or(|b| optimistic >= b.score - Self::tolerance(b.score))
+        match &self.best {
+            Some(b) => Self::reaches(optimistic, b.score),
+            None => Self::reaches(optimistic, self.floor),
+        }
     }
 
     /// The tie rule: higher score, then shorter, then first in canonical heading order.
     fn better_than_best(&self, edges: &[u32], score: f64, length: usize) -> bool {
-        let Some(b) = &self.best else { return true };
+        let Some(b) = &self.best else {
+            return Self::reaches(score, self.floor);
+        };
         let tol = Self::tolerance(b.score);
         if score > b.score + tol {
             return true;

@@ -1,70 +1,44 @@
-//! The segmented planner (DESIGN.md 5.8): order the waypoints by nearest neighbour on exact pose
-//! distance, then plan each leg exactly, conditioning each leg on D, A* and the mobile samples of
-//! the legs before it (**fix**: the code conditioned each leg on its own waypoint only).
+//! The segmented planner (DESIGN.md 5.8): the waypoints in the order of the batch's shortest
+//! tour, each leg planned exactly, conditioning each leg on D, A* and the mobile samples of the
+//! legs before it (**fix**: the code conditioned each leg on its own waypoint only).
 //!
-//! Slack: the request's slack is shared by the legs, each leg getting an even share of what is
-//! left (unused slack carries over), so the whole path stays within sum(leg c_min) + slack.
-//! A waypoint first entered during an earlier leg is measured static there and its own leg is
-//! skipped. Each leg gets an even share of the remaining time; when a limit stops a leg before
-//! any candidate, that leg falls back to a shortest path (and the plan says `complete: false`).
-//! Once the plan's own time is out, the remaining legs are shortest paths without a search and
-//! the whole path is scored at the end; past the plan's grace this is a
+//! Slack: the whole path stays within B = c_min + slack, c_min the batch's [`Tour`] (the same
+//! budget as the exact planner's). Each leg goes to the waypoint the tour enters first from where
+//! the path ends; its search reserves, by the heading it arrives with, the moves the tour needs
+//! for the waypoints after it, and gets an even share of the slack still left (what a leg does
+//! not use carries over; what the last leg cannot use the plan reports as `slack_unused`). So
+//! every leg has a candidate, and the rest of the batch always fits. A waypoint first entered
+//! during an earlier leg is measured static there and its own leg is skipped. Each leg gets an
+//! even share of the remaining time; when a limit stops a leg before any candidate, that leg
+//! falls back to a shortest path within the reserve (and the plan says `complete: false`).
+//! Once the plan's own time is out, the remaining legs are such shortest paths without a search
+//! and the whole path is scored at the end; past the plan's grace this is a
 //! [`PlanError::TimeLimit`] naming the phase.
 
-use crate::field::distance::{UNREACHABLE, state_index};
-use crate::field::{Cell, Field, Heading, Pose, distances_from, distances_to_enter};
+use crate::field::distance::UNREACHABLE;
+use crate::field::pose::step;
+use crate::field::{Cell, Field, Heading, Pose, distances_from};
 use crate::fusion::MeasurementKind;
 
 use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::{SearchOutcome, exact_search};
 use super::space::Space;
+use super::tour::{At, Tour};
 use super::{Ctx, Found, PathObservation, PlanError, checkpoint};
-
-/// Nearest-neighbour order of `statics` (indices into it) from `pose` on exact distances.
-pub(crate) fn nearest_neighbour_order(
-    field: &Field,
-    pose: Pose,
-    statics: &[usize],
-) -> Result<Vec<usize>, PlanError> {
-    let layout = field.layout();
-    let mut left: Vec<usize> = (0..statics.len()).collect();
-    let mut order = Vec::with_capacity(statics.len());
-    let mut at = pose;
-    while !left.is_empty() {
-        let fwd = distances_from(layout, at);
-        let mut best: Option<(u32, usize, Heading)> = None;
-        for (k, &i) in left.iter().enumerate() {
-            let cell = field.plot_cell(statics[i]);
-            for h in Heading::ALL {
-                let mut d = fwd.raw(state_index(layout, cell, h));
-                if d == 0 {
-                    // Standing on it does not count: re-entry distance.
-                    d = distances_to_enter(layout, cell)
-                        .raw(state_index(layout, at.cell, at.heading));
-                }
-                if d != UNREACHABLE && best.is_none_or(|(bd, _, _)| d < bd) {
-                    best = Some((d, k, h));
-                }
-            }
-        }
-        let (_, k, h) = best.ok_or(PlanError::NoPathFound { candidates: 0 })?;
-        let i = left.remove(k);
-        at = Pose::new(field.plot_cell(statics[i]), h);
-        order.push(i);
-    }
-    Ok(order)
-}
 
 /// The path so far while the batch is planned leg by leg.
 struct Legs<'x, 'c, 'm> {
     cx: &'x Ctx<'c, 'm>,
     statics: &'x [usize],
+    tour: &'x Tour,
     visited: Vec<bool>,
+    /// Where the path ends: the pose, or the waypoint last entered.
+    at: At,
     pose: Pose,
     path: Vec<Cell>,
     end_heading: Heading,
     mobile_plots: Vec<usize>,
-    slack_left: usize,
+    /// B = c_min + slack: the whole path stays within it.
     budget: usize,
     score: f64,
     candidates: u64,
@@ -74,39 +48,41 @@ struct Legs<'x, 'c, 'm> {
 }
 
 /// One leg: its target (index into the statics), the waypoints not yet entered and the goal's
-/// bit among them, its share of the slack and how many legs are left including it.
+/// bit among them, the moves the tour still needs after it by arrival heading, its share of the
+/// slack, the moves of the budget left and how many waypoints are left including it.
 struct Leg {
     target: usize,
     plots: Vec<usize>,
     goal_bit: usize,
+    tails: [u32; 4],
     slack: usize,
+    room: usize,
     legs_left: usize,
 }
 
-/// Plans the batch leg by leg.
+/// Plans the batch leg by leg within c_min + slack, c_min from the batch's [`Tour`].
 pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Found, PlanError> {
     let req = cx.req;
-    let order = nearest_neighbour_order(cx.field, req.pose, statics)?;
+    let cells: Vec<Cell> = statics.iter().map(|&p| cx.field.plot_cell(p)).collect();
+    let tour = Tour::new_within(cx.field, req.pose, &cells, &cx.limits.budget)?;
     let mut legs = Legs {
         cx,
         statics,
+        tour: &tour,
         visited: vec![false; statics.len()],
+        at: At::Start,
         pose: req.pose,
         path: vec![req.pose.cell],
         end_heading: req.pose.heading,
         mobile_plots: Vec::new(),
-        slack_left: req.slack,
-        budget: 0,
+        budget: tour.c_min + req.slack,
         score: 0.0,
         candidates: 0,
         complete: true,
         unscored: false,
     };
-    for (pos, &target) in order.iter().enumerate() {
-        if legs.visited[target] {
-            continue;
-        }
-        let leg = legs.next_leg(&order[pos..], target);
+    while legs.visited.contains(&false) {
+        let leg = legs.next_leg()?;
         let leg_start = std::time::Instant::now();
         // Legs are planned while the plan's time lasts; once it is out (or a leg's set-up runs
         // out of it), the rest are shortest paths, within the plan's grace.
@@ -121,7 +97,7 @@ pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Foun
         };
         match built {
             Some((space, mut scorer, local)) => {
-                legs.search_leg(&leg, pos, leg_start, &space, &mut scorer, &local)?
+                legs.search_leg(&leg, leg_start, &space, &mut scorer, &local)?
             }
             None => legs.shortest_fallback(&leg)?,
         }
@@ -130,38 +106,54 @@ pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Foun
 }
 
 impl<'c, 'm> Legs<'_, 'c, 'm> {
-    fn next_leg(&self, order_left: &[usize], target: usize) -> Leg {
-        let legs_left = order_left.iter().filter(|&&t| !self.visited[t]).count();
+    /// The next leg: the waypoint the tour enters first from here, given an even share of the
+    /// slack still left (what earlier legs did not use carries over).
+    fn next_leg(&self) -> Result<Leg, PlanError> {
+        let left = (0..self.statics.len())
+            .filter(|&i| !self.visited[i])
+            .fold(0u64, |acc, i| acc | 1 << i);
+        let target = self
+            .tour
+            .next_target(self.at, left)
+            .ok_or(PlanError::NoPathFound { candidates: 0 })?;
+        let tails = self.tour.tails(target, left & !(1 << target));
+        let least = self.tour.leg_min(self.at, target, &tails);
+        let room = self.budget.saturating_sub(self.path.len() - 1);
+        if least == UNREACHABLE || least as usize > room {
+            return Err(PlanError::Internal(format!(
+                "the segmented path left {room} moves for a rest of at least {least}"
+            )));
+        }
         let unvisited: Vec<usize> = (0..self.statics.len())
             .filter(|&i| !self.visited[i])
             .collect();
-        Leg {
+        let legs_left = unvisited.len();
+        Ok(Leg {
             target,
             plots: unvisited.iter().map(|&i| self.statics[i]).collect(),
             goal_bit: unvisited
                 .iter()
                 .position(|&i| i == target)
                 .expect("target unvisited"),
-            slack: self.slack_left / legs_left,
+            tails,
+            slack: (room - least as usize) / legs_left,
+            room,
             legs_left,
-        }
+        })
     }
 
-    /// Out of time: the leg is a shortest path, scored with the whole path at the end.
+    /// Out of time: the leg is a shortest path (within its tails), scored with the whole path at
+    /// the end.
     fn shortest_fallback(&mut self, leg: &Leg) -> Result<(), PlanError> {
-        let (field, statics) = (self.cx.field, self.statics);
         checkpoint(
             &self.cx.limits.grace,
             "completing the segmented path with shortest legs",
         )?;
-        let (leg_cells, leg_heading) =
-            shortest_leg(field, self.pose, field.plot_cell(statics[leg.target]))?;
+        let to = self.cx.field.plot_cell(self.statics[leg.target]);
+        let (leg_cells, leg_heading) = shortest_leg(self.cx.field, self.pose, to, &leg.tails)?;
         self.complete = false;
         self.unscored = true;
-        self.budget += leg_cells.len() - 1;
-        let leg_obs = observations_along(field, self.cx.model.holdout, &leg_cells, &leg.plots);
-        mark_leg(&leg_obs, statics, &mut self.visited, &mut self.mobile_plots);
-        self.append(&leg_cells, leg_heading);
+        self.append_leg(leg, &leg_cells, leg_heading);
         Ok(())
     }
 
@@ -170,13 +162,12 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
     fn search_leg(
         &mut self,
         leg: &Leg,
-        pos: usize,
         leg_start: std::time::Instant,
         space: &Space<'_>,
         scorer: &mut Scorer<'_>,
         local: &[u32],
     ) -> Result<(), PlanError> {
-        let (field, limits, statics) = (self.cx.field, self.cx.limits, self.statics);
+        let limits = self.cx.limits;
         let prefix: Vec<u32> = self.mobile_plots.iter().map(|&p| local[p]).collect();
         // Each leg gets an even share of the time left, so one long leg cannot starve the rest.
         let now = std::time::Instant::now();
@@ -197,9 +188,10 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
             other => other?,
         };
         tracing::debug!(
-            leg = pos,
+            target = leg.target,
             region = scorer.plots.len(),
             c_min = space.c_min,
+            budget = space.budget,
             slack = leg.slack,
             build_ms = built.as_secs_f64() * 1e3,
             total_ms = leg_start.elapsed().as_secs_f64() * 1e3,
@@ -209,38 +201,43 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
         );
         self.candidates += outcome.candidates;
         self.complete &= outcome.complete;
-        let (leg_cells, leg_heading, leg_len) = match &outcome.best {
+        let (leg_cells, leg_heading) = match &outcome.best {
             Some(best) => {
                 self.score += best.score;
-                let (cells, h) = space.path_cells(&best.edges);
-                (cells, h, best.length)
+                space.path_cells(&best.edges)
             }
             None => {
                 self.complete = false;
-                let (cells, h) =
-                    shortest_leg(field, self.pose, field.plot_cell(statics[leg.target]))?;
-                let len = cells.len() - 1;
-                (cells, h, len)
+                let to = self.cx.field.plot_cell(self.statics[leg.target]);
+                shortest_leg(self.cx.field, self.pose, to, &leg.tails)?
             }
         };
-        self.budget += space.c_min;
-        self.slack_left -= leg_len.saturating_sub(space.c_min).min(self.slack_left);
-        // Mark the waypoints this leg first-entered and collect its mobile samples.
-        let leg_obs = observations_along(field, self.cx.model.holdout, &leg_cells, &leg.plots);
-        mark_leg(&leg_obs, statics, &mut self.visited, &mut self.mobile_plots);
+        let mobile_before = self.mobile_plots.len();
+        self.append_leg(leg, &leg_cells, leg_heading);
         if outcome.best.is_none() && !self.unscored {
             // The fallback leg was not scored by a search: score it now, given the earlier legs.
             let ids: Vec<u32> = self.mobile_plots.iter().map(|&p| local[p]).collect();
-            self.score += scorer.score_from_scratch(&ids)? - scorer.score_from_scratch(&prefix)?;
+            self.score += scorer.score_from_scratch(&ids)?
+                - scorer.score_from_scratch(&ids[..mobile_before])?;
         }
-        self.append(&leg_cells, leg_heading);
         Ok(())
     }
 
-    fn append(&mut self, leg_cells: &[Cell], leg_heading: Heading) {
+    /// Appends a leg's cells: marks the waypoints it first-entered, collects its mobile samples
+    /// and moves on to its end.
+    fn append_leg(&mut self, leg: &Leg, leg_cells: &[Cell], leg_heading: Heading) {
+        let leg_obs =
+            observations_along(self.cx.field, self.cx.model.holdout, leg_cells, &leg.plots);
+        mark_leg(
+            &leg_obs,
+            self.statics,
+            &mut self.visited,
+            &mut self.mobile_plots,
+        );
         self.path.extend_from_slice(&leg_cells[1..]);
         self.end_heading = leg_heading;
         self.pose = Pose::new(*self.path.last().expect("non-empty"), self.end_heading);
+        self.at = At::Waypoint(leg.target, leg_heading);
     }
 
     fn finish(self) -> Result<Found, PlanError> {
@@ -260,14 +257,17 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
             path: self.path,
             end_heading: self.end_heading,
             score,
-            budget: self.budget + cx.req.slack,
+            budget: self.budget,
+            c_min: self.tour.c_min,
+            c_min_exact: self.tour.exact,
             candidates: self.candidates,
             complete: self.complete,
         })
     }
 
-    /// One leg's space (goal: its target) and its scorer over the leg's region plus the earlier
-    /// legs' mobile plots, built within the plan's budget.
+    /// One leg's space (goal: its target; the tour's rest reserved by arrival heading; budget
+    /// within the room left) and its scorer over the leg's region plus the earlier legs' mobile
+    /// plots, built within the plan's budget.
     fn build_leg(&self, leg: &Leg) -> Result<(Space<'c>, Scorer<'m>, Vec<u32>), PlanError> {
         let Ctx {
             field,
@@ -275,14 +275,22 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
             req,
             limits,
         } = *self.cx;
-        let mut space = Space::new_within(
+        let mut space = Space::with_tail_within(
             field,
             self.pose,
             &leg.plots,
             1u64 << leg.goal_bit,
+            leg.tails,
             leg.slack,
             &limits.budget,
         )?;
+        if space.c_min > leg.room {
+            return Err(PlanError::Internal(format!(
+                "a segmented leg needs {} moves, {} are left",
+                space.c_min, leg.room
+            )));
+        }
+        space.budget = space.budget.min(leg.room);
         let mut region = space.region_plots(model.holdout);
         region.extend(self.mobile_plots.iter().copied());
         region.sort_unstable();
@@ -316,41 +324,69 @@ fn mark_leg(
     }
 }
 
-/// A shortest path from `from` until entering `to`, following the exact distance table
-/// (first move in canonical order among the ones that decrease the distance).
+/// The heading of the move from `a` to the adjacent cell `b`.
+fn move_heading(a: Cell, b: Cell) -> Heading {
+    match (b.0 as isize - a.0 as isize, b.1 as isize - a.1 as isize) {
+        (-1, 0) => Heading::N,
+        (0, 1) => Heading::E,
+        (1, 0) => Heading::S,
+        _ => Heading::W,
+    }
+}
+
+/// A path from `from` until it first enters `to` with the fewest moves plus `tails[h]` (h the
+/// heading of its last move), along the BFS tree of `from` (ties: first heading in canonical
+/// order). The shortest way into `to` with one heading may pass `to` with another first; it is
+/// then cut there, which never costs more (from that entry the rest of the way is one option).
 pub(crate) fn shortest_leg(
     field: &Field,
     from: Pose,
     to: Cell,
+    tails: &[u32; 4],
 ) -> Result<(Vec<Cell>, Heading), PlanError> {
     let layout = field.layout();
-    let table = distances_to_enter(layout, to);
-    let mut d = table.raw(state_index(layout, from.cell, from.heading));
-    if d == UNREACHABLE {
-        return Err(PlanError::NoPathFound { candidates: 0 });
-    }
-    let mut cells = vec![from.cell];
-    let (mut cell, mut heading) = (from.cell, from.heading);
-    while d > 0 {
-        let next = heading
-            .allowed_moves()
-            .filter_map(|mv| {
-                crate::field::pose::step(cell, mv, layout.height(), layout.width())
-                    .filter(|&c| layout.is_free(c))
-                    .map(|c| (c, mv))
-            })
-            .find(|&(c, mv)| {
-                if d == 1 {
-                    c == to
-                } else {
-                    table.raw(state_index(layout, c, mv)) == d - 1
+    let (height, width) = (layout.height(), layout.width());
+    let fwd = distances_from(layout, from);
+    let mut best: Option<(usize, Cell, Heading)> = None;
+    for h in Heading::ALL {
+        let tail = tails[h.index()];
+        let Some(behind) = step(to, h.opposite(), height, width).filter(|&c| layout.is_free(c))
+        else {
+            continue;
+        };
+        for before in Heading::ALL.into_iter().filter(|&b| b != h.opposite()) {
+            if let Some(d) = fwd.get(behind, before).filter(|_| tail != UNREACHABLE) {
+                let total = d + 1 + tail as usize;
+                if best.is_none_or(|(b, _, _)| total < b) {
+                    best = Some((total, behind, before));
                 }
-            })
-            .ok_or_else(|| PlanError::Internal("distance table has no descent".into()))?;
-        cell = next.0;
-        heading = next.1;
-        cells.push(cell);
-        d -= 1;
+            }
+        }
     }
-    Ok((cells, heading))
+    let (_, behind, before) = best.ok_or(PlanError::NoPathFound { candidates: 0 })?;
+    let mut cells = vec![to, behind];
+    let (mut cell, mut heading) = (behind, before);
+    let mut d = fwd.get(cell, heading).expect("reached");
+    while d > 0 {
+        let prev = step(cell, heading.opposite(), height, width);
+        let prev_heading = prev.and_then(|prev| {
+            Heading::ALL
+                .into_iter()
+                .filter(|&b| b != heading.opposite())
+                .find(|&b| fwd.get(prev, b) == Some(d - 1))
+        });
+        let (Some(prev), Some(prev_heading)) = (prev, prev_heading) else {
+            return Err(PlanError::Internal("distance table has no descent".into()));
+        };
+        cells.push(prev);
+        (cell, heading, d) = (prev, prev_heading, d - 1);
+    }
+    cells.reverse();
+    let first = 1 + cells[1..]
+        .iter()
+        .position(|&c| c == to)
+        .expect("the path ends on `to`");
+    cells.truncate(first + 1);
+    let end_heading = move_heading(cells[first - 1], cells[first]);
+    Ok((cells, end_heading))
 }

@@ -6,7 +6,9 @@
 //! A candidate path starts at the pose, never reverses, ends the moment the last *goal* waypoint
 //! is first entered, and costs <= B (`<=`, as the code; loops allowed). Waypoints outside the goal
 //! (the later legs of the segmented planner) still turn their first entry into a static reading.
-//! Owns no scoring (see `score`).
+//! A segmented leg's space also carries a *tail*: per heading of the final move, the moves the
+//! rest of the batch still needs, which must fit in B too (c_min counts it; a whole batch has
+//! none). Owns no scoring (see `score`).
 
 use std::cell::OnceCell;
 use std::cmp::Reverse;
@@ -66,8 +68,16 @@ pub(crate) struct Space<'f> {
     /// tsp[i * 2^k + mask]: fewest moves to visit every goal waypoint of `mask` (compact goal
     /// bits) right after entering goal waypoint i.
     tsp: Vec<u32>,
+    /// Fewest moves of a candidate (plus its tail, see `tail`).
     pub c_min: usize,
+    /// B: a candidate's moves plus its tail are at most this.
     pub budget: usize,
+    /// Per heading of the move that completes a candidate, the moves that must still fit in the
+    /// budget after it ([`UNREACHABLE`]: a candidate may not end so). All 0 for a whole batch; a
+    /// segmented leg reserves the rest of its tour this way.
+    pub tail: [u32; 4],
+    /// The smallest tail.
+    min_tail: u32,
     /// Per node, the outgoing edge in each heading (u32::MAX when none).
     pub out: Vec<[u32; 4]>,
     pub edges: Vec<EdgeInfo>,
@@ -102,6 +112,20 @@ impl<'f> Space<'f> {
         start: Pose,
         waypoint_plots: &[usize],
         goal: u64,
+        slack: usize,
+        budget: &WorkBudget,
+    ) -> Result<Self, PlanError> {
+        Self::with_tail_within(field, start, waypoint_plots, goal, [0; 4], slack, budget)
+    }
+
+    /// [`Space::new_within`] whose candidates must leave `tail[h]` moves of the budget when
+    /// their last move has heading h; c_min then counts the tail.
+    pub fn with_tail_within(
+        field: &'f Field,
+        start: Pose,
+        waypoint_plots: &[usize],
+        goal: u64,
+        tail: [u32; 4],
         slack: usize,
         budget: &WorkBudget,
     ) -> Result<Self, PlanError> {
@@ -160,6 +184,8 @@ impl<'f> Space<'f> {
             tsp,
             c_min: 0,
             budget: 0,
+            tail,
+            min_tail: tail.into_iter().min().unwrap_or(UNREACHABLE),
             out,
             edges,
             node_waypoint,
@@ -207,14 +233,39 @@ impl<'f> Space<'f> {
             .and_then(|n| self.waypoint_at_node(n.index() as u32))
     }
 
+    /// Whether a candidate may end with `cost` moves, its last one with `heading`.
+    #[inline]
+    pub fn ends_within(&self, cost: usize, heading: Heading) -> bool {
+        let tail = self.tail[heading.index()];
+        tail != UNREACHABLE && cost + tail as usize <= self.budget
+    }
+
+    /// Whether a candidate whose last move has heading index `heading` may end with `room`
+    /// moves of the budget left.
+    #[inline]
+    pub fn tail_fits(&self, heading: usize, room: u32) -> bool {
+        let tail = self.tail[heading];
+        tail != UNREACHABLE && tail <= room
+    }
+
     /// Admissible lower bound on the moves still needed from (cell, heading) when the goal bits
-    /// of `visited` are done: max of the exact subset bound over BFS distances and the paper's
-    /// bounding box (typo fixed: the second line uses the second coordinate). 0 when done.
+    /// of `visited` are done, the smallest tail included: max of the exact subset bound over BFS
+    /// distances and the paper's bounding box (typo fixed: the second line uses the second
+    /// coordinate). 0 when done.
     pub fn lower_bound(&self, cell: Cell, heading: Heading, visited: u64) -> u32 {
         let remaining = self.goal & !visited;
         if remaining == 0 {
             return 0;
         }
+        if self.min_tail == UNREACHABLE {
+            return UNREACHABLE;
+        }
+        self.lower_bound_to_goals(cell, heading, remaining)
+            .saturating_add(self.min_tail)
+    }
+
+    /// [`Space::lower_bound`] without the tail, for the goals `remaining` (not empty).
+    fn lower_bound_to_goals(&self, cell: Cell, heading: Heading, remaining: u64) -> u32 {
         let s = state_index(self.field.layout(), cell, heading);
         let k = self.goal_list.len();
         let exact = if k <= DP_GOAL_LIMIT {
@@ -266,7 +317,8 @@ impl<'f> Space<'f> {
         ((r1 - r0) + (c1 - c0) + (r1 - x.0).min(x.0 - r0) + (c1 - x.1).min(x.1 - c0)) as u32
     }
 
-    /// Exact c_min: A* over (node, heading, visited goal bits) with the admissible bound.
+    /// Exact c_min: A* over (node, heading, visited goal bits) with the admissible bound, a
+    /// completed path's tail counted.
     fn shortest_cost(&self) -> Option<usize> {
         let key = |n: u32, h: Heading, v: u64| {
             ((v as u128) << 40) | ((n as u128) << 2) | h.index() as u128
@@ -303,12 +355,20 @@ impl<'f> Space<'f> {
                 if let Some(w) = edge.end_waypoint() {
                     nv |= 1 << w;
                 }
-                let ng = g + edge.length;
+                // A completed path carries its tail as a cost of its final state.
+                let (ng, lb) = if self.goal & !nv == 0 {
+                    match self.tail[edge.heading.index()] {
+                        UNREACHABLE => continue,
+                        tail => (g + edge.length + tail as usize, 0),
+                    }
+                } else {
+                    let lb = self.lower_bound(self.node_cell(edge.target), edge.heading, nv);
+                    (g + edge.length, lb)
+                };
                 let k = key(edge.target, edge.heading, nv & self.goal);
                 if best.get(&k).is_some_and(|&b| b <= ng) {
                     continue;
                 }
-                let lb = self.lower_bound(self.node_cell(edge.target), edge.heading, nv);
                 if lb == UNREACHABLE {
                     continue;
                 }
@@ -326,7 +386,8 @@ impl<'f> Space<'f> {
     }
 
     /// Plots (non-holdout) that some candidate can enter before its end: cells c with a heading
-    /// h such that dist(start -> (c, h)) + min over goal waypoints of dist((c, h) -> w) <= B.
+    /// h such that dist(start -> (c, h)) + min over goal waypoints of dist((c, h) -> w) + the
+    /// smallest tail <= B.
     pub fn region_plots(&self, holdout: &[bool]) -> Vec<usize> {
         let layout = self.field.layout();
         let fwd = self.distances_from_start();
@@ -343,7 +404,8 @@ impl<'f> Space<'f> {
                 }
                 self.goal_list.iter().any(|&w| {
                     let on = self.to_enter[w].raw(s);
-                    on != UNREACHABLE && (there + on) as usize <= self.budget
+                    on != UNREACHABLE
+                        && there as usize + on as usize + self.min_tail as usize <= self.budget
                 })
             });
             if reachable {

@@ -1,7 +1,9 @@
 //! The strategies of DESIGN.md 5.9, each returning the same [`Plan`] shape: max_entropy (with the
 //! exact, enumerate, segmented and auto planners), shortest, equi_sample and the naive
 //! serpentine coverage. Each takes the request's `Ctx`. Seeded choices use
-//! `ChaCha8Rng::seed_from_u64(req.seed)`.
+//! `ChaCha8Rng::seed_from_u64(req.seed)`. Every max-entropy planner budgets c_min + slack with
+//! the same c_min (the exact shortest path through the batch), so a request means one thing
+//! whichever planner answers it.
 
 use std::time::Instant;
 
@@ -14,7 +16,7 @@ use crate::fusion::MeasurementKind;
 use super::enumerate::enumerate_cells;
 use super::greedy::select_static_plots_within;
 use super::score::{Scorer, observations_along, score_observations_within};
-use super::search::{exact_search, for_each_candidate};
+use super::search::{exact_search, exact_search_above, for_each_candidate};
 use super::segmented::plan_segmented;
 use super::space::Space;
 use super::{
@@ -24,6 +26,9 @@ use super::{
 
 /// Regions larger than this are not given to the exact planner (dense covariance of the region).
 pub(crate) const MAX_EXACT_REGION: usize = 3000;
+
+/// `auto` searches (segmented, then exact) for at most 1/this of the time limit.
+pub(crate) const AUTO_SEARCH_SHARE: u32 = 16;
 
 /// No path found: because the time ran out ([`PlanError::TimeLimit`]) or because none exists
 /// within the other limits.
@@ -43,17 +48,41 @@ fn all_bits(n: usize) -> u64 {
 
 fn finish(cx: &Ctx<'_, '_>, static_plots: Vec<usize>, found: Found) -> Plan {
     let observations = observations_along(cx.field, cx.model.holdout, &found.path, &static_plots);
+    let length = found.path.len() - 1;
     Plan {
         static_plots,
-        length: found.path.len() - 1,
+        length,
         path: found.path,
         end_heading: found.end_heading,
         observations,
         budget: found.budget,
+        c_min: found.c_min,
+        c_min_exact: found.c_min_exact,
+        slack_unused: found.budget.saturating_sub(length),
         score: found.score,
         candidates: found.candidates,
         complete: found.complete,
         elapsed: Default::default(),
+    }
+}
+
+/// A path through the whole batch's `space` (whose c_min is exact).
+fn found_in(
+    space: &Space<'_>,
+    (path, end_heading): (Vec<Cell>, Heading),
+    score: f64,
+    candidates: u64,
+    complete: bool,
+) -> Found {
+    Found {
+        path,
+        end_heading,
+        budget: space.budget,
+        c_min: space.c_min,
+        c_min_exact: true,
+        score,
+        candidates,
+        complete,
     }
 }
 
@@ -81,21 +110,10 @@ fn full_space<'c, 'm>(
     cx: &Ctx<'c, 'm>,
     statics: &[usize],
 ) -> Result<(Space<'c>, Scorer<'m>, Vec<u32>), PlanError> {
-    let Ctx {
-        field,
-        model,
-        req,
-        limits,
-    } = *cx;
-    let mut space = Space::new_within(
-        field,
-        req.pose,
-        statics,
-        all_bits(statics.len()),
-        req.slack,
-        &limits.budget,
-    )?;
-    let region = space.region_plots(model.holdout);
+    let budget = &cx.limits.budget;
+    let all = all_bits(statics.len());
+    let mut space = Space::new_within(cx.field, cx.req.pose, statics, all, cx.req.slack, budget)?;
+    let region = space.region_plots(cx.model.holdout);
     if region.len() > MAX_EXACT_REGION {
         return Err(PlanError::InvalidRequest {
             reason: format!(
@@ -104,9 +122,9 @@ fn full_space<'c, 'm>(
             ),
         });
     }
-    let scorer = Scorer::build_within(&model, region, statics, req.criterion, &limits.budget)?;
-    let local = scorer.local_ids(field.plot_count());
-    space.attach_observations(&local, model.holdout);
+    let scorer = Scorer::build_within(&cx.model, region, statics, cx.req.criterion, budget)?;
+    let local = scorer.local_ids(cx.field.plot_count());
+    space.attach_observations(&local, cx.model.holdout);
     Ok((space, scorer, local))
 }
 
@@ -116,15 +134,14 @@ fn exact_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let best = outcome
         .best
         .ok_or_else(|| no_path(outcome.candidates, cx.limits))?;
-    let (path, end_heading) = space.path_cells(&best.edges);
-    let found = Found {
-        path,
-        end_heading,
-        budget: space.budget,
-        score: best.score,
-        candidates: outcome.candidates,
-        complete: outcome.complete,
-    };
+    let cells = space.path_cells(&best.edges);
+    let found = found_in(
+        &space,
+        cells,
+        best.score,
+        outcome.candidates,
+        outcome.complete,
+    );
     Ok(finish(cx, statics.to_vec(), found))
 }
 
@@ -139,14 +156,8 @@ fn enumerate_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
         cx.limits,
     )?;
     let best = best.ok_or_else(|| no_path(candidates, cx.limits))?;
-    let found = Found {
-        path: best.path,
-        end_heading: best.end_heading,
-        budget: space.budget,
-        score: best.score,
-        candidates,
-        complete,
-    };
+    let cells = (best.path, best.end_heading);
+    let found = found_in(&space, cells, best.score, candidates, complete);
     Ok(finish(cx, statics.to_vec(), found))
 }
 
@@ -155,35 +166,79 @@ fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
     Ok(finish(cx, statics.to_vec(), found))
 }
 
-/// max_entropy with the requested planner. `auto`: exact within half the remaining time (when the
-/// batch and the region are small enough), else segmented with what is left.
-pub(crate) fn max_entropy_with(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
+/// `auto`: the segmented plan first (within the exact planner's budget, in a fraction of its
+/// time), then, when the batch and its region fit the exact planner, the exact search for a
+/// better candidate, pruned from its root on by the segmented plan's score. Both phases end
+/// [`AUTO_SEARCH_SHARE`] of the time limit after they start, so an answer never waits for a
+/// search that does not finish. `complete: true` only for the optimum: the exact search
+/// finished (its plan is the exact planner's), or proved that nothing beats the segmented plan.
+fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let limits = cx.limits;
+    let phase_end = limits
+        .deadline
+        .min(Instant::now() + cx.req.time_limit / AUTO_SEARCH_SHARE);
+    let searches = limits.sub(limits.max_candidates, phase_end);
+    let mut segmented = {
+        let _span = tracing::debug_span!("auto: segmented").entered();
+        match segmented_plan(&cx.within(&searches), statics) {
+            // Its share ran out before a path existed: the rest of the plan's time.
+            Err(PlanError::TimeLimit { .. }) if !limits.expired() => segmented_plan(cx, statics)?,
+            other => other?,
+        }
+    };
+    segmented.complete = false; // not known to be the optimum yet
+    if statics.len() > MAX_EXACT_WAYPOINTS || Instant::now() >= phase_end {
+        return Ok(segmented);
+    }
+    let _span = tracing::debug_span!("auto: exact above the segmented plan").entered();
+    let left = limits.max_candidates.saturating_sub(segmented.candidates);
+    let exact = limits.sub(left.max(1), phase_end);
+    match improve_exactly(&cx.within(&exact), statics, segmented.clone()) {
+        Ok(plan) => Ok(plan),
+        // Too large a region, or out of time before a search: the segmented plan stands.
+        Err(PlanError::InvalidRequest { .. } | PlanError::TimeLimit { .. }) => Ok(segmented),
+        Err(e) => Err(e),
+    }
+}
+
+/// The exact search over the whole batch for a candidate scoring above `incumbent`; the
+/// incumbent when it finds none (the optimum, if the search finished).
+fn improve_exactly(
+    cx: &Ctx<'_, '_>,
+    statics: &[usize],
+    incumbent: Plan,
+) -> Result<Plan, PlanError> {
+    let (space, mut scorer, _) = full_space(cx, statics)?;
+    if space.budget != incumbent.budget {
+        return Err(PlanError::Internal(format!(
+            "the segmented budget {} differs from the exact budget {}",
+            incumbent.budget, space.budget
+        )));
+    }
+    let outcome = exact_search_above(&space, &mut scorer, cx.limits, incumbent.score)?;
+    let candidates = incumbent.candidates + outcome.candidates;
+    let tol = 1e-9 * (1.0 + incumbent.score.abs());
+    match outcome.best {
+        Some(best) if outcome.complete || best.score > incumbent.score + tol => {
+            let cells = space.path_cells(&best.edges);
+            let found = found_in(&space, cells, best.score, candidates, outcome.complete);
+            Ok(finish(cx, statics.to_vec(), found))
+        }
+        _ => Ok(Plan {
+            candidates,
+            complete: outcome.complete,
+            ..incumbent
+        }),
+    }
+}
+
+/// max_entropy with the requested planner.
+pub(crate) fn max_entropy_with(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     match cx.req.planner {
         Planner::Exact => exact_plan(cx, statics),
         Planner::Enumerate => enumerate_plan(cx, statics),
         Planner::Segmented => segmented_plan(cx, statics),
-        Planner::Auto => {
-            let mut partial = None;
-            if statics.len() <= MAX_EXACT_WAYPOINTS {
-                let now = Instant::now();
-                let _span = tracing::debug_span!("auto: exact first").entered();
-                let half = limits.deadline.saturating_duration_since(now) / 2;
-                let first = limits.sub(limits.max_candidates, now + half);
-                match exact_plan(&cx.within(&first), statics) {
-                    Ok(plan) if plan.complete => return Ok(plan),
-                    Ok(plan) => partial = Some(plan),
-                    Err(PlanError::InvalidRequest { .. }) | Err(PlanError::NoPathFound { .. }) => {}
-                    // The exact half ran out while setting up: the segmented planner gets the rest.
-                    Err(PlanError::TimeLimit { .. }) if !limits.expired() => {}
-                    Err(e) => return Err(e),
-                }
-            }
-            match segmented_plan(cx, statics) {
-                Ok(plan) => Ok(plan),
-                Err(e) => partial.ok_or(e),
-            }
-        }
+        Planner::Auto => auto_plan(cx, statics),
     }
 }
 
@@ -225,18 +280,14 @@ fn plan_along_edges(
     candidates: u64,
     complete: bool,
 ) -> Result<Plan, PlanError> {
-    let (path, end_heading) = space.path_cells(edges);
-    let obs = observations_along(cx.field, cx.model.holdout, &path, &statics);
+    let cells = space.path_cells(edges);
+    let obs = observations_along(cx.field, cx.model.holdout, &cells.0, &statics);
     let score = score_observations_within(&cx.model, &obs, cx.req.criterion, &cx.limits.grace)?;
-    let found = Found {
-        path,
-        end_heading,
-        budget: space.budget,
-        score,
-        candidates,
-        complete,
-    };
-    Ok(finish(cx, statics, found))
+    Ok(finish(
+        cx,
+        statics,
+        found_in(space, cells, score, candidates, complete),
+    ))
 }
 
 /// A uniformly drawn (seeded) candidate with as many mobile samples as the max-entropy plan
@@ -286,26 +337,20 @@ pub(crate) fn equi_sample(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
 /// column, up it, and so on (reversing the sweep at the field's edge). Every plot entered is
 /// measured with `kind`; advances `req.distance` cells (default: the max-entropy batch's c_min).
 pub(crate) fn naive(cx: &Ctx<'_, '_>, kind: MeasurementKind) -> Result<Plan, PlanError> {
-    let Ctx {
-        field,
-        model,
-        req,
-        limits,
-    } = *cx;
-    let distance = match req.distance {
+    let (field, holdout) = (cx.field, cx.model.holdout);
+    let distance = match cx.req.distance {
         Some(d) => d,
         None => default_naive_distance(cx),
     };
-    let (path, end_heading) = serpentine(field, req.pose, distance);
-    limits.check("walking the serpentine")?;
-    let mut observations = Vec::new();
-    for &cell in path.iter().skip(1) {
-        if let Some(plot) = field.plot_at(cell)
-            && !model.holdout[plot]
-        {
-            observations.push(PathObservation { plot, kind });
-        }
-    }
+    let (path, end_heading) = serpentine(field, cx.req.pose, distance);
+    cx.limits.check("walking the serpentine")?;
+    let observations: Vec<PathObservation> = path
+        .iter()
+        .skip(1)
+        .filter_map(|&cell| field.plot_at(cell))
+        .filter(|&plot| !holdout[plot])
+        .map(|plot| PathObservation { plot, kind })
+        .collect();
     let mut static_plots: Vec<usize> = Vec::new();
     if kind == MeasurementKind::Static {
         for o in &observations {
@@ -314,14 +359,23 @@ pub(crate) fn naive(cx: &Ctx<'_, '_>, kind: MeasurementKind) -> Result<Plan, Pla
             }
         }
     }
-    let score = score_observations_within(&model, &observations, req.criterion, &limits.budget)?;
+    let score = score_observations_within(
+        &cx.model,
+        &observations,
+        cx.req.criterion,
+        &cx.limits.budget,
+    )?;
+    let length = path.len() - 1;
     Ok(Plan {
         static_plots,
-        length: path.len() - 1,
+        length,
         path,
         end_heading,
         observations,
         budget: distance,
+        c_min: distance,
+        c_min_exact: true,
+        slack_unused: distance.saturating_sub(length),
         score,
         candidates: 1,
         complete: true,
@@ -330,28 +384,15 @@ pub(crate) fn naive(cx: &Ctx<'_, '_>, kind: MeasurementKind) -> Result<Plan, Pla
 }
 
 fn default_naive_distance(cx: &Ctx<'_, '_>) -> usize {
-    let Ctx {
-        field,
-        model,
-        req,
-        limits,
-    } = *cx;
+    let (req, budget) = (cx.req, &cx.limits.budget);
     if req.p == 0 || req.p > MAX_EXACT_WAYPOINTS {
         return DEFAULT_NAIVE_DISTANCE;
     }
-    let budget = &limits.budget;
-    select_static_plots_within(&model, req.p, budget)
+    select_static_plots_within(&cx.model, req.p, budget)
         .ok()
         .and_then(|statics| {
-            Space::new_within(
-                field,
-                req.pose,
-                &statics,
-                all_bits(statics.len()),
-                0,
-                budget,
-            )
-            .ok()
+            let all = all_bits(statics.len());
+            Space::new_within(cx.field, req.pose, &statics, all, 0, budget).ok()
         })
         .map_or(DEFAULT_NAIVE_DISTANCE, |s| s.c_min)
 }

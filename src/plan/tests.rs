@@ -11,36 +11,13 @@ use proptest::strategy::Strategy as _;
 
 use super::bound::FutureBound;
 use super::enumerate::enumerate_cells;
+use super::fixture::{PlanFixture, rows_ranges_field};
 use super::score::Scorer;
 use super::search::exact_search_with;
 use super::space::Space;
 use super::*;
-use crate::field::{FieldLayout, LayoutSpec, RowsRangesSpec, pose::step};
+use crate::field::{FieldLayout, LayoutSpec, pose::step};
 use crate::gp::{Hyperparameters, MeanSpec};
-
-/// A field, its features and a GP conditioned on some readings.
-pub(super) struct Fixture {
-    pub field: Field,
-    pub features: Mat<f64>,
-    pub gp: ExactGp,
-    pub holdout: Vec<bool>,
-    pub has_static: Vec<bool>,
-    pub static_var: f64,
-    pub mobile_var: f64,
-}
-
-impl Fixture {
-    pub fn model(&self) -> PlanModel<'_> {
-        PlanModel {
-            gp: &self.gp,
-            plot_features: self.features.as_ref(),
-            holdout: &self.holdout,
-            has_static: &self.has_static,
-            static_var: self.static_var,
-            mobile_var: self.mobile_var,
-        }
-    }
-}
 
 /// Features (row, col) of every plot; readings at `observed` with values from a smooth truth.
 pub(super) fn fixture(
@@ -48,7 +25,7 @@ pub(super) fn fixture(
     observed: &[usize],
     holdout: Vec<bool>,
     lengthscale: f64,
-) -> Fixture {
+) -> PlanFixture {
     let n = field.plot_count();
     let features = Mat::from_fn(n, 2, |i, j| {
         let c = field.plot_cell(i);
@@ -65,36 +42,12 @@ pub(super) fn fixture(
         nugget: 0.01,
     };
     let gp = ExactGp::new(hyper, MeanSpec::Data, x.as_ref(), &y, &noise).unwrap();
-    let mut has_static = vec![false; n];
-    for &i in observed {
-        has_static[i] = true;
-    }
-    Fixture {
-        field,
-        features,
-        gp,
-        holdout,
-        has_static,
-        static_var: 0.25,
-        mobile_var: 6.25,
-    }
+    let holdout: Vec<usize> = (0..n).filter(|&i| holdout[i]).collect();
+    PlanFixture::new(field, features, gp, observed, &holdout)
 }
 
 pub(super) fn paper_field() -> Field {
-    let layout = FieldLayout::from_spec(&LayoutSpec::RowsRanges(RowsRangesSpec {
-        plot_columns: 15,
-        ranges: 25,
-        alley_every: Some(5),
-        alleys_after: None,
-    }))
-    .unwrap();
-    let mut cells = Vec::new();
-    for column in 0..15 {
-        for range in 1..=25 {
-            cells.push(layout.plot_position_cell(column, range).unwrap());
-        }
-    }
-    Field::new(layout, cells).unwrap()
+    rows_ranges_field(15, 25, 5).0
 }
 
 fn limits(max_candidates: u64) -> Limits {
@@ -284,12 +237,12 @@ proptest! {
                 prop_assert!(masks >= reference.score - tol, "mask bound {} below {}", masks, reference.score);
                 prop_assert!(goals >= reference.score - tol, "goal bound {} below {}", goals, reference.score);
                 prop_assert!(masks <= goals + tol, "mask bound {} above goal bound {}", masks, goals);
-                let other = exact_search_with(&space, &mut scorer, &prefix, &limits(u64::MAX), 0).unwrap();
+                let other = exact_search_with(&space, &mut scorer, &prefix, &limits(u64::MAX), 0, f64::NEG_INFINITY).unwrap();
                 let other_best = other.best.expect("exact finds a path");
                 prop_assert!((other_best.score - reference.score).abs() <= tol,
                     "per-goal bound: exact {} vs enumeration {}", other_best.score, reference.score);
                 prop_assert_eq!(other_best.length, reference.length);
-                let outcome = exact_search_with(&space, &mut scorer, &prefix, &limits(u64::MAX), 64).unwrap();
+                let outcome = exact_search_with(&space, &mut scorer, &prefix, &limits(u64::MAX), 64, f64::NEG_INFINITY).unwrap();
                 prop_assert!(outcome.complete);
                 let best = outcome.best.expect("exact finds a path");
                 prop_assert!((best.score - reference.score).abs() <= tol,
@@ -305,7 +258,8 @@ proptest! {
                 let plan = Plan {
                     static_plots: statics.clone(), length: cells.len() - 1,
                     observations: observations_along(&fx.field, model.holdout, &cells, &statics),
-                    path: cells, end_heading: heading, budget: space.budget, score: best.score,
+                    path: cells, end_heading: heading, budget: space.budget, c_min: space.c_min,
+                    c_min_exact: true, slack_unused: 0, score: best.score,
                     candidates: outcome.candidates, complete: true, elapsed: Duration::ZERO,
                 };
                 check_plan(&fx.field, &model, &req, &plan);
@@ -452,5 +406,121 @@ fn bounding_box_bound_is_the_fixed_formula_and_admissible() {
         let s = Space::new(&field, pose, &plots, goal, 0).unwrap();
         assert!(s.bounding_box(pose.cell, goal) as usize <= s.c_min);
         assert!(s.lower_bound(pose.cell, pose.heading, 0) as usize <= s.c_min);
+    }
+}
+
+/// c_min by brute force: breadth-first search over (cell, heading, waypoints entered) on the
+/// cell grid, the first state with every waypoint entered.
+fn brute_force_c_min(field: &Field, pose: Pose, waypoints: &[Cell]) -> Option<usize> {
+    let layout = field.layout();
+    let (h, w, masks) = (layout.height(), layout.width(), 1usize << waypoints.len());
+    let index = |c: Cell, hd: Heading, m: usize| ((c.0 * w + c.1) * 4 + hd.index()) * masks + m;
+    let mut dist = vec![usize::MAX; h * w * 4 * masks];
+    let mut queue = std::collections::VecDeque::from([(pose.cell, pose.heading, 0usize)]);
+    dist[index(pose.cell, pose.heading, 0)] = 0;
+    while let Some((c, hd, m)) = queue.pop_front() {
+        let d = dist[index(c, hd, m)];
+        if m == masks - 1 {
+            return Some(d);
+        }
+        for mv in hd.allowed_moves() {
+            let Some(next) = step(c, mv, h, w).filter(|&n| layout.is_free(n)) else {
+                continue;
+            };
+            let entered = waypoints.iter().position(|&x| x == next);
+            let nm = entered.map_or(m, |i| m | 1 << i);
+            if dist[index(next, mv, nm)] == usize::MAX {
+                dist[index(next, mv, nm)] = d + 1;
+                queue.push_back((next, mv, nm));
+            }
+        }
+    }
+    None
+}
+
+fn budget_case() -> impl proptest::strategy::Strategy<
+    Value = (
+        usize,
+        usize,
+        Vec<bool>,
+        Vec<bool>,
+        usize,
+        usize,
+        usize,
+        usize,
+        u64,
+    ),
+> {
+    (4usize..8, 4usize..8).prop_flat_map(|(h, w)| {
+        (
+            Just(h),
+            Just(w),
+            proptest::collection::vec(proptest::bool::weighted(0.8), h * w),
+            proptest::collection::vec(proptest::bool::weighted(0.7), h * w),
+            0usize..64,
+            0usize..4,
+            1usize..6,
+            0usize..9,
+            any::<u64>(),
+        )
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+    /// One meaning of slack: for random poses, waypoint sets and slacks, every planner (and the
+    /// shortest strategy) reports the budget brute-force c_min + slack and stays within it.
+    #[test]
+    fn every_planner_budgets_c_min_plus_slack(
+        (h, w, free, plot_mask, seed, hd, p, slack, data_seed) in budget_case()
+    ) {
+        let Some((field, start)) = random_field(h, w, &free, &plot_mask, seed) else { return Ok(()) };
+        let n = field.plot_count();
+        let observed: Vec<usize> = (0..n).filter(|i| (data_seed >> (i % 64)) & 1 == 1 && i % 4 == 0).collect();
+        let fx = fixture(field, &observed, vec![false; n], 1.0 + (data_seed % 3) as f64);
+        let model = fx.model();
+        let pose = Pose::new(start, Heading::from_index(hd));
+        let Ok(statics) = select_static_plots(&model, p) else { return Ok(()) };
+        let cells: Vec<Cell> = statics.iter().map(|&s| fx.field.plot_cell(s)).collect();
+        let Some(c_min) = brute_force_c_min(&fx.field, pose, &cells) else { return Ok(()) };
+        let mut planners = vec![Planner::Exact, Planner::Segmented, Planner::Auto];
+        if slack <= 3 {
+            planners.push(Planner::Enumerate);
+        }
+        for planner in planners {
+            let req = PlanRequest { planner, time_limit: Duration::from_secs(60), ..PlanRequest::new(pose, p, slack) };
+            let plan = plan_next(&fx.field, &model, &req)
+                .unwrap_or_else(|e| panic!("{planner:?}: {e}"));
+            prop_assert_eq!(plan.c_min, c_min, "{:?} c_min", planner);
+            prop_assert!(plan.c_min_exact);
+            prop_assert_eq!(plan.budget, c_min + slack, "{:?} budget", planner);
+            prop_assert!(plan.length <= plan.budget, "{:?}: length {} > budget {}", planner, plan.length, plan.budget);
+            prop_assert_eq!(plan.slack_unused, plan.budget - plan.length);
+            check_plan(&fx.field, &model, &req, &plan);
+        }
+        let shortest = PlanRequest { strategy: Strategy::Shortest, ..PlanRequest::new(pose, p, slack) };
+        let plan = plan_next(&fx.field, &model, &shortest).unwrap();
+        prop_assert_eq!(plan.length, c_min);
+        prop_assert_eq!(plan.budget, c_min);
+    }
+}
+
+/// A batch beyond the exact tour (p = 14): the segmented planner names its c_min an upper bound
+/// and still stays within c_min + slack.
+#[test]
+fn large_batches_name_their_c_min_a_bound() {
+    let observed: Vec<usize> = (0..375).step_by(9).collect();
+    let fx = fixture(paper_field(), &observed, vec![false; 375], 3.0);
+    let pose = Pose::new((0, 0), Heading::S);
+    for slack in [0, 6] {
+        let req = PlanRequest {
+            planner: Planner::Segmented,
+            ..PlanRequest::new(pose, 14, slack)
+        };
+        let plan = plan_next(&fx.field, &fx.model(), &req).unwrap();
+        check_plan(&fx.field, &fx.model(), &req, &plan);
+        assert!(!plan.c_min_exact);
+        assert_eq!(plan.budget, plan.c_min + slack);
+        assert!(plan.length <= plan.budget);
     }
 }

@@ -1,9 +1,10 @@
 //! The one depth-first walk over the junction graph of a [`Space`] (ripgrep's Searcher + Sink
-//! shape): [`walk`] enumerates the candidate paths (cost <= B, every goal waypoint entered) in
-//! canonical heading order (N, E, S, W), prunes children that cannot reach the goal within the
-//! budget, counts candidates and stops at the request's limits; a [`Sink`] decides what an edge
-//! means (observations, a score, a bound) and what to do with a complete candidate. The exact
-//! search and the shortest / equi_sample draws are sinks (src/plan/search.rs). Owns no scoring.
+//! shape): [`walk`] enumerates the candidate paths (cost <= B, every goal waypoint entered, a
+//! leg's tail within B) in canonical heading order (N, E, S, W), prunes children that cannot
+//! reach the goal within the budget, counts candidates and stops at the request's limits; a
+//! [`Sink`] decides what an edge means (observations, a score, a bound) and what to do with a
+//! complete candidate. The exact search and the shortest / equi_sample draws are sinks
+//! (src/plan/search.rs). Owns no scoring.
 
 use crate::field::Heading;
 use crate::field::distance::UNREACHABLE;
@@ -123,6 +124,9 @@ impl<S: Sink> Walker<'_, '_, S> {
             end_static = true;
         }
         let done = space.goal & !new_visited == 0;
+        if done && !space.ends_within(new_cost, edge.heading) {
+            return None;
+        }
         if !done {
             let lb = space.lower_bound(space.node_cell(edge.target), edge.heading, new_visited);
             if lb == UNREACHABLE || new_cost + lb as usize > space.budget {
