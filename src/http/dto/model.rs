@@ -169,7 +169,8 @@ pub struct PlannedObservation {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"plan_id": 12, "static_plots": ["A2"], "path": [[0, 0], [1, 0], [2, 0]], "end_heading": "S",
     "observations": [{"plot_id": "A1", "kind": "mobile"}, {"plot_id": "A2", "kind": "static"}],
-    "length": 2, "budget": 2, "score": 1.73, "candidates": 1, "complete": true, "elapsed_ms": 0.4, "version": 3}))]
+    "length": 2, "budget": 2, "c_min": 2, "c_min_exact": true, "slack_unused": 0, "score": 1.73, "candidates": 1,
+    "complete": true, "elapsed_ms": 0.4, "version": 3}))]
 pub struct PlanResponse {
     /// Id of the stored plan.
     pub plan_id: i64,
@@ -183,8 +184,17 @@ pub struct PlanResponse {
     pub observations: Vec<PlannedObservation>,
     /// Moves in the path.
     pub length: usize,
-    /// Cost bound used: the shortest tour plus slack.
+    /// Cost bound used: the shortest tour plus slack (naive strategies: the distance).
     pub budget: usize,
+    /// Moves of the shortest path from the pose through the static plots (naive strategies:
+    /// the distance); every planner's budget is this plus the slack.
+    pub c_min: usize,
+    /// False when `c_min` is the shortest tour found, an upper bound on the minimum (the
+    /// segmented planner for more than 12 static plots); true when it is the proven minimum.
+    pub c_min_exact: bool,
+    /// Moves of the budget the path leaves unused (`budget - length`): the best path may be
+    /// shorter, and the segmented planner may be unable to spend the slack its last leg gets.
+    pub slack_unused: usize,
     pub score: f64,
     /// Candidate paths examined.
     pub candidates: u64,
