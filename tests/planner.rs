@@ -460,7 +460,7 @@ fn large_batches_go_segmented() {
 /// way to its goal waypoint, so a leg across the 10,000-plot field of benches/plan.rs prunes
 /// nearly all of its exponentially many equally short routes. The old, goal-blind bound was
 /// still searching when the request's 30 s ran out; the candidate cap here is never reached.
-/// (The segmented planner itself: `auto` would stop its searches at 1/16 of the time limit.)
+/// (The segmented planner itself: `auto` stops its leg searches at 1/4 of the time limit.)
 #[test]
 fn long_legs_finish_exactly_on_a_large_field() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);

@@ -288,30 +288,7 @@ impl MaskTable {
         let moves: Vec<Vec<Move>> = (0..states)
             .map(|s| moves_from(space, edge_gain, s, &bit_of))
             .collect();
-        // Fewest moves from the start to each (state, mask), masks short of full only.
-        let mut from_start = vec![UNREACHABLE; states * masks];
-        let start = (space.start_node as usize * 4 + space.start.heading.index()) * masks;
-        from_start[start] = 0;
-        let mut heap = BinaryHeap::from([Reverse((0u32, start))]);
-        let mut pops = 0u32;
-        while let Some(Reverse((d, key))) = heap.pop() {
-            pops = pops.wrapping_add(1);
-            if pops.is_multiple_of(4096) {
-                checkpoint(work, PHASE)?;
-            }
-            if d > from_start[key] {
-                continue;
-            }
-            let (s, m) = (key / masks, key % masks);
-            for mv in &moves[s] {
-                let (nd, nm) = (d + mv.length, m | mv.goal_bit);
-                let next = mv.target * masks + nm;
-                if nm != full && nd as usize <= space.budget && nd < from_start[next] {
-                    from_start[next] = nd;
-                    heap.push(Reverse((nd, next)));
-                }
-            }
-        }
+        let from_start = fewest_moves_from_start(space, &moves, masks, work)?;
         let visited_bits = |m: usize| -> u64 {
             goals
                 .iter()
@@ -369,6 +346,41 @@ impl MaskTable {
     fn get(&self, key: usize, r: u32) -> f64 {
         self.windows.get(key, r)
     }
+}
+
+/// Fewest moves from the start to each key (state * masks + mask of the goals done), masks
+/// short of full only (Dijkstra over the moves).
+fn fewest_moves_from_start(
+    space: &Space<'_>,
+    moves: &[Vec<Move>],
+    masks: usize,
+    work: &WorkBudget,
+) -> Result<Vec<u32>, PlanError> {
+    let full = masks - 1;
+    let mut from_start = vec![UNREACHABLE; moves.len() * masks];
+    let start = (space.start_node as usize * 4 + space.start.heading.index()) * masks;
+    from_start[start] = 0;
+    let mut heap = BinaryHeap::from([Reverse((0u32, start))]);
+    let mut pops = 0u32;
+    while let Some(Reverse((d, key))) = heap.pop() {
+        pops = pops.wrapping_add(1);
+        if pops.is_multiple_of(4096) {
+            checkpoint(work, PHASE)?;
+        }
+        if d > from_start[key] {
+            continue;
+        }
+        let (s, m) = (key / masks, key % masks);
+        for mv in &moves[s] {
+            let (nd, nm) = (d + mv.length, m | mv.goal_bit);
+            let next = mv.target * masks + nm;
+            if nm != full && nd as usize <= space.budget && nd < from_start[next] {
+                from_start[next] = nd;
+                heap.push(Reverse((nd, next)));
+            }
+        }
+    }
+    Ok(from_start)
 }
 
 /// A per-goal table (many goals), key = state: the window of state s is [fewest moves that enter

@@ -27,8 +27,11 @@ use super::{
 /// Regions larger than this are not given to the exact planner (dense covariance of the region).
 pub(crate) const MAX_EXACT_REGION: usize = 3000;
 
-/// `auto` searches (segmented, then exact) for at most 1/this of the time limit.
-pub(crate) const AUTO_SEARCH_SHARE: u32 = 16;
+/// `auto`'s segmented plan stops its leg searches at 1/this of the time limit (they rarely need
+/// a tenth of it).
+pub(crate) const AUTO_SEGMENTED_SHARE: u32 = 4;
+/// `auto`'s exact search after the segmented plan gets at most 1/this of the time limit.
+pub(crate) const AUTO_EXACT_SHARE: u32 = 16;
 
 /// No path found: because the time ran out ([`PlanError::TimeLimit`]) or because none exists
 /// within the other limits.
@@ -166,18 +169,21 @@ fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
     Ok(finish(cx, statics.to_vec(), found))
 }
 
-/// `auto`: the segmented plan first (within the exact planner's budget, in a fraction of its
-/// time), then, when the batch and its region fit the exact planner, the exact search for a
-/// better candidate, pruned from its root on by the segmented plan's score. Both phases end
-/// [`AUTO_SEARCH_SHARE`] of the time limit after they start, so an answer never waits for a
-/// search that does not finish. `complete: true` only for the optimum: the exact search
-/// finished (its plan is the exact planner's), or proved that nothing beats the segmented plan.
+/// `auto`: the segmented plan first (within the exact planner's budget, its leg searches within
+/// [`AUTO_SEGMENTED_SHARE`] of the time limit), then, when the batch and its region fit the
+/// exact planner, the exact search for a better candidate, pruned from its root on by the
+/// segmented plan's score, for at most [`AUTO_EXACT_SHARE`] of the time limit: an answer never
+/// waits for a search that does not finish. `complete: true` only for the optimum: the exact
+/// search finished (its plan is the exact planner's), or proved that nothing beats the
+/// segmented plan.
 fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let limits = cx.limits;
-    let phase_end = limits
-        .deadline
-        .min(Instant::now() + cx.req.time_limit / AUTO_SEARCH_SHARE);
-    let searches = limits.sub(limits.max_candidates, phase_end);
+    let phase_end = |share: u32| {
+        limits
+            .deadline
+            .min(Instant::now() + cx.req.time_limit / share)
+    };
+    let searches = limits.sub(limits.max_candidates, phase_end(AUTO_SEGMENTED_SHARE));
     let mut segmented = {
         let _span = tracing::debug_span!("auto: segmented").entered();
         match segmented_plan(&cx.within(&searches), statics) {
@@ -187,12 +193,12 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
         }
     };
     segmented.complete = false; // not known to be the optimum yet
-    if statics.len() > MAX_EXACT_WAYPOINTS || Instant::now() >= phase_end {
+    if statics.len() > MAX_EXACT_WAYPOINTS || limits.expired() {
         return Ok(segmented);
     }
     let _span = tracing::debug_span!("auto: exact above the segmented plan").entered();
     let left = limits.max_candidates.saturating_sub(segmented.candidates);
-    let exact = limits.sub(left.max(1), phase_end);
+    let exact = limits.sub(left.max(1), phase_end(AUTO_EXACT_SHARE));
     match improve_exactly(&cx.within(&exact), statics, segmented.clone()) {
         Ok(plan) => Ok(plan),
         // Too large a region, or out of time before a search: the segmented plan stands.
