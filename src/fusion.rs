@@ -31,7 +31,9 @@ use serde::{Deserialize, Serialize};
 )]
 #[serde(rename_all = "snake_case")]
 pub enum MeasurementKind {
+    /// Taken with the robot stopped at the plot (`"static"`).
     Static,
+    /// Taken while the robot drove past the plot (`"mobile"`).
     Mobile,
 }
 
@@ -77,11 +79,17 @@ pub const MAX_ID_LEN: usize = 200;
 /// The member of a reading a rule is about.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ReadingMember {
+    /// `plot_id`: the plot the reading is of.
     PlotId,
+    /// `value`: the measured phenotype.
     Value,
+    /// `std`: the reading's own standard deviation.
     Std,
+    /// `measurement_id`: the reading's idempotency key within its field.
     MeasurementId,
+    /// `robot_id`: the robot that took the reading.
     RobotId,
+    /// `measured_at`: the client's timestamp.
     MeasuredAt,
 }
 
@@ -103,7 +111,9 @@ impl ReadingMember {
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("{reason}")]
 pub struct ReadingProblem {
+    /// The member the refused value was given for.
     pub member: ReadingMember,
+    /// What is wrong with it, in words for the client (naming the value and the rule).
     pub reason: String,
 }
 
@@ -168,15 +178,22 @@ pub fn check_measure(value: f64, std: Option<f64>) -> Result<(), ReadingProblem>
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FusionMode {
+    /// Precision-weighted mean of every reading; the variance shrinks with repeats (default).
     #[default]
     Precision,
+    /// The paper's two-source formula over the mean of each kind; repeats do not shrink the
+    /// variance.
     Paper,
 }
 
 /// The field's default reading noise (standard deviations) per measurement kind.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseModel {
+    /// Standard deviation of a static reading that gives none of its own, in the phenotype's
+    /// units: finite and >= 0 (a field's configuration requires > 0).
     pub static_std: f64,
+    /// Standard deviation of a mobile reading that gives none of its own, in the phenotype's
+    /// units: finite and >= 0 (a field's configuration requires > 0).
     pub mobile_std: f64,
 }
 
@@ -215,8 +232,11 @@ impl NoiseModel {
 /// One accepted reading of one plot.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reading {
+    /// Index of the plot in the field's plot list.
     pub plot: usize,
+    /// How the reading was taken (selects the default noise).
     pub kind: MeasurementKind,
+    /// The measured phenotype, in its own units.
     pub value: f64,
     /// The reading's own standard deviation; `None` = the field's default for its kind.
     pub std: Option<f64>,
@@ -233,20 +253,37 @@ impl Reading {
 /// The fused observation of one plot.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FusedObservation {
+    /// Index of the plot in the field's plot list.
     pub plot: usize,
+    /// The fused phenotype value (the GP target of the plot).
     pub value: f64,
+    /// Variance of `value`, >= 0 (0 when an exact reading dominates).
     pub variance: f64,
+    /// Number of static readings fused.
     pub static_count: usize,
+    /// Number of mobile readings fused.
     pub mobile_count: usize,
 }
 
 /// Why a reading or noise model cannot be fused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FusionError {
+    /// A reading's value is NaN or infinite.
     #[error("reading of plot {plot} has a non-finite value {value}")]
-    NonFiniteValue { plot: usize, value: f64 },
+    NonFiniteValue {
+        /// Index of the reading's plot.
+        plot: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// A standard deviation is NaN, infinite or negative.
     #[error("invalid standard deviation {what}: {value} (must be finite and >= 0)")]
-    InvalidStd { what: String, value: f64 },
+    InvalidStd {
+        /// Which one: `static_std`, `mobile_std` or `of a reading of plot i`.
+        what: String,
+        /// The offending standard deviation.
+        value: f64,
+    },
 }
 
 /// Checks that a reading can be fused: finite value, finite non-negative standard deviation
