@@ -27,9 +27,13 @@ use crate::work::{Interrupted, WorkBudget};
 /// A plot as the session sees it: its cell already resolved from any `position`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlotSpec {
+    /// The client's id of the plot, unique within the field (readings name it).
     pub id: String,
+    /// The grid cell the plot occupies: free, reachable, no other plot's.
     pub cell: Cell,
+    /// One finite value per feature of the field, in the order of [`FieldConfig::features`].
     pub features: Vec<f64>,
+    /// A holdout plot keeps its readings but never enters the GP nor a plan (for evaluation).
     #[serde(default)]
     pub holdout: bool,
 }
@@ -37,8 +41,13 @@ pub struct PlotSpec {
 /// GP hyperparameters as a field stores them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GpConfig {
+    /// Outputscale (prior variance of the latent phenotype), within
+    /// [`crate::gp::OUTPUTSCALE_RANGE`].
     pub outputscale: f64,
+    /// One lengthscale per feature, in that feature's units, each within
+    /// [`crate::gp::LENGTHSCALE_RANGE`].
     pub lengthscales: Vec<f64>,
+    /// Variance added to every observation's own, 0 to [`crate::gp::MAX_NUGGET`] (default 0).
     #[serde(default)]
     pub nugget: f64,
     /// A number, or `"data"` (the mean of the fused targets; the default).
@@ -60,13 +69,21 @@ impl GpConfig {
 /// [`FieldConfig::validate`]; stored as its serde JSON under [`FieldConfig::FORMAT`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldConfig {
+    /// The field's display name: 1 to [`crate::fusion::MAX_ID_LEN`] characters, not blank.
     pub name: String,
+    /// The layout as the client described it: a grid of free and blocked cells, or a
+    /// rows_ranges field.
     pub layout: LayoutSpec,
+    /// Names of the plot features the GP works on, at least one, distinct.
     pub features: Vec<String>,
+    /// The plots, at least one; a plot's index in this list is its index everywhere else.
     pub plots: Vec<PlotSpec>,
+    /// Default reading noise per measurement kind.
     pub noise: NoiseModel,
+    /// The GP hyperparameters; `None` until given at creation or fitted.
     #[serde(default)]
     pub gp: Option<GpConfig>,
+    /// How a plot's readings are fused into one observation (default `precision`).
     #[serde(default)]
     pub fusion: FusionMode,
 }
@@ -93,8 +110,10 @@ impl FieldConfig {
 /// Why a stored configuration cannot be read.
 #[derive(Debug, thiserror::Error)]
 pub enum StoredConfigError {
+    /// The stored format tag is neither 1 nor [`FieldConfig::FORMAT`].
     #[error("unknown configuration format {0}")]
     UnknownFormat(i64),
+    /// The stored JSON does not parse as a configuration of its format.
     #[error("the configuration does not parse: {0}")]
     Parse(serde_json::Error),
 }
@@ -102,8 +121,11 @@ pub enum StoredConfigError {
 /// The posterior of one plot's latent phenotype.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Prediction {
+    /// Index of the plot in the field's plot list.
     pub plot: usize,
+    /// Posterior mean, in the phenotype's units.
     pub mean: f64,
+    /// Posterior variance of the latent value (no reading noise), >= 0.
     pub variance: f64,
 }
 
@@ -113,34 +135,59 @@ pub struct Prediction {
 /// or a reading's index and [`ReadingMember`].
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
+    /// A member of the configuration breaks a rule (other than the layout's and placement's).
     #[error("invalid configuration: {reason}")]
-    InvalidConfig { at: ConfigLocation, reason: String },
+    InvalidConfig {
+        /// The member at fault.
+        at: ConfigLocation,
+        /// The rule it breaks, in words for the client.
+        reason: String,
+    },
     /// The layout or the placement of the plots on it.
     #[error("invalid layout or plots: {error}")]
     Field {
+        /// The layout member or plot at fault (as far as it is known).
         at: ConfigLocation,
+        /// What the field model refused.
         error: FieldError,
     },
+    /// More plots than the deployment's [`ConfigLimits::max_plots`].
     #[error("{given} plots given, at most {max} allowed")]
-    TooManyPlots { given: usize, max: usize },
+    TooManyPlots {
+        /// Number of plots in the configuration.
+        given: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// A reading of a batch is refused; nothing of the batch was applied.
     #[error("reading {index}: {reason}")]
     InvalidReading {
+        /// 0-based index of the reading in its batch.
         index: usize,
+        /// The member of the reading at fault.
         member: ReadingMember,
+        /// The rule it breaks, in words for the client.
         reason: String,
     },
+    /// Planning or predicting needs GP hyperparameters, and the field has none.
     #[error("the field has no GP hyperparameters yet: give them at creation or POST .../fit first")]
     NotFitted,
+    /// A fit is impossible on the current data (e.g. fewer than 2 observed plots); the text
+    /// says why.
     #[error("cannot fit: {0}")]
     CannotFit(String),
+    /// The planner refused the request or failed.
     #[error("planning failed: {0}")]
     Plan(#[from] PlanError),
+    /// The GP's numerics failed (e.g. a covariance that is not positive definite).
     #[error("GP computation failed: {0}")]
     Gp(GpError),
     /// The request's deadline passed or it was cancelled while `phase` ran.
     #[error("{cause} ({phase})")]
     Interrupted {
+        /// Deadline or cancellation.
         cause: Interrupted,
+        /// The work that was running, e.g. `"fitting the hyperparameters"`.
         phase: &'static str,
     },
 }
@@ -223,22 +270,27 @@ impl FieldSession {
         Ok(session)
     }
 
+    /// The validated configuration the session was built from (with its current `gp`).
     pub fn config(&self) -> &FieldConfig {
         &self.config
     }
 
+    /// The built field: layout, plot cells and the corridors' junction graph.
     pub fn field(&self) -> &Field {
         &self.field
     }
 
+    /// Number of plots (holdout included).
     pub fn plot_count(&self) -> usize {
         self.config.plots.len()
     }
 
+    /// Index of the plot with this id; `None` when the field has no such plot.
     pub fn plot_index(&self, id: &str) -> Option<usize> {
         self.index.get(id).copied()
     }
 
+    /// Id of the plot at `plot`, which must be below [`FieldSession::plot_count`].
     pub fn plot_id(&self, plot: usize) -> &str {
         &self.config.plots[plot].id
     }
@@ -253,6 +305,7 @@ impl FieldSession {
         self.fused.get(plot).and_then(Option::as_ref)
     }
 
+    /// True when the session has GP hyperparameters (so it can plan and predict).
     pub fn is_fitted(&self) -> bool {
         self.gp.is_some()
     }

@@ -19,6 +19,7 @@ use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, MeanSpec, OUTPUTSCALE_RANGE};
 /// Where in a field's configuration a problem lies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConfigLocation {
+    /// The field's name.
     Name,
     /// The list of feature names as a whole.
     Features,
@@ -26,12 +27,18 @@ pub enum ConfigLocation {
     Feature(usize),
     /// The list of plots as a whole.
     Plots,
+    /// A member of one plot.
     Plot {
+        /// 0-based index of the plot in the list.
         index: usize,
+        /// The member of that plot.
         member: PlotMember,
     },
+    /// A member of the layout.
     Layout(LayoutMember),
+    /// A member of the noise model.
     Noise(NoiseMember),
+    /// A member of the GP hyperparameters.
     Gp(GpMember),
 }
 
@@ -40,8 +47,11 @@ pub enum ConfigLocation {
 pub enum PlotMember {
     /// The plot as a whole (e.g. both or neither of cell and position).
     Whole,
+    /// The plot's id (missing, too long or used by another plot).
     Id,
+    /// The plot's cell (off the grid, blocked, unreachable or taken).
     Cell,
+    /// The plot's rows_ranges position (outside the layout).
     Position,
     /// The list of feature values.
     Features,
@@ -61,62 +71,87 @@ pub enum LayoutMember {
 /// A member of a rows_ranges layout.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RowsRangesMember {
+    /// `plot_columns`: the number of plot columns.
     PlotColumns,
+    /// `ranges`: the number of plots per plot column.
     Ranges,
+    /// `alley_every`: an alley row after every so many ranges.
     AlleyEvery,
+    /// `alleys_after`: the explicit alley positions.
     AlleysAfter,
 }
 
 /// A member of the noise model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum NoiseMember {
+    /// `static_std`.
     StaticStd,
+    /// `mobile_std`.
     MobileStd,
 }
 
 /// A member of the GP hyperparameters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GpMember {
+    /// `outputscale`.
     Outputscale,
     /// The list of lengthscales as a whole.
     Lengthscales,
+    /// One lengthscale (0-based index, the feature's).
     Lengthscale(usize),
+    /// `nugget`.
     Nugget,
+    /// `mean`.
     Mean,
 }
 
 /// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PlotPosition {
+    /// Plot column, 0-based, below the layout's `plot_columns`.
     pub column: usize,
+    /// Range, 1-based, at most the layout's `ranges`.
     pub range: usize,
 }
 
 /// A plot as a client describes it: exactly one of `cell` and `position` must be given.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlotDraft {
+    /// The plot's id, to be unique within the field.
     pub id: String,
+    /// The grid cell, when the plot is placed by cell.
     pub cell: Option<Cell>,
+    /// The rows_ranges position, when the plot is placed by position.
     pub position: Option<PlotPosition>,
+    /// One value per feature of the field.
     pub features: Vec<f64>,
+    /// Keep the plot out of the GP and of plans ([`PlotSpec::holdout`]).
     pub holdout: bool,
 }
 
 /// A field as a client describes it, before [`FieldConfig::validate`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct FieldDraft {
+    /// See [`FieldConfig::name`].
     pub name: String,
+    /// See [`FieldConfig::layout`].
     pub layout: LayoutSpec,
+    /// See [`FieldConfig::features`].
     pub features: Vec<String>,
+    /// The plots, each placed by cell or by position.
     pub plots: Vec<PlotDraft>,
+    /// See [`FieldConfig::noise`].
     pub noise: NoiseModel,
+    /// See [`FieldConfig::gp`].
     pub gp: Option<GpConfig>,
+    /// See [`FieldConfig::fusion`].
     pub fusion: FusionMode,
 }
 
 /// The sizes a deployment allows beyond the rules themselves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConfigLimits {
+    /// Most plots a field may have (default: no limit).
     pub max_plots: usize,
     /// Capped at [`MAX_CELLS`].
     pub max_cells: usize,
