@@ -39,7 +39,12 @@ pub type StoreFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, StoreError>>
 pub enum StoreError {
     /// The named entity does not exist.
     #[error("{entity} '{id}' not found")]
-    NotFound { entity: &'static str, id: String },
+    NotFound {
+        /// What was looked for, e.g. `"field"`.
+        entity: &'static str,
+        /// The id that names nothing.
+        id: String,
+    },
     /// A create collided with an existing row (e.g. a field id that is already taken).
     #[error("conflict: {0}")]
     Conflict(String),
@@ -60,8 +65,11 @@ pub enum StoreError {
     /// password.
     #[error("cannot open the {backend} database {target}: {reason}")]
     Open {
+        /// `"sqlite"` or `"postgres"`.
         backend: &'static str,
+        /// The file path or the URL, without its password.
         target: String,
+        /// Why it cannot be used, in words for the operator.
         reason: String,
     },
     /// Any other database failure (a bug or a damaged database, not the caller's doing).
@@ -108,7 +116,10 @@ impl StoreError {
 /// A field to create. `id: None` lets the store generate one (32 hex digits).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NewField {
+    /// The field's id, 1 to [`crate::fusion::MAX_ID_LEN`] characters without control
+    /// characters; `None` = generate one ([`generate_id`]).
     pub id: Option<String>,
+    /// The field's display name (for listings).
     pub name: String,
     /// The field configuration, JSON text owned by the caller (stored verbatim).
     pub config_json: String,
@@ -124,31 +135,47 @@ pub struct NewField {
 /// A stored field with its current version and counts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StoredField {
+    /// The field's id.
     pub id: String,
+    /// The field's display name.
     pub name: String,
+    /// The field configuration, JSON text as the caller stored it (or a migration converted it).
     pub config_json: String,
     /// The format tag of `config_json`.
     pub config_format: i64,
+    /// The current GP hyperparameters as JSON text (the initial ones or the last saved fit);
+    /// `None` when the field has none yet.
     pub hyperparameters_json: Option<String>,
+    /// Number of plots, as given at creation.
     pub plot_count: i64,
     /// 0 at creation; +1 for every accepted batch of readings and every saved fit.
     pub version: i64,
     /// RFC 3339 UTC timestamp, e.g. `2026-01-01T12:00:00.000Z`.
     pub created_at: String,
+    /// Number of stored readings.
     pub measurement_count: i64,
+    /// Number of saved fits.
     pub fit_count: i64,
+    /// Number of saved plans.
     pub plan_count: i64,
 }
 
 /// One line of `list_fields`: everything but the configuration blob.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldSummaryRow {
+    /// The field's id.
     pub id: String,
+    /// The field's display name.
     pub name: String,
+    /// Number of plots, as given at creation.
     pub plot_count: i64,
+    /// The field's current version ([`StoredField::version`]).
     pub version: i64,
+    /// RFC 3339 UTC creation timestamp.
     pub created_at: String,
+    /// Number of stored readings.
     pub measurement_count: i64,
+    /// True when the field has GP hyperparameters (given at creation or fitted).
     pub has_hyperparameters: bool,
 }
 
@@ -156,11 +183,17 @@ pub struct FieldSummaryRow {
 /// generates one when the client gave none.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NewMeasurement {
+    /// The reading's idempotency key within its field ([`crate::fusion::is_label`]).
     pub measurement_id: String,
+    /// Id of the plot the reading is of (the store does not check it names a plot).
     pub plot_id: String,
+    /// How the reading was taken.
     pub kind: MeasurementKind,
+    /// The measured phenotype: finite, of magnitude at most [`crate::fusion::MAX_ABS_VALUE`].
     pub value: f64,
+    /// The reading's own standard deviation (> 0); `None` = the field's default for its kind.
     pub std: Option<f64>,
+    /// The robot that took the reading, when the client named it.
     pub robot_id: Option<String>,
     /// Client timestamp, stored verbatim.
     pub measured_at: Option<String>,
@@ -173,12 +206,19 @@ pub struct StoredMeasurement {
     pub seq: i64,
     /// The field version the batch holding this reading produced.
     pub version: i64,
+    /// See [`NewMeasurement::measurement_id`].
     pub measurement_id: String,
+    /// See [`NewMeasurement::plot_id`].
     pub plot_id: String,
+    /// See [`NewMeasurement::kind`].
     pub kind: MeasurementKind,
+    /// See [`NewMeasurement::value`].
     pub value: f64,
+    /// See [`NewMeasurement::std`].
     pub std: Option<f64>,
+    /// See [`NewMeasurement::robot_id`].
     pub robot_id: Option<String>,
+    /// See [`NewMeasurement::measured_at`].
     pub measured_at: Option<String>,
     /// Server timestamp (RFC 3339 UTC).
     pub received_at: String,
@@ -199,23 +239,32 @@ pub struct AppendOutcome {
 /// A saved hyperparameter fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StoredFit {
+    /// The fit's id, assigned by the store, increasing in save order.
     pub id: i64,
     /// The field version this fit produced.
     pub version: i64,
+    /// The fitted hyperparameters, JSON text owned by the caller.
     pub hyperparameters_json: String,
+    /// Log marginal likelihood the fit reached, as the caller reported it.
     pub log_marginal_likelihood: f64,
+    /// RFC 3339 UTC timestamp of the save.
     pub created_at: String,
 }
 
 /// A saved plan (request and response JSON owned by the caller).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StoredPlan {
+    /// The plan's id, assigned by the store, increasing in save order.
     pub id: i64,
+    /// The field the plan is for.
     pub field_id: String,
     /// The field version the plan was computed against.
     pub version: i64,
+    /// The plan request, JSON text owned by the caller.
     pub request_json: String,
+    /// The plan the service answered, JSON text owned by the caller.
     pub response_json: String,
+    /// RFC 3339 UTC timestamp of the save.
     pub created_at: String,
 }
 
@@ -228,9 +277,11 @@ pub trait Store: Send + Sync + 'static {
     fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField>;
     /// All fields, ordered by creation time then id.
     fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>>;
+    /// The field with this id and its counts; `None` if it does not exist.
     fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>>;
     /// Delete a field and (cascade) its readings, fits and plans. `false` if it did not exist.
     fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool>;
+    /// The field's current version alone (cheap staleness check); `None` if it does not exist.
     fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>>;
     /// One transaction: lock the field (PostgreSQL: `SELECT ... FOR UPDATE`; SQLite:
     /// `BEGIN IMMEDIATE`), insert every reading whose `measurement_id` is new for the field,
