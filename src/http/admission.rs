@@ -154,6 +154,7 @@ impl WorkRegistry {
     }
 
     /// Requests doing session work now.
+    #[cfg(test)]
     pub fn active(&self) -> usize {
         self.budgets().len()
     }
