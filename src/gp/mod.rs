@@ -42,7 +42,7 @@ pub const MAX_NUGGET: f64 = 1e24;
 
 /// Kernel and noise hyperparameters: k(x, x') = s (1 + sqrt(3) r) exp(-sqrt(3) r) with
 /// r^2 = sum_d ((x_d - x'_d) / l_d)^2, plus the nugget sigma_n^2 added to every observation.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Hyperparameters {
     /// Outputscale s (prior variance of f), > 0.
     pub outputscale: f64,
@@ -138,28 +138,6 @@ impl<'de> Deserialize<'de> for MeanSpec {
         }
     }
 }
-
-impl utoipa::PartialSchema for MeanSpec {
-    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
-        use utoipa::openapi::schema::{ObjectBuilder, OneOfBuilder, Type};
-        OneOfBuilder::new()
-            .item(
-                ObjectBuilder::new()
-                    .schema_type(Type::Number)
-                    .description(Some("a fixed constant prior mean")),
-            )
-            .item(
-                ObjectBuilder::new()
-                    .schema_type(Type::String)
-                    .enum_values(Some(["data"]))
-                    .description(Some("the mean of the fused training targets")),
-            )
-            .description(Some("constant prior mean: a number, or \"data\""))
-            .into()
-    }
-}
-
-impl utoipa::ToSchema for MeanSpec {}
 
 /// Errors of the GP engine. Every message names what failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -8,12 +8,12 @@
 
 use axum::http::StatusCode;
 
+use super::cache::FieldMeta;
 use super::dto::{
     CreateField, CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, LayoutBody,
     MeanBody, NoiseBody, PlannerBody, PlotInfo, RowsRangesBody, StrategyBody,
 };
 use super::error::ApiError;
-use super::cache::FieldMeta;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
 use crate::fusion::{
     FusionMode, MeasurementKind, NoiseModel, Reading, ReadingMember, ReadingProblem,

@@ -14,13 +14,13 @@ use axum::extract::{Path, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::IntoResponse;
 
+use super::cache::FieldMeta;
 use super::convert;
 use super::dto::{CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize};
-use super::error::{ApiError, Problem};
-use super::extract::{ApiJson, ETag};
-use super::cache::FieldMeta;
-use super::extract::check_field_id;
 use super::error::unknown_field;
+use super::error::{ApiError, Problem};
+use super::extract::check_field_id;
+use super::extract::{ApiJson, ETag};
 use super::state::AppState;
 use crate::session::{ConfigLimits, FieldConfig, FieldDraft, GpConfig};
 use crate::store::{NewField, StoredField};
@@ -32,7 +32,6 @@ pub(super) fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(create_field, list_fields))
         .routes(routes!(get_field, delete_field))
 }
-
 
 /// Create a field.
 #[utoipa::path(post, path = "/v1/fields", tag = "fields",

@@ -16,18 +16,16 @@ use super::dto::{FitBody, FitResponse};
 use super::error::{ApiError, Problem};
 use super::extract::{ETag, OptionalJson};
 use super::live::{Work, with_session_as};
-use crate::fusion::MAX_ABS_VALUE;
 use super::state::AppState;
+use crate::fusion::MAX_ABS_VALUE;
 use crate::gp::FitOptions;
 use crate::session::SessionError;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(fit))
+    OpenApiRouter::new().routes(routes!(fit))
 }
-
 
 const MAX_RESTARTS: usize = 20;
 const MAX_ITERATIONS: usize = 5000;

@@ -10,9 +10,9 @@
 //! rebuilds from scratch rather than trusting a half-updated model. Heavy work (see [`Work`])
 //! takes a turn in the heavy queue first; every session's size goes to the bounded cache.
 
+use super::cache::{CachedSession, FieldMeta};
 use super::convert;
 use super::error::ApiError;
-use super::cache::{CachedSession, FieldMeta};
 use super::error::unknown_field;
 use super::state::AppState;
 use crate::fusion::Reading;

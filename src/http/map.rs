@@ -23,10 +23,8 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(map_svg))
+    OpenApiRouter::new().routes(routes!(map_svg))
 }
-
 
 /// What one plot looks like on the map.
 #[derive(Clone, Debug, PartialEq)]

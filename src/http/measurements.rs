@@ -9,13 +9,13 @@
 use axum::Json;
 use axum::extract::{Path, State};
 
+use super::cache::FieldMeta;
 use super::convert;
 use super::dto::{
     IngestResult, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody,
 };
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ApiQuery, check_field_id};
-use super::cache::FieldMeta;
 use super::state::AppState;
 use crate::fusion::{ReadingMember, check_label, check_measure};
 use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
@@ -23,11 +23,8 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(post_measurements, list_measurements))
+    OpenApiRouter::new().routes(routes!(post_measurements, list_measurements))
 }
-
-
 
 const DEFAULT_PAGE: usize = 1000;
 

@@ -22,10 +22,8 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(plan))
+    OpenApiRouter::new().routes(routes!(plan))
 }
-
 
 const DEFAULT_P: i64 = 4;
 

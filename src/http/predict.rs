@@ -8,22 +8,20 @@ use std::collections::BTreeMap;
 use axum::Json;
 use axum::extract::{Path, State};
 
+use super::cache::FieldMeta;
 use super::convert;
 use super::dto::{PredictBody, PredictResponse, PredictionBody};
 use super::error::{ApiError, Problem};
 use super::extract::{ETag, IfMatch, OptionalJson};
 use super::live::{Work, with_session_as};
-use crate::fusion::MAX_ABS_VALUE;
-use super::cache::FieldMeta;
 use super::state::AppState;
+use crate::fusion::MAX_ABS_VALUE;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new()
-        .routes(routes!(predict))
+    OpenApiRouter::new().routes(routes!(predict))
 }
-
 
 /// Predict plots.
 #[utoipa::path(post, path = "/v1/fields/{id}/predict", tag = "model", security(("bearer" = [])),

@@ -65,7 +65,6 @@ impl AppState {
     }
 }
 
-
 impl FromRef<AppState> for Arc<Metrics> {
     fn from_ref(state: &AppState) -> Self {
         state.metrics.clone()
@@ -77,4 +76,3 @@ impl FromRef<AppState> for AuthToken {
         state.auth.clone()
     }
 }
-

@@ -43,9 +43,7 @@ pub use greedy::{select_static_plots, select_static_plots_within};
 pub use score::{observations_along, score_observations, score_observations_within};
 
 /// Which plan to make (DESIGN.md 5.9).
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Strategy {
     /// The most informative path through the greedy static set (the paper's MaxEnt).
@@ -83,9 +81,7 @@ impl Strategy {
 }
 
 /// How a path is scored (DESIGN.md 5.5).
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Criterion {
     /// H(P_m | A*, D): entropy of the mobile observations (the paper's criterion).
@@ -96,9 +92,7 @@ pub enum Criterion {
 }
 
 /// Which search answers a max-entropy request (DESIGN.md 5.6-5.8).
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Planner {
     /// Branch and bound over the junction graph with incremental scoring.
@@ -107,7 +101,8 @@ pub enum Planner {
     Enumerate,
     /// Waypoints in nearest-neighbour order, each leg planned exactly.
     Segmented,
-    /// Exact when it finishes within the limits, else segmented.
+    /// Segmented first (a plan within the budget at once), then exact seeded with its score in
+    /// the time left; `complete` says whether the answer is the proven optimum.
     #[default]
     Auto,
 }
@@ -121,8 +116,11 @@ pub struct PlanRequest {
     pub p: usize,
     /// Slack xi: the budget is c_min + slack.
     pub slack: usize,
+    /// Which plan to make.
     pub strategy: Strategy,
+    /// How a path is scored.
     pub criterion: Criterion,
+    /// Which search answers a max-entropy request.
     pub planner: Planner,
     /// At most this many complete candidate paths are examined.
     pub max_candidates: u64,
@@ -185,9 +183,11 @@ pub struct PlanModel<'a> {
 }
 
 /// One measurement the plan takes, in path order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct PathObservation {
+    /// The plot measured (index into the field's plots).
     pub plot: usize,
+    /// Static (the robot stops) or mobile (taken while driving past).
     pub kind: MeasurementKind,
 }
 
@@ -200,6 +200,7 @@ pub struct Plan {
     pub path: Vec<Cell>,
     /// Heading at the end of the path.
     pub end_heading: Heading,
+    /// Every measurement along the path, in path order (static at the batch, mobile elsewhere).
     pub observations: Vec<PathObservation>,
     /// Moves (= `path.len() - 1`).
     pub length: usize,
@@ -219,6 +220,7 @@ pub struct Plan {
     pub candidates: u64,
     /// False when a limit stopped the search (the plan is the best found so far).
     pub complete: bool,
+    /// Wall-clock time the planner took.
     pub elapsed: Duration,
 }
 
@@ -243,32 +245,68 @@ impl Plan {
 /// Why no plan could be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
+    /// The batch asks for more static plots than are eligible.
     #[error(
         "{requested} static plots requested but only {eligible} plots are eligible (not holdout, no static reading)"
     )]
-    NotEnoughPlots { requested: usize, eligible: usize },
+    NotEnoughPlots {
+        /// The batch size asked for (p).
+        requested: usize,
+        /// Plots neither holdout nor already measured static.
+        eligible: usize,
+    },
+    /// The robot's pose is not on a free cell.
     #[error("the pose cell [{}, {}] is not a free cell of the layout", cell.0, cell.1)]
-    PoseNotFree { cell: Cell },
+    PoseNotFree {
+        /// The pose's cell.
+        cell: Cell,
+    },
+    /// The request contradicts itself or the field (e.g. p = 0).
     #[error("invalid plan request: {reason}")]
-    InvalidRequest { reason: String },
+    InvalidRequest {
+        /// What is wrong.
+        reason: String,
+    },
+    /// A naive strategy's distance is over its limit.
     #[error(
         "distance {distance} exceeds {limit} ({NAIVE_DISTANCE_PER_FREE_CELL} moves per free cell of the layout)"
     )]
-    DistanceTooLong { distance: usize, limit: usize },
+    DistanceTooLong {
+        /// The distance asked for.
+        distance: usize,
+        /// The most this layout allows.
+        limit: usize,
+    },
+    /// The model given to the planner does not describe this field (a caller's bug).
     #[error("the model does not match the field: {reason}")]
-    ModelMismatch { reason: String },
+    ModelMismatch {
+        /// What does not match.
+        reason: String,
+    },
+    /// No path within the budget visits every waypoint.
     #[error("no path from the pose visits every waypoint (candidates examined: {candidates})")]
-    NoPathFound { candidates: u64 },
+    NoPathFound {
+        /// Complete candidate paths examined before giving up.
+        candidates: u64,
+    },
+    /// The GP could not answer (e.g. a matrix that cannot be factored).
     #[error(transparent)]
     Gp(#[from] GpError),
+    /// A planner invariant failed (a bug; reported, never a panic).
     #[error("internal planner error: {0}")]
     Internal(String),
     /// The plan's time limit (or the request's deadline) passed before any path existed.
     #[error("the time limit was reached while {phase}, before a path was found")]
-    TimeLimit { phase: String },
+    TimeLimit {
+        /// What the planner was doing.
+        phase: String,
+    },
     /// The request ended (answered, timed out, client gone) while planning.
     #[error("planning was cancelled while {phase}")]
-    Cancelled { phase: String },
+    Cancelled {
+        /// What the planner was doing.
+        phase: String,
+    },
 }
 
 impl PlanError {

@@ -204,10 +204,7 @@ fn schema_bounds_are_the_server_defaults() {
         phenoplan::fusion::MAX_ABS_VALUE
     );
     let id = &schemas["MeasurementBody"]["properties"]["plot_id"];
-    assert_eq!(
-        id["maxLength"],
-        phenoplan::fusion::MAX_ID_LEN as u64
-    );
+    assert_eq!(id["maxLength"], phenoplan::fusion::MAX_ID_LEN as u64);
     let std = &schemas["MeasurementBody"]["properties"]["std"];
     assert_eq!(std["exclusiveMinimum"], 0.0);
     let params = spec["paths"]["/v1/fields/{id}/measurements"]["get"]["parameters"]
