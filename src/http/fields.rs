@@ -189,6 +189,7 @@ fn detail(stored: &StoredField, meta: &FieldMeta) -> Result<FieldDetail, ApiErro
         noise: c.noise,
         gp: stored_gp(stored)?,
         fusion: c.fusion,
+        unit: c.unit.clone(),
         plots: c.plots.clone(),
     })
 }
@@ -309,6 +310,14 @@ pub fn validate_field(body: &CreateField, limits: &Limits) -> Result<FieldConfig
             format!(
                 "name must be 1 to {MAX_ID_LEN} characters, not blank, without control characters"
             ),
+        ));
+    }
+    if let Some(unit) = &body.unit
+        && (unit.trim().is_empty() || unit.chars().count() > 32 || has_control(unit))
+    {
+        return Err(ApiError::validation(
+            "/unit",
+            "unit must be 1 to 32 characters, not blank, without control characters",
         ));
     }
     if body.features.is_empty() {
@@ -435,5 +444,6 @@ pub fn validate_field(body: &CreateField, limits: &Limits) -> Result<FieldConfig
         gp: body.gp.clone(),
         fusion: body.fusion.unwrap_or_default(),
         grid,
+        unit: body.unit.clone(),
     })
 }

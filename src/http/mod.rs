@@ -1,9 +1,9 @@
 //! The HTTP service (axum): router, layers, handlers, problem+json errors, auth, OpenAPI.
 //!
 //! [`router`] merges one small router per resource, adds the layers once (request id, tracing,
-//! metrics, problem+json for every error status, panic catcher, timeout, body limit) and takes a
-//! single [`AppState`]. [`openapi`] is the spec generated from the same route list, so the two
-//! never drift. [`serve`] opens the store, binds, and calls [`run`] until SIGTERM or Ctrl-C;
+//! metrics, problem+json for every error status, panic catcher, timeout, body limit, gzip/br
+//! compression) and takes a single [`AppState`]; [`page`] adds the live pages for people.
+//! [`openapi`] is the spec generated from the same route list, so the two never drift. [`serve`] opens the store, binds, and calls [`run`] until SIGTERM or Ctrl-C;
 //! [`run`] serves through [`server`] (connection limit, header-read and idle timeouts) and
 //! shuts down within `--shutdown-timeout-ms`. Handlers do no numerics themselves: fitting and
 //! planning run on `spawn_blocking`, heavy work behind the [`admission`] queue.
@@ -22,6 +22,7 @@ pub mod map;
 pub mod measurements;
 pub mod metrics;
 pub mod openapi;
+pub mod page;
 pub mod plan;
 pub mod predict;
 pub mod server;
@@ -37,6 +38,7 @@ use axum::response::{IntoResponse, Response};
 use tower::ServiceBuilder;
 use tower_http::LatencyUnit;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{
     MakeRequestUuid, PropagateRequestIdLayer, RequestId, SetRequestIdLayer,
 };
@@ -96,7 +98,12 @@ pub fn router(state: AppState) -> Router {
         .split_for_parts();
     let app = routes
         .with_state(state.clone())
-        .merge(SwaggerUi::new("/docs").url("/openapi.json", openapi::finish(api)));
+        .merge(page::routes(state.clone()))
+        .merge(page::with_asset_caching(
+            SwaggerUi::new("/docs")
+                .url("/openapi.json", openapi::finish(api))
+                .into(),
+        ));
     with_layers(app, &state.limits, state.metrics.clone())
 }
 
@@ -111,7 +118,8 @@ fn with_layers(app: Router, limits: &Limits, metrics: std::sync::Arc<metrics::Me
         ))
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(map_response(problem_for_bare_errors))
-        .layer(from_fn_with_state(metrics, metrics::track));
+        .layer(from_fn_with_state(metrics, metrics::track))
+        .layer(CompressionLayer::new());
     app.layer(
         ServiceBuilder::new()
             .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))

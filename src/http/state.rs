@@ -37,6 +37,9 @@ pub struct FieldConfigJson {
     pub fusion: FusionBody,
     /// Size of the occupancy grid the layout builds.
     pub grid: GridSize,
+    /// Unit of the measured trait (absent in configurations stored before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<String>,
 }
 
 /// What the cache keeps about a field that never changes: its configuration and plot index.
@@ -370,6 +373,7 @@ mod tests {
                     height: 1,
                     width: 1,
                 },
+                unit: None,
             },
         ))
     }

@@ -1,23 +1,91 @@
-//! `curves.svg`: test-set MAE against distance travelled, one panel per experiment, a band
-//! (mean +- std over the simulations) and a mean line per setting, the paper's final value as a
-//! diamond with its std bar where the paper gives one.
+//! `curves.svg`: test-set MAE against distance travelled, one panel per experiment, a light band
+//! (mean +- std over the simulations, its edges dotted) and a mean line per setting, the paper's
+//! final value as a diamond with its std bar where the paper gives one. Every setting has its
+//! own colour, dash pattern and marker (markers staggered along the line), so a series that
+//! runs on top of another stays visible; the MAE axis names the target's unit; a table beside
+//! each MAE panel gives the final values (mean +- std, and the paper's), which the curves'
+//! ends cannot show apart.
 //!
 //! Owns only drawing; the statistics come from `output::band`. Plain SVG 1.1 text, no scripts,
 //! deterministic (fixed number formatting).
 
 use std::fmt::Write as _;
 
-use super::output::{ExperimentOutput, band};
+use super::output::{ExperimentOutput, band, summarize};
 
-const WIDTH: f64 = 960.0;
+const WIDTH: f64 = 1060.0;
 const PANEL_HEIGHT: f64 = 500.0;
 const LEFT: f64 = 80.0;
-const RIGHT: f64 = 210.0;
+const RIGHT: f64 = 300.0;
 const TOP: f64 = 50.0;
 const BOTTOM: f64 = 60.0;
 const COLOURS: [&str; 8] = [
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
 ];
+/// Dash patterns, one per setting (solid first).
+const DASHES: [&str; 6] = ["none", "9 4", "2 3", "12 3 3 3", "5 5", "1 6"];
+/// Markers drawn along each line.
+const MARKERS: usize = 6;
+
+/// The target's unit, for the MAE axis (the embedded sorghum data measure plant height in cm).
+fn unit_of(target: &str) -> String {
+    match target {
+        "plant_height" => "cm".into(),
+        other => format!("units of {}", escape(other)),
+    }
+}
+
+/// Marker `kind` (circle, square, triangle, diamond, cross, plus) centred on (x, y).
+fn marker(s: &mut String, kind: usize, x: f64, y: f64, colour: &str) {
+    let shape = match kind % 6 {
+        0 => format!(r#"<circle cx="{x:.1}" cy="{y:.1}" r="4""#),
+        1 => format!(
+            r#"<rect x="{:.1}" y="{:.1}" width="7" height="7""#,
+            x - 3.5,
+            y - 3.5
+        ),
+        2 => format!(
+            r#"<path d="M {x:.1} {:.1} L {:.1} {:.1} L {:.1} {:.1} Z""#,
+            y - 4.5,
+            x + 4.5,
+            y + 3.5,
+            x - 4.5,
+            y + 3.5
+        ),
+        3 => format!(
+            r#"<path d="M {x:.1} {:.1} L {:.1} {y:.1} L {x:.1} {:.1} L {:.1} {y:.1} Z""#,
+            y - 5.0,
+            x + 4.0,
+            y + 5.0,
+            x - 4.0
+        ),
+        4 => format!(
+            r#"<path d="M {:.1} {:.1} L {:.1} {:.1} M {:.1} {:.1} L {:.1} {:.1}""#,
+            x - 4.0,
+            y - 4.0,
+            x + 4.0,
+            y + 4.0,
+            x - 4.0,
+            y + 4.0,
+            x + 4.0,
+            y - 4.0
+        ),
+        _ => format!(
+            r#"<path d="M {:.1} {y:.1} L {:.1} {y:.1} M {x:.1} {:.1} L {x:.1} {:.1}""#,
+            x - 4.5,
+            x + 4.5,
+            y - 4.5,
+            y + 4.5
+        ),
+    };
+    let open = kind % 6 >= 4;
+    let fill = if open { "none" } else { "white" };
+    let _ = write!(
+        s,
+        r#"{shape} fill="{fill}" stroke="{colour}" stroke-width="{}"/>"#,
+        if open { 2.0 } else { 1.6 }
+    );
+}
 
 /// Renders all experiments, stacked vertically; the strategy comparison also gets the paper's
 /// second plot, readings taken against distance.
@@ -144,9 +212,9 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64, samples:
         22.0,
         y0 + TOP + plot_h / 2.0,
         if samples {
-            "readings in the model"
+            "readings in the model".to_string()
         } else {
-            "MAE on the test plots"
+            format!("MAE on the test plots ({})", unit_of(target))
         }
     );
     // Bands, then lines on top.
@@ -164,10 +232,12 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64, samples:
         }
         let _ = writeln!(
             s,
-            r#"<polygon points="{}" fill="{c}" fill-opacity="0.15" stroke="none"/>"#,
+            r#"<polygon points="{}" fill="{c}" fill-opacity="0.06" stroke="{c}" stroke-opacity="0.6" stroke-width="0.8" stroke-dasharray="1 3"/>"#,
             pts.trim_end()
         );
     }
+    // Lines: the first settings widest, so one drawn over another still shows at its sides.
+    let n = bands.len();
     for (i, b) in bands.iter().enumerate() {
         let c = COLOURS[i % COLOURS.len()];
         let pts: Vec<String> = b
@@ -176,9 +246,24 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64, samples:
             .collect();
         let _ = writeln!(
             s,
-            r#"<polyline points="{}" fill="none" stroke="{c}" stroke-width="2"/>"#,
-            pts.join(" ")
+            r#"<polyline points="{}" fill="none" stroke="{c}" stroke-width="{:.1}" stroke-dasharray="{}"/>"#,
+            pts.join(" "),
+            1.6 + 1.4 * (n - 1 - i) as f64 / n.max(2) as f64,
+            DASHES[i % DASHES.len()]
         );
+    }
+    // Markers, staggered per setting so coinciding lines show every marker.
+    for (i, b) in bands.iter().enumerate() {
+        let c = COLOURS[i % COLOURS.len()];
+        if b.len() < 2 {
+            continue;
+        }
+        for k in 0..MARKERS {
+            let f = (k as f64 + (i as f64 + 1.0) / (n as f64 + 1.0)) / MARKERS as f64;
+            let idx = ((b.len() - 1) as f64 * f).round() as usize;
+            let (d, m, _, _) = b[idx.min(b.len() - 1)];
+            marker(s, i, px(d as f64), py(m), c);
+        }
     }
     // The paper's values at the final distance, spread a little so they do not overlap.
     let with_paper: Vec<_> = exp
@@ -207,15 +292,14 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64, samples:
         let c = COLOURS[i % COLOURS.len()];
         let _ = writeln!(
             s,
-            r#"<rect x="{lx:.1}" y="{:.1}" width="26" height="12" fill="{c}" fill-opacity="0.15"/><line x1="{lx:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{c}" stroke-width="2"/><text x="{:.1}" y="{:.1}">{}</text>"#,
-            ly - 6.0,
-            ly,
-            lx + 26.0,
-            ly,
-            lx + 34.0,
+            r#"<line x1="{lx:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="{c}" stroke-width="2.2" stroke-dasharray="{}"/><text x="{:.1}" y="{:.1}">{}</text>"#,
+            lx + 30.0,
+            DASHES[i % DASHES.len()],
+            lx + 38.0,
             ly + 4.0,
             escape(&st.name)
         );
+        marker(s, i, lx + 15.0, ly, c);
         ly += 22.0;
     }
     if !with_paper.is_empty() {
@@ -226,6 +310,48 @@ fn panel(s: &mut String, exp: &ExperimentOutput, target: &str, y0: f64, samples:
             ly - 5.0,
             lx + 34.0,
             ly + 4.0
+        );
+        ly += 22.0;
+    }
+    if !samples {
+        end_values(s, exp, lx, ly + 14.0);
+    }
+}
+
+/// The final MAE of each setting as a table (best first): mean +- std, and the paper's.
+fn end_values(s: &mut String, exp: &ExperimentOutput, x: f64, y: f64) {
+    let mut rows: Vec<(usize, super::output::SummaryRow)> =
+        summarize(exp).into_iter().enumerate().collect();
+    rows.sort_by(|a, b| a.1.mae_mean.total_cmp(&b.1.mae_mean));
+    let _ = writeln!(
+        s,
+        r#"<text x="{x:.1}" y="{y:.1}" font-weight="bold">MAE at distance {}</text>"#,
+        exp.distance
+    );
+    let _ = writeln!(
+        s,
+        r##"<g font-size="11" fill="#555"><text x="{:.1}" y="{hy:.1}">setting</text><text x="{:.1}" y="{hy:.1}" text-anchor="end">mean &#177; std</text><text x="{:.1}" y="{hy:.1}" text-anchor="end">paper</text></g>"##,
+        x + 14.0,
+        x + 188.0,
+        x + 276.0,
+        hy = y + 16.0
+    );
+    for (k, (i, row)) in rows.iter().enumerate() {
+        let ry = y + 34.0 + 17.0 * k as f64;
+        let c = COLOURS[i % COLOURS.len()];
+        let paper = row.paper.map_or_else(String::new, |p| {
+            format!("{:.2} &#177; {:.2}", p.mean, p.std)
+        });
+        marker(s, *i, x + 4.0, ry - 4.0, c);
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="{ry:.1}" font-size="12">{}</text><text x="{:.1}" y="{ry:.1}" font-size="12" text-anchor="end">{:.2} &#177; {:.2}</text><text x="{:.1}" y="{ry:.1}" font-size="12" text-anchor="end">{paper}</text>"#,
+            x + 14.0,
+            escape(&row.setting),
+            x + 188.0,
+            row.mae_mean,
+            row.mae_std,
+            x + 276.0
         );
     }
 }
@@ -305,6 +431,15 @@ mod tests {
         assert!(svg.contains(">k=1</text>"));
         assert!(svg.contains("paper, mean"));
         assert!(svg.contains("distance travelled"));
+        assert!(
+            svg.contains("MAE on the test plots (cm)"),
+            "the axis has a unit"
+        );
+        assert!(svg.contains("MAE at distance 20") && svg.contains("5.00 &#177; 0.00"));
+        assert!(
+            svg.contains("4.08 &#177; 0.70"),
+            "the paper's value in the table"
+        );
         assert!(!svg.contains("NaN"));
         // The strategy comparison adds a readings-vs-distance panel (lines, no band, no paper).
         let strategies = ExperimentOutput {

@@ -172,6 +172,11 @@ pub struct CreateField {
     pub gp: Option<GpBody>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fusion: Option<FusionBody>,
+    /// Unit of the measured trait, shown on the map and the live page (e.g. `cm`; 1 to 32
+    /// characters; default none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 32)]
+    pub unit: Option<String>,
 }
 
 /// A field as listed by `GET /v1/fields`.
@@ -229,6 +234,10 @@ pub struct FieldDetail {
     #[schema(required = true)]
     pub gp: Option<GpBody>,
     pub fusion: FusionBody,
+    /// Unit of the measured trait (absent: none given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
+    pub unit: Option<String>,
     pub plots: Vec<PlotInfo>,
 }
 

@@ -247,10 +247,25 @@ pub enum MapLayer {
     Samples,
 }
 
+/// How the map's colour range is chosen.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MapScale {
+    /// This picture's range (changes from one picture to the next).
+    #[default]
+    Auto,
+    /// The prior's range: prior mean +- 2 prior std for `mean`, 0 to the prior std for `std`
+    /// (the same in every snapshot of the field, so they compare).
+    Fixed,
+}
+
 /// `GET /v1/fields/{id}/map.svg`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct MapQuery {
     /// mean (default), std or samples.
     pub layer: Option<MapLayer>,
+    /// auto (default: this picture's range) or fixed (the prior's range, comparable across
+    /// snapshots). The samples layer always runs from 0 to the most readings of a plot.
+    pub scale: Option<MapScale>,
 }

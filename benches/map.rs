@@ -1,0 +1,173 @@
+//! Map and live-page benchmark (plain harness, prints figures, asserts nothing): the server's
+//! time and payload for `map.svg` (each layer) and the page's `live.json` on the demo field
+//! (200 plots) and a 20,000-plot field (100 plot columns x 200 ranges, 600 readings, one plan).
+//! Requests go through the full router in process (no socket), on a SQLite file.
+//!
+//! Target (issue 18): under 1 s on the server and under 1 MB per map at 20,000 plots.
+//!   cargo bench --bench map
+
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use phenoplan::http::{AppState, Limits, router};
+use serde_json::{Value, json};
+use tower::ServiceExt;
+
+async fn call(
+    app: &axum::Router,
+    method: &str,
+    uri: &str,
+    body: Option<&Value>,
+) -> (StatusCode, Vec<u8>) {
+    let mut request = Request::builder().method(method).uri(uri);
+    let body = match body {
+        Some(b) => {
+            request = request.header("content-type", "application/json");
+            Body::from(serde_json::to_vec(b).expect("JSON"))
+        }
+        None => Body::empty(),
+    };
+    let response = app
+        .clone()
+        .oneshot(request.body(body).expect("request"))
+        .await
+        .expect("response");
+    let status = response.status();
+    let bytes = axum::body::to_bytes(response.into_body(), 64 << 20)
+        .await
+        .expect("body");
+    (status, bytes.to_vec())
+}
+
+fn big_field(columns: usize, ranges: usize) -> Value {
+    let mut plots = Vec::with_capacity(columns * ranges);
+    for c in 0..columns {
+        for r in 1..=ranges {
+            plots.push(
+                json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
+                "features": [c as f64, r as f64], "holdout": (c * ranges + r) % 50 == 0}),
+            );
+        }
+    }
+    json!({
+        "name": "large", "unit": "cm",
+        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": 10}},
+        "features": ["column", "range"], "plots": plots,
+        "noise": {"static_std": 0.5, "mobile_std": 2.5},
+        "gp": {"outputscale": 25.0, "lengthscales": [8.0, 12.0], "nugget": 0.01, "mean": "data"},
+    })
+}
+
+fn readings(columns: &[usize], ranges: usize) -> Value {
+    let mut out = Vec::new();
+    for &c in columns {
+        for r in 1..=ranges {
+            let kind = if r % 40 == 0 { "static" } else { "mobile" };
+            out.push(json!({"measurement_id": format!("m-{c}-{r}"), "plot_id": format!("{c}-{r}"),
+                "kind": kind, "value": 50.0 + (c as f64 / 9.0).sin() * 4.0 + (r as f64 / 17.0).cos() * 3.0}));
+        }
+    }
+    json!({ "measurements": out })
+}
+
+async fn measure(app: &axum::Router, label: &str, uri: &str, runs: usize) {
+    let mut times = Vec::with_capacity(runs);
+    let mut bytes = 0;
+    for _ in 0..runs {
+        let start = Instant::now();
+        let (status, body) = call(app, "GET", uri, None).await;
+        times.push(start.elapsed());
+        assert_eq!(status, StatusCode::OK, "{uri}");
+        bytes = body.len();
+    }
+    times.sort();
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    println!(
+        "{label:<34} median {:>8.1} ms  max {:>8.1} ms  {:>8} bytes",
+        ms(times[runs / 2]),
+        ms(times[runs - 1]),
+        bytes
+    );
+}
+
+async fn field_figures(app: &axum::Router, name: &str, id: &str, runs: usize) {
+    for layer in ["mean", "std", "samples"] {
+        measure(
+            app,
+            &format!("{name}: map.svg?layer={layer}"),
+            &format!("/v1/fields/{id}/map.svg?layer={layer}&scale=fixed"),
+            runs,
+        )
+        .await;
+    }
+    measure(
+        app,
+        &format!("{name}: live.json"),
+        &format!("/fields/{id}/live.json"),
+        runs,
+    )
+    .await;
+}
+
+fn main() {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    runtime.block_on(async {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let database = format!("sqlite://{}", dir.path().join("bench.db").display());
+        let store = phenoplan::store::open(&database).await.expect("store");
+        let app = router(AppState::new(store, Limits::default(), None));
+
+        let demo: Value = serde_json::from_str(
+            &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/data/demo_field.json"))
+                .expect("demo field"),
+        )
+        .expect("JSON");
+        let (_, body) = call(&app, "POST", "/v1/fields", Some(&demo)).await;
+        let id = serde_json::from_slice::<Value>(&body).expect("field")["id"]
+            .as_str()
+            .expect("id")
+            .to_string();
+        let batch = json!({"measurements": [
+            {"measurement_id": "a", "plot_id": "2-1", "kind": "static", "value": 47.2},
+            {"measurement_id": "b", "plot_id": "6-3", "kind": "mobile", "value": 46.0}]});
+        call(
+            &app,
+            "POST",
+            &format!("/v1/fields/{id}/measurements"),
+            Some(&batch),
+        )
+        .await;
+        let plan = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 4, "slack": 2});
+        call(&app, "POST", &format!("/v1/fields/{id}/plan"), Some(&plan)).await;
+        field_figures(&app, "demo (200 plots)", &id, 20).await;
+
+        let start = Instant::now();
+        let (status, body) = call(&app, "POST", "/v1/fields", Some(&big_field(100, 200))).await;
+        assert_eq!(status, StatusCode::CREATED);
+        let id = serde_json::from_slice::<Value>(&body).expect("field")["id"]
+            .as_str()
+            .expect("id")
+            .to_string();
+        let (status, _) = call(
+            &app,
+            "POST",
+            &format!("/v1/fields/{id}/measurements"),
+            Some(&readings(&[3, 40, 77], 200)),
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK);
+        let plan =
+            json!({"pose": {"cell": [0, 0], "heading": "E"}, "p": 2, "time_limit_ms": 20000});
+        call(&app, "POST", &format!("/v1/fields/{id}/plan"), Some(&plan)).await;
+        println!(
+            "20,000-plot field set up in {:.1} s",
+            start.elapsed().as_secs_f64()
+        );
+        field_figures(&app, "20,000 plots", &id, 5).await;
+    });
+}

@@ -1,0 +1,703 @@
+//! The live page: in a real browser (headless Chromium driven through chromedriver with
+//! fantoccini) and, without one, its payload, caching, compression and auth over HTTP.
+//!
+//! The `browser_*` tests need Debian's `chromium` and `chromium-driver` (`scripts/chromium.sh`
+//! installs them; `.ci/run` calls it). nextest's default profile counts them as skipped; the
+//! `ci` profile runs them and they fail, saying what is missing, when the browser is absent.
+//! Every request goes to 127.0.0.1: the server under test and chromedriver both listen there.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use phenoplan::http::{AppState, Limits};
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use tokio::sync::oneshot;
+
+/// The app served in this process on 127.0.0.1:0, on a fresh SQLite file.
+struct App {
+    base: String,
+    client: reqwest::Client,
+    token: Option<String>,
+    shutdown: Option<oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<()>>,
+    _dir: tempfile::TempDir,
+}
+
+impl App {
+    async fn spawn(token: Option<&str>) -> App {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let database = format!("sqlite://{}", dir.path().join("live.db").display());
+        let store = phenoplan::store::open(&database)
+            .await
+            .expect("open the store");
+        let state = AppState::new(store, Limits::default(), token.map(str::to_string));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind 127.0.0.1:0");
+        let addr = listener.local_addr().expect("local addr");
+        let (tx, rx) = oneshot::channel::<()>();
+        let task = tokio::spawn(async move {
+            phenoplan::http::run(listener, state, async {
+                let _ = rx.await;
+            })
+            .await
+            .expect("server runs");
+        });
+        App {
+            base: format!("http://{addr}"),
+            client: reqwest::Client::builder()
+                .timeout(Duration::from_secs(120))
+                .no_proxy()
+                .build()
+                .expect("client"),
+            token: token.map(str::to_string),
+            shutdown: Some(tx),
+            task: Some(task),
+            _dir: dir,
+        }
+    }
+
+    async fn stop(mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        if let Some(task) = self.task.take() {
+            task.await.expect("server task");
+        }
+    }
+
+    fn get(&self, path: &str) -> reqwest::RequestBuilder {
+        let rb = self.client.get(format!("{}{path}", self.base));
+        match &self.token {
+            Some(t) => rb.bearer_auth(t),
+            None => rb,
+        }
+    }
+
+    async fn post(&self, path: &str, body: &Value) -> Value {
+        let rb = self.client.post(format!("{}{path}", self.base)).json(body);
+        let rb = match &self.token {
+            Some(t) => rb.bearer_auth(t),
+            None => rb,
+        };
+        let resp = rb.send().await.expect("POST");
+        let status = resp.status();
+        let text = resp.text().await.expect("body");
+        assert!(status.is_success(), "POST {path}: {status} {text}");
+        serde_json::from_str(&text).expect("JSON body")
+    }
+}
+
+fn demo_field() -> Value {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/data/demo_field.json");
+    let mut field: Value =
+        serde_json::from_str(&std::fs::read_to_string(path).expect("demo field")).expect("JSON");
+    field["unit"] = json!("cm");
+    field
+}
+
+/// The readings a plan asks for, with plausible values.
+fn readings_for(plan: &Value, tag: &str) -> Value {
+    let readings: Vec<Value> = plan["observations"]
+        .as_array()
+        .expect("observations")
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            json!({"measurement_id": format!("{tag}-{i}"), "plot_id": o["plot_id"], "kind": o["kind"],
+                "value": 40.0 + (i as f64 * 0.7).sin() * 6.0, "robot_id": "r1"})
+        })
+        .collect();
+    json!({ "measurements": readings })
+}
+
+/// A demo session: the field, two readings, a plan; returns the field id and the plan.
+async fn demo_session(app: &App) -> (String, Value) {
+    let field = app.post("/v1/fields", &demo_field()).await;
+    let id = field["id"].as_str().expect("id").to_string();
+    app.post(
+        &format!("/v1/fields/{id}/measurements"),
+        &json!({"measurements": [
+            {"measurement_id": "r1-0001", "plot_id": "2-1", "kind": "static", "value": 47.2},
+            {"measurement_id": "r1-0002", "plot_id": "6-3", "kind": "mobile", "value": 46.0}]}),
+    )
+    .await;
+    let plan = app
+        .post(
+            &format!("/v1/fields/{id}/plan"),
+            &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 4, "slack": 2}),
+        )
+        .await;
+    (id, plan)
+}
+
+// ------------------------------------------------------------------------------- the browser
+
+/// chromedriver on a free loopback port, killed on drop.
+struct Chromedriver {
+    url: String,
+    child: Child,
+}
+
+impl Chromedriver {
+    fn start() -> Chromedriver {
+        for program in ["chromium", "chromedriver"] {
+            let found = Command::new(program)
+                .arg("--version")
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success());
+            assert!(
+                found,
+                "`{program}` is not installed: the browser tests need Debian's chromium and \
+                 chromium-driver (run `bash scripts/chromium.sh` as root)"
+            );
+        }
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
+        let child = Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .arg("--allowed-ips=127.0.0.1")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start chromedriver");
+        Chromedriver {
+            url: format!("http://127.0.0.1:{port}"),
+            child,
+        }
+    }
+
+    async fn wait_ready(&self) {
+        let client = reqwest::Client::builder()
+            .no_proxy()
+            .build()
+            .expect("client");
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            let ready = client
+                .get(format!("{}/status", self.url))
+                .send()
+                .await
+                .ok()
+                .filter(|r| r.status().is_success());
+            if ready.is_some() {
+                return;
+            }
+            assert!(Instant::now() < deadline, "chromedriver did not start");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+}
+
+impl Drop for Chromedriver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A headless Chromium session that can resolve nothing but 127.0.0.1, with its console and
+/// network events logged.
+async fn browser(driver: &Chromedriver) -> fantoccini::Client {
+    let mut caps = serde_json::Map::new();
+    caps.insert(
+        "goog:chromeOptions".into(),
+        json!({
+            "binary": "/usr/bin/chromium",
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                "--window-size=1500,1300", "--no-first-run", "--no-default-browser-check",
+                "--disable-extensions", "--disable-background-networking", "--disable-sync",
+                "--disable-component-update", "--disable-default-apps",
+                "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1"],
+        }),
+    );
+    caps.insert(
+        "goog:loggingPrefs".into(),
+        json!({"browser": "ALL", "performance": "ALL"}),
+    );
+    let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+    fantoccini::ClientBuilder::new(connector)
+        .capabilities(caps)
+        .connect(&driver.url)
+        .await
+        .expect("a chromium session through chromedriver")
+}
+
+/// chromedriver's log of `kind` ("browser": the console; "performance": DevTools events).
+async fn browser_log(driver: &Chromedriver, client: &fantoccini::Client, kind: &str) -> Vec<Value> {
+    let session = client
+        .session_id()
+        .await
+        .expect("session id")
+        .expect("a session");
+    let response: Value = reqwest::Client::builder()
+        .no_proxy()
+        .build()
+        .expect("client")
+        .post(format!("{}/session/{session}/se/log", driver.url))
+        .json(&json!({ "type": kind }))
+        .send()
+        .await
+        .expect("log request")
+        .json()
+        .await
+        .expect("log JSON");
+    response["value"].as_array().cloned().unwrap_or_default()
+}
+
+/// What the page shows now: version, mobile readings, and the version of each map.
+async fn page_state(client: &fantoccini::Client) -> Value {
+    client
+        .execute(
+            "const t = (id) => document.getElementById(id).textContent;
+             const v = (id) => document.getElementById(id).dataset.version;
+             return {version: t('c-version'), mobile: t('c-mobile'), name: t('field-name'),
+                     map0: v('map-0'), map1: v('map-1'), status: t('live-status'),
+                     svgs: document.querySelectorAll('.map svg').length,
+                     numbered: document.querySelectorAll('#map-0 svg text').length,
+                     visits: document.querySelectorAll('#plan ol.visits li').length};",
+            vec![],
+        )
+        .await
+        .expect("run a script in the page")
+}
+
+/// Polls the page until `done` holds (or `limit` passes); returns the last state and when.
+async fn wait_for(
+    client: &fantoccini::Client,
+    limit: Duration,
+    done: impl Fn(&Value) -> bool,
+) -> (Value, Duration) {
+    let start = Instant::now();
+    loop {
+        let state = page_state(client).await;
+        if done(&state) || start.elapsed() > limit {
+            return (state, start.elapsed());
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn browser_live_page_shows_the_field_offline_and_follows_new_readings() {
+    let app = App::spawn(None).await;
+    let (id, plan) = demo_session(&app).await;
+    let driver = Chromedriver::start();
+    driver.wait_ready().await;
+    let client = browser(&driver).await;
+    client
+        .goto(&format!("{}/fields/{id}", app.base))
+        .await
+        .expect("open the page");
+    let at = |v: &Value, version: &str| {
+        v["version"] == version && v["map0"] == version && v["map1"] == version
+    };
+    let (shown, _) = wait_for(&client, Duration::from_secs(30), |v| at(v, "1")).await;
+    assert!(
+        at(&shown, "1"),
+        "the page shows version 1 and its maps: {shown}"
+    );
+    assert_eq!(shown["svgs"], 2, "two maps: {shown}");
+    assert!(
+        shown["name"].as_str().unwrap().contains("demo-field (cm)"),
+        "{shown}"
+    );
+    assert_eq!(
+        shown["visits"],
+        plan["static_plots"].as_array().unwrap().len(),
+        "the plan's static plots are listed: {shown}"
+    );
+
+    // A batch of readings through the API: the page follows without a reload.
+    let mobile_before: usize = shown["mobile"].as_str().unwrap().parse().unwrap();
+    let batch = readings_for(&plan, "drive-1");
+    let mobile_sent = batch["measurements"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["kind"] == "mobile")
+        .count();
+    let answer = app
+        .post(&format!("/v1/fields/{id}/measurements"), &batch)
+        .await;
+    assert_eq!(answer["version"], 2);
+    let (after, took) = wait_for(&client, Duration::from_secs(10), |v| at(v, "2")).await;
+    assert!(at(&after, "2"), "the page followed to version 2: {after}");
+    assert!(
+        took < Duration::from_secs(2),
+        "the page took {took:?} to show the new readings"
+    );
+    assert_eq!(
+        after["mobile"].as_str().unwrap(),
+        (mobile_before + mobile_sent).to_string()
+    );
+
+    // Nothing went wrong in the console, and every request stayed on this server.
+    let console = browser_log(&driver, &client, "browser").await;
+    let errors: Vec<&Value> = console.iter().filter(|e| e["level"] == "SEVERE").collect();
+    assert!(errors.is_empty(), "console errors: {errors:?}");
+    let events = browser_log(&driver, &client, "performance").await;
+    let urls: Vec<String> = events
+        .iter()
+        .filter_map(|e| serde_json::from_str::<Value>(e["message"].as_str()?).ok())
+        .filter(|m| m["message"]["method"] == "Network.requestWillBeSent")
+        .filter_map(|m| {
+            m["message"]["params"]["request"]["url"]
+                .as_str()
+                .map(String::from)
+        })
+        .collect();
+    assert!(
+        urls.len() >= 6,
+        "the page, its assets, the feed and the maps: {urls:?}"
+    );
+    let outside: Vec<&String> = urls
+        .iter()
+        .filter(|u| !u.starts_with(&format!("{}/", app.base)) && !u.starts_with("data:"))
+        .collect();
+    assert!(
+        outside.is_empty(),
+        "requests that left 127.0.0.1: {outside:?}"
+    );
+    client.close().await.expect("close the browser");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn browser_fields_list_links_each_field_page() {
+    let app = App::spawn(None).await;
+    let (id, _) = demo_session(&app).await;
+    let driver = Chromedriver::start();
+    driver.wait_ready().await;
+    let client = browser(&driver).await;
+    client
+        .goto(&format!("{}/", app.base))
+        .await
+        .expect("open the list");
+    let start = Instant::now();
+    let href = loop {
+        let href: Value = client
+            .execute(
+                "const a = document.querySelector('#fields a'); return a ? a.getAttribute('href') : null;",
+                vec![],
+            )
+            .await
+            .expect("script");
+        if href.is_string() || start.elapsed() > Duration::from_secs(20) {
+            break href;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(href, format!("/fields/{id}"));
+    let console = browser_log(&driver, &client, "browser").await;
+    assert!(
+        console.iter().all(|e| e["level"] != "SEVERE"),
+        "console errors: {console:?}"
+    );
+    client.close().await.expect("close the browser");
+    app.stop().await;
+}
+
+// ------------------------------------------------------------------------- HTTP, no browser
+
+/// A rows_ranges field of `columns x ranges` plots with hyperparameters (alley every 10).
+fn big_field(columns: usize, ranges: usize) -> Value {
+    let mut plots = Vec::with_capacity(columns * ranges);
+    for c in 0..columns {
+        for r in 1..=ranges {
+            plots.push(
+                json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
+                "features": [c as f64, r as f64], "holdout": (c * ranges + r) % 50 == 0}),
+            );
+        }
+    }
+    json!({
+        "name": "large", "unit": "cm",
+        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": 10}},
+        "features": ["column", "range"], "plots": plots,
+        "noise": {"static_std": 0.5, "mobile_std": 2.5},
+        "gp": {"outputscale": 25.0, "lengthscales": [8.0, 12.0], "nugget": 0.01, "mean": "data"},
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn live_page_of_a_20000_plot_field_stays_under_a_megabyte() {
+    let app = App::spawn(None).await;
+    let field = app.post("/v1/fields", &big_field(100, 200)).await;
+    let id = field["id"].as_str().unwrap().to_string();
+    // A robot's first passes: mobile readings along three plot columns, a few static ones.
+    let mut readings = Vec::new();
+    for c in [3usize, 40, 77] {
+        for r in 1..=200usize {
+            let kind = if r % 40 == 0 { "static" } else { "mobile" };
+            readings.push(json!({"measurement_id": format!("m-{c}-{r}"), "plot_id": format!("{c}-{r}"),
+                "kind": kind, "value": 50.0 + (c as f64 / 9.0).sin() * 4.0 + (r as f64 / 17.0).cos() * 3.0}));
+        }
+    }
+    app.post(
+        &format!("/v1/fields/{id}/measurements"),
+        &json!({ "measurements": readings }),
+    )
+    .await;
+    app.post(
+        &format!("/v1/fields/{id}/plan"),
+        &json!({"pose": {"cell": [0, 0], "heading": "E"}, "p": 2, "time_limit_ms": 20000}),
+    )
+    .await;
+
+    let mut total = 0usize;
+    let page = app.get(&format!("/fields/{id}")).send().await.unwrap();
+    assert_eq!(page.status(), StatusCode::OK);
+    let html = page.text().await.unwrap();
+    total += html.len();
+    for asset in ["live.js", "live.css", "favicon.svg"] {
+        let body = app
+            .get(&format!("/assets/{asset}"))
+            .send()
+            .await
+            .unwrap()
+            .bytes()
+            .await
+            .unwrap();
+        total += body.len();
+    }
+    let live = app
+        .get(&format!("/fields/{id}/live.json"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(live.status(), StatusCode::OK);
+    let live = live.bytes().await.unwrap();
+    total += live.len();
+    let summary: Value = serde_json::from_slice(&live).unwrap();
+    assert_eq!(summary["plot_count"], 20_000);
+    assert_eq!(summary["static_readings"], 15);
+    assert!(summary["mean_std"].as_f64().unwrap() > 0.0);
+    // The page shows two maps at a time (mean and std by default).
+    for layer in ["mean", "std"] {
+        let svg = app
+            .get(&format!(
+                "/v1/fields/{id}/map.svg?layer={layer}&scale=fixed"
+            ))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        assert!(svg.len() < 500_000, "{layer}: {} bytes", svg.len());
+        assert!(
+            svg.contains("<image") && svg.contains("<polyline"),
+            "{layer}"
+        );
+        assert!(
+            svg.matches("<rect").count() < 200,
+            "{layer}: no element per plot"
+        );
+        total += svg.len();
+    }
+    assert!(total < 1_000_000, "the page's first load is {total} bytes");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn live_page_maps_and_assets_revalidate_and_compress() {
+    let app = App::spawn(None).await;
+    let (id, _) = demo_session(&app).await;
+    let map = format!("/v1/fields/{id}/map.svg?layer=std&scale=fixed");
+    let first = app.get(&map).send().await.unwrap();
+    assert_eq!(first.status(), StatusCode::OK);
+    assert_eq!(first.headers()["cache-control"], "no-cache");
+    let etag = first.headers()["etag"].to_str().unwrap().to_string();
+    let svg = first.text().await.unwrap();
+    assert!(svg.contains("posterior std (cm)") && svg.contains("scale: fixed"));
+    let again = app
+        .get(&map)
+        .header("if-none-match", &etag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(again.status(), StatusCode::NOT_MODIFIED);
+    let zipped = app
+        .get(&map)
+        .header("accept-encoding", "gzip")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(zipped.headers()["content-encoding"], "gzip");
+    let zipped_len = zipped.bytes().await.unwrap().len();
+    assert!(
+        zipped_len * 4 < svg.len(),
+        "gzip: {zipped_len} of {} bytes",
+        svg.len()
+    );
+    let brotli = app
+        .get("/assets/live.js")
+        .header("accept-encoding", "br")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(brotli.headers()["content-encoding"], "br");
+
+    // A new reading changes the map's tag.
+    app.post(
+        &format!("/v1/fields/{id}/measurements"),
+        &json!({"measurements": [{"measurement_id": "x-1", "plot_id": "4-2", "kind": "mobile", "value": 45.0}]}),
+    )
+    .await;
+    let changed = app
+        .get(&map)
+        .header("if-none-match", &etag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(changed.status(), StatusCode::OK);
+    assert_ne!(changed.headers()["etag"].to_str().unwrap(), etag);
+
+    // The feed revalidates the same way.
+    let feed = format!("/fields/{id}/live.json");
+    let live = app.get(&feed).send().await.unwrap();
+    let tag = live.headers()["etag"].to_str().unwrap().to_string();
+    let summary: Value = live.json().await.unwrap();
+    assert_eq!(summary["version"], 2);
+    assert_eq!(summary["unit"], "cm");
+    assert_eq!(summary["last_plan"]["plan_id"], 1);
+    let same = app
+        .get(&feed)
+        .header("if-none-match", &tag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(same.status(), StatusCode::NOT_MODIFIED);
+
+    // Pages: HTML with a CSP; the assets cached for long under their versioned URL.
+    let page = app.get(&format!("/fields/{id}")).send().await.unwrap();
+    assert!(
+        page.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/html")
+    );
+    assert!(
+        page.headers()["content-security-policy"]
+            .to_str()
+            .unwrap()
+            .contains("connect-src 'self'")
+    );
+    let html = page.text().await.unwrap();
+    let script = html
+        .split("src=\"")
+        .nth(1)
+        .and_then(|s| s.split('"').next())
+        .unwrap()
+        .to_string();
+    assert!(script.starts_with("/assets/live.js?v="), "{script}");
+    let js = app.get(&script).send().await.unwrap();
+    assert!(
+        js.headers()["cache-control"]
+            .to_str()
+            .unwrap()
+            .contains("immutable")
+    );
+    let js_tag = js.headers()["etag"].to_str().unwrap().to_string();
+    let js_again = app
+        .get(&script)
+        .header("if-none-match", &js_tag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(js_again.status(), StatusCode::NOT_MODIFIED);
+
+    // The Swagger UI's assets revalidate too.
+    let docs = app.get("/docs/swagger-ui-bundle.js").send().await.unwrap();
+    assert_eq!(docs.status(), StatusCode::OK);
+    let docs_tag = docs.headers()["etag"].to_str().unwrap().to_string();
+    let docs_again = app
+        .get("/docs/swagger-ui-bundle.js")
+        .header("if-none-match", &docs_tag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(docs_again.status(), StatusCode::NOT_MODIFIED);
+
+    // Unknown field and asset: problem+json 404s.
+    for path in [
+        "/fields/0123456789abcdef0123456789abcdef",
+        "/assets/nothing.js",
+    ] {
+        let resp = app.get(path).send().await.unwrap();
+        assert_eq!(resp.status(), StatusCode::NOT_FOUND, "{path}");
+        assert_eq!(resp.headers()["content-type"], "application/problem+json");
+    }
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn live_page_with_a_token_serves_the_shell_and_guards_the_data() {
+    let app = App::spawn(Some("s3cret")).await;
+    let (id, _) = demo_session(&app).await;
+    let anonymous = reqwest::Client::builder().no_proxy().build().unwrap();
+    let shell = anonymous
+        .get(format!("{}/fields/{id}", app.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(shell.status(), StatusCode::OK, "the shell holds no data");
+    let html = shell.text().await.unwrap();
+    assert!(
+        html.contains("id=\"login\""),
+        "the page can ask for the token"
+    );
+    for path in [
+        format!("/fields/{id}/live.json"),
+        format!("/v1/fields/{id}/map.svg"),
+    ] {
+        let resp = anonymous
+            .get(format!("{}{path}", app.base))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(resp.status(), StatusCode::UNAUTHORIZED, "{path}");
+        assert_eq!(resp.headers()["content-type"], "application/problem+json");
+    }
+    let live = app
+        .get(&format!("/fields/{id}/live.json"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(live.status(), StatusCode::OK, "with the token as a header");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_unit_is_checked_stored_and_returned() {
+    let app = App::spawn(None).await;
+    let (id, _) = demo_session(&app).await;
+    let field: Value = app
+        .get(&format!("/v1/fields/{id}"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(field["unit"], "cm");
+    let mut bad = demo_field();
+    bad["unit"] = json!(" ");
+    let resp = app
+        .client
+        .post(format!("{}/v1/fields", app.base))
+        .json(&bad)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let problem: Value = resp.json().await.unwrap();
+    assert_eq!(problem["pointer"], "/unit");
+    app.stop().await;
+}
