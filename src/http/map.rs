@@ -652,7 +652,10 @@ pub fn render_svg(input: &MapInput) -> String {
     if raster {
         write_raster(&mut s, input, &geo, &t_of);
     } else {
+        // Crisp edges: no hairline seams between neighbouring cells.
+        s.push_str(r#"<g shape-rendering="crispEdges">"#);
         write_vector_cells(&mut s, input, &geo, &t_of, layer_name);
+        s.push_str("</g>");
     }
     if let Some(plan) = &input.plan {
         write_plan(&mut s, plan, &geo);
@@ -910,21 +913,23 @@ fn write_plan(s: &mut String, plan: &MapPlan, geo: &Geometry) {
         );
     }
     let robot = (geo.cell * 0.9).max(12.0);
-    write_robot(
-        s,
-        geo.centre(plan.start.cell),
-        plan.start.heading,
-        robot,
-        "#000",
-    );
-    write_robot(
-        s,
-        geo.centre(plan.end.cell),
-        plan.end.heading,
-        robot,
-        PATH_COLOUR,
-    );
     let r = (geo.cell * 0.42).max(7.5);
+    // A pose on a numbered plot is drawn just ahead of its badge, pointing the same way.
+    let place = |pose: &MapPose| {
+        let (x, y) = geo.centre(pose.cell);
+        if !plan.waypoints.contains(&pose.cell) {
+            return (x, y);
+        }
+        let ahead = r + robot * 0.6;
+        match pose.heading {
+            HeadingBody::N => (x, y - ahead),
+            HeadingBody::E => (x + ahead, y),
+            HeadingBody::S => (x, y + ahead),
+            HeadingBody::W => (x - ahead, y),
+        }
+    };
+    write_robot(s, place(&plan.start), plan.start.heading, robot, "#000");
+    write_robot(s, place(&plan.end), plan.end.heading, robot, PATH_COLOUR);
     for (i, &cell) in plan.waypoints.iter().enumerate() {
         let (cx, cy) = geo.centre(cell);
         let _ = write!(
@@ -1104,7 +1109,7 @@ fn write_key(s: &mut String, x: f64, y0: f64, raster: bool, has_plan: bool) {
             format!(
                 r#"<g transform="translate(9,0) rotate(90)"><path d="M0,-7 L5,5 L-5,5 Z" fill="none" stroke="{PATH_COLOUR}" stroke-width="2"/></g>"#
             ),
-            "robot at the plan's end",
+            "robot at the plan's end (ahead of a numbered plot)",
         ));
     }
     for (i, (shape, text)) in keys.iter().enumerate() {

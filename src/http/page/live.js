@@ -249,13 +249,23 @@
       const py = (y) => H - B - ((y - y0) / (y1 - y0)) * (H - T - B);
       svg.append(svgElement("line", { x1: L, x2: W - R, y1: H - B, y2: H - B, stroke: "#333" }));
       svg.append(svgElement("line", { x1: L, x2: L, y1: T, y2: H - B, stroke: "#333" }));
-      for (let k = 0; k <= 4; k++) {
-        const yv = y0 + ((y1 - y0) * k) / 4;
-        const xv = x0 + ((x1 - x0) * k) / 4;
+      // Ticks: integers for integer data (versions, distances, counts), else five even steps.
+      const ticks = (lo, hi, integral) => {
+        if (!integral) return [0, 1, 2, 3, 4].map((k) => lo + ((hi - lo) * k) / 4);
+        const step = Math.max(1, Math.ceil((hi - lo) / 5));
+        const out = [];
+        for (let v = Math.ceil(lo); v <= hi + 1e-9; v += step) out.push(v);
+        return out;
+      };
+      const integralY = ys.every(Number.isInteger);
+      for (const yv of ticks(y0, y1, integralY)) {
         svg.append(svgElement("line", { x1: L, x2: W - R, y1: py(yv), y2: py(yv), stroke: "#eee" }));
-        svg.append(svgElement("text", { x: L - 5, y: py(yv) + 4, "text-anchor": "end" }, formatNumber(yv)));
+        svg.append(svgElement("text", { x: L - 5, y: py(yv) + 4, "text-anchor": "end" },
+          integralY ? String(yv) : formatNumber(yv)));
+      }
+      for (const xv of ticks(x0, x1, xs.every(Number.isInteger))) {
         svg.append(svgElement("text", { x: px(xv), y: H - B + 15, "text-anchor": "middle" },
-          formatNumber(xv, Number.isInteger(xv) ? 0 : 1)));
+          Number.isInteger(xv) ? String(xv) : formatNumber(xv)));
       }
       svg.append(svgElement("text", { x: (L + W - R) / 2, y: H - 6, "text-anchor": "middle", fill: "#333" }, xLabel));
       svg.append(svgElement("text", { x: 14, y: (T + H - B) / 2, "text-anchor": "middle", fill: "#333",
@@ -278,7 +288,7 @@
         const lastPoint = pts[pts.length - 1];
         if (lastPoint) {
           svg.append(svgElement("text", { x: W - R + 40, y: ly + 16, fill: "#555" },
-            "now " + formatNumber(lastPoint[s.key])));
+            "now " + (Number.isInteger(lastPoint[s.key]) ? String(lastPoint[s.key]) : formatNumber(lastPoint[s.key]))));
         }
       });
       box.replaceChildren(svg);
