@@ -46,7 +46,7 @@ fn big_field(columns: usize, ranges: usize) -> Value {
         for r in 1..=ranges {
             plots.push(
                 json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64], "holdout": (c * ranges + r) % 50 == 0}),
+                "features": [c as f64, r as f64], "holdout": (c * ranges + r).is_multiple_of(50)}),
             );
         }
     }
@@ -63,7 +63,11 @@ fn readings(columns: &[usize], ranges: usize) -> Value {
     let mut out = Vec::new();
     for &c in columns {
         for r in 1..=ranges {
-            let kind = if r % 40 == 0 { "static" } else { "mobile" };
+            let kind = if r.is_multiple_of(40) {
+                "static"
+            } else {
+                "mobile"
+            };
             out.push(json!({"measurement_id": format!("m-{c}-{r}"), "plot_id": format!("{c}-{r}"),
                 "kind": kind, "value": 50.0 + (c as f64 / 9.0).sin() * 4.0 + (r as f64 / 17.0).cos() * 3.0}));
         }

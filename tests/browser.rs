@@ -412,7 +412,7 @@ fn big_field(columns: usize, ranges: usize) -> Value {
         for r in 1..=ranges {
             plots.push(
                 json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64], "holdout": (c * ranges + r) % 50 == 0}),
+                "features": [c as f64, r as f64], "holdout": (c * ranges + r).is_multiple_of(50)}),
             );
         }
     }
@@ -434,7 +434,11 @@ async fn live_page_of_a_20000_plot_field_stays_under_a_megabyte() {
     let mut readings = Vec::new();
     for c in [3usize, 40, 77] {
         for r in 1..=200usize {
-            let kind = if r % 40 == 0 { "static" } else { "mobile" };
+            let kind = if r.is_multiple_of(40) {
+                "static"
+            } else {
+                "mobile"
+            };
             readings.push(json!({"measurement_id": format!("m-{c}-{r}"), "plot_id": format!("{c}-{r}"),
                 "kind": kind, "value": 50.0 + (c as f64 / 9.0).sin() * 4.0 + (r as f64 / 17.0).cos() * 3.0}));
         }

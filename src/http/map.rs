@@ -1325,9 +1325,9 @@ mod tests {
                     id: format!("{c}-{r}"),
                     cell: (row_of(r), 2 * c),
                     value: Some((k as f64 * 0.37).sin()),
-                    static_readings: usize::from(k % 97 == 0),
+                    static_readings: usize::from(k.is_multiple_of(97)),
                     mobile_readings: k % 3,
-                    holdout: k % 50 == 0,
+                    holdout: k.is_multiple_of(50),
                 });
             }
         }
