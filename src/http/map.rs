@@ -617,7 +617,7 @@ pub fn render_svg(input: &MapInput) -> String {
     };
     let title = format!("{} — {heading}", input.title);
     let text_w = |s: &str, px: f64| s.chars().count() as f64 * px;
-    let total_w = (legend_x + 250.0)
+    let total_w = (legend_x + 310.0)
         .max(left + text_w(&title, 9.5) + 20.0)
         .max(left + text_w(&plan_line, 6.6) + 20.0);
     let legend_rows = 10.0;
