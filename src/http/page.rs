@@ -5,7 +5,7 @@
 //! binary (`page/`), so they work with no internet; a Content-Security-Policy keeps every
 //! request on this server. The field page shows the maps (`map.svg`, two panels, any layer,
 //! auto or fixed scale), the counts, the last plan (static plots in visit order, start and end
-//! pose) and progress charts, and keeps itself current by polling `live.json` about once a
+//! pose) and progress charts, and keeps itself current by polling `live.json` twice a
 //! second with `If-None-Match`: an unchanged field costs two cheap store queries and a 304;
 //! only a change (a new version or a new plan) reloads the summary and the maps.
 //!

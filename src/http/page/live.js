@@ -1,13 +1,13 @@
 // The live pages of phenoplan: the list of fields (/) and one field (/fields/{id}).
 // No build step, no dependency, no request to anywhere but this server. The field page polls
-// live.json about once a second with If-None-Match (a 304 when nothing changed) and reloads the
+// live.json twice a second with If-None-Match (a 304 when nothing changed) and reloads the
 // maps only when the field's version or last plan changed. With an --auth-token the page asks
 // for the token once, keeps it in sessionStorage and sends it as an Authorization header.
 "use strict";
 
 (() => {
   const TOKEN_KEY = "phenoplan-token";
-  const POLL_MS = 1000;
+  const POLL_MS = 500;
   const SVG_NS = "http://www.w3.org/2000/svg";
   let token = sessionStorage.getItem(TOKEN_KEY);
   let waitingForToken = false;
