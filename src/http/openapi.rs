@@ -19,7 +19,7 @@ use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityRequirement, Secur
 use utoipa::openapi::{Ref, RefOr, Required};
 use utoipa::{Modify, OpenApi};
 
-use super::dto::MapLayer;
+use super::dto::{MapLayer, MapScale};
 use super::error::{PROBLEM_JSON, Problem};
 
 /// Name of the bearer security scheme referenced by every `/v1` path.
@@ -63,7 +63,7 @@ The bounds in the schemas are the server's defaults; an operator can lower or ra
         (name = "model", description = "Fit, plan, predict and the map"),
         (name = "operations", description = "Health, readiness and metrics"),
     ),
-    components(schemas(Problem, MapLayer)),
+    components(schemas(Problem, MapLayer, MapScale)),
     modifiers(&BearerScheme),
 )]
 pub struct ApiDoc;
