@@ -52,6 +52,7 @@
 //!         mean: MeanSpec::Data,
 //!     }),
 //!     fusion: FusionMode::Precision,
+//!     unit: Some("cm".into()),
 //! };
 //! // Validates the configuration (the same rules as `POST /v1/fields`).
 //! let mut session = FieldSession::new(config)?;

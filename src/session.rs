@@ -86,7 +86,14 @@ pub struct FieldConfig {
     /// How a plot's readings are fused into one observation (default `precision`).
     #[serde(default)]
     pub fusion: FusionMode,
+    /// Unit of the measured trait (e.g. `cm`), shown on the map and the live page: 1 to
+    /// [`MAX_UNIT_LEN`] characters, not blank; `None`: none given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<String>,
 }
+
+/// Longest accepted [`FieldConfig::unit`], in characters.
+pub const MAX_UNIT_LEN: usize = 32;
 
 impl FieldConfig {
     /// The format tag of [`FieldConfig::to_stored_json`]. Format 1 was the same members plus a

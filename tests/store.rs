@@ -479,6 +479,7 @@ fn legacy_model() -> FieldConfig {
             mean: MeanSpec::Fixed(-3.5),
         }),
         fusion: FusionMode::Paper,
+        unit: None,
     }
 }
 

@@ -292,6 +292,7 @@ mod tests {
                 },
                 gp: None,
                 fusion: FusionMode::default(),
+                unit: None,
             },
         ))
     }

@@ -130,6 +130,7 @@ impl From<CreateField> for FieldDraft {
                 FusionBody::Precision => FusionMode::Precision,
                 FusionBody::Paper => FusionMode::Paper,
             },
+            unit: body.unit,
         }
     }
 }
@@ -138,6 +139,7 @@ impl From<CreateField> for FieldDraft {
 pub fn config_pointer(at: &ConfigLocation) -> String {
     match *at {
         ConfigLocation::Name => "/name".into(),
+        ConfigLocation::Unit => "/unit".into(),
         ConfigLocation::Features => "/features".into(),
         ConfigLocation::Feature(k) => format!("/features/{k}"),
         ConfigLocation::Plots => "/plots".into(),
@@ -361,6 +363,7 @@ mod tests {
         let plot = |index, member| ConfigLocation::Plot { index, member };
         let cases = [
             (ConfigLocation::Name, "/name"),
+            (ConfigLocation::Unit, "/unit"),
             (ConfigLocation::Feature(1), "/features/1"),
             (ConfigLocation::Plots, "/plots"),
             (plot(2, PlotMember::Whole), "/plots/2"),

@@ -205,5 +205,6 @@ fn detail(stored: &StoredField, meta: &FieldMeta) -> Result<FieldDetail, ApiErro
         gp,
         fusion: convert::fusion_body(c.fusion),
         plots: c.plots.iter().map(convert::plot_info).collect(),
+        unit: c.unit.clone(),
     })
 }

@@ -45,6 +45,7 @@ fn config(with_gp: bool) -> FieldConfig {
             mean: MeanSpec::Data,
         }),
         fusion: FusionMode::Precision,
+        unit: None,
     }
 }
 

@@ -11,7 +11,7 @@
 
 use std::collections::{HashMap, HashSet};
 
-use super::{FieldConfig, GpConfig, PlotSpec, SessionError};
+use super::{FieldConfig, GpConfig, MAX_UNIT_LEN, PlotSpec, SessionError};
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec, MAX_CELLS};
 use crate::fusion::{FusionMode, MAX_ABS_VALUE, MAX_ID_LEN, NoiseModel, has_control, is_label};
 use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, MeanSpec, OUTPUTSCALE_RANGE};
@@ -21,6 +21,8 @@ use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, MeanSpec, OUTPUTSCALE_RANGE};
 pub enum ConfigLocation {
     /// The field's name.
     Name,
+    /// The unit of the measured trait.
+    Unit,
     /// The list of feature names as a whole.
     Features,
     /// One feature name.
@@ -146,6 +148,8 @@ pub struct FieldDraft {
     pub gp: Option<GpConfig>,
     /// See [`FieldConfig::fusion`].
     pub fusion: FusionMode,
+    /// See [`FieldConfig::unit`].
+    pub unit: Option<String>,
 }
 
 /// The sizes a deployment allows beyond the rules themselves.
@@ -186,6 +190,7 @@ impl From<FieldConfig> for FieldDraft {
             noise: config.noise,
             gp: config.gp,
             fusion: config.fusion,
+            unit: config.unit,
         }
     }
 }
@@ -207,6 +212,7 @@ impl FieldConfig {
         limits: &ConfigLimits,
     ) -> Result<(FieldConfig, Field), SessionError> {
         check_name(&draft.name)?;
+        check_unit(draft.unit.as_deref())?;
         check_feature_names(&draft.features)?;
         check_noise(&draft.noise)?;
         if let Some(gp) = &draft.gp {
@@ -265,6 +271,7 @@ impl FieldConfig {
             noise: draft.noise,
             gp: draft.gp,
             fusion: draft.fusion,
+            unit: draft.unit,
         };
         Ok((config, field))
     }
@@ -276,6 +283,20 @@ fn check_name(name: &str) -> Result<(), SessionError> {
             ConfigLocation::Name,
             format!(
                 "name must be 1 to {MAX_ID_LEN} characters, not blank, without control characters"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn check_unit(unit: Option<&str>) -> Result<(), SessionError> {
+    if let Some(unit) = unit
+        && (unit.trim().is_empty() || unit.chars().count() > MAX_UNIT_LEN || has_control(unit))
+    {
+        return Err(invalid(
+            ConfigLocation::Unit,
+            format!(
+                "unit must be 1 to {MAX_UNIT_LEN} characters, not blank, without control characters"
             ),
         ));
     }

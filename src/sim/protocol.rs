@@ -170,6 +170,7 @@ impl SimField {
             noise,
             gp,
             fusion,
+            unit: None,
         }
     }
 
