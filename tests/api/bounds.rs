@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use reqwest::StatusCode;
+use reqwest::{Response, StatusCode};
 use serde_json::{Value, json};
 
 use crate::backend_tests;
@@ -36,6 +36,57 @@ fn survey() -> Value {
         }
     }
     Value::Array(out)
+}
+
+/// A plan request for `p` static plots from the top-left alley, facing south.
+fn plan_from_origin(p: usize) -> Value {
+    json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": p})
+}
+
+/// A fit of minutes when unbounded: 20 restarts of up to 5,000 iterations.
+fn long_fit() -> Value {
+    json!({"restarts": 20, "max_iterations": 5000})
+}
+
+/// Asserts `resp` is a 422 pointing at `pointer` whose detail contains `words`, and that the
+/// server still answers afterwards; returns the problem.
+async fn assert_refused_naming(api: &Api, resp: Response, pointer: &str, words: &str) -> Value {
+    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
+    assert!(
+        problem["detail"].as_str().unwrap().contains(words),
+        "{problem}"
+    );
+    api.assert_healthy().await;
+    problem
+}
+
+/// Asks for a fit of field `id` with the default options.
+async fn fit_with_defaults(api: &Api, id: &str) -> Response {
+    api.post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
+        .await
+}
+
+/// Predicts `plot_ids` of field `id`; returns the 200 body.
+async fn predict_plots(api: &Api, id: &str, plot_ids: Value) -> Value {
+    let resp = api
+        .post_json(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"plot_ids": plot_ids}),
+        )
+        .await;
+    api.json_ok(resp).await
+}
+
+/// Asserts field `id` answers a predict within `max` (no cut fit still holds it), stored no fit,
+/// and the server still answers.
+async fn assert_released_without_fit(api: &Api, id: &str, max: Duration) {
+    let started = Instant::now();
+    predict_plots(api, id, json!(["c1r1"])).await;
+    let waited = started.elapsed();
+    assert!(waited < max, "predict waited {waited:?}");
+    let field = api.field(id).await;
+    assert_eq!(field["fit_count"], json!(0));
+    api.assert_healthy().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -69,12 +120,7 @@ async fn huge_layouts_are_refused_from_their_numbers() {
     ];
     for body in &hostile {
         let resp = api.post_json("/v1/fields", body).await;
-        let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/layout")).await;
-        assert!(
-            problem["detail"].as_str().unwrap().contains("--max-cells"),
-            "{problem}"
-        );
-        api.assert_healthy().await;
+        assert_refused_naming(&api, resp, "/layout", "--max-cells").await;
     }
     // At the limit it is accepted.
     let (_, created) = api
@@ -109,24 +155,11 @@ async fn naive_distance_is_bounded() {
     // Grew the serpentine until SIGABRT; then one above the server option.
     for distance in [json!(u64::MAX), json!(100_001)] {
         let resp = api.post_json(&path, &plan(distance)).await;
-        let problem =
-            assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/distance")).await;
-        assert!(
-            problem["detail"]
-                .as_str()
-                .unwrap()
-                .contains("--max-distance")
-        );
-        api.assert_healthy().await;
+        assert_refused_naming(&api, resp, "/distance", "--max-distance").await;
     }
     // Within the option but far beyond the field (an m x m matrix of 6.1 GB at 26,000).
     let resp = api.post_json(&path, &plan(json!(26_000))).await;
-    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/distance")).await;
-    assert!(
-        problem["detail"].as_str().unwrap().contains("free cell"),
-        "{problem}"
-    );
-    api.assert_healthy().await;
+    assert_refused_naming(&api, resp, "/distance", "free cell").await;
     // A distance the field can hold is planned.
     let resp = api.post_json(&path, &plan(json!(60))).await;
     let body = api.json_ok(resp).await;
@@ -156,28 +189,10 @@ async fn plan_and_predict_memory_is_estimated_up_front() {
     assert_eq!(created["grid"], json!({"height": 111, "width": 199}));
     let path = format!("/v1/fields/{id}/plan");
     // 9 tables of 199 x 111 cells x 4 headings x 4 bytes: about 3.2 MB.
-    let resp = api
-        .post_json(
-            &path,
-            &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 8}),
-        )
-        .await;
-    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/p")).await;
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .contains("--max-request-bytes"),
-        "{problem}"
-    );
-    api.assert_healthy().await;
+    let resp = api.post_json(&path, &plan_from_origin(8)).await;
+    assert_refused_naming(&api, resp, "/p", "--max-request-bytes").await;
     // One waypoint fits.
-    let resp = api
-        .post_json(
-            &path,
-            &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 1}),
-        )
-        .await;
+    let resp = api.post_json(&path, &plan_from_origin(1)).await;
     let plan = api.json_ok(resp).await;
     assert_eq!(plan["static_plots"].as_array().unwrap().len(), 1);
     // Predict: at most one row per plot, duplicates answered once.
@@ -187,13 +202,7 @@ async fn plan_and_predict_memory_is_estimated_up_front() {
         .post_json(&predict, &json!({"plot_ids": too_many}))
         .await;
     assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/plot_ids")).await;
-    let resp = api
-        .post_json(
-            &predict,
-            &json!({"plot_ids": ["p3", "p1", "p3", "p3", "p1"]}),
-        )
-        .await;
-    let body = api.json_ok(resp).await;
+    let body = predict_plots(&api, &id, json!(["p3", "p1", "p3", "p3", "p1"])).await;
     let ids: Vec<&str> = body["predictions"]
         .as_array()
         .unwrap()
@@ -210,10 +219,8 @@ async fn fit_observations_and_memory_are_bounded() {
     let api = server.api();
     let (id, _) = api.create_field(&test_field(false)).await;
     api.ingest(&id, survey()).await;
-    let resp = api
-        .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
-        .await;
-    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("")).await;
+    let resp = fit_with_defaults(&api, &id).await;
+    let problem = assert_refused_naming(&api, resp, "", "--max-fit-observations").await;
     assert_eq!(
         problem["type"],
         "urn:phenoplan:problem:too-many-observations"
@@ -222,37 +229,17 @@ async fn fit_observations_and_memory_are_bounded() {
         problem["detail"].as_str().unwrap().contains("22"),
         "{problem}"
     );
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .contains("--max-fit-observations"),
-        "{problem}"
-    );
-    api.assert_healthy().await;
 
     // The same data under a memory limit below its n x n matrices.
     let server = server.respawn(&["--max-request-bytes", "10000"]);
     let api = server.api();
-    let resp = api
-        .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
-        .await;
-    let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("")).await;
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .contains("--max-request-bytes"),
-        "{problem}"
-    );
-    api.assert_healthy().await;
+    let resp = fit_with_defaults(&api, &id).await;
+    assert_refused_naming(&api, resp, "", "--max-request-bytes").await;
 
     // With the defaults it fits, and the result lies in the accepted ranges.
     let server = server.respawn(&[]);
     let api = server.api();
-    let resp = api
-        .post_raw(&format!("/v1/fields/{id}/fit"), "application/json", "{}")
-        .await;
+    let resp = fit_with_defaults(&api, &id).await;
     let fit = api.json_ok(resp).await;
     let h = &fit["hyperparameters"];
     let s = h["outputscale"].as_f64().unwrap();
@@ -300,10 +287,7 @@ async fn degenerate_hyperparameters_are_refused() {
         assert!(p["variance"].as_f64().unwrap() >= 0.0, "{p}");
     }
     let resp = api
-        .post_json(
-            &format!("/v1/fields/{id}/plan"),
-            &json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 1}),
-        )
+        .post_json(&format!("/v1/fields/{id}/plan"), &plan_from_origin(1))
         .await;
     let plan = api.json_ok(resp).await;
     assert!(plan["score"].as_f64().unwrap().is_finite());
@@ -397,22 +381,10 @@ async fn a_plan_is_bounded_by_its_time_limit_in_every_phase() {
     let id = big_field(&api, 40, 100, 5).await;
     let path = format!("/v1/fields/{id}/plan");
     // Catch the session up first, so the timings below are the plan's alone.
-    let resp = api
-        .post_json(
-            &format!("/v1/fields/{id}/predict"),
-            &json!({"plot_ids": ["c0r1"]}),
-        )
-        .await;
-    api.json_ok(resp).await;
+    predict_plots(&api, &id, json!(["c0r1"])).await;
     // Few readings: the greedy selection is quick and the segmented legs run out instead.
     let sparse = big_field(&api, 40, 100, 50).await;
-    let resp = api
-        .post_json(
-            &format!("/v1/fields/{sparse}/predict"),
-            &json!({"plot_ids": ["c0r1"]}),
-        )
-        .await;
-    api.json_ok(resp).await;
+    predict_plots(&api, &sparse, json!(["c0r1"])).await;
     let sparse_path = format!("/v1/fields/{sparse}/plan");
     let cases = [
         ("segmented", 32, 400u64, &path),
@@ -452,13 +424,7 @@ async fn a_plan_is_bounded_by_its_time_limit_in_every_phase() {
     }
     // The field is free right after.
     let started = Instant::now();
-    let resp = api
-        .post_json(
-            &format!("/v1/fields/{id}/predict"),
-            &json!({"plot_ids": ["c0r1"]}),
-        )
-        .await;
-    api.json_ok(resp).await;
+    predict_plots(&api, &id, json!(["c0r1"])).await;
     assert!(started.elapsed() < Duration::from_secs(5));
     api.assert_healthy().await;
 }
@@ -476,32 +442,14 @@ async fn a_timed_out_fit_stops_and_releases_the_field() {
     let id = big_field(&api, 30, 100, 5).await;
     let started = Instant::now();
     let resp = api
-        .post_json(
-            &format!("/v1/fields/{id}/fit"),
-            &json!({"restarts": 20, "max_iterations": 5000}),
-        )
+        .post_json(&format!("/v1/fields/{id}/fit"), &long_fit())
         .await;
     let elapsed = started.elapsed();
     assert_problem(resp, StatusCode::REQUEST_TIMEOUT, None).await;
     assert!(elapsed < Duration::from_secs(5), "408 after {elapsed:?}");
-    // The fit was stopped: the field answers a predict at once, not after the fit.
-    let started = Instant::now();
-    let resp = api
-        .post_json(
-            &format!("/v1/fields/{id}/predict"),
-            &json!({"plot_ids": ["c1r1"]}),
-        )
-        .await;
-    api.json_ok(resp).await;
-    let waited = started.elapsed();
-    assert!(
-        waited < Duration::from_millis(1000),
-        "predict waited {waited:?}"
-    );
-    // Nothing was stored by the cut fit.
-    let field = api.field(&id).await;
-    assert_eq!(field["fit_count"], json!(0));
-    api.assert_healthy().await;
+    // The fit was stopped: the field answers a predict at once, not after the fit, and nothing
+    // was stored by the cut fit.
+    assert_released_without_fit(&api, &id, Duration::from_millis(1000)).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -517,22 +465,10 @@ async fn a_client_that_goes_away_cancels_its_work() {
         .unwrap();
     let gone = impatient
         .post(api.url(&format!("/v1/fields/{id}/fit")))
-        .json(&json!({"restarts": 20, "max_iterations": 5000}))
+        .json(&long_fit())
         .send()
         .await;
     assert!(gone.is_err_and(|e| e.is_timeout()));
     // The server noticed, stopped the fit and released the field.
-    let started = Instant::now();
-    let resp = api
-        .post_json(
-            &format!("/v1/fields/{id}/predict"),
-            &json!({"plot_ids": ["c1r1"]}),
-        )
-        .await;
-    api.json_ok(resp).await;
-    let waited = started.elapsed();
-    assert!(waited < Duration::from_secs(2), "predict waited {waited:?}");
-    let field = api.field(&id).await;
-    assert_eq!(field["fit_count"], json!(0));
-    api.assert_healthy().await;
+    assert_released_without_fit(&api, &id, Duration::from_secs(2)).await;
 }
