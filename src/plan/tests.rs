@@ -1,6 +1,7 @@
 //! Planner tests: exact search vs exhaustive cell enumeration on random small fields, path
 //! invariants, scores against an independent GP computation, strategies and limits.
 
+use std::ops::Range;
 use std::time::{Duration, Instant};
 
 use faer::Mat;
@@ -156,32 +157,57 @@ fn random_field(
     Some((Field::new(layout, plots).unwrap(), seed_cell))
 }
 
-fn case() -> impl proptest::strategy::Strategy<
-    Value = (
-        usize,
-        usize,
-        Vec<bool>,
-        Vec<bool>,
-        usize,
-        usize,
-        usize,
-        usize,
-        u64,
-    ),
-> {
-    (3usize..6, 3usize..6).prop_flat_map(|(h, w)| {
+/// A random test case: grid height and width, free-cell and plot masks, the seed cell, a heading
+/// index, p, the slack and a data seed.
+type Case = (
+    usize,
+    usize,
+    Vec<bool>,
+    Vec<bool>,
+    usize,
+    usize,
+    usize,
+    usize,
+    u64,
+);
+
+/// Random cases on grids with sides drawn from `sides`, cells free with probability `free` and
+/// plots with probability `plot`.
+fn random_case<S>(
+    sides: Range<usize>,
+    free: f64,
+    plot: f64,
+    seeds: Range<usize>,
+    ps: Range<usize>,
+    slacks: S,
+) -> impl proptest::strategy::Strategy<Value = Case>
+where
+    S: proptest::strategy::Strategy<Value = usize> + Clone,
+{
+    (sides.clone(), sides).prop_flat_map(move |(h, w)| {
         (
             Just(h),
             Just(w),
-            proptest::collection::vec(proptest::bool::weighted(0.75), h * w),
-            proptest::collection::vec(proptest::bool::weighted(0.8), h * w),
-            0usize..36,
+            proptest::collection::vec(proptest::bool::weighted(free), h * w),
+            proptest::collection::vec(proptest::bool::weighted(plot), h * w),
+            seeds.clone(),
             0usize..4,
-            1usize..4,
-            prop_oneof![Just(0usize), Just(2), Just(5)],
+            ps.clone(),
+            slacks.clone(),
             any::<u64>(),
         )
     })
+}
+
+fn case() -> impl proptest::strategy::Strategy<Value = Case> {
+    random_case(
+        3..6,
+        0.75,
+        0.8,
+        0..36,
+        1..4,
+        prop_oneof![Just(0usize), Just(2), Just(5)],
+    )
 }
 
 proptest! {
@@ -438,32 +464,8 @@ fn brute_force_c_min(field: &Field, pose: Pose, waypoints: &[Cell]) -> Option<us
     None
 }
 
-fn budget_case() -> impl proptest::strategy::Strategy<
-    Value = (
-        usize,
-        usize,
-        Vec<bool>,
-        Vec<bool>,
-        usize,
-        usize,
-        usize,
-        usize,
-        u64,
-    ),
-> {
-    (4usize..8, 4usize..8).prop_flat_map(|(h, w)| {
-        (
-            Just(h),
-            Just(w),
-            proptest::collection::vec(proptest::bool::weighted(0.8), h * w),
-            proptest::collection::vec(proptest::bool::weighted(0.7), h * w),
-            0usize..64,
-            0usize..4,
-            1usize..6,
-            0usize..9,
-            any::<u64>(),
-        )
-    })
+fn budget_case() -> impl proptest::strategy::Strategy<Value = Case> {
+    random_case(4..8, 0.8, 0.7, 0..64, 1..6, 0usize..9)
 }
 
 proptest! {
