@@ -506,22 +506,22 @@ async fn legacy_field_reads_back_after_migrating(url: &str) {
     assert_eq!(still.config_json, got.config_json);
 }
 
-#[tokio::test]
-async fn sqlite_migration_converts_stored_configurations() {
-    use sqlx::sqlite::{SqliteConnectOptions, SqlitePool};
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("legacy.db");
-    let options = SqliteConnectOptions::new()
-        .filename(&path)
-        .create_if_missing(true);
-    let pool = SqlitePool::connect_with(options).await.unwrap();
-    migrator_to_0002(
-        include_str!("../migrations/sqlite/0001_init.sql"),
-        include_str!("../migrations/sqlite/0002_store_probe.sql"),
-    )
-    .run(&pool)
-    .await
-    .unwrap();
+/// Builds a database at release 0002 (from its `init` and `probe` migrations, connecting with
+/// `options`) holding the legacy field, then opens it as a store at `url` and reads it back.
+async fn migration_converts_stored_configurations<DB>(
+    options: <DB::Connection as sqlx::Connection>::Options,
+    url: &str,
+    init: &'static str,
+    probe: &'static str,
+) where
+    DB: sqlx::Database,
+    DB::Connection: sqlx::migrate::Migrate,
+    for<'c> &'c mut DB::Connection: sqlx::Executor<'c, Database = DB>,
+    DB::Arguments: sqlx::IntoArguments<DB>,
+    &'static str: sqlx::Encode<'static, DB> + sqlx::Type<DB>,
+{
+    let pool = sqlx::Pool::<DB>::connect_with(options).await.unwrap();
+    migrator_to_0002(init, probe).run(&pool).await.unwrap();
     sqlx::query(INSERT_LEGACY)
         .bind(LEGACY_CONFIG)
         .bind(LEGACY_GP)
@@ -529,7 +529,23 @@ async fn sqlite_migration_converts_stored_configurations() {
         .await
         .unwrap();
     pool.close().await;
-    legacy_field_reads_back_after_migrating(path.to_str().unwrap()).await;
+    legacy_field_reads_back_after_migrating(url).await;
+}
+
+#[tokio::test]
+async fn sqlite_migration_converts_stored_configurations() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("legacy.db");
+    let options = sqlx::sqlite::SqliteConnectOptions::new()
+        .filename(&path)
+        .create_if_missing(true);
+    migration_converts_stored_configurations::<sqlx::Sqlite>(
+        options,
+        path.to_str().unwrap(),
+        include_str!("../migrations/sqlite/0001_init.sql"),
+        include_str!("../migrations/sqlite/0002_store_probe.sql"),
+    )
+    .await;
 }
 
 #[tokio::test]
@@ -538,22 +554,13 @@ async fn postgres_migration_converts_stored_configurations() {
         return;
     };
     db.run(|url| async move {
-        let pool = sqlx::PgPool::connect(&url).await.unwrap();
-        migrator_to_0002(
+        migration_converts_stored_configurations::<sqlx::Postgres>(
+            url.parse().unwrap(),
+            &url,
             include_str!("../migrations/postgres/0001_init.sql"),
             include_str!("../migrations/postgres/0002_store_probe.sql"),
         )
-        .run(&pool)
-        .await
-        .unwrap();
-        sqlx::query(INSERT_LEGACY)
-            .bind(LEGACY_CONFIG)
-            .bind(LEGACY_GP)
-            .execute(&pool)
-            .await
-            .unwrap();
-        pool.close().await;
-        legacy_field_reads_back_after_migrating(&url).await;
+        .await;
     })
     .await;
 }
