@@ -120,14 +120,7 @@ pub fn distances_to_enter(layout: &FieldLayout, target: Cell) -> StateDistances 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::field::LayoutSpec;
-
-    fn grid(rows: &[&str]) -> FieldLayout {
-        FieldLayout::from_spec(&LayoutSpec::Grid(
-            rows.iter().map(|s| s.to_string()).collect(),
-        ))
-        .unwrap()
-    }
+    use crate::field::tests::grid;
 
     #[test]
     fn corridor_forbids_reversal() {

@@ -174,7 +174,8 @@ fn check_connected(
 mod tests {
     use super::*;
 
-    fn grid(rows: &[&str]) -> FieldLayout {
+    /// The layout of a `Grid` spec with these rows (the field tests' shorthand).
+    pub(super) fn grid(rows: &[&str]) -> FieldLayout {
         FieldLayout::from_spec(&LayoutSpec::Grid(
             rows.iter().map(|s| s.to_string()).collect(),
         ))
