@@ -230,6 +230,16 @@ pub struct Reading {
 }
 
 impl Reading {
+    /// A reading of `plot` with the field's default noise for its kind (`std: None`).
+    pub fn new(plot: usize, kind: MeasurementKind, value: f64) -> Reading {
+        Reading {
+            plot,
+            kind,
+            value,
+            std: None,
+        }
+    }
+
     /// The reading's variance, falling back on the noise model.
     pub fn variance(&self, noise: &NoiseModel) -> f64 {
         let s = self.std.unwrap_or_else(|| noise.std(self.kind));
@@ -388,15 +398,6 @@ mod tests {
         mobile_std: 2.5,
     };
 
-    fn reading(plot: usize, kind: MeasurementKind, value: f64) -> Reading {
-        Reading {
-            plot,
-            kind,
-            value,
-            std: None,
-        }
-    }
-
     #[test]
     fn a_kind_has_one_spelling_in_text_and_json() {
         for kind in [MeasurementKind::Static, MeasurementKind::Mobile] {
@@ -415,8 +416,8 @@ mod tests {
     #[test]
     fn one_static_plus_one_mobile_is_the_papers_formula_in_both_modes() {
         let rs = [
-            reading(3, MeasurementKind::Static, 10.0),
-            reading(3, MeasurementKind::Mobile, 14.0),
+            Reading::new(3, MeasurementKind::Static, 10.0),
+            Reading::new(3, MeasurementKind::Mobile, 14.0),
         ];
         let (ss2, sm2) = (0.25, 6.25);
         let y = (sm2 * 10.0 + ss2 * 14.0) / (ss2 + sm2);
@@ -433,10 +434,10 @@ mod tests {
     #[test]
     fn repeats_shrink_in_precision_mode_but_not_in_paper_mode() {
         let rs = [
-            reading(0, MeasurementKind::Mobile, 1.0),
-            reading(0, MeasurementKind::Mobile, 3.0),
-            reading(0, MeasurementKind::Mobile, 5.0),
-            reading(1, MeasurementKind::Static, 7.0),
+            Reading::new(0, MeasurementKind::Mobile, 1.0),
+            Reading::new(0, MeasurementKind::Mobile, 3.0),
+            Reading::new(0, MeasurementKind::Mobile, 5.0),
+            Reading::new(1, MeasurementKind::Static, 7.0),
         ];
         let p = fuse_measurements(&rs, &NOISE, FusionMode::Precision);
         assert_eq!(p.len(), 2);
@@ -458,7 +459,7 @@ mod tests {
                 value: 4.0,
                 std: Some(1.0),
             },
-            reading(2, MeasurementKind::Static, f64::NAN),
+            Reading::new(2, MeasurementKind::Static, f64::NAN),
             Reading {
                 plot: 5,
                 kind: MeasurementKind::Static,

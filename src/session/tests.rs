@@ -48,15 +48,6 @@ fn config(with_gp: bool) -> FieldConfig {
     }
 }
 
-fn reading(plot: usize, kind: MeasurementKind, value: f64) -> Reading {
-    Reading {
-        plot,
-        kind,
-        value,
-        std: None,
-    }
-}
-
 fn truth(plot: usize) -> f64 {
     50.0 + 5.0 * ((plot % 6) as f64).sin() + (plot / 6) as f64
 }
@@ -65,14 +56,14 @@ fn truth(plot: usize) -> f64 {
 fn incremental_updates_match_a_rebuilt_gp() {
     let mut s = FieldSession::new(config(true)).unwrap();
     s.apply_readings(&[
-        reading(0, MeasurementKind::Static, truth(0)),
-        reading(7, MeasurementKind::Mobile, truth(7) + 1.0),
+        Reading::new(0, MeasurementKind::Static, truth(0)),
+        Reading::new(7, MeasurementKind::Mobile, truth(7) + 1.0),
     ])
     .unwrap();
     // plot 7 read again (update), plot 3 new (append)
     s.apply_readings(&[
-        reading(7, MeasurementKind::Static, truth(7)),
-        reading(3, MeasurementKind::Mobile, truth(3) - 0.5),
+        Reading::new(7, MeasurementKind::Static, truth(7)),
+        Reading::new(3, MeasurementKind::Mobile, truth(3) - 0.5),
     ])
     .unwrap();
     let all: Vec<usize> = (0..s.plot_count()).collect();
@@ -93,12 +84,12 @@ fn incremental_updates_match_a_rebuilt_gp() {
 #[test]
 fn a_bad_batch_changes_nothing() {
     let mut s = FieldSession::new(config(true)).unwrap();
-    s.apply_readings(&[reading(1, MeasurementKind::Static, 40.0)])
+    s.apply_readings(&[Reading::new(1, MeasurementKind::Static, 40.0)])
         .unwrap();
     let before = s.predict(&[1, 2], &WorkBudget::unlimited()).unwrap();
     let bad = [
-        reading(2, MeasurementKind::Static, 41.0),
-        reading(3, MeasurementKind::Mobile, f64::NAN),
+        Reading::new(2, MeasurementKind::Static, 41.0),
+        Reading::new(3, MeasurementKind::Mobile, f64::NAN),
     ];
     let err = s.apply_readings(&bad).unwrap_err();
     assert!(
@@ -118,7 +109,7 @@ fn a_bad_batch_changes_nothing() {
         s.predict(&[1, 2], &WorkBudget::unlimited()).unwrap(),
         before
     );
-    let unknown = [reading(99, MeasurementKind::Static, 1.0)];
+    let unknown = [Reading::new(99, MeasurementKind::Static, 1.0)];
     let err = s.apply_readings(&unknown).unwrap_err();
     assert!(
         matches!(
@@ -138,7 +129,7 @@ fn holdout_readings_are_kept_but_not_modelled() {
     let mut s = FieldSession::new(config(true)).unwrap();
     let holdout = s.plot_index("c2r6").unwrap();
     assert_eq!(s.holdout_plots(), vec![holdout]);
-    s.apply_readings(&[reading(holdout, MeasurementKind::Static, 99.0)])
+    s.apply_readings(&[Reading::new(holdout, MeasurementKind::Static, 99.0)])
         .unwrap();
     assert_eq!(s.readings().len(), 1);
     assert!(s.fused(holdout).is_none());
@@ -153,7 +144,7 @@ fn an_unfitted_field_says_so() {
         Err(SessionError::NotFitted)
     ));
     let readings: Vec<Reading> = (0..12)
-        .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+        .map(|p| Reading::new(p, MeasurementKind::Static, truth(p)))
         .collect();
     s.apply_readings(&readings).unwrap();
     let fit = s
@@ -169,7 +160,7 @@ fn an_unfitted_field_says_so() {
 #[test]
 fn plans_from_the_top_left_alley() {
     let mut s = FieldSession::new(config(true)).unwrap();
-    s.apply_readings(&[reading(0, MeasurementKind::Static, truth(0))])
+    s.apply_readings(&[Reading::new(0, MeasurementKind::Static, truth(0))])
         .unwrap();
     let plan = s
         .plan(
@@ -299,7 +290,7 @@ fn the_stored_configuration_reads_back_in_both_formats() {
 fn a_spent_budget_stops_fit_plan_and_predict() {
     let mut s = FieldSession::new(config(true)).unwrap();
     let readings: Vec<Reading> = (0..12)
-        .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+        .map(|p| Reading::new(p, MeasurementKind::Static, truth(p)))
         .collect();
     s.apply_readings(&readings).unwrap();
     assert_eq!(s.observation_count(), 12);
@@ -339,7 +330,7 @@ fn estimates_grow_with_the_work() {
     let small = s.plan_bytes(&request(1));
     assert!(s.plan_bytes(&request(4)) > small);
     let readings: Vec<Reading> = (0..12)
-        .map(|p| reading(p, MeasurementKind::Static, truth(p)))
+        .map(|p| Reading::new(p, MeasurementKind::Static, truth(p)))
         .collect();
     s.apply_readings(&readings).unwrap();
     assert_eq!(s.fit_bytes(), 12 * 12 * 32);
@@ -377,8 +368,8 @@ fn the_edges_of_the_accepted_ranges_stay_computable() {
         cfg.plots[1].features = cfg.plots[0].features.clone();
         let mut s = FieldSession::new(cfg).unwrap();
         let readings: Vec<Reading> = (0..6)
-            .map(|p| reading(p, MeasurementKind::Static, truth(p)))
-            .chain([reading(1, MeasurementKind::Mobile, truth(1) + 1.0)])
+            .map(|p| Reading::new(p, MeasurementKind::Static, truth(p)))
+            .chain([Reading::new(1, MeasurementKind::Mobile, truth(1) + 1.0)])
             .collect();
         s.apply_readings(&readings).unwrap();
         let all: Vec<usize> = (0..s.plot_count()).collect();
