@@ -33,15 +33,20 @@ where
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
         require_json_content_type(req.headers())?;
-        let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
-            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::payload_too_large()
-            } else {
-                ApiError::malformed(format!("could not read the body: {rejection}"))
-            }
-        })?;
+        let bytes = read_body(req, state).await?;
         parse_object_off_workers(bytes).await.map(ApiJson)
     }
+}
+
+/// The whole request body: 413 when it exceeds the body limit, 400 when it cannot be read.
+async fn read_body<S: Send + Sync>(req: Request, state: &S) -> Result<Bytes, ApiError> {
+    Bytes::from_request(req, state).await.map_err(|rejection| {
+        if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::payload_too_large()
+        } else {
+            ApiError::malformed(format!("could not read the body: {rejection}"))
+        }
+    })
 }
 
 /// Bodies above this many bytes are parsed on a blocking thread, not on an async worker.
@@ -76,13 +81,7 @@ where
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
         let has_content_type = req.headers().contains_key(header::CONTENT_TYPE);
         let headers = req.headers().clone();
-        let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
-            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::payload_too_large()
-            } else {
-                ApiError::malformed(format!("could not read the body: {rejection}"))
-            }
-        })?;
+        let bytes = read_body(req, state).await?;
         if bytes.iter().all(u8::is_ascii_whitespace) {
             return Ok(OptionalJson(T::default()));
         }
