@@ -7,6 +7,7 @@
 mod helpers;
 
 mod bounds;
+mod browser;
 mod contract;
 mod durability;
 mod errors;

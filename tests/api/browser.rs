@@ -9,18 +9,19 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use phenoplan::http::{AppState, Limits};
+use phenoplan::http::Limits;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
-use tokio::sync::oneshot;
 
-/// The app served in this process on 127.0.0.1:0, on a fresh SQLite file.
+use crate::helpers::{TestApp, plot_id, rows_ranges_field};
+
+/// The app served in this process on 127.0.0.1:0 ([`TestApp`]), on a fresh SQLite file, with a
+/// client of its own (long timeout, optional bearer token).
 struct App {
     base: String,
     client: reqwest::Client,
     token: Option<String>,
-    shutdown: Option<oneshot::Sender<()>>,
-    task: Option<tokio::task::JoinHandle<()>>,
+    server: TestApp,
     _dir: tempfile::TempDir,
 }
 
@@ -28,43 +29,22 @@ impl App {
     async fn spawn(token: Option<&str>) -> App {
         let dir = tempfile::tempdir().expect("temp dir");
         let database = format!("sqlite://{}", dir.path().join("live.db").display());
-        let store = phenoplan::store::open(&database)
-            .await
-            .expect("open the store");
-        let state = AppState::new(store, Limits::default(), token.map(str::to_string));
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-            .await
-            .expect("bind 127.0.0.1:0");
-        let addr = listener.local_addr().expect("local addr");
-        let (tx, rx) = oneshot::channel::<()>();
-        let task = tokio::spawn(async move {
-            phenoplan::http::run(listener, state, async {
-                let _ = rx.await;
-            })
-            .await
-            .expect("server runs");
-        });
+        let server = TestApp::spawn_with(&database, Limits::default(), token).await;
         App {
-            base: format!("http://{addr}"),
+            base: server.api().base,
             client: reqwest::Client::builder()
                 .timeout(Duration::from_secs(120))
                 .no_proxy()
                 .build()
                 .expect("client"),
             token: token.map(str::to_string),
-            shutdown: Some(tx),
-            task: Some(task),
+            server,
             _dir: dir,
         }
     }
 
-    async fn stop(mut self) {
-        if let Some(tx) = self.shutdown.take() {
-            let _ = tx.send(());
-        }
-        if let Some(task) = self.task.take() {
-            task.await.expect("server task");
-        }
+    async fn stop(self) {
+        self.server.stop().await;
     }
 
     fn get(&self, path: &str) -> reqwest::RequestBuilder {
@@ -405,24 +385,16 @@ async fn browser_fields_list_links_each_field_page() {
 
 // ------------------------------------------------------------------------- HTTP, no browser
 
-/// A rows_ranges field of `columns x ranges` plots with hyperparameters (alley every 10).
+/// A rows_ranges field of `columns x ranges` plots (alley every 10, every 50th plot held out)
+/// with a unit and hyperparameters.
 fn big_field(columns: usize, ranges: usize) -> Value {
-    let mut plots = Vec::with_capacity(columns * ranges);
-    for c in 0..columns {
-        for r in 1..=ranges {
-            plots.push(
-                json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64], "holdout": (c * ranges + r).is_multiple_of(50)}),
-            );
-        }
-    }
-    json!({
-        "name": "large", "unit": "cm",
-        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": 10}},
-        "features": ["column", "range"], "plots": plots,
-        "noise": {"static_std": 0.5, "mobile_std": 2.5},
-        "gp": {"outputscale": 25.0, "lengthscales": [8.0, 12.0], "nugget": 0.01, "mean": "data"},
-    })
+    let mut field = rows_ranges_field("large", columns, ranges, 10, |c, r| {
+        (c * ranges + r).is_multiple_of(50)
+    });
+    field["unit"] = json!("cm");
+    field["gp"] =
+        json!({"outputscale": 25.0, "lengthscales": [8.0, 12.0], "nugget": 0.01, "mean": "data"});
+    field
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -439,7 +411,7 @@ async fn live_page_of_a_20000_plot_field_stays_under_a_megabyte() {
             } else {
                 "mobile"
             };
-            readings.push(json!({"measurement_id": format!("m-{c}-{r}"), "plot_id": format!("{c}-{r}"),
+            readings.push(json!({"measurement_id": format!("m-{c}-{r}"), "plot_id": plot_id(c, r),
                 "kind": kind, "value": 50.0 + (c as f64 / 9.0).sin() * 4.0 + (r as f64 / 17.0).cos() * 3.0}));
         }
     }
