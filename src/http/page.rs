@@ -40,6 +40,15 @@ use super::state::AppState;
 
 const INDEX_HTML: &str = include_str!("page/index.html");
 const FIELD_HTML: &str = include_str!("page/field.html");
+/// The `<head>` both pages share (`{{HEAD}}` in each), with their `{{TITLE}}`.
+const HEAD_HTML: &str = include_str!("page/head.html");
+
+/// `page` (one of the templates above) with its shared head and asset version filled in.
+fn page_html(page: &str, title: &str) -> String {
+    page.replace("{{HEAD}}", HEAD_HTML.trim_end())
+        .replace("{{TITLE}}", title)
+        .replace("{{ASSET_VERSION}}", asset_version())
+}
 const LIVE_JS: &str = include_str!("page/live.js");
 const LIVE_CSS: &str = include_str!("page/live.css");
 const FAVICON_SVG: &str = include_str!("page/favicon.svg");
@@ -247,7 +256,7 @@ fn escape_html(text: &str) -> String {
 
 /// `GET /`: the list of fields (filled in by the script).
 async fn index_page() -> Response {
-    html(INDEX_HTML.replace("{{ASSET_VERSION}}", asset_version()))
+    html(page_html(INDEX_HTML, "phenoplan: fields"))
 }
 
 /// `GET /fields/{id}`: the live page of one field. Without a token configured an unknown field
@@ -262,9 +271,7 @@ async fn field_page(
         return Err(unknown_field(&id));
     }
     Ok(html(
-        FIELD_HTML
-            .replace("{{ASSET_VERSION}}", asset_version())
-            .replace("{{FIELD_ID}}", &escape_html(&id)),
+        page_html(FIELD_HTML, "phenoplan: field").replace("{{FIELD_ID}}", &escape_html(&id)),
     ))
 }
 
@@ -540,6 +547,14 @@ mod tests {
         assert_eq!(escape_html("<a\"'&>"), "&lt;a&quot;&#39;&amp;&gt;");
         assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
         assert_eq!(asset_version().len(), 16);
-        assert!(FIELD_HTML.contains("{{FIELD_ID}}") && FIELD_HTML.contains("{{ASSET_VERSION}}"));
+        assert!(FIELD_HTML.contains("{{FIELD_ID}}") && HEAD_HTML.contains("{{ASSET_VERSION}}"));
+        let index = page_html(INDEX_HTML, "phenoplan: fields");
+        assert!(
+            index.starts_with("<!doctype html>") && !index.contains("{{"),
+            "{index}"
+        );
+        assert!(index.contains("<title>phenoplan: fields</title>"));
+        let field = page_html(FIELD_HTML, "phenoplan: field");
+        assert!(!field.contains("{{HEAD}}") && !field.contains("{{TITLE}}"));
     }
 }
