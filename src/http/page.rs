@@ -42,10 +42,13 @@ const INDEX_HTML: &str = include_str!("page/index.html");
 const FIELD_HTML: &str = include_str!("page/field.html");
 /// The `<head>` both pages share (`{{HEAD}}` in each), with their `{{TITLE}}`.
 const HEAD_HTML: &str = include_str!("page/head.html");
+/// The token form both pages show when the server asks for one (`{{LOGIN}}` in each).
+const LOGIN_HTML: &str = include_str!("page/login.html");
 
 /// `page` (one of the templates above) with its shared head and asset version filled in.
 fn page_html(page: &str, title: &str) -> String {
     page.replace("{{HEAD}}", HEAD_HTML.trim_end())
+        .replace("{{LOGIN}}", LOGIN_HTML.trim_end())
         .replace("{{TITLE}}", title)
         .replace("{{ASSET_VERSION}}", asset_version())
 }
@@ -556,5 +559,6 @@ mod tests {
         assert!(index.contains("<title>phenoplan: fields</title>"));
         let field = page_html(FIELD_HTML, "phenoplan: field");
         assert!(!field.contains("{{HEAD}}") && !field.contains("{{TITLE}}"));
+        assert!(index.contains(r#"<form id="login""#) && field.contains(r#"<form id="login""#));
     }
 }
