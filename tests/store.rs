@@ -123,7 +123,7 @@ async fn append_is_idempotent(url: String) {
     let ids: Vec<_> = first
         .accepted
         .iter()
-        .map(|m| m.measurement_id.as_str())
+        .map(|m| m.reading.measurement_id.as_str())
         .collect();
     assert_eq!(ids, ["a", "b"]);
     assert!(first.accepted.iter().all(|m| m.version == 1));
@@ -141,7 +141,7 @@ async fn append_is_idempotent(url: String) {
         .unwrap();
     assert_eq!((second.version, second.duplicates), (2, 1));
     assert_eq!(second.accepted.len(), 1);
-    assert_eq!(second.accepted[0].measurement_id, "c");
+    assert_eq!(second.accepted[0].reading.measurement_id, "c");
 
     let replay = store
         .append_measurements("f", vec![full.clone()])
@@ -167,14 +167,18 @@ async fn append_is_idempotent(url: String) {
         "page returns exactly what append returned"
     );
     assert_eq!(
-        (a.std, a.robot_id.as_deref(), a.measured_at.as_deref()),
+        (
+            a.reading.std,
+            a.reading.robot_id.as_deref(),
+            a.reading.measured_at.as_deref()
+        ),
         (Some(0.5), Some("robot-7"), Some("2026-05-01T10:00:00Z"))
     );
     assert_eq!(
-        stored[1].value, -3.5,
+        stored[1].reading.value, -3.5,
         "the first 'b' wins, the repeat is ignored"
     );
-    assert_eq!(stored[1].std, None);
+    assert_eq!(stored[1].reading.std, None);
     let field = store.get_field("f").await.unwrap().unwrap();
     assert_eq!((field.version, field.measurement_count), (2, 3));
 
@@ -204,8 +208,9 @@ async fn large_batches_are_chunked(url: String) {
     let value = |id: &str| {
         stored
             .iter()
-            .find(|m| m.measurement_id == id)
+            .find(|m| m.reading.measurement_id == id)
             .unwrap()
+            .reading
             .value
     };
     assert_eq!(value("m3"), 3.0, "the first occurrence wins");
@@ -406,7 +411,10 @@ async fn concurrent_appends_are_gapless(url: String) {
 
     let stored = first.measurements("f", 0, 1000).await.unwrap();
     assert_eq!(stored.len(), 200);
-    let ids: HashSet<_> = stored.iter().map(|m| m.measurement_id.clone()).collect();
+    let ids: HashSet<_> = stored
+        .iter()
+        .map(|m| m.reading.measurement_id.clone())
+        .collect();
     assert_eq!(ids.len(), 200, "no reading duplicated");
     assert!(
         stored.windows(2).all(|w| w[0].version <= w[1].version),

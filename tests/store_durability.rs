@@ -117,7 +117,10 @@ async fn sqlite_acknowledged_writes_survive_kill_9() {
 
     let store = connect(&path_str).await;
     let stored = store.measurements("f", 0, 1_000_000).await.unwrap();
-    let ids: HashSet<_> = stored.iter().map(|m| m.measurement_id.as_str()).collect();
+    let ids: HashSet<_> = stored
+        .iter()
+        .map(|m| m.reading.measurement_id.as_str())
+        .collect();
     for (n, version) in &acked {
         for i in 0..50 {
             assert!(

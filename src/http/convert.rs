@@ -200,12 +200,12 @@ pub fn kind_body(kind: MeasurementKind) -> KindBody {
 /// A stored reading as the session's `Reading`; `None` for a plot the field does not have
 /// (cannot happen for readings ingested through this server, which validates plot ids).
 pub fn reading(meta: &FieldMeta, m: &StoredMeasurement) -> Option<Reading> {
-    let plot = meta.plot_index(&m.plot_id)?;
+    let r = &m.reading;
     Some(Reading {
-        plot,
-        kind: m.kind,
-        value: m.value,
-        std: m.std,
+        plot: meta.plot_index(&r.plot_id)?,
+        kind: r.kind,
+        value: r.value,
+        std: r.std,
     })
 }
 

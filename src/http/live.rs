@@ -238,7 +238,7 @@ fn apply_update(
         .filter_map(|m| {
             let r = convert::reading(meta, m);
             if r.is_none() {
-                tracing::warn!(field = %meta.id, seq = m.seq, plot = %m.plot_id, "skipping a stored reading of an unknown plot");
+                tracing::warn!(field = %meta.id, seq = m.seq, plot = %m.reading.plot_id, "skipping a stored reading of an unknown plot");
             }
             r
         })

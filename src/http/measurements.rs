@@ -155,15 +155,16 @@ pub async fn list_measurements(
 }
 
 fn stored_to_body(m: StoredMeasurement) -> StoredMeasurementBody {
+    let r = m.reading;
     StoredMeasurementBody {
         seq: m.seq,
-        measurement_id: m.measurement_id,
-        plot_id: m.plot_id,
-        kind: convert::kind_body(m.kind),
-        value: m.value,
-        std: m.std,
-        robot_id: m.robot_id,
-        measured_at: m.measured_at,
+        measurement_id: r.measurement_id,
+        plot_id: r.plot_id,
+        kind: convert::kind_body(r.kind),
+        value: r.value,
+        std: r.std,
+        robot_id: r.robot_id,
+        measured_at: r.measured_at,
         received_at: m.received_at,
         version: m.version,
     }

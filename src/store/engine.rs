@@ -388,15 +388,17 @@ where
         Ok(StoredMeasurement {
             seq: r.try_get("seq")?,
             version: r.try_get("version")?,
-            measurement_id: r.try_get("measurement_id")?,
-            plot_id: r.try_get("plot_id")?,
-            kind: kind
-                .parse()
-                .map_err(|e| StoreError::Database(sqlx::Error::Decode(Box::new(e))))?,
-            value: r.try_get("value")?,
-            std: r.try_get("std")?,
-            robot_id: r.try_get("robot_id")?,
-            measured_at: r.try_get("measured_at")?,
+            reading: NewMeasurement {
+                measurement_id: r.try_get("measurement_id")?,
+                plot_id: r.try_get("plot_id")?,
+                kind: kind
+                    .parse()
+                    .map_err(|e| StoreError::Database(sqlx::Error::Decode(Box::new(e))))?,
+                value: r.try_get("value")?,
+                std: r.try_get("std")?,
+                robot_id: r.try_get("robot_id")?,
+                measured_at: r.try_get("measured_at")?,
+            },
             received_at: r.try_get("received_at")?,
         })
     }

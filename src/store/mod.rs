@@ -206,20 +206,9 @@ pub struct StoredMeasurement {
     pub seq: i64,
     /// The field version the batch holding this reading produced.
     pub version: i64,
-    /// See [`NewMeasurement::measurement_id`].
-    pub measurement_id: String,
-    /// See [`NewMeasurement::plot_id`].
-    pub plot_id: String,
-    /// See [`NewMeasurement::kind`].
-    pub kind: MeasurementKind,
-    /// See [`NewMeasurement::value`].
-    pub value: f64,
-    /// See [`NewMeasurement::std`].
-    pub std: Option<f64>,
-    /// See [`NewMeasurement::robot_id`].
-    pub robot_id: Option<String>,
-    /// See [`NewMeasurement::measured_at`].
-    pub measured_at: Option<String>,
+    /// The reading as it was appended.
+    #[serde(flatten)]
+    pub reading: NewMeasurement,
     /// Server timestamp (RFC 3339 UTC).
     pub received_at: String,
 }
@@ -448,13 +437,7 @@ fn split_outcome(
             Some((seq, received_at)) => accepted.push(StoredMeasurement {
                 seq,
                 version,
-                measurement_id: m.measurement_id,
-                plot_id: m.plot_id,
-                kind: m.kind,
-                value: m.value,
-                std: m.std,
-                robot_id: m.robot_id,
-                measured_at: m.measured_at,
+                reading: m,
                 received_at,
             }),
             None => duplicates += 1,
