@@ -6,6 +6,9 @@
 //! Target (issue 18): under 1 s on the server and under 1 MB per map at 20,000 plots.
 //!   cargo bench --bench map
 
+#[path = "../tests/common/fields.rs"]
+mod fields;
+
 use std::time::{Duration, Instant};
 
 use axum::body::Body;
@@ -41,22 +44,16 @@ async fn call(
 }
 
 fn big_field(columns: usize, ranges: usize) -> Value {
-    let mut plots = Vec::with_capacity(columns * ranges);
-    for c in 0..columns {
-        for r in 1..=ranges {
-            plots.push(
-                json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64], "holdout": (c * ranges + r).is_multiple_of(50)}),
-            );
-        }
-    }
-    json!({
-        "name": "large", "unit": "cm",
-        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": 10}},
-        "features": ["column", "range"], "plots": plots,
-        "noise": {"static_std": 0.5, "mobile_std": 2.5},
-        "gp": {"outputscale": 25.0, "lengthscales": [8.0, 12.0], "nugget": 0.01, "mean": "data"},
-    })
+    let mut body = fields::rows_ranges_body(
+        "large",
+        (columns, ranges, 10),
+        |c, r| format!("{c}-{r}"),
+        |c, r| (c * ranges + r).is_multiple_of(50),
+    );
+    body["gp"] =
+        json!({"outputscale": 25.0, "lengthscales": [8.0, 12.0], "nugget": 0.01, "mean": "data"});
+    body["unit"] = json!("cm");
+    body
 }
 
 fn readings(columns: &[usize], ranges: usize) -> Value {

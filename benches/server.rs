@@ -7,6 +7,9 @@
 //!
 //!   cargo bench --bench server
 
+#[path = "../tests/common/fields.rs"]
+mod fields;
+
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -17,23 +20,15 @@ const PLOT_COLUMNS: usize = 15;
 const RANGES: usize = 25;
 
 fn field_body() -> Value {
-    let mut plots = Vec::new();
-    for c in 0..PLOT_COLUMNS {
-        for r in 1..=RANGES {
-            plots.push(
-                json!({"id": format!("{c}-{r}"), "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64], "holdout": (c * RANGES + r).is_multiple_of(9)}),
-            );
-        }
-    }
-    json!({
-        "name": "bench (paper-sized: 15 x 25, alley every 5)",
-        "layout": {"rows_ranges": {"plot_columns": PLOT_COLUMNS, "ranges": RANGES, "alley_every": 5}},
-        "features": ["column", "range"],
-        "plots": plots,
-        "noise": {"static_std": 0.5, "mobile_std": 2.5},
-        "gp": {"outputscale": 9.0, "lengthscales": [3.0, 4.0], "nugget": 0.01, "mean": "data"},
-    })
+    let mut body = fields::rows_ranges_body(
+        "bench (paper-sized: 15 x 25, alley every 5)",
+        (PLOT_COLUMNS, RANGES, 5),
+        |c, r| format!("{c}-{r}"),
+        |c, r| (c * RANGES + r).is_multiple_of(9),
+    );
+    body["gp"] =
+        json!({"outputscale": 9.0, "lengthscales": [3.0, 4.0], "nugget": 0.01, "mean": "data"});
+    body
 }
 
 fn truth(c: usize, r: usize) -> f64 {

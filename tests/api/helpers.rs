@@ -17,6 +17,8 @@ use reqwest::{Response, StatusCode};
 use serde_json::{Value, json};
 use tokio::sync::oneshot;
 
+#[path = "../common/fields.rs"]
+mod fields;
 #[path = "../common/pg.rs"]
 mod pg;
 
@@ -643,24 +645,7 @@ pub fn rows_ranges_field(
     alley_every: usize,
     holdout: impl Fn(usize, usize) -> bool,
 ) -> Value {
-    let mut plots = Vec::new();
-    for c in 0..columns {
-        for r in 1..=ranges {
-            plots.push(json!({
-                "id": plot_id(c, r),
-                "position": {"column": c, "range": r},
-                "features": [c as f64, r as f64],
-                "holdout": holdout(c, r),
-            }));
-        }
-    }
-    json!({
-        "name": name,
-        "layout": {"rows_ranges": {"plot_columns": columns, "ranges": ranges, "alley_every": alley_every}},
-        "features": ["column", "range"],
-        "plots": plots,
-        "noise": {"static_std": 0.5, "mobile_std": 2.5},
-    })
+    fields::rows_ranges_body(name, (columns, ranges, alley_every), plot_id, holdout)
 }
 
 /// Hyperparameters for fields over [column, range] (with the data mean when `data_mean`).
