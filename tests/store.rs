@@ -10,7 +10,7 @@ mod pg;
 use std::collections::HashSet;
 use std::sync::Arc;
 
-use fixtures::{connect, new_field, reading};
+use fixtures::{connect, new_field, plan, reading};
 use phenoplan::session::FieldConfig;
 use phenoplan::store::{NewMeasurement, Store, StoreError};
 
@@ -76,10 +76,7 @@ async fn create_list_get_delete(url: String) {
         .await
         .unwrap();
     store.save_fit("alpha", "{}".into(), -1.0).await.unwrap();
-    store
-        .save_plan("alpha", 2, "{}".into(), "{}".into())
-        .await
-        .unwrap();
+    store.save_plan("alpha", plan(2, "{}", "{}")).await.unwrap();
     assert!(store.delete_field("alpha").await.unwrap());
     assert!(!store.delete_field("alpha").await.unwrap());
     assert_eq!(store.get_field("alpha").await.unwrap(), None);
@@ -347,11 +344,11 @@ async fn fits_and_plans(url: String) {
 
     assert_eq!(store.last_plan("f").await.unwrap(), None);
     let p1 = store
-        .save_plan("f", 3, r#"{"p":4}"#.into(), r#"{"path":[]}"#.into())
+        .save_plan("f", plan(3, r#"{"p":4}"#, r#"{"path":[]}"#))
         .await
         .unwrap();
     let p2 = store
-        .save_plan("f", 3, r#"{"p":2}"#.into(), r#"{"path":[[0,0]]}"#.into())
+        .save_plan("f", plan(3, r#"{"p":2}"#, r#"{"path":[[0,0]]}"#))
         .await
         .unwrap();
     assert!(p2 > p1);
@@ -371,7 +368,7 @@ async fn fits_and_plans(url: String) {
     );
     assert_eq!(store.get_field("f").await.unwrap().unwrap().plan_count, 2);
     assert!(matches!(
-        store.save_plan("ghost", 0, "{}".into(), "{}".into()).await,
+        store.save_plan("ghost", plan(0, "{}", "{}")).await,
         Err(StoreError::NotFound { .. })
     ));
 }

@@ -6,7 +6,7 @@ mod fixtures;
 
 use std::collections::HashSet;
 
-use fixtures::{connect, new_field, reading};
+use fixtures::{connect, new_field, plan, reading};
 
 #[tokio::test]
 async fn sqlite_file_survives_reopen() {
@@ -23,7 +23,7 @@ async fn sqlite_file_survives_reopen() {
             .unwrap();
         store.save_fit("f", "{\"s\":1}".into(), -3.0).await.unwrap();
         store
-            .save_plan("f", 2, "{}".into(), "{\"ok\":true}".into())
+            .save_plan("f", plan(2, "{}", "{\"ok\":true}"))
             .await
             .unwrap();
         out

@@ -18,6 +18,7 @@ use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::field::Pose;
 use crate::plan::PlanRequest;
+use crate::store::NewPlan;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 /// This resource's routes, merged into `/v1` by [`super::router`].
@@ -112,7 +113,14 @@ pub async fn plan(
     let response_json = serde_json::to_string(&response).map_err(ApiError::internal)?;
     response.plan_id = state
         .store
-        .save_plan(&id, version, request_json, response_json)
+        .save_plan(
+            &id,
+            NewPlan {
+                version,
+                request_json,
+                response_json,
+            },
+        )
         .await?;
     tracing::info!(field = %id, plan = response.plan_id, length = response.length, candidates = response.candidates,
         complete = response.complete, elapsed_ms = response.elapsed_ms, "planned");

@@ -16,9 +16,9 @@ use tokio::sync::{Mutex, MutexGuard};
 use super::fault::FullMark;
 use super::sql::{Dialect, Statements};
 use super::{
-    AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, Store, StoreError,
-    StoreFuture, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml, check_paging,
-    field_not_found, generate_id, split_outcome, validate_batch, validate_new_field,
+    AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, NewPlan, Store,
+    StoreError, StoreFuture, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml,
+    check_paging, field_not_found, generate_id, split_outcome, validate_batch, validate_new_field,
 };
 
 /// Bytes the readiness probe writes (enough to need fresh disk pages, not just a page already
@@ -284,26 +284,12 @@ where
         row.as_ref().map(Self::fit_from_row).transpose()
     }
 
-    pub(super) async fn save_plan(
-        &self,
-        field_id: &str,
-        version: i64,
-        request_json: String,
-        response_json: String,
-    ) -> Result<i64, StoreError> {
-        let saved = self
-            .insert_plan(field_id, version, &request_json, &response_json)
-            .await;
+    pub(super) async fn save_plan(&self, field_id: &str, plan: NewPlan) -> Result<i64, StoreError> {
+        let saved = self.insert_plan(field_id, &plan).await;
         self.full.track(saved)
     }
 
-    async fn insert_plan(
-        &self,
-        field_id: &str,
-        version: i64,
-        request_json: &str,
-        response_json: &str,
-    ) -> Result<i64, StoreError> {
+    async fn insert_plan(&self, field_id: &str, plan: &NewPlan) -> Result<i64, StoreError> {
         let _writer = self.writer().await;
         let mut tx = self.begin(self.dialect.begin_write()).await?;
         // The field cannot be deleted under us; other plans need not wait.
@@ -316,9 +302,9 @@ where
         }
         let id: i64 = sqlx::query_scalar(self.sql.insert_plan.as_str())
             .bind(field_id)
-            .bind(version)
-            .bind(request_json)
-            .bind(response_json)
+            .bind(plan.version)
+            .bind(plan.request_json.as_str())
+            .bind(plan.response_json.as_str())
             .fetch_one(&mut *tx)
             .await?;
         tx.commit().await?;
@@ -475,14 +461,8 @@ macro_rules! store_for_backends {
             fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
                 Box::pin(self.last_fit(field_id))
             }
-            fn save_plan<'a>(
-                &'a self,
-                field_id: &'a str,
-                version: i64,
-                request_json: String,
-                response_json: String,
-            ) -> StoreFuture<'a, i64> {
-                Box::pin(self.save_plan(field_id, version, request_json, response_json))
+            fn save_plan<'a>(&'a self, field_id: &'a str, plan: NewPlan) -> StoreFuture<'a, i64> {
+                Box::pin(self.save_plan(field_id, plan))
             }
             fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
                 Box::pin(self.last_plan(field_id))

@@ -240,6 +240,17 @@ pub struct StoredFit {
     pub created_at: String,
 }
 
+/// A plan to save: computed against `version`; request and response JSON owned by the caller.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NewPlan {
+    /// The field version the plan was computed against.
+    pub version: i64,
+    /// The plan request, JSON text owned by the caller.
+    pub request_json: String,
+    /// The plan the service answered, JSON text owned by the caller.
+    pub response_json: String,
+}
+
 /// A saved plan (request and response JSON owned by the caller).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StoredPlan {
@@ -300,13 +311,7 @@ pub trait Store: Send + Sync + 'static {
     /// The most recent fit, if any.
     fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>>;
     /// Record a plan computed against `version` (does not bump the version); returns its id.
-    fn save_plan<'a>(
-        &'a self,
-        field_id: &'a str,
-        version: i64,
-        request_json: String,
-        response_json: String,
-    ) -> StoreFuture<'a, i64>;
+    fn save_plan<'a>(&'a self, field_id: &'a str, plan: NewPlan) -> StoreFuture<'a, i64>;
     /// The most recent plan, if any.
     fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>>;
     /// Readiness: a round trip to the database, and while the last write failed because the

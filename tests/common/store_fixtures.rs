@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use phenoplan::store::{NewField, NewMeasurement, Store, open};
+use phenoplan::store::{NewField, NewMeasurement, NewPlan, Store, open};
 
 pub fn new_field(id: Option<&str>, name: &str) -> NewField {
     NewField {
@@ -26,6 +26,14 @@ pub fn reading(id: &str, plot: &str, kind: &str, value: f64) -> NewMeasurement {
         std: None,
         robot_id: None,
         measured_at: None,
+    }
+}
+
+pub fn plan(version: i64, request_json: &str, response_json: &str) -> NewPlan {
+    NewPlan {
+        version,
+        request_json: request_json.to_owned(),
+        response_json: response_json.to_owned(),
     }
 }
 
