@@ -737,7 +737,33 @@ fn write_vector_cells(
         geo.grid_w(),
         geo.grid_h()
     );
-    // Blocked cells, one rectangle per vertical run.
+    write_blocked_runs(s, input, geo);
+    let counts = input.layer == MapLayer::Samples;
+    for p in &input.plots {
+        let (x, y, w, h) = geo.rect(p.cell);
+        let fill = p
+            .value
+            .map_or_else(|| NO_MODEL_COLOUR.to_string(), |v| colour(t_of(v)));
+        let value = match p.value {
+            None => "no model".to_string(),
+            Some(v) if counts => format!("{v:.0}"),
+            Some(v) => label(v),
+        };
+        let _ = write!(
+            s,
+            r#"<rect x="{x:.1}" y="{y:.1}" width="{w:.1}" height="{h:.1}" fill="{fill}"><title>{} {}: {value}; {} static, {} mobile readings{}</title></rect>"#,
+            escape(&p.id),
+            layer_name,
+            p.static_readings,
+            p.mobile_readings,
+            if p.holdout { "; holdout" } else { "" }
+        );
+        write_plot_markers(s, p, (x, y, w, h));
+    }
+}
+
+/// The blocked cells, one rectangle per vertical run.
+fn write_blocked_runs(s: &mut String, input: &MapInput, geo: &Geometry) {
     for c in 0..input.width {
         let mut r = 0;
         while r < input.height {
@@ -765,67 +791,42 @@ fn write_vector_cells(
             );
         }
     }
-    let counts = input.layer == MapLayer::Samples;
-    for p in &input.plots {
-        let (x, y, w, h) = geo.rect(p.cell);
-        let fill = p
-            .value
-            .map_or_else(|| NO_MODEL_COLOUR.to_string(), |v| colour(t_of(v)));
-        let value = match p.value {
-            None => "no model".to_string(),
-            Some(v) if counts => format!("{v:.0}"),
-            Some(v) => label(v),
-        };
+}
+
+/// A plot's holdout outline and its reading marker (a ring: static readings; a dot: mobile only).
+fn write_plot_markers(s: &mut String, p: &MapPlot, (x, y, w, h): (f64, f64, f64, f64)) {
+    if p.holdout {
+        let i = (w.min(h) * 0.12).max(1.0);
         let _ = write!(
             s,
-            r#"<rect x="{x:.1}" y="{y:.1}" width="{w:.1}" height="{h:.1}" fill="{fill}"><title>{} {}: {value}; {} static, {} mobile readings{}</title></rect>"#,
-            escape(&p.id),
-            layer_name,
-            p.static_readings,
-            p.mobile_readings,
-            if p.holdout { "; holdout" } else { "" }
+            r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="none" stroke="#fff" stroke-width="1.2"/><rect x="{0:.1}" y="{1:.1}" width="{2:.1}" height="{3:.1}" fill="none" stroke="#000" stroke-width="1.2" stroke-dasharray="2,2"/>"##,
+            x + i,
+            y + i,
+            (w - 2.0 * i).max(0.5),
+            (h - 2.0 * i).max(0.5)
         );
-        if p.holdout {
-            let i = (w.min(h) * 0.12).max(1.0);
-            let _ = write!(
-                s,
-                r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="none" stroke="#fff" stroke-width="1.2"/><rect x="{0:.1}" y="{1:.1}" width="{2:.1}" height="{3:.1}" fill="none" stroke="#000" stroke-width="1.2" stroke-dasharray="2,2"/>"##,
-                x + i,
-                y + i,
-                (w - 2.0 * i).max(0.5),
-                (h - 2.0 * i).max(0.5)
-            );
-        }
-        let (cx, cy) = (x + w / 2.0, y + h / 2.0);
-        let size = w.min(h);
-        if p.static_readings > 0 {
-            let r = (size * 0.3).max(2.5);
-            let _ = write!(
-                s,
-                r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="none" stroke="#fff" stroke-width="3.2"/><circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="none" stroke="#000" stroke-width="1.4"/>"##
-            );
-        } else if p.mobile_readings > 0 {
-            let r = (size * 0.13).max(1.6);
-            let _ = write!(
-                s,
-                r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="#fff" stroke="#000" stroke-width="0.9"/>"##
-            );
-        }
+    }
+    let (cx, cy) = (x + w / 2.0, y + h / 2.0);
+    let size = w.min(h);
+    if p.static_readings > 0 {
+        let r = (size * 0.3).max(2.5);
+        let _ = write!(
+            s,
+            r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="none" stroke="#fff" stroke-width="3.2"/><circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="none" stroke="#000" stroke-width="1.4"/>"##
+        );
+    } else if p.mobile_readings > 0 {
+        let r = (size * 0.13).max(1.6);
+        let _ = write!(
+            s,
+            r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="#fff" stroke="#000" stroke-width="0.9"/>"##
+        );
     }
 }
 
 /// Cells as one PNG (one block of pixels per cell), markers in the cell's contrasting colour.
 fn write_raster(s: &mut String, input: &MapInput, geo: &Geometry, t_of: &dyn Fn(f64) -> f64) {
     let px = |v: f64| v.round() as usize;
-    let (w, h) = (px(geo.grid_w()).max(1), px(geo.grid_h()).max(1));
-    let mut image = vec![0u8; w * h * 3];
-    let fill = |image: &mut [u8], x0: usize, y0: usize, x1: usize, y1: usize, rgb: [u8; 3]| {
-        for y in y0..y1.min(h) {
-            for x in x0..x1.min(w) {
-                image[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&rgb);
-            }
-        }
-    };
+    let mut raster = Raster::new(px(geo.grid_w()).max(1), px(geo.grid_h()).max(1));
     let free = parse_hex(FREE_COLOUR);
     let blocked = parse_hex(BLOCKED_COLOUR);
     for r in 0..input.height {
@@ -837,69 +838,86 @@ fn write_raster(s: &mut String, input: &MapInput, geo: &Geometry, t_of: &dyn Fn(
                 .copied()
                 .unwrap_or(false);
             let (x0, y0) = (px(x - geo.left), px(y - geo.top));
-            fill(
-                &mut image,
-                x0,
-                y0,
-                x0 + px(cw),
-                y0 + px(ch),
-                if is_free { free } else { blocked },
-            );
+            let colour = if is_free { free } else { blocked };
+            raster.fill(x0, y0, x0 + px(cw), y0 + px(ch), colour);
         }
     }
     let no_model = parse_hex(NO_MODEL_COLOUR);
     for p in &input.plots {
         let (x, y, cw, ch) = geo.rect(p.cell);
-        let (x0, y0, cw, ch) = (px(x - geo.left), px(y - geo.top), px(cw), px(ch));
+        let cell = (px(x - geo.left), px(y - geo.top), px(cw), px(ch));
         let bg = p.value.map_or(no_model, |v| rgb(t_of(v)));
-        fill(&mut image, x0, y0, x0 + cw, y0 + ch, bg);
-        let mark = contrast(bg);
+        raster.fill(cell.0, cell.1, cell.0 + cell.2, cell.1 + cell.3, bg);
+        raster.plot_marks(p, cell, contrast(bg));
+    }
+    let png = encode_png(raster.w, raster.h, &raster.image);
+    let _ = write!(
+        s,
+        r#"<image x="{:.1}" y="{:.1}" width="{}" height="{}" image-rendering="pixelated" href="data:image/png;base64,"#,
+        geo.left, geo.top, raster.w, raster.h
+    );
+    base64_into(s, &png);
+    s.push_str(r#""/>"#);
+}
+
+/// An RGB image, `w x h` pixels, row by row.
+struct Raster {
+    w: usize,
+    h: usize,
+    image: Vec<u8>,
+}
+
+impl Raster {
+    fn new(w: usize, h: usize) -> Self {
+        Raster {
+            w,
+            h,
+            image: vec![0u8; w * h * 3],
+        }
+    }
+
+    /// Paints the pixels `x0..x1` x `y0..y1` (clipped to the image).
+    fn fill(&mut self, x0: usize, y0: usize, x1: usize, y1: usize, rgb: [u8; 3]) {
+        for y in y0..y1.min(self.h) {
+            for x in x0..x1.min(self.w) {
+                let i = (y * self.w + x) * 3;
+                self.image[i..i + 3].copy_from_slice(&rgb);
+            }
+        }
+    }
+
+    /// A plot's markers in `mark` inside its cell `(x0, y0, cw, ch)`: a square ring (static
+    /// readings), a centre block (mobile only), dotted top and bottom edges (holdout).
+    fn plot_marks(
+        &mut self,
+        p: &MapPlot,
+        (x0, y0, cw, ch): (usize, usize, usize, usize),
+        mark: [u8; 3],
+    ) {
         let side = cw.min(ch);
         if p.static_readings > 0 {
             if side >= 4 {
                 // A square ring one pixel inside the cell.
-                fill(&mut image, x0 + 1, y0 + 1, x0 + cw - 1, y0 + 2, mark);
-                fill(
-                    &mut image,
-                    x0 + 1,
-                    y0 + ch - 2,
-                    x0 + cw - 1,
-                    y0 + ch - 1,
-                    mark,
-                );
-                fill(&mut image, x0 + 1, y0 + 1, x0 + 2, y0 + ch - 1, mark);
-                fill(
-                    &mut image,
-                    x0 + cw - 2,
-                    y0 + 1,
-                    x0 + cw - 1,
-                    y0 + ch - 1,
-                    mark,
-                );
+                self.fill(x0 + 1, y0 + 1, x0 + cw - 1, y0 + 2, mark);
+                self.fill(x0 + 1, y0 + ch - 2, x0 + cw - 1, y0 + ch - 1, mark);
+                self.fill(x0 + 1, y0 + 1, x0 + 2, y0 + ch - 1, mark);
+                self.fill(x0 + cw - 2, y0 + 1, x0 + cw - 1, y0 + ch - 1, mark);
             } else {
-                fill(&mut image, x0, y0, x0 + cw, y0 + ch, mark);
+                self.fill(x0, y0, x0 + cw, y0 + ch, mark);
             }
         } else if p.mobile_readings > 0 {
             let d = (side / 3).max(1);
             let (cx, cy) = (x0 + (cw - d) / 2, y0 + (ch - d) / 2);
-            fill(&mut image, cx, cy, cx + d, cy + d, mark);
+            self.fill(cx, cy, cx + d, cy + d, mark);
         }
         if p.holdout && side >= 3 {
             // Dotted top and bottom edges.
             for x in (x0..x0 + cw).step_by(2) {
-                fill(&mut image, x, y0, x + 1, y0 + 1, mark);
-                fill(&mut image, x, y0 + ch - 1, x + 1, y0 + ch, mark);
+                self.fill(x, y0, x + 1, y0 + 1, mark);
+                self.fill(x, y0 + ch - 1, x + 1, y0 + ch, mark);
             }
         }
     }
-    let png = encode_png(w, h, &image);
-    let _ = write!(
-        s,
-        r#"<image x="{:.1}" y="{:.1}" width="{w}" height="{h}" image-rendering="pixelated" href="data:image/png;base64,"#,
-        geo.left, geo.top
-    );
-    base64_into(s, &png);
-    s.push_str(r#""/>"#);
 }
 
 /// The plan: the path with a white halo, the robot's start and end poses, numbered static plots.
@@ -984,14 +1002,7 @@ fn write_colour_bar(
         top - 8.0,
         escape(heading)
     );
-    let scale = match (input.layer, input.scale, input.fixed_range) {
-        (MapLayer::Samples, _, _) => "scale: 0 to the most readings of a plot",
-        (_, MapScale::Fixed, Some(_)) if input.layer == MapLayer::Std => {
-            "scale: fixed, 0 to the prior std"
-        }
-        (_, MapScale::Fixed, Some(_)) => "scale: fixed, prior mean ± 2 prior std",
-        _ => "scale: auto, this map's range",
-    };
+    let scale = scale_caption(input);
     let _ = write!(
         s,
         r##"<text x="{x}" y="{:.1}" font-size="11" fill="#444">{scale}</text>"##,
@@ -1020,19 +1031,7 @@ fn write_colour_bar(
         );
         return;
     };
-    let ticks: Vec<f64> = if input.layer == MapLayer::Samples {
-        let top = hi.round().max(1.0) as u64;
-        let step = top.div_ceil(4).max(1);
-        (0..=top)
-            .step_by(step as usize)
-            .chain(std::iter::once(top))
-            .collect::<std::collections::BTreeSet<u64>>()
-            .into_iter()
-            .map(|v| v as f64)
-            .collect()
-    } else {
-        (0..=4).map(|k| lo + (hi - lo) * k as f64 / 4.0).collect()
-    };
+    let ticks = colour_bar_ticks(input.layer, lo, hi);
     for v in ticks {
         let t = ((v - lo) / (hi - lo)).clamp(0.0, 1.0);
         let y = bar_y + bar_h * (1.0 - t);
@@ -1056,6 +1055,35 @@ fn write_colour_bar(
             y + 4.0,
             escape(&text)
         );
+    }
+}
+
+/// How the colour bar's range was chosen.
+fn scale_caption(input: &MapInput) -> &'static str {
+    match (input.layer, input.scale, input.fixed_range) {
+        (MapLayer::Samples, _, _) => "scale: 0 to the most readings of a plot",
+        (_, MapScale::Fixed, Some(_)) if input.layer == MapLayer::Std => {
+            "scale: fixed, 0 to the prior std"
+        }
+        (_, MapScale::Fixed, Some(_)) => "scale: fixed, prior mean ± 2 prior std",
+        _ => "scale: auto, this map's range",
+    }
+}
+
+/// The colour bar's tick values: whole counts for the samples layer, else five even steps.
+fn colour_bar_ticks(layer: MapLayer, lo: f64, hi: f64) -> Vec<f64> {
+    if layer == MapLayer::Samples {
+        let top = hi.round().max(1.0) as u64;
+        let step = top.div_ceil(4).max(1);
+        (0..=top)
+            .step_by(step as usize)
+            .chain(std::iter::once(top))
+            .collect::<std::collections::BTreeSet<u64>>()
+            .into_iter()
+            .map(|v| v as f64)
+            .collect()
+    } else {
+        (0..=4).map(|k| lo + (hi - lo) * k as f64 / 4.0).collect()
     }
 }
 

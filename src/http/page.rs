@@ -402,46 +402,17 @@ async fn live_json(
         Work::Light
     };
     let (counts, seen) = with_session_as(state, &id, None, work, |session, _meta, budget| {
-        let n = session.plot_count();
-        let (mut statics, mut mobiles) = (0, 0);
-        let mut observed = vec![false; n];
-        for r in session.readings() {
-            match r.kind {
-                crate::fusion::MeasurementKind::Static => statics += 1,
-                crate::fusion::MeasurementKind::Mobile => mobiles += 1,
-            }
-            observed[r.plot] = true;
-        }
-        let holdout: std::collections::HashSet<usize> =
-            session.holdout_plots().into_iter().collect();
-        let mean_std = if session.is_fitted() {
-            let plots: Vec<usize> = (0..n).filter(|p| !holdout.contains(p)).collect();
-            let predictions = session.predict(&plots, budget)?;
-            let sum: f64 = predictions.iter().map(|p| p.variance.max(0.0).sqrt()).sum();
-            (!predictions.is_empty()).then(|| sum / predictions.len() as f64)
-        } else {
-            None
-        };
-        Ok((
-            statics,
-            mobiles,
-            observed.iter().filter(|&&o| o).count(),
-            holdout.len(),
-            mean_std,
-        ))
+        Ok(session_counts(session, budget)?)
     })
     .await?;
-    let (static_readings, mobile_readings, observed_plots, holdout_count, mean_std) = counts;
-    let last = last_plan.as_ref().and_then(|stored| {
-        let response: PlanResponse = serde_json::from_str(&stored.response_json).ok()?;
-        let request: PlanBody = serde_json::from_str(&stored.request_json).ok()?;
-        Some(live_plan(
-            stored.id,
-            stored.created_at.clone(),
-            &request,
-            &response,
-        ))
-    });
+    let SessionCounts {
+        static_readings,
+        mobile_readings,
+        observed_plots,
+        holdout_count,
+        mean_std,
+    } = counts;
+    let last = last_plan.as_ref().and_then(stored_live_plan);
     let history = page.progress().record(
         &id,
         last.as_ref().map(|p| (p.plan_id, p.length)),
@@ -477,6 +448,61 @@ async fn live_json(
     let mut response = axum::Json(summary).into_response();
     set_cache_headers(response.headers_mut(), &etag);
     Ok(response)
+}
+
+/// What the live summary counts in a field's session.
+struct SessionCounts {
+    static_readings: usize,
+    mobile_readings: usize,
+    /// Plots with at least one reading.
+    observed_plots: usize,
+    holdout_count: usize,
+    /// Mean posterior std over the non-holdout plots (None: no model yet).
+    mean_std: Option<f64>,
+}
+
+fn session_counts(
+    session: &crate::session::FieldSession,
+    budget: &crate::work::WorkBudget,
+) -> Result<SessionCounts, crate::session::SessionError> {
+    let n = session.plot_count();
+    let (mut static_readings, mut mobile_readings) = (0, 0);
+    let mut observed = vec![false; n];
+    for r in session.readings() {
+        match r.kind {
+            crate::fusion::MeasurementKind::Static => static_readings += 1,
+            crate::fusion::MeasurementKind::Mobile => mobile_readings += 1,
+        }
+        observed[r.plot] = true;
+    }
+    let holdout: std::collections::HashSet<usize> = session.holdout_plots().into_iter().collect();
+    let mean_std = if session.is_fitted() {
+        let plots: Vec<usize> = (0..n).filter(|p| !holdout.contains(p)).collect();
+        let predictions = session.predict(&plots, budget)?;
+        let sum: f64 = predictions.iter().map(|p| p.variance.max(0.0).sqrt()).sum();
+        (!predictions.is_empty()).then(|| sum / predictions.len() as f64)
+    } else {
+        None
+    };
+    Ok(SessionCounts {
+        static_readings,
+        mobile_readings,
+        observed_plots: observed.iter().filter(|&&o| o).count(),
+        holdout_count: holdout.len(),
+        mean_std,
+    })
+}
+
+/// The latest stored plan as the page shows it (None when its JSON does not parse).
+fn stored_live_plan(stored: &crate::store::StoredPlan) -> Option<LivePlan> {
+    let response: PlanResponse = serde_json::from_str(&stored.response_json).ok()?;
+    let request: PlanBody = serde_json::from_str(&stored.request_json).ok()?;
+    Some(live_plan(
+        stored.id,
+        stored.created_at.clone(),
+        &request,
+        &response,
+    ))
 }
 
 fn strategy_name(request: &PlanBody) -> String {

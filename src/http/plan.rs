@@ -17,7 +17,8 @@ use super::extract::{ApiJson, ETag, IfMatch};
 use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::field::Pose;
-use crate::plan::PlanRequest;
+use crate::plan::{Plan, PlanRequest};
+use crate::session::FieldSession;
 use crate::store::NewPlan;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -71,32 +72,7 @@ pub async fn plan(
                 };
                 return Err(convert::too_much_memory(at, "this plan", bytes, max_bytes));
             }
-            let plan = session.plan(&request, budget)?;
-            let id_of = |plot: usize| session.plot_id(plot).to_string();
-            Ok(PlanResponse {
-                plan_id: 0,
-                static_plots: plan.static_plots.iter().map(|&p| id_of(p)).collect(),
-                path: plan.path.iter().map(|&(r, c)| [r, c]).collect(),
-                end_heading: convert::heading_body(plan.end_heading),
-                observations: plan
-                    .observations
-                    .iter()
-                    .map(|o| PlannedObservation {
-                        plot_id: id_of(o.plot),
-                        kind: convert::kind_body(o.kind),
-                    })
-                    .collect(),
-                length: plan.length,
-                budget: plan.budget,
-                c_min: plan.c_min,
-                c_min_exact: plan.c_min_exact,
-                slack_unused: plan.slack_unused,
-                score: plan.score,
-                candidates: plan.candidates,
-                complete: plan.complete,
-                elapsed_ms: plan.elapsed.as_secs_f64() * 1e3,
-                version: 0,
-            })
+            Ok(plan_response(session, &session.plan(&request, budget)?))
         },
     )
     .await?;
@@ -125,6 +101,35 @@ pub async fn plan(
     tracing::info!(field = %id, plan = response.plan_id, length = response.length, candidates = response.candidates,
         complete = response.complete, elapsed_ms = response.elapsed_ms, "planned");
     Ok((ETag(response.version), Json(response)))
+}
+
+/// The wire form of `plan` (plot indices named by their ids; stored, then answered).
+fn plan_response(session: &FieldSession, plan: &Plan) -> PlanResponse {
+    let id_of = |plot: usize| session.plot_id(plot).to_string();
+    PlanResponse {
+        plan_id: 0,
+        static_plots: plan.static_plots.iter().map(|&p| id_of(p)).collect(),
+        path: plan.path.iter().map(|&(r, c)| [r, c]).collect(),
+        end_heading: convert::heading_body(plan.end_heading),
+        observations: plan
+            .observations
+            .iter()
+            .map(|o| PlannedObservation {
+                plot_id: id_of(o.plot),
+                kind: convert::kind_body(o.kind),
+            })
+            .collect(),
+        length: plan.length,
+        budget: plan.budget,
+        c_min: plan.c_min,
+        c_min_exact: plan.c_min_exact,
+        slack_unused: plan.slack_unused,
+        score: plan.score,
+        candidates: plan.candidates,
+        complete: plan.complete,
+        elapsed_ms: plan.elapsed.as_secs_f64() * 1e3,
+        version: 0,
+    }
 }
 
 /// A 422 at `/{member}` unless `min <= value <= max` (`flag` is the option that sets `max`).
