@@ -26,6 +26,7 @@ pub use exact::ExactGp;
 pub use fit::{FitOptions, FitResult, fit_hyperparameters, fit_hyperparameters_within};
 
 pub use conditional::ConditionalCovariance;
+pub(crate) use conditional::select_max_variance_within;
 pub use kernel::{Kernel, Matern32};
 pub use lml::LmlGradient;
 

@@ -4,12 +4,14 @@
 //! one with the largest posterior variance of f given D and the plots chosen so far (each chosen
 //! plot conditioned on as a static observation with sigma_s^2 + nugget). For one Gaussian
 //! observation the conditional entropy is monotone in that variance, so this is the paper's
-//! argmax H(a | A_{i-1}, D). Ties go to the lowest plot index. Owns nothing else.
+//! argmax H(a | A_{i-1}, D). Ties go to the lowest plot index. The variances are evaluated
+//! lazily (`gp::select_max_variance_within`: local upper bounds, exact variances only where a
+//! bound beats the best so far), with the same picks as evaluating every plot. Owns nothing else.
 
 use faer::Mat;
 
-use super::{PlanError, PlanModel, checkpoint};
-use crate::gp::ConditionalCovariance;
+use super::{PlanError, PlanModel};
+use crate::gp::select_max_variance_within;
 use crate::work::WorkBudget;
 
 const PHASE: &str = "selecting the static plots";
@@ -42,25 +44,8 @@ pub fn select_static_plots_within(
     let candidates = Mat::from_fn(eligible.len(), features.ncols(), |i, j| {
         features[(eligible[i], j)]
     });
-    let mut cv = ConditionalCovariance::new_within(model.gp, candidates.as_ref(), p, budget)
-        .map_err(|e| PlanError::from_gp(e, PHASE))?;
-    let mut chosen_local: Vec<usize> = Vec::with_capacity(p);
-    for _ in 0..p {
-        checkpoint(budget, PHASE)?;
-        let variances = cv.variances();
-        let mut best: Option<usize> = None;
-        for (j, &v) in variances.iter().enumerate() {
-            if chosen_local.contains(&j) {
-                continue;
-            }
-            // Strictly greater keeps the lowest index among ties (eligible is sorted).
-            if best.is_none_or(|b| v > variances[b]) {
-                best = Some(j);
-            }
-        }
-        let j = best.expect("p <= eligible.len()");
-        chosen_local.push(j);
-        cv.condition_on_candidate(j, model.static_var)?;
-    }
+    let chosen_local =
+        select_max_variance_within(model.gp, candidates.as_ref(), p, model.static_var, budget)
+            .map_err(|e| PlanError::from_gp(e, PHASE))?;
     Ok(chosen_local.into_iter().map(|j| eligible[j]).collect())
 }
