@@ -5,7 +5,8 @@
 //! alleys every 10, 500 readings) with the auto planner, also over other reading draws and start
 //! poses; and the latency table of `auto` with default limits on fields of 2,500 to 20,000 plots
 //! with 500 to 2,000 readings, against the exact optimum (30 s limit) where it finishes.
-//! Run: `cargo bench --bench plan` (`-- paper`, `-- big` or `-- latency` for one part).
+//! Run: `cargo bench --bench plan` (`-- paper`, `-- big` or `-- latency` for one part;
+//! `-- latency-auto` for the latency table without the exact planner's column).
 
 use std::time::{Duration, Instant};
 
@@ -99,10 +100,11 @@ fn main() {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
-    // `cargo bench --bench plan -- paper` (or `big`, `latency`) runs one part only.
+    // `cargo bench --bench plan -- paper` (or `big`, `latency`, `latency-auto`) runs one part
+    // only; `latency-auto` skips the exact planner's runs (up to 30 s each).
     let only: Option<String> = std::env::args()
         .skip(1)
-        .find(|a| a == "paper" || a == "big" || a == "latency");
+        .find(|a| a == "paper" || a == "big" || a == "latency" || a == "latency-auto");
     let run = |part: &str| only.as_deref().is_none_or(|o| o == part);
     if run("paper") {
         paper_field();
@@ -111,7 +113,10 @@ fn main() {
         big_field();
     }
     if run("latency") {
-        latency();
+        latency(true);
+    }
+    if only.as_deref() == Some("latency-auto") {
+        latency(false);
     }
 }
 
@@ -218,7 +223,8 @@ fn big_field() {
 /// `auto` with default limits (p = 4, slack 5) on fields of 2,500 to 20,000 plots with 500 to
 /// 2,000 readings from three start poses (corner, middle, far corner), against the exact
 /// optimum with a 30 s limit where it finishes; both plans re-scored from their observations.
-fn latency() {
+/// The latency table; `with_exact`: also the exact optimum (30 s limit) and auto's ratio to it.
+fn latency(with_exact: bool) {
     println!(
         "\nauto, default limits, p = 4, slack 5 (exact: 30 s limit, - where it cannot finish)"
     );
@@ -256,8 +262,9 @@ fn latency() {
                 ..auto.clone()
             };
             let t = Instant::now();
-            let optimum = plan_next(&fx.field, &fx.model(), &exact)
-                .ok()
+            let optimum = with_exact
+                .then(|| plan_next(&fx.field, &fx.model(), &exact).ok())
+                .flatten()
                 .filter(|p| p.complete);
             let exact_ms = t.elapsed().as_secs_f64() * 1e3;
             let (exact_col, ratio_col) = match &optimum {
@@ -283,12 +290,16 @@ fn latency() {
         }
     }
     times.sort();
+    let ratio = if worst_ratio.is_finite() {
+        format!("{worst_ratio:.4}")
+    } else {
+        "- (no exact optimum)".to_string()
+    };
     println!(
-        "auto: {} plans, {:.0} to {:.0} ms (median {:.0}); worst re-scored ratio to the exact optimum {:.4}",
+        "auto: {} plans, {:.0} to {:.0} ms (median {:.0}); worst re-scored ratio to the exact optimum {ratio}",
         times.len(),
         times[0].as_secs_f64() * 1e3,
         times[times.len() - 1].as_secs_f64() * 1e3,
         times[times.len() / 2].as_secs_f64() * 1e3,
-        worst_ratio
     );
 }
