@@ -350,7 +350,7 @@ fn whiten_into(
 }
 
 /// Nearest data points whose exact conditioning bounds a candidate's variance from above.
-const LOCAL_POINTS: usize = 12;
+const LOCAL_POINTS: usize = 8;
 
 /// Candidates whitened together when the lazy selection needs exact variances.
 const EXACT_BATCH: usize = 32;
@@ -384,7 +384,9 @@ pub(crate) fn select_max_variance_within(
             len: m,
         });
     }
+    let started = std::time::Instant::now();
     let mut lazy = LazySelection::new(gp, gp.kernel.scaled_rows(candidates), count, noise_var);
+    let bounds_ms = started.elapsed().as_secs_f64() * 1e3;
     let mut chosen = Vec::with_capacity(count);
     for _ in 0..count {
         budget.check()?;
@@ -392,6 +394,13 @@ pub(crate) fn select_max_variance_within(
         lazy.choose(j)?;
         chosen.push(j);
     }
+    tracing::debug!(
+        candidates = m,
+        whitened = lazy.exact.iter().filter(|row| row.is_some()).count(),
+        bounds_ms,
+        total_ms = started.elapsed().as_secs_f64() * 1e3,
+        "lazy max-variance selection"
+    );
     Ok(chosen)
 }
 
