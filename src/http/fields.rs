@@ -26,6 +26,7 @@ use crate::session::{ConfigLimits, FieldConfig, FieldDraft, GpConfig};
 use crate::store::{NewField, StoredField};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()

@@ -22,6 +22,7 @@ use crate::gp::FitOptions;
 use crate::session::SessionError;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(fit))

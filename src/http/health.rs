@@ -14,6 +14,7 @@ use super::state::AppState;
 use crate::store::StoreError;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
 /// The operational routes (unauthenticated): liveness, readiness, metrics.
 pub(super) fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()

@@ -2,7 +2,8 @@
 //!
 //! A batch is validated whole against the field's configuration before anything is written
 //! (unknown plot, then the readings' own rules of [`crate::fusion`]: non-finite or huge value,
-//! non-positive std, over-long ids; 422 with a pointer to the reading), then appended in one store transaction that is committed before the response.
+//! non-positive std, over-long ids; 422 with a pointer to the reading), then appended in one
+//! store transaction that is committed before the response.
 //! Idempotency is the store's: a `measurement_id` the field has seen is counted as a duplicate.
 //! Ingest does not touch the model; sessions catch up from the store when next used.
 
@@ -21,6 +22,7 @@ use crate::fusion::{ReadingMember, check_label, check_measure};
 use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(post_measurements, list_measurements))

@@ -22,6 +22,7 @@ use crate::session::FieldSession;
 use crate::store::NewPlan;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(plan))

@@ -18,6 +18,7 @@ use super::state::AppState;
 use crate::fusion::MAX_ABS_VALUE;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(predict))
