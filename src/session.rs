@@ -307,6 +307,21 @@ impl FieldSession {
         &self.readings
     }
 
+    /// The readings by kind and the plots that have any.
+    pub fn reading_counts(&self) -> ReadingCounts {
+        let mut counts = ReadingCounts::default();
+        let mut observed = vec![false; self.plot_count()];
+        for r in &self.readings {
+            match r.kind {
+                crate::fusion::MeasurementKind::Static => counts.static_readings += 1,
+                crate::fusion::MeasurementKind::Mobile => counts.mobile_readings += 1,
+            }
+            observed[r.plot] = true;
+        }
+        counts.observed_plots = observed.iter().filter(|&&o| o).count();
+        counts
+    }
+
     /// The fused observation of a plot, if it has readings.
     pub fn fused(&self, plot: usize) -> Option<&FusedObservation> {
         self.fused.get(plot).and_then(Option::as_ref)
@@ -603,6 +618,17 @@ impl FieldSession {
             .filter(|&p| self.holdout[p])
             .collect()
     }
+}
+
+/// How many readings a session holds ([`FieldSession::reading_counts`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ReadingCounts {
+    /// Static readings (stopped at the plot).
+    pub static_readings: usize,
+    /// Mobile readings (taken while driving).
+    pub mobile_readings: usize,
+    /// Plots with at least one reading.
+    pub observed_plots: usize,
 }
 
 /// What [`FieldSession::apply_readings`] restores when a batch fails halfway.

@@ -154,6 +154,7 @@ pub async fn delete_field(
     check_field_id(&id)?;
     let existed = state.store.delete_field(&id).await?;
     state.fields.forget(&id);
+    state.progress.forget(&id);
     if existed {
         tracing::info!(field = %id, "field deleted");
         Ok(StatusCode::NO_CONTENT)

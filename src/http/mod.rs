@@ -26,6 +26,7 @@ mod openapi;
 mod page;
 mod plan;
 mod predict;
+mod progress;
 mod server;
 mod state;
 

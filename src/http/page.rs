@@ -14,13 +14,13 @@
 //! `sessionStorage` and sends it as `Authorization: Bearer` (never in a URL, no cookie, so no
 //! cross-site request can use it).
 //!
-//! The progress history (mean posterior std and readings against version and planned distance)
-//! is kept in memory, per field, from the versions this server has summarised: it starts empty
-//! after a restart. [`with_asset_caching`] gives static responses (these assets, the Swagger
+//! The progress history (mean posterior std, readings and the MAE of predictions sent with
+//! truth, against version and planned distance) is [`super::progress`]'s: in memory, per field,
+//! from the states this server has seen; it starts empty after a restart. [`with_asset_caching`] gives static responses (these assets, the Swagger
 //! UI) an `ETag` and revalidation.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::collections::HashMap;
+use std::sync::{Mutex, OnceLock};
 
 use axum::Router;
 use axum::body::Body;
@@ -36,6 +36,7 @@ use super::error::ApiError;
 use super::error::unknown_field;
 use super::live::{Work, with_session_as};
 use super::map::{if_none_match, not_modified, set_cache_headers};
+use super::progress::ProgressPoint;
 use super::state::AppState;
 
 const INDEX_HTML: &str = include_str!("page/index.html");
@@ -56,27 +57,8 @@ const LIVE_JS: &str = include_str!("page/live.js");
 const LIVE_CSS: &str = include_str!("page/live.css");
 const FAVICON_SVG: &str = include_str!("page/favicon.svg");
 
-/// Points of progress history kept per field (the oldest go first).
-const HISTORY_POINTS: usize = 2000;
-/// Fields whose history is kept (the least recently summarised go first).
-const HISTORY_FIELDS: usize = 256;
-
 /// Keeps every request of the pages on this server.
 const CSP: &str = "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'";
-
-/// One summarised state of a field.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ProgressPoint {
-    pub version: i64,
-    /// Plans this server has seen for the field up to this point.
-    pub plans: usize,
-    /// Sum of the lengths of those plans (moves).
-    pub distance: usize,
-    pub static_readings: usize,
-    pub mobile_readings: usize,
-    /// Mean posterior std over the non-holdout plots (None: no model).
-    pub mean_std: Option<f64>,
-}
 
 /// The last plan, as the page shows it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -116,81 +98,8 @@ pub struct LiveSummary {
     pub history: Vec<ProgressPoint>,
 }
 
-#[derive(Default)]
-struct FieldProgress {
-    points: VecDeque<ProgressPoint>,
-    /// Plan id -> length, for the plans seen.
-    plans: BTreeMap<i64, usize>,
-}
-
-#[derive(Default)]
-struct Progress {
-    fields: HashMap<String, FieldProgress>,
-    /// Field ids, least recently summarised first.
-    order: VecDeque<String>,
-}
-
-impl Progress {
-    /// Records `point` (with the plan just seen) and returns the field's history.
-    fn record(
-        &mut self,
-        id: &str,
-        plan: Option<(i64, usize)>,
-        mut point: ProgressPoint,
-    ) -> Vec<ProgressPoint> {
-        self.order.retain(|f| f != id);
-        self.order.push_back(id.to_string());
-        while self.order.len() > HISTORY_FIELDS {
-            if let Some(old) = self.order.pop_front() {
-                self.fields.remove(&old);
-            }
-        }
-        let field = self.fields.entry(id.to_string()).or_default();
-        if let Some((plan_id, length)) = plan {
-            field.plans.insert(plan_id, length);
-        }
-        point.plans = field.plans.len();
-        point.distance = field.plans.values().sum();
-        let same = field
-            .points
-            .back()
-            .is_some_and(|last| last.version == point.version && last.plans == point.plans);
-        if !same {
-            field.points.push_back(point);
-            if field.points.len() > HISTORY_POINTS {
-                field.points.pop_front();
-            }
-        }
-        field.points.iter().cloned().collect()
-    }
-
-    fn forget(&mut self, id: &str) {
-        self.fields.remove(id);
-        self.order.retain(|f| f != id);
-    }
-}
-
-/// The pages' state: the application's and the progress history.
-#[derive(Clone)]
-struct PageState {
-    app: AppState,
-    progress: Arc<Mutex<Progress>>,
-}
-
-impl PageState {
-    fn progress(&self) -> std::sync::MutexGuard<'_, Progress> {
-        self.progress
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-    }
-}
-
 /// The page routes (outside `/v1` and the OpenAPI document; `live.json` behind the bearer check).
 pub fn routes(state: AppState) -> Router {
-    let page = PageState {
-        app: state.clone(),
-        progress: Arc::default(),
-    };
     let feed = Router::new()
         .route("/fields/{id}/live.json", get(live_json))
         .route_layer(from_fn_with_state(
@@ -204,7 +113,7 @@ pub fn routes(state: AppState) -> Router {
         .route("/", get(index_page))
         .route("/fields/{id}", get(field_page))
         .merge(feed)
-        .with_state(page)
+        .with_state(state)
         .merge(assets)
 }
 
@@ -266,11 +175,11 @@ async fn index_page() -> Response {
 /// is a 404; with one the shell is served and the page asks for the token (whether a field
 /// exists is itself protected).
 async fn field_page(
-    State(page): State<PageState>,
+    State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
     super::extract::check_field_id(&id)?;
-    if page.app.auth.0.is_none() && page.app.store.field_version(&id).await?.is_none() {
+    if state.auth.0.is_none() && state.store.field_version(&id).await?.is_none() {
         return Err(unknown_field(&id));
     }
     Ok(html(
@@ -365,25 +274,25 @@ pub fn with_asset_caching(router: Router) -> Router {
 }
 
 /// The feed's entity tag: the field version and the last plan.
-fn live_etag(version: i64, plan_id: i64) -> String {
-    format!("\"live-{version}-{plan_id}\"")
+fn live_etag(version: i64, plan_id: i64, errors: u64) -> String {
+    format!("\"live-{version}-{plan_id}-{errors}\"")
 }
 
 /// `GET /fields/{id}/live.json`: counts, the last plan, the mean posterior std and the progress
-/// history; 304 when `If-None-Match` names the current version and plan.
+/// history; 304 when `If-None-Match` names the current version, plan and recorded errors.
 async fn live_json(
-    State(page): State<PageState>,
+    State(state): State<AppState>,
     Path(id): Path<String>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let state = &page.app;
     super::extract::check_field_id(&id)?;
     let Some(version) = state.store.field_version(&id).await? else {
-        page.progress().forget(&id);
+        state.progress.forget(&id);
         return Err(unknown_field(&id));
     };
     let last_plan = state.store.last_plan(&id).await?;
-    let etag = live_etag(version, last_plan.as_ref().map_or(0, |p| p.id));
+    let errors = state.progress.errors_recorded(&id);
+    let etag = live_etag(version, last_plan.as_ref().map_or(0, |p| p.id), errors);
     if if_none_match(&headers, &etag) {
         return Ok(not_modified(&etag));
     }
@@ -401,7 +310,7 @@ async fn live_json(
     } else {
         Work::Light
     };
-    let (counts, seen) = with_session_as(state, &id, None, work, |session, _meta, budget| {
+    let (counts, seen) = with_session_as(&state, &id, None, work, |session, _meta, budget| {
         Ok(session_counts(session, budget)?)
     })
     .await?;
@@ -413,16 +322,12 @@ async fn live_json(
         mean_std,
     } = counts;
     let last = last_plan.as_ref().and_then(stored_live_plan);
-    let history = page.progress().record(
+    let history = state.progress.record(
         &id,
         last.as_ref().map(|p| (p.plan_id, p.length)),
         ProgressPoint {
-            version: seen,
-            plans: 0,
-            distance: 0,
-            static_readings,
-            mobile_readings,
             mean_std,
+            ..ProgressPoint::counts(seen, static_readings, mobile_readings)
         },
     );
     let summary = LiveSummary {
@@ -444,7 +349,11 @@ async fn live_json(
         last_plan: last,
         history,
     };
-    let etag = live_etag(seen, summary.last_plan.as_ref().map_or(0, |p| p.plan_id));
+    let etag = live_etag(
+        seen,
+        summary.last_plan.as_ref().map_or(0, |p| p.plan_id),
+        state.progress.errors_recorded(&id),
+    );
     let mut response = axum::Json(summary).into_response();
     set_cache_headers(response.headers_mut(), &etag);
     Ok(response)
@@ -466,15 +375,7 @@ fn session_counts(
     budget: &crate::work::WorkBudget,
 ) -> Result<SessionCounts, crate::session::SessionError> {
     let n = session.plot_count();
-    let (mut static_readings, mut mobile_readings) = (0, 0);
-    let mut observed = vec![false; n];
-    for r in session.readings() {
-        match r.kind {
-            crate::fusion::MeasurementKind::Static => static_readings += 1,
-            crate::fusion::MeasurementKind::Mobile => mobile_readings += 1,
-        }
-        observed[r.plot] = true;
-    }
+    let counts = session.reading_counts();
     let holdout: std::collections::HashSet<usize> = session.holdout_plots().into_iter().collect();
     let mean_std = if session.is_fitted() {
         let plots: Vec<usize> = (0..n).filter(|p| !holdout.contains(p)).collect();
@@ -485,9 +386,9 @@ fn session_counts(
         None
     };
     Ok(SessionCounts {
-        static_readings,
-        mobile_readings,
-        observed_plots: observed.iter().filter(|&&o| o).count(),
+        static_readings: counts.static_readings,
+        mobile_readings: counts.mobile_readings,
+        observed_plots: counts.observed_plots,
         holdout_count: holdout.len(),
         mean_std,
     })
@@ -543,33 +444,6 @@ fn live_plan(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn point(version: i64) -> ProgressPoint {
-        ProgressPoint {
-            version,
-            plans: 0,
-            distance: 0,
-            static_readings: 0,
-            mobile_readings: 0,
-            mean_std: Some(1.0),
-        }
-    }
-
-    #[test]
-    fn history_adds_a_point_per_version_or_plan_and_sums_plan_lengths() {
-        let mut progress = Progress::default();
-        assert_eq!(progress.record("f", None, point(0)).len(), 1);
-        assert_eq!(progress.record("f", None, point(0)).len(), 1, "same state");
-        let h = progress.record("f", Some((1, 30)), point(0));
-        assert_eq!(h.len(), 2, "a new plan is progress");
-        assert_eq!((h[1].plans, h[1].distance), (1, 30));
-        let h = progress.record("f", Some((1, 30)), point(1));
-        assert_eq!((h[2].plans, h[2].distance), (1, 30), "a plan counts once");
-        let h = progress.record("f", Some((2, 12)), point(2));
-        assert_eq!(h[3].distance, 42);
-        progress.forget("f");
-        assert_eq!(progress.record("f", None, point(3)).len(), 1);
-    }
 
     #[test]
     fn html_escapes_and_hashes_are_stable() {

@@ -1,7 +1,7 @@
 //! `POST /v1/fields/{id}/predict`: posterior mean and variance of the latent trait per plot,
 //! for given plots, all plots, or the holdout set; with ground truth also the mean absolute
-//! error over the truth's plots. `If-Match: <version>` answers only at that version (412
-//! otherwise), like plan.
+//! error over the truth's plots, which the live page's progress log records. `If-Match:
+//! <version>` answers only at that version (412 otherwise), like plan.
 
 use std::collections::BTreeMap;
 
@@ -14,6 +14,7 @@ use super::dto::{PredictBody, PredictResponse, PredictionBody};
 use super::error::{ApiError, Problem};
 use super::extract::{ETag, IfMatch, OptionalJson};
 use super::live::{Work, with_session_as};
+use super::progress::ProgressPoint;
 use super::state::AppState;
 use crate::fusion::MAX_ABS_VALUE;
 use utoipa_axum::router::OpenApiRouter;
@@ -53,7 +54,8 @@ pub async fn predict(
     let work = Work::Predict {
         plots: wanted.len() + truth.len(),
     };
-    let ((predictions, mae), version) = with_session_as(
+    let truth_count = truth.len();
+    let ((predictions, mae, counts), version) = with_session_as(
         &state,
         &id,
         expect_version,
@@ -100,10 +102,22 @@ pub async fn predict(
                     variance: p.variance,
                 })
                 .collect();
-            Ok((predictions, mae))
+            let counts = session.reading_counts();
+            Ok((predictions, mae, counts))
         },
     )
     .await?;
+    if let Some(mae) = mae {
+        state.progress.record(
+            &id,
+            None,
+            ProgressPoint {
+                mae: Some(mae),
+                truth_plots: Some(truth_count),
+                ..ProgressPoint::counts(version, counts.static_readings, counts.mobile_readings)
+            },
+        );
+    }
     Ok((
         ETag(version),
         Json(PredictResponse {

@@ -1,5 +1,5 @@
 //! The shared state of the server: the store handle, the limits, the metrics, the auth token,
-//! the heavy-work queue and the per-field [`FieldCache`].
+//! the heavy-work queue, the per-field [`FieldCache`] and the progress log.
 //!
 //! The store is the source of truth; [`AppState::field_meta`] reads a field's configuration
 //! through the cache.
@@ -14,6 +14,7 @@ use super::config::Limits;
 use super::error::{ApiError, unknown_field};
 use super::extract::{AuthToken, check_field_id};
 use super::metrics::Metrics;
+use super::progress::ProgressLog;
 use crate::store::Store;
 
 /// Everything a handler can reach.
@@ -28,6 +29,8 @@ pub struct AppState {
     pub(crate) heavy: Arc<HeavyQueue>,
     /// The budgets of in-flight session work (cancelled at shutdown).
     pub(crate) work: Arc<WorkRegistry>,
+    /// The progress history the live page charts.
+    pub(crate) progress: Arc<ProgressLog>,
 }
 
 impl AppState {
@@ -44,6 +47,7 @@ impl AppState {
                 limits.heavy_queue_timeout(),
             )),
             work: Arc::new(WorkRegistry::default()),
+            progress: Arc::new(ProgressLog::default()),
             limits: Arc::new(limits),
         }
     }

@@ -240,7 +240,8 @@ async fn page_state(client: &fantoccini::Client) -> Value {
                      map0: v('map-0'), map1: v('map-1'), status: t('live-status'),
                      svgs: document.querySelectorAll('.map svg').length,
                      numbered: document.querySelectorAll('#map-0 svg text').length,
-                     visits: document.querySelectorAll('#plan ol.visits li').length};",
+                     visits: document.querySelectorAll('#plan ol.visits li').length,
+                     errorChart: document.getElementById('chart-std').textContent};",
             vec![],
         )
         .await
@@ -316,6 +317,23 @@ async fn browser_live_page_shows_the_field_offline_and_follows_new_readings() {
         after["mobile"].as_str().unwrap(),
         (mobile_before + mobile_sent).to_string()
     );
+
+    // A prediction sent with ground truth: its error joins the progress chart without a reload.
+    let predicted = app
+        .post(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"plot_ids": ["2-1"], "truth": {"4-2": 50.0, "6-3": 47.0}}),
+        )
+        .await;
+    assert!(predicted["mae"].as_f64().is_some(), "{predicted}");
+    let has_error = |v: &Value| {
+        v["errorChart"]
+            .as_str()
+            .unwrap_or("")
+            .contains("MAE (2 truth plots)")
+    };
+    let (charted, _) = wait_for(&client, Duration::from_secs(10), has_error).await;
+    assert!(has_error(&charted), "the MAE is charted: {charted}");
 
     // Nothing went wrong in the console, and every request stayed on this server.
     let console = browser_log(&driver, &client, "browser").await;
@@ -478,6 +496,87 @@ async fn live_page_of_a_20000_plot_field_stays_under_a_megabyte() {
         total += svg.len();
     }
     assert!(total < 1_000_000, "the page's first load is {total} bytes");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn live_feed_records_the_error_of_each_prediction_with_truth() {
+    let app = App::spawn(None).await;
+    let (id, _) = demo_session(&app).await;
+    let feed = format!("/fields/{id}/live.json");
+    let first = app.get(&feed).send().await.unwrap();
+    let tag = first.headers()["etag"].to_str().unwrap().to_string();
+    let before: Value = first.json().await.unwrap();
+    let history = before["history"].as_array().unwrap();
+    assert!(history.iter().all(|p| p["mae"].is_null()), "{before}");
+
+    // A prediction without truth records nothing; one with truth records its error.
+    app.post(
+        &format!("/v1/fields/{id}/predict"),
+        &json!({"plot_ids": ["2-1"]}),
+    )
+    .await;
+    let unchanged = app
+        .get(&feed)
+        .header("if-none-match", &tag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(unchanged.status(), StatusCode::NOT_MODIFIED);
+    let truth = json!({"4-2": 50.0, "6-3": 47.0, "8-4": 44.0});
+    let predicted = app
+        .post(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"truth": truth, "plot_ids": ["2-1"]}),
+        )
+        .await;
+    let mae = predicted["mae"].as_f64().expect("an MAE");
+    let changed = app
+        .get(&feed)
+        .header("if-none-match", &tag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(changed.status(), StatusCode::OK, "a new error is news");
+    let after: Value = changed.json().await.unwrap();
+    let last = after["history"]
+        .as_array()
+        .unwrap()
+        .last()
+        .cloned()
+        .unwrap();
+    assert_eq!(last["version"], predicted["version"]);
+    assert_eq!(last["truth_plots"], 3);
+    assert!(
+        (last["mae"].as_f64().unwrap() - mae).abs() < 1e-12,
+        "{last} vs {mae}"
+    );
+    assert!(
+        last["mean_std"].as_f64().is_some(),
+        "the same point carries the std: {last}"
+    );
+
+    // At a later version the error is a new point; the earlier one stays.
+    app.post(
+        &format!("/v1/fields/{id}/measurements"),
+        &json!({"measurements": [{"measurement_id": "t-1", "plot_id": "4-2", "kind": "static", "value": 50.0}]}),
+    )
+    .await;
+    let closer = app
+        .post(
+            &format!("/v1/fields/{id}/predict"),
+            &json!({"truth": truth, "plot_ids": ["2-1"]}),
+        )
+        .await;
+    let history: Value = app.get(&feed).send().await.unwrap().json().await.unwrap();
+    let maes: Vec<f64> = history["history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|p| p["mae"].as_f64())
+        .collect();
+    assert_eq!(maes.len(), 2, "{history}");
+    assert!((maes[1] - closer["mae"].as_f64().unwrap()).abs() < 1e-12);
     app.stop().await;
 }
 

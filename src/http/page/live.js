@@ -299,8 +299,15 @@
       const points = s.history.map((p) => Object.assign({ x: axis === "distance" ? p.distance : p.version }, p));
       const xLabel = axis === "distance" ? "distance planned (moves, plans seen)" : "field version";
       const unit = s.unit ? " (" + s.unit + ")" : "";
-      lineChart($("chart-std"), "Mean posterior std of the field", xLabel, "mean std" + unit, points,
-        [{ key: "mean_std", label: "mean std", colour: "#3b528b" }]);
+      // The MAE of predictions sent with ground truth shares the std's unit and panel.
+      const errors = [{ key: "mean_std", label: "mean std", colour: "#3b528b", marker: "circle" }];
+      const withTruth = points.filter((p) => Number.isFinite(p.mae));
+      if (withTruth.length > 0) {
+        const n = withTruth[withTruth.length - 1].truth_plots;
+        errors.push({ key: "mae", label: "MAE (" + n + " truth plots)", colour: "#d95f02", dash: "5 3", marker: "square" });
+      }
+      lineChart($("chart-std"), withTruth.length > 0 ? "Mean posterior std and MAE" : "Mean posterior std of the field",
+        xLabel, (withTruth.length > 0 ? "std, MAE" : "mean std") + unit, points, errors);
       lineChart($("chart-readings"), "Readings", xLabel, "readings", points, [
         { key: "mobile_readings", label: "mobile", colour: "#21918c", marker: "circle" },
         { key: "static_readings", label: "static", colour: "#e7298a", dash: "6 3", marker: "square" },
