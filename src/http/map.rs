@@ -1,4 +1,5 @@
-//! `GET /v1/fields/{id}/map.svg`: a picture of the field for a person.
+//! `GET /v1/fields/{id}/map.svg` (and `map.png`, the same picture rasterised by
+//! [`super::png`]): a picture of the field for a person.
 //!
 //! Each plot's cell is coloured by the chosen layer (posterior mean, posterior std, or number of
 //! readings) on a viridis-like scale; the colour bar names the layer, the field's unit and the
@@ -20,13 +21,12 @@
 //! `If-None-Match` is a 304 without rendering.
 
 use std::fmt::Write as _;
-use std::io::Write as _;
 
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
-use super::dto::{HeadingBody, MapLayer, MapQuery, MapScale, PlanBody, PlanResponse};
+use super::dto::{HeadingBody, MapLayer, MapQuery, MapScale, PlanBody, PlanResponse, PngImage};
 use super::error::{ApiError, Problem};
 use super::extract::ApiQuery;
 use super::live::{Work, with_session_as};
@@ -40,7 +40,9 @@ use utoipa_axum::routes;
 
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new().routes(routes!(map_svg))
+    OpenApiRouter::new()
+        .routes(routes!(map_svg))
+        .routes(routes!(map_png))
 }
 
 /// Above this many plots the cells are drawn as one embedded raster image.
@@ -135,25 +137,113 @@ pub async fn map_svg(
     request_headers: HeaderMap,
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<Response, ApiError> {
+    let input = match draw(&state, &id, &request_headers, &query, "svg").await? {
+        Drawn::NotModified(response) => return Ok(response),
+        Drawn::Input(input) => input,
+    };
+    let etag = input_etag(&input, &query, "svg");
+    let mut response = (
+        [(header::CONTENT_TYPE, "image/svg+xml")],
+        render_svg(&input),
+    )
+        .into_response();
+    set_cache_headers(response.headers_mut(), &etag);
+    Ok(response)
+}
+
+/// The map of a field as a PNG: the SVG's picture rasterised (twice its size, the longer side
+/// at most 4,096 pixels), for reports and viewers without SVG.
+#[utoipa::path(get, path = "/v1/fields/{id}/map.png", tag = "model", security(("bearer" = [])),
+    params(("id" = String, Path, description = "Field id"), MapQuery),
+    responses(
+        (status = 200, description = "PNG image", body = PngImage, content_type = "image/png",
+            headers(("etag" = String, description = "Changes with the field version, the last plan and the query"),
+                ("cache-control" = String, description = "`no-cache`: revalidate with `If-None-Match`"))),
+        (status = 304, description = "`If-None-Match` matched: the picture has not changed"),
+        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown layer or scale, or the image would exceed the request's memory limit", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn map_png(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    request_headers: HeaderMap,
+    ApiQuery(query): ApiQuery<MapQuery>,
+) -> Result<Response, ApiError> {
+    let input = match draw(&state, &id, &request_headers, &query, "png").await? {
+        Drawn::NotModified(response) => return Ok(response),
+        Drawn::Input(input) => input,
+    };
+    let etag = input_etag(&input, &query, "png");
+    let max_bytes = state.limits.max_request_bytes;
+    // Rasterising takes tens of milliseconds on large fields: off the async threads.
+    let png =
+        tokio::task::spawn_blocking(move || super::png::svg_to_png(&render_svg(&input), max_bytes))
+            .await
+            .map_err(ApiError::internal)?
+            .map_err(|e| match e {
+                super::png::RasterError::TooLarge { bytes, max, .. } => {
+                    super::convert::too_much_memory("", "this picture", bytes, max)
+                }
+                other => ApiError::internal(other),
+            })?;
+    let mut response = PngImage(png).into_response();
+    set_cache_headers(response.headers_mut(), &etag);
+    Ok(response)
+}
+
+impl IntoResponse for PngImage {
+    fn into_response(self) -> Response {
+        ([(header::CONTENT_TYPE, "image/png")], self.0).into_response()
+    }
+}
+
+/// A map request's outcome before rendering: a 304, or what to draw.
+enum Drawn {
+    NotModified(Response),
+    Input(Box<MapInput>),
+}
+
+/// The tag of a drawn map: the session may be ahead of the version first read, so tag what was
+/// drawn.
+fn input_etag(input: &MapInput, query: &MapQuery, format: &str) -> String {
+    map_etag(
+        input.version,
+        input.plan.as_ref().map_or(0, |p| p.plan_id),
+        query.layer.unwrap_or_default(),
+        query.scale.unwrap_or_default(),
+        format,
+    )
+}
+
+/// Answers a matching `If-None-Match` with a 304 before any work; otherwise gathers what the
+/// map of `id` shows (layer values, readings, the last plan) from the caught-up session.
+async fn draw(
+    state: &AppState,
+    id: &str,
+    request_headers: &HeaderMap,
+    query: &MapQuery,
+    format: &str,
+) -> Result<Drawn, ApiError> {
     let layer = query.layer.unwrap_or_default();
     let scale = query.scale.unwrap_or_default();
-    super::extract::check_field_id(&id)?;
+    super::extract::check_field_id(id)?;
     let version = state
         .store
-        .field_version(&id)
+        .field_version(id)
         .await?
-        .ok_or_else(|| super::error::unknown_field(&id))?;
-    let last_plan = state.store.last_plan(&id).await?;
+        .ok_or_else(|| super::error::unknown_field(id))?;
+    let last_plan = state.store.last_plan(id).await?;
     let etag = map_etag(
         version,
         last_plan.as_ref().map_or(0, |p| p.id),
         layer,
         scale,
+        format,
     );
-    if if_none_match(&request_headers, &etag) {
-        return Ok(not_modified(&etag));
+    if if_none_match(request_headers, &etag) {
+        return Ok(Drawn::NotModified(not_modified(&etag)));
     }
-    let meta = state.field_meta(&id).await?;
+    let meta = state.field_meta(id).await?;
     let plan = last_plan.as_ref().and_then(|stored| {
         let response: PlanResponse = serde_json::from_str(&stored.response_json).ok()?;
         let request: PlanBody = serde_json::from_str(&stored.request_json).ok()?;
@@ -164,39 +254,30 @@ pub async fn map_svg(
     };
     let unit = meta.config.unit.clone();
     let title = format!("field {}", meta.config.name);
-    let (drawn, seen) = with_session_as(&state, &id, None, work, move |session, _meta, budget| {
-        let values = layer_values(session, layer, budget)?;
-        let mut input = map_input(session, layer, values);
-        input.title = title;
-        input.unit = unit;
-        input.scale = scale;
-        input.fixed_range = match scale {
-            MapScale::Fixed => fixed_range(session, layer, &input.plots),
-            MapScale::Auto => None,
-        };
-        input.plan = plan.map(|(plan_id, created_at, request, response)| {
-            map_plan(session, plan_id, created_at, &request, &response)
-        });
-        Ok(input)
-    })
-    .await?;
-    let mut input = drawn;
+    let (mut input, seen) =
+        with_session_as(state, id, None, work, move |session, _meta, budget| {
+            let values = layer_values(session, layer, budget)?;
+            let mut input = map_input(session, layer, values);
+            input.title = title;
+            input.unit = unit;
+            input.scale = scale;
+            input.fixed_range = match scale {
+                MapScale::Fixed => fixed_range(session, layer, &input.plots),
+                MapScale::Auto => None,
+            };
+            input.plan = plan.map(|(plan_id, created_at, request, response)| {
+                map_plan(session, plan_id, created_at, &request, &response)
+            });
+            Ok(input)
+        })
+        .await?;
     input.version = seen;
-    let body = render_svg(&input);
-    // The session may be ahead of the version read above: tag what was drawn.
-    let etag = map_etag(
-        seen,
-        input.plan.as_ref().map_or(0, |p| p.plan_id),
-        layer,
-        scale,
-    );
-    let mut response = ([(header::CONTENT_TYPE, "image/svg+xml")], body).into_response();
-    set_cache_headers(response.headers_mut(), &etag);
-    Ok(response)
+    Ok(Drawn::Input(Box::new(input)))
 }
 
-/// The map's entity tag: it changes with the field version, the last plan and the query.
-fn map_etag(version: i64, plan_id: i64, layer: MapLayer, scale: MapScale) -> String {
+/// The map's entity tag: it changes with the field version, the last plan, the query and the
+/// format (`svg`, `png`).
+fn map_etag(version: i64, plan_id: i64, layer: MapLayer, scale: MapScale, format: &str) -> String {
     let layer = match layer {
         MapLayer::Mean => "mean",
         MapLayer::Std => "std",
@@ -206,7 +287,7 @@ fn map_etag(version: i64, plan_id: i64, layer: MapLayer, scale: MapScale) -> Str
         MapScale::Fixed => "fixed",
         MapScale::Auto => "auto",
     };
-    format!("\"map-{version}-{plan_id}-{layer}-{scale}\"")
+    format!("\"map-{version}-{plan_id}-{layer}-{scale}-{format}\"")
 }
 
 /// Whether `If-None-Match` names `etag` (or is `*`); weak tags match too (RFC 9110 13.1.2).
@@ -1156,55 +1237,25 @@ fn write_key(s: &mut String, x: f64, y0: f64, raster: bool, has_plan: bool) {
     }
 }
 
-/// A PNG of `rgb` (8-bit RGB, row-major, `width * height * 3` bytes), zlib at the fast level.
+/// A PNG of `rgb` (8-bit RGB, row-major, `width * height * 3` bytes), at the fast level.
 fn encode_png(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
-    fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
-        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-        let start = out.len();
-        out.extend_from_slice(kind);
-        out.extend_from_slice(data);
-        let mut crc = flate2::Crc::new();
-        crc.update(&out[start..]);
-        out.extend_from_slice(&crc.sum().to_be_bytes());
-    }
-    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
-    let mut header = Vec::with_capacity(13);
-    header.extend_from_slice(&(width as u32).to_be_bytes());
-    header.extend_from_slice(&(height as u32).to_be_bytes());
-    header.extend_from_slice(&[8, 2, 0, 0, 0]);
-    chunk(&mut out, b"IHDR", &header);
-    let mut encoder = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::new(6));
-    for row in rgb.chunks(width * 3).take(height) {
-        // Filter type 0 (none) for each scanline; writing into a Vec cannot fail.
-        let _ = encoder.write_all(&[0]);
-        let _ = encoder.write_all(row);
-    }
-    let data = encoder.finish().unwrap_or_default();
-    chunk(&mut out, b"IDAT", &data);
-    chunk(&mut out, b"IEND", &[]);
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, width as u32, height as u32);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Fast);
+    // Writing into a Vec fails only on a size mismatch, which the raster rules out.
+    let written = encoder
+        .write_header()
+        .and_then(|mut writer| writer.write_image_data(rgb));
+    debug_assert!(written.is_ok(), "{written:?}");
     out
 }
 
 /// Appends the standard base64 of `bytes` to `s`.
 fn base64_into(s: &mut String, bytes: &[u8]) {
-    const TABLE: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    s.reserve(bytes.len().div_ceil(3) * 4);
-    for group in bytes.chunks(3) {
-        let b = [
-            group[0],
-            *group.get(1).unwrap_or(&0),
-            *group.get(2).unwrap_or(&0),
-        ];
-        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
-        let sextets = [(n >> 18) & 63, (n >> 12) & 63, (n >> 6) & 63, n & 63];
-        for (i, v) in sextets.iter().enumerate() {
-            if i <= group.len() {
-                s.push(TABLE[*v as usize] as char);
-            } else {
-                s.push('=');
-            }
-        }
-    }
+    use base64::Engine as _;
+    base64::engine::general_purpose::STANDARD.encode_string(bytes, s);
 }
 
 #[cfg(test)]
@@ -1395,8 +1446,10 @@ mod tests {
     fn png_and_base64_are_well_formed() {
         let png = encode_png(2, 1, &[255, 0, 0, 0, 0, 255]);
         assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"));
-        assert_eq!(&png[12..16], b"IHDR");
-        assert!(png.ends_with(&[0xae, 0x42, 0x60, 0x82]), "IEND's CRC");
+        let decoded = resvg::tiny_skia::Pixmap::decode_png(&png).expect("decodes");
+        assert_eq!((decoded.width(), decoded.height()), (2, 1));
+        let blue = decoded.pixel(1, 0).unwrap();
+        assert_eq!((blue.red(), blue.green(), blue.blue()), (0, 0, 255));
         let mut s = String::new();
         base64_into(&mut s, b"Man");
         base64_into(&mut s, b"Ma");

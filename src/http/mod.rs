@@ -25,6 +25,7 @@ mod metrics;
 mod openapi;
 mod page;
 mod plan;
+mod png;
 mod predict;
 mod progress;
 mod server;

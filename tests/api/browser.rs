@@ -496,6 +496,17 @@ async fn live_page_of_a_20000_plot_field_stays_under_a_megabyte() {
         total += svg.len();
     }
     assert!(total < 1_000_000, "the page's first load is {total} bytes");
+    // The same picture as a PNG: the raster and its vector overlays rasterised, capped in size.
+    let png = app
+        .get(&format!("/v1/fields/{id}/map.png?layer=std&scale=fixed"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(png.status(), StatusCode::OK);
+    let bytes = png.bytes().await.unwrap();
+    let image = resvg::tiny_skia::Pixmap::decode_png(&bytes).expect("a PNG");
+    assert!(image.width().max(image.height()) <= 4096);
+    assert!(bytes.len() < 1_000_000, "PNG of {} bytes", bytes.len());
     app.stop().await;
 }
 
@@ -577,6 +588,66 @@ async fn live_feed_records_the_error_of_each_prediction_with_truth() {
         .collect();
     assert_eq!(maes.len(), 2, "{history}");
     assert!((maes[1] - closer["mae"].as_f64().unwrap()).abs() < 1e-12);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn map_png_is_the_map_rasterised_with_its_own_tag() {
+    let app = App::spawn(None).await;
+    let (id, _) = demo_session(&app).await;
+    let svg = app
+        .get(&format!("/v1/fields/{id}/map.svg?layer=std"))
+        .send()
+        .await
+        .unwrap();
+    let svg_tag = svg.headers()["etag"].to_str().unwrap().to_string();
+    let svg = svg.text().await.unwrap();
+    let svg_width: f32 = svg
+        .split("width=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+
+    let url = format!("/v1/fields/{id}/map.png?layer=std");
+    let png = app.get(&url).send().await.unwrap();
+    assert_eq!(png.status(), StatusCode::OK);
+    assert_eq!(png.headers()["content-type"], "image/png");
+    let tag = png.headers()["etag"].to_str().unwrap().to_string();
+    assert_ne!(tag, svg_tag, "a PNG and an SVG are different entities");
+    let bytes = png.bytes().await.unwrap();
+    let image = resvg::tiny_skia::Pixmap::decode_png(&bytes).expect("a PNG");
+    assert_eq!(
+        image.width(),
+        (svg_width * 2.0).ceil() as u32,
+        "twice the SVG's size"
+    );
+    // Not blank: the heat map has many colours.
+    let colours: std::collections::HashSet<[u8; 3]> = image
+        .pixels()
+        .iter()
+        .map(|p| [p.red(), p.green(), p.blue()])
+        .collect();
+    assert!(colours.len() > 50, "{} colours", colours.len());
+    let again = app
+        .get(&url)
+        .header("if-none-match", &tag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(again.status(), StatusCode::NOT_MODIFIED);
+    let bad = app
+        .get(&format!("/v1/fields/{id}/map.png?layer=nope"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(bad.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(bad.headers()["content-type"], "application/problem+json");
+    let missing = app.get("/v1/fields/nope/map.png").send().await.unwrap();
+    assert_eq!(missing.status(), StatusCode::NOT_FOUND);
     app.stop().await;
 }
 

@@ -269,7 +269,12 @@ pub enum MapScale {
     Fixed,
 }
 
-/// `GET /v1/fields/{id}/map.svg`.
+/// The bytes of a PNG image (`map.png`'s body).
+#[derive(ToSchema)]
+#[schema(value_type = String, format = Binary)]
+pub struct PngImage(pub Vec<u8>);
+
+/// `GET /v1/fields/{id}/map.svg` and `map.png`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct MapQuery {
