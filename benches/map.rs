@@ -1,11 +1,17 @@
 //! Map and live-page benchmark (plain harness, prints figures, asserts nothing): the server's
-//! time and payload for `map.svg` (each layer) and the page's `live.json` on the demo field
-//! (200 plots) and a 20,000-plot field (100 plot columns x 200 ranges, 600 readings, one plan).
-//! Requests go through the full router in process (no socket), on a SQLite file.
+//! time and payload for `map.svg` (each layer), `map.png` and the page's `live.json` on the demo
+//! field (200 plots) and a 20,000-plot field (100 plot columns x 200 ranges, 600 readings, one
+//! plan), through the full router in process (no socket), on a SQLite file; then the browser's
+//! time: headless Chromium opening each field's live page from a server on 127.0.0.1 until both
+//! maps are painted, and following a new batch of readings (skipped, saying so, when chromium
+//! and chromedriver are not installed: `scripts/chromium.sh`).
 //!
-//! Target (issue 18): under 1 s on the server and under 1 MB per map at 20,000 plots.
+//! Target (issue 18): under 1 s on the server, under 1 MB per map and under 1 s for the browser
+//! at 20,000 plots.
 //!   cargo bench --bench map
 
+#[path = "../tests/common/chromium.rs"]
+mod chromium;
 #[path = "../tests/common/fields.rs"]
 mod fields;
 
@@ -104,11 +110,87 @@ async fn field_figures(app: &axum::Router, name: &str, id: &str, runs: usize) {
     }
     measure(
         app,
+        &format!("{name}: map.png?layer=std"),
+        &format!("/v1/fields/{id}/map.png?layer=std&scale=fixed"),
+        runs,
+    )
+    .await;
+    measure(
+        app,
         &format!("{name}: live.json"),
         &format!("/fields/{id}/live.json"),
         runs,
     )
     .await;
+}
+
+/// Times from opening `/fields/{id}` until both maps show the field's version and have been
+/// painted, over `runs` fresh page loads; then one update: a batch posted through the API until
+/// the page shows the new version's maps.
+async fn browser_figures(base: &str, app: &axum::Router, name: &str, id: &str, runs: usize) {
+    let driver = chromium::Chromedriver::start();
+    driver.wait_ready().await;
+    let client = chromium::browser(&driver).await;
+    let shown = |version: i64| {
+        format!(
+            "const done = arguments[0];
+             const ok = ['map-0', 'map-1'].every((m) => document.getElementById(m).dataset.version === '{version}');
+             if (!ok) return done(false);
+             requestAnimationFrame(() => requestAnimationFrame(() => done(true)));"
+        )
+    };
+    let wait = |version: i64| {
+        let script = shown(version);
+        let client = client.clone();
+        async move {
+            let start = Instant::now();
+            loop {
+                let painted = client.execute_async(&script, vec![]).await.expect("script");
+                if painted == Value::Bool(true) || start.elapsed() > Duration::from_secs(120) {
+                    return start.elapsed();
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+    };
+    let (_, body) = call(app, "GET", &format!("/fields/{id}/live.json"), None).await;
+    let version = serde_json::from_slice::<Value>(&body).expect("live")["version"]
+        .as_i64()
+        .expect("version");
+    let mut loads = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let start = Instant::now();
+        client
+            .goto(&format!("{base}/fields/{id}"))
+            .await
+            .expect("open the page");
+        wait(version).await;
+        loads.push(start.elapsed());
+    }
+    loads.sort();
+    let batch = json!({"measurements": [{"measurement_id": format!("browser-{version}"),
+        "plot_id": "2-1", "kind": "mobile", "value": 45.0}]});
+    let start = Instant::now();
+    let (status, _) = call(
+        app,
+        "POST",
+        &format!("/v1/fields/{id}/measurements"),
+        Some(&batch),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let follow = start.elapsed() + wait(version + 1).await;
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    println!(
+        "{name}: browser opens the live page, both maps painted: median {:>7.0} ms  max {:>7.0} ms ({runs} loads)",
+        ms(loads[runs / 2]),
+        ms(loads[runs - 1])
+    );
+    println!(
+        "{name}: browser follows a new batch (post to maps painted):  {:>7.0} ms",
+        ms(follow)
+    );
+    client.close().await.expect("close the browser");
 }
 
 fn main() {
@@ -121,7 +203,21 @@ fn main() {
         let dir = tempfile::tempdir().expect("temp dir");
         let database = format!("sqlite://{}", dir.path().join("bench.db").display());
         let store = phenoplan::store::open(&database).await.expect("store");
-        let app = router(AppState::new(store, Limits::default(), None));
+        let state = AppState::new(store, Limits::default(), None);
+        let app = router(state.clone());
+        // The same state served on 127.0.0.1 for the browser.
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("a port");
+        let base = format!("http://{}", listener.local_addr().expect("address"));
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(phenoplan::http::run(listener, state, async {
+            let _ = stopped.await;
+        }));
+        let browser = chromium::available();
+        if !browser {
+            println!("(browser figures skipped: chromium and chromedriver are not installed; see scripts/chromium.sh)");
+        }
 
         let demo: Value = serde_json::from_str(
             &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/data/demo_field.json"))
@@ -146,6 +242,7 @@ fn main() {
         let plan = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 4, "slack": 2});
         call(&app, "POST", &format!("/v1/fields/{id}/plan"), Some(&plan)).await;
         field_figures(&app, "demo (200 plots)", &id, 20).await;
+        let demo_id = id.clone();
 
         let start = Instant::now();
         let (status, body) = call(&app, "POST", "/v1/fields", Some(&big_field(100, 200))).await;
@@ -170,5 +267,14 @@ fn main() {
             start.elapsed().as_secs_f64()
         );
         field_figures(&app, "20,000 plots", &id, 5).await;
+        if browser {
+            browser_figures(&base, &app, "demo (200 plots)", &demo_id, 5).await;
+            browser_figures(&base, &app, "20,000 plots", &id, 5).await;
+        }
+        let _ = stop.send(());
+        server
+            .await
+            .expect("server task")
+            .expect("the server shuts down");
     });
 }

@@ -6,7 +6,6 @@
 //! `ci` profile runs them and they fail, saying what is missing, when the browser is absent.
 //! Every request goes to 127.0.0.1: the server under test and chromedriver both listen there.
 
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use phenoplan::http::Limits;
@@ -14,6 +13,10 @@ use reqwest::StatusCode;
 use serde_json::{Value, json};
 
 use crate::helpers::{TestApp, plot_id, rows_ranges_field};
+
+#[path = "../common/chromium.rs"]
+mod chromium;
+use chromium::{Chromedriver, browser};
 
 /// The app served in this process on 127.0.0.1:0 ([`TestApp`]), on a fresh SQLite file, with a
 /// client of its own (long timeout, optional bearer token).
@@ -113,100 +116,6 @@ async fn demo_session(app: &App) -> (String, Value) {
 }
 
 // ------------------------------------------------------------------------------- the browser
-
-/// chromedriver on a free loopback port, killed on drop.
-struct Chromedriver {
-    url: String,
-    child: Child,
-}
-
-impl Chromedriver {
-    fn start() -> Chromedriver {
-        for program in ["chromium", "chromedriver"] {
-            let found = Command::new(program)
-                .arg("--version")
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .status()
-                .is_ok_and(|s| s.success());
-            assert!(
-                found,
-                "`{program}` is not installed: the browser tests need Debian's chromium and \
-                 chromium-driver (run `bash scripts/chromium.sh` as root)"
-            );
-        }
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .expect("a free port")
-            .port();
-        let child = Command::new("chromedriver")
-            .arg(format!("--port={port}"))
-            .arg("--allowed-ips=127.0.0.1")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start chromedriver");
-        Chromedriver {
-            url: format!("http://127.0.0.1:{port}"),
-            child,
-        }
-    }
-
-    async fn wait_ready(&self) {
-        let client = reqwest::Client::builder()
-            .no_proxy()
-            .build()
-            .expect("client");
-        let deadline = Instant::now() + Duration::from_secs(20);
-        loop {
-            let ready = client
-                .get(format!("{}/status", self.url))
-                .send()
-                .await
-                .ok()
-                .filter(|r| r.status().is_success());
-            if ready.is_some() {
-                return;
-            }
-            assert!(Instant::now() < deadline, "chromedriver did not start");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    }
-}
-
-impl Drop for Chromedriver {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// A headless Chromium session that can resolve nothing but 127.0.0.1, with its console and
-/// network events logged.
-async fn browser(driver: &Chromedriver) -> fantoccini::Client {
-    let mut caps = serde_json::Map::new();
-    caps.insert(
-        "goog:chromeOptions".into(),
-        json!({
-            "binary": "/usr/bin/chromium",
-            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                "--window-size=1500,1300", "--no-first-run", "--no-default-browser-check",
-                "--disable-extensions", "--disable-background-networking", "--disable-sync",
-                "--disable-component-update", "--disable-default-apps",
-                "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1"],
-        }),
-    );
-    caps.insert(
-        "goog:loggingPrefs".into(),
-        json!({"browser": "ALL", "performance": "ALL"}),
-    );
-    let connector = hyper_util::client::legacy::connect::HttpConnector::new();
-    fantoccini::ClientBuilder::new(connector)
-        .capabilities(caps)
-        .connect(&driver.url)
-        .await
-        .expect("a chromium session through chromedriver")
-}
 
 /// chromedriver's log of `kind` ("browser": the console; "performance": DevTools events).
 async fn browser_log(driver: &Chromedriver, client: &fantoccini::Client, kind: &str) -> Vec<Value> {
