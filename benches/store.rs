@@ -45,6 +45,7 @@ fn batch() -> Vec<NewMeasurement> {
             std: (i % 2 == 0).then_some(0.5),
             robot_id: Some("robot-1".into()),
             measured_at: Some("2026-05-01T10:00:00Z".into()),
+            plan_id: None,
         })
         .collect()
 }

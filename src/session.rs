@@ -7,6 +7,8 @@
 //! as JSON pointers), so the server and the simulator drive exactly the same code. The store is the source of
 //! truth; a session is rebuilt by replaying the stored readings into [`FieldSession::apply_readings`].
 //!
+//! Planning (alone, or conditioned on other robots' pending observations) is in `planning.rs`.
+//!
 //! Invariant: `gp` (when present) holds exactly one observation per non-holdout plot that has
 //! readings, the plot's fused value and variance; `gp_row[plot]` says which row.
 
@@ -17,11 +19,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::field::{Cell, Field, FieldError, LayoutSpec};
 use crate::fusion::{
-    FusedObservation, FusionMode, NoiseModel, Reading, ReadingMember, ReadingProblem,
-    check_measure, fuse_measurements,
+    FusedObservation, FusionMode, MeasurementKind, NoiseModel, Reading, ReadingMember,
+    ReadingProblem, check_measure, fuse_measurements,
 };
 use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
-use crate::plan::{Plan, PlanError, PlanModel, PlanRequest, plan_next_within};
+use crate::plan::PlanError;
 use crate::work::{Interrupted, WorkBudget};
 
 /// A plot as the session sees it: its cell already resolved from any `position`.
@@ -395,7 +397,7 @@ impl FieldSession {
         let mut touched: Vec<usize> = Vec::new();
         for r in readings {
             self.readings.push(*r);
-            if matches!(r.kind, crate::fusion::MeasurementKind::Static) {
+            if matches!(r.kind, MeasurementKind::Static) {
                 self.has_static[r.plot] = true;
             }
             if self.holdout[r.plot] {
@@ -546,28 +548,6 @@ impl FieldSession {
         }
     }
 
-    /// Plans the next batch from the robot's pose, within `budget` and the request's own time
-    /// limit.
-    pub fn plan(&self, req: &PlanRequest, budget: &WorkBudget) -> Result<Plan, SessionError> {
-        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
-        let model = PlanModel {
-            gp,
-            plot_features: self.features.as_ref(),
-            holdout: &self.holdout,
-            has_static: &self.has_static,
-            static_var: self.config.noise.static_std.powi(2),
-            mobile_var: self.config.noise.mobile_std.powi(2),
-        };
-        Ok(plan_next_within(&self.field, &model, req, budget)?)
-    }
-
-    /// Number of plots a static batch may be chosen from (non-holdout, no static reading yet).
-    pub fn eligible_static_plots(&self) -> usize {
-        (0..self.plot_count())
-            .filter(|&p| !self.holdout[p] && !self.has_static[p])
-            .count()
-    }
-
     /// Posterior mean and variance of the latent phenotype at the given plots (in blocks,
     /// checking `budget` before each).
     pub fn predict(
@@ -615,6 +595,7 @@ struct Snapshot {
 }
 
 mod estimate;
+mod planning;
 #[cfg(test)]
 mod tests;
 mod validate;

@@ -15,9 +15,11 @@ use crate::field::LayoutSpec;
 use crate::session::{FieldConfig, FieldSession};
 use crate::store::StoredField;
 
-/// A field's session and how far into the store it has read.
+/// A field's session and how far into the store it has read. The session is shared: a plan
+/// searches on a snapshot (a clone of the `Arc`) without the field's lock, and a catch-up that
+/// changes the session meanwhile copies it first (`Arc::make_mut`).
 pub struct CachedSession {
-    pub session: FieldSession,
+    pub session: Arc<FieldSession>,
     /// The store's field version this session reflects (at least).
     pub version: i64,
     /// The highest `seq` applied.

@@ -52,6 +52,10 @@ pub const DEFAULT_MAX_CELLS: usize = crate::field::MAX_CELLS;
 pub const DEFAULT_MAX_DISTANCE: usize = 2_000;
 /// Default of `--max-fit-observations`.
 pub const DEFAULT_MAX_FIT_OBSERVATIONS: usize = 5_000;
+/// Default of `--max-plan-ttl-s` (a day).
+pub const DEFAULT_MAX_PLAN_TTL_S: u64 = 86_400;
+/// ttl_s of a plan that does not give one (an hour, or `--max-plan-ttl-s` when lower).
+pub const DEFAULT_PLAN_TTL_S: u64 = 3_600;
 /// Default of `--max-request-bytes`.
 pub const DEFAULT_MAX_REQUEST_BYTES: u64 = 2 * 1024 * 1024 * 1024;
 
@@ -130,6 +134,11 @@ pub struct Limits {
     /// (422 above).
     #[arg(long, env = "PHENOPLAN_MAX_REQUEST_BYTES", default_value_t = DEFAULT_MAX_REQUEST_BYTES)]
     pub max_request_bytes: u64,
+    /// Largest ttl_s a plan may ask for: how long a robot's plan stays active (conditioning
+    /// and constraining the other robots' plans) when nothing is heard from it.
+    #[arg(long, env = "PHENOPLAN_MAX_PLAN_TTL_S", default_value_t = DEFAULT_MAX_PLAN_TTL_S,
+        value_parser = clap::value_parser!(u64).range(1..=i64::MAX as u64))]
+    pub max_plan_ttl_s: u64,
 }
 
 impl Default for Limits {
@@ -157,6 +166,7 @@ impl Default for Limits {
             max_distance: DEFAULT_MAX_DISTANCE,
             max_fit_observations: DEFAULT_MAX_FIT_OBSERVATIONS,
             max_request_bytes: DEFAULT_MAX_REQUEST_BYTES,
+            max_plan_ttl_s: DEFAULT_MAX_PLAN_TTL_S,
         }
     }
 }

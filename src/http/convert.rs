@@ -11,7 +11,8 @@ use axum::http::StatusCode;
 use super::cache::FieldMeta;
 use super::dto::{
     CreateField, CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, LayoutBody,
-    MeanBody, NoiseBody, PlannerBody, PlotInfo, RowsRangesBody, StrategyBody,
+    MeanBody, NoiseBody, PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody, PlotInfo,
+    RowsRangesBody, StrategyBody,
 };
 use super::error::ApiError;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
@@ -24,7 +25,7 @@ use crate::session::{
     ConfigLocation, FieldDraft, GpConfig, GpMember, LayoutMember, NoiseMember, PlotDraft,
     PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError,
 };
-use crate::store::StoredMeasurement;
+use crate::store::{PlanStatus, StoredMeasurement, StoredPlan};
 
 pub fn gp_config(gp: &GpBody) -> GpConfig {
     GpConfig {
@@ -352,6 +353,47 @@ impl From<SessionError> for ApiError {
             other => ApiError::internal(other),
         }
     }
+}
+
+pub fn plan_status_body(status: PlanStatus) -> PlanStatusBody {
+    match status {
+        PlanStatus::Active => PlanStatusBody::Active,
+        PlanStatus::Superseded => PlanStatusBody::Superseded,
+        PlanStatus::Done => PlanStatusBody::Done,
+        PlanStatus::Abandoned => PlanStatusBody::Abandoned,
+        PlanStatus::Expired => PlanStatusBody::Expired,
+    }
+}
+
+/// A stored plan as the API answers it: the planner's answer as it was stored, with the plan's
+/// id and lifecycle as the store has them now (its pending observations while it is active).
+pub fn plan_resource(stored: &StoredPlan) -> Result<PlanResponse, ApiError> {
+    let mut plan: PlanResponse = serde_json::from_str(&stored.response_json).map_err(|e| {
+        ApiError::internal(format!(
+            "stored plan {} of field {} does not parse: {e}",
+            stored.id, stored.field_id
+        ))
+    })?;
+    plan.plan_id = stored.id;
+    plan.version = stored.version;
+    plan.robot_id = stored.robot_id.clone();
+    plan.status = plan_status_body(stored.status);
+    plan.created_at = stored.created_at.clone();
+    plan.expires_at = stored.expires_at.clone();
+    plan.finished_at = stored.finished_at.clone();
+    plan.conditioned_on = stored.conditioned_on.clone();
+    plan.pending_observations = if stored.status == PlanStatus::Active {
+        stored
+            .pending()
+            .map(|o| PlannedObservation {
+                plot_id: o.plot_id.clone(),
+                kind: kind_body(o.kind),
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    Ok(plan)
 }
 
 #[cfg(test)]

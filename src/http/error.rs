@@ -294,6 +294,21 @@ impl From<crate::store::StoreError> for ApiError {
             StoreError::NotFound { entity, id } => {
                 ApiError::not_found(format!("no {entity} with id {id:?}"))
             }
+            StoreError::Stale { latest } => ApiError::new(
+                StatusCode::CONFLICT,
+                "conflict",
+                "Conflict",
+                format!("plan {latest} was committed on the field meanwhile; plan again"),
+            ),
+            StoreError::PlanNotActive { id, status } => ApiError::new(
+                StatusCode::CONFLICT,
+                "plan-not-active",
+                "The plan is not active",
+                format!(
+                    "plan {id} is {}: only an active plan can be finished",
+                    status.as_str()
+                ),
+            ),
             StoreError::Conflict(detail) => {
                 ApiError::new(StatusCode::CONFLICT, "conflict", "Conflict", detail)
             }

@@ -342,6 +342,22 @@ pub fn check_field_id(id: &str) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// 422 at `pointer` unless `robot` is 1 to [`crate::store::MAX_ROBOT_ID_LEN`] characters without control
+/// characters.
+pub fn check_robot_id(robot: &str, pointer: &str) -> Result<(), ApiError> {
+    if crate::fusion::is_label(robot) && robot.chars().count() <= crate::store::MAX_ROBOT_ID_LEN {
+        return Ok(());
+    }
+    Err(ApiError::validation(
+        pointer,
+        format!(
+            "robot_id must be 1 to {} characters without control characters, got {}",
+            crate::store::MAX_ROBOT_ID_LEN,
+            robot.chars().count()
+        ),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

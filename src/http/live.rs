@@ -10,6 +10,8 @@
 //! rebuilds from scratch rather than trusting a half-updated model. Heavy work (see [`Work`])
 //! takes a turn in the heavy queue first; every session's size goes to the bounded cache.
 
+use std::sync::Arc;
+
 use super::cache::{CachedSession, FieldMeta};
 use super::convert;
 use super::error::ApiError;
@@ -104,6 +106,81 @@ pub async fn with_session_as<R, F>(
 where
     R: Send + 'static,
     F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
+{
+    with_cached(
+        state,
+        id,
+        expect_version,
+        work,
+        move |session, meta, budget| op(session, meta, budget),
+    )
+    .await
+}
+
+/// Field `id`'s session, caught up with the store under the field's lock (like
+/// [`with_session_as`]), as a snapshot the caller may search on after the lock is released:
+/// requests that arrive meanwhile (predict, map, ingest's catch-ups) do not wait for it.
+pub async fn session_snapshot(
+    state: &AppState,
+    id: &str,
+    expect_version: Option<i64>,
+) -> Result<(Snapshot, i64), ApiError> {
+    with_cached(
+        state,
+        id,
+        expect_version,
+        Work::Light,
+        |session, meta, _| {
+            Ok(Snapshot {
+                session: session.clone(),
+                meta: meta.clone(),
+            })
+        },
+    )
+    .await
+}
+
+/// A field's session as it was at one version, shared with the cache ([`session_snapshot`]).
+pub struct Snapshot {
+    pub session: Arc<FieldSession>,
+    pub meta: Arc<FieldMeta>,
+}
+
+/// Runs CPU-heavy `op` on a blocking thread without any field's lock: after a turn in the heavy
+/// queue, within the request's deadline (cancelled when this future is dropped or at
+/// shutdown), like the work of [`with_session_as`].
+pub async fn run_heavy<R, F>(state: &AppState, op: F) -> Result<R, ApiError>
+where
+    R: Send + 'static,
+    F: FnOnce(&WorkBudget) -> Result<R, ApiError> + Send + 'static,
+{
+    let budget = WorkBudget::within(state.limits.request_timeout());
+    let cancel = budget.cancel_on_drop();
+    let _registered = state.work.register(&budget)?;
+    let permit = state.heavy.admit().await?;
+    let result = tokio::task::spawn_blocking(move || {
+        let _permit = permit;
+        op(&budget)
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("heavy task failed: {e}")));
+    cancel.disarm();
+    result?
+}
+
+/// [`with_session_as`] with the cached session's `Arc` and the field's meta as they are.
+async fn with_cached<R, F>(
+    state: &AppState,
+    id: &str,
+    expect_version: Option<i64>,
+    work: Work,
+    op: F,
+) -> Result<(R, i64), ApiError>
+where
+    R: Send + 'static,
+    F: FnOnce(&Arc<FieldSession>, &Arc<FieldMeta>, &WorkBudget) -> Result<R, ApiError>
+        + Send
+        + 'static,
 {
     let budget = WorkBudget::within(state.limits.request_timeout());
     let cancel = budget.cancel_on_drop();
@@ -211,7 +288,7 @@ fn apply_update(
         Some(mut c) => {
             if let Some(json) = update.hyperparameters {
                 if let Some(gp) = json.as_deref().map(parse_gp).transpose()? {
-                    c.session.set_gp(gp)?;
+                    Arc::make_mut(&mut c.session).set_gp(gp)?;
                 }
                 c.hyperparameters_json = json;
             }
@@ -225,7 +302,7 @@ fn apply_update(
             };
             let session = FieldSession::new(config)?;
             CachedSession {
-                session,
+                session: Arc::new(session),
                 version: 0,
                 last_seq: 0,
                 hyperparameters_json: json,
@@ -244,7 +321,7 @@ fn apply_update(
         })
         .collect();
     if !readings.is_empty() {
-        cached.session.apply_readings(&readings)?;
+        Arc::make_mut(&mut cached.session).apply_readings(&readings)?;
     }
     if let Some(last) = update.readings.last() {
         cached.last_seq = last.seq;

@@ -7,6 +7,8 @@
 //! Idempotency is the store's: a `measurement_id` the field has seen is counted as a duplicate.
 //! Ingest does not touch the model; sessions catch up from the store when next used.
 
+use std::collections::HashMap;
+
 use axum::Json;
 use axum::extract::{Path, State};
 
@@ -19,7 +21,7 @@ use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ApiQuery, check_field_id};
 use super::state::AppState;
 use crate::fusion::{ReadingMember, check_label, check_measure};
-use crate::store::{NewMeasurement, StoredMeasurement, generate_id};
+use crate::store::{DEFAULT_ROBOT, NewMeasurement, StoredMeasurement, generate_id};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -47,6 +49,7 @@ pub async fn post_measurements(
 ) -> Result<Json<IngestResult>, ApiError> {
     let meta = state.field_meta(&id).await?;
     let rows = validate_batch(&meta, &batch, state.limits.max_batch)?;
+    check_plan_ids(&state, &id, &rows).await?;
     let total = rows.len();
     let outcome = state.store.append_measurements(&id, rows).await?;
     state
@@ -104,9 +107,48 @@ pub fn validate_batch(
             std: m.std,
             robot_id: m.robot_id.clone(),
             measured_at: m.measured_at.clone(),
+            plan_id: m.plan_id,
         });
     }
     Ok(rows)
+}
+
+/// Every `plan_id` of the batch names one of the field's plans, made for the reading's robot
+/// (absent = `default`): 422 at the first reading that does not. Plans never change field or
+/// robot, so checking before the append is as good as checking in it.
+async fn check_plan_ids(
+    state: &AppState,
+    field: &str,
+    rows: &[NewMeasurement],
+) -> Result<(), ApiError> {
+    let mut robots: HashMap<i64, Option<String>> = HashMap::new();
+    for (i, m) in rows.iter().enumerate() {
+        let Some(plan_id) = m.plan_id else { continue };
+        if let std::collections::hash_map::Entry::Vacant(entry) = robots.entry(plan_id) {
+            let plan = state.store.plan(field, plan_id).await?;
+            entry.insert(plan.map(|p| p.robot_id));
+        }
+        let pointer = format!("/measurements/{i}/plan_id");
+        let reading_robot = m.robot_id.as_deref().unwrap_or(DEFAULT_ROBOT);
+        match robots.get(&plan_id).and_then(Option::as_deref) {
+            None => {
+                return Err(ApiError::validation(
+                    pointer,
+                    format!("field {field} has no plan {plan_id}"),
+                ));
+            }
+            Some(robot) if robot != reading_robot => {
+                return Err(ApiError::validation(
+                    pointer,
+                    format!(
+                        "plan {plan_id} is robot {robot:?}'s, the reading is robot {reading_robot:?}'s"
+                    ),
+                ));
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
 }
 
 /// Page through the stored readings in storage order.
@@ -167,6 +209,7 @@ fn stored_to_body(m: StoredMeasurement) -> StoredMeasurementBody {
         std: r.std,
         robot_id: r.robot_id,
         measured_at: r.measured_at,
+        plan_id: r.plan_id,
         received_at: m.received_at,
         version: m.version,
     }

@@ -25,6 +25,7 @@ mod metrics;
 mod openapi;
 mod page;
 mod plan;
+mod plans;
 mod predict;
 mod server;
 mod state;
@@ -62,6 +63,7 @@ fn v1_routes() -> OpenApiRouter<AppState> {
         .merge(measurements::routes())
         .merge(fit::routes())
         .merge(plan::routes())
+        .merge(plans::routes())
         .merge(predict::routes())
         .merge(map::routes())
 }

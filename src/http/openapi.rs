@@ -19,7 +19,7 @@ use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityRequirement, Secur
 use utoipa::openapi::{Ref, RefOr, Required};
 use utoipa::{Modify, OpenApi};
 
-use super::dto::{MapLayer, MapScale};
+use super::dto::{MapLayer, MapScale, PlanListStatus};
 use super::error::{PROBLEM_JSON, Problem};
 
 /// Name of the bearer security scheme referenced by every `/v1` path.
@@ -29,8 +29,9 @@ pub const BEARER: &str = "bearer";
 const OPTIONAL_BODIES: [&str; 2] = ["fit", "predict"];
 
 /// The operations on a field's id that create-field's 201 links to (operationId, link name).
-const FIELD_LINKS: [(&str, &str); 8] = [
+const FIELD_LINKS: [(&str, &str); 9] = [
     ("get_field", "GetField"),
+    ("list_plans", "ListPlans"),
     ("delete_field", "DeleteField"),
     ("post_measurements", "PostMeasurements"),
     ("list_measurements", "ListMeasurements"),
@@ -61,9 +62,10 @@ The bounds in the schemas are the server's defaults; an operator can lower or ra
         (name = "fields", description = "Create, list, read and delete fields"),
         (name = "measurements", description = "Ingest and page through readings"),
         (name = "model", description = "Fit, plan, predict and the map"),
+        (name = "plans", description = "Robots' plans: their lifecycle and pending observations"),
         (name = "operations", description = "Health, readiness and metrics"),
     ),
-    components(schemas(Problem, MapLayer, MapScale)),
+    components(schemas(Problem, MapLayer, MapScale, PlanListStatus)),
     modifiers(&BearerScheme),
 )]
 pub struct ApiDoc;

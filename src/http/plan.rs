@@ -1,25 +1,34 @@
-//! `POST /v1/fields/{id}/plan`: the next batch of static plots and the path through them.
+//! `POST /v1/fields/{id}/plan`: the next batch of static plots and the path through them, for
+//! one robot of a team (DESIGN.md section 10).
 //!
-//! The request's limits are checked against the server's (422 with a pointer), the session is
-//! caught up, the planner runs on a blocking thread, and the plan (request and response) is
-//! stored before it is answered. `If-Match: <version>` plans only against that version (412
-//! otherwise). An unfitted field answers 409 `not-fitted`.
+//! The request's limits are checked against the server's (422 with a pointer); the session is
+//! caught up and taken as a snapshot, so the search runs on a blocking thread without the
+//! field's lock (predict, map and ingest on the field go on meanwhile). The other robots'
+//! active plans, read from the store in one snapshot, condition the search: their pending
+//! observations count as taken and their pending static plots are not candidates. The plan is
+//! then committed in one store transaction with the field locked, superseding the robot's
+//! previous plan; if another plan was committed since the snapshot, the plan is made again on
+//! the new state (at most [`COMMIT_ATTEMPTS`] times, then 409 `conflict`). `If-Match:
+//! <version>` plans only against that version (412 otherwise). An unfitted field answers 409
+//! `not-fitted`.
 
 use std::time::Duration;
 
 use axum::Json;
 use axum::extract::{Path, State};
 
+use super::cache::FieldMeta;
+use super::config::DEFAULT_PLAN_TTL_S;
 use super::convert;
 use super::dto::{PlanBody, PlanResponse, PlannedObservation};
 use super::error::{ApiError, Problem};
-use super::extract::{ApiJson, ETag, IfMatch};
-use super::live::{Work, with_session_as};
+use super::extract::{ApiJson, ETag, IfMatch, check_robot_id};
+use super::live::{run_heavy, session_snapshot};
 use super::state::AppState;
 use crate::field::Pose;
-use crate::plan::{Plan, PlanRequest};
+use crate::plan::{PathObservation, Plan, PlanRequest};
 use crate::session::FieldSession;
-use crate::store::NewPlan;
+use crate::store::{DEFAULT_ROBOT, NewPlan, PlanClaim, PlanSnapshot, StoreError};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -30,6 +39,10 @@ pub(super) fn routes() -> OpenApiRouter<AppState> {
 
 const DEFAULT_P: i64 = 4;
 
+/// How many times a plan is made before a request gives up on plans committed meanwhile (each
+/// round commits at least one plan, so this many concurrent requests all succeed).
+pub const COMMIT_ATTEMPTS: usize = 8;
+
 /// Plan the next batch.
 #[utoipa::path(post, path = "/v1/fields/{id}/plan", tag = "model", security(("bearer" = [])),
     params(
@@ -38,13 +51,13 @@ const DEFAULT_P: i64 = 4;
     ),
     request_body = PlanBody,
     responses(
-        (status = 200, description = "The plan (stored)", body = PlanResponse,
+        (status = 200, description = "The plan (stored, active)", body = PlanResponse,
             headers(("etag" = String, description = "The field version the plan was computed against, as a strong entity tag"))),
         (status = 400, description = "Not JSON, or If-Match is not a version", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted), or other robots' plans kept being committed first (urn:phenoplan:problem:conflict)", body = Problem, content_type = "application/problem+json"),
         (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid request: p above the eligible plots, slack or limits out of range, pose not free, no path", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid request: p above the eligible plots, slack, ttl_s, robot_id or limits out of range, pose not free, no path", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn plan(
     State(state): State<AppState>,
@@ -53,55 +66,130 @@ pub async fn plan(
     ApiJson(body): ApiJson<PlanBody>,
 ) -> Result<(ETag, Json<PlanResponse>), ApiError> {
     let request = plan_request(&body, &state)?;
-    let max_bytes = state.limits.max_request_bytes;
+    let robot = plan_robot(&body, &state)?;
     let expect_version = if_match.version()?;
-    let (mut response, version) = with_session_as(
-        &state,
-        &id,
-        expect_version,
-        Work::Heavy,
-        move |session, meta, budget| {
-            if !session.is_fitted() {
-                return Err(convert::not_fitted(&meta.id));
-            }
-            let bytes = session.plan_bytes(&request);
-            if bytes > max_bytes {
-                let at = if request.distance.is_some() {
-                    "/distance"
-                } else {
-                    "/p"
-                };
-                return Err(convert::too_much_memory(at, "this plan", bytes, max_bytes));
-            }
-            Ok(plan_response(session, &session.plan(&request, budget)?))
-        },
-    )
-    .await?;
-    response.version = version;
-    if !response.score.is_finite() {
-        return Err(ApiError::internal(format!(
-            "planner returned a non-finite score for field {id}"
-        )));
-    }
-    state
-        .metrics
-        .record_plan(Duration::from_secs_f64(response.elapsed_ms / 1e3));
     let request_json = serde_json::to_string(&body).map_err(ApiError::internal)?;
-    let response_json = serde_json::to_string(&response).map_err(ApiError::internal)?;
-    response.plan_id = state
-        .store
-        .save_plan(
-            &id,
-            NewPlan {
-                version,
-                request_json,
-                response_json,
-            },
-        )
-        .await?;
-    tracing::info!(field = %id, plan = response.plan_id, length = response.length, candidates = response.candidates,
-        complete = response.complete, elapsed_ms = response.elapsed_ms, "planned");
-    Ok((ETag(response.version), Json(response)))
+    for attempt in 1..=COMMIT_ATTEMPTS {
+        let (snapshot, version) = session_snapshot(&state, &id, expect_version).await?;
+        let plans = state.store.plan_snapshot(&id).await?;
+        let (pending, conditioned_on) = conditioning(&plans, &robot.robot_id, &snapshot.meta);
+        if !snapshot.session.is_fitted() {
+            return Err(convert::not_fitted(&id));
+        }
+        let mut response = search(&state, snapshot.session, request.clone(), pending).await?;
+        response.version = version;
+        response.robot_id = robot.robot_id.clone();
+        state
+            .metrics
+            .record_plan(Duration::from_secs_f64(response.elapsed_ms / 1e3));
+        let claim = PlanClaim {
+            conditioned_on,
+            after_plan: Some(plans.latest_plan),
+            observations: response
+                .observations
+                .iter()
+                .map(|o| (o.plot_id.clone(), convert::kind(o.kind)))
+                .collect(),
+            ..robot.clone()
+        };
+        let new = NewPlan {
+            version,
+            request_json: request_json.clone(),
+            response_json: serde_json::to_string(&response).map_err(ApiError::internal)?,
+        };
+        match state.store.commit_plan(&id, new, claim).await {
+            Ok(stored) => {
+                let response = convert::plan_resource(&stored)?;
+                tracing::info!(field = %id, plan = response.plan_id, robot = %response.robot_id,
+                    length = response.length, candidates = response.candidates, complete = response.complete,
+                    elapsed_ms = response.elapsed_ms, attempt, "planned");
+                return Ok((ETag(response.version), Json(response)));
+            }
+            Err(StoreError::Stale { latest }) => {
+                tracing::debug!(field = %id, latest, attempt, "another plan was committed meanwhile; planning again");
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Err(ApiError::conflict(
+        "conflict",
+        format!(
+            "other robots' plans were committed on field {id} while this one was made, {COMMIT_ATTEMPTS} times; retry"
+        ),
+    ))
+}
+
+/// The pending observations of the other robots' active plans (as plot indices) and those
+/// plans' ids.
+fn conditioning(
+    plans: &PlanSnapshot,
+    robot: &str,
+    meta: &FieldMeta,
+) -> (Vec<PathObservation>, Vec<i64>) {
+    let others: Vec<_> = plans
+        .active
+        .iter()
+        .filter(|p| p.robot_id != robot)
+        .collect();
+    let pending = others
+        .iter()
+        .flat_map(|p| p.pending())
+        .filter_map(|o| {
+            Some(PathObservation {
+                plot: meta.plot_index(&o.plot_id)?,
+                kind: o.kind,
+            })
+        })
+        .collect();
+    (pending, others.iter().map(|p| p.id).collect())
+}
+
+/// Plans on `session` (a snapshot: no field lock is held) given the others' `pending`
+/// observations, after a turn in the heavy queue.
+async fn search(
+    state: &AppState,
+    session: std::sync::Arc<FieldSession>,
+    request: PlanRequest,
+    pending: Vec<PathObservation>,
+) -> Result<PlanResponse, ApiError> {
+    let max_bytes = state.limits.max_request_bytes;
+    let bytes = session.plan_bytes(&request);
+    if bytes > max_bytes {
+        let at = if request.distance.is_some() {
+            "/distance"
+        } else {
+            "/p"
+        };
+        return Err(convert::too_much_memory(at, "this plan", bytes, max_bytes));
+    }
+    let response = run_heavy(state, move |budget| {
+        let plan = session.plan_conditioned(&request, &pending, budget)?;
+        Ok(plan_response(&session, &plan))
+    })
+    .await?;
+    if !response.score.is_finite() {
+        return Err(ApiError::internal(
+            "planner returned a non-finite score".to_string(),
+        ));
+    }
+    Ok(response)
+}
+
+/// The robot a plan is for and how long it stays active, checked against the server's limits.
+fn plan_robot(body: &PlanBody, state: &AppState) -> Result<PlanClaim, ApiError> {
+    let robot_id = body.robot_id.as_deref().unwrap_or(DEFAULT_ROBOT);
+    check_robot_id(robot_id, "/robot_id")?;
+    let ttl_s = given_or_default(
+        ("ttl_s", "--max-plan-ttl-s"),
+        body.ttl_s,
+        DEFAULT_PLAN_TTL_S,
+        state.limits.max_plan_ttl_s,
+    )?;
+    Ok(PlanClaim {
+        robot_id: robot_id.to_string(),
+        ttl_s: i64::try_from(ttl_s).map_err(ApiError::internal)?,
+        ..PlanClaim::default_robot()
+    })
 }
 
 /// The wire form of `plan` (plot indices named by their ids; stored, then answered).
@@ -130,6 +218,13 @@ fn plan_response(session: &FieldSession, plan: &Plan) -> PlanResponse {
         complete: plan.complete,
         elapsed_ms: plan.elapsed.as_secs_f64() * 1e3,
         version: 0,
+        robot_id: String::new(),
+        status: Default::default(),
+        created_at: String::new(),
+        expires_at: String::new(),
+        finished_at: None,
+        conditioned_on: Vec::new(),
+        pending_observations: Vec::new(),
     }
 }
 

@@ -5,7 +5,7 @@
 use super::*;
 use crate::field::{FieldLayout, Heading, Pose, RowsRangesSpec};
 use crate::fusion::MeasurementKind;
-use crate::plan::{Criterion, Planner, Strategy};
+use crate::plan::{Criterion, PlanRequest, Planner, Strategy};
 use crate::work::WorkBudget;
 use std::time::Duration;
 

@@ -16,9 +16,11 @@ use tokio::sync::{Mutex, MutexGuard};
 use super::fault::FullMark;
 use super::sql::{Dialect, Statements};
 use super::{
-    AppendOutcome, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, NewPlan, Store,
-    StoreError, StoreFuture, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_lml,
-    check_paging, field_not_found, generate_id, split_outcome, validate_batch, validate_new_field,
+    AppendOutcome, DEFAULT_ROBOT, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, NewPlan,
+    PlanClaim, PlanObservationRow, PlanQuery, PlanSnapshot, PlanStatus, Store, StoreError,
+    StoreFuture, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_claim, check_lml,
+    check_paging, field_not_found, generate_id, plan_not_found, split_outcome, validate_batch,
+    validate_new_field,
 };
 
 /// Bytes the readiness probe writes (enough to need fresh disk pages, not just a page already
@@ -47,6 +49,7 @@ where
     for<'a> Option<&'a str>: Encode<'a, DB>,
     for<'a> String: Decode<'a, DB> + Type<DB>,
     for<'a> i64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
+    for<'a> Option<i64>: Encode<'a, DB>,
     for<'a> f64: Encode<'a, DB> + Decode<'a, DB> + Type<DB>,
     for<'a> Option<f64>: Encode<'a, DB>,
     for<'a> i32: Encode<'a, DB> + Type<DB>,
@@ -178,7 +181,8 @@ where
                     .push_bind(m.std)
                     .push_bind(m.robot_id.as_deref())
                     .push_bind(m.measured_at.as_deref())
-                    .push_bind(version);
+                    .push_bind(version)
+                    .push_bind(m.plan_id);
             });
             insert.push(self.sql.insert_readings_tail.as_str());
             for row in insert.build().fetch_all(&mut *tx).await? {
@@ -197,6 +201,7 @@ where
                 version: current,
             });
         }
+        self.measure_pending(&mut tx, field_id, &accepted).await?;
         sqlx::query(self.sql.count_readings.as_str())
             .bind(version)
             .bind(accepted.len() as i64)
@@ -284,39 +289,302 @@ where
         row.as_ref().map(Self::fit_from_row).transpose()
     }
 
+    /// Marks the pending observations of the field's active plans that the `accepted`
+    /// readings measure (same plot and kind, from the plan's robot or naming the plan), and
+    /// ends the plans left with nothing pending as done. Runs in the ingest's transaction.
+    async fn measure_pending(
+        &self,
+        conn: &mut DB::Connection,
+        field_id: &str,
+        accepted: &[StoredMeasurement],
+    ) -> Result<(), StoreError> {
+        let pending = sqlx::query(self.sql.pending_observations.as_str())
+            .bind(field_id)
+            .fetch_all(&mut *conn)
+            .await?;
+        if pending.is_empty() {
+            return Ok(());
+        }
+        let mut by_plot: HashMap<(&str, &str), Vec<&StoredMeasurement>> = HashMap::new();
+        for m in accepted {
+            by_plot
+                .entry((m.reading.plot_id.as_str(), m.reading.kind.as_str()))
+                .or_default()
+                .push(m);
+        }
+        let mut touched = std::collections::BTreeSet::new();
+        for row in &pending {
+            let plan: i64 = row.try_get("plan_id")?;
+            let robot: &str = row.try_get("robot_id")?;
+            let key = (row.try_get::<&str, _>("plot_id")?, row.try_get("kind")?);
+            let Some(hit) = by_plot.get(&key).and_then(|readings| {
+                readings.iter().find(|m| {
+                    m.reading.plan_id == Some(plan)
+                        || m.reading.robot_id.as_deref().unwrap_or(DEFAULT_ROBOT) == robot
+                })
+            }) else {
+                continue;
+            };
+            sqlx::query(self.sql.mark_measured.as_str())
+                .bind(hit.seq)
+                .bind(plan)
+                .bind(row.try_get::<i64, _>("position")?)
+                .execute(&mut *conn)
+                .await?;
+            touched.insert(plan);
+        }
+        for plan in touched {
+            sqlx::query(self.sql.finish_measured.as_str())
+                .bind(plan)
+                .execute(&mut *conn)
+                .await?;
+        }
+        Ok(())
+    }
+
     pub(super) async fn save_plan(&self, field_id: &str, plan: NewPlan) -> Result<i64, StoreError> {
-        let saved = self.insert_plan(field_id, &plan).await;
+        let claim = PlanClaim::default_robot();
+        Ok(self.commit_plan(field_id, plan, claim).await?.id)
+    }
+
+    pub(super) async fn commit_plan(
+        &self,
+        field_id: &str,
+        plan: NewPlan,
+        claim: PlanClaim,
+    ) -> Result<StoredPlan, StoreError> {
+        let saved = self.insert_plan(field_id, &plan, &claim).await;
         self.full.track(saved)
     }
 
-    async fn insert_plan(&self, field_id: &str, plan: &NewPlan) -> Result<i64, StoreError> {
+    async fn insert_plan(
+        &self,
+        field_id: &str,
+        plan: &NewPlan,
+        claim: &PlanClaim,
+    ) -> Result<StoredPlan, StoreError> {
+        check_claim(claim)?;
+        let conditioned_on = serde_json::to_string(&claim.conditioned_on)
+            .map_err(|e| StoreError::Invalid(e.to_string()))?;
         let _writer = self.writer().await;
         let mut tx = self.begin(self.dialect.begin_write()).await?;
-        // The field cannot be deleted under us; other plans need not wait.
-        let exists = sqlx::query(self.sql.keep_field.as_str())
+        // The field's row lock orders the plan commits of a field, on every instance.
+        sqlx::query_scalar::<_, i64>(self.sql.lock_field.as_str())
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .ok_or_else(|| field_not_found(field_id))?;
+        let latest: i64 = sqlx::query_scalar(self.sql.latest_plan.as_str())
+            .bind(field_id)
+            .fetch_one(&mut *tx)
+            .await?;
+        if claim.after_plan.is_some_and(|after| after != latest) {
+            tx.rollback().await?;
+            return Err(StoreError::Stale { latest });
+        }
+        sqlx::query(self.sql.supersede_plans.as_str())
+            .bind(field_id)
+            .bind(claim.robot_id.as_str())
+            .execute(&mut *tx)
+            .await?;
+        let id: i64 = sqlx::query_scalar(self.sql.insert_plan.as_str())
+            .bind(field_id)
+            .bind(plan.version)
+            .bind(plan.request_json.as_str())
+            .bind(plan.response_json.as_str())
+            .bind(claim.robot_id.as_str())
+            .bind(claim.ttl_s)
+            .bind(conditioned_on.as_str())
+            .fetch_one(&mut *tx)
+            .await?;
+        let rows: Vec<(i64, &(String, super::MeasurementKind))> =
+            (0i64..).zip(claim.observations.iter()).collect();
+        for chunk in rows.chunks(INSERT_CHUNK) {
+            let mut insert = QueryBuilder::<DB>::new(self.sql.insert_plan_observations.as_str());
+            insert.push_values(chunk, |mut row, (position, (plot, kind))| {
+                row.push_bind(id)
+                    .push_bind(*position)
+                    .push_bind(plot.as_str())
+                    .push_bind(kind.as_str());
+            });
+            insert.build().execute(&mut *tx).await?;
+        }
+        let stored = self.plan_in(&mut tx, field_id, id).await?;
+        tx.commit().await?;
+        stored.ok_or_else(|| StoreError::Invalid(format!("plan {id} vanished in its commit")))
+    }
+
+    /// The plan `id` of `field_id` with its observations, read on `conn`.
+    async fn plan_in(
+        &self,
+        conn: &mut DB::Connection,
+        field_id: &str,
+        id: i64,
+    ) -> Result<Option<StoredPlan>, StoreError> {
+        let row = sqlx::query(self.sql.select_plan.as_str())
+            .bind(field_id)
+            .bind(id)
+            .fetch_optional(&mut *conn)
+            .await?;
+        match row {
+            Some(row) => Ok(Some(self.with_observations(conn, &row).await?)),
+            None => Ok(None),
+        }
+    }
+
+    /// A plan row and its observations.
+    async fn with_observations(
+        &self,
+        conn: &mut DB::Connection,
+        row: &DB::Row,
+    ) -> Result<StoredPlan, StoreError> {
+        let mut plan = Self::plan_from_row(row)?;
+        let rows = sqlx::query(self.sql.plan_observations.as_str())
+            .bind(plan.id)
+            .fetch_all(&mut *conn)
+            .await?;
+        plan.observations = rows
+            .iter()
+            .map(|r| {
+                Ok(PlanObservationRow {
+                    plot_id: r.try_get("plot_id")?,
+                    kind: Self::kind_of(r.try_get("kind")?)?,
+                    measured_seq: r.try_get("measured_seq")?,
+                })
+            })
+            .collect::<Result<_, StoreError>>()?;
+        Ok(plan)
+    }
+
+    /// Opens a snapshot in which the field exists (`NotFound` otherwise).
+    async fn field_snapshot(&self, field_id: &str) -> Result<Transaction<'static, DB>, StoreError> {
+        let mut tx = self.begin(self.dialect.begin_snapshot()).await?;
+        let exists = sqlx::query(self.sql.field_exists.as_str())
             .bind(field_id)
             .fetch_optional(&mut *tx)
             .await?;
         if exists.is_none() {
             return Err(field_not_found(field_id));
         }
-        let id: i64 = sqlx::query_scalar(self.sql.insert_plan.as_str())
+        Ok(tx)
+    }
+
+    pub(super) async fn plan(
+        &self,
+        field_id: &str,
+        plan_id: i64,
+    ) -> Result<Option<StoredPlan>, StoreError> {
+        let mut tx = self.field_snapshot(field_id).await?;
+        let plan = self.plan_in(&mut tx, field_id, plan_id).await?;
+        tx.commit().await?;
+        Ok(plan)
+    }
+
+    pub(super) async fn plans(
+        &self,
+        field_id: &str,
+        query: PlanQuery,
+    ) -> Result<Vec<StoredPlan>, StoreError> {
+        check_paging(query.after_id, query.limit)?;
+        let mut tx = self.field_snapshot(field_id).await?;
+        let rows = sqlx::query(self.sql.page_plans.as_str())
             .bind(field_id)
-            .bind(plan.version)
-            .bind(plan.request_json.as_str())
-            .bind(plan.response_json.as_str())
+            .bind(query.after_id)
+            .bind(i64::from(query.active_only))
+            .bind(query.robot_id.as_deref())
+            .bind(query.limit)
+            .fetch_all(&mut *tx)
+            .await?;
+        let mut plans = Vec::with_capacity(rows.len());
+        for row in &rows {
+            plans.push(self.with_observations(&mut tx, row).await?);
+        }
+        tx.commit().await?;
+        Ok(plans)
+    }
+
+    pub(super) async fn plan_snapshot(&self, field_id: &str) -> Result<PlanSnapshot, StoreError> {
+        let mut tx = self.field_snapshot(field_id).await?;
+        let latest_plan: i64 = sqlx::query_scalar(self.sql.latest_plan.as_str())
+            .bind(field_id)
             .fetch_one(&mut *tx)
             .await?;
+        let rows = sqlx::query(self.sql.active_plans.as_str())
+            .bind(field_id)
+            .fetch_all(&mut *tx)
+            .await?;
+        let mut active = Vec::with_capacity(rows.len());
+        for row in &rows {
+            active.push(self.with_observations(&mut tx, row).await?);
+        }
         tx.commit().await?;
-        Ok(id)
+        Ok(PlanSnapshot {
+            latest_plan,
+            active,
+        })
+    }
+
+    pub(super) async fn finish_plan(
+        &self,
+        field_id: &str,
+        plan_id: i64,
+        status: PlanStatus,
+    ) -> Result<StoredPlan, StoreError> {
+        let finished = self.end_plan(field_id, plan_id, status).await;
+        self.full.track(finished)
+    }
+
+    async fn end_plan(
+        &self,
+        field_id: &str,
+        plan_id: i64,
+        status: PlanStatus,
+    ) -> Result<StoredPlan, StoreError> {
+        if !matches!(status, PlanStatus::Done | PlanStatus::Abandoned) {
+            return Err(StoreError::Invalid(format!(
+                "a plan is finished as done or abandoned, not {}",
+                status.as_str()
+            )));
+        }
+        let _writer = self.writer().await;
+        let mut tx = self.begin(self.dialect.begin_write()).await?;
+        sqlx::query_scalar::<_, i64>(self.sql.lock_field.as_str())
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .ok_or_else(|| field_not_found(field_id))?;
+        let plan = self
+            .plan_in(&mut tx, field_id, plan_id)
+            .await?
+            .ok_or_else(|| plan_not_found(field_id, plan_id))?;
+        if plan.status != PlanStatus::Active {
+            tx.rollback().await?;
+            return Err(StoreError::PlanNotActive {
+                id: plan_id,
+                status: plan.status,
+            });
+        }
+        sqlx::query(self.sql.finish_plan.as_str())
+            .bind(status.as_str())
+            .bind(field_id)
+            .bind(plan_id)
+            .execute(&mut *tx)
+            .await?;
+        let plan = self.plan_in(&mut tx, field_id, plan_id).await?;
+        tx.commit().await?;
+        plan.ok_or_else(|| plan_not_found(field_id, plan_id))
     }
 
     pub(super) async fn last_plan(&self, field_id: &str) -> Result<Option<StoredPlan>, StoreError> {
+        let mut conn = self.pool.acquire().await?;
         let row = sqlx::query(self.sql.last_plan.as_str())
             .bind(field_id)
-            .fetch_optional(&self.pool)
+            .fetch_optional(&mut *conn)
             .await?;
-        row.as_ref().map(Self::plan_from_row).transpose()
+        match row {
+            Some(row) => Ok(Some(self.with_observations(&mut conn, &row).await?)),
+            None => Ok(None),
+        }
     }
 
     /// Readiness: a round trip to the database, and while the last write failed because the
@@ -369,21 +637,24 @@ where
         })
     }
 
+    fn kind_of(kind: &str) -> Result<super::MeasurementKind, StoreError> {
+        kind.parse()
+            .map_err(|e| StoreError::Database(sqlx::Error::Decode(Box::new(e))))
+    }
+
     fn measurement_from_row(r: &DB::Row) -> Result<StoredMeasurement, StoreError> {
-        let kind: &str = r.try_get("kind")?;
         Ok(StoredMeasurement {
             seq: r.try_get("seq")?,
             version: r.try_get("version")?,
             reading: NewMeasurement {
                 measurement_id: r.try_get("measurement_id")?,
                 plot_id: r.try_get("plot_id")?,
-                kind: kind
-                    .parse()
-                    .map_err(|e| StoreError::Database(sqlx::Error::Decode(Box::new(e))))?,
+                kind: Self::kind_of(r.try_get("kind")?)?,
                 value: r.try_get("value")?,
                 std: r.try_get("std")?,
                 robot_id: r.try_get("robot_id")?,
                 measured_at: r.try_get("measured_at")?,
+                plan_id: r.try_get("plan_id")?,
             },
             received_at: r.try_get("received_at")?,
         })
@@ -407,6 +678,16 @@ where
             request_json: r.try_get("request")?,
             response_json: r.try_get("response")?,
             created_at: r.try_get("created_at")?,
+            robot_id: r.try_get("robot_id")?,
+            status: PlanStatus::parse(r.try_get("status")?).ok_or_else(|| {
+                StoreError::Invalid("a plan row has an unknown status".to_string())
+            })?,
+            expires_at: r.try_get("expires_at")?,
+            finished_at: r.try_get("finished_at")?,
+            conditioned_on: serde_json::from_str(r.try_get("conditioned_on")?).map_err(|e| {
+                StoreError::Invalid(format!("a plan row's conditioned_on does not parse: {e}"))
+            })?,
+            observations: Vec::new(),
         })
     }
 }
@@ -466,6 +747,39 @@ macro_rules! store_for_backends {
             }
             fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
                 Box::pin(self.last_plan(field_id))
+            }
+            fn commit_plan<'a>(
+                &'a self,
+                field_id: &'a str,
+                plan: NewPlan,
+                claim: PlanClaim,
+            ) -> StoreFuture<'a, StoredPlan> {
+                Box::pin(self.commit_plan(field_id, plan, claim))
+            }
+            fn plan<'a>(
+                &'a self,
+                field_id: &'a str,
+                plan_id: i64,
+            ) -> StoreFuture<'a, Option<StoredPlan>> {
+                Box::pin(self.plan(field_id, plan_id))
+            }
+            fn plans<'a>(
+                &'a self,
+                field_id: &'a str,
+                query: PlanQuery,
+            ) -> StoreFuture<'a, Vec<StoredPlan>> {
+                Box::pin(self.plans(field_id, query))
+            }
+            fn plan_snapshot<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, PlanSnapshot> {
+                Box::pin(self.plan_snapshot(field_id))
+            }
+            fn finish_plan<'a>(
+                &'a self,
+                field_id: &'a str,
+                plan_id: i64,
+                status: PlanStatus,
+            ) -> StoreFuture<'a, StoredPlan> {
+                Box::pin(self.finish_plan(field_id, plan_id, status))
             }
             fn ping(&self) -> StoreFuture<'_, ()> {
                 Box::pin(self.ping())

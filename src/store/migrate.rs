@@ -24,6 +24,11 @@ const SQLITE: &[(i64, &str, &str)] = &[
         "config format",
         include_str!("../../migrations/sqlite/0003_config_format.sql"),
     ),
+    (
+        4,
+        "robot plans",
+        include_str!("../../migrations/sqlite/0004_robot_plans.sql"),
+    ),
 ];
 
 /// (version, description, SQL) of each PostgreSQL migration, in order.
@@ -42,6 +47,11 @@ const POSTGRES: &[(i64, &str, &str)] = &[
         3,
         "config format",
         include_str!("../../migrations/postgres/0003_config_format.sql"),
+    ),
+    (
+        4,
+        "robot plans",
+        include_str!("../../migrations/postgres/0004_robot_plans.sql"),
     ),
 ];
 

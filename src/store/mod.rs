@@ -3,20 +3,25 @@
 //!
 //! The store persists fields (their configuration as a JSON text blob the caller owns, with the
 //! caller's format tag; migration 0003 converted the blobs of format 1 to format 2), readings
-//! (`measurements`, the source of truth a session is rebuilt from), fits and plans. Every write is
-//! one transaction and is acknowledged only after it commits. It knows nothing of the GP, the
-//! planner or HTTP: it never parses the JSON it stores. One implementation serves both backends:
-//! `engine.rs` runs every operation generically over the sqlx driver, with the statements written
-//! once in `sql.rs` and a small dialect for what SQLite and PostgreSQL spell differently (the
-//! timestamp rendering, the row lock, the transaction openings). `sqlite.rs` (the default, one
-//! WAL file) and `postgres.rs` (for several service instances) only open their pools; the
-//! migrations live in `migrate.rs`. Driver errors are classified in `fault.rs` (unavailable,
-//! disk full, read-only, conflict) so callers never match `sqlx` errors; opening checks that the
-//! database takes writes and names the database and the cause when it does not.
+//! (`measurements`, the source of truth a session is rebuilt from), fits and plans with their
+//! lifecycle (DESIGN.md section 10: robot, status, expiry by the database's clock, observations
+//! and the reading that measured each; an ingest marks the pending observations it measures in
+//! its own transaction, and a plan commit, under the field's lock, checks that no other plan was
+//! committed since the plan was computed). Every write is one transaction and is acknowledged
+//! only after it commits. It knows nothing of the GP, the planner or HTTP: it never parses the
+//! JSON the caller stores. One implementation serves both backends: `engine.rs` runs every
+//! operation generically over the sqlx driver, with the statements written once in `sql.rs` and
+//! a small dialect for what SQLite and PostgreSQL spell differently (the timestamp rendering,
+//! the row lock, the transaction openings). `sqlite.rs` (the default, one WAL file) and
+//! `postgres.rs` (for several service instances) only open their pools; the migrations live in
+//! `migrate.rs`. Driver errors are classified in `fault.rs` (unavailable, disk full, read-only,
+//! conflict) so callers never match `sqlx` errors; opening checks that the database takes writes
+//! and names the database and the cause when it does not.
 
 mod engine;
 mod fault;
 mod migrate;
+mod plans;
 mod postgres;
 mod sql;
 mod sqlite;
@@ -30,6 +35,11 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::fusion::MeasurementKind;
 use crate::fusion::{MAX_ID_LEN, ReadingMember, check_label, check_measure, is_label};
+pub use plans::{
+    DEFAULT_ROBOT, MAX_ROBOT_ID_LEN, NewPlan, PlanClaim, PlanObservationRow, PlanQuery,
+    PlanSnapshot, PlanStatus, StoredPlan,
+};
+use plans::{check_claim, plan_not_found};
 
 /// The boxed future every `Store` method returns (keeps the trait object-safe).
 pub type StoreFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, StoreError>> + Send + 'a>>;
@@ -71,6 +81,21 @@ pub enum StoreError {
         target: String,
         /// Why it cannot be used, in words for the operator.
         reason: String,
+    },
+    /// A plan commit found a plan of the field newer than the one it was computed after
+    /// ([`PlanClaim::after_plan`]): nothing was stored; plan again on the new state.
+    #[error("plan {latest} was committed on the field since this plan was computed")]
+    Stale {
+        /// The field's latest plan id now.
+        latest: i64,
+    },
+    /// A plan that is no longer active cannot be finished.
+    #[error("plan {id} is {}, not active", status.as_str())]
+    PlanNotActive {
+        /// The plan's id.
+        id: i64,
+        /// Where it is in its lifecycle.
+        status: PlanStatus,
     },
     /// Any other database failure (a bug or a damaged database, not the caller's doing).
     #[error("database error: {0}")]
@@ -197,6 +222,10 @@ pub struct NewMeasurement {
     pub robot_id: Option<String>,
     /// Client timestamp, stored verbatim.
     pub measured_at: Option<String>,
+    /// The plan the reading was taken for, when the client named it (the caller checks that
+    /// the plan is the field's and the reading's robot's).
+    #[serde(default)]
+    pub plan_id: Option<i64>,
 }
 
 /// A stored reading: the `NewMeasurement` plus where and when it landed.
@@ -236,34 +265,6 @@ pub struct StoredFit {
     pub hyperparameters_json: String,
     /// Log marginal likelihood the fit reached, as the caller reported it.
     pub log_marginal_likelihood: f64,
-    /// RFC 3339 UTC timestamp of the save.
-    pub created_at: String,
-}
-
-/// A plan to save: computed against `version`; request and response JSON owned by the caller.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct NewPlan {
-    /// The field version the plan was computed against.
-    pub version: i64,
-    /// The plan request, JSON text owned by the caller.
-    pub request_json: String,
-    /// The plan the service answered, JSON text owned by the caller.
-    pub response_json: String,
-}
-
-/// A saved plan (request and response JSON owned by the caller).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct StoredPlan {
-    /// The plan's id, assigned by the store, increasing in save order.
-    pub id: i64,
-    /// The field the plan is for.
-    pub field_id: String,
-    /// The field version the plan was computed against.
-    pub version: i64,
-    /// The plan request, JSON text owned by the caller.
-    pub request_json: String,
-    /// The plan the service answered, JSON text owned by the caller.
-    pub response_json: String,
     /// RFC 3339 UTC timestamp of the save.
     pub created_at: String,
 }
@@ -310,8 +311,36 @@ pub trait Store: Send + Sync + 'static {
     ) -> StoreFuture<'a, i64>;
     /// The most recent fit, if any.
     fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>>;
-    /// Record a plan computed against `version` (does not bump the version); returns its id.
+    /// Record a plan computed against `version` for robot `default` (does not bump the
+    /// version); returns its id. [`Store::commit_plan`] with [`PlanClaim::default_robot`].
     fn save_plan<'a>(&'a self, field_id: &'a str, plan: NewPlan) -> StoreFuture<'a, i64>;
+    /// One transaction with the field locked: unless a plan newer than `claim.after_plan`
+    /// exists ([`StoreError::Stale`], nothing stored), supersede the robot's active plan on the
+    /// field, store this one as active (expiring `claim.ttl_s` from now by the database's
+    /// clock) with its observations, commit. Does not bump the field version.
+    fn commit_plan<'a>(
+        &'a self,
+        field_id: &'a str,
+        plan: NewPlan,
+        claim: PlanClaim,
+    ) -> StoreFuture<'a, StoredPlan>;
+    /// The plan `plan_id` of field `field_id` (`None` when the field has no such plan);
+    /// `NotFound` if the field does not exist.
+    fn plan<'a>(&'a self, field_id: &'a str, plan_id: i64) -> StoreFuture<'a, Option<StoredPlan>>;
+    /// One page of the field's plans ([`PlanQuery`]); `NotFound` if the field does not exist.
+    fn plans<'a>(&'a self, field_id: &'a str, query: PlanQuery)
+    -> StoreFuture<'a, Vec<StoredPlan>>;
+    /// The field's latest plan id and its active plans, in one snapshot.
+    fn plan_snapshot<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, PlanSnapshot>;
+    /// Ends an active plan as `done` or `abandoned` (one transaction with the field locked);
+    /// `NotFound` (entity `plan`) when the field has no such plan, [`StoreError::PlanNotActive`]
+    /// when it is not active (nothing changes then).
+    fn finish_plan<'a>(
+        &'a self,
+        field_id: &'a str,
+        plan_id: i64,
+        status: PlanStatus,
+    ) -> StoreFuture<'a, StoredPlan>;
     /// The most recent plan, if any.
     fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>>;
     /// Readiness: a round trip to the database, and while the last write failed because the
@@ -423,7 +452,7 @@ fn validate_batch(batch: &[NewMeasurement]) -> Result<(), StoreError> {
     Ok(())
 }
 
-/// Rows per multi-row `INSERT` (9 parameters each; well under SQLite's 32,766 and PostgreSQL's
+/// Rows per multi-row `INSERT` (10 parameters each; well under SQLite's 32,766 and PostgreSQL's
 /// 65,535 bound parameters).
 const INSERT_CHUNK: usize = 1000;
 
@@ -494,6 +523,7 @@ mod tests {
             std: None,
             robot_id: None,
             measured_at: None,
+            plan_id: None,
         }
     }
 

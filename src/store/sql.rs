@@ -3,7 +3,7 @@
 //!
 //! Placeholders are `$n` everywhere (sqlx's SQLite driver binds `$n` by number as PostgreSQL
 //! does). The dialect supplies the rest: how a stored timestamp is rendered as RFC 3339 UTC text,
-//! the row-lock clause (PostgreSQL locks the field row with `FOR UPDATE` / `FOR SHARE`; SQLite
+//! the row-lock clause (PostgreSQL locks the field row with `FOR UPDATE`; SQLite
 //! takes the database write lock with `BEGIN IMMEDIATE` instead), the transaction openings, and
 //! the readiness probe's zero payload and clock. The statements are built once per dialect, on
 //! first use, and live for the whole process, so sqlx gets the `&'static str` it asks for.
@@ -70,15 +70,6 @@ impl Dialect {
         }
     }
 
-    /// The clause that keeps the selected field row from being deleted, without blocking other
-    /// readers of it.
-    fn for_share(self) -> &'static str {
-        match self {
-            Dialect::Sqlite => "",
-            Dialect::Postgres => " FOR SHARE",
-        }
-    }
-
     /// A timestamp column as RFC 3339 UTC text with milliseconds, named after the column.
     /// SQLite stores that text already.
     fn utc(self, column: &str) -> String {
@@ -106,6 +97,58 @@ impl Dialect {
             Dialect::Postgres => "now()",
         }
     }
+
+    /// The time `parameter` (an integer of seconds) from now, as the backend stores
+    /// timestamps.
+    fn seconds_from_now(self, parameter: &str) -> String {
+        match self {
+            Dialect::Sqlite => {
+                format!("strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '+' || {parameter} || ' seconds')")
+            }
+            Dialect::Postgres => {
+                format!("now() + make_interval(secs => {parameter}::double precision)")
+            }
+        }
+    }
+
+    /// An expression of a timestamp as RFC 3339 UTC text with milliseconds, named `name`.
+    fn utc_of(self, expression: &str, name: &str) -> String {
+        match self {
+            Dialect::Sqlite => format!("{expression} AS {name}"),
+            Dialect::Postgres => format!(
+                "to_char(({expression}) AT TIME ZONE 'UTC', 'YYYY-MM-DD\"T\"HH24:MI:SS.MS\"Z\"') \
+                 AS {name}"
+            ),
+        }
+    }
+
+    /// The condition "the plan row is active now" (an active row past its expiry is expired:
+    /// expiry is evaluated by the database's clock whenever a plan is read).
+    fn plan_active(self, table: &str) -> String {
+        format!(
+            "{table}.status = 'active' AND {table}.expires_at > {}",
+            self.now()
+        )
+    }
+
+    /// The columns of a plan row, its lifecycle as of now (see [`Dialect::plan_active`]).
+    fn plan_columns(self) -> String {
+        let lapsed = format!(
+            "plans.status = 'active' AND plans.expires_at <= {}",
+            self.now()
+        );
+        format!(
+            "plans.id, plans.field_id, plans.version, plans.request, plans.response, {}, \
+             plans.robot_id, CASE WHEN {lapsed} THEN 'expired' ELSE plans.status END AS status, \
+             {}, {}, plans.conditioned_on",
+            self.utc_of("plans.created_at", "created_at"),
+            self.utc_of("plans.expires_at", "expires_at"),
+            self.utc_of(
+                &format!("CASE WHEN {lapsed} THEN plans.expires_at ELSE plans.finished_at END"),
+                "finished_at"
+            ),
+        )
+    }
 }
 
 /// The store's statements in one dialect (see the module doc).
@@ -126,9 +169,7 @@ pub(super) struct Statements {
     pub lock_field: String,
     /// `$1`: field id; a row if the field exists.
     pub field_exists: String,
-    /// `$1`: field id; a row if the field exists, which then stays until the transaction ends.
-    pub keep_field: String,
-    /// The head of the multi-row insert of readings (the `VALUES` follow, 9 per row).
+    /// The head of the multi-row insert of readings (the `VALUES` follow, 10 per row).
     pub insert_readings: String,
     /// The tail of that insert: skip known `measurement_id`s, return what was stored.
     pub insert_readings_tail: String,
@@ -142,12 +183,35 @@ pub(super) struct Statements {
     pub insert_fit: String,
     /// `$1`: field id; its most recent fit.
     pub last_fit: String,
-    /// `$1..$4`: field id, version, request, response; returns the plan id.
-    pub insert_plan: String,
     /// `$1`: field id; its most recent plan.
     pub last_plan: String,
     /// `$1`: payload bytes; rewrites the probe row.
     pub probe: String,
+    /// `$1`: field id; its latest plan id, 0 when it has none.
+    pub latest_plan: String,
+    /// `$1..$2`: field id, robot id; supersedes the robot's active plan on the field.
+    pub supersede_plans: String,
+    /// `$1..$7`: field id, version, request, response, robot id, ttl seconds, conditioned-on
+    /// JSON; inserts an active plan, returns its id.
+    pub insert_plan: String,
+    /// The head of the multi-row insert of a plan's observations (4 values per row).
+    pub insert_plan_observations: String,
+    /// `$1`: plan id; its observations in path order.
+    pub plan_observations: String,
+    /// `$1..$2`: field id, plan id; the plan row (lifecycle as of now).
+    pub select_plan: String,
+    /// `$1..$5`: field id, after id, active only (0/1), robot id or NULL, limit.
+    pub page_plans: String,
+    /// `$1`: field id; the active plans in id order.
+    pub active_plans: String,
+    /// `$1`: field id; the pending observations of its active plans with their robot.
+    pub pending_observations: String,
+    /// `$1..$3`: reading seq, plan id, position; marks one observation measured.
+    pub mark_measured: String,
+    /// `$1`: plan id; an active plan with nothing pending becomes done.
+    pub finish_measured: String,
+    /// `$1..$3`: status, field id, plan id; ends an active plan.
+    pub finish_plan: String,
 }
 
 impl Statements {
@@ -175,9 +239,8 @@ impl Statements {
             field_version: "SELECT version FROM fields WHERE id = $1".into(),
             lock_field: format!("SELECT version FROM fields WHERE id = $1{}", d.for_update()),
             field_exists: "SELECT id FROM fields WHERE id = $1".into(),
-            keep_field: format!("SELECT id FROM fields WHERE id = $1{}", d.for_share()),
             insert_readings: "INSERT INTO measurements (field_id, measurement_id, plot_id, kind, \
-                              value, std, robot_id, measured_at, version) "
+                              value, std, robot_id, measured_at, version, plan_id) "
                 .into(),
             insert_readings_tail: format!(
                 " ON CONFLICT (field_id, measurement_id) DO NOTHING \
@@ -189,7 +252,7 @@ impl Statements {
                 .into(),
             page_readings: format!(
                 "SELECT seq, version, measurement_id, plot_id, kind, value, std, robot_id, \
-                 measured_at, {} FROM measurements \
+                 measured_at, plan_id, {} FROM measurements \
                  WHERE field_id = $1 AND seq > $2 ORDER BY seq LIMIT $3",
                 d.utc("received_at")
             ),
@@ -204,13 +267,66 @@ impl Statements {
                  FROM fits WHERE field_id = $1 ORDER BY id DESC LIMIT 1",
                 d.utc("created_at")
             ),
-            insert_plan: "INSERT INTO plans (field_id, version, request, response) \
-                          VALUES ($1, $2, $3, $4) RETURNING id"
-                .into(),
             last_plan: format!(
-                "SELECT id, field_id, version, request, response, {} \
-                 FROM plans WHERE field_id = $1 ORDER BY id DESC LIMIT 1",
-                d.utc("created_at")
+                "SELECT {} FROM plans WHERE plans.field_id = $1 ORDER BY plans.id DESC LIMIT 1",
+                d.plan_columns()
+            ),
+            latest_plan: "SELECT COALESCE(MAX(id), 0) FROM plans WHERE field_id = $1".into(),
+            supersede_plans: format!(
+                "UPDATE plans SET status = 'superseded', finished_at = {} \
+                 WHERE field_id = $1 AND robot_id = $2 AND {}",
+                d.now(),
+                d.plan_active("plans")
+            ),
+            insert_plan: format!(
+                "INSERT INTO plans (field_id, version, request, response, robot_id, status, \
+                 expires_at, conditioned_on) VALUES ($1, $2, $3, $4, $5, 'active', {}, $7) \
+                 RETURNING id",
+                d.seconds_from_now("$6")
+            ),
+            insert_plan_observations:
+                "INSERT INTO plan_observations (plan_id, position, plot_id, kind) ".into(),
+            plan_observations: "SELECT plot_id, kind, measured_seq FROM plan_observations \
+                                WHERE plan_id = $1 ORDER BY position"
+                .into(),
+            select_plan: format!(
+                "SELECT {} FROM plans WHERE plans.field_id = $1 AND plans.id = $2",
+                d.plan_columns()
+            ),
+            page_plans: format!(
+                "SELECT {} FROM plans WHERE plans.field_id = $1 AND plans.id > $2 \
+                 AND ($3 = 0 OR ({})) AND ($4 IS NULL OR plans.robot_id = $4) \
+                 ORDER BY plans.id LIMIT $5",
+                d.plan_columns(),
+                d.plan_active("plans")
+            ),
+            active_plans: format!(
+                "SELECT {} FROM plans WHERE plans.field_id = $1 AND {} ORDER BY plans.id",
+                d.plan_columns(),
+                d.plan_active("plans")
+            ),
+            pending_observations: format!(
+                "SELECT o.plan_id, o.position, o.plot_id, o.kind, p.robot_id \
+                 FROM plan_observations o JOIN plans p ON p.id = o.plan_id \
+                 WHERE p.field_id = $1 AND {} AND o.measured_seq IS NULL \
+                 ORDER BY o.plan_id, o.position",
+                d.plan_active("p")
+            ),
+            mark_measured: "UPDATE plan_observations SET measured_seq = $1 \
+                            WHERE plan_id = $2 AND position = $3"
+                .into(),
+            finish_measured: format!(
+                "UPDATE plans SET status = 'done', finished_at = {} WHERE id = $1 AND {} \
+                 AND NOT EXISTS (SELECT 1 FROM plan_observations o \
+                 WHERE o.plan_id = plans.id AND o.measured_seq IS NULL)",
+                d.now(),
+                d.plan_active("plans")
+            ),
+            finish_plan: format!(
+                "UPDATE plans SET status = $1, finished_at = {} \
+                 WHERE field_id = $2 AND id = $3 AND {}",
+                d.now(),
+                d.plan_active("plans")
             ),
             probe: format!(
                 "INSERT INTO store_probe (id, payload, written_at) VALUES (1, {}, {}) \
@@ -233,8 +349,10 @@ mod tests {
         assert_eq!(s.insert_field, p.insert_field);
         assert_eq!(s.lock_field, "SELECT version FROM fields WHERE id = $1");
         assert!(p.lock_field.ends_with(" FOR UPDATE"));
-        assert!(p.keep_field.ends_with(" FOR SHARE"));
-        assert!(s.page_readings.contains("measured_at, received_at FROM"));
+        assert!(
+            s.page_readings
+                .contains("measured_at, plan_id, received_at FROM")
+        );
         assert!(
             p.page_readings.contains(
                 "AT TIME ZONE 'UTC', 'YYYY-MM-DD\"T\"HH24:MI:SS.MS\"Z\"') AS received_at"

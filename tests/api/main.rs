@@ -19,6 +19,7 @@ mod multi_instance;
 mod openapi;
 mod operations;
 mod overload;
+mod robots;
 mod soak;
 mod versions;
 mod walkthrough;

@@ -26,6 +26,7 @@ pub fn reading(id: &str, plot: &str, kind: &str, value: f64) -> NewMeasurement {
         std: None,
         robot_id: None,
         measured_at: None,
+        plan_id: None,
     }
 }
 

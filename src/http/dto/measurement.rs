@@ -42,6 +42,12 @@ pub struct MeasurementBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(min_length = 1, max_length = 200)]
     pub measured_at: Option<String>,
+    /// The plan the reading was taken for: one of this field's plans, of the reading's robot
+    /// (`robot_id`, absent = `default`). It measures that plan's pending observation of the
+    /// plot and kind even when the plan is not the robot's newest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1)]
+    pub plan_id: Option<i64>,
 }
 
 /// `POST /v1/fields/{id}/measurements`: validated whole and stored whole or not at all.
@@ -72,7 +78,7 @@ pub struct IngestResult {
 /// A stored reading.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"seq": 17, "measurement_id": "r7-1", "plot_id": "A1", "kind": "static", "value": 112.5,
-    "std": null, "robot_id": null, "measured_at": null, "received_at": "2026-06-01T10:15:01.120Z", "version": 4}))]
+    "std": null, "robot_id": null, "measured_at": null, "plan_id": null, "received_at": "2026-06-01T10:15:01.120Z", "version": 4}))]
 pub struct StoredMeasurementBody {
     /// Storage order within the field.
     pub seq: i64,
@@ -88,6 +94,9 @@ pub struct StoredMeasurementBody {
     /// The client's timestamp, verbatim.
     #[schema(required = true)]
     pub measured_at: Option<String>,
+    /// The plan the reading named.
+    #[schema(required = true)]
+    pub plan_id: Option<i64>,
     /// When the server stored the reading.
     #[schema(format = DateTime)]
     pub received_at: String,

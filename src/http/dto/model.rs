@@ -155,6 +155,34 @@ pub struct PlanBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1)]
     pub distance: Option<usize>,
+    /// The robot the plan is for (1 to 128 characters, no control characters; default
+    /// `default`). Its previous active plan on the field is superseded; the other robots'
+    /// active plans condition this one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 128)]
+    pub robot_id: Option<String>,
+    /// Seconds the plan stays active if nothing ends it (default 3600, at most the server's
+    /// --max-plan-ttl-s, default 86400).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 86400)]
+    pub ttl_s: Option<u64>,
+}
+
+/// Where a plan is in its lifecycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanStatusBody {
+    /// Conditions and constrains the other robots' plans.
+    #[default]
+    Active,
+    /// The same robot got a newer plan on the field.
+    Superseded,
+    /// Ended by the robot, or every observation was measured.
+    Done,
+    /// Ended by the robot.
+    Abandoned,
+    /// Its time to live passed.
+    Expired,
 }
 
 /// A reading the plan asks for, in path order.
@@ -170,7 +198,10 @@ pub struct PlannedObservation {
 #[schema(example = json!({"plan_id": 12, "static_plots": ["A2"], "path": [[0, 0], [1, 0], [2, 0]], "end_heading": "S",
     "observations": [{"plot_id": "A1", "kind": "mobile"}, {"plot_id": "A2", "kind": "static"}],
     "length": 2, "budget": 2, "c_min": 2, "c_min_exact": true, "slack_unused": 0, "score": 1.73, "candidates": 1,
-    "complete": true, "elapsed_ms": 0.4, "version": 3}))]
+    "complete": true, "elapsed_ms": 0.4, "version": 3, "robot_id": "default", "status": "active",
+    "created_at": "2026-06-01T10:15:01.120Z", "expires_at": "2026-06-01T11:15:01.120Z",
+    "finished_at": null, "conditioned_on": [],
+    "pending_observations": [{"plot_id": "A1", "kind": "mobile"}, {"plot_id": "A2", "kind": "static"}]}))]
 pub struct PlanResponse {
     /// Id of the stored plan.
     pub plan_id: i64,
@@ -203,6 +234,74 @@ pub struct PlanResponse {
     pub elapsed_ms: f64,
     /// The field version the plan was computed against.
     pub version: i64,
+    /// The robot the plan is for.
+    #[serde(default)]
+    #[schema(required = true)]
+    pub robot_id: String,
+    /// Where the plan is in its lifecycle now.
+    #[serde(default)]
+    #[schema(required = true)]
+    pub status: PlanStatusBody,
+    /// When the plan was stored.
+    #[serde(default)]
+    #[schema(required = true, format = DateTime)]
+    pub created_at: String,
+    /// When the plan expires if it is still active then.
+    #[serde(default)]
+    #[schema(required = true, format = DateTime)]
+    pub expires_at: String,
+    /// When the plan stopped being active (null while it is).
+    #[serde(default)]
+    #[schema(required = true, format = DateTime)]
+    pub finished_at: Option<String>,
+    /// Ids of the other robots' active plans this plan was conditioned on: their pending
+    /// observations counted as taken and their pending static plots were not candidates.
+    #[serde(default)]
+    #[schema(required = true)]
+    pub conditioned_on: Vec<i64>,
+    /// The observations of an active plan no reading has measured yet, in path order (empty
+    /// once the plan is not active).
+    #[serde(default)]
+    #[schema(required = true)]
+    pub pending_observations: Vec<PlannedObservation>,
+}
+
+/// Which plans `GET /v1/fields/{id}/plans` lists.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanListStatus {
+    /// The plans active now (the default).
+    #[default]
+    Active,
+    /// Every plan, whatever its status.
+    All,
+}
+
+/// Filter and paging of `GET /v1/fields/{id}/plans`.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct PlansQuery {
+    /// `active` (default) or `all`.
+    pub status: Option<PlanListStatus>,
+    /// Only this robot's plans.
+    #[param(min_length = 1, max_length = 128)]
+    pub robot_id: Option<String>,
+    /// Page size (default 100, at most the server's --max-page, default 10000).
+    #[param(minimum = 1, maximum = 10000)]
+    pub limit: Option<usize>,
+    /// The `next` of the previous page.
+    #[param(pattern = r"^[0-9]{0,18}$")]
+    pub cursor: Option<String>,
+}
+
+/// `GET /v1/fields/{id}/plans`: one page of plans in id order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"plans": [], "next": null}))]
+pub struct PlanPage {
+    pub plans: Vec<PlanResponse>,
+    /// Pass as `cursor` to get the next page; null on the last page.
+    #[schema(required = true)]
+    pub next: Option<String>,
 }
 
 /// `POST /v1/fields/{id}/predict` (the body is optional: all plots).

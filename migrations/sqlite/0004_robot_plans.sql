@@ -1,0 +1,24 @@
+-- Robot teams: each plan gets its robot, a lifecycle (status, expiry, end), the plans it was
+-- conditioned on and its observations (pending until measured); a reading may name its plan.
+-- Plans stored before this migration have no observations on record: they become expired.
+ALTER TABLE plans ADD COLUMN robot_id TEXT NOT NULL DEFAULT 'default';
+ALTER TABLE plans ADD COLUMN status TEXT NOT NULL DEFAULT 'expired'
+    CHECK (status IN ('active', 'superseded', 'done', 'abandoned', 'expired'));
+ALTER TABLE plans ADD COLUMN expires_at TEXT;
+ALTER TABLE plans ADD COLUMN finished_at TEXT;
+ALTER TABLE plans ADD COLUMN conditioned_on TEXT NOT NULL DEFAULT '[]';
+
+UPDATE plans SET expires_at = created_at, finished_at = created_at;
+
+CREATE INDEX plans_field_status ON plans (field_id, status, id);
+
+CREATE TABLE plan_observations (
+    plan_id INTEGER NOT NULL REFERENCES plans (id) ON DELETE CASCADE,
+    position INTEGER NOT NULL,
+    plot_id TEXT NOT NULL,
+    kind TEXT NOT NULL CHECK (kind IN ('static', 'mobile')),
+    measured_seq INTEGER,
+    PRIMARY KEY (plan_id, position)
+) STRICT;
+
+ALTER TABLE measurements ADD COLUMN plan_id INTEGER;

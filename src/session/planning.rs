@@ -1,0 +1,100 @@
+//! Planning on a session: the planner's view of the field's model ([`crate::plan::PlanModel`])
+//! built from the session, alone or conditioned on the observations other robots' active plans
+//! will take (DESIGN.md section 10).
+//!
+//! The planner is unchanged by robot teams: conditioning is a GP with the others' pending
+//! observations appended as hypothetical observations (posterior variances do not depend on
+//! the values, so this is exact), and their pending static plots are folded into the plots that
+//! already have a static reading, which the planner never picks.
+
+use super::{FieldSession, SessionError};
+use crate::fusion::MeasurementKind;
+use crate::gp::ExactGp;
+use crate::plan::{PathObservation, Plan, PlanModel, PlanRequest, plan_next_within};
+use crate::work::WorkBudget;
+
+impl FieldSession {
+    /// Plans the next batch from the robot's pose, within `budget` and the request's own time
+    /// limit.
+    pub fn plan(&self, req: &PlanRequest, budget: &WorkBudget) -> Result<Plan, SessionError> {
+        self.plan_conditioned(req, &[], budget)
+    }
+
+    /// [`FieldSession::plan`] given the observations other robots' active plans will take
+    /// (`pending`, DESIGN.md section 10): the GP is conditioned on them as hypothetical
+    /// observations with the field's noise (sigma_s^2 or sigma_m^2, plus the nugget: posterior
+    /// variances do not depend on the values, so this is exact), and their static plots are
+    /// not candidates. Holdout and unknown plots among `pending` are ignored.
+    pub fn plan_conditioned(
+        &self,
+        req: &PlanRequest,
+        pending: &[PathObservation],
+        budget: &WorkBudget,
+    ) -> Result<Plan, SessionError> {
+        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let (static_var, mobile_var) = self.noise_variances();
+        let pending: Vec<PathObservation> = pending
+            .iter()
+            .filter(|o| o.plot < self.plot_count() && !self.holdout[o.plot])
+            .copied()
+            .collect();
+        let conditioned = self.conditioned_gp(gp, &pending)?;
+        let mut has_static = self.has_static.clone();
+        for o in &pending {
+            if o.kind == MeasurementKind::Static {
+                has_static[o.plot] = true;
+            }
+        }
+        let model = PlanModel {
+            gp: conditioned.as_ref().unwrap_or(gp),
+            plot_features: self.features.as_ref(),
+            holdout: &self.holdout,
+            has_static: &has_static,
+            static_var,
+            mobile_var,
+        };
+        Ok(plan_next_within(&self.field, &model, req, budget)?)
+    }
+
+    /// sigma_s^2 and sigma_m^2 of the field's default reading noise.
+    fn noise_variances(&self) -> (f64, f64) {
+        (
+            self.config.noise.static_std.powi(2),
+            self.config.noise.mobile_std.powi(2),
+        )
+    }
+
+    /// `gp` with `pending` appended as observations with the field's noise of their kind
+    /// (the GP adds the nugget); `None` when there is nothing to add. The values are the
+    /// GP's prior mean, which leaves a data mean where it is (variances ignore them anyway).
+    fn conditioned_gp(
+        &self,
+        gp: &ExactGp,
+        pending: &[PathObservation],
+    ) -> Result<Option<ExactGp>, SessionError> {
+        if pending.is_empty() {
+            return Ok(None);
+        }
+        let (static_var, mobile_var) = self.noise_variances();
+        let plots: Vec<usize> = pending.iter().map(|o| o.plot).collect();
+        let x = self.gather_features(&plots);
+        let y = vec![gp.mean_value(); plots.len()];
+        let v: Vec<f64> = pending
+            .iter()
+            .map(|o| match o.kind {
+                MeasurementKind::Static => static_var,
+                MeasurementKind::Mobile => mobile_var,
+            })
+            .collect();
+        let mut conditioned = gp.clone();
+        conditioned.append_observations(x.as_ref(), &y, &v)?;
+        Ok(Some(conditioned))
+    }
+
+    /// Number of plots a static batch may be chosen from (non-holdout, no static reading yet).
+    pub fn eligible_static_plots(&self) -> usize {
+        (0..self.plot_count())
+            .filter(|&p| !self.holdout[p] && !self.has_static[p])
+            .count()
+    }
+}
