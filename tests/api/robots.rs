@@ -18,8 +18,8 @@ use serde_json::{Value, json};
 
 use crate::backend_tests;
 use crate::helpers::{
-    Api, Backend, COLUMNS, RANGES, TestApp, assert_problem, grid_field, plot_id, reading,
-    test_field, test_holdout, truth, with_database,
+    Api, Backend, COLUMNS, ChildServer, RANGES, TestApp, assert_problem, grid_field, plot_id,
+    reading, test_field, test_holdout, truth, with_database,
 };
 
 backend_tests!(
@@ -612,4 +612,83 @@ async fn two_instances_plan_disjointly_postgres() {
         two.stop().await;
     })
     .await;
+}
+
+/// The README's "Robot teams" block, run as written (only the server address replaced) against a
+/// fresh server (the real binary): r2's plan is conditioned on r1's, both are listed active, the
+/// reading naming r1's plan is stored and r1's plan ends done.
+#[test]
+fn readme_robot_teams_block_runs() {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md"))
+        .expect("README.md");
+    let section = readme
+        .find("## Robot teams")
+        .expect("a Robot teams section");
+    let start = readme[section..].find("```sh\n").expect("a sh block") + section + 6;
+    let end = readme[start..].find("```").expect("the block ends") + start;
+    let block = &readme[start..end];
+    let dir = tempfile::tempdir().unwrap();
+    let server = ChildServer::spawn(dir.path().join("teams.db").to_str().unwrap(), &[]);
+    let work = dir.path().join("work");
+    std::fs::create_dir(&work).unwrap();
+    std::os::unix::fs::symlink(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/data"),
+        work.join("data"),
+    )
+    .unwrap();
+    let script = format!(
+        "set -euo pipefail\n{}",
+        block.replace("B=http://127.0.0.1:8080", &format!("B={}", server.base))
+    );
+    let out = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(&script)
+        .current_dir(&work)
+        .output()
+        .expect("run the block with bash");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "the block failed ({}):\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let printed: Vec<Value> = serde_json::Deserializer::from_str(&stdout)
+        .into_iter::<Value>()
+        .collect::<Result<_, _>>()
+        .unwrap_or_else(|e| panic!("not a JSON sequence ({e}):\n{stdout}"));
+    assert_eq!(printed.len(), 4, "{stdout}");
+    let (r2, listing, ingest, done) = (&printed[0], &printed[1], &printed[2], &printed[3]);
+    assert_eq!(
+        (&r2["plan_id"], &r2["robot_id"], &r2["conditioned_on"]),
+        (&json!(2), &json!("r2"), &json!([1]))
+    );
+    assert_eq!(
+        r2["static_plots"],
+        json!(["2-20", "20-1"]),
+        "as the README shows"
+    );
+    let listed: Vec<(i64, &str)> = listing["plans"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["plan_id"].as_i64().unwrap(),
+                p["robot_id"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(listed, vec![(1, "r1"), (2, "r2")]);
+    assert_eq!(listing["plans"][0]["static_plots"], json!(["2-1", "20-20"]));
+    assert_eq!(
+        ingest,
+        &json!({"accepted": 1, "duplicates": 0, "version": 1})
+    );
+    assert_eq!(
+        (&done["plan_id"], &done["status"]),
+        (&json!(1), &json!("done"))
+    );
+    assert_eq!(done["pending_observations"], json!([]));
+    assert!(server.terminate(), "graceful exit on SIGTERM");
 }
