@@ -153,7 +153,7 @@ async fn search(
     pending: Vec<PathObservation>,
 ) -> Result<PlanResponse, ApiError> {
     let max_bytes = state.limits.max_request_bytes;
-    let bytes = session.plan_bytes(&request);
+    let bytes = session.plan_bytes_conditioned(&request, pending.len());
     if bytes > max_bytes {
         let at = if request.distance.is_some() {
             "/distance"

@@ -51,6 +51,27 @@ impl FieldSession {
         }
     }
 
+    /// [`FieldSession::plan_bytes`] of a plan conditioned on `pending` other robots'
+    /// observations ([`FieldSession::plan_conditioned`]): plus the conditioned copy of the GP
+    /// (its factor with the half again an append may reserve, and its inputs), and the greedy
+    /// candidates' extra rows.
+    pub fn plan_bytes_conditioned(&self, req: &PlanRequest, pending: usize) -> u64 {
+        if pending == 0 {
+            return self.plan_bytes(req);
+        }
+        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let m = n.saturating_add(pending as u64);
+        let cap = m.saturating_add(m / 2);
+        let dims = self.features.ncols() as u64;
+        let copy = 8 * cap
+            .saturating_mul(cap)
+            .saturating_add(cap.saturating_mul(2 * dims + 4));
+        let greedy = 8 * (pending as u64).saturating_mul(self.eligible_static_plots() as u64);
+        self.plan_bytes(req)
+            .saturating_add(copy)
+            .saturating_add(greedy)
+    }
+
     /// Estimated peak working memory of predicting `plots` plots, in bytes.
     pub fn predict_bytes(&self, plots: usize) -> u64 {
         let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;

@@ -5,7 +5,7 @@
 use super::*;
 use crate::field::{FieldLayout, Heading, Pose, RowsRangesSpec};
 use crate::fusion::MeasurementKind;
-use crate::plan::{Criterion, PlanRequest, Planner, Strategy};
+use crate::plan::{Criterion, PathObservation, PlanRequest, Planner, Strategy};
 use crate::work::WorkBudget;
 use std::time::Duration;
 
@@ -385,4 +385,47 @@ fn the_edges_of_the_accepted_ranges_stay_computable() {
             Err(e) => panic!("{e}"),
         }
     }
+}
+
+#[test]
+fn conditioning_on_pending_observations_excludes_their_static_plots() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    s.apply_readings(&[Reading::new(0, MeasurementKind::Static, truth(0))])
+        .unwrap();
+    let mut request = PlanRequest::new(Pose::new((0, 0), Heading::S), 2, 2);
+    request.planner = Planner::Exact;
+    let budget = WorkBudget::unlimited();
+    let alone = s.plan(&request, &budget).unwrap();
+    let given = s
+        .plan_conditioned(&request, &alone.observations, &budget)
+        .unwrap();
+    assert!(
+        given
+            .static_plots
+            .iter()
+            .all(|p| !alone.static_plots.contains(p)),
+        "{alone:?} / {given:?}"
+    );
+    // Pending observations of holdout plots (c2r6 is plot 17) or of no plot change nothing.
+    let ignored = [
+        PathObservation {
+            plot: 17,
+            kind: MeasurementKind::Static,
+        },
+        PathObservation {
+            plot: 99,
+            kind: MeasurementKind::Mobile,
+        },
+    ];
+    let same = s.plan_conditioned(&request, &ignored, &budget).unwrap();
+    assert_eq!(same.static_plots, alone.static_plots);
+    assert_eq!(same.path, alone.path);
+    assert_eq!(same.score, alone.score);
+    // The conditioned copy of the GP counts in the memory estimate.
+    let pending = alone.observations.len();
+    assert!(s.plan_bytes_conditioned(&request, pending) > s.plan_bytes(&request));
+    assert_eq!(
+        s.plan_bytes_conditioned(&request, 0),
+        s.plan_bytes(&request)
+    );
 }
