@@ -27,6 +27,7 @@ mod page;
 mod plan;
 mod plans;
 mod predict;
+mod robots;
 mod server;
 mod state;
 
@@ -64,6 +65,7 @@ fn v1_routes() -> OpenApiRouter<AppState> {
         .merge(fit::routes())
         .merge(plan::routes())
         .merge(plans::routes())
+        .merge(robots::routes())
         .merge(predict::routes())
         .merge(map::routes())
 }

@@ -524,6 +524,20 @@ where
         })
     }
 
+    pub(super) async fn latest_plans(&self, field_id: &str) -> Result<Vec<StoredPlan>, StoreError> {
+        let mut tx = self.field_snapshot(field_id).await?;
+        let rows = sqlx::query(self.sql.latest_per_robot.as_str())
+            .bind(field_id)
+            .fetch_all(&mut *tx)
+            .await?;
+        let plans = rows
+            .iter()
+            .map(Self::plan_from_row)
+            .collect::<Result<_, _>>()?;
+        tx.commit().await?;
+        Ok(plans)
+    }
+
     pub(super) async fn finish_plan(
         &self,
         field_id: &str,
@@ -772,6 +786,9 @@ macro_rules! store_for_backends {
             }
             fn plan_snapshot<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, PlanSnapshot> {
                 Box::pin(self.plan_snapshot(field_id))
+            }
+            fn latest_plans<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Vec<StoredPlan>> {
+                Box::pin(self.latest_plans(field_id))
             }
             fn finish_plan<'a>(
                 &'a self,

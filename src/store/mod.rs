@@ -332,6 +332,9 @@ pub trait Store: Send + Sync + 'static {
     -> StoreFuture<'a, Vec<StoredPlan>>;
     /// The field's latest plan id and its active plans, in one snapshot.
     fn plan_snapshot<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, PlanSnapshot>;
+    /// Each robot's latest plan on the field (whatever its status), by robot id, without
+    /// their observations; `NotFound` if the field does not exist.
+    fn latest_plans<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Vec<StoredPlan>>;
     /// Ends an active plan as `done` or `abandoned` (one transaction with the field locked);
     /// `NotFound` (entity `plan`) when the field has no such plan, [`StoreError::PlanNotActive`]
     /// when it is not active (nothing changes then).

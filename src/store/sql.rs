@@ -204,6 +204,8 @@ pub(super) struct Statements {
     pub page_plans: String,
     /// `$1`: field id; the active plans in id order.
     pub active_plans: String,
+    /// `$1`: field id; each robot's latest plan, by robot id.
+    pub latest_per_robot: String,
     /// `$1`: field id; the pending observations of its active plans with their robot.
     pub pending_observations: String,
     /// `$1..$3`: reading seq, plan id, position; marks one observation measured.
@@ -304,6 +306,12 @@ impl Statements {
                 "SELECT {} FROM plans WHERE plans.field_id = $1 AND {} ORDER BY plans.id",
                 d.plan_columns(),
                 d.plan_active("plans")
+            ),
+            latest_per_robot: format!(
+                "SELECT {} FROM plans WHERE plans.id IN \
+                 (SELECT MAX(id) FROM plans WHERE field_id = $1 GROUP BY robot_id) \
+                 ORDER BY plans.robot_id",
+                d.plan_columns()
             ),
             pending_observations: format!(
                 "SELECT o.plan_id, o.position, o.plot_id, o.kind, p.robot_id \

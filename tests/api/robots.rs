@@ -192,6 +192,24 @@ async fn plan_lifecycle_supersede_done_abandon_expire(backend: Backend) {
         let abandoned = api.expect_status(resp, StatusCode::OK, "abandon").await;
         assert_eq!(abandoned["status"], "abandoned");
         assert_eq!(api.field(&id).await["plan_count"], 4);
+        let resp = api.get(&format!("/v1/fields/{id}/robots")).await;
+        let robots = api.expect_status(resp, StatusCode::OK, "robots").await;
+        let robots: Vec<(&str, i64, &str)> = robots["robots"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                (
+                    r["robot_id"].as_str().unwrap(),
+                    r["plan_id"].as_i64().unwrap(),
+                    r["status"].as_str().unwrap(),
+                )
+            })
+            .collect();
+        assert_eq!(
+            robots,
+            vec![("default", third_id, "abandoned"), ("scout", short_id, "expired")]
+        );
         app.stop().await;
     })
     .await;
@@ -234,12 +252,9 @@ async fn bad_plan_requests_change_nothing(backend: Backend) {
             None,
         )
         .await;
-        assert_problem(
-            api.get("/v1/fields/nope/plans").await,
-            StatusCode::NOT_FOUND,
-            None,
-        )
-        .await;
+        for path in ["/v1/fields/nope/plans", "/v1/fields/nope/robots"] {
+            assert_problem(api.get(path).await, StatusCode::NOT_FOUND, None).await;
+        }
         assert_eq!(get_plan(&api, &other, foreign_id).await["status"], "active");
 
         // Bad robot ids and lifetimes: 422 at their member.
@@ -532,6 +547,25 @@ async fn assert_disjoint_active(api: &Api, id: &str, robots: usize) {
         }
     }
     assert_eq!(seen.len(), 2 * robots);
+    // Each robot's last known pose is the end of its latest (here: active) plan.
+    let resp = api.get(&format!("/v1/fields/{id}/robots")).await;
+    let listed = api.expect_status(resp, StatusCode::OK, "robots").await;
+    let listed = listed["robots"].as_array().unwrap();
+    assert_eq!(listed.len(), robots, "{listed:?}");
+    for robot in listed {
+        let plan = active
+            .iter()
+            .find(|p| p["robot_id"] == robot["robot_id"])
+            .expect("the robot's active plan");
+        assert_eq!(robot["plan_id"], plan["plan_id"]);
+        assert_eq!(robot["status"], "active");
+        assert_eq!(
+            robot["pose"]["cell"],
+            *plan["path"].as_array().unwrap().last().unwrap()
+        );
+        assert_eq!(robot["pose"]["heading"], plan["end_heading"]);
+        assert_eq!(robot["planned_at"], plan["created_at"]);
+    }
 }
 
 async fn concurrent_plans_of_four_robots_are_disjoint(backend: Backend) {

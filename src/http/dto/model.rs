@@ -378,3 +378,27 @@ pub struct MapQuery {
     /// snapshots). The samples layer always runs from 0 to the most readings of a plot.
     pub scale: Option<MapScale>,
 }
+
+/// A robot of the field as its plans tell: where its latest plan leaves it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"robot_id": "r1", "plan_id": 7, "status": "active",
+    "pose": {"cell": [11, 4], "heading": "S"}, "planned_at": "2026-06-01T10:15:01.120Z"}))]
+pub struct RobotBody {
+    pub robot_id: String,
+    /// The robot's latest plan on the field.
+    pub plan_id: i64,
+    /// That plan's status now (`active`: the robot is on its way).
+    pub status: PlanStatusBody,
+    /// The end of that plan's path and the heading there: the robot's last known pose.
+    pub pose: PoseBody,
+    /// When that plan was made.
+    #[schema(format = DateTime)]
+    pub planned_at: String,
+}
+
+/// `GET /v1/fields/{id}/robots`: every robot that has planned on the field, by robot id.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"robots": []}))]
+pub struct RobotList {
+    pub robots: Vec<RobotBody>,
+}
