@@ -191,6 +191,10 @@ pub enum SessionError {
     /// The GP's numerics failed (e.g. a covariance that is not positive definite).
     #[error("GP computation failed: {0}")]
     Gp(GpError),
+    /// Other robots' reserved corridor segments leave no plan (the pose lies in one, or no
+    /// path avoids them); the text says which.
+    #[error("{0}")]
+    CorridorsReserved(String),
     /// The request's deadline passed or it was cancelled while `phase` ran.
     #[error("{cause} ({phase})")]
     Interrupted {
@@ -230,6 +234,7 @@ pub struct FieldSession {
     gp_row: Vec<Option<usize>>,
 }
 
+pub use planning::TeamConstraints;
 pub use validate::{
     ConfigLimits, ConfigLocation, FieldDraft, GpMember, LayoutMember, NoiseMember, PlotDraft,
     PlotMember, PlotPosition, RowsRangesMember,
@@ -594,6 +599,7 @@ struct Snapshot {
     has_static: Vec<bool>,
 }
 
+pub mod corridors;
 mod estimate;
 mod planning;
 #[cfg(test)]

@@ -4,8 +4,10 @@
 //! The request's limits are checked against the server's (422 with a pointer); the session is
 //! caught up and taken as a snapshot, so the search runs on a blocking thread without the
 //! field's lock (predict, map and ingest on the field go on meanwhile). The other robots'
-//! active plans, read from the store in one snapshot, condition the search: their pending
-//! observations count as taken and their pending static plots are not candidates. The plan is
+//! plans, read from the store in one snapshot, constrain the search: their active plans'
+//! pending observations count as taken and their pending static plots are not candidates, and
+//! (unless `corridors: shared`) the corridor segments on their active paths and where each last
+//! stopped are blocked (409 `conflict` naming those plans when no plan avoids them). The plan is
 //! then committed in one store transaction with the field locked, superseding the robot's
 //! previous plan; if another plan was committed since the snapshot, the plan is made again on
 //! the new state (at most [`COMMIT_ATTEMPTS`] times, then 409 `conflict`). `If-Match:
@@ -20,14 +22,14 @@ use axum::extract::{Path, State};
 use super::cache::FieldMeta;
 use super::config::DEFAULT_PLAN_TTL_S;
 use super::convert;
-use super::dto::{PlanBody, PlanResponse, PlannedObservation};
+use super::dto::{CorridorsBody, PlanBody, PlanResponse, PlannedObservation};
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ETag, IfMatch, check_robot_id};
 use super::live::{run_heavy, session_snapshot};
 use super::state::AppState;
 use crate::field::Pose;
 use crate::plan::{PathObservation, Plan, PlanRequest};
-use crate::session::FieldSession;
+use crate::session::{FieldSession, SessionError, TeamConstraints};
 use crate::store::{DEFAULT_ROBOT, NewPlan, PlanClaim, PlanSnapshot, StoreError};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -72,11 +74,14 @@ pub async fn plan(
     for attempt in 1..=COMMIT_ATTEMPTS {
         let (snapshot, version) = session_snapshot(&state, &id, expect_version).await?;
         let plans = state.store.plan_snapshot(&id).await?;
-        let (pending, conditioned_on) = conditioning(&plans, &robot.robot_id, &snapshot.meta);
+        let corridors = body.corridors.unwrap_or_default();
+        let (team, conditioned_on, reserving) =
+            conditioning(&plans, &robot.robot_id, &snapshot.meta, corridors)?;
         if !snapshot.session.is_fitted() {
             return Err(convert::not_fitted(&id));
         }
-        let mut response = search(&state, snapshot.session, request.clone(), pending).await?;
+        let mut response =
+            search(&state, snapshot.session, request.clone(), team, reserving).await?;
         response.version = version;
         response.robot_id = robot.robot_id.clone();
         state
@@ -119,13 +124,16 @@ pub async fn plan(
     ))
 }
 
-/// The pending observations of the other robots' active plans (as plot indices) and those
-/// plans' ids.
+/// What the other robots' plans ask of this one: their active plans' pending observations (as
+/// plot indices) and, unless `corridors` are shared, the cells of their active paths and where
+/// each last stopped; with the ids of their active plans (`conditioned_on`) and of every plan
+/// that reserves a cell (named when no plan avoids them).
 fn conditioning(
     plans: &PlanSnapshot,
     robot: &str,
     meta: &FieldMeta,
-) -> (Vec<PathObservation>, Vec<i64>) {
+    corridors: CorridorsBody,
+) -> Result<(TeamConstraints, Vec<i64>, Vec<i64>), ApiError> {
     let others: Vec<_> = plans
         .active
         .iter()
@@ -141,19 +149,47 @@ fn conditioning(
             })
         })
         .collect();
-    (pending, others.iter().map(|p| p.id).collect())
+    let mut reserved = Vec::new();
+    let mut reserving = Vec::new();
+    if corridors == CorridorsBody::Reserved {
+        for plan in others.iter().copied() {
+            let path = convert::plan_resource(plan)?.path;
+            reserved.extend(path.iter().map(|&[r, c]| (r, c)));
+            reserving.push(plan.id);
+        }
+        let stops = plans
+            .latest_per_robot
+            .iter()
+            .filter(|p| p.robot_id != robot);
+        for plan in stops {
+            if let Some(&[r, c]) = convert::plan_resource(plan)?.path.last() {
+                reserved.push((r, c));
+                reserving.push(plan.id);
+            }
+        }
+        reserving.sort_unstable();
+        reserving.dedup();
+    }
+    let conditioned_on = others.iter().map(|p| p.id).collect();
+    Ok((
+        TeamConstraints { pending, reserved },
+        conditioned_on,
+        reserving,
+    ))
 }
 
-/// Plans on `session` (a snapshot: no field lock is held) given the others' `pending`
-/// observations, after a turn in the heavy queue.
+/// Plans on `session` (a snapshot: no field lock is held) for a robot of a team (`team`: the
+/// others' pending observations and reserved cells, from the plans `reserving`), after a turn
+/// in the heavy queue.
 async fn search(
     state: &AppState,
     session: std::sync::Arc<FieldSession>,
     request: PlanRequest,
-    pending: Vec<PathObservation>,
+    team: TeamConstraints,
+    reserving: Vec<i64>,
 ) -> Result<PlanResponse, ApiError> {
     let max_bytes = state.limits.max_request_bytes;
-    let bytes = session.plan_bytes_conditioned(&request, pending.len());
+    let bytes = session.plan_bytes_conditioned(&request, team.pending.len());
     if bytes > max_bytes {
         let at = if request.distance.is_some() {
             "/distance"
@@ -163,7 +199,18 @@ async fn search(
         return Err(convert::too_much_memory(at, "this plan", bytes, max_bytes));
     }
     let response = run_heavy(state, move |budget| {
-        let plan = session.plan_conditioned(&request, &pending, budget)?;
+        let plan = session
+            .plan_for_team(&request, &team, budget)
+            .map_err(|e| match e {
+                SessionError::CorridorsReserved(reason) => ApiError::conflict(
+                    "conflict",
+                    format!(
+                        "{reason}; the corridor segments are reserved by plans {reserving:?} \
+                         (retry once they end, or ask for corridors: shared)"
+                    ),
+                ),
+                other => other.into(),
+            })?;
         Ok(plan_response(&session, &plan))
     })
     .await?;

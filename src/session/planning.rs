@@ -7,13 +7,118 @@
 //! the values, so this is exact), and their pending static plots are folded into the plots that
 //! already have a static reading, which the planner never picks.
 
+use std::collections::BTreeSet;
+
+use faer::Mat;
+
+use super::corridors::{Corridors, without_cells};
 use super::{FieldSession, SessionError};
+use crate::field::Cell;
 use crate::fusion::MeasurementKind;
 use crate::gp::ExactGp;
-use crate::plan::{PathObservation, Plan, PlanModel, PlanRequest, plan_next_within};
+use crate::plan::{PathObservation, Plan, PlanError, PlanModel, PlanRequest, plan_next_within};
 use crate::work::WorkBudget;
 
+/// What the other robots' active plans ask of a new plan (DESIGN.md section 10).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TeamConstraints {
+    /// Their pending observations: the new plan is conditioned on them, and their static plots
+    /// are not its candidates.
+    pub pending: Vec<PathObservation>,
+    /// Cells whose corridor segments are reserved for them: the paths of their active plans and
+    /// the cell where each last stopped. Empty: corridors are shared.
+    pub reserved: Vec<Cell>,
+}
+
 impl FieldSession {
+    /// [`FieldSession::plan_conditioned`] on the other robots' pending observations, avoiding
+    /// the corridor segments they reserve ([`super::corridors`]): the planner gets the field
+    /// with those segments blocked and without their plots, and the plan's plot indices are
+    /// mapped back. [`SessionError::CorridorsReserved`] when the pose lies in a reserved
+    /// segment or no plan avoids them.
+    pub fn plan_for_team(
+        &self,
+        req: &PlanRequest,
+        team: &TeamConstraints,
+        budget: &WorkBudget,
+    ) -> Result<Plan, SessionError> {
+        let corridors = Corridors::of(&self.field);
+        let segments = corridors.segments_of(&team.reserved);
+        if segments.is_empty() {
+            return self.plan_conditioned(req, &team.pending, budget);
+        }
+        if corridors
+            .segment_at(req.pose.cell)
+            .is_some_and(|s| segments.contains(&s))
+        {
+            return Err(SessionError::CorridorsReserved(format!(
+                "the pose [{}, {}] lies in a corridor segment another robot has reserved",
+                req.pose.cell.0, req.pose.cell.1
+            )));
+        }
+        let blocked: BTreeSet<Cell> = segments
+            .iter()
+            .flat_map(|&s| corridors.cells(s).iter().copied())
+            .collect();
+        let Some((sub, kept)) = without_cells(&self.field, &blocked) else {
+            return Err(SessionError::CorridorsReserved(
+                "the corridor segments other robots have reserved cut the field apart".into(),
+            ));
+        };
+        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let pending = self.known_pending(&team.pending);
+        let conditioned = self.conditioned_gp(gp, &pending)?;
+        let has_static = self.static_or_pending(&pending);
+        let dims = self.features.ncols();
+        let features = Mat::from_fn(kept.len(), dims, |i, d| self.features[(kept[i], d)]);
+        let holdout: Vec<bool> = kept.iter().map(|&p| self.holdout[p]).collect();
+        let has_static: Vec<bool> = kept.iter().map(|&p| has_static[p]).collect();
+        let (static_var, mobile_var) = self.noise_variances();
+        let model = PlanModel {
+            gp: conditioned.as_ref().unwrap_or(gp),
+            plot_features: features.as_ref(),
+            holdout: &holdout,
+            has_static: &has_static,
+            static_var,
+            mobile_var,
+        };
+        let mut plan = plan_next_within(&sub, &model, req, budget).map_err(|e| match e {
+            e @ (PlanError::NoPathFound { .. }
+            | PlanError::NotEnoughPlots { .. }
+            | PlanError::PoseNotFree { .. }) => SessionError::CorridorsReserved(format!(
+                "with the corridor segments other robots have reserved blocked: {e}"
+            )),
+            other => SessionError::Plan(other),
+        })?;
+        for p in plan.static_plots.iter_mut() {
+            *p = kept[*p];
+        }
+        for o in plan.observations.iter_mut() {
+            o.plot = kept[o.plot];
+        }
+        Ok(plan)
+    }
+
+    /// `pending` without holdout plots and plot indices the field does not have.
+    fn known_pending(&self, pending: &[PathObservation]) -> Vec<PathObservation> {
+        pending
+            .iter()
+            .filter(|o| o.plot < self.plot_count() && !self.holdout[o.plot])
+            .copied()
+            .collect()
+    }
+
+    /// Per plot: has a static reading, or is the static plot of a pending observation.
+    fn static_or_pending(&self, pending: &[PathObservation]) -> Vec<bool> {
+        let mut has_static = self.has_static.clone();
+        for o in pending {
+            if o.kind == MeasurementKind::Static {
+                has_static[o.plot] = true;
+            }
+        }
+        has_static
+    }
+
     /// Plans the next batch from the robot's pose, within `budget` and the request's own time
     /// limit.
     pub fn plan(&self, req: &PlanRequest, budget: &WorkBudget) -> Result<Plan, SessionError> {
@@ -33,18 +138,9 @@ impl FieldSession {
     ) -> Result<Plan, SessionError> {
         let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
         let (static_var, mobile_var) = self.noise_variances();
-        let pending: Vec<PathObservation> = pending
-            .iter()
-            .filter(|o| o.plot < self.plot_count() && !self.holdout[o.plot])
-            .copied()
-            .collect();
+        let pending = self.known_pending(pending);
         let conditioned = self.conditioned_gp(gp, &pending)?;
-        let mut has_static = self.has_static.clone();
-        for o in &pending {
-            if o.kind == MeasurementKind::Static {
-                has_static[o.plot] = true;
-            }
-        }
+        let has_static = self.static_or_pending(&pending);
         let model = PlanModel {
             gp: conditioned.as_ref().unwrap_or(gp),
             plot_features: self.features.as_ref(),

@@ -429,3 +429,51 @@ fn conditioning_on_pending_observations_excludes_their_static_plots() {
         s.plan_bytes(&request)
     );
 }
+
+#[test]
+fn corridor_segments_are_the_plot_columns_between_alleys() {
+    use super::corridors::{Corridors, without_cells};
+    let s = FieldSession::new(config(true)).unwrap();
+    let corridors = Corridors::of(s.field());
+    // 3 plot columns, alleys before range 1, after range 3 and after range 6: 2 runs each.
+    assert_eq!(corridors.len(), 6);
+    for segment in 0..corridors.len() {
+        let cells = corridors.cells(segment);
+        assert_eq!(cells.len(), 3, "{cells:?}");
+        assert!(cells.iter().all(|&c| s.field().plot_at(c).is_some()));
+    }
+    assert_eq!(corridors.segment_at((0, 0)), None, "alleys are shared");
+    let first = corridors.segment_at(s.field().plot_cell(0)).unwrap();
+    assert_eq!(corridors.segment_at(s.field().plot_cell(2)), Some(first));
+    assert_ne!(corridors.segment_at(s.field().plot_cell(3)), Some(first));
+    // Blocking a segment leaves a field without its plots, indices mapped back.
+    let blocked = corridors.cells(first).iter().copied().collect();
+    let (sub, kept) = without_cells(s.field(), &blocked).unwrap();
+    assert_eq!(sub.plot_count(), s.plot_count() - 3);
+    assert!(
+        kept.iter()
+            .all(|&p| !blocked.contains(&s.field().plot_cell(p)))
+    );
+    // A plan for a team avoids the reserved segment and measures none of its plots.
+    let mut request = PlanRequest::new(Pose::new((0, 2), Heading::S), 2, 4);
+    request.planner = Planner::Exact;
+    let team = TeamConstraints {
+        pending: Vec::new(),
+        reserved: vec![s.field().plot_cell(1)],
+    };
+    let plan = s
+        .plan_for_team(&request, &team, &WorkBudget::unlimited())
+        .unwrap();
+    assert!(plan.path.iter().all(|c| !blocked.contains(c)), "{plan:?}");
+    assert!(plan.observations.iter().all(|o| o.plot > 2), "{plan:?}");
+    let inside = Pose::new(s.field().plot_cell(1), Heading::S);
+    let refused = s.plan_for_team(
+        &PlanRequest::new(inside, 1, 0),
+        &team,
+        &WorkBudget::unlimited(),
+    );
+    assert!(
+        matches!(refused, Err(SessionError::CorridorsReserved(_))),
+        "{refused:?}"
+    );
+}

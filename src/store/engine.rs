@@ -517,10 +517,18 @@ where
         for row in &rows {
             active.push(self.with_observations(&mut tx, row).await?);
         }
+        let latest_per_robot = sqlx::query(self.sql.latest_per_robot.as_str())
+            .bind(field_id)
+            .fetch_all(&mut *tx)
+            .await?
+            .iter()
+            .map(Self::plan_from_row)
+            .collect::<Result<_, _>>()?;
         tx.commit().await?;
         Ok(PlanSnapshot {
             latest_plan,
             active,
+            latest_per_robot,
         })
     }
 

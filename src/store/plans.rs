@@ -130,6 +130,9 @@ pub struct PlanSnapshot {
     pub latest_plan: i64,
     /// The plans active now, in id order, with their observations.
     pub active: Vec<StoredPlan>,
+    /// Each robot's latest plan (whatever its status), by robot id, without observations:
+    /// where each robot last stopped.
+    pub latest_per_robot: Vec<StoredPlan>,
 }
 
 /// A saved plan (request and response JSON owned by the caller).

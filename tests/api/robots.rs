@@ -28,6 +28,7 @@ backend_tests!(
     pending_observations_end_in_automatic_done,
     conditioning_equals_a_direct_computation,
     concurrent_plans_of_four_robots_are_disjoint,
+    reserved_corridors_refuse_a_pose_inside_them,
     predict_answers_while_a_long_plan_runs
 );
 
@@ -489,9 +490,12 @@ async fn conditioning_equals_a_direct_computation(backend: Backend) {
             )
             .await;
         api.expect_status(resp, StatusCode::OK, "abandon").await;
-        // A plans, then B plans again on the same data: conditioned on A's pending observations.
+        // A plans, then B plans again on the same data: conditioned on A's pending observations
+        // (corridors shared, so that conditioning alone makes the difference).
         let a = plan(&api, &id, plan_body("a", [0, 0], 2)).await;
-        let b = plan(&api, &id, b_body.clone()).await;
+        let mut b_shared = b_body.clone();
+        b_shared["corridors"] = json!("shared");
+        let b = plan(&api, &id, b_shared).await;
         assert_eq!(b["conditioned_on"], json!([a["plan_id"]]));
         assert_eq!(alone["complete"], true);
         assert_eq!(b["complete"], true);
@@ -525,8 +529,31 @@ async fn conditioning_equals_a_direct_computation(backend: Backend) {
     .await;
 }
 
-/// Asserts that the active plans are one per robot and their pending static plots pairwise
-/// disjoint.
+/// The corridor segment of a cell `[row, col]` of a [`grid_field`]`(10, 20)` (alleys at rows 0,
+/// 11 and 22): (plot column, 0 above the middle alley or 1 below), or `None` in an alley or a
+/// crop row.
+fn segment(cell: &Value) -> Option<(u64, u64)> {
+    let (r, c) = (cell[0].as_u64().unwrap(), cell[1].as_u64().unwrap());
+    if c % 2 == 1 || [0, 11, 22].contains(&r) {
+        return None;
+    }
+    Some((c / 2, u64::from(r > 11)))
+}
+
+/// A [`grid_field`]`(10, 20)` with hyperparameters and three static readings.
+async fn team_field(api: &Api) -> String {
+    let (id, _) = api.create_field(&grid_field(10, 20, true)).await;
+    let pilots = json!([
+        reading("t1", 1, 4, "static"),
+        reading("t2", 6, 15, "static"),
+        reading("t3", 8, 8, "static")
+    ]);
+    api.ingest(&id, pilots).await;
+    id
+}
+
+/// Asserts that the active plans are one per robot, their pending static plots pairwise
+/// disjoint and the corridor segments of their paths too.
 async fn assert_disjoint_active(api: &Api, id: &str, robots: usize) {
     let active = list_plans(api, id, "").await;
     let owners: HashSet<&str> = active
@@ -547,6 +574,21 @@ async fn assert_disjoint_active(api: &Api, id: &str, robots: usize) {
         }
     }
     assert_eq!(seen.len(), 2 * robots);
+    let mut taken = HashSet::new();
+    for p in &active {
+        let segments: HashSet<_> = p["path"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(segment)
+            .collect();
+        for s in segments {
+            assert!(
+                taken.insert(s),
+                "segment {s:?} on two robots' paths: {active:?}"
+            );
+        }
+    }
     // Each robot's last known pose is the end of its latest (here: active) plan.
     let resp = api.get(&format!("/v1/fields/{id}/robots")).await;
     let listed = api.expect_status(resp, StatusCode::OK, "robots").await;
@@ -572,11 +614,11 @@ async fn concurrent_plans_of_four_robots_are_disjoint(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
         let api = app.api();
-        let id = field_with_pilots(&api).await;
+        let id = team_field(&api).await;
         let requests = (0..8).map(|i| {
             let api = api.clone();
             let id = id.clone();
-            let body = plan_body(&format!("r{}", i % 4), [0, 2 * (i % 4)], 2);
+            let body = plan_body(&format!("r{}", i % 4), [0, 6 * (i % 4)], 2);
             tokio::spawn(async move { plan(&api, &id, body).await })
         });
         for handle in requests.collect::<Vec<_>>() {
@@ -631,11 +673,11 @@ async fn two_instances_plan_disjointly_postgres() {
     with_database(Backend::Postgres, |db| async move {
         let (one, two) = (TestApp::spawn(&db).await, TestApp::spawn(&db).await);
         let apis = [one.api(), two.api()];
-        let id = field_with_pilots(&apis[0]).await;
+        let id = team_field(&apis[0]).await;
         let requests = (0..8).map(|i| {
             let api = apis[i % 2].clone();
             let id = id.clone();
-            let body = plan_body(&format!("r{}", i % 4), [0, 2 * (i % 4)], 2);
+            let body = plan_body(&format!("r{}", i % 4), [0, 6 * (i % 4)], 2);
             tokio::spawn(async move { plan(&api, &id, body).await })
         });
         for handle in requests.collect::<Vec<_>>() {
@@ -725,4 +767,42 @@ fn readme_robot_teams_block_runs() {
     );
     assert_eq!(done["pending_observations"], json!([]));
     assert!(server.terminate(), "graceful exit on SIGTERM");
+}
+
+async fn reserved_corridors_refuse_a_pose_inside_them(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let id = team_field(&api).await;
+        let a = plan(&api, &id, plan_body("a", [0, 0], 2)).await;
+        let inside = a["path"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| segment(c).is_some())
+            .expect("a's path enters a corridor segment")
+            .clone();
+        let before = list_plans(&api, &id, "status=all").await;
+        let body = json!({"pose": {"cell": inside, "heading": "S"}, "p": 1, "robot_id": "b"});
+        let resp = api.post_json(&format!("/v1/fields/{id}/plan"), &body).await;
+        let problem = assert_problem(resp, StatusCode::CONFLICT, None).await;
+        assert_eq!(problem["type"], "urn:phenoplan:problem:conflict");
+        let named = format!("[{}]", a["plan_id"]);
+        assert!(
+            problem["detail"].as_str().unwrap().contains(&named),
+            "{problem}"
+        );
+        assert_eq!(
+            list_plans(&api, &id, "status=all").await,
+            before,
+            "nothing stored"
+        );
+        // A robot that can pass the others may share the corridors.
+        let mut shared = body.clone();
+        shared["corridors"] = json!("shared");
+        let b = plan(&api, &id, shared).await;
+        assert_eq!(b["conditioned_on"], json!([a["plan_id"]]));
+        app.stop().await;
+    })
+    .await;
 }

@@ -166,6 +166,22 @@ pub struct PlanBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1, maximum = 86400)]
     pub ttl_s: Option<u64>,
+    /// Whether the path avoids the corridor segments other robots have reserved (default
+    /// `reserved`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corridors: Option<CorridorsBody>,
+}
+
+/// How a plan treats the other robots' corridor segments (a plot column between two alleys:
+/// robots cannot pass each other in one).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CorridorsBody {
+    /// Avoid every segment on another robot's active path or where another robot last stopped.
+    #[default]
+    Reserved,
+    /// Ignore the others' reservations (robots that can pass each other).
+    Shared,
 }
 
 /// Where a plan is in its lifecycle.
