@@ -211,7 +211,10 @@ async fn search(
                 ),
                 other => other.into(),
             })?;
-        Ok(plan_response(&session, &plan))
+        let mut response = plan_response(&session, &plan);
+        response.corridor_limited =
+            request.strategy.naive_kind().is_none() && plan.static_plots.len() < request.p;
+        Ok(response)
     })
     .await?;
     if !response.score.is_finite() {
@@ -271,6 +274,7 @@ fn plan_response(session: &FieldSession, plan: &Plan) -> PlanResponse {
         expires_at: String::new(),
         finished_at: None,
         conditioned_on: Vec::new(),
+        corridor_limited: false,
         pending_observations: Vec::new(),
     }
 }

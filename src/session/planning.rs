@@ -34,8 +34,10 @@ impl FieldSession {
     /// [`FieldSession::plan_conditioned`] on the other robots' pending observations, avoiding
     /// the corridor segments they reserve ([`super::corridors`]): the planner gets the field
     /// with those segments blocked and without their plots, and the plan's plot indices are
-    /// mapped back. [`SessionError::CorridorsReserved`] when the pose lies in a reserved
-    /// segment or no plan avoids them.
+    /// mapped back. When no path reaches `req.p` static plots around the reserved segments,
+    /// the plan has as many as can be reached (fewer static plots than asked for);
+    /// [`SessionError::CorridorsReserved`] when the pose lies in a reserved segment or not even
+    /// one static plot can be reached.
     pub fn plan_for_team(
         &self,
         req: &PlanRequest,
@@ -82,14 +84,7 @@ impl FieldSession {
             static_var,
             mobile_var,
         };
-        let mut plan = plan_next_within(&sub, &model, req, budget).map_err(|e| match e {
-            e @ (PlanError::NoPathFound { .. }
-            | PlanError::NotEnoughPlots { .. }
-            | PlanError::PoseNotFree { .. }) => SessionError::CorridorsReserved(format!(
-                "with the corridor segments other robots have reserved blocked: {e}"
-            )),
-            other => SessionError::Plan(other),
-        })?;
+        let mut plan = plan_reachable(&sub, &model, req, budget)?;
         for p in plan.static_plots.iter_mut() {
             *p = kept[*p];
         }
@@ -192,5 +187,36 @@ impl FieldSession {
         (0..self.plot_count())
             .filter(|&p| !self.holdout[p] && !self.has_static[p])
             .count()
+    }
+}
+
+/// The plan of `req` on a field with reserved segments blocked, or, when the blocked segments
+/// leave no path through `req.p` static plots, of as many as can still be reached (fewer than
+/// `req.p`: the caller says so); [`SessionError::CorridorsReserved`] when not even one can.
+fn plan_reachable(
+    sub: &crate::field::Field,
+    model: &PlanModel<'_>,
+    req: &PlanRequest,
+    budget: &WorkBudget,
+) -> Result<Plan, SessionError> {
+    let mut p = req.p;
+    loop {
+        let request = PlanRequest { p, ..req.clone() };
+        match plan_next_within(sub, model, &request, budget) {
+            Ok(plan) => return Ok(plan),
+            Err(
+                e @ (PlanError::NoPathFound { .. }
+                | PlanError::NotEnoughPlots { .. }
+                | PlanError::PoseNotFree { .. }),
+            ) => {
+                if p <= 1 || matches!(e, PlanError::PoseNotFree { .. }) {
+                    return Err(SessionError::CorridorsReserved(format!(
+                        "with the corridor segments other robots have reserved blocked: {e}"
+                    )));
+                }
+                p -= 1;
+            }
+            Err(other) => return Err(SessionError::Plan(other)),
+        }
     }
 }

@@ -29,6 +29,7 @@ backend_tests!(
     conditioning_equals_a_direct_computation,
     concurrent_plans_of_four_robots_are_disjoint,
     reserved_corridors_refuse_a_pose_inside_them,
+    a_batch_beyond_the_reserved_corridors_is_cut_to_what_is_reachable,
     predict_answers_while_a_long_plan_runs
 );
 
@@ -802,6 +803,43 @@ async fn reserved_corridors_refuse_a_pose_inside_them(backend: Backend) {
         shared["corridors"] = json!("shared");
         let b = plan(&api, &id, shared).await;
         assert_eq!(b["conditioned_on"], json!([a["plan_id"]]));
+        assert_eq!(b["corridor_limited"], false);
+        app.stop().await;
+    })
+    .await;
+}
+
+async fn a_batch_beyond_the_reserved_corridors_is_cut_to_what_is_reachable(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        // The 4 x 6 test field: 19 plots eligible, in 8 corridor segments of 3.
+        let id = field_with_pilots(&api).await;
+        let a = plan(&api, &id, plan_body("a", [0, 0], 2)).await;
+        assert_eq!(a["corridor_limited"], false);
+        let body = json!({"pose": {"cell": [0, 6], "heading": "S"}, "p": 16, "slack": 2,
+            "robot_id": "b"});
+        let b = plan(&api, &id, body).await;
+        assert_eq!(b["corridor_limited"], true, "{b}");
+        let planned = statics(&b);
+        assert!(!planned.is_empty() && planned.len() < 16, "{b}");
+        // None of them lies in a segment a's path enters (a column between two alleys).
+        let a_cells: HashSet<(u64, u64)> = a["path"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| (c[0].as_u64().unwrap(), c[1].as_u64().unwrap()))
+            .collect();
+        for cell in b["path"].as_array().unwrap() {
+            let (r, c) = (cell[0].as_u64().unwrap(), cell[1].as_u64().unwrap());
+            let in_column = c % 2 == 0 && ![0, 4, 8].contains(&r);
+            let run = |rr: u64| if rr < 4 { 0 } else { 1 };
+            let clash = in_column
+                && a_cells
+                    .iter()
+                    .any(|&(ar, ac)| ac == c && ![0, 4, 8].contains(&ar) && run(ar) == run(r));
+            assert!(!clash, "b enters a's segment at {cell}: {a} / {b}");
+        }
         app.stop().await;
     })
     .await;

@@ -216,7 +216,7 @@ pub struct PlannedObservation {
     "length": 2, "budget": 2, "c_min": 2, "c_min_exact": true, "slack_unused": 0, "score": 1.73, "candidates": 1,
     "complete": true, "elapsed_ms": 0.4, "version": 3, "robot_id": "default", "status": "active",
     "created_at": "2026-06-01T10:15:01.120Z", "expires_at": "2026-06-01T11:15:01.120Z",
-    "finished_at": null, "conditioned_on": [],
+    "finished_at": null, "conditioned_on": [], "corridor_limited": false,
     "pending_observations": [{"plot_id": "A1", "kind": "mobile"}, {"plot_id": "A2", "kind": "static"}]}))]
 pub struct PlanResponse {
     /// Id of the stored plan.
@@ -275,6 +275,11 @@ pub struct PlanResponse {
     #[serde(default)]
     #[schema(required = true)]
     pub conditioned_on: Vec<i64>,
+    /// True when other robots' reserved corridor segments left no path to `p` static plots,
+    /// so the plan has fewer (as many as can be reached around them).
+    #[serde(default)]
+    #[schema(required = true)]
+    pub corridor_limited: bool,
     /// The observations of an active plan no reading has measured yet, in path order (empty
     /// once the plan is not active).
     #[serde(default)]
