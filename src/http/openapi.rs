@@ -8,8 +8,8 @@
 //! (`[{bearer: []}, {}]`, auth is off by default) and 401 is documented on every `/v1`
 //! operation; every operation with a body documents 400, 413, 415 and 422; every operation has a
 //! `default` problem+json response for the statuses any request can meet (408, 500, 503, ...);
-//! the fit and predict bodies are `required: false`; and the 201 of create-field links to the
-//! operations on the new field's id.
+//! the fit and predict bodies are `required: false`; the 201 of create-field links to the
+//! operations on the new field's id, and the 200 of plan to those on the new plan.
 
 use utoipa::openapi::content::ContentBuilder;
 use utoipa::openapi::link::LinkBuilder;
@@ -29,9 +29,10 @@ pub const BEARER: &str = "bearer";
 const OPTIONAL_BODIES: [&str; 2] = ["fit", "predict"];
 
 /// The operations on a field's id that create-field's 201 links to (operationId, link name).
-const FIELD_LINKS: [(&str, &str); 9] = [
+const FIELD_LINKS: [(&str, &str); 10] = [
     ("get_field", "GetField"),
     ("list_plans", "ListPlans"),
+    ("list_robots", "ListRobots"),
     ("delete_field", "DeleteField"),
     ("post_measurements", "PostMeasurements"),
     ("list_measurements", "ListMeasurements"),
@@ -145,6 +146,9 @@ fn finish_operation(operation: &mut Operation, v1: bool) {
          took longer than the server's --request-timeout-ms, 500 an internal error, 503 the \
          database is not reachable",
     );
+    if id == "plan" {
+        link_plan(operation);
+    }
     if id == "create_field"
         && let Some(RefOr::T(created)) = operation.responses.responses.get_mut("201")
     {
@@ -158,6 +162,32 @@ fn finish_operation(operation: &mut Operation, v1: bool) {
                 .build();
             created.links.insert(name.to_string(), RefOr::T(link));
         }
+    }
+}
+
+/// The operations on a new plan that plan's 200 links to (operationId, link name).
+const PLAN_LINKS: [(&str, &str); 3] = [
+    ("get_plan", "GetPlan"),
+    ("finish_plan_done", "FinishPlan"),
+    ("abandon_plan", "AbandonPlan"),
+];
+
+/// Links the 200 of `plan` to the operations on the plan it made (its field from the request
+/// path, its id from the body).
+fn link_plan(operation: &mut Operation) {
+    let Some(RefOr::T(planned)) = operation.responses.responses.get_mut("200") else {
+        return;
+    };
+    for (operation_id, name) in PLAN_LINKS {
+        let link = LinkBuilder::new()
+            .operation_id(operation_id)
+            .parameter("id", "$request.path.id")
+            .parameter("plan_id", "$response.body#/plan_id")
+            .description(format!(
+                "`{operation_id}` on the new plan: the field of the request, the 200 body's `plan_id`"
+            ))
+            .build();
+        planned.links.insert(name.to_string(), RefOr::T(link));
     }
 }
 
