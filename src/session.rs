@@ -7,7 +7,9 @@
 //! as JSON pointers), so the server and the simulator drive exactly the same code. The store is the source of
 //! truth; a session is rebuilt by replaying the stored readings into [`FieldSession::apply_readings`].
 //!
-//! Planning (alone, or conditioned on other robots' pending observations) is in `planning.rs`.
+//! Planning (alone, or for a robot of a team: conditioned on the other robots' pending
+//! observations and around the corridor segments they reserve) is in `planning.rs` and
+//! `corridors.rs`.
 //!
 //! Invariant: `gp` (when present) holds exactly one observation per non-holdout plot that has
 //! readings, the plot's fused value and variance; `gp_row[plot]` says which row.

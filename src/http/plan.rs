@@ -57,7 +57,7 @@ pub const COMMIT_ATTEMPTS: usize = 8;
             headers(("etag" = String, description = "The field version the plan was computed against, as a strong entity tag"))),
         (status = 400, description = "Not JSON, or If-Match is not a version", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted), or other robots' plans kept being committed first (urn:phenoplan:problem:conflict)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted), or (urn:phenoplan:problem:conflict) the pose lies in a corridor segment another robot has reserved, no static plot can be reached around the reserved ones, or other robots' plans kept being committed first", body = Problem, content_type = "application/problem+json"),
         (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid request: p above the eligible plots, slack, ttl_s, robot_id or limits out of range, pose not free, no path", body = Problem, content_type = "application/problem+json"),
     ))]

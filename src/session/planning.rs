@@ -44,6 +44,9 @@ impl FieldSession {
         team: &TeamConstraints,
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
+        if team.reserved.is_empty() {
+            return self.plan_conditioned(req, &team.pending, budget);
+        }
         let corridors = Corridors::of(&self.field);
         let segments = corridors.segments_of(&team.reserved);
         if segments.is_empty() {
