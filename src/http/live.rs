@@ -9,6 +9,9 @@
 //! in parallel. A catch-up that fails (or panics) leaves the slot empty, so the next request
 //! rebuilds from scratch rather than trusting a half-updated model. Heavy work (see [`Work`])
 //! takes a turn in the heavy queue first; every session's size goes to the bounded cache.
+//! A plan does not hold the lock while it searches: [`session_snapshot`] catches the session up
+//! under the lock and hands out a shared snapshot (`Arc`; a later catch-up copies the session
+//! before changing it), and [`run_heavy`] runs the search on it after a turn in the heavy queue.
 
 use std::sync::Arc;
 
