@@ -19,15 +19,14 @@ use std::time::Duration;
 use axum::Json;
 use axum::extract::{Path, State};
 
-use super::cache::FieldMeta;
 use super::config::DEFAULT_PLAN_TTL_S;
 use super::convert;
 use super::dto::{CorridorsBody, PlanBody, PlanResponse, PlannedObservation};
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ETag, IfMatch, check_robot_id};
-use super::live::{run_heavy, session_snapshot};
+use super::live::{Snapshot, run_heavy, session_snapshot};
 use super::state::AppState;
-use crate::field::Pose;
+use crate::field::{Cell, Pose};
 use crate::plan::{PathObservation, Plan, PlanRequest};
 use crate::session::{FieldSession, SessionError, TeamConstraints};
 use crate::store::{DEFAULT_ROBOT, NewPlan, PlanClaim, PlanSnapshot, StoreError};
@@ -76,7 +75,7 @@ pub async fn plan(
         let plans = state.store.plan_snapshot(&id).await?;
         let corridors = body.corridors.unwrap_or_default();
         let (team, conditioned_on, reserving) =
-            conditioning(&plans, &robot.robot_id, &snapshot.meta, corridors)?;
+            conditioning(&plans, &robot.robot_id, &snapshot, corridors)?;
         if !snapshot.session.is_fitted() {
             return Err(convert::not_fitted(&id));
         }
@@ -125,15 +124,17 @@ pub async fn plan(
 }
 
 /// What the other robots' plans ask of this one: their active plans' pending observations (as
-/// plot indices) and, unless `corridors` are shared, the cells of their active paths and where
-/// each last stopped; with the ids of their active plans (`conditioned_on`) and of every plan
-/// that reserves a cell (named when no plan avoids them).
+/// plot indices) and, unless `corridors` are shared, the cells of their active paths still
+/// ahead of them (from their last measured observation on) and where each last stopped; with
+/// the ids of their active plans (`conditioned_on`) and of every plan that reserves a cell
+/// (named when no plan avoids them).
 fn conditioning(
     plans: &PlanSnapshot,
     robot: &str,
-    meta: &FieldMeta,
+    snapshot: &Snapshot,
     corridors: CorridorsBody,
 ) -> Result<(TeamConstraints, Vec<i64>, Vec<i64>), ApiError> {
+    let (session, meta) = (&snapshot.session, &snapshot.meta);
     let others: Vec<_> = plans
         .active
         .iter()
@@ -153,8 +154,17 @@ fn conditioning(
     let mut reserving = Vec::new();
     if corridors == CorridorsBody::Reserved {
         for plan in others.iter().copied() {
-            let path = convert::plan_resource(plan)?.path;
-            reserved.extend(path.iter().map(|&[r, c]| (r, c)));
+            let path: Vec<Cell> = convert::plan_resource(plan)?
+                .path
+                .iter()
+                .map(|&[r, c]| (r, c))
+                .collect();
+            let measured: Vec<bool> = plan
+                .observations
+                .iter()
+                .map(|o| o.measured_seq.is_some())
+                .collect();
+            reserved.extend_from_slice(session.remaining_path(&path, &measured));
             reserving.push(plan.id);
         }
         let stops = plans

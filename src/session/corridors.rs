@@ -120,3 +120,33 @@ pub fn without_cells(field: &Field, blocked: &BTreeSet<Cell>) -> Option<(Field, 
     let sub = Field::new(reduced, cells).ok()?;
     Some((sub, kept))
 }
+
+impl super::FieldSession {
+    /// The part of a plan's `path` its robot may still be on or drive: from the cell of the
+    /// plan's last measured observation before its first pending one (the whole path when the
+    /// first is pending, the end cell when none is), `measured[k]` telling per observation in
+    /// path order. Observation k is the k-th cell after the start with a plot that is not
+    /// holdout ([`crate::plan::observations_along`]); taking the first pending one keeps the
+    /// reservation on the safe side when readings arrive out of order.
+    pub fn remaining_path<'p>(&self, path: &'p [Cell], measured: &[bool]) -> &'p [Cell] {
+        let first_pending = match measured.iter().position(|m| !m) {
+            Some(0) => return path,
+            Some(k) => k,
+            None => return path.len().checked_sub(1).map_or(path, |end| &path[end..]),
+        };
+        let mut seen = 0;
+        for (i, &cell) in path.iter().enumerate().skip(1) {
+            let Some(plot) = self.field.plot_at(cell) else {
+                continue;
+            };
+            if self.holdout[plot] {
+                continue;
+            }
+            seen += 1;
+            if seen == first_pending {
+                return &path[i..];
+            }
+        }
+        path
+    }
+}

@@ -477,3 +477,16 @@ fn corridor_segments_are_the_plot_columns_between_alleys() {
         "{refused:?}"
     );
 }
+
+#[test]
+fn the_remaining_path_starts_at_the_last_measured_observation() {
+    let s = FieldSession::new(config(true)).unwrap();
+    // Down plot column 0 from the top alley: c0r1, c0r2, c0r3 are the observations.
+    let path = vec![(0, 0), (1, 0), (2, 0), (3, 0), (4, 0)];
+    assert_eq!(s.remaining_path(&path, &[false, false, false]), &path[..]);
+    assert_eq!(s.remaining_path(&path, &[true, false, false]), &path[1..]);
+    assert_eq!(s.remaining_path(&path, &[true, true, false]), &path[2..]);
+    // Out of order: the first pending one decides (the safe side).
+    assert_eq!(s.remaining_path(&path, &[true, false, true]), &path[1..]);
+    assert_eq!(s.remaining_path(&path, &[true, true, true]), &path[4..]);
+}

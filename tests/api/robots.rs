@@ -30,6 +30,7 @@ backend_tests!(
     concurrent_plans_of_four_robots_are_disjoint,
     reserved_corridors_refuse_a_pose_inside_them,
     a_batch_beyond_the_reserved_corridors_is_cut_to_what_is_reachable,
+    a_robot_frees_the_segments_it_has_left,
     predict_answers_while_a_long_plan_runs
 );
 
@@ -840,6 +841,44 @@ async fn a_batch_beyond_the_reserved_corridors_is_cut_to_what_is_reachable(backe
                     .any(|&(ar, ac)| ac == c && ![0, 4, 8].contains(&ar) && run(ar) == run(r));
             assert!(!clash, "b enters a's segment at {cell}: {a} / {b}");
         }
+        app.stop().await;
+    })
+    .await;
+}
+
+async fn a_robot_frees_the_segments_it_has_left(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let id = team_field(&api).await;
+        let a = plan(&api, &id, plan_body("a", [0, 0], 2)).await;
+        let path = a["path"].as_array().unwrap().clone();
+        let observations = a["observations"].as_array().unwrap().clone();
+        // On this field every corridor cell is a plot (no holdout): observation k is the k-th
+        // cell after the start in a segment.
+        let cells: Vec<usize> = (1..path.len())
+            .filter(|&i| segment(&path[i]).is_some())
+            .collect();
+        assert_eq!(cells.len(), observations.len());
+        let n = observations.len();
+        let tail: HashSet<_> = path[cells[n - 2]..].iter().filter_map(segment).collect();
+        let left = path
+            .iter()
+            .find(|c| segment(c).is_some_and(|s| !tail.contains(&s)))
+            .expect("a's path crosses a segment before its last two observations")
+            .clone();
+        let body = json!({"pose": {"cell": left, "heading": "S"}, "p": 1, "robot_id": "b"});
+        let resp = api.post_json(&format!("/v1/fields/{id}/plan"), &body).await;
+        assert_problem(resp, StatusCode::CONFLICT, None).await;
+        // a measures all but its last observation: it has left that segment.
+        let readings: Vec<Value> = observations[..n - 1]
+            .iter()
+            .enumerate()
+            .map(|(i, o)| reading_of(o, &format!("a-{i}"), Some("a"), None))
+            .collect();
+        api.ingest(&id, Value::Array(readings)).await;
+        let b = plan(&api, &id, body).await;
+        assert_eq!(b["conditioned_on"], json!([a["plan_id"]]));
         app.stop().await;
     })
     .await;
