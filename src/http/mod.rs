@@ -25,9 +25,11 @@ mod metrics;
 mod openapi;
 mod page;
 mod plan;
+mod plans;
 mod png;
 mod predict;
 mod progress;
+mod robots;
 mod server;
 mod state;
 
@@ -64,6 +66,8 @@ fn v1_routes() -> OpenApiRouter<AppState> {
         .merge(measurements::routes())
         .merge(fit::routes())
         .merge(plan::routes())
+        .merge(plans::routes())
+        .merge(robots::routes())
         .merge(predict::routes())
         .merge(map::routes())
 }

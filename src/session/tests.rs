@@ -5,7 +5,7 @@
 use super::*;
 use crate::field::{FieldLayout, Heading, Pose, RowsRangesSpec};
 use crate::fusion::MeasurementKind;
-use crate::plan::{Criterion, Planner, Strategy};
+use crate::plan::{Criterion, PathObservation, PlanRequest, Planner, Strategy};
 use crate::work::WorkBudget;
 use std::time::Duration;
 
@@ -385,4 +385,108 @@ fn the_edges_of_the_accepted_ranges_stay_computable() {
             Err(e) => panic!("{e}"),
         }
     }
+}
+
+#[test]
+fn conditioning_on_pending_observations_excludes_their_static_plots() {
+    let mut s = FieldSession::new(config(true)).unwrap();
+    s.apply_readings(&[Reading::new(0, MeasurementKind::Static, truth(0))])
+        .unwrap();
+    let mut request = PlanRequest::new(Pose::new((0, 0), Heading::S), 2, 2);
+    request.planner = Planner::Exact;
+    let budget = WorkBudget::unlimited();
+    let alone = s.plan(&request, &budget).unwrap();
+    let given = s
+        .plan_conditioned(&request, &alone.observations, &budget)
+        .unwrap();
+    assert!(
+        given
+            .static_plots
+            .iter()
+            .all(|p| !alone.static_plots.contains(p)),
+        "{alone:?} / {given:?}"
+    );
+    // Pending observations of holdout plots (c2r6 is plot 17) or of no plot change nothing.
+    let ignored = [
+        PathObservation {
+            plot: 17,
+            kind: MeasurementKind::Static,
+        },
+        PathObservation {
+            plot: 99,
+            kind: MeasurementKind::Mobile,
+        },
+    ];
+    let same = s.plan_conditioned(&request, &ignored, &budget).unwrap();
+    assert_eq!(same.static_plots, alone.static_plots);
+    assert_eq!(same.path, alone.path);
+    assert_eq!(same.score, alone.score);
+    // The conditioned copy of the GP counts in the memory estimate.
+    let pending = alone.observations.len();
+    assert!(s.plan_bytes_conditioned(&request, pending) > s.plan_bytes(&request));
+    assert_eq!(
+        s.plan_bytes_conditioned(&request, 0),
+        s.plan_bytes(&request)
+    );
+}
+
+#[test]
+fn corridor_segments_are_the_plot_columns_between_alleys() {
+    use super::corridors::{Corridors, without_cells};
+    let s = FieldSession::new(config(true)).unwrap();
+    let corridors = Corridors::of(s.field());
+    // 3 plot columns, alleys before range 1, after range 3 and after range 6: 2 runs each.
+    assert_eq!(corridors.len(), 6);
+    for segment in 0..corridors.len() {
+        let cells = corridors.cells(segment);
+        assert_eq!(cells.len(), 3, "{cells:?}");
+        assert!(cells.iter().all(|&c| s.field().plot_at(c).is_some()));
+    }
+    assert_eq!(corridors.segment_at((0, 0)), None, "alleys are shared");
+    let first = corridors.segment_at(s.field().plot_cell(0)).unwrap();
+    assert_eq!(corridors.segment_at(s.field().plot_cell(2)), Some(first));
+    assert_ne!(corridors.segment_at(s.field().plot_cell(3)), Some(first));
+    // Blocking a segment leaves a field without its plots, indices mapped back.
+    let blocked = corridors.cells(first).iter().copied().collect();
+    let (sub, kept) = without_cells(s.field(), &blocked).unwrap();
+    assert_eq!(sub.plot_count(), s.plot_count() - 3);
+    assert!(
+        kept.iter()
+            .all(|&p| !blocked.contains(&s.field().plot_cell(p)))
+    );
+    // A plan for a team avoids the reserved segment and measures none of its plots.
+    let mut request = PlanRequest::new(Pose::new((0, 2), Heading::S), 2, 4);
+    request.planner = Planner::Exact;
+    let team = TeamConstraints {
+        pending: Vec::new(),
+        reserved: vec![s.field().plot_cell(1)],
+    };
+    let plan = s
+        .plan_for_team(&request, &team, &WorkBudget::unlimited())
+        .unwrap();
+    assert!(plan.path.iter().all(|c| !blocked.contains(c)), "{plan:?}");
+    assert!(plan.observations.iter().all(|o| o.plot > 2), "{plan:?}");
+    let inside = Pose::new(s.field().plot_cell(1), Heading::S);
+    let refused = s.plan_for_team(
+        &PlanRequest::new(inside, 1, 0),
+        &team,
+        &WorkBudget::unlimited(),
+    );
+    assert!(
+        matches!(refused, Err(SessionError::CorridorsReserved(_))),
+        "{refused:?}"
+    );
+}
+
+#[test]
+fn the_remaining_path_starts_at_the_last_measured_observation() {
+    let s = FieldSession::new(config(true)).unwrap();
+    // Down plot column 0 from the top alley: c0r1, c0r2, c0r3 are the observations.
+    let path = vec![(0, 0), (1, 0), (2, 0), (3, 0), (4, 0)];
+    assert_eq!(s.remaining_path(&path, &[false, false, false]), &path[..]);
+    assert_eq!(s.remaining_path(&path, &[true, false, false]), &path[1..]);
+    assert_eq!(s.remaining_path(&path, &[true, true, false]), &path[2..]);
+    // Out of order: the first pending one decides (the safe side).
+    assert_eq!(s.remaining_path(&path, &[true, false, true]), &path[1..]);
+    assert_eq!(s.remaining_path(&path, &[true, true, true]), &path[4..]);
 }
