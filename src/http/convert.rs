@@ -27,6 +27,23 @@ use crate::session::{
 };
 use crate::store::{PlanStatus, StoredMeasurement, StoredPlan};
 
+/// FNV-1a, 64 bits: a content tag (entity tags, asset versions), not a security measure.
+pub fn content_hash(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// A tag of the robots' latest plans (each id and status): it changes when any robot plans or a
+/// plan ends, so pictures of the team can be revalidated by it.
+pub fn team_tag(latest: &[StoredPlan]) -> u64 {
+    let text: String = latest
+        .iter()
+        .map(|p| format!("{}:{};", p.id, p.status.as_str()))
+        .collect();
+    content_hash(text.as_bytes())
+}
+
 pub fn gp_config(gp: &GpBody) -> GpConfig {
     GpConfig {
         outputscale: gp.outputscale,

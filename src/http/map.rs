@@ -51,8 +51,22 @@ pub const VECTOR_MAX_PLOTS: usize = 2500;
 /// Largest side of the grid drawing, in pixels.
 const MAP_PX: f64 = 760.0;
 
-/// Colour of the plan's path and of the numbered static plots.
+/// Colour of the plan's path and of the numbered static plots: the first robot's (by id).
 const PATH_COLOUR: &str = "#e7298a";
+/// One colour per robot, by robot id (the first is [`PATH_COLOUR`]; more robots reuse them):
+/// distinct from each other and from the viridis cells under them.
+const ROBOT_COLOURS: [&str; 6] = [
+    PATH_COLOUR,
+    "#d95f02",
+    "#e6e6e6",
+    "#e41a1c",
+    "#a6761d",
+    "#ff7f00",
+];
+
+fn robot_colour(k: usize) -> &'static str {
+    ROBOT_COLOURS[k % ROBOT_COLOURS.len()]
+}
 const BLOCKED_COLOUR: &str = "#c8c8c8";
 const FREE_COLOUR: &str = "#f1f1f1";
 const NO_MODEL_COLOUR: &str = "#a9a9a9";
@@ -76,10 +90,16 @@ pub struct MapPose {
     pub heading: HeadingBody,
 }
 
-/// The last stored plan, as drawn.
+/// A robot's latest stored plan, as drawn.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MapPlan {
     pub plan_id: i64,
+    pub robot_id: String,
+    /// Still active: its path and static plots are drawn; otherwise only where it ended (the
+    /// robot's last known pose).
+    pub active: bool,
+    /// Its status's name (`active`, `done`, ...), for the key.
+    pub status: String,
     /// The field version the plan was computed against.
     pub version: i64,
     pub created_at: String,
@@ -115,7 +135,8 @@ pub struct MapInput {
     /// Row-major, `height * width`.
     pub free: Vec<bool>,
     pub plots: Vec<MapPlot>,
-    pub plan: Option<MapPlan>,
+    /// Each robot's latest plan, by robot id (a colour each, in this order).
+    pub plans: Vec<MapPlan>,
     pub rows: MapAxis,
     pub columns: MapAxis,
 }
@@ -137,11 +158,11 @@ pub async fn map_svg(
     request_headers: HeaderMap,
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<Response, ApiError> {
-    let input = match draw(&state, &id, &request_headers, &query, "svg").await? {
+    let (input, team) = match draw(&state, &id, &request_headers, &query, "svg").await? {
         Drawn::NotModified(response) => return Ok(response),
-        Drawn::Input(input) => input,
+        Drawn::Input(drawn) => *drawn,
     };
-    let etag = input_etag(&input, &query, "svg");
+    let etag = input_etag(&input, team, &query, "svg");
     let mut response = (
         [(header::CONTENT_TYPE, "image/svg+xml")],
         render_svg(&input),
@@ -169,11 +190,11 @@ pub async fn map_png(
     request_headers: HeaderMap,
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<Response, ApiError> {
-    let input = match draw(&state, &id, &request_headers, &query, "png").await? {
+    let (input, team) = match draw(&state, &id, &request_headers, &query, "png").await? {
         Drawn::NotModified(response) => return Ok(response),
-        Drawn::Input(input) => input,
+        Drawn::Input(drawn) => *drawn,
     };
-    let etag = input_etag(&input, &query, "png");
+    let etag = input_etag(&input, team, &query, "png");
     let max_bytes = state.limits.max_request_bytes;
     // Rasterising takes tens of milliseconds on large fields: off the async threads.
     let png =
@@ -200,15 +221,16 @@ impl IntoResponse for PngImage {
 /// A map request's outcome before rendering: a 304, or what to draw.
 enum Drawn {
     NotModified(Response),
-    Input(Box<MapInput>),
+    /// What to draw and the team tag it was drawn with.
+    Input(Box<(MapInput, u64)>),
 }
 
 /// The tag of a drawn map: the session may be ahead of the version first read, so tag what was
 /// drawn.
-fn input_etag(input: &MapInput, query: &MapQuery, format: &str) -> String {
+fn input_etag(input: &MapInput, team: u64, query: &MapQuery, format: &str) -> String {
     map_etag(
         input.version,
-        input.plan.as_ref().map_or(0, |p| p.plan_id),
+        team,
         query.layer.unwrap_or_default(),
         query.scale.unwrap_or_default(),
         format,
@@ -232,23 +254,22 @@ async fn draw(
         .field_version(id)
         .await?
         .ok_or_else(|| super::error::unknown_field(id))?;
-    let last_plan = state.store.last_plan(id).await?;
-    let etag = map_etag(
-        version,
-        last_plan.as_ref().map_or(0, |p| p.id),
-        layer,
-        scale,
-        format,
-    );
+    let mut latest = state.store.latest_plans(id).await?;
+    latest.sort_by(|a, b| a.robot_id.cmp(&b.robot_id));
+    let team = super::convert::team_tag(&latest);
+    let etag = map_etag(version, team, layer, scale, format);
     if if_none_match(request_headers, &etag) {
         return Ok(Drawn::NotModified(not_modified(&etag)));
     }
     let meta = state.field_meta(id).await?;
-    let plan = last_plan.as_ref().and_then(|stored| {
-        let response: PlanResponse = serde_json::from_str(&stored.response_json).ok()?;
-        let request: PlanBody = serde_json::from_str(&stored.request_json).ok()?;
-        Some((stored.id, stored.created_at.clone(), request, response))
-    });
+    let plans: Vec<_> = latest
+        .iter()
+        .filter_map(|stored| {
+            let response: PlanResponse = serde_json::from_str(&stored.response_json).ok()?;
+            let request: PlanBody = serde_json::from_str(&stored.request_json).ok()?;
+            Some((stored.clone(), request, response))
+        })
+        .collect();
     let work = Work::Predict {
         plots: meta.config.plots.len(),
     };
@@ -265,19 +286,20 @@ async fn draw(
                 MapScale::Fixed => fixed_range(session, layer, &input.plots),
                 MapScale::Auto => None,
             };
-            input.plan = plan.map(|(plan_id, created_at, request, response)| {
-                map_plan(session, plan_id, created_at, &request, &response)
-            });
+            input.plans = plans
+                .iter()
+                .map(|(stored, request, response)| map_plan(session, stored, request, response))
+                .collect();
             Ok(input)
         })
         .await?;
     input.version = seen;
-    Ok(Drawn::Input(Box::new(input)))
+    Ok(Drawn::Input(Box::new((input, team))))
 }
 
-/// The map's entity tag: it changes with the field version, the last plan, the query and the
-/// format (`svg`, `png`).
-fn map_etag(version: i64, plan_id: i64, layer: MapLayer, scale: MapScale, format: &str) -> String {
+/// The map's entity tag: it changes with the field version, the robots' latest plans (`team`,
+/// [`super::convert::team_tag`]), the query and the format (`svg`, `png`).
+fn map_etag(version: i64, team: u64, layer: MapLayer, scale: MapScale, format: &str) -> String {
     let layer = match layer {
         MapLayer::Mean => "mean",
         MapLayer::Std => "std",
@@ -287,7 +309,7 @@ fn map_etag(version: i64, plan_id: i64, layer: MapLayer, scale: MapScale, format
         MapScale::Fixed => "fixed",
         MapScale::Auto => "auto",
     };
-    format!("\"map-{version}-{plan_id}-{layer}-{scale}-{format}\"")
+    format!("\"map-{version}-{team:016x}-{layer}-{scale}-{format}\"")
 }
 
 /// Whether `If-None-Match` names `etag` (or is `*`); weak tags match too (RFC 9110 13.1.2).
@@ -390,7 +412,7 @@ pub fn map_input(session: &FieldSession, layer: MapLayer, values: Vec<Option<f64
         width,
         free,
         plots,
-        plan: None,
+        plans: Vec::new(),
         rows,
         columns,
     }
@@ -464,11 +486,10 @@ pub fn fixed_range(
     Some((mean - 2.0 * prior_std, mean + 2.0 * prior_std))
 }
 
-/// The stored plan as the map draws it: static plots in the order the path reaches them.
+/// A stored plan as the map draws it: static plots in the order the path reaches them.
 fn map_plan(
     session: &FieldSession,
-    plan_id: i64,
-    created_at: String,
+    stored: &crate::store::StoredPlan,
     request: &PlanBody,
     response: &PlanResponse,
 ) -> MapPlan {
@@ -482,9 +503,12 @@ fn map_plan(
     let path: Vec<(usize, usize)> = response.path.iter().map(|&[r, c]| (r, c)).collect();
     let start_cell = (request.pose.cell[0], request.pose.cell[1]);
     MapPlan {
-        plan_id,
+        plan_id: stored.id,
+        robot_id: stored.robot_id.clone(),
+        active: stored.status == crate::store::PlanStatus::Active,
+        status: stored.status.as_str().to_string(),
         version: response.version,
-        created_at,
+        created_at: stored.created_at.clone(),
         end: MapPose {
             cell: path.last().copied().unwrap_or(start_cell),
             heading: response.end_heading,
@@ -696,10 +720,18 @@ pub fn render_svg(input: &MapInput) -> String {
         (MapLayer::Samples, _) | (_, None) => layer_name.to_string(),
         (_, Some(u)) => format!("{layer_name} ({u})"),
     };
-    let plan_line = match &input.plan {
+    let last = input.plans.iter().max_by_key(|p| p.plan_id);
+    let robots = match input.plans.len() {
+        0 | 1 => String::new(),
+        n => format!(
+            " · {n} robots, {} with an active plan",
+            input.plans.iter().filter(|p| p.active).count()
+        ),
+    };
+    let plan_line = match last {
         Some(p) => format!(
-            "version {} · last plan #{} (computed at version {}, {})",
-            input.version, p.plan_id, p.version, p.created_at
+            "version {} · last plan #{} (robot {}, {}, computed at version {}, {}){robots}",
+            input.version, p.plan_id, p.robot_id, p.status, p.version, p.created_at
         ),
         None => format!("version {} · no plan yet", input.version),
     };
@@ -708,7 +740,12 @@ pub fn render_svg(input: &MapInput) -> String {
     let total_w = (legend_x + 310.0)
         .max(left + text_w(&title, 9.5) + 20.0)
         .max(left + text_w(&plan_line, 6.6) + 20.0);
-    let legend_rows = 10.0;
+    let team_rows = if input.plans.len() > 1 {
+        input.plans.len()
+    } else {
+        0
+    };
+    let legend_rows = 10.0 + team_rows as f64;
     let total_h = (top + grid_h + 24.0).max(top + 220.0 + legend_rows * 20.0);
     let mut s = String::with_capacity(64 * 1024);
     let _ = write!(
@@ -745,11 +782,32 @@ pub fn render_svg(input: &MapInput) -> String {
         write_vector_cells(&mut s, input, &geo, &t_of, layer_name);
         s.push_str("</g>");
     }
-    if let Some(plan) = &input.plan {
-        write_plan(&mut s, plan, &geo);
+    for (k, plan) in input.plans.iter().enumerate() {
+        if plan.active {
+            write_plan(&mut s, plan, &geo, robot_colour(k));
+        } else {
+            // An ended plan: only where its robot stopped.
+            let size = (geo.cell * 0.9).max(12.0);
+            write_robot(
+                &mut s,
+                geo.centre(plan.end.cell),
+                plan.end.heading,
+                size,
+                robot_colour(k),
+            );
+        }
     }
     write_colour_bar(&mut s, input, range, legend_x, top, &heading);
-    write_key(&mut s, legend_x, top + 240.0, raster, input.plan.is_some());
+    write_key(
+        &mut s,
+        legend_x,
+        top + 240.0,
+        raster,
+        !input.plans.is_empty(),
+    );
+    if input.plans.len() > 1 {
+        write_team_key(&mut s, legend_x, top + 240.0 + 10.0 * 20.0, &input.plans);
+    }
     s.push_str("</svg>");
     s
 }
@@ -1001,8 +1059,24 @@ impl Raster {
     }
 }
 
-/// The plan: the path with a white halo, the robot's start and end poses, numbered static plots.
-fn write_plan(s: &mut String, plan: &MapPlan, geo: &Geometry) {
+/// One row per robot: its colour, id, latest plan and that plan's status.
+fn write_team_key(s: &mut String, x: f64, y0: f64, plans: &[MapPlan]) {
+    for (k, plan) in plans.iter().enumerate() {
+        let y = y0 + k as f64 * 20.0;
+        let colour = robot_colour(k);
+        let _ = write!(
+            s,
+            r##"<g transform="translate({x},{y:.1})"><line x1="0" x2="18" y1="0" y2="0" stroke="#555" stroke-width="5"/><line x1="0" x2="18" y1="0" y2="0" stroke="{colour}" stroke-width="3"/><text x="24" y="4">robot {}: plan #{} ({})</text></g>"##,
+            escape(&plan.robot_id),
+            plan.plan_id,
+            plan.status
+        );
+    }
+}
+
+/// A plan: the path with a white halo, the robot's start and end poses, numbered static plots,
+/// all in the robot's `colour`.
+fn write_plan(s: &mut String, plan: &MapPlan, geo: &Geometry, colour: &str) {
     let width = (geo.cell * 0.16).clamp(1.8, 4.0);
     if plan.path.len() > 1 {
         let points: Vec<String> = plan
@@ -1014,7 +1088,7 @@ fn write_plan(s: &mut String, plan: &MapPlan, geo: &Geometry) {
         let points = points.join(" ");
         let _ = write!(
             s,
-            r##"<polyline points="{points}" fill="none" stroke="#fff" stroke-width="{:.1}" stroke-linejoin="round" stroke-linecap="round"/><polyline points="{points}" fill="none" stroke="{PATH_COLOUR}" stroke-width="{width:.1}" stroke-linejoin="round" stroke-linecap="round"/>"##,
+            r##"<polyline points="{points}" fill="none" stroke="#fff" stroke-width="{:.1}" stroke-linejoin="round" stroke-linecap="round"/><polyline points="{points}" fill="none" stroke="{colour}" stroke-width="{width:.1}" stroke-linejoin="round" stroke-linecap="round"/>"##,
             width + 2.6
         );
     }
@@ -1035,12 +1109,12 @@ fn write_plan(s: &mut String, plan: &MapPlan, geo: &Geometry) {
         }
     };
     write_robot(s, place(&plan.start), plan.start.heading, robot, "#000");
-    write_robot(s, place(&plan.end), plan.end.heading, robot, PATH_COLOUR);
+    write_robot(s, place(&plan.end), plan.end.heading, robot, colour);
     for (i, &cell) in plan.waypoints.iter().enumerate() {
         let (cx, cy) = geo.centre(cell);
         let _ = write!(
             s,
-            r##"<g><circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="#fff" stroke="{PATH_COLOUR}" stroke-width="2"/><text x="{cx:.1}" y="{:.1}" text-anchor="middle" font-size="{:.1}" font-weight="bold" fill="#000">{}</text></g>"##,
+            r##"<g><circle cx="{cx:.1}" cy="{cy:.1}" r="{r:.1}" fill="#fff" stroke="{colour}" stroke-width="2"/><text x="{cx:.1}" y="{:.1}" text-anchor="middle" font-size="{:.1}" font-weight="bold" fill="#000">{}</text></g>"##,
             cy + r * 0.42,
             r * 1.15,
             i + 1
@@ -1209,7 +1283,7 @@ fn write_key(s: &mut String, x: f64, y0: f64, raster: bool, has_plan: bool) {
             format!(
                 r#"<line x1="0" x2="18" y1="0" y2="0" stroke="{PATH_COLOUR}" stroke-width="3"/>"#
             ),
-            "last plan's path",
+            "active plan's path (a colour per robot)",
         ));
         keys.push((
             format!(
@@ -1291,8 +1365,11 @@ mod tests {
                     holdout: true,
                 },
             ],
-            plan: Some(MapPlan {
+            plans: vec![MapPlan {
                 plan_id: 7,
+                robot_id: "default".into(),
+                active: true,
+                status: "active".into(),
                 version: 2,
                 created_at: "2026-01-01T00:00:00.000Z".into(),
                 path: vec![(0, 0), (1, 0), (1, 1), (1, 2)],
@@ -1305,7 +1382,7 @@ mod tests {
                     cell: (1, 2),
                     heading: HeadingBody::E,
                 },
-            }),
+            }],
             rows: MapAxis {
                 title: "range".into(),
                 labels: vec![(0, "1".into()), (1, "2".into())],
@@ -1324,7 +1401,9 @@ mod tests {
         assert!(svg.contains("demo &lt;field&gt;"), "title is escaped");
         assert!(svg.contains("posterior mean (cm)"), "layer and unit");
         assert!(
-            svg.contains("version 3 · last plan #7 (computed at version 2, 2026-01-01"),
+            svg.contains(
+                "version 3 · last plan #7 (robot default, active, computed at version 2, 2026-01-01"
+            ),
             "which version and plan"
         );
         assert!(svg.contains("<polyline"), "path drawn");
@@ -1354,12 +1433,55 @@ mod tests {
     }
 
     #[test]
+    fn each_robot_has_a_colour_and_an_ended_plan_only_its_last_pose() {
+        let mut i = input(MapLayer::Mean);
+        let mut other = i.plans[0].clone();
+        other.plan_id = 9;
+        other.robot_id = "r2".into();
+        i.plans.push(other.clone());
+        other.plan_id = 8;
+        other.robot_id = "r3".into();
+        other.active = false;
+        other.status = "done".into();
+        i.plans.push(other);
+        let svg = render_svg(&i);
+        assert!(
+            svg.contains("last plan #9 (robot r2, active"),
+            "the newest plan titles the map"
+        );
+        assert!(svg.contains("3 robots, 2 with an active plan"));
+        for (k, key) in [
+            "robot default: plan #7 (active)",
+            "robot r2: plan #9 (active)",
+            "robot r3: plan #8 (done)",
+        ]
+        .iter()
+        .enumerate()
+        {
+            assert!(svg.contains(key), "{key}");
+            assert!(svg.contains(robot_colour(k)), "colour {k}");
+        }
+        // Two active paths (each a halo and a line), numbered waypoints for both, no path for r3.
+        assert_eq!(svg.matches("<polyline").count(), 4);
+        assert_eq!(
+            svg.matches(">1</text></g>").count(),
+            2,
+            "each active plan's waypoint is numbered"
+        );
+        let third = robot_colour(2);
+        assert!(
+            svg.matches(&format!("stroke=\"{third}\"")).count() >= 1,
+            "r3's last pose is drawn in its colour"
+        );
+    }
+
+    #[test]
     fn no_model_says_so_below_the_heading() {
         let mut i = input(MapLayer::Std);
         for p in &mut i.plots {
             p.value = None;
         }
-        i.plan = None;
+        i.plans.clear();
         let svg = render_svg(&i);
         assert!(svg.contains("no model yet"));
         assert!(svg.contains("no plan yet"));

@@ -122,14 +122,7 @@ fn asset_version() -> &'static str {
     static VERSION: OnceLock<String> = OnceLock::new();
     VERSION.get_or_init(|| {
         let all = [LIVE_JS, LIVE_CSS, FAVICON_SVG].concat();
-        format!("{:016x}", fnv1a(all.as_bytes()))
-    })
-}
-
-/// FNV-1a, 64 bits: a content tag, not a security measure.
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+        format!("{:016x}", super::convert::content_hash(all.as_bytes()))
     })
 }
 
@@ -248,7 +241,7 @@ pub async fn cache_by_body(request: Request, next: Next) -> Response {
     };
     let tag = match parts.headers.get(header::ETAG) {
         Some(tag) => tag.to_str().unwrap_or_default().to_string(),
-        None => format!("\"s-{:016x}\"", fnv1a(&bytes)),
+        None => format!("\"s-{:016x}\"", super::convert::content_hash(&bytes)),
     };
     if let Ok(value) = HeaderValue::from_str(&tag) {
         parts.headers.insert(header::ETAG, value);
@@ -273,9 +266,10 @@ pub fn with_asset_caching(router: Router) -> Router {
     router.layer(from_fn(cache_by_body))
 }
 
-/// The feed's entity tag: the field version and the last plan.
-fn live_etag(version: i64, plan_id: i64, errors: u64) -> String {
-    format!("\"live-{version}-{plan_id}-{errors}\"")
+/// The feed's entity tag: the field version, the robots' latest plans ([`super::convert::team_tag`])
+/// and the errors recorded.
+fn live_etag(version: i64, team: u64, errors: u64) -> String {
+    format!("\"live-{version}-{team:016x}-{errors}\"")
 }
 
 /// `GET /fields/{id}/live.json`: counts, the last plan, the mean posterior std and the progress
@@ -291,8 +285,9 @@ async fn live_json(
         return Err(unknown_field(&id));
     };
     let last_plan = state.store.last_plan(&id).await?;
+    let team = super::convert::team_tag(&state.store.latest_plans(&id).await?);
     let errors = state.progress.errors_recorded(&id);
-    let etag = live_etag(version, last_plan.as_ref().map_or(0, |p| p.id), errors);
+    let etag = live_etag(version, team, errors);
     if if_none_match(&headers, &etag) {
         return Ok(not_modified(&etag));
     }
@@ -349,11 +344,7 @@ async fn live_json(
         last_plan: last,
         history,
     };
-    let etag = live_etag(
-        seen,
-        summary.last_plan.as_ref().map_or(0, |p| p.plan_id),
-        state.progress.errors_recorded(&id),
-    );
+    let etag = live_etag(seen, team, state.progress.errors_recorded(&id));
     let mut response = axum::Json(summary).into_response();
     set_cache_headers(response.headers_mut(), &etag);
     Ok(response)
@@ -448,7 +439,10 @@ mod tests {
     #[test]
     fn html_escapes_and_hashes_are_stable() {
         assert_eq!(escape_html("<a\"'&>"), "&lt;a&quot;&#39;&amp;&gt;");
-        assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(
+            super::super::convert::content_hash(b""),
+            0xcbf2_9ce4_8422_2325
+        );
         assert_eq!(asset_version().len(), 16);
         assert!(FIELD_HTML.contains("{{FIELD_ID}}") && HEAD_HTML.contains("{{ASSET_VERSION}}"));
         let index = page_html(INDEX_HTML, "phenoplan: fields");

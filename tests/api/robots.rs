@@ -31,7 +31,8 @@ backend_tests!(
     reserved_corridors_refuse_a_pose_inside_them,
     a_batch_beyond_the_reserved_corridors_is_cut_to_what_is_reachable,
     a_robot_frees_the_segments_it_has_left,
-    predict_answers_while_a_long_plan_runs
+    predict_answers_while_a_long_plan_runs,
+    the_map_draws_each_robot_in_its_colour_and_follows_the_lifecycle
 );
 
 /// The pilot readings every test starts from: static readings of three plots.
@@ -879,6 +880,60 @@ async fn a_robot_frees_the_segments_it_has_left(backend: Backend) {
         api.ingest(&id, Value::Array(readings)).await;
         let b = plan(&api, &id, body).await;
         assert_eq!(b["conditioned_on"], json!([a["plan_id"]]));
+        app.stop().await;
+    })
+    .await;
+}
+
+async fn the_map_draws_each_robot_in_its_colour_and_follows_the_lifecycle(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let id = team_field(&api).await;
+        let a = plan(&api, &id, plan_body("alpha", [0, 0], 2)).await;
+        let b = plan(&api, &id, plan_body("bravo", [0, 9], 2)).await;
+        let map = format!("/v1/fields/{id}/map.svg");
+        let first = api.get(&map).await;
+        let tag = first.headers()["etag"].to_str().unwrap().to_string();
+        let svg = first.text().await.unwrap();
+        let (a_id, b_id) = (
+            a["plan_id"].as_i64().unwrap(),
+            b["plan_id"].as_i64().unwrap(),
+        );
+        assert!(
+            svg.contains(&format!("last plan #{b_id} (robot bravo, active")),
+            "{svg}"
+        );
+        assert!(svg.contains("2 robots, 2 with an active plan"));
+        assert!(svg.contains(&format!("robot alpha: plan #{a_id} (active)")));
+        assert!(svg.contains(&format!("robot bravo: plan #{b_id} (active)")));
+        assert_eq!(
+            svg.matches("<polyline").count(),
+            4,
+            "two paths, each with its halo"
+        );
+
+        // alpha ends its plan: the map changes (new tag), alpha keeps only its last pose.
+        let done = api
+            .post_json(&format!("/v1/fields/{id}/plans/{a_id}/done"), &json!({}))
+            .await;
+        api.expect_status(done, StatusCode::OK, "done").await;
+        let again = api
+            .client
+            .get(api.url(&map))
+            .header("if-none-match", &tag)
+            .send()
+            .await
+            .expect("GET map");
+        assert_eq!(
+            again.status(),
+            StatusCode::OK,
+            "a finished plan changes the picture"
+        );
+        let svg = again.text().await.unwrap();
+        assert!(svg.contains(&format!("robot alpha: plan #{a_id} (done)")));
+        assert!(svg.contains("2 robots, 1 with an active plan"));
+        assert_eq!(svg.matches("<polyline").count(), 2, "only bravo's path");
         app.stop().await;
     })
     .await;
