@@ -22,7 +22,7 @@ use crate::fusion::MeasurementKind;
 
 use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::{SearchOutcome, exact_search};
-use super::space::Space;
+use super::space::{OUT_OF_REGION, Space};
 use super::tour::{At, Tour};
 use super::{Ctx, Found, PathObservation, PlanError, checkpoint};
 
@@ -60,8 +60,22 @@ struct Leg {
     legs_left: usize,
 }
 
-/// Plans the batch leg by leg within c_min + slack, c_min from the batch's [`Tour`].
-pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Found, PlanError> {
+/// A scorer over a region that holds every leg's (the whole batch's region, which `auto` builds
+/// once for its exact phase too) and the local ids of its plots: the legs share its whitened
+/// rows and its cache of covariances instead of setting up their own.
+pub(crate) struct SharedScorer<'s, 'm> {
+    pub scorer: &'s mut Scorer<'m>,
+    pub local: &'s [u32],
+}
+
+/// Plans the batch leg by leg within c_min + slack, c_min from the batch's [`Tour`]; the legs
+/// are scored with `shared` where it holds their regions (the numbers are the same as with a
+/// scorer of their own: an entry depends only on its two plots).
+pub(crate) fn plan_segmented_with(
+    cx: &Ctx<'_, '_>,
+    statics: &[usize],
+    mut shared: Option<SharedScorer<'_, '_>>,
+) -> Result<Found, PlanError> {
     let req = cx.req;
     let cells: Vec<Cell> = statics.iter().map(|&p| cx.field.plot_cell(p)).collect();
     let tour = Tour::new_within(cx.field, req.pose, &cells, &cx.limits.budget)?;
@@ -89,15 +103,21 @@ pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Foun
         let built = if cx.limits.expired() {
             None
         } else {
-            match legs.build_leg(&leg) {
+            match legs.build_leg(&leg, shared.as_ref()) {
                 Ok(built) => Some(built),
                 Err(PlanError::TimeLimit { .. }) => None,
                 Err(e) => return Err(e),
             }
         };
         match built {
-            Some((space, mut scorer, local)) => {
-                legs.search_leg(&leg, leg_start, &space, &mut scorer, &local)?
+            Some((space, Some(mut own), local)) => {
+                legs.search_leg(&leg, leg_start, &space, &mut own, &local)?
+            }
+            Some((space, None, local)) => {
+                let shared = shared
+                    .as_mut()
+                    .expect("a leg without a scorer uses the shared one");
+                legs.search_leg(&leg, leg_start, &space, shared.scorer, &local)?
             }
             None => legs.shortest_fallback(&leg)?,
         }
@@ -189,7 +209,7 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
         };
         tracing::debug!(
             target = leg.target,
-            region = scorer.plots.len(),
+            region = local.iter().filter(|&&l| l != OUT_OF_REGION).count(),
             c_min = space.c_min,
             budget = space.budget,
             slack = leg.slack,
@@ -267,8 +287,14 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
 
     /// One leg's space (goal: its target; the tour's rest reserved by arrival heading; budget
     /// within the room left) and its scorer over the leg's region plus the earlier legs' mobile
-    /// plots, built within the plan's budget.
-    fn build_leg(&self, leg: &Leg) -> Result<(Space<'c>, Scorer<'m>, Vec<u32>), PlanError> {
+    /// plots, built within the plan's budget; `None` for the scorer when `shared` holds that
+    /// region (the local ids are then the shared scorer's, other plots out of the region).
+    #[allow(clippy::type_complexity)]
+    fn build_leg(
+        &self,
+        leg: &Leg,
+        shared: Option<&SharedScorer<'_, '_>>,
+    ) -> Result<(Space<'c>, Option<Scorer<'m>>, Vec<u32>), PlanError> {
         let Ctx {
             field,
             model,
@@ -295,11 +321,21 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
         region.extend(self.mobile_plots.iter().copied());
         region.sort_unstable();
         region.dedup();
+        if let Some(shared) = shared
+            && region.iter().all(|&p| shared.local[p] != OUT_OF_REGION)
+        {
+            let mut local = vec![OUT_OF_REGION; field.plot_count()];
+            for &p in &region {
+                local[p] = shared.local[p];
+            }
+            space.attach_observations(&local, model.holdout);
+            return Ok((space, None, local));
+        }
         let scorer =
             Scorer::build_within(&model, region, self.statics, req.criterion, &limits.budget)?;
         let local = scorer.local_ids(field.plot_count());
         space.attach_observations(&local, model.holdout);
-        Ok((space, scorer, local))
+        Ok((space, Some(scorer), local))
     }
 }
 

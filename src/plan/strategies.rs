@@ -17,7 +17,7 @@ use super::enumerate::enumerate_cells;
 use super::greedy::select_static_plots_within;
 use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::{exact_search, exact_search_above, for_each_candidate};
-use super::segmented::plan_segmented;
+use super::segmented::{SharedScorer, plan_segmented_with};
 use super::space::Space;
 use super::{
     Ctx, DEFAULT_NAIVE_DISTANCE, Found, Limits, MAX_EXACT_WAYPOINTS, PathObservation, Plan,
@@ -27,11 +27,12 @@ use super::{
 /// Regions larger than this are not given to the exact planner (dense covariance of the region).
 pub(crate) const MAX_EXACT_REGION: usize = 3000;
 
-/// `auto`'s segmented plan stops its leg searches at 1/this of the time limit (they rarely need
-/// a tenth of it).
-pub(crate) const AUTO_SEGMENTED_SHARE: u32 = 4;
-/// `auto`'s exact search after the segmented plan gets at most 1/this of the time limit.
-pub(crate) const AUTO_EXACT_SHARE: u32 = 16;
+/// `auto`'s segmented plan stops its leg searches at 1/this of the time limit from the plan's
+/// start (312 ms of the default 5 s).
+pub(crate) const AUTO_SEGMENTED_SHARE: u32 = 16;
+/// `auto`'s exact search after the segmented plan ends at 1/this of the time limit from the
+/// plan's start (417 ms of the default 5 s).
+pub(crate) const AUTO_EXACT_SHARE: u32 = 12;
 
 /// No path found: because the time ran out ([`PlanError::TimeLimit`]) or because none exists
 /// within the other limits.
@@ -165,70 +166,99 @@ fn enumerate_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
 }
 
 fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
-    let found = plan_segmented(cx, statics)?;
+    let found = plan_segmented_with(cx, statics, None)?;
     Ok(finish(cx, statics.to_vec(), found))
 }
 
-/// `auto`: the segmented plan first (within the exact planner's budget, its leg searches within
-/// [`AUTO_SEGMENTED_SHARE`] of the time limit), then, when the batch and its region fit the
-/// exact planner, the exact search for a better candidate, pruned from its root on by the
-/// segmented plan's score, for at most [`AUTO_EXACT_SHARE`] of the time limit: an answer never
-/// waits for a search that does not finish. `complete: true` only for the optimum: the exact
-/// search finished (its plan is the exact planner's), or proved that nothing beats the
-/// segmented plan.
+/// `auto`: the whole batch's space and scorer first, when its region fits the exact planner
+/// (one set-up for the legs and the exact phase); then the segmented plan (within the exact
+/// planner's budget, its leg searches until [`AUTO_SEGMENTED_SHARE`] of the time limit from the
+/// plan's start), scored with that scorer; then the exact search for a better candidate, pruned
+/// from its root on by the segmented plan's score, until [`AUTO_EXACT_SHARE`] of the time limit
+/// from the plan's start: an answer never waits for a search that does not finish. `complete:
+/// true` only for the optimum: the exact search finished (its plan is the exact planner's), or
+/// proved that nothing beats the segmented plan.
 fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let limits = cx.limits;
-    let phase_end = |share: u32| {
-        limits
-            .deadline
-            .min(Instant::now() + cx.req.time_limit / share)
-    };
+    let time_limit = cx.req.time_limit;
+    let begun = limits
+        .deadline
+        .checked_sub(time_limit)
+        .unwrap_or_else(Instant::now);
+    let phase_end = |share: u32| limits.deadline.min(begun + time_limit / share);
     let searches = limits.sub(limits.max_candidates, phase_end(AUTO_SEGMENTED_SHARE));
-    let mut segmented = {
+    let mut whole = if statics.len() <= MAX_EXACT_WAYPOINTS {
+        let _span = tracing::debug_span!("auto: the whole batch's scorer").entered();
+        match full_space(&cx.within(&searches), statics) {
+            Ok(whole) => Some(whole),
+            // Too large a region for the exact planner, or no time for it: legs on their own.
+            Err(PlanError::InvalidRequest { .. } | PlanError::TimeLimit { .. }) => None,
+            Err(e) => return Err(e),
+        }
+    } else {
+        None
+    };
+    let found = {
         let _span = tracing::debug_span!("auto: segmented").entered();
-        match segmented_plan(&cx.within(&searches), statics) {
+        match plan_segmented_with(&cx.within(&searches), statics, shared(&mut whole)) {
             // Its share ran out before a path existed: the rest of the plan's time.
-            Err(PlanError::TimeLimit { .. }) if !limits.expired() => segmented_plan(cx, statics)?,
+            Err(PlanError::TimeLimit { .. }) if !limits.expired() => {
+                plan_segmented_with(cx, statics, shared(&mut whole))?
+            }
             other => other?,
         }
     };
+    let mut segmented = finish(cx, statics.to_vec(), found);
     segmented.complete = false; // not known to be the optimum yet
-    if statics.len() > MAX_EXACT_WAYPOINTS || limits.expired() {
+    let Some((space, mut scorer, _)) = whole else {
+        return Ok(segmented);
+    };
+    let left = limits.max_candidates.saturating_sub(segmented.candidates);
+    let exact = limits.sub(left.max(1), phase_end(AUTO_EXACT_SHARE));
+    if exact.expired() {
         return Ok(segmented);
     }
     let _span = tracing::debug_span!("auto: exact above the segmented plan").entered();
-    let left = limits.max_candidates.saturating_sub(segmented.candidates);
-    let exact = limits.sub(left.max(1), phase_end(AUTO_EXACT_SHARE));
-    match improve_exactly(&cx.within(&exact), statics, segmented.clone()) {
+    match improve_exactly(&cx.within(&exact), &space, &mut scorer, segmented.clone()) {
         Ok(plan) => Ok(plan),
-        // Too large a region, or out of time before a search: the segmented plan stands.
-        Err(PlanError::InvalidRequest { .. } | PlanError::TimeLimit { .. }) => Ok(segmented),
+        // Out of time before a search: the segmented plan stands.
+        Err(PlanError::TimeLimit { .. }) => Ok(segmented),
         Err(e) => Err(e),
     }
 }
 
-/// The exact search over the whole batch for a candidate scoring above `incumbent`; the
-/// incumbent when it finds none (the optimum, if the search finished).
+/// The whole batch's space, its scorer and the scorer's local ids.
+type Whole<'c, 'm> = (Space<'c>, Scorer<'m>, Vec<u32>);
+
+/// The scorer of `whole` for the legs to share.
+fn shared<'s, 'm>(whole: &'s mut Option<Whole<'_, 'm>>) -> Option<SharedScorer<'s, 'm>> {
+    whole
+        .as_mut()
+        .map(|(_, scorer, local)| SharedScorer { scorer, local })
+}
+
+/// The exact search over the whole batch's `space` for a candidate scoring above `incumbent`;
+/// the incumbent when it finds none (the optimum, if the search finished).
 fn improve_exactly(
     cx: &Ctx<'_, '_>,
-    statics: &[usize],
+    space: &Space<'_>,
+    scorer: &mut Scorer<'_>,
     incumbent: Plan,
 ) -> Result<Plan, PlanError> {
-    let (space, mut scorer, _) = full_space(cx, statics)?;
     if space.budget != incumbent.budget {
         return Err(PlanError::Internal(format!(
             "the segmented budget {} differs from the exact budget {}",
             incumbent.budget, space.budget
         )));
     }
-    let outcome = exact_search_above(&space, &mut scorer, cx.limits, incumbent.score)?;
+    let outcome = exact_search_above(space, scorer, cx.limits, incumbent.score)?;
     let candidates = incumbent.candidates + outcome.candidates;
     let tol = 1e-9 * (1.0 + incumbent.score.abs());
     match outcome.best {
         Some(best) if outcome.complete || best.score > incumbent.score + tol => {
             let cells = space.path_cells(&best.edges);
-            let found = found_in(&space, cells, best.score, candidates, outcome.complete);
-            Ok(finish(cx, statics.to_vec(), found))
+            let found = found_in(space, cells, best.score, candidates, outcome.complete);
+            Ok(finish(cx, incumbent.static_plots, found))
         }
         _ => Ok(Plan {
             candidates,
