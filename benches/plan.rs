@@ -98,6 +98,7 @@ fn main() {
     // RUST_LOG=phenoplan=debug shows the planner's per-search and per-leg figures.
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
         .with_writer(std::io::stderr)
         .init();
     // `cargo bench --bench plan -- paper` (or `big`, `latency`, `latency-auto`) runs one part

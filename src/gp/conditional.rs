@@ -328,8 +328,17 @@ fn whiten_into(
     } else {
         SOLVE_BLOCK
     };
-    for start in (0..m).step_by(block) {
+    let started = std::time::Instant::now();
+    for (done, start) in (0..m).step_by(block).enumerate() {
         budget.check()?;
+        // No work that cannot finish: once the blocks so far project past the deadline, stop
+        // (the caller gets the interruption it would get at the deadline, only sooner).
+        if done >= 2
+            && let Some(left) = budget.remaining()
+            && started.elapsed() / done as u32 * (m - start).div_ceil(block) as u32 > left
+        {
+            return Err(crate::work::Interrupted::DeadlineExceeded.into());
+        }
         let width = block.min(m - start);
         let mut part = if d > 0 {
             gp.kernel
@@ -461,9 +470,10 @@ impl<'a> LazySelection<'a> {
         let d = gp.dim();
         let m = embedded.len() / d.max(1);
         let margin = bound_margin(gp);
+        let index = NearestIndex::new(gp);
         let heap = (0..m)
             .map(|c| Bounded {
-                bound: local_bound(gp, &embedded[c * d..(c + 1) * d]) + margin,
+                bound: local_bound(gp, &index, &embedded[c * d..(c + 1) * d]) + margin,
                 index: c,
             })
             .collect();
@@ -660,10 +670,89 @@ fn bound_margin(gp: &ExactGp) -> f64 {
     if margin.is_finite() { margin } else { s }
 }
 
+/// The data points sorted along the scaled coordinate of widest spread, for nearest-point
+/// queries that scan only the slab the current k-th nearest distance allows.
+struct NearestIndex {
+    axis: usize,
+    /// Data indices by (coordinate on `axis`, index).
+    order: Vec<usize>,
+    /// The coordinates on `axis` in that order.
+    keys: Vec<f64>,
+}
+
+impl NearestIndex {
+    fn new(gp: &ExactGp) -> Self {
+        let (n, d) = (gp.len(), gp.dim());
+        let coord = |i: usize, a: usize| gp.x_scaled[i * d + a];
+        let spread = |a: usize| {
+            let (lo, hi) = (0..n).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), i| {
+                (lo.min(coord(i, a)), hi.max(coord(i, a)))
+            });
+            hi - lo
+        };
+        let axis = (0..d)
+            .max_by(|&a, &b| spread(a).total_cmp(&spread(b)))
+            .unwrap_or(0);
+        let mut order: Vec<usize> = (0..n).collect();
+        if d > 0 {
+            order.sort_by(|&i, &j| coord(i, axis).total_cmp(&coord(j, axis)).then(i.cmp(&j)));
+        }
+        let keys = if d > 0 {
+            order.iter().map(|&i| coord(i, axis)).collect()
+        } else {
+            vec![0.0; n]
+        };
+        NearestIndex { axis, order, keys }
+    }
+
+    /// The k data points nearest to `point` by squared scaled distance, ties to the lower index,
+    /// sorted by (distance, index): what a scan of every point keeping the k smallest gives.
+    /// Walks outwards from `point` along the axis and stops once the gap on the axis alone
+    /// exceeds the k-th distance (a squared distance is at least its axis term, in floating
+    /// point too: the terms are non-negative).
+    fn nearest(&self, gp: &ExactGp, point: &[f64], k: usize) -> Vec<(f64, usize)> {
+        let (n, d) = (gp.len(), gp.dim());
+        let mut near: Vec<(f64, usize)> = Vec::with_capacity(k + 1);
+        let x = if d > 0 { point[self.axis] } else { 0.0 };
+        let at = self.keys.partition_point(|&v| v < x);
+        let (mut down, mut up) = (at, at);
+        loop {
+            let gap_down = (down > 0).then(|| x - self.keys[down - 1]);
+            let gap_up = (up < n).then(|| self.keys[up] - x);
+            let (gap, pos) = match (gap_down, gap_up) {
+                (Some(g), Some(h)) if g <= h => (g, down - 1),
+                (_, Some(h)) => (h, up),
+                (Some(g), None) => (g, down - 1),
+                (None, None) => break,
+            };
+            if near.len() == k && gap * gap > near[k - 1].0 {
+                break;
+            }
+            if pos < at {
+                down -= 1;
+            } else {
+                up += 1;
+            }
+            let i = self.order[pos];
+            let xi = &gp.x_scaled[i * d..(i + 1) * d];
+            let dist: f64 = xi.iter().zip(point).map(|(a, b)| (a - b) * (a - b)).sum();
+            let key = (dist, i);
+            let lexi = |a: &(f64, usize), b: &(f64, usize)| a.0 < b.0 || (a.0 == b.0 && a.1 < b.1);
+            if near.len() == k && !lexi(&key, &near[k - 1]) {
+                continue;
+            }
+            let slot = near.partition_point(|e| lexi(e, &key));
+            near.insert(slot, key);
+            near.truncate(k);
+        }
+        near
+    }
+}
+
 /// An upper bound of Sigma_D(c, c): the variance of c given its [`LOCAL_POINTS`] nearest data
 /// points (in the kernel's scaled coordinates, where the Matérn kernel decreases with
 /// distance), the prior variance when there is no data or that small system is not SPD.
-fn local_bound(gp: &ExactGp, point: &[f64]) -> f64 {
+fn local_bound(gp: &ExactGp, index: &NearestIndex, point: &[f64]) -> f64 {
     let (n, d) = (gp.len(), gp.dim());
     let s = gp.kernel.prior_variance();
     let k = LOCAL_POINTS.min(n);
@@ -671,17 +760,7 @@ fn local_bound(gp: &ExactGp, point: &[f64]) -> f64 {
         return s;
     }
     // The k nearest data points, by squared scaled distance, kept sorted.
-    let mut near: Vec<(f64, usize)> = Vec::with_capacity(k + 1);
-    for i in 0..n {
-        let x = &gp.x_scaled[i * d..(i + 1) * d];
-        let dist: f64 = x.iter().zip(point).map(|(a, b)| (a - b) * (a - b)).sum();
-        if near.len() == k && dist >= near[k - 1].0 {
-            continue;
-        }
-        let at = near.partition_point(|&(e, _)| e <= dist);
-        near.insert(at, (dist, i));
-        near.truncate(k);
-    }
+    let near = index.nearest(gp, point, k);
     // Lower Cholesky of C_SS (row-major), then z = L^-1 k_S: bound = s - |z|^2.
     let mut l = vec![0.0; k * k];
     for a in 0..k {
@@ -802,6 +881,31 @@ mod lazy_tests {
                     plain(&gp, cands.as_ref(), count, 0.3),
                     "side {side}, every {every}, count {count}"
                 );
+            }
+        }
+    }
+
+    /// The slab walk of [`NearestIndex`] finds the k nearest points a full scan keeps, in the
+    /// same order, ties (the grid's equal distances and repeated points) included.
+    #[test]
+    fn nearest_index_matches_the_full_scan() {
+        for (side, every) in [(30, 7), (25, 3), (12, 1), (40, 97)] {
+            let (gp, cands) = case(side, every, 2.0, 0.25);
+            let (n, d) = (gp.len(), gp.dim());
+            let index = NearestIndex::new(&gp);
+            let embedded = gp.kernel.scaled_rows(cands.as_ref());
+            for c in (0..cands.nrows()).step_by(7) {
+                let point = &embedded[c * d..(c + 1) * d];
+                let k = LOCAL_POINTS.min(n);
+                let mut all: Vec<(f64, usize)> = (0..n)
+                    .map(|i| {
+                        let x = &gp.x_scaled[i * d..(i + 1) * d];
+                        (x.iter().zip(point).map(|(a, b)| (a - b) * (a - b)).sum(), i)
+                    })
+                    .collect();
+                all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                all.truncate(k);
+                assert_eq!(index.nearest(&gp, point, k), all, "side {side}, candidate {c}");
             }
         }
     }

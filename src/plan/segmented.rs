@@ -78,7 +78,13 @@ pub(crate) fn plan_segmented_with(
 ) -> Result<Found, PlanError> {
     let req = cx.req;
     let cells: Vec<Cell> = statics.iter().map(|&p| cx.field.plot_cell(p)).collect();
+    let tour_start = std::time::Instant::now();
     let tour = Tour::new_within(cx.field, req.pose, &cells, &cx.limits.budget)?;
+    tracing::debug!(
+        tour_ms = tour_start.elapsed().as_secs_f64() * 1e3,
+        c_min = tour.c_min,
+        "segmented tour"
+    );
     let mut legs = Legs {
         cx,
         statics,
@@ -264,6 +270,7 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
         let cx = self.cx;
         let mut score = self.score;
         if self.unscored {
+            let started = std::time::Instant::now();
             let observations =
                 observations_along(cx.field, cx.model.holdout, &self.path, self.statics);
             score = score_observations_within(
@@ -272,6 +279,11 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
                 cx.req.criterion,
                 &cx.limits.grace,
             )?;
+            tracing::debug!(
+                score_ms = started.elapsed().as_secs_f64() * 1e3,
+                observations = observations.len(),
+                "segmented path scored whole"
+            );
         }
         Ok(Found {
             path: self.path,

@@ -62,7 +62,10 @@ pub(crate) struct Space<'f> {
     /// Bits that must be visited for a path to be complete.
     pub goal: u64,
     goal_list: Vec<usize>,
-    to_enter: Vec<StateDistances>,
+    /// Per waypoint, fewest moves from every state whose last one enters it: goal waypoints
+    /// only (the others' first entries are static readings, but no bound or region asks how far
+    /// they are).
+    to_enter: Vec<Option<StateDistances>>,
     /// Fewest moves from the start pose to every state (computed on first use).
     from_start: OnceCell<StateDistances>,
     /// tsp[i * 2^k + mask]: fewest moves to visit every goal waypoint of `mask` (compact goal
@@ -161,11 +164,15 @@ impl<'f> Space<'f> {
                 reason: "a search needs at least one goal waypoint".into(),
             });
         }
-        let to_enter: Vec<StateDistances> = waypoints
+        let to_enter: Vec<Option<StateDistances>> = waypoints
             .iter()
-            .map(|&c| {
+            .enumerate()
+            .map(|(w, &c)| {
+                if goal >> w & 1 == 0 {
+                    return Ok(None);
+                }
                 checkpoint(budget, phase)?;
-                Ok(distances_to_enter(layout, c))
+                Ok(Some(distances_to_enter(layout, c)))
             })
             .collect::<Result<_, PlanError>>()?;
         checkpoint(budget, phase)?;
@@ -218,7 +225,14 @@ impl<'f> Space<'f> {
     /// Fewest moves from (node `n`, heading `h`) whose last one enters waypoint `w` (>= 1);
     /// [`UNREACHABLE`] when none.
     pub fn moves_to_enter(&self, w: usize, n: u32, h: Heading) -> u32 {
-        self.to_enter[w].raw(state_index(self.field.layout(), self.node_cell(n), h))
+        self.enter_raw(w, state_index(self.field.layout(), self.node_cell(n), h))
+    }
+
+    /// Fewest moves from state index `s` whose last one enters goal waypoint `w`
+    /// ([`UNREACHABLE`] when none, or when `w` is not a goal).
+    #[inline]
+    fn enter_raw(&self, w: usize, s: usize) -> u32 {
+        self.to_enter[w].as_ref().map_or(UNREACHABLE, |t| t.raw(s))
     }
 
     /// Cell of node `n`.
@@ -280,7 +294,7 @@ impl<'f> Space<'f> {
                 if compact >> ci & 1 == 0 {
                     continue;
                 }
-                let first = self.to_enter[w].raw(s);
+                let first = self.enter_raw(w, s);
                 let rest = self.tsp[(ci << k) + (compact & !(1 << ci))];
                 if first != UNREACHABLE && rest != UNREACHABLE {
                     best = best.min(first + rest);
@@ -291,7 +305,7 @@ impl<'f> Space<'f> {
             let mut best = 0;
             for &w in &self.goal_list {
                 if remaining >> w & 1 == 1 {
-                    best = best.max(self.to_enter[w].raw(s));
+                    best = best.max(self.enter_raw(w, s));
                 }
             }
             best
@@ -403,7 +417,7 @@ impl<'f> Space<'f> {
                     return false;
                 }
                 self.goal_list.iter().any(|&w| {
-                    let on = self.to_enter[w].raw(s);
+                    let on = self.enter_raw(w, s);
                     on != UNREACHABLE
                         && there as usize + on as usize + self.min_tail as usize <= self.budget
                 })
@@ -466,7 +480,11 @@ impl<'f> Space<'f> {
 }
 
 /// Subset DP over the goal waypoints using the cheapest re-entry distances between them.
-fn tsp_table(goal_list: &[usize], waypoints: &[Cell], to_enter: &[StateDistances]) -> Vec<u32> {
+fn tsp_table(
+    goal_list: &[usize],
+    waypoints: &[Cell],
+    to_enter: &[Option<StateDistances>],
+) -> Vec<u32> {
     let k = goal_list.len();
     if k > DP_GOAL_LIMIT {
         return Vec::new();
@@ -480,7 +498,7 @@ fn tsp_table(goal_list: &[usize], waypoints: &[Cell], to_enter: &[StateDistances
                 .map(|&wj| {
                     Heading::ALL
                         .iter()
-                        .filter_map(|&h| to_enter[wj].get(waypoints[wi], h))
+                        .filter_map(|&h| to_enter[wj].as_ref()?.get(waypoints[wi], h))
                         .min()
                         .map_or(UNREACHABLE, |x| x as u32)
                 })

@@ -31,8 +31,11 @@ pub(crate) const MAX_EXACT_REGION: usize = 3000;
 /// start (312 ms of the default 5 s).
 pub(crate) const AUTO_SEGMENTED_SHARE: u32 = 16;
 /// `auto`'s exact search after the segmented plan ends at 1/this of the time limit from the
-/// plan's start (417 ms of the default 5 s).
-pub(crate) const AUTO_EXACT_SHARE: u32 = 12;
+/// plan's start (156 ms of the default 5 s): what it does not prove by then it rarely proves in
+/// the next seconds (on the benchmark's 2,500-plot fields it either finishes within a few
+/// milliseconds or runs for seconds), and the segmented plan it tries to beat is already within
+/// the budget.
+pub(crate) const AUTO_EXACT_SHARE: u32 = 32;
 
 /// No path found: because the time ran out ([`PlanError::TimeLimit`]) or because none exists
 /// within the other limits.
