@@ -9,8 +9,10 @@
 //! not use carries over; what the last leg cannot use the plan reports as `slack_unused`). So
 //! every leg has a candidate, and the rest of the batch always fits. A waypoint first entered
 //! during an earlier leg is measured static there and its own leg is skipped. Each leg gets an
-//! even share of the remaining time; when a limit stops a leg before any candidate, that leg
+//! even share of the remaining time; when a limit stops a leg before any candidate, or its
+//! scorer cannot be set up within 3/4 of the time left (the rest is its search's), that leg
 //! falls back to a shortest path within the reserve (and the plan says `complete: false`).
+//! `auto` hands the legs the whole batch's scorer, so they set up none of their own.
 //! Once the plan's own time is out, the remaining legs are such shortest paths without a search
 //! and the whole path is scored at the end; past the plan's grace this is a
 //! [`PlanError::TimeLimit`] naming the phase.
@@ -343,8 +345,14 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
             space.attach_observations(&local, model.holdout);
             return Ok((space, None, local));
         }
-        let scorer =
-            Scorer::build_within(&model, region, self.statics, req.criterion, &limits.budget)?;
+        // A scorer that leaves the leg no time to search is of no use: its set-up ends (and,
+        // projected past that, stops early) at 3/4 of the time left, a quarter kept for the
+        // search.
+        let now = std::time::Instant::now();
+        let setup = limits
+            .budget
+            .narrowed(now + limits.deadline.saturating_duration_since(now) * 3 / 4);
+        let scorer = Scorer::build_within(&model, region, self.statics, req.criterion, &setup)?;
         let local = scorer.local_ids(field.plot_count());
         space.attach_observations(&local, model.holdout);
         Ok((space, Some(scorer), local))
