@@ -905,7 +905,11 @@ mod lazy_tests {
                     .collect();
                 all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
                 all.truncate(k);
-                assert_eq!(index.nearest(&gp, point, k), all, "side {side}, candidate {c}");
+                assert_eq!(
+                    index.nearest(&gp, point, k),
+                    all,
+                    "side {side}, candidate {c}"
+                );
             }
         }
     }
