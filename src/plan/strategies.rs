@@ -5,7 +5,7 @@
 //! the same c_min (the exact shortest path through the batch), so a request means one thing
 //! whichever planner answers it.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,14 +28,18 @@ use super::{
 pub(crate) const MAX_EXACT_REGION: usize = 3000;
 
 /// `auto`'s segmented plan stops its leg searches at 1/this of the time limit from the plan's
-/// start (312 ms of the default 5 s).
+/// start, and no sooner than [`AUTO_SEGMENTED_AT_LEAST`] (312 ms of the default 5 s).
 pub(crate) const AUTO_SEGMENTED_SHARE: u32 = 16;
+/// The least time `auto`'s leg searches get from the plan's start (within the time limit).
+pub(crate) const AUTO_SEGMENTED_AT_LEAST: Duration = Duration::from_millis(300);
 /// `auto`'s exact search after the segmented plan ends at 1/this of the time limit from the
-/// plan's start (156 ms of the default 5 s): what it does not prove by then it rarely proves in
-/// the next seconds (on the benchmark's 2,500-plot fields it either finishes within a few
-/// milliseconds or runs for seconds), and the segmented plan it tries to beat is already within
-/// the budget.
+/// plan's start, and no sooner than [`AUTO_EXACT_AT_LEAST`] (156 ms of the default 5 s): what it
+/// has not proved by then it rarely proves within the limit (on the benchmark's 2,500-plot
+/// fields it finishes within milliseconds, or takes some 0.4 s, or seconds), and the segmented
+/// plan it tries to beat is already within the budget.
 pub(crate) const AUTO_EXACT_SHARE: u32 = 32;
+/// The least time from the plan's start to the end of `auto`'s exact phase (within the limit).
+pub(crate) const AUTO_EXACT_AT_LEAST: Duration = Duration::from_millis(150);
 
 /// No path found: because the time ran out ([`PlanError::TimeLimit`]) or because none exists
 /// within the other limits.
@@ -176,9 +180,10 @@ fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
 /// `auto`: the whole batch's space and scorer first, when its region fits the exact planner
 /// (one set-up for the legs and the exact phase); then the segmented plan (within the exact
 /// planner's budget, its leg searches until [`AUTO_SEGMENTED_SHARE`] of the time limit from the
-/// plan's start), scored with that scorer; then the exact search for a better candidate, pruned
-/// from its root on by the segmented plan's score, until [`AUTO_EXACT_SHARE`] of the time limit
-/// from the plan's start: an answer never waits for a search that does not finish. `complete:
+/// plan's start, at least [`AUTO_SEGMENTED_AT_LEAST`]), scored with that scorer; then the exact
+/// search for a better candidate, pruned from its root on by the segmented plan's score, until
+/// [`AUTO_EXACT_SHARE`] of the time limit from the plan's start (at least
+/// [`AUTO_EXACT_AT_LEAST`]): an answer never waits for a search that does not finish. `complete:
 /// true` only for the optimum: the exact search finished (its plan is the exact planner's), or
 /// proved that nothing beats the segmented plan.
 fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
@@ -188,8 +193,15 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
         .deadline
         .checked_sub(time_limit)
         .unwrap_or_else(Instant::now);
-    let phase_end = |share: u32| limits.deadline.min(begun + time_limit / share);
-    let searches = limits.sub(limits.max_candidates, phase_end(AUTO_SEGMENTED_SHARE));
+    let phase_end = |share: u32, at_least: Duration| {
+        limits
+            .deadline
+            .min(begun + (time_limit / share).max(at_least))
+    };
+    let searches = limits.sub(
+        limits.max_candidates,
+        phase_end(AUTO_SEGMENTED_SHARE, AUTO_SEGMENTED_AT_LEAST),
+    );
     let mut whole = if statics.len() <= MAX_EXACT_WAYPOINTS {
         let _span = tracing::debug_span!("auto: the whole batch's scorer").entered();
         match full_space(&cx.within(&searches), statics) {
@@ -217,7 +229,7 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
         return Ok(segmented);
     };
     let left = limits.max_candidates.saturating_sub(segmented.candidates);
-    let exact = limits.sub(left.max(1), phase_end(AUTO_EXACT_SHARE));
+    let exact = limits.sub(left.max(1), phase_end(AUTO_EXACT_SHARE, AUTO_EXACT_AT_LEAST));
     if exact.expired() {
         return Ok(segmented);
     }
