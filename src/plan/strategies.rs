@@ -229,7 +229,10 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
         return Ok(segmented);
     };
     let left = limits.max_candidates.saturating_sub(segmented.candidates);
-    let exact = limits.sub(left.max(1), phase_end(AUTO_EXACT_SHARE, AUTO_EXACT_AT_LEAST));
+    let exact = limits.sub(
+        left.max(1),
+        phase_end(AUTO_EXACT_SHARE, AUTO_EXACT_AT_LEAST),
+    );
     if exact.expired() {
         return Ok(segmented);
     }
