@@ -40,6 +40,13 @@ pub(crate) const AUTO_SEGMENTED_AT_LEAST: Duration = Duration::from_millis(300);
 pub(crate) const AUTO_EXACT_SHARE: u32 = 32;
 /// The least time from the plan's start to the end of `auto`'s exact phase (within the limit).
 pub(crate) const AUTO_EXACT_AT_LEAST: Duration = Duration::from_millis(150);
+/// A whole-batch region of at most this many plots (the paper's field has 375) makes a search
+/// space whose bound tables and candidates are few: its exact phase may run until
+/// 1/[`AUTO_SMALL_EXACT_SHARE`] of the time limit from the plan's start, so that it finishes on
+/// a slow or busy machine too (in a release build it takes milliseconds there).
+pub(crate) const AUTO_SMALL_REGION: usize = 500;
+/// See [`AUTO_SMALL_REGION`].
+pub(crate) const AUTO_SMALL_EXACT_SHARE: u32 = 4;
 
 /// No path found: because the time ran out ([`PlanError::TimeLimit`]) or because none exists
 /// within the other limits.
@@ -183,8 +190,9 @@ fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
 /// plan's start, at least [`AUTO_SEGMENTED_AT_LEAST`]), scored with that scorer; then the exact
 /// search for a better candidate, pruned from its root on by the segmented plan's score, until
 /// [`AUTO_EXACT_SHARE`] of the time limit from the plan's start (at least
-/// [`AUTO_EXACT_AT_LEAST`]): an answer never waits for a search that does not finish. `complete:
-/// true` only for the optimum: the exact search finished (its plan is the exact planner's), or
+/// [`AUTO_EXACT_AT_LEAST`]; [`AUTO_SMALL_EXACT_SHARE`] for a region of at most
+/// [`AUTO_SMALL_REGION`] plots): an answer never waits long for a search that does not finish.
+/// `complete: true` only for the optimum: the exact search finished (its plan is the exact planner's), or
 /// proved that nothing beats the segmented plan.
 fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let limits = cx.limits;
@@ -229,10 +237,12 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
         return Ok(segmented);
     };
     let left = limits.max_candidates.saturating_sub(segmented.candidates);
-    let exact = limits.sub(
-        left.max(1),
-        phase_end(AUTO_EXACT_SHARE, AUTO_EXACT_AT_LEAST),
-    );
+    let share = if scorer.plots.len() <= AUTO_SMALL_REGION {
+        AUTO_SMALL_EXACT_SHARE
+    } else {
+        AUTO_EXACT_SHARE
+    };
+    let exact = limits.sub(left.max(1), phase_end(share, AUTO_EXACT_AT_LEAST));
     if exact.expired() {
         return Ok(segmented);
     }
