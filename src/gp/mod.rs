@@ -19,6 +19,7 @@ mod lbfgs;
 
 mod lml;
 mod posterior;
+mod select;
 
 pub use cholesky::IncrementalCholesky;
 pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};
@@ -26,9 +27,9 @@ pub use exact::ExactGp;
 pub use fit::{FitOptions, FitResult, fit_hyperparameters, fit_hyperparameters_within};
 
 pub use conditional::ConditionalCovariance;
-pub(crate) use conditional::select_max_variance_within;
 pub use kernel::{Kernel, Matern32};
 pub use lml::LmlGradient;
+pub(crate) use select::select_max_variance_within;
 
 use serde::{Deserialize, Serialize};
 
