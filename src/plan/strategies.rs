@@ -192,8 +192,8 @@ fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
 /// [`AUTO_EXACT_SHARE`] of the time limit from the plan's start (at least
 /// [`AUTO_EXACT_AT_LEAST`]; [`AUTO_SMALL_EXACT_SHARE`] for a region of at most
 /// [`AUTO_SMALL_REGION`] plots): an answer never waits long for a search that does not finish.
-/// `complete: true` only for the optimum: the exact search finished (its plan is the exact planner's), or
-/// proved that nothing beats the segmented plan.
+/// `complete: true` only for the optimum: the exact search finished (its plan is the exact
+/// planner's), or proved that nothing beats the segmented plan.
 fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let limits = cx.limits;
     let time_limit = cx.req.time_limit;
