@@ -9,8 +9,10 @@
 //! not use carries over; what the last leg cannot use the plan reports as `slack_unused`). So
 //! every leg has a candidate, and the rest of the batch always fits. A waypoint first entered
 //! during an earlier leg is measured static there and its own leg is skipped. Each leg gets an
-//! even share of the remaining time; when a limit stops a leg before any candidate, that leg
+//! even share of the remaining time; when a limit stops a leg before any candidate, or its
+//! scorer cannot be set up within 3/4 of the time left (the rest is its search's), that leg
 //! falls back to a shortest path within the reserve (and the plan says `complete: false`).
+//! `auto` hands the legs the whole batch's scorer, so they set up none of their own.
 //! Once the plan's own time is out, the remaining legs are such shortest paths without a search
 //! and the whole path is scored at the end; past the plan's grace this is a
 //! [`PlanError::TimeLimit`] naming the phase.
@@ -22,7 +24,7 @@ use crate::fusion::MeasurementKind;
 
 use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::{SearchOutcome, exact_search};
-use super::space::Space;
+use super::space::{OUT_OF_REGION, Space};
 use super::tour::{At, Tour};
 use super::{Ctx, Found, PathObservation, PlanError, checkpoint};
 
@@ -60,11 +62,31 @@ struct Leg {
     legs_left: usize,
 }
 
-/// Plans the batch leg by leg within c_min + slack, c_min from the batch's [`Tour`].
-pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Found, PlanError> {
+/// A scorer over a region that holds every leg's (the whole batch's region, which `auto` builds
+/// once for its exact phase too) and the local ids of its plots: the legs share its whitened
+/// rows and its cache of covariances instead of setting up their own.
+pub(crate) struct SharedScorer<'s, 'm> {
+    pub scorer: &'s mut Scorer<'m>,
+    pub local: &'s [u32],
+}
+
+/// Plans the batch leg by leg within c_min + slack, c_min from the batch's [`Tour`]; the legs
+/// are scored with `shared` where it holds their regions (the numbers are the same as with a
+/// scorer of their own: an entry depends only on its two plots).
+pub(crate) fn plan_segmented_with(
+    cx: &Ctx<'_, '_>,
+    statics: &[usize],
+    mut shared: Option<SharedScorer<'_, '_>>,
+) -> Result<Found, PlanError> {
     let req = cx.req;
     let cells: Vec<Cell> = statics.iter().map(|&p| cx.field.plot_cell(p)).collect();
+    let tour_start = std::time::Instant::now();
     let tour = Tour::new_within(cx.field, req.pose, &cells, &cx.limits.budget)?;
+    tracing::debug!(
+        tour_ms = tour_start.elapsed().as_secs_f64() * 1e3,
+        c_min = tour.c_min,
+        "segmented tour"
+    );
     let mut legs = Legs {
         cx,
         statics,
@@ -89,15 +111,21 @@ pub(crate) fn plan_segmented(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Foun
         let built = if cx.limits.expired() {
             None
         } else {
-            match legs.build_leg(&leg) {
+            match legs.build_leg(&leg, shared.as_ref()) {
                 Ok(built) => Some(built),
                 Err(PlanError::TimeLimit { .. }) => None,
                 Err(e) => return Err(e),
             }
         };
         match built {
-            Some((space, mut scorer, local)) => {
-                legs.search_leg(&leg, leg_start, &space, &mut scorer, &local)?
+            Some((space, Some(mut own), local)) => {
+                legs.search_leg(&leg, leg_start, &space, &mut own, &local)?
+            }
+            Some((space, None, local)) => {
+                let shared = shared
+                    .as_mut()
+                    .expect("a leg without a scorer uses the shared one");
+                legs.search_leg(&leg, leg_start, &space, shared.scorer, &local)?
             }
             None => legs.shortest_fallback(&leg)?,
         }
@@ -189,7 +217,7 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
         };
         tracing::debug!(
             target = leg.target,
-            region = scorer.plots.len(),
+            region = local.iter().filter(|&&l| l != OUT_OF_REGION).count(),
             c_min = space.c_min,
             budget = space.budget,
             slack = leg.slack,
@@ -244,6 +272,7 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
         let cx = self.cx;
         let mut score = self.score;
         if self.unscored {
+            let started = std::time::Instant::now();
             let observations =
                 observations_along(cx.field, cx.model.holdout, &self.path, self.statics);
             score = score_observations_within(
@@ -252,6 +281,11 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
                 cx.req.criterion,
                 &cx.limits.grace,
             )?;
+            tracing::debug!(
+                score_ms = started.elapsed().as_secs_f64() * 1e3,
+                observations = observations.len(),
+                "segmented path scored whole"
+            );
         }
         Ok(Found {
             path: self.path,
@@ -267,8 +301,14 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
 
     /// One leg's space (goal: its target; the tour's rest reserved by arrival heading; budget
     /// within the room left) and its scorer over the leg's region plus the earlier legs' mobile
-    /// plots, built within the plan's budget.
-    fn build_leg(&self, leg: &Leg) -> Result<(Space<'c>, Scorer<'m>, Vec<u32>), PlanError> {
+    /// plots, built within the plan's budget; `None` for the scorer when `shared` holds that
+    /// region (the local ids are then the shared scorer's, other plots out of the region).
+    #[allow(clippy::type_complexity)]
+    fn build_leg(
+        &self,
+        leg: &Leg,
+        shared: Option<&SharedScorer<'_, '_>>,
+    ) -> Result<(Space<'c>, Option<Scorer<'m>>, Vec<u32>), PlanError> {
         let Ctx {
             field,
             model,
@@ -295,11 +335,27 @@ impl<'c, 'm> Legs<'_, 'c, 'm> {
         region.extend(self.mobile_plots.iter().copied());
         region.sort_unstable();
         region.dedup();
-        let scorer =
-            Scorer::build_within(&model, region, self.statics, req.criterion, &limits.budget)?;
+        if let Some(shared) = shared
+            && region.iter().all(|&p| shared.local[p] != OUT_OF_REGION)
+        {
+            let mut local = vec![OUT_OF_REGION; field.plot_count()];
+            for &p in &region {
+                local[p] = shared.local[p];
+            }
+            space.attach_observations(&local, model.holdout);
+            return Ok((space, None, local));
+        }
+        // A scorer that leaves the leg no time to search is of no use: its set-up ends (and,
+        // projected past that, stops early) at 3/4 of the time left, a quarter kept for the
+        // search.
+        let now = std::time::Instant::now();
+        let setup = limits
+            .budget
+            .narrowed(now + limits.deadline.saturating_duration_since(now) * 3 / 4);
+        let scorer = Scorer::build_within(&model, region, self.statics, req.criterion, &setup)?;
         let local = scorer.local_ids(field.plot_count());
         space.attach_observations(&local, model.holdout);
-        Ok((space, scorer, local))
+        Ok((space, Some(scorer), local))
     }
 }
 
