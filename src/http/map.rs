@@ -786,15 +786,7 @@ pub fn render_svg(input: &MapInput) -> String {
         if plan.active {
             write_plan(&mut s, plan, &geo, robot_colour(k));
         } else {
-            // An ended plan: only where its robot stopped.
-            let size = (geo.cell * 0.9).max(12.0);
-            write_robot(
-                &mut s,
-                geo.centre(plan.end.cell),
-                plan.end.heading,
-                size,
-                robot_colour(k),
-            );
+            write_ended_plan(&mut s, plan, &geo, robot_colour(k));
         }
     }
     write_colour_bar(&mut s, input, range, legend_x, top, &heading);
@@ -1059,6 +1051,27 @@ impl Raster {
     }
 }
 
+/// A robot's plan that has ended (done, superseded, abandoned, expired): where it went, dashed
+/// and thin, and where the robot stopped; its plots are not numbered (nothing is pending).
+fn write_ended_plan(s: &mut String, plan: &MapPlan, geo: &Geometry, colour: &str) {
+    let width = (geo.cell * 0.08).clamp(1.0, 2.0);
+    if plan.path.len() > 1 {
+        let points: Vec<String> = plan
+            .path
+            .iter()
+            .map(|&c| geo.centre(c))
+            .map(|(x, y)| format!("{x:.1},{y:.1}"))
+            .collect();
+        let _ = write!(
+            s,
+            r##"<polyline points="{}" fill="none" stroke="{colour}" stroke-width="{width:.1}" stroke-dasharray="4,3" stroke-linejoin="round"/>"##,
+            points.join(" ")
+        );
+    }
+    let size = (geo.cell * 0.9).max(12.0);
+    write_robot(s, geo.centre(plan.end.cell), plan.end.heading, size, colour);
+}
+
 /// One row per robot: its colour, id, latest plan and that plan's status.
 fn write_team_key(s: &mut String, x: f64, y0: f64, plans: &[MapPlan]) {
     for (k, plan) in plans.iter().enumerate() {
@@ -1283,7 +1296,7 @@ fn write_key(s: &mut String, x: f64, y0: f64, raster: bool, has_plan: bool) {
             format!(
                 r#"<line x1="0" x2="18" y1="0" y2="0" stroke="{PATH_COLOUR}" stroke-width="3"/>"#
             ),
-            "active plan's path (a colour per robot)",
+            "active plan's path (a colour per robot; dashed: ended)",
         ));
         keys.push((
             format!(
@@ -1461,8 +1474,10 @@ mod tests {
             assert!(svg.contains(key), "{key}");
             assert!(svg.contains(robot_colour(k)), "colour {k}");
         }
-        // Two active paths (each a halo and a line), numbered waypoints for both, no path for r3.
-        assert_eq!(svg.matches("<polyline").count(), 4);
+        // Two active paths (each a halo and a line), numbered waypoints for both; r3's ended
+        // path dashed, unnumbered.
+        assert_eq!(svg.matches("<polyline").count(), 5);
+        assert_eq!(svg.matches(r#"stroke-dasharray="4,3""#).count(), 1);
         assert_eq!(
             svg.matches(">1</text></g>").count(),
             2,

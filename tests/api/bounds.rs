@@ -401,9 +401,11 @@ async fn a_plan_is_bounded_by_its_time_limit_in_every_phase() {
         let elapsed = started.elapsed();
         let status = resp.status();
         let text = resp.text().await.unwrap();
-        // Generous for a loaded 2-core CI machine; the plan's own grace is max(T / 12, 80 ms).
+        // Generous for a loaded 2-core CI machine (930 ms for a 400 ms limit was seen at load
+        // average 7); unbounded, these plans take many seconds. The plan's own grace is
+        // max(T / 12, 80 ms).
         assert!(
-            elapsed < Duration::from_millis(limit_ms + 500),
+            elapsed < Duration::from_millis(limit_ms + 1000),
             "{planner}: answered after {elapsed:?} with {status}: {text}"
         );
         let body: Value = serde_json::from_str(&text).unwrap();

@@ -146,10 +146,13 @@ async fn a_connection_over_the_limit_gets_503_with_retry_after() {
         text.contains("urn:phenoplan:problem:too-many-connections"),
         "{text}"
     );
-    held.pop();
+    // Free two slots: the client's pool may open a second connection before it reuses the first.
+    held.truncate(1);
     tokio::time::sleep(Duration::from_millis(200)).await;
     let api = server.api();
     assert!(healthz_median(&api, 5).await < FAST);
+    held.clear();
+    tokio::time::sleep(Duration::from_millis(200)).await;
     assert!(metric(&api, "phenoplan_connections_refused_total").await >= 1.0);
 }
 

@@ -913,7 +913,7 @@ async fn the_map_draws_each_robot_in_its_colour_and_follows_the_lifecycle(backen
             "two paths, each with its halo"
         );
 
-        // alpha ends its plan: the map changes (new tag), alpha keeps only its last pose.
+        // alpha ends its plan: the map changes (new tag), alpha's path is dashed, unnumbered.
         let done = api
             .post_json(&format!("/v1/fields/{id}/plans/{a_id}/done"), &json!({}))
             .await;
@@ -933,7 +933,12 @@ async fn the_map_draws_each_robot_in_its_colour_and_follows_the_lifecycle(backen
         let svg = again.text().await.unwrap();
         assert!(svg.contains(&format!("robot alpha: plan #{a_id} (done)")));
         assert!(svg.contains("2 robots, 1 with an active plan"));
-        assert_eq!(svg.matches("<polyline").count(), 2, "only bravo's path");
+        assert_eq!(
+            svg.matches("<polyline").count(),
+            3,
+            "bravo's path, alpha's dashed"
+        );
+        assert_eq!(svg.matches(r#"stroke-dasharray="4,3""#).count(), 1);
         app.stop().await;
     })
     .await;
