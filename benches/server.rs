@@ -227,12 +227,51 @@ async fn run() {
         );
         report("  of which in the planner (elapsed_ms)", planner_ms, wall);
     }
+    team_plans(&client, &plan_path).await;
     drop(client);
     let _ = stop.send(());
     server
         .await
         .expect("server task")
         .expect("the server shuts down");
+}
+
+/// A plan for one robot with three other robots' plans active (conditioned on their pending
+/// observations, their corridors reserved) against the same robot planning alone; paper-sized
+/// field, p = 4, slack 5, from the four corners of the headland.
+async fn team_plans(client: &reqwest::Client, plan_path: &str) {
+    let corners = [[0, 0], [0, 28], [30, 0], [30, 28]];
+    let body = |robot: &str, cell: [usize; 2], seed: u64| {
+        json!({"pose": {"cell": cell, "heading": if cell[0] == 0 { "S" } else { "N" }}, "p": 4,
+            "slack": 5, "seed": seed, "robot_id": robot, "ttl_s": 3600})
+    };
+    let time = |robot: &'static str, n: u64| async move {
+        let mut ms = Vec::new();
+        let mut planner_ms = Vec::new();
+        let mut conditioned = 0;
+        let started = Instant::now();
+        for seed in 0..n {
+            let t = Instant::now();
+            let plan = post(client, plan_path, &body(robot, corners[0], seed)).await;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            planner_ms.push(plan["elapsed_ms"].as_f64().unwrap());
+            conditioned = plan["conditioned_on"].as_array().map_or(0, Vec::len);
+        }
+        (ms, planner_ms, conditioned, started.elapsed())
+    };
+    let (ms, planner_ms, _, wall) = time("solo", 20).await;
+    report("team: plan for one robot alone (end to end)", ms, wall);
+    report("  of which in the planner (elapsed_ms)", planner_ms, wall);
+    for (k, cell) in corners.iter().enumerate().skip(1) {
+        post(client, plan_path, &body(&format!("mate-{k}"), *cell, 0)).await;
+    }
+    let (ms, planner_ms, conditioned, wall) = time("solo", 20).await;
+    report(
+        &format!("team: the same with {conditioned} other active plans"),
+        ms,
+        wall,
+    );
+    report("  of which in the planner (elapsed_ms)", planner_ms, wall);
 }
 
 fn main() {

@@ -720,21 +720,7 @@ pub fn render_svg(input: &MapInput) -> String {
         (MapLayer::Samples, _) | (_, None) => layer_name.to_string(),
         (_, Some(u)) => format!("{layer_name} ({u})"),
     };
-    let last = input.plans.iter().max_by_key(|p| p.plan_id);
-    let robots = match input.plans.len() {
-        0 | 1 => String::new(),
-        n => format!(
-            " · {n} robots, {} with an active plan",
-            input.plans.iter().filter(|p| p.active).count()
-        ),
-    };
-    let plan_line = match last {
-        Some(p) => format!(
-            "version {} · last plan #{} (robot {}, {}, computed at version {}, {}){robots}",
-            input.version, p.plan_id, p.robot_id, p.status, p.version, p.created_at
-        ),
-        None => format!("version {} · no plan yet", input.version),
-    };
+    let plan_line = plan_line(input);
     let title = format!("{} — {heading}", input.title);
     let text_w = |s: &str, px: f64| s.chars().count() as f64 * px;
     let total_w = (legend_x + 310.0)
@@ -764,15 +750,7 @@ pub fn render_svg(input: &MapInput) -> String {
         r##"<text x="{left}" y="44" fill="#333">{}</text>"##,
         escape(&plan_line)
     );
-    let hint = if raster {
-        "north is up; drawn as an image (large field): the page's table and the API give each plot's values"
-    } else {
-        "north is up; hover a plot for its values"
-    };
-    let _ = write!(
-        s,
-        r##"<text x="{left}" y="62" fill="#666" font-size="11">{hint}</text>"##
-    );
+    write_hint(&mut s, left, raster);
     write_axes(&mut s, input, &geo);
     if raster {
         write_raster(&mut s, input, &geo, &t_of);
@@ -802,6 +780,39 @@ pub fn render_svg(input: &MapInput) -> String {
     }
     s.push_str("</svg>");
     s
+}
+
+/// The reading hint under the plan line (how to get each plot's values).
+fn write_hint(s: &mut String, left: f64, raster: bool) {
+    let hint = if raster {
+        "north is up; drawn as an image (large field): the page's table and the API give each plot's values"
+    } else {
+        "north is up; hover a plot for its values"
+    };
+    let _ = write!(
+        s,
+        r##"<text x="{left}" y="62" fill="#666" font-size="11">{hint}</text>"##
+    );
+}
+
+/// The line under the title: the version shown and the newest plan (robot, status, when), and
+/// how many robots the map shows.
+fn plan_line(input: &MapInput) -> String {
+    let last = input.plans.iter().max_by_key(|p| p.plan_id);
+    let robots = match input.plans.len() {
+        0 | 1 => String::new(),
+        n => format!(
+            " · {n} robots, {} with an active plan",
+            input.plans.iter().filter(|p| p.active).count()
+        ),
+    };
+    match last {
+        Some(p) => format!(
+            "version {} · last plan #{} (robot {}, {}, computed at version {}, {}){robots}",
+            input.version, p.plan_id, p.robot_id, p.status, p.version, p.created_at
+        ),
+        None => format!("version {} · no plan yet", input.version),
+    }
 }
 
 /// Column labels above the grid, row labels on its left, thinned to stay legible.

@@ -108,15 +108,7 @@ pub async fn predict(
     )
     .await?;
     if let Some(mae) = mae {
-        state.progress.record(
-            &id,
-            None,
-            ProgressPoint {
-                mae: Some(mae),
-                truth_plots: Some(truth_count),
-                ..ProgressPoint::counts(version, counts.static_readings, counts.mobile_readings)
-            },
-        );
+        record_error(&state, &id, version, (mae, truth_count), counts);
     }
     Ok((
         ETag(version),
@@ -126,6 +118,22 @@ pub async fn predict(
             version,
         }),
     ))
+}
+
+/// Records the MAE over `truth_plots` plots at `version` in the live page's progress log.
+fn record_error(
+    state: &AppState,
+    id: &str,
+    version: i64,
+    (mae, truth_plots): (f64, usize),
+    counts: crate::session::ReadingCounts,
+) {
+    let point = ProgressPoint {
+        mae: Some(mae),
+        truth_plots: Some(truth_plots),
+        ..ProgressPoint::counts(version, counts.static_readings, counts.mobile_readings)
+    };
+    state.progress.record(id, None, point);
 }
 
 /// The plot indices to predict and the (plot, truth) pairs, validated against the field.
