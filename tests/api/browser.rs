@@ -239,7 +239,7 @@ async fn browser_live_page_shows_the_field_offline_and_follows_new_readings() {
         v["errorChart"]
             .as_str()
             .unwrap_or("")
-            .contains("MAE (2 truth plots)")
+            .contains("MAE, 2 plots")
     };
     let (charted, _) = wait_for(&client, Duration::from_secs(10), has_error).await;
     assert!(has_error(&charted), "the MAE is charted: {charted}");

@@ -304,7 +304,7 @@
       const withTruth = points.filter((p) => Number.isFinite(p.mae));
       if (withTruth.length > 0) {
         const n = withTruth[withTruth.length - 1].truth_plots;
-        errors.push({ key: "mae", label: "MAE (" + n + " truth plots)", colour: "#d95f02", dash: "5 3", marker: "square" });
+        errors.push({ key: "mae", label: "MAE, " + n + " plots", colour: "#d95f02", dash: "5 3", marker: "square" });
       }
       lineChart($("chart-std"), withTruth.length > 0 ? "Mean posterior std and MAE" : "Mean posterior std of the field",
         xLabel, (withTruth.length > 0 ? "std, MAE" : "mean std") + unit, points, errors);
