@@ -335,6 +335,34 @@ pub async fn require_bearer(
 
 /// 404 for a field id from a path that holds a control character: no field has one (ids are
 /// generated), and PostgreSQL could not even compare it.
+/// A listing's page size and position: `limit` (default `default`, at most `max`; 422 at
+/// `/limit` outside 1..=max) and the `cursor` a previous page returned (none or empty: from the
+/// start; anything else this server did not issue: 422 at `/cursor`).
+pub fn page_bounds(
+    limit: Option<usize>,
+    cursor: Option<&str>,
+    default: usize,
+    max: usize,
+) -> Result<(usize, i64), ApiError> {
+    let limit = limit.unwrap_or(default.min(max));
+    if limit == 0 || limit > max {
+        return Err(ApiError::validation(
+            "/limit",
+            format!("limit must be between 1 and {max}, got {limit}"),
+        ));
+    }
+    let after = match cursor {
+        None | Some("") => 0,
+        Some(c) => c.parse::<i64>().ok().filter(|s| *s >= 0).ok_or_else(|| {
+            ApiError::validation(
+                "/cursor",
+                format!("cursor {c:?} is not one this server issued"),
+            )
+        })?,
+    };
+    Ok((limit, after))
+}
+
 pub fn check_field_id(id: &str) -> Result<(), ApiError> {
     if crate::fusion::has_control(id) {
         return Err(unknown_field(id));

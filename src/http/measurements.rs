@@ -18,7 +18,7 @@ use super::dto::{
     IngestResult, MeasurementBatch, MeasurementPage, PageQuery, StoredMeasurementBody,
 };
 use super::error::{ApiError, Problem};
-use super::extract::{ApiJson, ApiQuery, check_field_id};
+use super::extract::{ApiJson, ApiQuery, check_field_id, page_bounds};
 use super::state::AppState;
 use crate::fusion::{ReadingMember, check_label, check_measure};
 use crate::store::{DEFAULT_ROBOT, NewMeasurement, StoredMeasurement, generate_id};
@@ -166,23 +166,12 @@ pub async fn list_measurements(
     ApiQuery(query): ApiQuery<PageQuery>,
 ) -> Result<Json<MeasurementPage>, ApiError> {
     check_field_id(&id)?;
-    let max = state.limits.max_page;
-    let limit = query.limit.unwrap_or(DEFAULT_PAGE.min(max));
-    if limit == 0 || limit > max {
-        return Err(ApiError::validation(
-            "/limit",
-            format!("limit must be between 1 and {max}, got {limit}"),
-        ));
-    }
-    let after = match query.cursor.as_deref() {
-        None | Some("") => 0,
-        Some(c) => c.parse::<i64>().ok().filter(|s| *s >= 0).ok_or_else(|| {
-            ApiError::validation(
-                "/cursor",
-                format!("cursor {c:?} is not one this server issued"),
-            )
-        })?,
-    };
+    let (limit, after) = page_bounds(
+        query.limit,
+        query.cursor.as_deref(),
+        DEFAULT_PAGE,
+        state.limits.max_page,
+    )?;
     let mut rows = state
         .store
         .measurements(&id, after, limit as i64 + 1)

@@ -13,7 +13,7 @@ use axum::extract::{Path, State};
 use super::convert;
 use super::dto::{PlanListStatus, PlanPage, PlanResponse, PlansQuery};
 use super::error::{ApiError, Problem};
-use super::extract::{ApiQuery, check_field_id, check_robot_id};
+use super::extract::{ApiQuery, check_field_id, check_robot_id, page_bounds};
 use super::state::AppState;
 use crate::store::{PlanQuery, PlanStatus};
 use utoipa_axum::router::OpenApiRouter;
@@ -45,23 +45,12 @@ pub async fn list_plans(
     ApiQuery(query): ApiQuery<PlansQuery>,
 ) -> Result<Json<PlanPage>, ApiError> {
     check_field_id(&id)?;
-    let max = state.limits.max_page;
-    let limit = query.limit.unwrap_or(DEFAULT_PAGE.min(max));
-    if limit == 0 || limit > max {
-        return Err(ApiError::validation(
-            "/limit",
-            format!("limit must be between 1 and {max}, got {limit}"),
-        ));
-    }
-    let after_id = match query.cursor.as_deref() {
-        None | Some("") => 0,
-        Some(c) => c.parse::<i64>().ok().filter(|s| *s >= 0).ok_or_else(|| {
-            ApiError::validation(
-                "/cursor",
-                format!("cursor {c:?} is not one this server issued"),
-            )
-        })?,
-    };
+    let (limit, after_id) = page_bounds(
+        query.limit,
+        query.cursor.as_deref(),
+        DEFAULT_PAGE,
+        state.limits.max_page,
+    )?;
     if let Some(robot) = &query.robot_id {
         check_robot_id(robot, "/robot_id")?;
     }
