@@ -56,6 +56,14 @@ impl std::str::FromStr for MeasurementKind {
     }
 }
 
+impl TryFrom<String> for MeasurementKind {
+    type Error = UnknownKind;
+
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
+}
+
 /// Largest magnitude accepted for a reading's value or std (and for plot features, noise and a
 /// fixed GP mean): beyond it squares overflow in the GP, and no phenotype is measured in such
 /// units.

@@ -84,6 +84,23 @@ where
         })
     }
 
+    /// A write transaction holding field `field_id`'s row lock (after the in-process writer
+    /// queue where the backend has one; keep the guard until the commit), and the field's
+    /// version; `NotFound` when there is no such field.
+    async fn lock_for_write(
+        &self,
+        field_id: &str,
+    ) -> Result<(Option<MutexGuard<'_, ()>>, Transaction<'static, DB>, i64), StoreError> {
+        let writer = self.writer().await;
+        let mut tx = self.begin(self.dialect.begin_write()).await?;
+        let version: i64 = sqlx::query_scalar(self.sql.lock_field.as_str())
+            .bind(field_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .ok_or_else(|| field_not_found(field_id))?;
+        Ok((writer, tx, version))
+    }
+
     pub(super) async fn create_field(&self, new: NewField) -> Result<StoredField, StoreError> {
         self.full.track(self.insert_field(new).await)
     }
@@ -105,27 +122,25 @@ where
         if inserted.is_none() {
             return Err(StoreError::Conflict(format!("field '{id}' already exists")));
         }
-        let row = sqlx::query(self.sql.select_field.as_str())
+        let field = sqlx::query_as(self.sql.select_field.as_str())
             .bind(id.as_str())
             .fetch_one(&mut *tx)
             .await?;
         tx.commit().await?;
-        Self::field_from_row(&row)
+        Ok(field)
     }
 
     pub(super) async fn list_fields(&self) -> Result<Vec<FieldSummaryRow>, StoreError> {
-        let rows = sqlx::query(self.sql.list_fields.as_str())
+        Ok(sqlx::query_as(self.sql.list_fields.as_str())
             .fetch_all(&self.pool)
-            .await?;
-        rows.iter().map(Self::summary_from_row).collect()
+            .await?)
     }
 
     pub(super) async fn get_field(&self, id: &str) -> Result<Option<StoredField>, StoreError> {
-        let row = sqlx::query(self.sql.select_field.as_str())
+        Ok(sqlx::query_as(self.sql.select_field.as_str())
             .bind(id)
             .fetch_optional(&self.pool)
-            .await?;
-        row.as_ref().map(Self::field_from_row).transpose()
+            .await?)
     }
 
     pub(super) async fn delete_field(&self, id: &str) -> Result<bool, StoreError> {
@@ -161,13 +176,7 @@ where
         batch: Vec<NewMeasurement>,
     ) -> Result<AppendOutcome, StoreError> {
         validate_batch(&batch)?;
-        let _writer = self.writer().await;
-        let mut tx = self.begin(self.dialect.begin_write()).await?;
-        let current: i64 = sqlx::query_scalar(self.sql.lock_field.as_str())
-            .bind(field_id)
-            .fetch_optional(&mut *tx)
-            .await?
-            .ok_or_else(|| field_not_found(field_id))?;
+        let (_writer, mut tx, current) = self.lock_for_write(field_id).await?;
         let version = current + 1;
         let mut inserted = HashMap::with_capacity(batch.len());
         for chunk in batch.chunks(INSERT_CHUNK) {
@@ -224,22 +233,15 @@ where
     ) -> Result<Vec<StoredMeasurement>, StoreError> {
         check_paging(after_seq, limit)?;
         // One snapshot: the existence check and the page agree.
-        let mut tx = self.begin(self.dialect.begin_snapshot()).await?;
-        let exists = sqlx::query(self.sql.field_exists.as_str())
-            .bind(field_id)
-            .fetch_optional(&mut *tx)
-            .await?;
-        if exists.is_none() {
-            return Err(field_not_found(field_id));
-        }
-        let rows = sqlx::query(self.sql.page_readings.as_str())
+        let mut tx = self.field_snapshot(field_id).await?;
+        let page = sqlx::query_as(self.sql.page_readings.as_str())
             .bind(field_id)
             .bind(after_seq)
             .bind(limit)
             .fetch_all(&mut *tx)
             .await?;
         tx.commit().await?;
-        rows.iter().map(Self::measurement_from_row).collect()
+        Ok(page)
     }
 
     pub(super) async fn save_fit(
@@ -282,11 +284,10 @@ where
     }
 
     pub(super) async fn last_fit(&self, field_id: &str) -> Result<Option<StoredFit>, StoreError> {
-        let row = sqlx::query(self.sql.last_fit.as_str())
+        Ok(sqlx::query_as(self.sql.last_fit.as_str())
             .bind(field_id)
             .fetch_optional(&self.pool)
-            .await?;
-        row.as_ref().map(Self::fit_from_row).transpose()
+            .await?)
     }
 
     /// Marks the pending observations of the field's active plans that the `accepted`
@@ -366,14 +367,8 @@ where
         check_claim(claim)?;
         let conditioned_on = serde_json::to_string(&claim.conditioned_on)
             .map_err(|e| StoreError::Invalid(e.to_string()))?;
-        let _writer = self.writer().await;
-        let mut tx = self.begin(self.dialect.begin_write()).await?;
         // The field's row lock orders the plan commits of a field, on every instance.
-        sqlx::query_scalar::<_, i64>(self.sql.lock_field.as_str())
-            .bind(field_id)
-            .fetch_optional(&mut *tx)
-            .await?
-            .ok_or_else(|| field_not_found(field_id))?;
+        let (_writer, mut tx, _) = self.lock_for_write(field_id).await?;
         let latest: i64 = sqlx::query_scalar(self.sql.latest_plan.as_str())
             .bind(field_id)
             .fetch_one(&mut *tx)
@@ -568,13 +563,7 @@ where
                 status.as_str()
             )));
         }
-        let _writer = self.writer().await;
-        let mut tx = self.begin(self.dialect.begin_write()).await?;
-        sqlx::query_scalar::<_, i64>(self.sql.lock_field.as_str())
-            .bind(field_id)
-            .fetch_optional(&mut *tx)
-            .await?
-            .ok_or_else(|| field_not_found(field_id))?;
+        let (_writer, mut tx, _) = self.lock_for_write(field_id).await?;
         let plan = self
             .plan_in(&mut tx, field_id, plan_id)
             .await?
@@ -629,67 +618,12 @@ where
         Ok(())
     }
 
-    // The row decoders: column names are the ones both migrations create.
-
-    fn field_from_row(r: &DB::Row) -> Result<StoredField, StoreError> {
-        Ok(StoredField {
-            id: r.try_get("id")?,
-            name: r.try_get("name")?,
-            config_json: r.try_get("config")?,
-            config_format: r.try_get("config_format")?,
-            hyperparameters_json: r.try_get("hyperparameters")?,
-            plot_count: r.try_get("plot_count")?,
-            version: r.try_get("version")?,
-            created_at: r.try_get("created_at")?,
-            measurement_count: r.try_get("measurement_count")?,
-            fit_count: r.try_get("fit_count")?,
-            plan_count: r.try_get("plan_count")?,
-        })
-    }
-
-    fn summary_from_row(r: &DB::Row) -> Result<FieldSummaryRow, StoreError> {
-        Ok(FieldSummaryRow {
-            id: r.try_get("id")?,
-            name: r.try_get("name")?,
-            plot_count: r.try_get("plot_count")?,
-            version: r.try_get("version")?,
-            created_at: r.try_get("created_at")?,
-            measurement_count: r.try_get("measurement_count")?,
-            has_hyperparameters: r.try_get("has_hyperparameters")?,
-        })
-    }
+    // Rows decode through `sqlx::FromRow` (derived on the row types in `super`, whose column
+    // names are the ones both migrations create); plans parse two columns, so by hand.
 
     fn kind_of(kind: &str) -> Result<super::MeasurementKind, StoreError> {
         kind.parse()
             .map_err(|e| StoreError::Database(sqlx::Error::Decode(Box::new(e))))
-    }
-
-    fn measurement_from_row(r: &DB::Row) -> Result<StoredMeasurement, StoreError> {
-        Ok(StoredMeasurement {
-            seq: r.try_get("seq")?,
-            version: r.try_get("version")?,
-            reading: NewMeasurement {
-                measurement_id: r.try_get("measurement_id")?,
-                plot_id: r.try_get("plot_id")?,
-                kind: Self::kind_of(r.try_get("kind")?)?,
-                value: r.try_get("value")?,
-                std: r.try_get("std")?,
-                robot_id: r.try_get("robot_id")?,
-                measured_at: r.try_get("measured_at")?,
-                plan_id: r.try_get("plan_id")?,
-            },
-            received_at: r.try_get("received_at")?,
-        })
-    }
-
-    fn fit_from_row(r: &DB::Row) -> Result<StoredFit, StoreError> {
-        Ok(StoredFit {
-            id: r.try_get("id")?,
-            version: r.try_get("version")?,
-            hyperparameters_json: r.try_get("hyperparameters")?,
-            log_marginal_likelihood: r.try_get("log_marginal_likelihood")?,
-            created_at: r.try_get("created_at")?,
-        })
     }
 
     fn plan_from_row(r: &DB::Row) -> Result<StoredPlan, StoreError> {
@@ -714,103 +648,48 @@ where
     }
 }
 
-/// The object-safe face of the engine, once per backend: each method boxes the engine's inherent
-/// method of the same name (inherent methods win the lookup). Implemented for the two concrete
-/// backends, which meet the engine's bounds, so the bound list is written once (above).
+/// The object-safe face of the engine, once per backend: each listed method boxes the engine's
+/// inherent method of the same name (inherent methods win the lookup). Implemented for the two
+/// concrete backends, which meet the engine's bounds, so the bound list is written once (above).
 macro_rules! store_for_backends {
     ($($db:ty),+) => {$(
         impl Store for Engine<$db> {
             fn backend(&self) -> &'static str {
                 self.dialect.name()
             }
-            fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField> {
-                Box::pin(self.create_field(new))
-            }
-            fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>> {
-                Box::pin(self.list_fields())
-            }
-            fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>> {
-                Box::pin(self.get_field(id))
-            }
-            fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool> {
-                Box::pin(self.delete_field(id))
-            }
-            fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>> {
-                Box::pin(self.field_version(id))
-            }
-            fn append_measurements<'a>(
-                &'a self,
-                field_id: &'a str,
-                batch: Vec<NewMeasurement>,
-            ) -> StoreFuture<'a, AppendOutcome> {
-                Box::pin(self.append_measurements(field_id, batch))
-            }
-            fn measurements<'a>(
-                &'a self,
-                field_id: &'a str,
-                after_seq: i64,
-                limit: i64,
-            ) -> StoreFuture<'a, Vec<StoredMeasurement>> {
-                Box::pin(self.measurements(field_id, after_seq, limit))
-            }
-            fn save_fit<'a>(
-                &'a self,
-                field_id: &'a str,
-                hyperparameters_json: String,
-                log_marginal_likelihood: f64,
-            ) -> StoreFuture<'a, i64> {
-                Box::pin(self.save_fit(field_id, hyperparameters_json, log_marginal_likelihood))
-            }
-            fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>> {
-                Box::pin(self.last_fit(field_id))
-            }
-            fn save_plan<'a>(&'a self, field_id: &'a str, plan: NewPlan) -> StoreFuture<'a, i64> {
-                Box::pin(self.save_plan(field_id, plan))
-            }
-            fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>> {
-                Box::pin(self.last_plan(field_id))
-            }
-            fn commit_plan<'a>(
-                &'a self,
-                field_id: &'a str,
-                plan: NewPlan,
-                claim: PlanClaim,
-            ) -> StoreFuture<'a, StoredPlan> {
-                Box::pin(self.commit_plan(field_id, plan, claim))
-            }
-            fn plan<'a>(
-                &'a self,
-                field_id: &'a str,
-                plan_id: i64,
-            ) -> StoreFuture<'a, Option<StoredPlan>> {
-                Box::pin(self.plan(field_id, plan_id))
-            }
-            fn plans<'a>(
-                &'a self,
-                field_id: &'a str,
-                query: PlanQuery,
-            ) -> StoreFuture<'a, Vec<StoredPlan>> {
-                Box::pin(self.plans(field_id, query))
-            }
-            fn plan_snapshot<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, PlanSnapshot> {
-                Box::pin(self.plan_snapshot(field_id))
-            }
-            fn latest_plans<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Vec<StoredPlan>> {
-                Box::pin(self.latest_plans(field_id))
-            }
-            fn finish_plan<'a>(
-                &'a self,
-                field_id: &'a str,
-                plan_id: i64,
-                status: PlanStatus,
-            ) -> StoreFuture<'a, StoredPlan> {
-                Box::pin(self.finish_plan(field_id, plan_id, status))
-            }
-            fn ping(&self) -> StoreFuture<'_, ()> {
-                Box::pin(self.ping())
+            boxed_engine_methods! { 'a;
+                create_field(new: NewField) -> StoredField;
+                list_fields() -> Vec<FieldSummaryRow>;
+                get_field(id: &'a str) -> Option<StoredField>;
+                delete_field(id: &'a str) -> bool;
+                field_version(id: &'a str) -> Option<i64>;
+                append_measurements(field_id: &'a str, batch: Vec<NewMeasurement>) -> AppendOutcome;
+                measurements(field_id: &'a str, after_seq: i64, limit: i64) -> Vec<StoredMeasurement>;
+                save_fit(field_id: &'a str, hyperparameters_json: String, log_marginal_likelihood: f64) -> i64;
+                last_fit(field_id: &'a str) -> Option<StoredFit>;
+                save_plan(field_id: &'a str, plan: NewPlan) -> i64;
+                last_plan(field_id: &'a str) -> Option<StoredPlan>;
+                commit_plan(field_id: &'a str, plan: NewPlan, claim: PlanClaim) -> StoredPlan;
+                plan(field_id: &'a str, plan_id: i64) -> Option<StoredPlan>;
+                plans(field_id: &'a str, query: PlanQuery) -> Vec<StoredPlan>;
+                plan_snapshot(field_id: &'a str) -> PlanSnapshot;
+                latest_plans(field_id: &'a str) -> Vec<StoredPlan>;
+                finish_plan(field_id: &'a str, plan_id: i64, status: PlanStatus) -> StoredPlan;
+                ping() -> ();
             }
         }
     )+};
+}
+
+/// One `Store` method per line `name(args) -> T;`: `fn name<'a>(&'a self, args) ->
+/// StoreFuture<'a, T>` boxing the inherent method `name` (the lifetime is passed in, so the
+/// listed argument types can name it).
+macro_rules! boxed_engine_methods {
+    ($lt:lifetime; $($name:ident($($arg:ident: $ty:ty),*) -> $out:ty;)*) => {$(
+        fn $name<$lt>(&$lt self, $($arg: $ty),*) -> StoreFuture<$lt, $out> {
+            Box::pin(self.$name($($arg),*))
+        }
+    )*};
 }
 
 store_for_backends!(sqlx::Sqlite, sqlx::Postgres);

@@ -158,18 +158,20 @@ pub struct NewField {
 }
 
 /// A stored field with its current version and counts.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, sqlx::FromRow)]
 pub struct StoredField {
     /// The field's id.
     pub id: String,
     /// The field's display name.
     pub name: String,
     /// The field configuration, JSON text as the caller stored it (or a migration converted it).
+    #[sqlx(rename = "config")]
     pub config_json: String,
     /// The format tag of `config_json`.
     pub config_format: i64,
     /// The current GP hyperparameters as JSON text (the initial ones or the last saved fit);
     /// `None` when the field has none yet.
+    #[sqlx(rename = "hyperparameters")]
     pub hyperparameters_json: Option<String>,
     /// Number of plots, as given at creation.
     pub plot_count: i64,
@@ -186,7 +188,7 @@ pub struct StoredField {
 }
 
 /// One line of `list_fields`: everything but the configuration blob.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, sqlx::FromRow)]
 pub struct FieldSummaryRow {
     /// The field's id.
     pub id: String,
@@ -206,13 +208,14 @@ pub struct FieldSummaryRow {
 
 /// A reading to append. `measurement_id` is the idempotency key within the field; the caller
 /// generates one when the client gave none.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, sqlx::FromRow)]
 pub struct NewMeasurement {
     /// The reading's idempotency key within its field ([`crate::fusion::is_label`]).
     pub measurement_id: String,
     /// Id of the plot the reading is of (the store does not check it names a plot).
     pub plot_id: String,
     /// How the reading was taken.
+    #[sqlx(try_from = "String")]
     pub kind: MeasurementKind,
     /// The measured phenotype: finite, of magnitude at most [`crate::fusion::MAX_ABS_VALUE`].
     pub value: f64,
@@ -229,7 +232,7 @@ pub struct NewMeasurement {
 }
 
 /// A stored reading: the `NewMeasurement` plus where and when it landed.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, sqlx::FromRow)]
 pub struct StoredMeasurement {
     /// Storage order; strictly increasing within a field in commit order.
     pub seq: i64,
@@ -237,6 +240,7 @@ pub struct StoredMeasurement {
     pub version: i64,
     /// The reading as it was appended.
     #[serde(flatten)]
+    #[sqlx(flatten)]
     pub reading: NewMeasurement,
     /// Server timestamp (RFC 3339 UTC).
     pub received_at: String,
@@ -255,13 +259,14 @@ pub struct AppendOutcome {
 }
 
 /// A saved hyperparameter fit.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, sqlx::FromRow)]
 pub struct StoredFit {
     /// The fit's id, assigned by the store, increasing in save order.
     pub id: i64,
     /// The field version this fit produced.
     pub version: i64,
     /// The fitted hyperparameters, JSON text owned by the caller.
+    #[sqlx(rename = "hyperparameters")]
     pub hyperparameters_json: String,
     /// Log marginal likelihood the fit reached, as the caller reported it.
     pub log_marginal_likelihood: f64,
