@@ -29,6 +29,11 @@ const SQLITE: &[(i64, &str, &str)] = &[
         "robot plans",
         include_str!("../../migrations/sqlite/0004_robot_plans.sql"),
     ),
+    (
+        5,
+        "plans robot index",
+        include_str!("../../migrations/sqlite/0005_plans_robot_index.sql"),
+    ),
 ];
 
 /// (version, description, SQL) of each PostgreSQL migration, in order.
@@ -52,6 +57,11 @@ const POSTGRES: &[(i64, &str, &str)] = &[
         4,
         "robot plans",
         include_str!("../../migrations/postgres/0004_robot_plans.sql"),
+    ),
+    (
+        5,
+        "plans robot index",
+        include_str!("../../migrations/postgres/0005_plans_robot_index.sql"),
     ),
 ];
 
