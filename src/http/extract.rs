@@ -18,6 +18,7 @@ use axum::response::{IntoResponse, Response};
 use serde::de::DeserializeOwned;
 use subtle::ConstantTimeEq;
 
+use super::dto::{PageQuery, PlansQuery};
 use super::error::{ApiError, unknown_field};
 
 /// A JSON request body, deserialised with a pointer to the first bad member on failure.
@@ -333,17 +334,15 @@ pub async fn require_bearer(
     }
 }
 
-/// 404 for a field id from a path that holds a control character: no field has one (ids are
-/// generated), and PostgreSQL could not even compare it.
 /// A listing's page size and position: `limit` (default `default`, at most `max`; 422 at
 /// `/limit` outside 1..=max) and the `cursor` a previous page returned (none or empty: from the
 /// start; anything else this server did not issue: 422 at `/cursor`).
 pub fn page_bounds(
-    limit: Option<usize>,
-    cursor: Option<&str>,
+    query: &impl PageParams,
     default: usize,
     max: usize,
-) -> Result<(usize, i64), ApiError> {
+) -> Result<PageBounds, ApiError> {
+    let (limit, cursor) = (query.limit(), query.cursor());
     let limit = limit.unwrap_or(default.min(max));
     if limit == 0 || limit > max {
         return Err(ApiError::validation(
@@ -360,9 +359,68 @@ pub fn page_bounds(
             )
         })?,
     };
-    Ok((limit, after))
+    Ok(PageBounds { limit, after })
 }
 
+/// The paging members of a listing's query string.
+pub trait PageParams {
+    /// The page size asked for.
+    fn limit(&self) -> Option<usize>;
+    /// The `next` of the previous page.
+    fn cursor(&self) -> Option<&str>;
+}
+
+impl PageParams for PageQuery {
+    fn limit(&self) -> Option<usize> {
+        self.limit
+    }
+    fn cursor(&self) -> Option<&str> {
+        self.cursor.as_deref()
+    }
+}
+
+impl PageParams for PlansQuery {
+    fn limit(&self) -> Option<usize> {
+        self.limit
+    }
+    fn cursor(&self) -> Option<&str> {
+        self.cursor.as_deref()
+    }
+}
+
+/// One page of a listing ([`page_bounds`]): at most `limit` rows after position `after`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PageBounds {
+    /// Rows on the page.
+    pub limit: usize,
+    /// The position the page starts after (0: from the start).
+    pub after: i64,
+}
+
+impl PageBounds {
+    /// How many rows to fetch: one more than the page holds, to learn whether another follows.
+    pub fn fetch(&self) -> i64 {
+        self.limit as i64 + 1
+    }
+
+    /// The page of `rows` (fetched with [`PageBounds::fetch`]) and the `next` cursor: the
+    /// position of its last row when more follow, else `None`.
+    pub fn split<T>(
+        &self,
+        mut rows: Vec<T>,
+        position: impl Fn(&T) -> i64,
+    ) -> (Vec<T>, Option<String>) {
+        let more = rows.len() > self.limit;
+        rows.truncate(self.limit);
+        let next = more
+            .then(|| rows.last().map(|r| position(r).to_string()))
+            .flatten();
+        (rows, next)
+    }
+}
+
+/// 404 for a field id from a path that holds a control character: no field has one (ids are
+/// generated), and PostgreSQL could not even compare it.
 pub fn check_field_id(id: &str) -> Result<(), ApiError> {
     if crate::fusion::has_control(id) {
         return Err(unknown_field(id));

@@ -89,37 +89,6 @@ fn estimated_flops(
     catch_up + op
 }
 
-/// Brings field `id`'s session up to date with the store, then runs `op` on it on a blocking
-/// thread. Returns `op`'s result and the version it saw. With `expect_version` (If-Match) a
-/// different current version is a 412.
-///
-/// Heavy work (by `work` and the size of the catch-up) first waits for a turn in the heavy
-/// queue, after the field's lock is taken (503 `overloaded` when none comes in time). `op` gets
-/// the request's [`WorkBudget`] (deadline = the request timeout); it is cancelled when this
-/// future is dropped (the request timed out or the client went away) and at shutdown, so work
-/// that checks it stops and releases the field's lock. Afterwards the session's size goes to
-/// the cache, which evicts what no longer fits.
-pub async fn with_session_as<R, F>(
-    state: &AppState,
-    id: &str,
-    expect_version: Option<i64>,
-    work: Work,
-    op: F,
-) -> Result<(R, i64), ApiError>
-where
-    R: Send + 'static,
-    F: FnOnce(&FieldSession, &FieldMeta, &WorkBudget) -> Result<R, ApiError> + Send + 'static,
-{
-    with_cached(
-        state,
-        id,
-        expect_version,
-        work,
-        move |session, meta, budget| op(session, meta, budget),
-    )
-    .await
-}
-
 /// Field `id`'s session, caught up with the store under the field's lock (like
 /// [`with_session_as`]), as a snapshot the caller may search on after the lock is released:
 /// requests that arrive meanwhile (predict, map, ingest's catch-ups) do not wait for it.
@@ -128,7 +97,7 @@ pub async fn session_snapshot(
     id: &str,
     expect_version: Option<i64>,
 ) -> Result<(Snapshot, i64), ApiError> {
-    with_cached(
+    with_session_as(
         state,
         id,
         expect_version,
@@ -171,8 +140,17 @@ where
     result?
 }
 
-/// [`with_session_as`] with the cached session's `Arc` and the field's meta as they are.
-async fn with_cached<R, F>(
+/// Brings field `id`'s session up to date with the store, then runs `op` on it on a blocking
+/// thread. Returns `op`'s result and the version it saw. With `expect_version` (If-Match) a
+/// different current version is a 412.
+///
+/// Heavy work (by `work` and the size of the catch-up) first waits for a turn in the heavy
+/// queue, after the field's lock is taken (503 `overloaded` when none comes in time). `op` gets
+/// the request's [`WorkBudget`] (deadline = the request timeout); it is cancelled when this
+/// future is dropped (the request timed out or the client went away) and at shutdown, so work
+/// that checks it stops and releases the field's lock. Afterwards the session's size goes to
+/// the cache, which evicts what no longer fits.
+pub async fn with_session_as<R, F>(
     state: &AppState,
     id: &str,
     expect_version: Option<i64>,

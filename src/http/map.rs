@@ -158,18 +158,7 @@ pub async fn map_svg(
     request_headers: HeaderMap,
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<Response, ApiError> {
-    let (input, team) = match draw(&state, &id, &request_headers, &query, "svg").await? {
-        Drawn::NotModified(response) => return Ok(response),
-        Drawn::Input(drawn) => *drawn,
-    };
-    let etag = input_etag(&input, team, &query, "svg");
-    let mut response = (
-        [(header::CONTENT_TYPE, "image/svg+xml")],
-        render_svg(&input),
-    )
-        .into_response();
-    set_cache_headers(response.headers_mut(), &etag);
-    Ok(response)
+    map_image(&state, &id, &request_headers, &query, ImageFormat::Svg).await
 }
 
 /// The map of a field as a PNG: the SVG's picture rasterised (twice its size, the longer side
@@ -190,15 +179,52 @@ pub async fn map_png(
     request_headers: HeaderMap,
     ApiQuery(query): ApiQuery<MapQuery>,
 ) -> Result<Response, ApiError> {
-    let (input, team) = match draw(&state, &id, &request_headers, &query, "png").await? {
+    map_image(&state, &id, &request_headers, &query, ImageFormat::Png).await
+}
+
+/// The two pictures of a field: the same drawing, as vectors or rasterised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ImageFormat {
+    Svg,
+    Png,
+}
+
+impl ImageFormat {
+    /// The name in the map's entity tag.
+    fn as_str(self) -> &'static str {
+        match self {
+            Self::Svg => "svg",
+            Self::Png => "png",
+        }
+    }
+}
+
+/// A map response: 304 when `If-None-Match` matches, else the picture in `format` with its
+/// `ETag` and `Cache-Control`.
+async fn map_image(
+    state: &AppState,
+    id: &str,
+    request_headers: &HeaderMap,
+    query: &MapQuery,
+    format: ImageFormat,
+) -> Result<Response, ApiError> {
+    let (input, team) = match draw(state, id, request_headers, query, format.as_str()).await? {
         Drawn::NotModified(response) => return Ok(response),
         Drawn::Input(drawn) => *drawn,
     };
-    let etag = input_etag(&input, team, &query, "png");
-    let max_bytes = state.limits.max_request_bytes;
-    // Rasterising takes tens of milliseconds on large fields: off the async threads.
-    let png =
-        tokio::task::spawn_blocking(move || super::png::svg_to_png(&render_svg(&input), max_bytes))
+    let etag = input_etag(&input, team, query, format.as_str());
+    let mut response = match format {
+        ImageFormat::Svg => (
+            [(header::CONTENT_TYPE, "image/svg+xml")],
+            render_svg(&input),
+        )
+            .into_response(),
+        ImageFormat::Png => {
+            let max_bytes = state.limits.max_request_bytes;
+            // Rasterising takes tens of milliseconds on large fields: off the async threads.
+            let png = tokio::task::spawn_blocking(move || {
+                super::png::svg_to_png(&render_svg(&input), max_bytes)
+            })
             .await
             .map_err(ApiError::internal)?
             .map_err(|e| match e {
@@ -207,7 +233,9 @@ pub async fn map_png(
                 }
                 other => ApiError::internal(other),
             })?;
-    let mut response = PngImage(png).into_response();
+            PngImage(png).into_response()
+        }
+    };
     set_cache_headers(response.headers_mut(), &etag);
     Ok(response)
 }

@@ -166,23 +166,12 @@ pub async fn list_measurements(
     ApiQuery(query): ApiQuery<PageQuery>,
 ) -> Result<Json<MeasurementPage>, ApiError> {
     check_field_id(&id)?;
-    let (limit, after) = page_bounds(
-        query.limit,
-        query.cursor.as_deref(),
-        DEFAULT_PAGE,
-        state.limits.max_page,
-    )?;
-    let mut rows = state
+    let page = page_bounds(&query, DEFAULT_PAGE, state.limits.max_page)?;
+    let rows = state
         .store
-        .measurements(&id, after, limit as i64 + 1)
+        .measurements(&id, page.after, page.fetch())
         .await?;
-    let more = rows.len() > limit;
-    rows.truncate(limit);
-    let next = if more {
-        rows.last().map(|r| r.seq.to_string())
-    } else {
-        None
-    };
+    let (rows, next) = page.split(rows, |r| r.seq);
     let measurements = rows.into_iter().map(stored_to_body).collect();
     Ok(Json(MeasurementPage { measurements, next }))
 }

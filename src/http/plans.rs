@@ -16,6 +16,7 @@ use super::error::{ApiError, Problem};
 use super::extract::{ApiQuery, check_field_id, check_robot_id, page_bounds};
 use super::state::AppState;
 use crate::store::{PlanQuery, PlanStatus};
+use utoipa::{IntoParams, IntoResponses};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -29,6 +30,36 @@ pub(super) fn routes() -> OpenApiRouter<AppState> {
 }
 
 const DEFAULT_PAGE: usize = 100;
+
+/// The path of one of the field's plans, as the spec describes it (the handlers read the plan
+/// id as text, so one that is not a number is a 404 like any unknown plan).
+#[derive(IntoParams)]
+#[into_params(parameter_in = Path)]
+#[allow(dead_code)] // read by the spec only
+struct PlanPath {
+    /// Field id
+    id: String,
+    /// Plan id (`plan_id` of the plan's response)
+    plan_id: i64,
+}
+
+/// The refusals of `done` and `abandon`.
+#[derive(IntoResponses)]
+#[allow(dead_code)] // read by the spec only
+enum EndPlanRefusal {
+    #[response(
+        status = 404,
+        description = "Unknown field, or no such plan on this field",
+        content_type = "application/problem+json"
+    )]
+    NotFound(Problem),
+    #[response(
+        status = 409,
+        description = "The plan is not active (urn:phenoplan:problem:plan-not-active); nothing changed",
+        content_type = "application/problem+json"
+    )]
+    NotActive(Problem),
+}
 
 /// Page through the field's plans (the active ones by default) in id order.
 #[utoipa::path(get, path = "/v1/fields/{id}/plans", tag = "plans",
@@ -45,34 +76,19 @@ pub async fn list_plans(
     ApiQuery(query): ApiQuery<PlansQuery>,
 ) -> Result<Json<PlanPage>, ApiError> {
     check_field_id(&id)?;
-    let (limit, after_id) = page_bounds(
-        query.limit,
-        query.cursor.as_deref(),
-        DEFAULT_PAGE,
-        state.limits.max_page,
-    )?;
+    let page = page_bounds(&query, DEFAULT_PAGE, state.limits.max_page)?;
     if let Some(robot) = &query.robot_id {
         check_robot_id(robot, "/robot_id")?;
     }
-    let mut rows = state
-        .store
-        .plans(
-            &id,
-            PlanQuery {
-                active_only: query.status.unwrap_or_default() == PlanListStatus::Active,
-                robot_id: query.robot_id.clone(),
-                after_id,
-                limit: limit as i64 + 1,
-            },
-        )
-        .await?;
-    let more = rows.len() > limit;
-    rows.truncate(limit);
-    let next = if more {
-        rows.last().map(|p| p.id.to_string())
-    } else {
-        None
+    let active_only = query.status.unwrap_or_default() == PlanListStatus::Active;
+    let query = PlanQuery {
+        active_only,
+        robot_id: query.robot_id.clone(),
+        after_id: page.after,
+        limit: page.fetch(),
     };
+    let rows = state.store.plans(&id, query).await?;
+    let (rows, next) = page.split(rows, |p| p.id);
     let plans = rows
         .iter()
         .map(convert::plan_resource)
@@ -82,9 +98,7 @@ pub async fn list_plans(
 
 /// One plan of the field, with its status now and its pending observations.
 #[utoipa::path(get, path = "/v1/fields/{id}/plans/{plan_id}", tag = "plans",
-    params(("id" = String, Path, description = "Field id"),
-        ("plan_id" = i64, Path, description = "Plan id (`plan_id` of the plan's response)")),
-    security(("bearer" = [])),
+    params(PlanPath), security(("bearer" = [])),
     responses(
         (status = 200, description = "The plan", body = PlanResponse),
         (status = 404, description = "Unknown field, or no such plan on this field", body = Problem, content_type = "application/problem+json"),
@@ -105,14 +119,8 @@ pub async fn get_plan(
 
 /// The robot has finished the plan: it stops conditioning and constraining other plans.
 #[utoipa::path(post, path = "/v1/fields/{id}/plans/{plan_id}/done", tag = "plans",
-    params(("id" = String, Path, description = "Field id"),
-        ("plan_id" = i64, Path, description = "Plan id")),
-    security(("bearer" = [])),
-    responses(
-        (status = 200, description = "The plan, now done", body = PlanResponse),
-        (status = 404, description = "Unknown field, or no such plan on this field", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The plan is not active (urn:phenoplan:problem:plan-not-active); nothing changed", body = Problem, content_type = "application/problem+json"),
-    ))]
+    params(PlanPath), security(("bearer" = [])),
+    responses((status = 200, description = "The plan, now done", body = PlanResponse), EndPlanRefusal))]
 pub async fn finish_plan_done(
     State(state): State<AppState>,
     Path((id, plan_id)): Path<(String, String)>,
@@ -122,14 +130,8 @@ pub async fn finish_plan_done(
 
 /// The robot gives the plan up: it stops conditioning and constraining other plans.
 #[utoipa::path(post, path = "/v1/fields/{id}/plans/{plan_id}/abandon", tag = "plans",
-    params(("id" = String, Path, description = "Field id"),
-        ("plan_id" = i64, Path, description = "Plan id")),
-    security(("bearer" = [])),
-    responses(
-        (status = 200, description = "The plan, now abandoned", body = PlanResponse),
-        (status = 404, description = "Unknown field, or no such plan on this field", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "The plan is not active (urn:phenoplan:problem:plan-not-active); nothing changed", body = Problem, content_type = "application/problem+json"),
-    ))]
+    params(PlanPath), security(("bearer" = [])),
+    responses((status = 200, description = "The plan, now abandoned", body = PlanResponse), EndPlanRefusal))]
 pub async fn abandon_plan(
     State(state): State<AppState>,
     Path((id, plan_id)): Path<(String, String)>,
