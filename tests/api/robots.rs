@@ -18,8 +18,8 @@ use serde_json::{Value, json};
 
 use crate::backend_tests;
 use crate::helpers::{
-    Api, Backend, COLUMNS, ChildServer, RANGES, TestApp, assert_problem, grid_field, plot_id,
-    reading, test_field, test_holdout, truth, with_database,
+    Api, Backend, COLUMNS, RANGES, TestApp, assert_problem, grid_field, plot_id, reading,
+    test_field, test_holdout, truth, with_database,
 };
 
 backend_tests!(
@@ -698,44 +698,9 @@ async fn two_instances_plan_disjointly_postgres() {
 /// reading naming r1's plan is stored and r1's plan ends done.
 #[test]
 fn readme_robot_teams_block_runs() {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md"))
-        .expect("README.md");
-    let section = readme
-        .find("## Robot teams")
-        .expect("a Robot teams section");
-    let start = readme[section..].find("```sh\n").expect("a sh block") + section + 6;
-    let end = readme[start..].find("```").expect("the block ends") + start;
-    let block = &readme[start..end];
-    let dir = tempfile::tempdir().unwrap();
-    let server = ChildServer::spawn(dir.path().join("teams.db").to_str().unwrap(), &[]);
-    let work = dir.path().join("work");
-    std::fs::create_dir(&work).unwrap();
-    std::os::unix::fs::symlink(
-        concat!(env!("CARGO_MANIFEST_DIR"), "/data"),
-        work.join("data"),
-    )
-    .unwrap();
-    let script = format!(
-        "set -euo pipefail\n{}",
-        block.replace("B=http://127.0.0.1:8080", &format!("B={}", server.base))
-    );
-    let out = std::process::Command::new("bash")
-        .arg("-c")
-        .arg(&script)
-        .current_dir(&work)
-        .output()
-        .expect("run the block with bash");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "the block failed ({}):\n{stdout}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let printed: Vec<Value> = serde_json::Deserializer::from_str(&stdout)
-        .into_iter::<Value>()
-        .collect::<Result<_, _>>()
-        .unwrap_or_else(|e| panic!("not a JSON sequence ({e}):\n{stdout}"));
+    let block = crate::walkthrough::readme_sh_block("## Robot teams");
+    let mut run = crate::walkthrough::run_readme_block(&block, "teams.db");
+    let (printed, stdout) = (std::mem::take(&mut run.printed), run.stdout.clone());
     assert_eq!(printed.len(), 4, "{stdout}");
     let (r2, listing, ingest, done) = (&printed[0], &printed[1], &printed[2], &printed[3]);
     assert_eq!(
@@ -769,7 +734,7 @@ fn readme_robot_teams_block_runs() {
         (&json!(1), &json!("done"))
     );
     assert_eq!(done["pending_observations"], json!([]));
-    assert!(server.terminate(), "graceful exit on SIGTERM");
+    assert!(run.server.terminate(), "graceful exit on SIGTERM");
 }
 
 async fn reserved_corridors_refuse_a_pose_inside_them(backend: Backend) {

@@ -60,49 +60,12 @@ fn readme_walkthrough_runs_against_a_fresh_server() {
 /// first elements), members shown as `..` only have to be there.
 #[test]
 fn readme_curl_block_prints_its_sample_outputs() {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md"))
-        .expect("README.md");
-    let section = readme
-        .find("## Walk-through with curl")
-        .expect("README has a walk-through section");
-    let start = readme[section..].find("```sh\n").expect("a sh block") + section + 6;
-    let end = readme[start..].find("```").expect("the block ends") + start;
-    let block = &readme[start..end];
+    let block = readme_sh_block("## Walk-through with curl");
     assert!(block.contains("B=http://127.0.0.1:8080"), "{block}");
-    let samples = sample_outputs(block);
+    let samples = sample_outputs(&block);
     assert_eq!(samples.len(), 3, "measurements, plan, predict: {samples:?}");
-
-    let dir = tempfile::tempdir().unwrap();
-    let server = ChildServer::spawn(dir.path().join("readme.db").to_str().unwrap(), &[]);
-    let work = dir.path().join("work");
-    std::fs::create_dir(&work).unwrap();
-    std::os::unix::fs::symlink(
-        concat!(env!("CARGO_MANIFEST_DIR"), "/data"),
-        work.join("data"),
-    )
-    .unwrap();
-    let script = format!(
-        "set -euo pipefail\n{}",
-        block.replace("B=http://127.0.0.1:8080", &format!("B={}", server.base))
-    );
-    let out = Command::new("bash")
-        .arg("-c")
-        .arg(&script)
-        .current_dir(&work)
-        .output()
-        .expect("run the README block with bash");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "README block failed ({}):\n{stdout}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    // The commands print their JSON bodies one after another.
-    let printed: Vec<Value> = serde_json::Deserializer::from_str(&stdout)
-        .into_iter::<Value>()
-        .collect::<Result<_, _>>()
-        .unwrap_or_else(|e| panic!("the block's output is not a JSON sequence ({e}):\n{stdout}"));
+    let mut run = run_readme_block(&block, "readme.db");
+    let (printed, stdout) = (std::mem::take(&mut run.printed), run.stdout.clone());
     assert_eq!(
         printed.len(),
         4,
@@ -128,9 +91,9 @@ fn readme_curl_block_prints_its_sample_outputs() {
         }
     }
     assert_eq!(printed[3]["measurements"][0]["seq"], 1, "{stdout}");
-    let svg = std::fs::read_to_string(work.join("map.svg")).expect("map.svg saved");
+    let svg = std::fs::read_to_string(run.work.join("map.svg")).expect("map.svg saved");
     assert!(svg.starts_with("<svg"));
-    assert!(server.terminate(), "graceful exit on SIGTERM");
+    assert!(run.server.terminate(), "graceful exit on SIGTERM");
 }
 
 /// The sample outputs of a shell block: each `#    -> ` comment with its continuation lines
@@ -367,5 +330,73 @@ impl PatternParser<'_> {
                 v => Pattern::Exact(v),
             },
         }
+    }
+}
+
+/// The first ```sh block after the README heading `section`.
+pub fn readme_sh_block(section: &str) -> String {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md"))
+        .expect("README.md");
+    let at = readme
+        .find(section)
+        .unwrap_or_else(|| panic!("README has no section {section:?}"));
+    let start = readme[at..].find("```sh\n").expect("a sh block") + at + 6;
+    let end = readme[start..].find("```").expect("the block ends") + start;
+    readme[start..end].to_string()
+}
+
+/// A README block that ran ([`run_readme_block`]).
+pub struct ReadmeRun {
+    /// The JSON bodies it printed, one after another.
+    pub printed: Vec<Value>,
+    /// Its standard output.
+    pub stdout: String,
+    /// The directory it ran in (what it saved is there).
+    pub work: std::path::PathBuf,
+    /// The server it ran against, still running.
+    pub server: ChildServer,
+    _dir: tempfile::TempDir,
+}
+
+/// Runs a README shell block as written (only `B=http://127.0.0.1:8080` replaced by a fresh
+/// server's address: the real binary on SQLite file `database` in a temp dir), from a directory
+/// where `data/` is the repository's.
+pub fn run_readme_block(block: &str, database: &str) -> ReadmeRun {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ChildServer::spawn(dir.path().join(database).to_str().unwrap(), &[]);
+    let work = dir.path().join("work");
+    std::fs::create_dir(&work).unwrap();
+    std::os::unix::fs::symlink(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/data"),
+        work.join("data"),
+    )
+    .unwrap();
+    let script = format!(
+        "set -euo pipefail\n{}",
+        block.replace("B=http://127.0.0.1:8080", &format!("B={}", server.base))
+    );
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg(&script)
+        .current_dir(&work)
+        .output()
+        .expect("run the README block with bash");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "README block failed ({}):\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let printed: Vec<Value> = serde_json::Deserializer::from_str(&stdout)
+        .into_iter::<Value>()
+        .collect::<Result<_, _>>()
+        .unwrap_or_else(|e| panic!("the block's output is not a JSON sequence ({e}):\n{stdout}"));
+    ReadmeRun {
+        printed,
+        stdout,
+        work,
+        server,
+        _dir: dir,
     }
 }
