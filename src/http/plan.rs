@@ -14,7 +14,7 @@
 //! <version>` plans only against that version (412 otherwise). An unfitted field answers 409
 //! `not-fitted`.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use axum::Json;
 use axum::extract::{Path, State};
@@ -71,8 +71,14 @@ pub async fn plan(
     let expect_version = if_match.version()?;
     let request_json = serde_json::to_string(&body).map_err(ApiError::internal)?;
     for attempt in 1..=COMMIT_ATTEMPTS {
-        let (snapshot, version) = session_snapshot(&state, &id, expect_version).await?;
-        let plans = state.store.plan_snapshot(&id).await?;
+        let started = Instant::now();
+        // The session and the other robots' plans are read at once (the stale check at the
+        // commit covers a plan committed in between).
+        let ((snapshot, version), plans) =
+            tokio::try_join!(session_snapshot(&state, &id, expect_version), async {
+                Ok(state.store.plan_snapshot(&id).await?)
+            },)?;
+        let read_ms = ms_since(started);
         let corridors = body.corridors.unwrap_or_default();
         let (team, conditioned_on, reserving) =
             conditioning(&plans, &robot.robot_id, &snapshot, corridors)?;
@@ -81,6 +87,7 @@ pub async fn plan(
         }
         let mut response =
             search(&state, snapshot.session, request.clone(), team, reserving).await?;
+        let search_ms = ms_since(started) - read_ms;
         response.version = version;
         response.robot_id = robot.robot_id.clone();
         state
@@ -104,6 +111,9 @@ pub async fn plan(
         match state.store.commit_plan(&id, new, claim).await {
             Ok(stored) => {
                 let response = convert::plan_resource(&stored)?;
+                let total_ms = ms_since(started);
+                tracing::debug!(field = %id, plan = response.plan_id, read_ms, search_ms,
+                    commit_ms = total_ms - read_ms - search_ms, total_ms, "plan request time split");
                 tracing::info!(field = %id, plan = response.plan_id, robot = %response.robot_id,
                     length = response.length, candidates = response.candidates, complete = response.complete,
                     elapsed_ms = response.elapsed_ms, attempt, "planned");
@@ -358,4 +368,9 @@ pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, Ap
     request.seed = body.seed.unwrap_or(0);
     request.distance = body.distance;
     Ok(request)
+}
+
+/// Milliseconds since `t`.
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
 }

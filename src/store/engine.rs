@@ -17,9 +17,9 @@ use super::fault::FullMark;
 use super::sql::{Dialect, Statements};
 use super::{
     AppendOutcome, DEFAULT_ROBOT, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, NewPlan,
-    PlanClaim, PlanObservationRow, PlanQuery, PlanSnapshot, PlanStatus, Store, StoreError,
-    StoreFuture, StoredField, StoredFit, StoredMeasurement, StoredPlan, check_claim, check_lml,
-    check_paging, field_not_found, generate_id, plan_not_found, split_outcome, validate_batch,
+    PlanClaim, PlanQuery, PlanSnapshot, PlanStatus, Store, StoreError, StoreFuture, StoredField,
+    StoredFit, StoredMeasurement, StoredPlan, check_claim, check_lml, check_paging,
+    field_not_found, generate_id, plan_not_found, split_outcome, validate_batch,
     validate_new_field,
 };
 
@@ -434,20 +434,10 @@ where
         row: &DB::Row,
     ) -> Result<StoredPlan, StoreError> {
         let mut plan = Self::plan_from_row(row)?;
-        let rows = sqlx::query(self.sql.plan_observations.as_str())
+        plan.observations = sqlx::query_as(self.sql.plan_observations.as_str())
             .bind(plan.id)
             .fetch_all(&mut *conn)
             .await?;
-        plan.observations = rows
-            .iter()
-            .map(|r| {
-                Ok(PlanObservationRow {
-                    plot_id: r.try_get("plot_id")?,
-                    kind: Self::kind_of(r.try_get("kind")?)?,
-                    measured_seq: r.try_get("measured_seq")?,
-                })
-            })
-            .collect::<Result<_, StoreError>>()?;
         Ok(plan)
     }
 
@@ -619,12 +609,7 @@ where
     }
 
     // Rows decode through `sqlx::FromRow` (derived on the row types in `super`, whose column
-    // names are the ones both migrations create); plans parse two columns, so by hand.
-
-    fn kind_of(kind: &str) -> Result<super::MeasurementKind, StoreError> {
-        kind.parse()
-            .map_err(|e| StoreError::Database(sqlx::Error::Decode(Box::new(e))))
-    }
+    // names are the ones both migrations create); plan rows parse two columns, so by hand.
 
     fn plan_from_row(r: &DB::Row) -> Result<StoredPlan, StoreError> {
         Ok(StoredPlan {

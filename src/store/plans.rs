@@ -68,11 +68,12 @@ impl PlanStatus {
 }
 
 /// One observation a plan asks for (in path order), and the reading that measured it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, sqlx::FromRow)]
 pub struct PlanObservationRow {
     /// The plot to measure.
     pub plot_id: String,
     /// How.
+    #[sqlx(try_from = "String")]
     pub kind: MeasurementKind,
     /// `seq` of the first reading that measured it; `None` while it is pending.
     pub measured_seq: Option<i64>,
