@@ -23,10 +23,12 @@ pub enum ExperimentChoice {
     Slack,
     /// All three experiments; settings they share are simulated once
     All,
+    /// Robot teams in simulated time (`--robots`, `--coordination`; see `sim::robots`)
+    Robots,
 }
 
 impl ExperimentChoice {
-    /// The experiments this choice runs, in report order.
+    /// The paper's experiments this choice runs, in report order (none for `robots`).
     pub fn experiments(self) -> Vec<Experiment> {
         match self {
             Self::Strategies => vec![Experiment::Strategies],
@@ -37,6 +39,8 @@ impl ExperimentChoice {
                 Experiment::NoiseRatio,
                 Experiment::Slack,
             ],
+            // Not one of the paper's experiments: `run_simulate` runs it (`sim::robots`).
+            Self::Robots => Vec::new(),
         }
     }
 }

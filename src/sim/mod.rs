@@ -11,6 +11,8 @@ pub mod demo;
 pub mod experiments;
 pub mod output;
 pub mod protocol;
+pub mod robots;
+pub mod robots_output;
 pub mod runner;
 pub mod svg;
 
@@ -185,6 +187,12 @@ pub struct SimulateArgs {
     /// Do not draw the progress bar
     #[arg(long)]
     pub no_progress: bool,
+    /// Robot counts of `--experiment robots`, comma-separated
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
+    pub robots: Vec<usize>,
+    /// Planning of `--experiment robots`: team (coordinated), none (each as if alone) or both
+    #[arg(long, value_enum, default_value_t = robots::CoordinationChoice::Both)]
+    pub coordination: robots::CoordinationChoice,
 }
 
 impl SimulateArgs {
@@ -270,6 +278,8 @@ pub struct SimulateReport {
     pub elapsed: Duration,
     /// Number of plots of the ground-truth field.
     pub plots: usize,
+    /// The files written into `--out`, comma-separated.
+    pub files: &'static str,
 }
 
 fn write_file(path: &Path, contents: &str) -> Result<(), SimError> {
@@ -297,6 +307,9 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
     let threads = args.threads.unwrap_or_else(|| {
         std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
     });
+    if args.experiment == ExperimentChoice::Robots {
+        return run_robots(args, &field, threads);
+    }
     let plan = RunPlan {
         experiments: args.experiment.experiments(),
         sims: args.sims,
@@ -336,6 +349,54 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
         summary,
         elapsed,
         plots: field.plot_count(),
+        files: "curves.csv,summary.csv,curves.svg",
+    })
+}
+
+/// `--experiment robots`: runs the teams, writes robots.csv, robots_summary.csv and robots.svg.
+fn run_robots(
+    args: &SimulateArgs,
+    field: &SimField,
+    threads: usize,
+) -> Result<SimulateReport, SimError> {
+    let opts = robots::RobotsOptions {
+        protocol: args.protocol(),
+        mobile_std: args.mobile_std,
+        slack: 0,
+        robots: args.robots.clone(),
+        modes: args.coordination.modes(),
+    };
+    let started = Instant::now();
+    let runs = robots::run(
+        field,
+        &opts,
+        args.sims,
+        args.seed,
+        threads,
+        !args.no_progress,
+    )?;
+    let elapsed = started.elapsed();
+    let summary = robots_output::summarize(&runs, args.distance);
+    create_dir(&args.out)?;
+    write_file(
+        &args.out.join("robots.csv"),
+        &robots_output::robots_csv(&runs),
+    )?;
+    write_file(
+        &args.out.join("robots_summary.csv"),
+        &robots_output::summary_csv(&summary),
+    )?;
+    write_file(
+        &args.out.join("robots.svg"),
+        &robots_output::render_svg(&runs, args.distance, &args.target),
+    )?;
+    Ok(SimulateReport {
+        experiments: Vec::new(),
+        summary: Vec::new(),
+        table: robots_output::format_table(&summary),
+        elapsed,
+        plots: field.plot_count(),
+        files: "robots.csv,robots_summary.csv,robots.svg",
     })
 }
 

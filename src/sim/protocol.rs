@@ -24,7 +24,7 @@ use super::runner::labelled_seed;
 use crate::field::{Cell, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
 use crate::gp::FitOptions;
-use crate::plan::{Criterion, PlanRequest, Planner, Strategy};
+use crate::plan::{Criterion, Plan, PlanRequest, Planner, Strategy};
 use crate::session::{FieldConfig, FieldSession, GpConfig, PlotSpec};
 
 /// What one setting simulates (one curve per simulation).
@@ -181,7 +181,13 @@ impl SimField {
 }
 
 /// A reading of `plot`: truth + N(0, std^2), clipped at 0 (the original code's sensor model).
-fn draw(truth: f64, std: f64, rng: &mut ChaCha8Rng, plot: usize, kind: MeasurementKind) -> Reading {
+pub(crate) fn draw(
+    truth: f64,
+    std: f64,
+    rng: &mut ChaCha8Rng,
+    plot: usize,
+    kind: MeasurementKind,
+) -> Reading {
     let noise = Normal::new(0.0, std).map_or(0.0, |n| n.sample(rng));
     Reading {
         plot,
@@ -191,15 +197,40 @@ fn draw(truth: f64, std: f64, rng: &mut ChaCha8Rng, plot: usize, kind: Measureme
     }
 }
 
-/// The state every setting of one simulation starts from.
-struct SharedStart {
-    holdout: Vec<bool>,
-    test: Vec<usize>,
+/// The state every setting of one simulation starts from (and every robot team of the robots
+/// experiment, [`super::robots`]): the test set, the fitted hyperparameters and the pilots.
+pub(crate) struct SharedStart {
+    /// Per plot: in the test set.
+    pub(crate) holdout: Vec<bool>,
+    /// The test plots, ascending.
+    pub(crate) test: Vec<usize>,
     gp: GpConfig,
     pilots: Vec<Reading>,
 }
 
-fn shared_start(
+impl SharedStart {
+    /// A session on this start: every plot, the test set held out, the fitted GP fixed, the
+    /// pilots applied, readings modelled with sigma_s and `mobile_std`.
+    pub(crate) fn session(
+        &self,
+        field: &SimField,
+        opts: &ProtocolOptions,
+        mobile_std: f64,
+    ) -> Result<FieldSession, SimError> {
+        let noise = NoiseModel {
+            static_std: opts.static_std,
+            mobile_std,
+        };
+        let config = field.config(&self.holdout, noise, Some(self.gp.clone()), opts.fusion);
+        let mut session = FieldSession::new(config)?;
+        session.apply_readings(&self.pilots)?;
+        Ok(session)
+    }
+}
+
+/// The shared start of simulation `seed`: a random test set, hyperparameters fitted on a share
+/// of the other plots (then fixed, those readings forgotten), random static pilots.
+pub(crate) fn shared_start(
     field: &SimField,
     opts: &ProtocolOptions,
     seed: u64,
@@ -280,7 +311,11 @@ fn shared_start(
 }
 
 /// Mean absolute error of the posterior mean on the test plots.
-fn test_mae(session: &FieldSession, test: &[usize], truth: &[f64]) -> Result<f64, SimError> {
+pub(crate) fn test_mae(
+    session: &FieldSession,
+    test: &[usize],
+    truth: &[f64],
+) -> Result<f64, SimError> {
     let predictions = session.predict(test, &WorkBudget::unlimited())?;
     let total: f64 = predictions
         .iter()
@@ -311,6 +346,26 @@ pub fn simulate(
     Ok(curves)
 }
 
+/// Step index (into `plan.path`) at which each of the plan's observations is taken: the next
+/// entry into the observed plot's cell after the previous observation.
+pub(crate) fn observation_steps(field: &SimField, plan: &Plan) -> Result<Vec<usize>, SimError> {
+    let mut steps = Vec::with_capacity(plan.observations.len());
+    let mut at = 1usize;
+    for obs in &plan.observations {
+        let cell = field.cells[obs.plot];
+        let found = (at..plan.path.len()).find(|&k| plan.path[k] == cell);
+        let Some(k) = found else {
+            return Err(SimError::Invalid(format!(
+                "plan observation of plot {} is not on its path after step {at}",
+                obs.plot
+            )));
+        };
+        steps.push(k);
+        at = k;
+    }
+    Ok(steps)
+}
+
 fn run_setting(
     field: &SimField,
     start: &SharedStart,
@@ -320,13 +375,7 @@ fn run_setting(
 ) -> Result<Vec<CurvePoint>, SimError> {
     let truth = field.truth.truth();
     let key = setting.key();
-    let noise = NoiseModel {
-        static_std: opts.static_std,
-        mobile_std: setting.mobile_std,
-    };
-    let config = field.config(&start.holdout, noise, Some(start.gp.clone()), opts.fusion);
-    let mut session = FieldSession::new(config)?;
-    session.apply_readings(&start.pilots)?;
+    let mut session = start.session(field, opts, setting.mobile_std)?;
     let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, &key, &[]));
     let every = opts.record_every.max(1);
     let mut curve = vec![CurvePoint {
@@ -370,22 +419,7 @@ fn run_setting(
         if plan.path.len() < 2 {
             break;
         }
-        // Step index (into plan.path) at which each observation is taken: the next entry into
-        // the observed plot's cell after the previous observation.
-        let mut steps = Vec::with_capacity(plan.observations.len());
-        let mut at = 1usize;
-        for obs in &plan.observations {
-            let cell = field.cells[obs.plot];
-            let found = (at..plan.path.len()).find(|&k| plan.path[k] == cell);
-            let Some(k) = found else {
-                return Err(SimError::Invalid(format!(
-                    "plan observation of plot {} is not on its path after step {at}",
-                    obs.plot
-                )));
-            };
-            steps.push(k);
-            at = k;
-        }
+        let steps = observation_steps(field, &plan)?;
         let mut pending = Vec::new();
         let mut next_obs = 0usize;
         for k in 1..plan.path.len() {

@@ -28,7 +28,7 @@ const DASHES: [&str; 6] = ["none", "9 4", "2 3", "12 3 3 3", "5 5", "1 6"];
 const MARKERS: usize = 6;
 
 /// The target's unit, for the MAE axis (the embedded sorghum data measure plant height in cm).
-fn unit_of(target: &str) -> String {
+pub(super) fn unit_of(target: &str) -> String {
     match target {
         "plant_height" => "cm".into(),
         other => format!("units of {}", escape(other)),
@@ -357,7 +357,7 @@ fn end_values(s: &mut String, exp: &ExperimentOutput, x: f64, y: f64) {
 }
 
 /// A 1-2-5 step giving at most about `target` intervals over [0, span].
-fn nice_step(span: f64, target: usize) -> f64 {
+pub(super) fn nice_step(span: f64, target: usize) -> f64 {
     let raw = span / target.max(1) as f64;
     let mag = 10f64.powf(raw.log10().floor());
     for m in [1.0, 2.0, 5.0, 10.0] {
@@ -368,7 +368,7 @@ fn nice_step(span: f64, target: usize) -> f64 {
     10.0 * mag
 }
 
-fn tick_label(v: f64, step: f64) -> String {
+pub(super) fn tick_label(v: f64, step: f64) -> String {
     let decimals = if step >= 1.0 {
         0
     } else {
@@ -377,7 +377,7 @@ fn tick_label(v: f64, step: f64) -> String {
     format!("{v:.decimals$}")
 }
 
-fn escape(s: &str) -> String {
+pub(super) fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
