@@ -820,8 +820,8 @@ mod tests {
             let plan = r
                 .plans
                 .iter()
-                .filter(|p| p.robot == a.robot && p.time < a.time)
-                .last()
+                .rev()
+                .find(|p| p.robot == a.robot && p.time < a.time)
                 .expect("a plan");
             let cell = plan.path[(a.time - plan.time).min(plan.path.len() - 1)];
             assert_eq!(field.cells[a.plot], cell, "{a:?}");

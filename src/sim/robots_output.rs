@@ -389,6 +389,9 @@ const COLOURS: [&str; 6] = [
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b",
 ];
 
+/// One line of the figure: mode, robot count, (x, mean MAE) points.
+type Series = (Coordination, usize, Vec<(usize, f64)>);
+
 /// `robots.svg`: mean MAE against time (top) and against total distance (bottom), one colour
 /// per robot count, solid coordinated, dashed `none`, the 1-robot MAE at T as a grey line.
 pub fn render_svg(runs: &[TeamRun], horizon: usize, target: &str) -> String {
@@ -401,7 +404,7 @@ pub fn render_svg(runs: &[TeamRun], horizon: usize, target: &str) -> String {
     let mut counts: Vec<usize> = groups.iter().map(|g| g.1).collect();
     counts.sort_unstable();
     counts.dedup();
-    let series = |time: bool| -> Vec<(Coordination, usize, Vec<(usize, f64)>)> {
+    let series = |time: bool| -> Vec<Series> {
         groups
             .iter()
             .map(|&(mode, k)| {
@@ -466,7 +469,7 @@ pub fn render_svg(runs: &[TeamRun], horizon: usize, target: &str) -> String {
 #[allow(clippy::too_many_arguments)]
 fn panel(
     s: &mut String,
-    series: &[(Coordination, usize, Vec<(usize, f64)>)],
+    series: &[Series],
     counts: &[usize],
     reference: Option<f64>,
     y0: f64,
@@ -554,12 +557,12 @@ fn panel(
         y0 + TOP + plot_h / 2.0,
         escape(unit)
     );
-    if let Some(v) = start_value {
+    if let Some(v) = start_value.filter(|&v| v > y_hi) {
         let _ = writeln!(
             s,
-            r##"<text x="{:.1}" y="{:.1}" font-size="12" fill="#555">at 0 (pilots only): {v:.2}, above the axis</text>"##,
-            LEFT + 8.0,
-            y0 + TOP + 16.0
+            r##"<text x="{:.1}" y="{:.1}" font-size="12" fill="#555" text-anchor="end">at 0 (pilots only): {v:.2}, above the axis</text>"##,
+            LEFT + plot_w,
+            y0 + TOP - 6.0
         );
     }
     let clip = format!("clip{}", y0.round() as i64);
