@@ -581,6 +581,11 @@ pub fn run(
             "--robots takes robot counts of at least 1".into(),
         ));
     }
+    if (1..opts.robots.len()).any(|i| opts.robots[..i].contains(&opts.robots[i])) {
+        return Err(SimError::Invalid(
+            "--robots names a robot count twice".into(),
+        ));
+    }
     let bar = if progress {
         progress_bar(sims as u64, "simulating robot teams")
     } else {
@@ -653,6 +658,10 @@ mod tests {
         assert!(four.iter().all(|p| p.heading == Heading::S));
         assert_eq!(headland_starts(&layout, 1).expect("one")[0].cell, (0, 0));
         assert!(headland_starts(&layout, 11).is_err());
+        for bad in [vec![], vec![0], vec![2, 1, 2]] {
+            let opts = options(10, &bad, &[Coordination::Team]);
+            assert!(run(&field, &opts, 1, 0, 1, false).is_err(), "{bad:?}");
+        }
     }
 
     #[test]
