@@ -23,7 +23,7 @@ pub enum ExperimentChoice {
     Slack,
     /// All three experiments; settings they share are simulated once
     All,
-    /// Robot teams in simulated time (`--robots`, `--coordination`; see `sim::robots`)
+    /// Robot teams in simulated time, coordinated or not (`--robots`, `--coordination`)
     Robots,
 }
 

@@ -133,7 +133,7 @@ pub struct SimulateArgs {
     /// Simulations per setting
     #[arg(long, default_value_t = 20)]
     pub sims: usize,
-    /// Distance budget per simulation (cells)
+    /// Distance budget per simulation (cells; `robots`: simulated time steps)
     #[arg(long, default_value_t = 250)]
     pub distance: usize,
     /// sigma_s of static readings
@@ -157,7 +157,8 @@ pub struct SimulateArgs {
     /// Worker threads [default: available cores]
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Output directory (curves.csv, summary.csv, curves.svg)
+    /// Output directory (curves.csv, summary.csv, curves.svg; `robots`: robots.csv,
+    /// robots_summary.csv, robots.svg)
     #[arg(long, default_value = "sim-out")]
     pub out: PathBuf,
     /// Static plots per batch
@@ -175,7 +176,8 @@ pub struct SimulateArgs {
     /// Restarts of the hyperparameter fit
     #[arg(long, default_value_t = 3)]
     pub fit_restarts: usize,
-    /// Record the MAE every N cells of travel
+    /// Record the MAE every N cells of travel (`robots`: every N time steps and N cells of
+    /// the robots' total distance)
     #[arg(long, default_value_t = 10)]
     pub record_every: usize,
     /// Candidate paths per plan before the planner answers with the best so far
