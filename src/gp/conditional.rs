@@ -148,6 +148,41 @@ impl<'a> ConditionalCovariance<'a> {
         ) - ui.iter().zip(uj).map(|(x, y)| x * y).sum::<f64>()
     }
 
+    /// The whole m x m matrix Sigma (every [`ConditionalCovariance::entry`] at once, as one
+    /// matrix product): O(m^2 (n + t)). Checks `budget` before the product.
+    pub fn matrix_within(&self, budget: &WorkBudget) -> Result<Mat<f64>, GpError> {
+        budget.check()?;
+        let (m, d) = (self.m, self.gp.dim());
+        let q = self.gp.len() + self.conditioned();
+        let mut sigma = if d > 0 && m > 0 {
+            self.gp.kernel.matrix_scaled(&self.embedded, &self.embedded)
+        } else {
+            Mat::from_fn(m, m, |_, _| self.gp.kernel.prior_variance())
+        };
+        if q > 0 && m > 0 {
+            let u = Mat::from_fn(m, q, |i, k| self.u[i * self.stride + k]);
+            faer::linalg::matmul::matmul(
+                sigma.as_mut(),
+                faer::Accum::Add,
+                u.as_ref(),
+                u.transpose(),
+                -1.0,
+                faer::Par::Seq,
+            );
+        }
+        // Exact symmetry and the diagonal this type reports.
+        for i in 0..m {
+            for j in 0..i {
+                let v = 0.5 * (sigma[(i, j)] + sigma[(j, i)]);
+                sigma[(i, j)] = v;
+                sigma[(j, i)] = v;
+            }
+            sigma[(i, i)] = self.variances[i];
+        }
+        super::check_finite_mat("conditional covariance", sigma.as_ref())?;
+        Ok(sigma)
+    }
+
     fn u_row(&self, i: usize, q: usize) -> &[f64] {
         &self.u[i * self.stride..i * self.stride + q]
     }

@@ -8,6 +8,7 @@
 //! Inputs are faer matrices with one ROW per point. Invariant: no NaN or infinity ever leaves
 //! this module; non-finite inputs are rejected with [`GpError::NonFinite`].
 
+mod acquire;
 mod cholesky;
 mod conditional;
 mod entropy;
@@ -26,6 +27,8 @@ pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};
 pub use exact::ExactGp;
 pub use fit::{FitOptions, FitResult, fit_hyperparameters, fit_hyperparameters_within};
 
+pub(crate) use acquire::select_dense_within;
+pub use acquire::{DENSE_SELECTION_MAX_POINTS, DenseObjective};
 pub use conditional::ConditionalCovariance;
 pub use kernel::{Kernel, Matern32};
 pub use lml::LmlGradient;
