@@ -1,17 +1,26 @@
 //! Greedy static selection of the batch A* (Krause et al.; DESIGN.md 5.1).
 //!
 //! p times, among the non-holdout plots without a static reading and not yet chosen, take the
-//! one with the largest posterior variance of f given D and the plots chosen so far (each chosen
-//! plot conditioned on as a static observation with sigma_s^2 + nugget). For one Gaussian
-//! observation the conditional entropy is monotone in that variance, so this is the paper's
-//! argmax H(a | A_{i-1}, D). Ties go to the lowest plot index. The variances are evaluated
-//! lazily (`gp::select_max_variance_within`: local upper bounds, exact variances only where a
-//! bound beats the best so far), with the same picks as evaluating every plot. Owns nothing else.
+//! plot that is best for the request's [`Selection`], each chosen plot conditioned on as a static
+//! observation with sigma_s^2 + nugget before the next pick. Ties go to the lowest plot index.
+//!
+//! - `max_variance` (the paper's): the largest posterior variance of f given D and the plots
+//!   chosen so far. For one Gaussian observation the conditional entropy is monotone in that
+//!   variance, so this is argmax H(a | A_{i-1}, D). Evaluated lazily
+//!   (`gp::select_max_variance_within`: local upper bounds, exact variances only where a bound
+//!   beats the best so far), with the same picks as evaluating every plot.
+//! - `mutual_information` and `variance_reduction`: objectives over the whole field (every plot,
+//!   holdout plots included exactly like any other unmeasured plot), evaluated on its dense
+//!   posterior covariance by `gp::select_dense_within`.
+//!
+//! Owns only which plots are eligible; the objectives' algebra is `gp`'s.
 
 use faer::Mat;
 
-use super::{PlanError, PlanModel};
-use crate::gp::select_max_variance_within;
+use super::{PlanError, PlanModel, Selection};
+use crate::gp::{
+    DENSE_SELECTION_MAX_POINTS, DenseObjective, select_dense_within, select_max_variance_within,
+};
 use crate::work::WorkBudget;
 
 const PHASE: &str = "selecting the static plots";
@@ -28,6 +37,16 @@ pub fn select_static_plots_within(
     p: usize,
     budget: &WorkBudget,
 ) -> Result<Vec<usize>, PlanError> {
+    select_static_plots_by(model, p, Selection::MaxVariance, budget)
+}
+
+/// The greedy static set of `selection`, in selection order, checking `budget`.
+pub fn select_static_plots_by(
+    model: &PlanModel<'_>,
+    p: usize,
+    selection: Selection,
+    budget: &WorkBudget,
+) -> Result<Vec<usize>, PlanError> {
     let eligible: Vec<usize> = (0..model.holdout.len())
         .filter(|&i| !model.holdout[i] && !model.has_static[i])
         .collect();
@@ -41,11 +60,42 @@ pub fn select_static_plots_within(
         return Ok(Vec::new());
     }
     let features = model.plot_features;
-    let candidates = Mat::from_fn(eligible.len(), features.ncols(), |i, j| {
-        features[(eligible[i], j)]
-    });
-    let chosen_local =
-        select_max_variance_within(model.gp, candidates.as_ref(), p, model.static_var, budget)
-            .map_err(|e| PlanError::from_gp(e, PHASE))?;
-    Ok(chosen_local.into_iter().map(|j| eligible[j]).collect())
+    let gp_err = |e| PlanError::from_gp(e, PHASE);
+    let objective = match selection {
+        Selection::MaxVariance => {
+            let candidates = Mat::from_fn(eligible.len(), features.ncols(), |i, j| {
+                features[(eligible[i], j)]
+            });
+            let chosen_local = select_max_variance_within(
+                model.gp,
+                candidates.as_ref(),
+                p,
+                model.static_var,
+                budget,
+            )
+            .map_err(gp_err)?;
+            return Ok(chosen_local.into_iter().map(|j| eligible[j]).collect());
+        }
+        Selection::MutualInformation => DenseObjective::MutualInformation,
+        Selection::VarianceReduction => DenseObjective::VarianceReduction,
+    };
+    if features.nrows() > DENSE_SELECTION_MAX_POINTS {
+        return Err(PlanError::InvalidRequest {
+            reason: format!(
+                "selection {} takes fields of at most {DENSE_SELECTION_MAX_POINTS} plots, this one has {}; use max_variance",
+                selection.name(),
+                features.nrows()
+            ),
+        });
+    }
+    select_dense_within(
+        model.gp,
+        features,
+        &eligible,
+        p,
+        model.static_var,
+        objective,
+        budget,
+    )
+    .map_err(gp_err)
 }

@@ -39,7 +39,7 @@ use crate::fusion::MeasurementKind;
 use crate::gp::{ExactGp, GpError};
 use crate::work::{Interrupted, WorkBudget};
 
-pub use greedy::{select_static_plots, select_static_plots_within};
+pub use greedy::{select_static_plots, select_static_plots_by, select_static_plots_within};
 pub use score::{observations_along, score_observations, score_observations_within};
 
 /// Which plan to make (DESIGN.md 5.9).
@@ -89,6 +89,53 @@ pub enum Criterion {
     Entropy,
     /// I(f; P_m | A*, D) = 1/2 logdet(I + Sigma_PP / sigma^2): does not reward noise.
     MutualInformation,
+    /// sum over the region's plots r of Var(f_r | A*, D) - Var(f_r | P_m, A*, D): how much the
+    /// mobile readings lower the summed posterior variance of the plots the plan can reach.
+    /// Not submodular in general, so the exact search's edge bound is a heuristic for it and
+    /// such a plan never claims `complete`.
+    VarianceReduction,
+}
+
+/// How the static set A* is chosen (greedy, p picks, each conditioned on as a static reading
+/// before the next). Every objective may use every plot of the field; a holdout plot counts
+/// like any other unmeasured plot, and only plots neither holdout nor already read static are
+/// picked.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Selection {
+    /// The plot of largest posterior variance, argmax H(a | A, D) (the paper's; lazy).
+    #[default]
+    MaxVariance,
+    /// The plot that most raises I(Z_A; Z_rest), the mutual information between the readings
+    /// of the chosen plots and those of every other plot of the field (Krause, Singh and
+    /// Guestrin 2008): high variance given A, low variance given the rest, so it avoids the
+    /// field's edges. Fields of at most [`crate::gp::DENSE_SELECTION_MAX_POINTS`] plots.
+    MutualInformation,
+    /// The plot whose reading most lowers the summed posterior variance of f over every plot of
+    /// the field. Fields of at most [`crate::gp::DENSE_SELECTION_MAX_POINTS`] plots.
+    VarianceReduction,
+}
+
+impl Criterion {
+    /// The name the API and the simulator spell it with.
+    pub fn name(self) -> &'static str {
+        match self {
+            Criterion::Entropy => "entropy",
+            Criterion::MutualInformation => "mutual_information",
+            Criterion::VarianceReduction => "variance_reduction",
+        }
+    }
+}
+
+impl Selection {
+    /// The name the API and the simulator spell it with.
+    pub fn name(self) -> &'static str {
+        match self {
+            Selection::MaxVariance => "max_variance",
+            Selection::MutualInformation => "mutual_information",
+            Selection::VarianceReduction => "variance_reduction",
+        }
+    }
 }
 
 /// Which search answers a max-entropy request (DESIGN.md 5.6-5.8).
@@ -120,6 +167,8 @@ pub struct PlanRequest {
     pub strategy: Strategy,
     /// How a path is scored.
     pub criterion: Criterion,
+    /// How the static set is chosen.
+    pub selection: Selection,
     /// Which search answers a max-entropy request.
     pub planner: Planner,
     /// At most this many complete candidate paths are examined.
@@ -141,6 +190,7 @@ impl PlanRequest {
             slack,
             strategy: Strategy::MaxEntropy,
             criterion: Criterion::Entropy,
+            selection: Selection::MaxVariance,
             planner: Planner::Auto,
             max_candidates: DEFAULT_MAX_CANDIDATES,
             time_limit: DEFAULT_TIME_LIMIT,
@@ -451,6 +501,15 @@ pub fn plan_next_within(
         Strategy::NaiveMobile => strategies::naive(&cx, MeasurementKind::Mobile)?,
     };
     plan.elapsed = started.elapsed();
+    // The exact search's bound is proven for entropy and mutual information (submodular), not
+    // for variance reduction: a searched plan is the best found, never a proven optimum (the
+    // plain enumeration scores every candidate and needs no bound).
+    if req.criterion == Criterion::VarianceReduction
+        && req.strategy == Strategy::MaxEntropy
+        && req.planner != Planner::Enumerate
+    {
+        plan.complete = false;
+    }
     if !plan.score.is_finite() {
         return Err(PlanError::Internal("non-finite plan score".into()));
     }

@@ -5,8 +5,14 @@
 //! e_t carry sigma^2 = sigma_m^2 + nugget (repeats are separate observations), so
 //!   entropy:            H(P_m | A*, D) = k/2 ln(2 pi e) + 1/2 logdet(Sigma_PP + sigma^2 I)
 //!   mutual information: I(f; P_m | A*, D) = H(P_m | A*, D) - H(P_m | f) = 1/2 logdet(I + Sigma_PP / sigma^2)
-//! Both are sums over observations of a term in the new Cholesky pivot d_t^2 (chain rule):
-//! 1/2 (ln 2 pi e + ln d_t^2), resp. 1/2 (ln d_t^2 - ln sigma^2). Owns no search.
+//!   variance reduction: VR(P_m) = sum_{v in field} Var(f_v | A*, D) - Var(f_v | P_m, A*, D)
+//! Entropy and MI are sums over observations of a term in the new Cholesky pivot d_t^2 (chain
+//! rule): 1/2 (ln 2 pi e + ln d_t^2), resp. 1/2 (ln d_t^2 - ln sigma^2). VR is a sum too: with
+//! g_t(v) = (Sigma(v, o_t) - sum_{s<t} L_ts g_s(v)) / L_tt (L the factor of the observations),
+//! observation t lowers the field's summed variance by sum_v g_t(v)^2. For VR the scorer holds
+//! Sigma over every plot of the field (holdout plots included, dense, so fields of at most
+//! `gp::DENSE_SELECTION_MAX_POINTS` plots) and the g_t of the path's prefix (O(N t) per
+//! observation on N plots). Owns no search.
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
@@ -16,7 +22,9 @@ use faer::Mat;
 use super::{Criterion, PathObservation, PlanError, PlanModel, checkpoint};
 use crate::field::{Cell, Field};
 use crate::fusion::MeasurementKind;
-use crate::gp::{ConditionalCovariance, IncrementalCholesky, gaussian_entropy};
+use crate::gp::{
+    ConditionalCovariance, DENSE_SELECTION_MAX_POINTS, IncrementalCholesky, gaussian_entropy,
+};
 use crate::work::WorkBudget;
 
 /// ln(2 pi e).
@@ -65,6 +73,12 @@ pub(crate) struct Scorer<'g> {
     /// sigma^2 of one mobile observation (sigma_m^2 + nugget + the GP's jitter).
     pub noise: f64,
     pub criterion: Criterion,
+    /// Variance reduction: Sigma over every plot of the field (given D and A*), and g_t over
+    /// the field (N entries each) of the observations in `vr_ids`, the longest prefix of the
+    /// last observation list pushed onto.
+    field_sigma: Option<Mat<f64>>,
+    vr_rows: Vec<f64>,
+    vr_ids: Vec<u32>,
 }
 
 impl<'g> Scorer<'g> {
@@ -102,6 +116,26 @@ impl<'g> Scorer<'g> {
         checkpoint(budget, PHASE)?;
         cov.condition_on_points_within(rows(statics).as_ref(), model.static_var, budget)
             .map_err(gp_err)?;
+        let field_sigma = if criterion == Criterion::VarianceReduction {
+            let n = feats.nrows();
+            if n > DENSE_SELECTION_MAX_POINTS {
+                return Err(PlanError::InvalidRequest {
+                    reason: format!(
+                        "criterion variance_reduction takes fields of at most {DENSE_SELECTION_MAX_POINTS} plots, this one has {n}; use entropy or mutual_information"
+                    ),
+                });
+            }
+            let mut field =
+                ConditionalCovariance::new_within(model.gp, feats, statics.len(), budget)
+                    .map_err(gp_err)?;
+            checkpoint(budget, PHASE)?;
+            field
+                .condition_on_points_within(rows(statics).as_ref(), model.static_var, budget)
+                .map_err(gp_err)?;
+            Some(field.matrix_within(budget).map_err(gp_err)?)
+        } else {
+            None
+        };
         let m = plots.len();
         let cache = if m <= DENSE_CACHE_LIMIT {
             Cache::Dense(vec![f64::NAN; m * m])
@@ -114,6 +148,9 @@ impl<'g> Scorer<'g> {
             cov,
             cache,
             criterion,
+            field_sigma,
+            vr_rows: Vec::new(),
+            vr_ids: Vec::new(),
         })
     }
 
@@ -154,13 +191,46 @@ impl<'g> Scorer<'g> {
         v
     }
 
-    /// Score term of one observation whose Cholesky pivot squared is exp(`ln_pivot2`).
-    #[inline]
-    pub fn gain(&self, ln_pivot2: f64) -> f64 {
-        match self.criterion {
-            Criterion::Entropy => 0.5 * (LN_2PI_E + ln_pivot2),
-            Criterion::MutualInformation => 0.5 * (ln_pivot2 - self.noise.ln()),
+    /// Variance reduction of the last observation of `obs` (factor `chol`) over the field:
+    /// brings the stored g rows up to `obs` (recomputing from the first observation that
+    /// differs from the stored prefix) and returns sum_v g_t(v)^2.
+    fn vr_gain(&mut self, chol: &IncrementalCholesky, obs: &[u32]) -> Result<f64, PlanError> {
+        let Some(sigma) = self.field_sigma.as_ref() else {
+            return Err(PlanError::Internal(
+                "variance reduction without the field's covariance".into(),
+            ));
+        };
+        let m = sigma.nrows();
+        let t = obs.len() - 1;
+        let common = self
+            .vr_ids
+            .iter()
+            .zip(&obs[..t])
+            .take_while(|(a, b)| a == b)
+            .count();
+        self.vr_ids.truncate(common);
+        self.vr_rows.truncate(common * m);
+        let mut last = 0.0;
+        for (k, &o) in obs.iter().enumerate().skip(common) {
+            let row = chol.row(k);
+            let col = sigma.col(self.plots[o as usize]);
+            let mut sumsq = 0.0;
+            for r in 0..m {
+                let mut v = col[r];
+                for (s, l) in row[..k].iter().enumerate() {
+                    v -= l * self.vr_rows[s * m + r];
+                }
+                v /= row[k];
+                sumsq += v * v;
+                self.vr_rows.push(v);
+            }
+            self.vr_ids.push(o);
+            last = sumsq;
         }
+        if !last.is_finite() {
+            return Err(PlanError::Internal("non-finite variance reduction".into()));
+        }
+        Ok(last)
     }
 
     /// Appends a mobile observation of local id `i` after the observations `obs` (whose factor is
@@ -179,7 +249,12 @@ impl<'g> Scorer<'g> {
         }
         let ln_pivot2 = chol.push(cross, self.cov.variance(i as usize) + self.noise)?;
         obs.push(i);
-        Ok(self.gain(ln_pivot2))
+        // The score term of the observation (see the module doc).
+        Ok(match self.criterion {
+            Criterion::Entropy => 0.5 * (LN_2PI_E + ln_pivot2),
+            Criterion::MutualInformation => 0.5 * (ln_pivot2 - self.noise.ln()),
+            Criterion::VarianceReduction => self.vr_gain(chol, obs)?,
+        })
     }
 
     /// The score of a list of mobile observations (local ids) computed from scratch with a dense
@@ -197,11 +272,30 @@ impl<'g> Scorer<'g> {
                 c[(b, a)] = v;
             }
         }
+        if let Some(sigma) = self.field_sigma.as_ref() {
+            // sum_v k_v^T C^-1 k_v, k_v = Sigma(v, P_m) over the field, through a dense factor
+            // of C.
+            let mut chol = IncrementalCholesky::with_capacity(k);
+            for a in 0..k {
+                let cross: Vec<f64> = (0..a).map(|b| c[(a, b)]).collect();
+                chol.push(&cross, c[(a, a)])?;
+            }
+            let mut total = 0.0;
+            for v in 0..sigma.nrows() {
+                let kv: Vec<f64> = obs
+                    .iter()
+                    .map(|&o| sigma[(v, self.plots[o as usize])])
+                    .collect();
+                total += chol.solve_lower(&kv).iter().map(|z| z * z).sum::<f64>();
+            }
+            return Ok(total);
+        }
         let h = gaussian_entropy(c.as_ref())?;
-        Ok(match self.criterion {
-            Criterion::Entropy => h,
+        Ok(if self.criterion == Criterion::MutualInformation {
             // H(y) - H(y | f), H(y | f) = k/2 ln(2 pi e sigma^2).
-            Criterion::MutualInformation => h - 0.5 * k as f64 * (LN_2PI_E + self.noise.ln()),
+            h - 0.5 * k as f64 * (LN_2PI_E + self.noise.ln())
+        } else {
+            h
         })
     }
 }

@@ -14,7 +14,7 @@ use crate::field::{Cell, Field, Heading, Pose, pose::step};
 use crate::fusion::MeasurementKind;
 
 use super::enumerate::enumerate_cells;
-use super::greedy::select_static_plots_within;
+use super::greedy::select_static_plots_by;
 use super::score::{Scorer, observations_along, score_observations_within};
 use super::search::{exact_search, exact_search_above, for_each_candidate};
 use super::segmented::{SharedScorer, plan_segmented_with};
@@ -308,7 +308,7 @@ pub(crate) fn max_entropy_with(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Pl
 
 pub(crate) fn max_entropy(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
     let started = Instant::now();
-    let statics = select_static_plots_within(&cx.model, cx.req.p, &cx.limits.budget)?;
+    let statics = select_static_plots_by(&cx.model, cx.req.p, cx.req.selection, &cx.limits.budget)?;
     tracing::debug!(
         greedy_ms = started.elapsed().as_secs_f64() * 1e3,
         p = cx.req.p,
@@ -320,7 +320,7 @@ pub(crate) fn max_entropy(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
 /// A uniformly drawn (seeded) minimum-cost path through the greedy static set.
 pub(crate) fn shortest(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
     let limits = cx.limits;
-    let statics = select_static_plots_within(&cx.model, cx.req.p, &limits.budget)?;
+    let statics = select_static_plots_by(&cx.model, cx.req.p, cx.req.selection, &limits.budget)?;
     let space = unscored_space(cx, &statics, 0, &limits.budget)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cx.req.seed);
     let mut chosen: Option<Vec<u32>> = None;
@@ -358,7 +358,7 @@ fn plan_along_edges(
 /// (or, if a limit or the segmented planner makes that count unattainable, the closest count).
 pub(crate) fn equi_sample(cx: &Ctx<'_, '_>) -> Result<Plan, PlanError> {
     let limits = cx.limits;
-    let statics = select_static_plots_within(&cx.model, cx.req.p, &limits.budget)?;
+    let statics = select_static_plots_by(&cx.model, cx.req.p, cx.req.selection, &limits.budget)?;
     let reference = max_entropy_with(cx, &statics)?;
     let want = reference.mobile_count();
     // Out of time after the reference plan: the reference has the wanted count by definition.
@@ -452,7 +452,7 @@ fn default_naive_distance(cx: &Ctx<'_, '_>) -> usize {
     if req.p == 0 || req.p > MAX_EXACT_WAYPOINTS {
         return DEFAULT_NAIVE_DISTANCE;
     }
-    select_static_plots_within(&cx.model, req.p, budget)
+    select_static_plots_by(&cx.model, req.p, req.selection, budget)
         .ok()
         .and_then(|statics| {
             let all = all_bits(statics.len());

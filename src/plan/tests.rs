@@ -18,6 +18,7 @@ use super::search::exact_search_with;
 use super::space::Space;
 use super::*;
 use crate::field::{FieldLayout, LayoutSpec, pose::step};
+use crate::gp::IncrementalCholesky;
 use crate::gp::{Hyperparameters, MeanSpec};
 
 /// Features (row, col) of every plot; readings at `observed` with values from a smooth truth.
@@ -524,5 +525,161 @@ fn large_batches_name_their_c_min_a_bound() {
         assert!(!plan.c_min_exact);
         assert_eq!(plan.budget, plan.c_min + slack);
         assert!(plan.length <= plan.budget);
+    }
+}
+
+/// Every selection picks only plots neither holdout nor read static, distinct ones, the same
+/// ones on every call, through the request's `selection`.
+#[test]
+fn every_selection_picks_only_eligible_plots_deterministically() {
+    let observed: Vec<usize> = (0..375).step_by(11).collect();
+    let mut holdout = vec![false; 375];
+    for i in (3..375).step_by(13) {
+        holdout[i] = true;
+    }
+    let fx = fixture(paper_field(), &observed, holdout.clone(), 3.0);
+    let model = fx.model();
+    let budget = crate::work::WorkBudget::unlimited();
+    let mut sets = Vec::new();
+    for selection in [
+        Selection::MaxVariance,
+        Selection::MutualInformation,
+        Selection::VarianceReduction,
+    ] {
+        let picks = select_static_plots_by(&model, 6, selection, &budget).unwrap();
+        assert_eq!(picks.len(), 6);
+        for (k, &p) in picks.iter().enumerate() {
+            assert!(!holdout[p] && !fx.has_static[p], "{selection:?} picked {p}");
+            assert!(!picks[..k].contains(&p), "{selection:?} picked {p} twice");
+        }
+        assert_eq!(
+            select_static_plots_by(&model, 6, selection, &budget).unwrap(),
+            picks
+        );
+        let req = PlanRequest {
+            selection,
+            ..PlanRequest::new(Pose::new((0, 0), Heading::S), 4, 0)
+        };
+        let plan = plan_next(&fx.field, &model, &req).unwrap();
+        assert_eq!(plan.static_plots, picks[..4].to_vec(), "{selection:?}");
+        sets.push(picks);
+    }
+    // The paper's selection is unchanged (the plain greedy), the others choose otherwise here.
+    assert_eq!(sets[0], select_static_plots(&model, 6).unwrap());
+    assert_ne!(sets[0], sets[1]);
+    assert_ne!(sets[0], sets[2]);
+    let empty = fixture(paper_field(), &[], vec![false; 375], 3.0);
+    assert_eq!(
+        select_static_plots_by(&empty.model(), 376, Selection::VarianceReduction, &budget)
+            .unwrap_err(),
+        PlanError::NotEnoughPlots {
+            requested: 376,
+            eligible: 375
+        }
+    );
+}
+
+/// The variance-reduction path score: the scorer's incremental terms (with backtracking and
+/// interleaved observation lists) sum to its from-scratch score, and that equals the drop of
+/// the field's summed posterior variance (every plot, not only the region's) of a GP with the
+/// static and mobile readings appended.
+#[test]
+fn variance_reduction_scores_match_an_independent_gp() {
+    let observed: Vec<usize> = (0..375).step_by(9).collect();
+    let fx = fixture(paper_field(), &observed, vec![false; 375], 3.0);
+    let model = fx.model();
+    let statics = select_static_plots(&model, 3).unwrap();
+    let region: Vec<usize> = (0..375)
+        .filter(|i| i % 5 == 0 && !statics.contains(i))
+        .collect();
+    let mut scorer = Scorer::build(
+        &model,
+        region.clone(),
+        &statics,
+        Criterion::VarianceReduction,
+    )
+    .unwrap();
+    let rows = |ids: &[usize]| Mat::from_fn(ids.len(), 2, |i, j| fx.features[(ids[i], j)]);
+    let mut with_statics = fx.gp.clone();
+    with_statics
+        .append_observations(rows(&statics).as_ref(), &[0.0; 3], &[model.static_var; 3])
+        .unwrap();
+    let (_, before) = with_statics
+        .posterior_mean_variance(fx.features.as_ref())
+        .unwrap();
+    let mut chol = IncrementalCholesky::with_capacity(8);
+    let mut obs: Vec<u32> = Vec::new();
+    let mut cross = Vec::new();
+    let mut terms: Vec<f64> = Vec::new();
+    // A walk with backtracking: push, cut back, push others; a second list in between.
+    for (cut, ids) in [
+        (0, vec![3u32, 4, 4, 10]),
+        (2, vec![20, 21]),
+        (1, vec![40, 3, 7]),
+    ] {
+        chol.truncate(cut);
+        obs.truncate(cut);
+        terms.truncate(cut);
+        for i in ids {
+            terms.push(scorer.push(&mut chol, &mut obs, i, &mut cross).unwrap());
+        }
+        let mut other_chol = IncrementalCholesky::with_capacity(2);
+        let mut other_obs = Vec::new();
+        scorer
+            .push(&mut other_chol, &mut other_obs, 50, &mut cross)
+            .unwrap();
+        let total: f64 = terms.iter().sum();
+        let scratch = scorer.score_from_scratch(&obs).unwrap();
+        assert!(
+            (total - scratch).abs() < 1e-9 * (1.0 + scratch),
+            "{total} vs {scratch}"
+        );
+        let mut gp = with_statics.clone();
+        let plots: Vec<usize> = obs.iter().map(|&o| region[o as usize]).collect();
+        gp.append_observations(
+            rows(&plots).as_ref(),
+            &vec![0.0; plots.len()],
+            &vec![model.mobile_var; plots.len()],
+        )
+        .unwrap();
+        let (_, after) = gp.posterior_mean_variance(fx.features.as_ref()).unwrap();
+        let want: f64 = before.iter().zip(&after).map(|(b, a)| b - a).sum();
+        assert!(
+            (scratch - want).abs() < 1e-7 * (1.0 + want),
+            "{scratch} vs {want}"
+        );
+        assert!(terms.iter().all(|&t| t >= 0.0));
+    }
+}
+
+/// A variance-reduction plan is a valid max-entropy-shaped plan whose score is its rescored
+/// variance reduction; searched, it never claims to be the proven optimum, and the plain
+/// enumeration (which needs no bound) scores at least as high.
+#[test]
+fn variance_reduction_plans_are_valid_and_never_claim_optimality() {
+    let observed: Vec<usize> = (0..375).step_by(9).collect();
+    let fx = fixture(paper_field(), &observed, vec![false; 375], 3.0);
+    let model = fx.model();
+    let pose = Pose::new((0, 0), Heading::S);
+    let mk = |planner| PlanRequest {
+        criterion: Criterion::VarianceReduction,
+        planner,
+        ..PlanRequest::new(pose, 2, 2)
+    };
+    let exact = plan_next(&fx.field, &model, &mk(Planner::Exact)).unwrap();
+    let reference = plan_next(&fx.field, &model, &mk(Planner::Enumerate)).unwrap();
+    let auto = plan_next(&fx.field, &model, &mk(Planner::Auto)).unwrap();
+    for (plan, complete) in [(&exact, false), (&reference, true), (&auto, false)] {
+        check_plan(&fx.field, &model, &mk(Planner::Exact), plan);
+        assert_eq!(plan.complete, complete);
+        let rescored =
+            score_observations(&model, &plan.observations, Criterion::VarianceReduction).unwrap();
+        assert!(
+            (rescored - plan.score).abs() < 1e-8 * (1.0 + plan.score),
+            "{rescored} vs {}",
+            plan.score
+        );
+        assert!(plan.score > 0.0);
+        assert!(plan.score <= reference.score + 1e-9 * (1.0 + reference.score));
     }
 }

@@ -174,6 +174,7 @@ fn plans_from_the_top_left_alley() {
                 slack: 2,
                 strategy: Strategy::MaxEntropy,
                 criterion: Criterion::Entropy,
+                selection: crate::plan::Selection::MaxVariance,
                 planner: Planner::Auto,
                 max_candidates: 100_000,
                 time_limit: Duration::from_secs(5),
