@@ -12,7 +12,7 @@ use super::cache::FieldMeta;
 use super::dto::{
     CreateField, CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, LayoutBody,
     MeanBody, NoiseBody, PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody, PlotInfo,
-    RowsRangesBody, StrategyBody,
+    RowsRangesBody, SelectionBody, StrategyBody,
 };
 use super::error::ApiError;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
@@ -20,7 +20,7 @@ use crate::fusion::{
     FusionMode, MeasurementKind, NoiseModel, Reading, ReadingMember, ReadingProblem,
 };
 use crate::gp::MeanSpec;
-use crate::plan::{Criterion, PlanError, Planner, Strategy};
+use crate::plan::{Criterion, PlanError, Planner, Selection, Strategy};
 use crate::session::{
     ConfigLocation, FieldDraft, GpConfig, GpMember, LayoutMember, NoiseMember, PlotDraft,
     PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError,
@@ -259,6 +259,15 @@ pub fn criterion(c: CriterionBody) -> Criterion {
     match c {
         CriterionBody::Entropy => Criterion::Entropy,
         CriterionBody::MutualInformation => Criterion::MutualInformation,
+        CriterionBody::VarianceReduction => Criterion::VarianceReduction,
+    }
+}
+
+pub fn selection(s: SelectionBody) -> Selection {
+    match s {
+        SelectionBody::MaxVariance => Selection::MaxVariance,
+        SelectionBody::MutualInformation => Selection::MutualInformation,
+        SelectionBody::VarianceReduction => Selection::VarianceReduction,
     }
 }
 

@@ -352,6 +352,7 @@ pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, Ap
     let mut request = PlanRequest::new(pose, p as usize, slack as usize);
     request.strategy = convert::strategy(body.strategy.unwrap_or_default());
     request.criterion = convert::criterion(body.criterion.unwrap_or_default());
+    request.selection = convert::selection(body.selection.unwrap_or_default());
     request.planner = convert::planner(body.planner.unwrap_or_default());
     request.max_candidates = max_candidates;
     request.time_limit = Duration::from_millis(time_limit_ms);

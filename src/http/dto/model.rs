@@ -97,6 +97,25 @@ pub enum CriterionBody {
     Entropy,
     /// I(f; P_m | A*, D): does not reward noise.
     MutualInformation,
+    /// How much the mobile readings lower the summed posterior variance of the plots the plan
+    /// can reach (never reported `complete`: the search's bound is a heuristic for it).
+    VarianceReduction,
+}
+
+/// How the static plots are chosen (greedy; holdout plots count in an objective like any other
+/// unmeasured plot but are never chosen).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SelectionBody {
+    /// The plot of largest posterior variance (the paper's max entropy).
+    #[default]
+    MaxVariance,
+    /// The plot that most raises the mutual information between the chosen plots' readings
+    /// and the rest of the field's (Krause et al. 2008); fields of at most 3000 plots.
+    MutualInformation,
+    /// The plot whose reading most lowers the field's summed posterior variance; fields of at
+    /// most 3000 plots.
+    VarianceReduction,
 }
 
 /// The search algorithm.
@@ -115,7 +134,7 @@ pub enum PlannerBody {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 4, "slack": 0, "strategy": "max_entropy",
-    "criterion": "entropy", "planner": "auto", "max_candidates": 1000000, "time_limit_ms": 2000, "seed": 7}))]
+    "criterion": "entropy", "selection": "max_variance", "planner": "auto", "max_candidates": 1000000, "time_limit_ms": 2000, "seed": 7}))]
 pub struct PlanBody {
     pub pose: PoseBody,
     /// Static plots (waypoints) to visit (default 4, 1 to the server's --max-p, default 64).
@@ -131,6 +150,8 @@ pub struct PlanBody {
     pub strategy: Option<StrategyBody>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub criterion: Option<CriterionBody>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<SelectionBody>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub planner: Option<PlannerBody>,
     /// Most candidate paths to examine (default: the server's --plan-candidates; at most its
