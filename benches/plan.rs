@@ -5,6 +5,8 @@
 //! alleys every 10, 500 readings) with the auto planner, also over other reading draws and start
 //! poses; and the latency table of `auto` with default limits on fields of 2,500 to 20,000 plots
 //! with 500 to 2,000 readings, against the exact optimum (30 s limit) where it finishes.
+//! `-- acquisition` times the auto plan (slack 0, default limits) on the paper's field for every
+//! static selection x path criterion.
 //! Run: `cargo bench --bench plan` (`-- paper`, `-- big` or `-- latency` for one part;
 //! `-- latency-auto` for the latency table without the exact planner's column).
 
@@ -17,7 +19,9 @@ use rand_chacha::ChaCha8Rng;
 use phenoplan::field::{Heading, Pose};
 use phenoplan::gp::{ExactGp, Hyperparameters, MeanSpec};
 use phenoplan::plan::fixture::{PlanFixture as Setup, rows_ranges_field};
-use phenoplan::plan::{Criterion, Plan, PlanRequest, Planner, plan_next, score_observations};
+use phenoplan::plan::{
+    Criterion, Plan, PlanRequest, Planner, Selection, plan_next, score_observations,
+};
 
 /// A `rows_ranges` field with features (plot column, range) and a GP on `readings` random plots
 /// of a smooth synthetic truth.
@@ -105,7 +109,7 @@ fn main() {
     // only; `latency-auto` skips the exact planner's runs (up to 30 s each).
     let only: Option<String> = std::env::args()
         .skip(1)
-        .find(|a| a == "paper" || a == "big" || a == "latency" || a == "latency-auto");
+        .find(|a| ["paper", "big", "latency", "latency-auto", "acquisition"].contains(&a.as_str()));
     let run = |part: &str| only.as_deref().is_none_or(|o| o == part);
     if run("paper") {
         paper_field();
@@ -118,6 +122,39 @@ fn main() {
     }
     if only.as_deref() == Some("latency-auto") {
         latency(false);
+    }
+    if run("acquisition") {
+        acquisition();
+    }
+}
+
+/// The auto plan on the paper's field at slack 0 for every selection x criterion.
+fn acquisition() {
+    let paper = setup(15, 25, 5, 40, [3.0, 5.0], 7);
+    let pose = Pose::new((0, 0), Heading::S);
+    println!("paper field, auto planner, slack 0, p = 4: every selection x criterion");
+    for selection in [
+        Selection::MaxVariance,
+        Selection::MutualInformation,
+        Selection::VarianceReduction,
+    ] {
+        for criterion in [
+            Criterion::Entropy,
+            Criterion::MutualInformation,
+            Criterion::VarianceReduction,
+        ] {
+            let req = PlanRequest {
+                selection,
+                criterion,
+                ..PlanRequest::new(pose, 4, 0)
+            };
+            let (d, plan) = time(&paper, &req, 9);
+            report(
+                &format!("auto {} / {}", selection.name(), criterion.name()),
+                d,
+                &plan,
+            );
+        }
     }
 }
 

@@ -51,9 +51,10 @@ fn main() -> ExitCode {
         Command::Simulate(args) => report(phenoplan::sim::run_simulate(&args).map(|r| {
             print!("{}", r.table);
             println!(
-                "{} plots; wrote {}/{{curves.csv,summary.csv,curves.svg}} in {:.2} s",
+                "{} plots; wrote {}/{{{}}} in {:.2} s",
                 r.plots,
                 args.out.display(),
+                r.files.join(","),
                 r.elapsed.as_secs_f64()
             );
         })),

@@ -190,6 +190,53 @@ fn one_seed_gives_identical_files_whatever_the_threads() {
     );
 }
 
+/// The acquisition experiment: nine selection x criterion settings with MaxEnt first, its
+/// paired outputs written, and one seed giving identical files whatever the threads.
+#[test]
+fn acquisition_is_paired_and_reproducible_whatever_the_threads() {
+    let run = |threads: &str| {
+        let (out, report) = simulate_demo(&[
+            "--experiment",
+            "acquisition",
+            "--sims",
+            "2",
+            "--distance",
+            "30",
+            "--threads",
+            threads,
+            "--seed",
+            "3",
+        ]);
+        let means = check_files(out.path(), 9, 2, 30);
+        assert_eq!(means[0].0, "max_variance/entropy");
+        assert!(report.table.contains("best at 30"), "{}", report.table);
+        let acq = read(&out.path().join("acquisition.csv"));
+        let lines: Vec<&str> = acq.lines().collect();
+        assert_eq!(
+            lines[0],
+            "setting,distance,sims,mae_mean,mae_se,diff_mean,diff_se"
+        );
+        assert_eq!(lines.len(), 1 + 9 * 4, "nine settings x 4 distances");
+        // MaxEnt's difference to itself is 0 at every distance.
+        for l in lines
+            .iter()
+            .filter(|l| l.starts_with("max_variance/entropy,"))
+        {
+            assert!(l.ends_with(",0.000000,0.000000"), "{l}");
+        }
+        let svg = read(&out.path().join("acquisition.svg"));
+        assert!(svg.starts_with("<svg") && !svg.contains("NaN"));
+        [
+            "curves.csv",
+            "summary.csv",
+            "acquisition.csv",
+            "acquisition.svg",
+        ]
+        .map(|f| read(&out.path().join(f)))
+    };
+    assert_eq!(run("1"), run("2"), "same seed, different threads");
+}
+
 /// The real binary, run from an empty directory: the default `--data` (the embedded sorghum
 /// table) works anywhere, and the demo CSV without `--alley-every 5` fails before simulating
 /// with a message that names the assumed layout and the flags to set.

@@ -23,6 +23,8 @@ pub enum ExperimentChoice {
     Slack,
     /// All three experiments; settings they share are simulated once
     All,
+    /// Every static selection x path criterion against MaxEnt, paired (200 sims by default)
+    Acquisition,
 }
 
 impl ExperimentChoice {
@@ -37,6 +39,15 @@ impl ExperimentChoice {
                 Experiment::NoiseRatio,
                 Experiment::Slack,
             ],
+            Self::Acquisition => vec![Experiment::Acquisition],
+        }
+    }
+
+    /// Simulations per setting when `--sims` is not given.
+    pub fn default_sims(self) -> usize {
+        match self {
+            Self::Acquisition => super::acquisition::DEFAULT_SIMS,
+            _ => 20,
         }
     }
 }
@@ -50,6 +61,8 @@ pub enum Experiment {
     NoiseRatio,
     /// MaxEnt at sigma_s, sigma_m with slack xi in {0, 5, 10, 15}.
     Slack,
+    /// Every static selection x path criterion at sigma_s, sigma_m, xi = 0 (`acquisition`).
+    Acquisition,
 }
 
 /// The paper's Table 1 (noise ratio) and Table 2 (slack): MAE at 250 units, 20 simulations,
@@ -86,6 +99,7 @@ impl Experiment {
             Self::Strategies => "strategies",
             Self::NoiseRatio => "noise-ratio",
             Self::Slack => "slack",
+            Self::Acquisition => super::acquisition::NAME,
         }
     }
 
@@ -108,6 +122,7 @@ impl Experiment {
                     strategy,
                     mobile_std,
                     slack: 0,
+                    acquisition: None,
                 },
                 paper: None,
             })
@@ -120,6 +135,7 @@ impl Experiment {
                         strategy: Strategy::MaxEntropy,
                         mobile_std: k * opts.static_std,
                         slack: 0,
+                        acquisition: None,
                     },
                     paper: paper_conditions.then_some(PaperValue { mean, std }),
                 })
@@ -132,9 +148,18 @@ impl Experiment {
                         strategy: Strategy::MaxEntropy,
                         mobile_std,
                         slack: xi,
+                        acquisition: None,
                     },
                     paper: (paper_conditions && mobile_std == 2.5)
                         .then_some(PaperValue { mean, std }),
+                })
+                .collect(),
+            Self::Acquisition => super::acquisition::settings(mobile_std)
+                .into_iter()
+                .map(|(name, setting)| NamedSetting {
+                    name,
+                    setting,
+                    paper: None,
                 })
                 .collect(),
         }

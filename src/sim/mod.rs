@@ -6,6 +6,7 @@
 //! modelling of its own. Every simulation's randomness comes from a seed derived from the run seed
 //! and the simulation index, so results do not depend on `--threads`.
 
+pub mod acquisition;
 pub mod data;
 pub mod demo;
 pub mod experiments;
@@ -21,7 +22,7 @@ use std::time::{Duration, Instant};
 use crate::field::FieldError;
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
 use crate::gp::FitOptions;
-use crate::plan::{Criterion, Planner};
+use crate::plan::{Criterion, Planner, Selection};
 use crate::session::{FieldSession, SessionError};
 use data::{CsvTable, GroundTruth, LayoutOptions};
 use experiments::{ExperimentChoice, RunPlan};
@@ -128,9 +129,9 @@ pub struct SimulateArgs {
     /// Which experiment to run
     #[arg(long, value_enum, default_value_t = ExperimentChoice::Strategies)]
     pub experiment: ExperimentChoice,
-    /// Simulations per setting
-    #[arg(long, default_value_t = 20)]
-    pub sims: usize,
+    /// Simulations per setting [default: 20; acquisition 200]
+    #[arg(long)]
+    pub sims: Option<usize>,
     /// Distance budget per simulation (cells)
     #[arg(long, default_value_t = 250)]
     pub distance: usize,
@@ -149,6 +150,10 @@ pub struct SimulateArgs {
     /// Path score: entropy | mutual_information
     #[arg(long, default_value = "entropy", value_parser = serde_enum::<Criterion>)]
     pub criterion: Criterion,
+    /// Static selection: max_variance | mutual_information | variance_reduction (the
+    /// acquisition experiment runs every one)
+    #[arg(long, default_value = "max_variance", value_parser = serde_enum::<Selection>)]
+    pub selection: Selection,
     /// Planner: exact | enumerate | segmented | auto
     #[arg(long, default_value = "auto", value_parser = serde_enum::<Planner>)]
     pub planner: Planner,
@@ -190,7 +195,7 @@ pub struct SimulateArgs {
 impl SimulateArgs {
     fn validate(&self) -> Result<(), SimError> {
         let bad = |m: &str| Err(SimError::Invalid(m.to_string()));
-        if self.sims == 0 {
+        if self.sims == Some(0) {
             return bad("--sims must be at least 1");
         }
         if self.distance == 0 {
@@ -249,6 +254,7 @@ impl SimulateArgs {
             record_every: self.record_every,
             fusion: self.fusion,
             criterion: self.criterion,
+            selection: self.selection,
             planner: self.planner,
             max_candidates: self.max_candidates,
             time_limit: Duration::from_millis(self.time_limit_ms),
@@ -270,6 +276,8 @@ pub struct SimulateReport {
     pub elapsed: Duration,
     /// Number of plots of the ground-truth field.
     pub plots: usize,
+    /// The files written into `--out`, by name.
+    pub files: Vec<String>,
 }
 
 fn write_file(path: &Path, contents: &str) -> Result<(), SimError> {
@@ -299,7 +307,7 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
     });
     let plan = RunPlan {
         experiments: args.experiment.experiments(),
-        sims: args.sims,
+        sims: args.sims.unwrap_or_else(|| args.experiment.default_sims()),
         seed: args.seed,
         threads,
         mobile_std: args.mobile_std,
@@ -330,12 +338,33 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
         &args.out.join("curves.svg"),
         &svg::render(&experiments, &args.target),
     )?;
+    let mut table = output::format_table(&summary);
+    let mut files: Vec<String> = ["curves.csv", "summary.csv", "curves.svg"]
+        .map(String::from)
+        .to_vec();
+    for exp in &experiments {
+        if let Some(curves) = acquisition::paired(exp) {
+            files.extend(["acquisition.csv", "acquisition.svg"].map(String::from));
+            write_file(
+                &args.out.join("acquisition.csv"),
+                &acquisition::csv(&curves),
+            )?;
+            let best = acquisition::figure_experiment(exp, &curves);
+            write_file(
+                &args.out.join("acquisition.svg"),
+                &svg::render(std::slice::from_ref(&best), &args.target),
+            )?;
+            table.push('\n');
+            table.push_str(&acquisition::table(&curves, exp.distance));
+        }
+    }
     Ok(SimulateReport {
-        table: output::format_table(&summary),
+        table,
         experiments,
         summary,
         elapsed,
         plots: field.plot_count(),
+        files,
     })
 }
 

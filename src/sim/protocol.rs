@@ -24,7 +24,7 @@ use super::runner::labelled_seed;
 use crate::field::{Cell, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
 use crate::gp::FitOptions;
-use crate::plan::{Criterion, PlanRequest, Planner, Strategy};
+use crate::plan::{Criterion, PlanRequest, Planner, Selection, Strategy};
 use crate::session::{FieldConfig, FieldSession, GpConfig, PlotSpec};
 
 /// What one setting simulates (one curve per simulation).
@@ -36,15 +36,27 @@ pub struct Setting {
     pub mobile_std: f64,
     /// Slack xi of every plan.
     pub slack: usize,
+    /// Static selection and path criterion of every plan, instead of the protocol's (the
+    /// acquisition experiment's combinations).
+    pub acquisition: Option<(Selection, Criterion)>,
 }
 
 impl Setting {
     /// A stable text identity: equal keys simulate the same thing with the same random streams.
     pub fn key(&self) -> String {
-        format!(
+        let base = format!(
             "{:?}/sm={}/xi={}",
             self.strategy, self.mobile_std, self.slack
-        )
+        );
+        match self.acquisition {
+            None => base,
+            Some((selection, criterion)) => format!("{base}/sel={selection:?}/crit={criterion:?}"),
+        }
+    }
+
+    /// The (selection, criterion) the setting plans with under `opts`.
+    pub fn acquisition(&self, opts: &ProtocolOptions) -> (Selection, Criterion) {
+        self.acquisition.unwrap_or((opts.selection, opts.criterion))
     }
 }
 
@@ -72,6 +84,8 @@ pub struct ProtocolOptions {
     pub fusion: FusionMode,
     /// Path score of every plan.
     pub criterion: Criterion,
+    /// Static selection of every plan.
+    pub selection: Selection,
     /// Path planner of every plan.
     pub planner: Planner,
     /// Candidate paths per plan before the planner answers with the best so far.
@@ -96,6 +110,7 @@ impl Default for ProtocolOptions {
             record_every: 10,
             fusion: FusionMode::Precision,
             criterion: Criterion::Entropy,
+            selection: Selection::MaxVariance,
             planner: Planner::Auto,
             max_candidates: 1_000_000,
             time_limit: Duration::from_secs(10),
@@ -337,6 +352,7 @@ fn run_setting(
     let mut pose = opts.start;
     let mut travelled = 0usize;
     let mut batch = 0u64;
+    let (selection, criterion) = setting.acquisition(opts);
     let naive = matches!(
         setting.strategy,
         Strategy::NaiveStatic | Strategy::NaiveMobile
@@ -352,7 +368,8 @@ fn run_setting(
             p: opts.p.min(eligible).max(1),
             slack: setting.slack,
             strategy: setting.strategy,
-            criterion: opts.criterion,
+            criterion,
+            selection,
             planner: opts.planner,
             max_candidates: opts.max_candidates,
             time_limit: opts.time_limit,
