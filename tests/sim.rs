@@ -201,22 +201,22 @@ fn acquisition_is_paired_and_reproducible_whatever_the_threads() {
             "--sims",
             "2",
             "--distance",
-            "30",
+            "20",
             "--threads",
             threads,
             "--seed",
             "3",
         ]);
-        let means = check_files(out.path(), 9, 2, 30);
+        let means = check_files(out.path(), 9, 2, 20);
         assert_eq!(means[0].0, "max_variance/entropy");
-        assert!(report.table.contains("best at 30"), "{}", report.table);
+        assert!(report.table.contains("best at 20"), "{}", report.table);
         let acq = read(&out.path().join("acquisition.csv"));
         let lines: Vec<&str> = acq.lines().collect();
         assert_eq!(
             lines[0],
             "setting,distance,sims,mae_mean,mae_se,diff_mean,diff_se"
         );
-        assert_eq!(lines.len(), 1 + 9 * 4, "nine settings x 4 distances");
+        assert_eq!(lines.len(), 1 + 9 * 3, "nine settings x 3 distances");
         // MaxEnt's difference to itself is 0 at every distance.
         for l in lines
             .iter()

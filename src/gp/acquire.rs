@@ -206,10 +206,11 @@ mod tests {
         let mut total = 0.0;
         for c in 0..n {
             total += m[c][c].ln();
-            for r in c + 1..n {
-                let f = m[r][c] / m[c][c];
-                for k in c..n {
-                    m[r][k] -= f * m[c][k];
+            let pivot_row = m[c].clone();
+            for row in m.iter_mut().skip(c + 1) {
+                let f = row[c] / pivot_row[c];
+                for (v, p) in row.iter_mut().zip(&pivot_row).skip(c) {
+                    *v -= f * p;
                 }
             }
         }

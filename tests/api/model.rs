@@ -110,6 +110,26 @@ async fn full_loop(backend: Backend) {
                 "plot {s} was measured static in the first batch"
             );
         }
+        // The other acquisition: variance-reduction selection and path score.
+        let third = plan(
+            &api,
+            &id,
+            json!({"pose": {"cell": end, "heading": first["end_heading"]}, "p": 2, "slack": 2,
+            "selection": "variance_reduction", "criterion": "variance_reduction"}),
+        )
+        .await;
+        assert_eq!(third["static_plots"].as_array().unwrap().len(), 2);
+        for s in third["static_plots"].as_array().unwrap() {
+            assert!(
+                !want.contains(&s.as_str().unwrap()),
+                "{s} was measured static"
+            );
+        }
+        assert!(third["score"].as_f64().unwrap() > 0.0);
+        assert_eq!(
+            third["complete"], false,
+            "no proven optimum for variance reduction"
+        );
 
         let all = api
             .json_ok(
@@ -193,7 +213,7 @@ async fn full_loop(backend: Backend) {
             .await;
         assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/layer")).await;
         let field = api.field(&id).await;
-        assert_eq!(field["plan_count"], 2);
+        assert_eq!(field["plan_count"], 3);
         app.stop().await;
     })
     .await;
