@@ -21,6 +21,9 @@ use crate::work::WorkBudget;
 /// this size) and O(m^2) work per pick.
 pub const DENSE_SELECTION_MAX_POINTS: usize = 3000;
 
+/// Columns per block of the precision's solve and product (the budget is checked between).
+const BLOCK: usize = 256;
+
 /// The objective a dense greedy selection maximises, step by step.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DenseObjective {
@@ -140,19 +143,27 @@ fn precision_of(sigma: &Mat<f64>, noise: f64, budget: &WorkBudget) -> Result<Mat
         k[(i, i)] += noise;
     }
     let (l, _) = factor_with_jitter(k.as_ref(), "field covariance of a dense selection")?;
-    budget.check()?;
+    // X = L^-1 and P = X^T X, a block of columns at a time with the budget checked between
+    // (a column of the solve does not depend on the others).
     let mut x = Mat::<f64>::identity(m, m);
-    solve_lower_in_place(l.as_ref(), x.as_mut());
-    budget.check()?;
+    for start in (0..m).step_by(BLOCK) {
+        budget.check()?;
+        let cols = BLOCK.min(m - start);
+        solve_lower_in_place(l.as_ref(), x.as_mut().subcols_mut(start, cols));
+    }
     let mut p = Mat::<f64>::zeros(m, m);
-    faer::linalg::matmul::matmul(
-        p.as_mut(),
-        faer::Accum::Replace,
-        x.transpose(),
-        x.as_ref(),
-        1.0,
-        faer::Par::Seq,
-    );
+    for start in (0..m).step_by(BLOCK) {
+        budget.check()?;
+        let cols = BLOCK.min(m - start);
+        faer::linalg::matmul::matmul(
+            p.as_mut().subcols_mut(start, cols),
+            faer::Accum::Replace,
+            x.transpose(),
+            x.as_ref().subcols(start, cols),
+            1.0,
+            faer::Par::Seq,
+        );
+    }
     super::check_finite_mat("field precision", p.as_ref())?;
     Ok(p)
 }
@@ -408,6 +419,38 @@ mod tests {
                 )
                 .unwrap();
                 assert_eq!(got, again, "deterministic");
+            }
+        }
+    }
+
+    /// Over several blocks (300 points): the dense covariance equals its entries one by one,
+    /// and the precision is the inverse of covariance + noise.
+    #[test]
+    fn blocked_covariance_and_precision_are_exact() {
+        let (gp, points) = case(300, 2.0, 0.25);
+        let mut cov = ConditionalCovariance::new(&gp, points.as_ref(), 2).unwrap();
+        cov.condition_on_candidate(17, 0.3).unwrap();
+        cov.condition_on_candidate(250, 0.3).unwrap();
+        let budget = WorkBudget::unlimited();
+        let sigma = cov.matrix_within(&budget).unwrap();
+        for i in (0..300).step_by(7) {
+            for j in (0..300).step_by(5) {
+                let want = if i == j {
+                    cov.variance(i)
+                } else {
+                    cov.entry(i, j)
+                };
+                assert!((sigma[(i, j)] - want).abs() < 1e-10, "({i},{j})");
+            }
+        }
+        let p = precision_of(&sigma, 0.5, &budget).unwrap();
+        for i in (0..300).step_by(11) {
+            for j in 0..300 {
+                let v: f64 = (0..300)
+                    .map(|k| p[(i, k)] * (sigma[(k, j)] + if k == j { 0.5 } else { 0.0 }))
+                    .sum();
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((v - want).abs() < 1e-8, "({i},{j}): {v}");
             }
         }
     }

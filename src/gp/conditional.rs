@@ -148,8 +148,8 @@ impl<'a> ConditionalCovariance<'a> {
         ) - ui.iter().zip(uj).map(|(x, y)| x * y).sum::<f64>()
     }
 
-    /// The whole m x m matrix Sigma (every [`ConditionalCovariance::entry`] at once, as one
-    /// matrix product): O(m^2 (n + t)). Checks `budget` before the product.
+    /// The whole m x m matrix Sigma (every [`ConditionalCovariance::entry`] at once, as matrix
+    /// products): O(m^2 (n + t)). Checks `budget` before every block of rows.
     pub fn matrix_within(&self, budget: &WorkBudget) -> Result<Mat<f64>, GpError> {
         budget.check()?;
         let (m, d) = (self.m, self.gp.dim());
@@ -161,14 +161,18 @@ impl<'a> ConditionalCovariance<'a> {
         };
         if q > 0 && m > 0 {
             let u = Mat::from_fn(m, q, |i, k| self.u[i * self.stride + k]);
-            faer::linalg::matmul::matmul(
-                sigma.as_mut(),
-                faer::Accum::Add,
-                u.as_ref(),
-                u.transpose(),
-                -1.0,
-                faer::Par::Seq,
-            );
+            for start in (0..m).step_by(SOLVE_BLOCK) {
+                budget.check()?;
+                let rows = SOLVE_BLOCK.min(m - start);
+                faer::linalg::matmul::matmul(
+                    sigma.as_mut().subrows_mut(start, rows),
+                    faer::Accum::Add,
+                    u.as_ref().subrows(start, rows),
+                    u.transpose(),
+                    -1.0,
+                    faer::Par::Seq,
+                );
+            }
         }
         // Exact symmetry and the diagonal this type reports.
         for i in 0..m {
