@@ -54,7 +54,7 @@ fn main() -> ExitCode {
                 "{} plots; wrote {}/{{{}}} in {:.2} s",
                 r.plots,
                 args.out.display(),
-                r.files,
+                r.files.join(","),
                 r.elapsed.as_secs_f64()
             );
         })),

@@ -26,6 +26,10 @@ use crate::session::corridors::Corridors;
 use crate::session::{FieldSession, SessionError, TeamConstraints};
 use crate::work::WorkBudget;
 
+/// Simulations per robot count and mode when `--sims` is not given (the targets ask
+/// for 100 or more paired simulations).
+pub const DEFAULT_SIMS: usize = 100;
+
 /// How the robots of a team plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Coordination {
@@ -496,6 +500,7 @@ fn plan_next(
         slack: opts.slack,
         strategy: Strategy::MaxEntropy,
         criterion: protocol.criterion,
+        selection: protocol.selection,
         planner: protocol.planner,
         max_candidates: protocol.max_candidates,
         time_limit: protocol.time_limit,
@@ -740,6 +745,7 @@ mod tests {
             slack: 0,
             strategy: Strategy::MaxEntropy,
             criterion: opts.protocol.criterion,
+            selection: opts.protocol.selection,
             planner: opts.protocol.planner,
             max_candidates: opts.protocol.max_candidates,
             time_limit: opts.protocol.time_limit,
