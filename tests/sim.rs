@@ -92,6 +92,26 @@ fn simulate(data: Option<&Path>, extra: &[&str]) -> (tempfile::TempDir, Simulate
     (out, report)
 }
 
+/// [`simulate_demo`] of `experiment`: 2 simulations of 20 units on `threads` threads from `seed`.
+fn simulate_short(
+    experiment: &str,
+    threads: &str,
+    seed: &str,
+) -> (tempfile::TempDir, SimulateReport) {
+    simulate_demo(&[
+        "--experiment",
+        experiment,
+        "--sims",
+        "2",
+        "--distance",
+        "20",
+        "--threads",
+        threads,
+        "--seed",
+        seed,
+    ])
+}
+
 /// [`simulate`] on the demo field (alley every 5 ranges, 20 test plots, one fit restart).
 fn simulate_demo(extra: &[&str]) -> (tempfile::TempDir, SimulateReport) {
     let demo: Vec<&str> = [
@@ -167,18 +187,7 @@ fn demo_field_noise_ratio_and_slack() {
 #[test]
 fn one_seed_gives_identical_files_whatever_the_threads() {
     let run = |threads: &str, seed: &str| {
-        let (out, _) = simulate_demo(&[
-            "--experiment",
-            "strategies",
-            "--sims",
-            "2",
-            "--distance",
-            "20",
-            "--threads",
-            threads,
-            "--seed",
-            seed,
-        ]);
+        let (out, _) = simulate_short("strategies", threads, seed);
         ["curves.csv", "summary.csv", "curves.svg"].map(|f| read(&out.path().join(f)))
     };
     let first = run("1", "7");
@@ -195,18 +204,7 @@ fn one_seed_gives_identical_files_whatever_the_threads() {
 #[test]
 fn acquisition_is_paired_and_reproducible_whatever_the_threads() {
     let run = |threads: &str| {
-        let (out, report) = simulate_demo(&[
-            "--experiment",
-            "acquisition",
-            "--sims",
-            "2",
-            "--distance",
-            "20",
-            "--threads",
-            threads,
-            "--seed",
-            "3",
-        ]);
+        let (out, report) = simulate_short("acquisition", threads, "3");
         let means = check_files(out.path(), 9, 2, 20);
         assert_eq!(means[0].0, "max_variance/entropy");
         assert!(report.table.contains("best at 20"), "{}", report.table);

@@ -327,25 +327,24 @@ mod tests {
         }
     }
 
-    /// The greedy on the objective evaluated from scratch for every candidate at every step.
+    /// The greedy on the objective evaluated from scratch for every candidate at every step,
+    /// from the field's dense posterior covariance `sigma` and a reading's noise variance
+    /// `noise` (nugget and jitter included).
     fn brute_force(
-        gp: &ExactGp,
-        points: MatRef<'_, f64>,
+        sigma: &Dense,
+        noise: f64,
         eligible: &[usize],
         count: usize,
-        noise_var: f64,
         objective: DenseObjective,
     ) -> Vec<usize> {
-        let sigma = posterior(gp, points);
-        let noise = noise_var + gp.hyperparameters().nugget + gp.jitter();
         let mut chosen: Vec<usize> = Vec::new();
         for _ in 0..count {
-            let base = objective_of(&sigma, &chosen, noise, objective);
+            let base = objective_of(sigma, &chosen, noise, objective);
             let mut best: Option<(usize, f64)> = None;
             for &y in eligible.iter().filter(|y| !chosen.contains(y)) {
                 let mut with = chosen.clone();
                 with.push(y);
-                let gain = objective_of(&sigma, &with, noise, objective) - base;
+                let gain = objective_of(sigma, &with, noise, objective) - base;
                 if best.is_none_or(|(_, b)| gain > b) {
                     best = Some((y, gain));
                 }
@@ -395,30 +394,26 @@ mod tests {
                 let (gp, points) = case(m, lengthscale, noise);
                 // Every third point is not eligible (a holdout or a plot with a static reading).
                 let eligible: Vec<usize> = (0..m).filter(|i| i % 3 != 1).collect();
-                let got = select_dense_within(
-                    &gp,
-                    points.as_ref(),
-                    &eligible,
-                    6,
-                    sel_noise,
-                    objective,
-                    &WorkBudget::unlimited(),
-                )
-                .unwrap();
-                let want = brute_force(&gp, points.as_ref(), &eligible, 6, sel_noise, objective);
+                let select = || {
+                    let budget = WorkBudget::unlimited();
+                    select_dense_within(
+                        &gp,
+                        points.as_ref(),
+                        &eligible,
+                        6,
+                        sel_noise,
+                        objective,
+                        &budget,
+                    )
+                    .unwrap()
+                };
+                let got = select();
+                let sigma = posterior(&gp, points.as_ref());
+                let noise = sel_noise + gp.hyperparameters().nugget + gp.jitter();
+                let want = brute_force(&sigma, noise, &eligible, 6, objective);
                 assert_eq!(got, want, "{objective:?}, m {m}");
                 assert!(got.iter().all(|g| g % 3 != 1), "{got:?}");
-                let again = select_dense_within(
-                    &gp,
-                    points.as_ref(),
-                    &eligible,
-                    6,
-                    sel_noise,
-                    objective,
-                    &WorkBudget::unlimited(),
-                )
-                .unwrap();
-                assert_eq!(got, again, "deterministic");
+                assert_eq!(got, select(), "deterministic");
             }
         }
     }

@@ -615,21 +615,13 @@ mod tests {
     /// `simulate` arguments on the demo field (alley every 5 ranges, 20 test plots, one fit
     /// restart), then `extra`.
     fn demo_args(extra: &[&str]) -> SimulateArgs {
-        let mut argv = vec![
-            "simulate",
-            "--data",
-            DEMO_CSV,
-            "--alley-every",
-            "5",
-            "--test-plots",
-            "20",
-            "--fit-restarts",
-            "1",
-            "--no-progress",
-            "--experiment",
-            "robots",
-        ];
-        argv.extend_from_slice(extra);
+        let field = ["--data", DEMO_CSV, "--alley-every", "5"];
+        let quick = ["--test-plots", "20", "--fit-restarts", "1", "--no-progress"];
+        let argv = ["simulate", "--experiment", "robots"]
+            .into_iter()
+            .chain(field)
+            .chain(quick)
+            .chain(extra.iter().copied());
         SimulateArgs::try_parse_from(argv).expect("arguments parse")
     }
 

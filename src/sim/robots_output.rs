@@ -10,7 +10,9 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use super::robots::{Coordination, TeamPoint, TeamRun};
-use super::svg::{escape, nice_step, tick_label, unit_of};
+use super::svg::{
+    BOTTOM, COLOURS, LEFT, PANEL_HEIGHT, RIGHT, TOP, WIDTH, escape, nice_step, tick_label, unit_of,
+};
 
 /// Mean and standard error (sample std / sqrt(n)) of paired or per-simulation values.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -378,16 +380,6 @@ pub fn format_table(rows: &[TeamSummary]) -> String {
     );
     out
 }
-
-const WIDTH: f64 = 1000.0;
-const PANEL_HEIGHT: f64 = 460.0;
-const LEFT: f64 = 80.0;
-const RIGHT: f64 = 220.0;
-const TOP: f64 = 50.0;
-const BOTTOM: f64 = 60.0;
-const COLOURS: [&str; 6] = [
-    "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b",
-];
 
 /// One line of the figure: mode, robot count, (x, mean MAE) points.
 type Series = (Coordination, usize, Vec<(usize, f64)>);

@@ -13,13 +13,14 @@ use std::fmt::Write as _;
 
 use super::output::{ExperimentOutput, band, summarize};
 
-const WIDTH: f64 = 1060.0;
-const PANEL_HEIGHT: f64 = 500.0;
-const LEFT: f64 = 80.0;
-const RIGHT: f64 = 300.0;
-const TOP: f64 = 50.0;
-const BOTTOM: f64 = 60.0;
-const COLOURS: [&str; 8] = [
+/// The figures' layout (pixels) and line colours, shared by every simulator figure.
+pub(super) const WIDTH: f64 = 1060.0;
+pub(super) const PANEL_HEIGHT: f64 = 500.0;
+pub(super) const LEFT: f64 = 80.0;
+pub(super) const RIGHT: f64 = 300.0;
+pub(super) const TOP: f64 = 50.0;
+pub(super) const BOTTOM: f64 = 60.0;
+pub(super) const COLOURS: [&str; 8] = [
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
 ];
 /// Dash patterns, one per setting (solid first).
