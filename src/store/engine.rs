@@ -28,6 +28,17 @@ use super::{
 const PROBE_BYTES: i32 = 256 * 1024;
 
 /// A pool of one backend with that backend's statements.
+/// A write transaction with a field's row locked ([`Engine::lock_for_write`]).
+struct WriteLock<'e, DB: Database> {
+    /// The in-process writer queue's turn (SQLite), held until the transaction ends.
+    _writer: Option<MutexGuard<'e, ()>>,
+    tx: Transaction<'static, DB>,
+    /// The field's version as locked.
+    version: i64,
+    /// Whether any of the field's plans is marked active (expired ones included).
+    has_active_plans: bool,
+}
+
 #[derive(Debug)]
 pub(super) struct Engine<DB: Database> {
     pub(super) pool: Pool<DB>,
@@ -85,20 +96,22 @@ where
     }
 
     /// A write transaction holding field `field_id`'s row lock (after the in-process writer
-    /// queue where the backend has one; keep the guard until the commit), and the field's
-    /// version; `NotFound` when there is no such field.
-    async fn lock_for_write(
-        &self,
-        field_id: &str,
-    ) -> Result<(Option<MutexGuard<'_, ()>>, Transaction<'static, DB>, i64), StoreError> {
+    /// queue where the backend has one; keep the guard until the commit) and what the lock read;
+    /// `NotFound` when there is no such field.
+    async fn lock_for_write(&self, field_id: &str) -> Result<WriteLock<'_, DB>, StoreError> {
         let writer = self.writer().await;
         let mut tx = self.begin(self.dialect.begin_write()).await?;
-        let version: i64 = sqlx::query_scalar(self.sql.lock_field.as_str())
+        let (version, has_active_plans): (i64, bool) = sqlx::query_as(self.sql.lock_field.as_str())
             .bind(field_id)
             .fetch_optional(&mut *tx)
             .await?
             .ok_or_else(|| field_not_found(field_id))?;
-        Ok((writer, tx, version))
+        Ok(WriteLock {
+            _writer: writer,
+            tx,
+            version,
+            has_active_plans,
+        })
     }
 
     pub(super) async fn create_field(&self, new: NewField) -> Result<StoredField, StoreError> {
@@ -176,7 +189,12 @@ where
         batch: Vec<NewMeasurement>,
     ) -> Result<AppendOutcome, StoreError> {
         validate_batch(&batch)?;
-        let (_writer, mut tx, current) = self.lock_for_write(field_id).await?;
+        let WriteLock {
+            _writer,
+            mut tx,
+            version: current,
+            has_active_plans,
+        } = self.lock_for_write(field_id).await?;
         let version = current + 1;
         let mut inserted = HashMap::with_capacity(batch.len());
         for chunk in batch.chunks(INSERT_CHUNK) {
@@ -210,7 +228,9 @@ where
                 version: current,
             });
         }
-        self.measure_pending(&mut tx, field_id, &accepted).await?;
+        if has_active_plans {
+            self.measure_pending(&mut tx, field_id, &accepted).await?;
+        }
         sqlx::query(self.sql.count_readings.as_str())
             .bind(version)
             .bind(accepted.len() as i64)
@@ -368,7 +388,9 @@ where
         let conditioned_on = serde_json::to_string(&claim.conditioned_on)
             .map_err(|e| StoreError::Invalid(e.to_string()))?;
         // The field's row lock orders the plan commits of a field, on every instance.
-        let (_writer, mut tx, _) = self.lock_for_write(field_id).await?;
+        let WriteLock {
+            _writer, mut tx, ..
+        } = self.lock_for_write(field_id).await?;
         let latest: i64 = sqlx::query_scalar(self.sql.latest_plan.as_str())
             .bind(field_id)
             .fetch_one(&mut *tx)
@@ -553,7 +575,9 @@ where
                 status.as_str()
             )));
         }
-        let (_writer, mut tx, _) = self.lock_for_write(field_id).await?;
+        let WriteLock {
+            _writer, mut tx, ..
+        } = self.lock_for_write(field_id).await?;
         let plan = self
             .plan_in(&mut tx, field_id, plan_id)
             .await?

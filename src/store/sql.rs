@@ -165,7 +165,8 @@ pub(super) struct Statements {
     pub delete_field: String,
     /// `$1`: field id; its version.
     pub field_version: String,
-    /// `$1`: field id; its version, with the field row locked for this transaction's writes.
+    /// `$1`: field id; its version and whether any of its plans is marked active (expired or
+    /// not), with the field row locked for this transaction's writes.
     pub lock_field: String,
     /// `$1`: field id; a row if the field exists.
     pub field_exists: String,
@@ -239,7 +240,11 @@ impl Statements {
             ),
             delete_field: "DELETE FROM fields WHERE id = $1 RETURNING id".into(),
             field_version: "SELECT version FROM fields WHERE id = $1".into(),
-            lock_field: format!("SELECT version FROM fields WHERE id = $1{}", d.for_update()),
+            lock_field: format!(
+                "SELECT version, EXISTS (SELECT 1 FROM plans WHERE plans.field_id = fields.id \
+                 AND plans.status = 'active') AS has_active_plans FROM fields WHERE id = $1{}",
+                d.for_update()
+            ),
             field_exists: "SELECT id FROM fields WHERE id = $1".into(),
             insert_readings: "INSERT INTO measurements (field_id, measurement_id, plot_id, kind, \
                               value, std, robot_id, measured_at, version, plan_id) "
@@ -355,7 +360,8 @@ mod tests {
     fn the_dialects_differ_only_where_the_backends_do() {
         let (s, p) = (Dialect::Sqlite.statements(), Dialect::Postgres.statements());
         assert_eq!(s.insert_field, p.insert_field);
-        assert_eq!(s.lock_field, "SELECT version FROM fields WHERE id = $1");
+        assert!(s.lock_field.starts_with("SELECT version, EXISTS ("));
+        assert!(s.lock_field.ends_with("FROM fields WHERE id = $1"));
         assert!(p.lock_field.ends_with(" FOR UPDATE"));
         assert!(
             s.page_readings
