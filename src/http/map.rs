@@ -1095,20 +1095,25 @@ impl Raster {
 fn write_ended_plan(s: &mut String, plan: &MapPlan, geo: &Geometry, colour: &str) {
     let width = (geo.cell * 0.08).clamp(1.0, 2.0);
     if plan.path.len() > 1 {
-        let points: Vec<String> = plan
-            .path
-            .iter()
-            .map(|&c| geo.centre(c))
-            .map(|(x, y)| format!("{x:.1},{y:.1}"))
-            .collect();
         let _ = write!(
             s,
             r##"<polyline points="{}" fill="none" stroke="{colour}" stroke-width="{width:.1}" stroke-dasharray="4,3" stroke-linejoin="round"/>"##,
-            points.join(" ")
+            path_points(plan, geo)
         );
     }
     let size = (geo.cell * 0.9).max(12.0);
     write_robot(s, geo.centre(plan.end.cell), plan.end.heading, size, colour);
+}
+
+/// The SVG `points` of a plan's path: its cells' centres.
+fn path_points(plan: &MapPlan, geo: &Geometry) -> String {
+    let points: Vec<String> = plan
+        .path
+        .iter()
+        .map(|&c| geo.centre(c))
+        .map(|(x, y)| format!("{x:.1},{y:.1}"))
+        .collect();
+    points.join(" ")
 }
 
 /// One row per robot: its colour, id, latest plan and that plan's status.
@@ -1131,13 +1136,7 @@ fn write_team_key(s: &mut String, x: f64, y0: f64, plans: &[MapPlan]) {
 fn write_plan(s: &mut String, plan: &MapPlan, geo: &Geometry, colour: &str) {
     let width = (geo.cell * 0.16).clamp(1.8, 4.0);
     if plan.path.len() > 1 {
-        let points: Vec<String> = plan
-            .path
-            .iter()
-            .map(|&c| geo.centre(c))
-            .map(|(x, y)| format!("{x:.1},{y:.1}"))
-            .collect();
-        let points = points.join(" ");
+        let points = path_points(plan, geo);
         let _ = write!(
             s,
             r##"<polyline points="{points}" fill="none" stroke="#fff" stroke-width="{:.1}" stroke-linejoin="round" stroke-linecap="round"/><polyline points="{points}" fill="none" stroke="{colour}" stroke-width="{width:.1}" stroke-linejoin="round" stroke-linecap="round"/>"##,
