@@ -7,7 +7,9 @@
 //! plans, read from the store in one snapshot, constrain the search: their active plans'
 //! pending observations count as taken and their pending static plots are not candidates, and
 //! (unless `corridors: shared`) the corridor segments on their active paths and where each last
-//! stopped are blocked (409 `conflict` naming those plans when no plan avoids them). The plan is
+//! stopped are blocked (409 `conflict` naming those plans when no plan avoids them), and (unless
+//! `territory: field`) the static plots are chosen among the plots nearer to this robot than to
+//! where each other robot stops next. The plan is
 //! then committed in one store transaction with the field locked, superseding the robot's
 //! previous plan; if another plan was committed since the snapshot, the plan is made again on
 //! the new state (at most [`COMMIT_ATTEMPTS`] times, then 409 `conflict`). `If-Match:
@@ -21,7 +23,7 @@ use axum::extract::{Path, State};
 
 use super::config::DEFAULT_PLAN_TTL_S;
 use super::convert;
-use super::dto::{CorridorsBody, PlanBody, PlanResponse, PlannedObservation};
+use super::dto::{CorridorsBody, PlanBody, PlanResponse, PlannedObservation, TerritoryBody};
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ETag, IfMatch, check_robot_id};
 use super::live::{Snapshot, run_heavy, session_snapshot};
@@ -79,9 +81,8 @@ pub async fn plan(
                 Ok(state.store.plan_snapshot(&id).await?)
             },)?;
         let read_ms = ms_since(started);
-        let corridors = body.corridors.unwrap_or_default();
         let (team, conditioned_on, reserving) =
-            conditioning(&plans, &robot.robot_id, &snapshot, corridors)?;
+            conditioning(&plans, &robot.robot_id, &snapshot, &body)?;
         if !snapshot.session.is_fitted() {
             return Err(convert::not_fitted(&id));
         }
@@ -134,15 +135,16 @@ pub async fn plan(
 }
 
 /// What the other robots' plans ask of this one: their active plans' pending observations (as
-/// plot indices) and, unless `corridors` are shared, the cells of their active paths still
-/// ahead of them (from their last measured observation on) and where each last stopped; with
-/// the ids of their active plans (`conditioned_on`) and of every plan that reserves a cell
+/// plot indices); unless `corridors` are shared, the cells of their active paths still ahead
+/// of them (from their last measured observation on) and where each last stopped; unless the
+/// `territory` is the whole field, where each will stop next (the end pose of its latest plan);
+/// with the ids of their active plans (`conditioned_on`) and of every plan that reserves a cell
 /// (named when no plan avoids them).
 fn conditioning(
     plans: &PlanSnapshot,
     robot: &str,
     snapshot: &Snapshot,
-    corridors: CorridorsBody,
+    body: &PlanBody,
 ) -> Result<(TeamConstraints, Vec<i64>, Vec<i64>), ApiError> {
     let (session, meta) = (&snapshot.session, &snapshot.meta);
     let others: Vec<_> = plans
@@ -160,9 +162,15 @@ fn conditioning(
             })
         })
         .collect();
+    let stops: Vec<PlanResponse> = plans
+        .latest_per_robot
+        .iter()
+        .filter(|p| p.robot_id != robot)
+        .map(convert::plan_resource)
+        .collect::<Result<_, _>>()?;
     let mut reserved = Vec::new();
     let mut reserving = Vec::new();
-    if corridors == CorridorsBody::Reserved {
+    if body.corridors.unwrap_or_default() == CorridorsBody::Reserved {
         for plan in others.iter().copied() {
             let path: Vec<Cell> = convert::plan_resource(plan)?
                 .path
@@ -177,22 +185,32 @@ fn conditioning(
             reserved.extend_from_slice(session.remaining_path(&path, &measured));
             reserving.push(plan.id);
         }
-        let stops = plans
-            .latest_per_robot
-            .iter()
-            .filter(|p| p.robot_id != robot);
-        for plan in stops {
-            if let Some(&[r, c]) = convert::plan_resource(plan)?.path.last() {
+        for plan in &stops {
+            if let Some(&[r, c]) = plan.path.last() {
                 reserved.push((r, c));
-                reserving.push(plan.id);
+                reserving.push(plan.plan_id);
             }
         }
         reserving.sort_unstable();
         reserving.dedup();
     }
+    let anchors = match body.territory.unwrap_or_default() {
+        TerritoryBody::Nearest => stops
+            .iter()
+            .filter_map(|plan| {
+                let &[r, c] = plan.path.last()?;
+                Some(Pose::new((r, c), convert::heading(plan.end_heading)))
+            })
+            .collect(),
+        TerritoryBody::Field => Vec::new(),
+    };
     let conditioned_on = others.iter().map(|p| p.id).collect();
     Ok((
-        TeamConstraints { pending, reserved },
+        TeamConstraints {
+            pending,
+            reserved,
+            anchors,
+        },
         conditioned_on,
         reserving,
     ))

@@ -13,7 +13,7 @@ use faer::Mat;
 
 use super::corridors::{Corridors, without_cells};
 use super::{FieldSession, SessionError};
-use crate::field::Cell;
+use crate::field::{Cell, Pose, distances_from};
 use crate::fusion::MeasurementKind;
 use crate::gp::ExactGp;
 use crate::plan::{PathObservation, Plan, PlanError, PlanModel, PlanRequest, plan_next_within};
@@ -28,6 +28,13 @@ pub struct TeamConstraints {
     /// Cells whose corridor segments are reserved for them: the paths of their active plans and
     /// the cell where each last stopped. Empty: corridors are shared.
     pub reserved: Vec<Cell>,
+    /// Where each other robot will be when its active plan ends (or stands, without one): when
+    /// not empty, the new plan's static plots are chosen among the plots at least as near to
+    /// its pose as to every one of these (by corridor distance, the no-reversal rule
+    /// respected), so the robots split the field into territories instead of crossing it for
+    /// one another's plots. Falls back to every eligible plot when the territory has fewer
+    /// than `p`. Empty: the whole field.
+    pub anchors: Vec<Pose>,
 }
 
 impl FieldSession {
@@ -45,12 +52,12 @@ impl FieldSession {
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
         if team.reserved.is_empty() {
-            return self.plan_conditioned(req, &team.pending, budget);
+            return self.plan_in_territory(req, &team.pending, &team.anchors, budget);
         }
         let corridors = Corridors::of(&self.field);
         let segments = corridors.segments_of(&team.reserved);
         if segments.is_empty() {
-            return self.plan_conditioned(req, &team.pending, budget);
+            return self.plan_in_territory(req, &team.pending, &team.anchors, budget);
         }
         if corridors
             .segment_at(req.pose.cell)
@@ -73,7 +80,8 @@ impl FieldSession {
         let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
         let pending = self.known_pending(&team.pending);
         let conditioned = self.conditioned_gp(gp, &pending)?;
-        let has_static = self.static_or_pending(&pending);
+        let mut has_static = self.static_or_pending(&pending);
+        self.restrict_to_territory(&mut has_static, req, &team.anchors);
         let dims = self.features.ncols();
         let features = Mat::from_fn(kept.len(), dims, |i, d| self.features[(kept[i], d)]);
         let holdout: Vec<bool> = kept.iter().map(|&p| self.holdout[p]).collect();
@@ -95,6 +103,43 @@ impl FieldSession {
             o.plot = kept[o.plot];
         }
         Ok(plan)
+    }
+
+    /// Marks as not a static candidate every plot nearer (by corridor distance from the pose,
+    /// no reversal) to one of `anchors` than to `req.pose`, unless fewer than `req.p`
+    /// candidates would remain.
+    fn restrict_to_territory(&self, has_static: &mut [bool], req: &PlanRequest, anchors: &[Pose]) {
+        if anchors.is_empty() {
+            return;
+        }
+        let layout = self.field.layout();
+        let near = |from: Pose| {
+            let d = distances_from(layout, from);
+            self.field
+                .plot_cells()
+                .iter()
+                .map(|&c| d.min_over_headings(c).unwrap_or(usize::MAX))
+                .collect::<Vec<_>>()
+        };
+        let mine = near(req.pose);
+        let mut nearest_other = vec![usize::MAX; mine.len()];
+        for &a in anchors.iter().filter(|a| layout.is_free(a.cell)) {
+            for (n, d) in nearest_other.iter_mut().zip(near(a)) {
+                *n = (*n).min(d);
+            }
+        }
+        let outside: Vec<bool> = (0..mine.len())
+            .map(|p| nearest_other[p] < mine[p])
+            .collect();
+        let left = (0..mine.len())
+            .filter(|&p| !has_static[p] && !self.holdout[p] && !outside[p])
+            .count();
+        if left < req.p {
+            return;
+        }
+        for (h, o) in has_static.iter_mut().zip(outside) {
+            *h |= o;
+        }
     }
 
     /// `pending` without holdout plots and plot indices the field does not have.
@@ -134,11 +179,24 @@ impl FieldSession {
         pending: &[PathObservation],
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
+        self.plan_in_territory(req, pending, &[], budget)
+    }
+
+    /// [`FieldSession::plan_conditioned`] with static plots from the robot's territory
+    /// ([`TeamConstraints::anchors`]).
+    fn plan_in_territory(
+        &self,
+        req: &PlanRequest,
+        pending: &[PathObservation],
+        anchors: &[Pose],
+        budget: &WorkBudget,
+    ) -> Result<Plan, SessionError> {
         let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
         let (static_var, mobile_var) = self.noise_variances();
         let pending = self.known_pending(pending);
         let conditioned = self.conditioned_gp(gp, &pending)?;
-        let has_static = self.static_or_pending(&pending);
+        let mut has_static = self.static_or_pending(&pending);
+        self.restrict_to_territory(&mut has_static, req, anchors);
         let model = PlanModel {
             gp: conditioned.as_ref().unwrap_or(gp),
             plot_features: self.features.as_ref(),

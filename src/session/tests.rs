@@ -461,6 +461,7 @@ fn corridor_segments_are_the_plot_columns_between_alleys() {
     let team = TeamConstraints {
         pending: Vec::new(),
         reserved: vec![s.field().plot_cell(1)],
+        anchors: Vec::new(),
     };
     let plan = s
         .plan_for_team(&request, &team, &WorkBudget::unlimited())
@@ -490,4 +491,63 @@ fn the_remaining_path_starts_at_the_last_measured_observation() {
     // Out of order: the first pending one decides (the safe side).
     assert_eq!(s.remaining_path(&path, &[true, false, true]), &path[1..]);
     assert_eq!(s.remaining_path(&path, &[true, true, true]), &path[4..]);
+}
+
+#[test]
+fn a_team_plan_takes_its_static_plots_from_its_territory() {
+    use crate::field::distances_from;
+    let mut s = FieldSession::new(config(true)).unwrap();
+    // Plot column 0 is measured: alone, the most informative plots lie in column 2.
+    let readings: Vec<Reading> = (0..6)
+        .map(|p| Reading::new(p, MeasurementKind::Static, truth(p)))
+        .collect();
+    s.apply_readings(&readings).unwrap();
+    let pose = Pose::new((0, 0), Heading::S);
+    let other = Pose::new((0, 4), Heading::S);
+    let layout = s.field().layout();
+    let (mine, theirs) = (distances_from(layout, pose), distances_from(layout, other));
+    let nearer = |p: usize| {
+        let cell = s.field().plot_cell(p);
+        mine.min_over_headings(cell) <= theirs.min_over_headings(cell)
+    };
+    let mut request = PlanRequest::new(pose, 3, 4);
+    request.planner = Planner::Exact;
+    let budget = WorkBudget::unlimited();
+    let alone = s.plan(&request, &budget).unwrap();
+    assert!(alone.static_plots.iter().any(|&p| !nearer(p)), "{alone:?}");
+    let team = TeamConstraints {
+        anchors: vec![other],
+        ..TeamConstraints::default()
+    };
+    let plan = s.plan_for_team(&request, &team, &budget).unwrap();
+    assert!(plan.static_plots.iter().all(|&p| nearer(p)), "{plan:?}");
+    // Equal to planning alone with the plots outside the territory taken.
+    let outside: Vec<usize> = (6..s.plot_count()).filter(|&p| !nearer(p)).collect();
+    assert!(!outside.is_empty());
+    let mut has_static = s.has_static.clone();
+    for &p in &outside {
+        has_static[p] = true;
+    }
+    let gp = s.gp.as_ref().unwrap();
+    let (static_var, mobile_var) = (0.25, 6.25);
+    let model = crate::plan::PlanModel {
+        gp,
+        plot_features: s.features.as_ref(),
+        holdout: &s.holdout,
+        has_static: &has_static,
+        static_var,
+        mobile_var,
+    };
+    let direct = crate::plan::plan_next_within(s.field(), &model, &request, &budget).unwrap();
+    assert_eq!(plan.static_plots, direct.static_plots);
+    assert_eq!(plan.path, direct.path);
+    // A territory with fewer eligible plots than p leaves the whole field.
+    let inside = (6..s.plot_count())
+        .filter(|&p| nearer(p) && !s.holdout[p])
+        .count();
+    let mut wide = request.clone();
+    wide.p = inside + 1;
+    let plan = s.plan_for_team(&wide, &team, &budget).unwrap();
+    assert_eq!(plan.static_plots.len(), inside + 1);
+    assert!(plan.static_plots.iter().any(|&p| !nearer(p)), "{plan:?}");
 }

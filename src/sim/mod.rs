@@ -200,6 +200,11 @@ pub struct SimulateArgs {
     /// Planning of `--experiment robots`: team (coordinated), none (each as if alone) or both
     #[arg(long, value_enum, default_value_t = robots::CoordinationChoice::Both)]
     pub coordination: robots::CoordinationChoice,
+    /// Static plots of a coordinated robot in `--experiment robots`: nearest (the plots nearer
+    /// to it than to where each other robot stops next, as the server plans by default) or
+    /// field (anywhere)
+    #[arg(long, value_enum, default_value_t = robots::TerritoryChoice::Nearest)]
+    pub territory: robots::TerritoryChoice,
 }
 
 impl SimulateArgs {
@@ -393,6 +398,7 @@ fn run_robots(
         slack: 0,
         robots: args.robots.clone(),
         modes: args.coordination.modes(),
+        territory: args.territory,
     };
     let started = Instant::now();
     let runs = robots::run(

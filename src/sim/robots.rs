@@ -73,6 +73,16 @@ impl CoordinationChoice {
     }
 }
 
+/// `--territory` choices: where a coordinated robot's static plots may lie (the server's
+/// `territory` of a plan request).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TerritoryChoice {
+    /// The plots nearer to it than to where each other robot stops next (the server's default)
+    Nearest,
+    /// Every eligible plot of the field
+    Field,
+}
+
 /// What the robots experiment runs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RobotsOptions {
@@ -88,6 +98,8 @@ pub struct RobotsOptions {
     pub robots: Vec<usize>,
     /// Coordination modes, in report order.
     pub modes: Vec<Coordination>,
+    /// Where a coordinated robot's static plots may lie.
+    pub territory: TerritoryChoice,
 }
 
 /// One recorded point of a team run: the test-set MAE at `x` (a time step or a total distance).
@@ -231,10 +243,17 @@ pub fn headland_starts(layout: &FieldLayout, robots: usize) -> Result<Vec<Pose>,
 }
 
 /// The constraints the server would put on robot `me`'s plan: the other robots' pending
-/// observations, and as reserved cells the remaining path of each other active plan
+/// observations, as reserved cells the remaining path of each other active plan
 /// ([`FieldSession::remaining_path`]) and where each other robot stands (the end of its latest
-/// plan when it is not driving; on its remaining path when it is).
-fn constraints_for(session: &FieldSession, robots: &[Robot], me: usize) -> TeamConstraints {
+/// plan when it is not driving; on its remaining path when it is), and with
+/// [`TerritoryChoice::Nearest`] as anchors where each other robot stops next (the end pose of
+/// its latest plan; its pose before its first).
+fn constraints_for(
+    session: &FieldSession,
+    robots: &[Robot],
+    me: usize,
+    territory: TerritoryChoice,
+) -> TeamConstraints {
     let mut team = TeamConstraints::default();
     for (j, other) in robots.iter().enumerate() {
         if j == me {
@@ -253,8 +272,17 @@ fn constraints_for(session: &FieldSession, robots: &[Robot], me: usize) -> TeamC
             && let Some(&end) = walk.plan.path.last()
         {
             team.reserved.push(end);
+            team.anchors.push(Pose {
+                cell: end,
+                heading: walk.plan.end_heading,
+            });
+        } else {
+            team.anchors.push(other.pose);
         }
         team.reserved.push(other.pose.cell);
+    }
+    if territory == TerritoryChoice::Field {
+        team.anchors.clear();
     }
     team
 }
@@ -473,7 +501,7 @@ fn plan_next(
     } = *ctx;
     let protocol = &opts.protocol;
     let constraints = match coordination {
-        Coordination::Team => constraints_for(session, team, i),
+        Coordination::Team => constraints_for(session, team, i, opts.territory),
         Coordination::None => TeamConstraints::default(),
     };
     // Static plots the plan may still choose from: the others' pending static plots are not
@@ -642,6 +670,7 @@ mod tests {
             slack: 0,
             robots: robots.to_vec(),
             modes: modes.to_vec(),
+            territory: TerritoryChoice::Nearest,
         }
     }
 
@@ -768,12 +797,21 @@ mod tests {
             .expect("plan");
         assert_eq!(first(none, 1).static_plots, alone.static_plots);
         assert_eq!(first(none, 1).path, alone.path);
-        // team: robot 1 at t = 0 is conditioned on all of robot 0's first plan and avoids its
-        // path's segments (and where it stands).
+        // team: robot 0 at t = 0 keeps out of robot 1's segment and territory (robot 1 stands
+        // at its start); robot 1 is conditioned on all of robot 0's first plan, avoids its
+        // path's segments (and where it stands) and keeps to its side of where it stops.
         let a = first(team, 0);
         let b = first(team, 1);
         assert_eq!((a.time, b.time), (0, 0));
-        let a_plan = session.plan(&request(a.pose, 0), &budget).expect("plan");
+        let a_constraints = TeamConstraints {
+            pending: Vec::new(),
+            reserved: vec![b.pose.cell],
+            anchors: vec![b.pose],
+        };
+        assert_eq!(a.constraints, a_constraints);
+        let a_plan = session
+            .plan_for_team(&request(a.pose, 0), &a_constraints, &budget)
+            .expect("plan");
         assert_eq!(a.path, a_plan.path);
         let mut reserved = a_plan.path.clone();
         reserved.push(*a_plan.path.last().expect("end"));
@@ -781,6 +819,10 @@ mod tests {
         let expected = TeamConstraints {
             pending: a_plan.observations.clone(),
             reserved,
+            anchors: vec![Pose {
+                cell: *a_plan.path.last().expect("end"),
+                heading: a_plan.end_heading,
+            }],
         };
         assert_eq!(b.constraints, expected);
         let direct = session

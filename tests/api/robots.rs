@@ -8,7 +8,7 @@ use std::collections::HashSet;
 use std::time::Duration;
 
 use faer::Mat;
-use phenoplan::field::{FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
+use phenoplan::field::{FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec, distances_from};
 use phenoplan::fusion::{FusionMode, NoiseModel};
 use phenoplan::gp::{ExactGp, Hyperparameters, MeanSpec};
 use phenoplan::plan::{PlanModel, PlanRequest, Planner, plan_next};
@@ -28,6 +28,7 @@ backend_tests!(
     pending_observations_end_in_automatic_done,
     conditioning_equals_a_direct_computation,
     concurrent_plans_of_four_robots_are_disjoint,
+    each_robot_takes_its_static_plots_from_its_territory,
     reserved_corridors_refuse_a_pose_inside_them,
     a_batch_beyond_the_reserved_corridors_is_cut_to_what_is_reachable,
     a_robot_frees_the_segments_it_has_left,
@@ -494,10 +495,12 @@ async fn conditioning_equals_a_direct_computation(backend: Backend) {
             .await;
         api.expect_status(resp, StatusCode::OK, "abandon").await;
         // A plans, then B plans again on the same data: conditioned on A's pending observations
-        // (corridors shared, so that conditioning alone makes the difference).
+        // (corridors shared and the whole field its territory, so that conditioning alone makes
+        // the difference).
         let a = plan(&api, &id, plan_body("a", [0, 0], 2)).await;
         let mut b_shared = b_body.clone();
         b_shared["corridors"] = json!("shared");
+        b_shared["territory"] = json!("field");
         let b = plan(&api, &id, b_shared).await;
         assert_eq!(b["conditioned_on"], json!([a["plan_id"]]));
         assert_eq!(alone["complete"], true);
@@ -613,6 +616,68 @@ async fn assert_disjoint_active(api: &Api, id: &str, robots: usize) {
     }
 }
 
+/// The grid cell of a plot of a [`grid_field`]`(10, 20)`: plot column c at grid column 2c,
+/// range r at row r plus the alleys above it (rows 0 and 11).
+fn team_cell(plot_id: &str) -> (usize, usize) {
+    let (c, r) = position(plot_id);
+    (r + (r - 1) / 10, 2 * c)
+}
+
+/// The pose a plan ends in.
+fn end_pose(plan: &Value) -> Pose {
+    let end = plan["path"].as_array().unwrap().last().unwrap();
+    let heading = match plan["end_heading"].as_str().unwrap() {
+        "N" => Heading::N,
+        "E" => Heading::E,
+        "S" => Heading::S,
+        _ => Heading::W,
+    };
+    let cell = (end[0].as_u64().unwrap(), end[1].as_u64().unwrap());
+    Pose::new((cell.0 as usize, cell.1 as usize), heading)
+}
+
+async fn each_robot_takes_its_static_plots_from_its_territory(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let id = team_field(&api).await;
+        let layout = FieldLayout::from_spec(&LayoutSpec::RowsRanges(RowsRangesSpec {
+            plot_columns: 10,
+            ranges: 20,
+            alley_every: Some(10),
+            alleys_after: None,
+        }))
+        .unwrap();
+        let a = plan(&api, &id, plan_body("a", [0, 0], 3)).await;
+        let b = plan(&api, &id, plan_body("b", [0, 18], 3)).await;
+        // B's static plots are at least as near to B as to where A stops next; A planned
+        // while B had no plan, so the whole field was A's.
+        let from_a = distances_from(&layout, end_pose(&a));
+        let from_b = distances_from(&layout, Pose::new((0, 18), Heading::S));
+        assert_eq!(statics(&b).len(), 3);
+        for plot in statics(&b) {
+            let cell = team_cell(&plot);
+            assert!(
+                from_b.min_over_headings(cell) <= from_a.min_over_headings(cell),
+                "{plot} is nearer to A's stop: {b}"
+            );
+        }
+        // A's next plan keeps to the plots nearer to A than to where B stops.
+        let from_b_end = distances_from(&layout, end_pose(&b));
+        let next = plan(&api, &id, plan_body("a", [0, 0], 3)).await;
+        let from_a = distances_from(&layout, Pose::new((0, 0), Heading::S));
+        for plot in statics(&next) {
+            let cell = team_cell(&plot);
+            assert!(
+                from_a.min_over_headings(cell) <= from_b_end.min_over_headings(cell),
+                "{plot} is nearer to B's stop: {next}"
+            );
+        }
+        app.stop().await;
+    })
+    .await;
+}
+
 async fn concurrent_plans_of_four_robots_are_disjoint(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
@@ -709,7 +774,7 @@ fn readme_robot_teams_block_runs() {
     );
     assert_eq!(
         r2["static_plots"],
-        json!(["2-20", "20-1"]),
+        json!(["20-1", "2-10"]),
         "as the README shows"
     );
     let listed: Vec<(i64, &str)> = listing["plans"]

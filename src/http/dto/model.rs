@@ -191,6 +191,24 @@ pub struct PlanBody {
     /// `reserved`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub corridors: Option<CorridorsBody>,
+    /// Where the static plots may lie while other robots have plans on the field (default
+    /// `nearest`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub territory: Option<TerritoryBody>,
+}
+
+/// Which plots a robot of a team takes its static plots from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TerritoryBody {
+    /// The plots at least as near to this robot's pose (corridor distance, no U-turns) as to
+    /// where every other robot stops next (the end of its latest plan): the robots split the
+    /// field instead of crossing it for one another's plots. Every eligible plot when fewer
+    /// than `p` are left.
+    #[default]
+    Nearest,
+    /// Every eligible plot of the field.
+    Field,
 }
 
 /// How a plan treats the other robots' corridor segments (a plot column between two alleys:
