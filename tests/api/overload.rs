@@ -115,8 +115,12 @@ async fn partial_empty_slow_and_idle_connections_are_closed_after_their_timeouts
         idle_for >= Duration::from_millis(1300),
         "idle connection closed after {idle_for:?} ({idle_closed:?}), before --idle-timeout-ms"
     );
+    // A fresh client: the first one's pooled connection has been idle for as long as the one
+    // just closed, so the server may be closing it right now (a send on it would fail).
+    let api = server.api();
     assert!(metric(&api, "phenoplan_connections_timed_out_total").await >= 4.0);
-    // The reqwest client's own kept-alive connection is open; the closed ones are not.
+    // The new client's kept-alive connection is open (and perhaps the old client's); the
+    // closed ones are not.
     assert!(metric(&api, "phenoplan_connections_open").await <= 2.0);
 }
 
