@@ -19,6 +19,7 @@ mod kernel;
 mod lbfgs;
 
 mod lml;
+mod multitask;
 mod posterior;
 mod select;
 
@@ -32,6 +33,7 @@ pub use acquire::{DENSE_SELECTION_MAX_POINTS, DenseObjective};
 pub use conditional::ConditionalCovariance;
 pub use kernel::{Kernel, Matern32};
 pub use lml::LmlGradient;
+pub use multitask::{Coregionalization, MAX_COREGIONALIZATION, MultitaskConditional, MultitaskFitOptions, MultitaskFitResult, MultitaskGp, MultitaskHyperparameters, MultitaskLmlGradient, Nugget, NuggetFit, TaskObservations, fit_multitask, fit_multitask_within};
 pub(crate) use select::select_max_variance_within;
 
 use serde::{Deserialize, Serialize};

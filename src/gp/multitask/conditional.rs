@@ -1,0 +1,221 @@
+//! [`MultitaskConditional`]: the multi-task analogue of `gp::ConditionalCovariance`. The
+//! covariance of f at fixed candidate (x, t) inputs given the GP's data and a growing list of
+//! hypothetical observations (each at some (x, t), with its own noise variance plus that trait's
+//! nugget and the GP's jitter), without touching the GP; what planning needs to score the joint
+//! observations of several traits at a plot.
+//!
+//! With L the GP's factor, H the hypotheticals and L_H the factor of Sigma_D(H, H) +
+//! diag(noise), every candidate c carries u_c = [L^-1 K(D, c); L_H^-1 Sigma_D(H, c)] and
+//! Sigma(i, j) = K(c_i, c_j) - u_i . u_j; one more hypothetical appends one entry to every u_c.
+
+use faer::{Mat, MatRef};
+
+use super::super::cholesky::IncrementalCholesky;
+use super::super::{GpError, check_finite_mat, check_finite_slice, check_noise};
+use super::MultitaskGp;
+
+/// Conditional covariance of a candidate (x, t) set (see the module doc).
+#[derive(Clone, Debug)]
+pub struct MultitaskConditional<'a> {
+    gp: &'a MultitaskGp,
+    /// Embedded candidates, row-major, `dim` entries each, and their traits.
+    embedded: Vec<f64>,
+    traits: Vec<usize>,
+    /// u_c per candidate: n data entries, then one per hypothetical.
+    u: Vec<Vec<f64>>,
+    /// Sigma(c, c), clamped at 0 against round-off.
+    variances: Vec<f64>,
+    /// Embedded hypotheticals, their traits and L^-1 K(D, h) (n entries each).
+    hyp_embedded: Vec<f64>,
+    hyp_traits: Vec<usize>,
+    hyp_whitened: Vec<Vec<f64>>,
+    /// L_H.
+    factor: IncrementalCholesky,
+}
+
+impl<'a> MultitaskConditional<'a> {
+    /// Prepares the candidates (rows of `candidates` with their `traits`) given the data only:
+    /// O(n^2 m) once.
+    pub fn new(
+        gp: &'a MultitaskGp,
+        candidates: MatRef<'_, f64>,
+        traits: &[usize],
+    ) -> Result<Self, GpError> {
+        gp.check_query("candidate points", candidates, traits)?;
+        let embedded = gp.kernel.scaled_rows(candidates);
+        let m = traits.len();
+        let u: Vec<Vec<f64>> = if gp.is_empty() || m == 0 {
+            vec![Vec::new(); m]
+        } else {
+            let v = gp.whiten_scaled(&embedded, traits);
+            (0..m)
+                .map(|j| (0..gp.len()).map(|i| v[(i, j)]).collect())
+                .collect()
+        };
+        for row in &u {
+            check_finite_slice("multi-task conditional covariance", row)?;
+        }
+        let mut cov = Self {
+            gp,
+            embedded,
+            traits: traits.to_vec(),
+            u,
+            variances: Vec::with_capacity(m),
+            hyp_embedded: Vec::new(),
+            hyp_traits: Vec::new(),
+            hyp_whitened: Vec::new(),
+            factor: IncrementalCholesky::default(),
+        };
+        cov.refresh_variances()?;
+        Ok(cov)
+    }
+
+    /// Number of candidates.
+    pub fn len(&self) -> usize {
+        self.traits.len()
+    }
+
+    /// True when there is no candidate.
+    pub fn is_empty(&self) -> bool {
+        self.traits.is_empty()
+    }
+
+    /// Number of hypothetical observations conditioned on so far.
+    pub fn conditioned(&self) -> usize {
+        self.factor.len()
+    }
+
+    /// Sigma(c, c) of every candidate.
+    pub fn variances(&self) -> &[f64] {
+        &self.variances
+    }
+
+    /// Prior K between two embedded points of traits `ta`, `tb`.
+    fn k(&self, a: &[f64], ta: usize, b: &[f64], tb: usize) -> f64 {
+        self.gp.kernel.value_scaled(a, b) * self.gp.b[(ta, tb)]
+    }
+
+    fn point(&self, c: usize) -> &[f64] {
+        let d = self.gp.dim();
+        &self.embedded[c * d..(c + 1) * d]
+    }
+
+    /// Sigma(i, j) between two candidates, O(n + t).
+    pub fn entry(&self, i: usize, j: usize) -> f64 {
+        let dot: f64 = self.u[i].iter().zip(&self.u[j]).map(|(a, b)| a * b).sum();
+        self.k(self.point(i), self.traits[i], self.point(j), self.traits[j]) - dot
+    }
+
+    /// The whole m x m matrix Sigma (symmetric, diagonal = [`Self::variances`]).
+    pub fn matrix(&self) -> Result<Mat<f64>, GpError> {
+        let m = self.len();
+        let mut sigma = Mat::<f64>::zeros(m, m);
+        for i in 0..m {
+            for j in 0..i {
+                let v = self.entry(i, j);
+                sigma[(i, j)] = v;
+                sigma[(j, i)] = v;
+            }
+            sigma[(i, i)] = self.variances[i];
+        }
+        check_finite_mat("multi-task conditional covariance", sigma.as_ref())?;
+        Ok(sigma)
+    }
+
+    /// Conditions on one hypothetical observation of every (row of `points`, trait) pair, in
+    /// order, each with noise variance `noise_var` (the trait's nugget is added).
+    pub fn condition_on_points(
+        &mut self,
+        points: MatRef<'_, f64>,
+        traits: &[usize],
+        noise_var: f64,
+    ) -> Result<(), GpError> {
+        self.gp.check_query("hypothetical points", points, traits)?;
+        check_noise("hypothetical noise variance", &[noise_var])?;
+        let embedded = self.gp.kernel.scaled_rows(points);
+        let n = self.gp.len();
+        let v = if n > 0 && !traits.is_empty() {
+            Some(self.gp.whiten_scaled(&embedded, traits))
+        } else {
+            None
+        };
+        let d = self.gp.dim();
+        for (s, &t) in traits.iter().enumerate() {
+            let w: Vec<f64> = v.as_ref().map_or(Vec::new(), |v| (0..n).map(|i| v[(i, s)]).collect());
+            self.append(&embedded[s * d..(s + 1) * d], t, w, noise_var)?;
+        }
+        self.refresh_variances()
+    }
+
+    /// Conditions on a hypothetical observation of candidate `j` with noise variance
+    /// `noise_var` (the candidate's trait's nugget is added).
+    pub fn condition_on_candidate(&mut self, j: usize, noise_var: f64) -> Result<(), GpError> {
+        if j >= self.len() {
+            return Err(GpError::IndexOutOfRange {
+                index: j,
+                len: self.len(),
+            });
+        }
+        check_noise("hypothetical noise variance", &[noise_var])?;
+        let n = self.gp.len();
+        let (point, w) = (self.point(j).to_vec(), self.u[j][..n].to_vec());
+        self.append(&point, self.traits[j], w, noise_var)?;
+        self.refresh_variances()
+    }
+
+    /// Candidate variances after one more hypothetical observation of candidate `j` (not
+    /// committed).
+    pub fn what_if_candidate(&self, j: usize, noise_var: f64) -> Result<Vec<f64>, GpError> {
+        let mut next = self.clone();
+        next.condition_on_candidate(j, noise_var)?;
+        Ok(next.variances)
+    }
+
+    /// Appends hypothetical h (embedded `point` of trait `t`, whitened `w`): one row of L_H and
+    /// one entry of every u_c. Leaves everything unchanged on error.
+    fn append(&mut self, point: &[f64], t: usize, w: Vec<f64>, noise_var: f64) -> Result<(), GpError> {
+        let (d, q) = (self.gp.dim(), self.conditioned());
+        let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(x, y)| x * y).sum() };
+        let cross: Vec<f64> = (0..q)
+            .map(|s| {
+                let hs = &self.hyp_embedded[s * d..(s + 1) * d];
+                self.k(point, t, hs, self.hyp_traits[s]) - dot(&w, &self.hyp_whitened[s])
+            })
+            .collect();
+        let var = self.k(point, t, point, t) - dot(&w, &w);
+        let diag = var.max(0.0) + noise_var + self.gp.nugget[t] + self.gp.jitter();
+        self.factor.push(&cross, diag)?;
+        let row = self.factor.row(q).to_vec();
+        let n = self.gp.len();
+        let mut new_entries = Vec::with_capacity(self.len());
+        for c in 0..self.len() {
+            let uc = &self.u[c];
+            let sigma = self.k(point, t, self.point(c), self.traits[c]) - dot(&w, &uc[..n]);
+            new_entries.push((sigma - dot(&row[..q], &uc[n..n + q])) / row[q]);
+        }
+        if let Err(e) = check_finite_slice("multi-task conditional covariance", &new_entries) {
+            self.factor.truncate(q);
+            return Err(e);
+        }
+        for (uc, v) in self.u.iter_mut().zip(new_entries) {
+            uc.push(v);
+        }
+        self.hyp_embedded.extend_from_slice(point);
+        self.hyp_traits.push(t);
+        self.hyp_whitened.push(w);
+        Ok(())
+    }
+
+    /// Sigma(c, c) = K(c, c) - |u_c|^2 for every candidate.
+    fn refresh_variances(&mut self) -> Result<(), GpError> {
+        let s = self.gp.kernel.diag_value();
+        self.variances = (0..self.len())
+            .map(|c| {
+                let t = self.traits[c];
+                let sq: f64 = self.u[c].iter().map(|v| v * v).sum();
+                (s * self.gp.b[(t, t)] - sq).max(0.0)
+            })
+            .collect();
+        check_finite_slice("multi-task conditional covariance", &self.variances)
+    }
+}

@@ -1,0 +1,415 @@
+//! [`MultitaskGp`]: the exact multi-task GP conditioned on heterotopic observations, and its
+//! posterior at (x, t) query points: with V = L^-1 K((X, T), (X*, T*)),
+//! mu_j = m_{t*_j} + V_j . z and Sigma = K** - V^T V (never an inverse).
+//!
+//! Invariant: the factor, the whitened residual and the per-trait means always match the
+//! observations and hyperparameters the GP was built with (it is rebuilt, never patched).
+
+use faer::{Accum, Mat, MatRef, Par};
+
+use super::super::cholesky::solve_lower_in_place;
+use super::super::{
+    GpError, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
+};
+use super::lml::{Data, Factored, Setting, factorise, gradient};
+use super::{MultitaskHyperparameters, MultitaskLmlGradient};
+
+/// Heterotopic observations: row i of `x` is observation i's features, `traits[i]` its trait
+/// (0-based, below the trait count), `y[i]` its value and `noise_var[i]` its noise variance
+/// (the trait's nugget is added on top).
+#[derive(Clone, Copy, Debug)]
+pub struct TaskObservations<'a> {
+    /// Features, one row per observation.
+    pub x: MatRef<'a, f64>,
+    /// Trait index of each observation.
+    pub traits: &'a [usize],
+    /// Observed values.
+    pub y: &'a [f64],
+    /// Per-observation noise variances (>= 0).
+    pub noise_var: &'a [f64],
+}
+
+/// Exact multi-task GP (see the module doc of `gp::multitask`).
+#[derive(Clone, Debug)]
+pub struct MultitaskGp {
+    hyper: MultitaskHyperparameters,
+    pub(super) kernel: Matern32,
+    pub(super) b: Mat<f64>,
+    /// nugget_t, one per trait.
+    pub(super) nugget: Vec<f64>,
+    mean_specs: Vec<MeanSpec>,
+    /// m_t in use, one per trait.
+    means: Vec<f64>,
+    x: Mat<f64>,
+    pub(super) x_scaled: Vec<f64>,
+    pub(super) traits: Vec<usize>,
+    y: Vec<f64>,
+    noise_var: Vec<f64>,
+    pub(super) factored: Factored,
+}
+
+impl MultitaskGp {
+    /// Conditions the GP on `obs`; `means` has one [`MeanSpec`] per trait (`Data`: the mean of
+    /// that trait's observed values, 0 when it has none). `obs` may be empty (the prior).
+    pub fn new(
+        hyper: MultitaskHyperparameters,
+        means: &[MeanSpec],
+        obs: TaskObservations<'_>,
+    ) -> Result<Self, GpError> {
+        let d = obs.x.ncols();
+        if d == 0 {
+            return Err(GpError::Dimension {
+                what: "feature count (a GP needs at least one feature)".into(),
+                expected: 1,
+                got: 0,
+            });
+        }
+        let b = hyper.validate(d)?;
+        let nt = hyper.traits();
+        check_observations(obs, d, nt)?;
+        let means_used = resolve_means(means, nt, obs.traits, obs.y)?;
+        let kernel = hyper.kernel();
+        let nugget = hyper.nugget.per_trait(nt);
+        let x_scaled = kernel.scaled_rows(obs.x);
+        let residual: Vec<f64> = (0..obs.y.len())
+            .map(|i| obs.y[i] - means_used[obs.traits[i]])
+            .collect();
+        let factored = factorise(
+            &Setting {
+                kernel: &kernel,
+                b: b.as_ref(),
+                nugget: &nugget,
+            },
+            &Data {
+                x_scaled: &x_scaled,
+                traits: obs.traits,
+                noise_var: obs.noise_var,
+            },
+            &residual,
+        )?;
+        check_finite_slice("multi-task whitened residual", &factored.z)?;
+        Ok(MultitaskGp {
+            hyper,
+            kernel,
+            b,
+            nugget,
+            mean_specs: means.to_vec(),
+            means: means_used,
+            x: obs.x.to_owned(),
+            x_scaled,
+            traits: obs.traits.to_vec(),
+            y: obs.y.to_vec(),
+            noise_var: obs.noise_var.to_vec(),
+            factored,
+        })
+    }
+
+    /// The same observations and means under other hyperparameters (e.g. after a fit).
+    pub fn with_hyperparameters(&self, hyper: MultitaskHyperparameters) -> Result<Self, GpError> {
+        MultitaskGp::new(hyper, &self.mean_specs, self.observations())
+    }
+
+    /// Number of observations.
+    pub fn len(&self) -> usize {
+        self.y.len()
+    }
+
+    /// True when the GP has no observations.
+    pub fn is_empty(&self) -> bool {
+        self.y.is_empty()
+    }
+
+    /// Number of input features.
+    pub fn dim(&self) -> usize {
+        self.hyper.lengthscales.len()
+    }
+
+    /// Number of traits T.
+    pub fn traits(&self) -> usize {
+        self.b.nrows()
+    }
+
+    /// The hyperparameters the GP was built with (validated).
+    pub fn hyperparameters(&self) -> &MultitaskHyperparameters {
+        &self.hyper
+    }
+
+    /// B (T x T).
+    pub fn coregionalization_matrix(&self) -> MatRef<'_, f64> {
+        self.b.as_ref()
+    }
+
+    /// The prior mean m_t in use for each trait.
+    pub fn mean_values(&self) -> &[f64] {
+        &self.means
+    }
+
+    /// Absolute jitter that had to be added to C's diagonal (0 in the normal case).
+    pub fn jitter(&self) -> f64 {
+        self.factored.jitter
+    }
+
+    /// The lower Cholesky factor L of C (n x n).
+    pub fn cholesky_factor(&self) -> MatRef<'_, f64> {
+        self.factored.l.as_ref()
+    }
+
+    /// The observations the GP holds, in the order given.
+    pub fn observations(&self) -> TaskObservations<'_> {
+        TaskObservations {
+            x: self.x.as_ref(),
+            traits: &self.traits,
+            y: &self.y,
+            noise_var: &self.noise_var,
+        }
+    }
+
+    /// Checks query points: `dim()` columns, finite, one trait index below T per row.
+    pub(super) fn check_query(
+        &self,
+        what: &str,
+        x: MatRef<'_, f64>,
+        traits: &[usize],
+    ) -> Result<(), GpError> {
+        if x.ncols() != self.dim() {
+            return Err(GpError::Dimension {
+                what: format!("{what} features (columns)"),
+                expected: self.dim(),
+                got: x.ncols(),
+            });
+        }
+        if traits.len() != x.nrows() {
+            return Err(GpError::Dimension {
+                what: format!("{what} trait indices"),
+                expected: x.nrows(),
+                got: traits.len(),
+            });
+        }
+        check_trait_indices(what, traits, self.traits())?;
+        check_finite_mat(what, x)
+    }
+
+    /// Prior cross-kernel K((a, ta), (b, tb)) = s B[ta_i, tb_j] m32(a_i, b_j).
+    pub fn kernel_matrix(
+        &self,
+        a: MatRef<'_, f64>,
+        ta: &[usize],
+        b: MatRef<'_, f64>,
+        tb: &[usize],
+    ) -> Result<Mat<f64>, GpError> {
+        self.check_query("first point set", a, ta)?;
+        self.check_query("second point set", b, tb)?;
+        let k = self.scaled_kernel(&self.kernel.scaled_rows(a), ta, &self.kernel.scaled_rows(b), tb);
+        check_finite_mat("multi-task kernel matrix", k.as_ref())?;
+        Ok(k)
+    }
+
+    /// K between scaled row sets with trait indices.
+    pub(super) fn scaled_kernel(
+        &self,
+        a: &[f64],
+        ta: &[usize],
+        b: &[f64],
+        tb: &[usize],
+    ) -> Mat<f64> {
+        let (na, nb) = (ta.len(), tb.len());
+        if na == 0 || nb == 0 {
+            return Mat::zeros(na, nb);
+        }
+        let mut k = self.kernel.matrix_scaled(a, b);
+        for j in 0..nb {
+            for i in 0..na {
+                k[(i, j)] *= self.b[(ta[i], tb[j])];
+            }
+        }
+        k
+    }
+
+    /// V = L^-1 K((X, T), queries) for scaled query rows (n x m).
+    pub(super) fn whiten_scaled(&self, q: &[f64], tq: &[usize]) -> Mat<f64> {
+        let mut v = self.scaled_kernel(&self.x_scaled, &self.traits, q, tq);
+        solve_lower_in_place(self.cholesky_factor(), v.as_mut());
+        v
+    }
+
+    /// Posterior mean and variance of the latent f at each (x_star row, trait) pair.
+    pub fn posterior_mean_variance(
+        &self,
+        x_star: MatRef<'_, f64>,
+        traits: &[usize],
+    ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+        self.check_query("query points", x_star, traits)?;
+        let s = self.kernel.diag_value();
+        let prior: Vec<f64> = traits.iter().map(|&t| s * self.b[(t, t)]).collect();
+        let mut mean: Vec<f64> = traits.iter().map(|&t| self.means[t]).collect();
+        if self.is_empty() {
+            return Ok((mean, prior));
+        }
+        let v = self.whiten_scaled(&self.kernel.scaled_rows(x_star), traits);
+        let z = &self.factored.z;
+        let mut var = Vec::with_capacity(traits.len());
+        for j in 0..traits.len() {
+            let col = v.col(j);
+            let (mut dot, mut sq) = (0.0, 0.0);
+            for (i, zi) in z.iter().enumerate() {
+                dot += col[i] * zi;
+                sq += col[i] * col[i];
+            }
+            mean[j] += dot;
+            var.push((prior[j] - sq).max(0.0));
+        }
+        check_finite_slice("multi-task posterior mean", &mean)?;
+        check_finite_slice("multi-task posterior variance", &var)?;
+        Ok((mean, var))
+    }
+
+    /// Posterior cross-covariance of f between (a, ta) and (b, tb): K_ab - V_a^T V_b.
+    pub fn posterior_cross_covariance(
+        &self,
+        a: MatRef<'_, f64>,
+        ta: &[usize],
+        b: MatRef<'_, f64>,
+        tb: &[usize],
+    ) -> Result<Mat<f64>, GpError> {
+        self.check_query("first point set", a, ta)?;
+        self.check_query("second point set", b, tb)?;
+        let (sa, sb) = (self.kernel.scaled_rows(a), self.kernel.scaled_rows(b));
+        let mut cov = self.scaled_kernel(&sa, ta, &sb, tb);
+        if !self.is_empty() && !ta.is_empty() && !tb.is_empty() {
+            let (va, vb) = (self.whiten_scaled(&sa, ta), self.whiten_scaled(&sb, tb));
+            faer::linalg::matmul::matmul(
+                cov.as_mut(),
+                Accum::Add,
+                va.transpose(),
+                vb.as_ref(),
+                -1.0,
+                Par::Seq,
+            );
+        }
+        check_finite_mat("multi-task posterior cross-covariance", cov.as_ref())?;
+        Ok(cov)
+    }
+
+    /// Full posterior covariance of f at the (x_star row, trait) pairs (symmetrised, the
+    /// diagonal clamped at 0 against round-off).
+    pub fn posterior_covariance(
+        &self,
+        x_star: MatRef<'_, f64>,
+        traits: &[usize],
+    ) -> Result<Mat<f64>, GpError> {
+        let mut cov = self.posterior_cross_covariance(x_star, traits, x_star, traits)?;
+        let m = cov.nrows();
+        for j in 0..m {
+            for i in 0..j {
+                let avg = 0.5 * (cov[(i, j)] + cov[(j, i)]);
+                cov[(i, j)] = avg;
+                cov[(j, i)] = avg;
+            }
+            cov[(j, j)] = cov[(j, j)].max(0.0);
+        }
+        Ok(cov)
+    }
+
+    /// log p(y | X, T, theta) (the jitter, if any, is part of C).
+    pub fn log_marginal_likelihood(&self) -> f64 {
+        self.factored.lml
+    }
+
+    /// Analytic gradient of [`Self::log_marginal_likelihood`] (see [`MultitaskLmlGradient`]).
+    /// O(n^3).
+    pub fn log_marginal_likelihood_gradient(&self) -> Result<MultitaskLmlGradient, GpError> {
+        gradient(
+            &Setting {
+                kernel: &self.kernel,
+                b: self.b.as_ref(),
+                nugget: &self.nugget,
+            },
+            &Data {
+                x_scaled: &self.x_scaled,
+                traits: &self.traits,
+                noise_var: &self.noise_var,
+            },
+            &self.factored,
+            &self.hyper.coregionalization,
+            &self.hyper.nugget,
+        )
+    }
+}
+
+/// m_t for each trait from the specs (`Data`: the mean of trait t's values, 0 when none).
+pub(super) fn resolve_means(
+    specs: &[MeanSpec],
+    nt: usize,
+    traits: &[usize],
+    y: &[f64],
+) -> Result<Vec<f64>, GpError> {
+    if specs.len() != nt {
+        return Err(GpError::Dimension {
+            what: "means (one per trait)".into(),
+            expected: nt,
+            got: specs.len(),
+        });
+    }
+    let (mut sum, mut count) = (vec![0.0; nt], vec![0usize; nt]);
+    for (&t, &v) in traits.iter().zip(y) {
+        sum[t] += v;
+        count[t] += 1;
+    }
+    specs
+        .iter()
+        .enumerate()
+        .map(|(t, spec)| match *spec {
+            MeanSpec::Fixed(m) if m.is_finite() => Ok(m),
+            MeanSpec::Fixed(_) => Err(GpError::NonFinite {
+                what: format!("fixed mean of trait {t}"),
+            }),
+            MeanSpec::Data if count[t] == 0 => Ok(0.0),
+            MeanSpec::Data => Ok(sum[t] / count[t] as f64),
+        })
+        .collect()
+}
+
+/// Every trait index below `nt`.
+pub(super) fn check_trait_indices(what: &str, traits: &[usize], nt: usize) -> Result<(), GpError> {
+    match traits.iter().enumerate().find(|(_, t)| **t >= nt) {
+        Some((i, &t)) => Err(GpError::Dimension {
+            what: format!("{what}: trait index of row {i} is {t}, the trait count is"),
+            expected: nt,
+            got: t,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Validates heterotopic observations against the feature dimension and trait count.
+pub(super) fn check_observations(
+    obs: TaskObservations<'_>,
+    dim: usize,
+    nt: usize,
+) -> Result<(), GpError> {
+    let n = obs.x.nrows();
+    if obs.x.ncols() != dim {
+        return Err(GpError::Dimension {
+            what: "observation features (columns of x)".into(),
+            expected: dim,
+            got: obs.x.ncols(),
+        });
+    }
+    for (what, len) in [
+        ("observation trait indices", obs.traits.len()),
+        ("observation targets y", obs.y.len()),
+        ("observation noise variances", obs.noise_var.len()),
+    ] {
+        if len != n {
+            return Err(GpError::Dimension {
+                what: what.into(),
+                expected: n,
+                got: len,
+            });
+        }
+    }
+    check_trait_indices("observations", obs.traits, nt)?;
+    check_finite_mat("observation features", obs.x)?;
+    check_finite_slice("observation targets", obs.y)?;
+    check_noise("observation noise variances", obs.noise_var)
+}
