@@ -123,8 +123,8 @@ fn gp_for(case: &Case, x: &Mat<f64>) -> MultitaskGp {
         y: &case.train_y,
         noise_var: &case.noise_var,
     };
-    let gp = MultitaskGp::new(hyper(case), &means, obs)
-        .unwrap_or_else(|e| panic!("{}: {e}", case.name));
+    let gp =
+        MultitaskGp::new(hyper(case), &means, obs).unwrap_or_else(|e| panic!("{}: {e}", case.name));
     assert_eq!(gp.jitter(), 0.0, "{} needed jitter", case.name);
     gp
 }
@@ -162,7 +162,12 @@ fn coregionalization_and_kernel_match_gpytorch() {
         }
         let (x, xs) = (rows(&case.train_x), rows(&case.test_x));
         let k = gp
-            .kernel_matrix(x.as_ref(), &case.train_traits, xs.as_ref(), &case.test_traits)
+            .kernel_matrix(
+                x.as_ref(),
+                &case.train_traits,
+                xs.as_ref(),
+                &case.test_traits,
+            )
             .unwrap();
         for (i, row) in case.kernel_train_test.iter().enumerate() {
             for (j, &want) in row.iter().enumerate() {

@@ -33,7 +33,11 @@ pub use acquire::{DENSE_SELECTION_MAX_POINTS, DenseObjective};
 pub use conditional::ConditionalCovariance;
 pub use kernel::{Kernel, Matern32};
 pub use lml::LmlGradient;
-pub use multitask::{Coregionalization, MAX_COREGIONALIZATION, MultitaskConditional, MultitaskFitOptions, MultitaskFitResult, MultitaskGp, MultitaskHyperparameters, MultitaskLmlGradient, Nugget, NuggetFit, TaskObservations, fit_multitask, fit_multitask_within};
+pub use multitask::{
+    Coregionalization, MAX_COREGIONALIZATION, MultitaskConditional, MultitaskFitOptions,
+    MultitaskFitResult, MultitaskGp, MultitaskHyperparameters, MultitaskLmlGradient, Nugget,
+    NuggetFit, TaskObservations, fit_multitask, fit_multitask_within,
+};
 pub(crate) use select::select_max_variance_within;
 
 use serde::{Deserialize, Serialize};

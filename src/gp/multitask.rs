@@ -146,7 +146,11 @@ fn check_low_rank(w: &[Vec<f64>], kappa: &[f64]) -> Result<(), GpError> {
             });
         }
         for (r, &v) in row.iter().enumerate() {
-            check_entry(format!("coregionalization w[{a}][{r}]"), v, f64::NEG_INFINITY)?;
+            check_entry(
+                format!("coregionalization w[{a}][{r}]"),
+                v,
+                f64::NEG_INFINITY,
+            )?;
         }
     }
     if kappa.len() != t {
@@ -173,7 +177,11 @@ fn check_full(b: &[Vec<f64>]) -> Result<(), GpError> {
             });
         }
         for (j, &v) in row.iter().enumerate() {
-            check_entry(format!("coregionalization b[{i}][{j}]"), v, f64::NEG_INFINITY)?;
+            check_entry(
+                format!("coregionalization b[{i}][{j}]"),
+                v,
+                f64::NEG_INFINITY,
+            )?;
         }
     }
     let scale = b
@@ -181,20 +189,20 @@ fn check_full(b: &[Vec<f64>]) -> Result<(), GpError> {
         .flatten()
         .fold(0.0f64, |m, v| m.max(v.abs()))
         .max(f64::MIN_POSITIVE);
-    for i in 0..t {
-        for j in 0..i {
-            if (b[i][j] - b[j][i]).abs() > 1e-12 * scale {
-                return Err(GpError::InvalidHyperparameter {
-                    name: format!(
-                        "coregionalization b[{i}][{j}] (B must be symmetric; b[{j}][{i}] = {})",
-                        b[j][i]
-                    ),
-                    value: b[i][j],
-                });
-            }
-        }
+    let asymmetric = (0..t).flat_map(|i| (0..i).map(move |j| (i, j)));
+    match asymmetric
+        .into_iter()
+        .find(|&(i, j)| (b[i][j] - b[j][i]).abs() > 1e-12 * scale)
+    {
+        Some((i, j)) => Err(GpError::InvalidHyperparameter {
+            name: format!(
+                "coregionalization b[{i}][{j}] (B must be symmetric; b[{j}][{i}] = {})",
+                b[j][i]
+            ),
+            value: b[i][j],
+        }),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// The nugget: one value for every trait, or one per trait.

@@ -141,7 +141,9 @@ impl<'a> MultitaskConditional<'a> {
         };
         let d = self.gp.dim();
         for (s, &t) in traits.iter().enumerate() {
-            let w: Vec<f64> = v.as_ref().map_or(Vec::new(), |v| (0..n).map(|i| v[(i, s)]).collect());
+            let w: Vec<f64> = v
+                .as_ref()
+                .map_or(Vec::new(), |v| (0..n).map(|i| v[(i, s)]).collect());
             self.append(&embedded[s * d..(s + 1) * d], t, w, noise_var)?;
         }
         self.refresh_variances()
@@ -173,7 +175,13 @@ impl<'a> MultitaskConditional<'a> {
 
     /// Appends hypothetical h (embedded `point` of trait `t`, whitened `w`): one row of L_H and
     /// one entry of every u_c. Leaves everything unchanged on error.
-    fn append(&mut self, point: &[f64], t: usize, w: Vec<f64>, noise_var: f64) -> Result<(), GpError> {
+    fn append(
+        &mut self,
+        point: &[f64],
+        t: usize,
+        w: Vec<f64>,
+        noise_var: f64,
+    ) -> Result<(), GpError> {
         let (d, q) = (self.gp.dim(), self.conditioned());
         let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(x, y)| x * y).sum() };
         let cross: Vec<f64> = (0..q)

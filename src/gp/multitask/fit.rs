@@ -129,11 +129,16 @@ impl Problem<'_> {
         let nugget = match &self.nugget {
             NuggetFit::Fixed(v) => v.clone(),
             NuggetFit::Shared => Nugget::Shared(nug(theta[at])),
-            NuggetFit::PerTrait => Nugget::PerTrait(theta[at..at + nt].iter().map(|v| nug(*v)).collect()),
+            NuggetFit::PerTrait => {
+                Nugget::PerTrait(theta[at..at + nt].iter().map(|v| nug(*v)).collect())
+            }
         };
         MultitaskHyperparameters {
             outputscale: clamp_outputscale(theta[0].exp()),
-            lengthscales: theta[1..=d].iter().map(|v| clamp_lengthscale(v.exp())).collect(),
+            lengthscales: theta[1..=d]
+                .iter()
+                .map(|v| clamp_lengthscale(v.exp()))
+                .collect(),
             coregionalization,
             nugget,
         }
@@ -316,14 +321,22 @@ fn problem<'a>(
         .map(|t| {
             let values = (0..n).filter(|&i| obs.traits[i] == t).map(|i| obs.y[i]);
             let (_, var) = mean_and_var(values);
-            if var > 0.0 && var.is_finite() { var } else { 1.0 }
+            if var > 0.0 && var.is_finite() {
+                var
+            } else {
+                1.0
+            }
         })
         .collect();
     let mut p = Problem {
         obs,
         residual: (0..n).map(|i| obs.y[i] - m[obs.traits[i]]).collect(),
         nt,
-        rank: if opts.coregionalization.is_some() { nt } else { opts.rank },
+        rank: if opts.coregionalization.is_some() {
+            nt
+        } else {
+            opts.rank
+        },
         fixed_b: opts.coregionalization.clone(),
         nugget: opts.nugget.clone(),
         lo: vec![1e-5f64.ln()],
@@ -358,7 +371,11 @@ fn lay_out_box(p: &mut Problem<'_>, v_t: &[f64]) {
     if p.learns_b() {
         for (t, &v) in v_t.iter().enumerate() {
             for r in 0..rank {
-                let sign = if r == 0 || (t + r) % 2 == 0 { 1.0 } else { -1.0 };
+                let sign = if r == 0 || (t + r) % 2 == 0 {
+                    1.0
+                } else {
+                    -1.0
+                };
                 let bound = 1e3 * v.sqrt();
                 push(p, -bound, bound, sign * (v / (2.0 * rank as f64)).sqrt());
             }
@@ -440,7 +457,8 @@ fn run_starts(
             _ => random_start(p, &mut rng),
         };
         let first = best.is_none();
-        let Some(mut out) = run(&mut objective, &theta, if first { &full } else { &screen })? else {
+        let Some(mut out) = run(&mut objective, &theta, if first { &full } else { &screen })?
+        else {
             continue;
         };
         let beats = |f: f64, best: &Option<(Vec<f64>, f64)>| best.as_ref().is_none_or(|b| f < b.1);
@@ -459,7 +477,12 @@ fn run_starts(
         }
         iterations += out.iterations;
         evaluations += out.evaluations;
-        tracing::debug!(start_index, lml = -out.f, out.iterations, "multi-task fit start");
+        tracing::debug!(
+            start_index,
+            lml = -out.f,
+            out.iterations,
+            "multi-task fit start"
+        );
         if beats(out.f, &best) {
             best = Some((out.x, out.f));
         }

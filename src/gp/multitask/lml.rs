@@ -94,9 +94,7 @@ pub(super) fn factorise(
 ) -> Result<Factored, GpError> {
     let n = residual.len();
     let kx = if n > 0 {
-        setting
-            .kernel
-            .matrix_scaled(data.x_scaled, data.x_scaled)
+        setting.kernel.matrix_scaled(data.x_scaled, data.x_scaled)
     } else {
         Mat::zeros(0, 0)
     };

@@ -199,7 +199,12 @@ impl MultitaskGp {
     ) -> Result<Mat<f64>, GpError> {
         self.check_query("first point set", a, ta)?;
         self.check_query("second point set", b, tb)?;
-        let k = self.scaled_kernel(&self.kernel.scaled_rows(a), ta, &self.kernel.scaled_rows(b), tb);
+        let k = self.scaled_kernel(
+            &self.kernel.scaled_rows(a),
+            ta,
+            &self.kernel.scaled_rows(b),
+            tb,
+        );
         check_finite_mat("multi-task kernel matrix", k.as_ref())?;
         Ok(k)
     }

@@ -74,7 +74,11 @@ impl Het {
 
 fn hyper3(rank: usize, nugget: Nugget) -> MultitaskHyperparameters {
     let w = (0..3)
-        .map(|t| (0..rank).map(|r| 0.8 - 0.6 * t as f64 + 0.3 * r as f64).collect())
+        .map(|t| {
+            (0..rank)
+                .map(|r| 0.8 - 0.6 * t as f64 + 0.3 * r as f64)
+                .collect()
+        })
         .collect();
     MultitaskHyperparameters {
         outputscale: 1.7,
@@ -88,7 +92,11 @@ fn hyper3(rank: usize, nugget: Nugget) -> MultitaskHyperparameters {
 }
 
 fn fixed_means() -> Vec<MeanSpec> {
-    vec![MeanSpec::Fixed(9.0), MeanSpec::Fixed(2.5), MeanSpec::Fixed(-1.0)]
+    vec![
+        MeanSpec::Fixed(9.0),
+        MeanSpec::Fixed(2.5),
+        MeanSpec::Fixed(-1.0),
+    ]
 }
 
 fn rel(a: f64, b: f64) -> f64 {
@@ -97,7 +105,10 @@ fn rel(a: f64, b: f64) -> f64 {
 
 fn assert_close(what: &str, got: f64, want: f64, tol: f64) {
     let err = (got - want).abs() / want.abs().max(1.0);
-    assert!(err <= tol, "{what}: got {got}, want {want} (error {err:e} > {tol:e})");
+    assert!(
+        err <= tol,
+        "{what}: got {got}, want {want} (error {err:e} > {tol:e})"
+    );
 }
 
 fn one_trait(
@@ -118,7 +129,9 @@ fn one_trait(
 fn check_one_trait_equals_single(n: usize, d: usize, seed: u64, c: f64, mean: MeanSpec) {
     let x = points(n, d, seed);
     let y: Vec<f64> = (0..n).map(|i| truth(&x, i, 0)).collect();
-    let noise: Vec<f64> = (0..n).map(|i| if i % 3 == 0 { 0.25 } else { 1.5 }).collect();
+    let noise: Vec<f64> = (0..n)
+        .map(|i| if i % 3 == 0 { 0.25 } else { 1.5 })
+        .collect();
     let ls: Vec<f64> = (0..d).map(|k| 1.0 + 0.5 * k as f64).collect();
     let single = ExactGp::new(
         Hyperparameters {
@@ -171,7 +184,12 @@ fn check_one_trait_equals_single(n: usize, d: usize, seed: u64, c: f64, mean: Me
         let g2 = mt.log_marginal_likelihood_gradient().unwrap();
         assert_close("dlog s", g2.log_outputscale, g1.log_outputscale, 1e-10);
         for k in 0..d {
-            assert_close("dlog l", g2.log_lengthscales[k], g1.log_lengthscales[k], 1e-10);
+            assert_close(
+                "dlog l",
+                g2.log_lengthscales[k],
+                g1.log_lengthscales[k],
+                1e-10,
+            );
         }
         assert_close("dlog nugget", g2.log_nugget[0], g1.log_nugget, 1e-10);
     }
@@ -197,10 +215,18 @@ proptest! {
 #[test]
 fn one_trait_fit_reaches_the_single_task_optimum() {
     let x = points(40, 2, 17);
-    let y: Vec<f64> = (0..40).map(|i| truth(&x, i, 0) + 0.3 * ((i % 7) as f64 - 3.0)).collect();
+    let y: Vec<f64> = (0..40)
+        .map(|i| truth(&x, i, 0) + 0.3 * ((i % 7) as f64 - 3.0))
+        .collect();
     let noise = vec![0.2; 40];
-    let single = fit_hyperparameters(x.as_ref(), &y, &noise, MeanSpec::Data, &FitOptions::default())
-        .unwrap();
+    let single = fit_hyperparameters(
+        x.as_ref(),
+        &y,
+        &noise,
+        MeanSpec::Data,
+        &FitOptions::default(),
+    )
+    .unwrap();
     let traits = vec![0; 40];
     let obs = TaskObservations {
         x: x.as_ref(),
@@ -242,9 +268,7 @@ fn dense(gp: &MultitaskGp, het: &Het, q: &Mat<f64>, qt: &[usize]) -> (Vec<f64>, 
         .kernel_matrix(het.x.as_ref(), &het.traits, q.as_ref(), qt)
         .unwrap();
     let ck = lu.solve(&k);
-    let prior = gp
-        .kernel_matrix(q.as_ref(), qt, q.as_ref(), qt)
-        .unwrap();
+    let prior = gp.kernel_matrix(q.as_ref(), qt, q.as_ref(), qt).unwrap();
     let mean = (0..qt.len())
         .map(|j| m[qt[j]] + (0..n).map(|i| k[(i, j)] * alpha[(i, 0)]).sum::<f64>())
         .collect();
@@ -252,7 +276,9 @@ fn dense(gp: &MultitaskGp, het: &Het, q: &Mat<f64>, qt: &[usize]) -> (Vec<f64>, 
         .map(|j| prior[(j, j)] - (0..n).map(|i| k[(i, j)] * ck[(i, j)]).sum::<f64>())
         .collect();
     let quad: f64 = (0..n).map(|i| r[(i, 0)] * alpha[(i, 0)]).sum();
-    let lml = -0.5 * quad - 0.5 * c.determinant().ln() - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
+    let lml = -0.5 * quad
+        - 0.5 * c.determinant().ln()
+        - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
     (mean, var, lml)
 }
 
@@ -273,7 +299,12 @@ fn heterotopic_data_equal_the_dense_computation_on_the_observed_subset() {
         let (dm, dv, dl) = dense(&gp, &het, &queries, &qt);
         for j in 0..18 {
             assert!(mean[j].is_finite() && var[j].is_finite() && var[j] > 0.0);
-            assert!(rel(mean[j], dm[j]) < 1e-10, "mean[{j}] {} {}", mean[j], dm[j]);
+            assert!(
+                rel(mean[j], dm[j]) < 1e-10,
+                "mean[{j}] {} {}",
+                mean[j],
+                dm[j]
+            );
             assert!(rel(var[j], dv[j]) < 1e-9, "var[{j}] {} {}", var[j], dv[j]);
         }
         assert!(rel(gp.log_marginal_likelihood(), dl) < 1e-10);
@@ -286,7 +317,11 @@ fn diagonal_b_equals_independent_single_task_gps_per_trait() {
     let het = heterotopic(&plots, 9);
     let (s, ls, kappa, nug) = (1.3, vec![1.1, 1.9], [2.0, 0.7, 1.4], [0.02, 0.05, 0.1]);
     let b = (0..3)
-        .map(|a| (0..3).map(|c| if a == c { kappa[a] } else { 0.0 }).collect())
+        .map(|a| {
+            (0..3)
+                .map(|c| if a == c { kappa[a] } else { 0.0 })
+                .collect()
+        })
         .collect();
     let hyper = MultitaskHyperparameters {
         outputscale: s,
@@ -331,8 +366,12 @@ fn a_trait_with_no_observation_is_finite_and_learns_only_through_b() {
     // trait 2 never observed
     let het = heterotopic(&plots, 0);
     assert!(!het.traits.contains(&2));
-    let gp = MultitaskGp::new(hyper3(1, Nugget::Shared(0.01)), &[MeanSpec::Data; 3], het.obs())
-        .unwrap();
+    let gp = MultitaskGp::new(
+        hyper3(1, Nugget::Shared(0.01)),
+        &[MeanSpec::Data; 3],
+        het.obs(),
+    )
+    .unwrap();
     assert_eq!(gp.mean_values()[2], 0.0);
     let q = points(4, 2, 3);
     let (mean, var) = gp.posterior_mean_variance(q.as_ref(), &[2; 4]).unwrap();
@@ -349,7 +388,9 @@ fn a_trait_with_no_observation_is_finite_and_learns_only_through_b() {
 
 /// LML of `hyper` with `means` (helper for finite differences).
 fn lml_at(hyper: MultitaskHyperparameters, means: &[MeanSpec], het: &Het) -> f64 {
-    MultitaskGp::new(hyper, means, het.obs()).unwrap().log_marginal_likelihood()
+    MultitaskGp::new(hyper, means, het.obs())
+        .unwrap()
+        .log_marginal_likelihood()
 }
 
 /// A parameter's central difference (step h) by perturbing it through `set`.
@@ -362,7 +403,10 @@ fn gradient_matches_finite_differences() {
     let plots = points(13, 2, 21);
     let het = heterotopic(&plots, 8);
     let means = fixed_means();
-    for nugget in [Nugget::PerTrait(vec![0.02, 0.2, 0.08]), Nugget::Shared(0.05)] {
+    for nugget in [
+        Nugget::PerTrait(vec![0.02, 0.2, 0.08]),
+        Nugget::Shared(0.05),
+    ] {
         let base = hyper3(2, nugget.clone());
         let gp = MultitaskGp::new(base.clone(), &means, het.obs()).unwrap();
         let g = gp.log_marginal_likelihood_gradient().unwrap();
@@ -452,7 +496,11 @@ fn gradient_matches_finite_differences() {
         let full = MultitaskHyperparameters {
             coregionalization: Coregionalization::Full {
                 b: (0..3)
-                    .map(|a| (0..3).map(|c| gp.coregionalization_matrix()[(a, c)]).collect())
+                    .map(|a| {
+                        (0..3)
+                            .map(|c| gp.coregionalization_matrix()[(a, c)])
+                            .collect()
+                    })
                     .collect(),
             },
             ..base.clone()
@@ -498,16 +546,25 @@ fn fit_improves_the_likelihood_and_learns_the_cross_trait_correlation() {
     assert!((gp.log_marginal_likelihood() - fit.log_marginal_likelihood).abs() < 1e-8);
     // far better than the hyperparameters of the other tests
     let start = lml_at(hyper3(1, Nugget::PerTrait(vec![0.01; 3])), &means, &het);
-    assert!(fit.log_marginal_likelihood > start + 10.0, "{} vs {start}", fit.log_marginal_likelihood);
+    assert!(
+        fit.log_marginal_likelihood > start + 10.0,
+        "{} vs {start}",
+        fit.log_marginal_likelihood
+    );
     // the truth: trait 1 = +0.5 g, trait 2 = -0.8 g
     let b = gp.coregionalization_matrix();
     let corr = |a: usize, c: usize| b[(a, c)] / (b[(a, a)] * b[(c, c)]).sqrt();
-    assert!(corr(0, 1) > 0.8 && corr(0, 2) < -0.8 && corr(1, 2) < -0.8, "{b:?}");
+    assert!(
+        corr(0, 1) > 0.8 && corr(0, 2) < -0.8 && corr(1, 2) < -0.8,
+        "{b:?}"
+    );
     // a stationary point: the gradient is small next to its size at the start
     let g = gp.log_marginal_likelihood_gradient().unwrap();
     assert!(g.log_lengthscales.iter().all(|v| v.abs() < 1e-2), "{g:?}");
     // a fixed B keeps B and still fits the rest
-    let fixed: Vec<Vec<f64>> = (0..3).map(|a| (0..3).map(|c| b[(a, c)]).collect()).collect();
+    let fixed: Vec<Vec<f64>> = (0..3)
+        .map(|a| (0..3).map(|c| b[(a, c)]).collect())
+        .collect();
     let again = fit_multitask(
         het.obs(),
         3,
@@ -540,7 +597,8 @@ fn conditional_covariance_equals_appending_the_hypotheticals_as_observations() {
     // all three traits at a new point, then trait 1 of candidate 4
     let h = points(1, 2, 47);
     let hx = Mat::from_fn(3, 2, |_, k| h[(0, k)]);
-    cond.condition_on_points(hx.as_ref(), &[0, 1, 2], 0.1).unwrap();
+    cond.condition_on_points(hx.as_ref(), &[0, 1, 2], 0.1)
+        .unwrap();
     let predicted = cond.what_if_candidate(4, 0.2).unwrap();
     cond.condition_on_candidate(4, 0.2).unwrap();
     assert_eq!(cond.conditioned(), 4);
@@ -585,15 +643,29 @@ fn bad_inputs_are_typed_errors() {
         ..hyper3(1, Nugget::Shared(0.01))
     };
     let not_symmetric = with(Coregionalization::Full {
-        b: vec![vec![1.0, 0.5, 0.0], vec![0.4, 1.0, 0.0], vec![0.0, 0.0, 1.0]],
+        b: vec![
+            vec![1.0, 0.5, 0.0],
+            vec![0.4, 1.0, 0.0],
+            vec![0.0, 0.0, 1.0],
+        ],
     });
     let e = MultitaskGp::new(not_symmetric, &means, het.obs()).unwrap_err();
-    assert!(matches!(&e, GpError::InvalidHyperparameter { name, .. } if name.contains("symmetric")), "{e}");
+    assert!(
+        matches!(&e, GpError::InvalidHyperparameter { name, .. } if name.contains("symmetric")),
+        "{e}"
+    );
     let not_pd = with(Coregionalization::Full {
-        b: vec![vec![1.0, 2.0, 0.0], vec![2.0, 1.0, 0.0], vec![0.0, 0.0, 1.0]],
+        b: vec![
+            vec![1.0, 2.0, 0.0],
+            vec![2.0, 1.0, 0.0],
+            vec![0.0, 0.0, 1.0],
+        ],
     });
     let e = MultitaskGp::new(not_pd, &means, het.obs()).unwrap_err();
-    assert!(matches!(&e, GpError::NotPositiveDefinite { what, .. } if what.contains("coregionalization")), "{e}");
+    assert!(
+        matches!(&e, GpError::NotPositiveDefinite { what, .. } if what.contains("coregionalization")),
+        "{e}"
+    );
     let singular = with(Coregionalization::LowRank {
         w: vec![vec![1.0], vec![1.0], vec![1.0]],
         kappa: vec![0.0; 3],

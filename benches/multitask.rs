@@ -1,0 +1,179 @@
+//! Multi-task GP benchmarks (`cargo bench --bench multitask`) on a paper-field-sized set: 375
+//! plots (15 x 25, the 4 features of `benches/gp.rs`), 3 correlated traits, each trait read at
+//! 100 of the plots (heterotopic, n = 300 observations): one LML + analytic gradient, the
+//! posterior of every (plot, trait), and a full fit (rank 1 and rank 2, per-trait nuggets,
+//! 3 starts). Also one LML + gradient with every trait at every plot (n = 1125).
+//! Target (issue 16): a 3-trait fit on the paper field under 2 s.
+
+use divan::{Bencher, black_box};
+use faer::Mat;
+use phenoplan::gp::{
+    Coregionalization, MeanSpec, MultitaskFitOptions, MultitaskGp, MultitaskHyperparameters,
+    Nugget, TaskObservations, fit_multitask,
+};
+
+fn main() {
+    divan::main();
+}
+
+const TRAITS: usize = 3;
+
+/// Plots with features (column, range, leaf fill, vegetation index) and their three traits'
+/// readings: trait t at `per_trait` plots drawn without replacement.
+struct Field {
+    plots: Mat<f64>,
+    x: Mat<f64>,
+    traits: Vec<usize>,
+    y: Vec<f64>,
+    noise_var: Vec<f64>,
+}
+
+fn field(columns: usize, ranges: usize, per_trait: usize) -> Field {
+    let n = columns * ranges;
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut plots = Mat::zeros(n, 4);
+    let mut latent: [Vec<f64>; TRAITS] = Default::default();
+    for i in 0..n {
+        let (c, r) = ((i % columns) as f64, (i / columns) as f64);
+        let leaf = 0.5 + 0.5 * (0.3 * c).sin() * (0.2 * r).cos() + 0.05 * uniform();
+        let veg = 0.4 + 0.3 * (0.15 * (c + r)).sin() + 0.05 * uniform();
+        for (k, v) in [c, r, leaf, veg].into_iter().enumerate() {
+            plots[(i, k)] = v;
+        }
+        let g = 15.0 * (0.4 * c).sin() + 10.0 * (0.25 * r).cos() + 20.0 * leaf;
+        let h = 5.0 * (0.3 * r).sin();
+        for (values, v) in
+            latent
+                .iter_mut()
+                .zip([120.0 + g, 30.0 + 0.4 * g + h, 8.0 - 0.1 * g + 0.5 * h])
+        {
+            values.push(v);
+        }
+    }
+    let (mut rows, mut traits, mut y, mut noise_var) = (vec![], vec![], vec![], vec![]);
+    for (t, values) in latent.iter().enumerate() {
+        let mut order: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            order.swap(i, (uniform() * (i + 1) as f64) as usize % (i + 1));
+        }
+        order.truncate(per_trait.min(n));
+        order.sort_unstable();
+        for i in order {
+            let var: f64 = if i % 4 == 0 { 0.25 } else { 4.0 };
+            rows.push(i);
+            traits.push(t);
+            y.push(values[i] + var.sqrt() * (2.0 * uniform() - 1.0));
+            noise_var.push(var);
+        }
+    }
+    let x = Mat::from_fn(rows.len(), 4, |r, k| plots[(rows[r], k)]);
+    Field {
+        plots,
+        x,
+        traits,
+        y,
+        noise_var,
+    }
+}
+
+impl Field {
+    fn obs(&self) -> TaskObservations<'_> {
+        TaskObservations {
+            x: self.x.as_ref(),
+            traits: &self.traits,
+            y: &self.y,
+            noise_var: &self.noise_var,
+        }
+    }
+}
+
+fn hyper() -> MultitaskHyperparameters {
+    MultitaskHyperparameters {
+        outputscale: 1.0,
+        lengthscales: vec![3.0, 4.0, 0.5, 0.5],
+        coregionalization: Coregionalization::LowRank {
+            w: vec![vec![12.0, 1.0], vec![5.0, 3.0], vec![-1.5, 1.0]],
+            kappa: vec![4.0, 2.0, 0.5],
+        },
+        nugget: Nugget::PerTrait(vec![0.1, 0.1, 0.05]),
+    }
+}
+
+fn gp_on(data: &Field) -> MultitaskGp {
+    MultitaskGp::new(hyper(), &[MeanSpec::Data; TRAITS], data.obs()).expect("benchmark GP")
+}
+
+#[divan::bench(sample_count = 20)]
+fn lml_and_gradient_3_traits_n300(bencher: Bencher) {
+    let data = field(15, 25, 100);
+    let gp = gp_on(&data);
+    bencher.bench_local(|| {
+        (
+            black_box(&gp).log_marginal_likelihood(),
+            gp.log_marginal_likelihood_gradient().unwrap(),
+        )
+    });
+}
+
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn lml_and_gradient_3_traits_n1125(bencher: Bencher) {
+    let data = field(15, 25, 375);
+    bencher.bench_local(|| {
+        let gp = gp_on(black_box(&data));
+        (
+            gp.log_marginal_likelihood(),
+            gp.log_marginal_likelihood_gradient().unwrap(),
+        )
+    });
+}
+
+#[divan::bench(sample_count = 20)]
+fn posterior_every_plot_and_trait_n300(bencher: Bencher) {
+    let data = field(15, 25, 100);
+    let gp = gp_on(&data);
+    let n = data.plots.nrows();
+    let queries = Mat::from_fn(n * TRAITS, 4, |r, k| data.plots[(r / TRAITS, k)]);
+    let traits: Vec<usize> = (0..n * TRAITS).map(|r| r % TRAITS).collect();
+    bencher.bench_local(|| {
+        gp.posterior_mean_variance(black_box(queries.as_ref()), &traits)
+            .unwrap()
+    });
+}
+
+fn fit_bench(bencher: Bencher, rank: usize) {
+    let data = field(15, 25, 100);
+    let opts = MultitaskFitOptions {
+        rank,
+        ..MultitaskFitOptions::default()
+    };
+    let means = [MeanSpec::Data; TRAITS];
+    let started = std::time::Instant::now();
+    let once = fit_multitask(data.obs(), TRAITS, &means, &opts).unwrap();
+    eprintln!(
+        "multi-task fit, 3 traits, rank {rank}, n={}: {:.3} s, lml {:.4}, {} iterations, {} \
+         evaluations, {:?}",
+        data.y.len(),
+        started.elapsed().as_secs_f64(),
+        once.log_marginal_likelihood,
+        once.iterations,
+        once.evaluations,
+        once.hyperparameters
+    );
+    bencher.bench_local(|| fit_multitask(black_box(data.obs()), TRAITS, &means, &opts).unwrap());
+}
+
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn fit_3_traits_rank1_n300(bencher: Bencher) {
+    fit_bench(bencher, 1);
+}
+
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn fit_3_traits_rank2_n300(bencher: Bencher) {
+    fit_bench(bencher, 2);
+}
