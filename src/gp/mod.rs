@@ -2,7 +2,9 @@
 //! exact GP with per-observation noise and a shared nugget, incremental Cholesky conditioning,
 //! the conditional covariance of candidates given the data and hypothetical observations
 //! ([`ConditionalCovariance`]), Gaussian entropy, the log marginal likelihood with its analytic
-//! gradient, and hyperparameter fitting (small box-bounded L-BFGS).
+//! gradient, and hyperparameter fitting (small box-bounded L-BFGS); and the multi-task GP over
+//! several traits (intrinsic coregionalisation on heterotopic data, [`MultitaskGp`], DESIGN.md
+//! section 11) with its gradient, fit and conditional covariance.
 //!
 //! Owns only numerics: no I/O, no fusion (see `crate::fusion`), no planning (see `crate::plan`).
 //! Inputs are faer matrices with one ROW per point. Invariant: no NaN or infinity ever leaves
