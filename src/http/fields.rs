@@ -116,7 +116,6 @@ pub async fn list_fields(State(state): State<AppState>) -> Result<Json<FieldList
     responses(
         (status = 200, description = "The field", body = FieldDetail,
             headers(("etag" = String, description = "The field version as a strong entity tag, `\"<version>\"`: send it back as `If-Match`"))),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn get_field(
     State(state): State<AppState>,
@@ -145,7 +144,6 @@ pub async fn get_field(
     params(("id" = String, Path, description = "Field id")),
     responses(
         (status = 204, description = "Deleted"),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn delete_field(
     State(state): State<AppState>,

@@ -38,7 +38,6 @@ const MAX_ITERATIONS: usize = 5000;
     responses(
         (status = 200, description = "Fitted and stored", body = FitResponse,
             headers(("etag" = String, description = "The new field version as a strong entity tag"))),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Not enough data to fit, or the fitted hyperparameters leave the accepted range (urn:phenoplan:problem:cannot-fit)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Bad options", body = Problem, content_type = "application/problem+json"),
     ))]

@@ -82,64 +82,73 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
     )
 }
 
-/// The cache's and the heavy queue's figures for `/metrics`.
+/// The figures `/metrics` takes from the cache and the heavy queue, in the order of
+/// [`samples`]'s values: name, kind, help.
+const FIGURES: [(&str, &str, &str); 8] = [
+    (
+        "phenoplan_session_cache_bytes",
+        "gauge",
+        "Estimated bytes of the cached field sessions and configurations.",
+    ),
+    (
+        "phenoplan_session_cache_budget_bytes",
+        "gauge",
+        "The cache's bound (--cache-bytes).",
+    ),
+    (
+        "phenoplan_session_cache_fields",
+        "gauge",
+        "Fields with an entry in the cache.",
+    ),
+    (
+        "phenoplan_session_cache_evictions_total",
+        "counter",
+        "Cache entries evicted to stay within --cache-bytes.",
+    ),
+    (
+        "phenoplan_heavy_running",
+        "gauge",
+        "CPU-heavy requests running now.",
+    ),
+    (
+        "phenoplan_heavy_waiting",
+        "gauge",
+        "CPU-heavy requests waiting for a turn now.",
+    ),
+    (
+        "phenoplan_heavy_capacity",
+        "gauge",
+        "CPU-heavy requests allowed at once (--max-concurrent-heavy).",
+    ),
+    (
+        "phenoplan_heavy_rejected_total",
+        "counter",
+        "CPU-heavy requests refused with 503 after waiting --heavy-queue-timeout-ms.",
+    ),
+];
+
+/// The cache's and the heavy queue's figures for `/metrics` ([`FIGURES`]).
 fn samples(state: &AppState) -> Vec<Sample> {
     let cache = state.fields.stats();
     let heavy = &state.heavy;
-    let sample = |name, help, kind, value| Sample {
-        name,
-        help,
-        kind,
-        value,
-    };
-    vec![
-        sample(
-            "phenoplan_session_cache_bytes",
-            "Estimated bytes of the cached field sessions and configurations.",
-            "gauge",
-            cache.bytes as f64,
-        ),
-        sample(
-            "phenoplan_session_cache_budget_bytes",
-            "The cache's bound (--cache-bytes).",
-            "gauge",
-            cache.budget as f64,
-        ),
-        sample(
-            "phenoplan_session_cache_fields",
-            "Fields with an entry in the cache.",
-            "gauge",
-            cache.fields as f64,
-        ),
-        sample(
-            "phenoplan_session_cache_evictions_total",
-            "Cache entries evicted to stay within --cache-bytes.",
-            "counter",
-            cache.evictions as f64,
-        ),
-        sample(
-            "phenoplan_heavy_running",
-            "CPU-heavy requests running now.",
-            "gauge",
-            heavy.running() as f64,
-        ),
-        sample(
-            "phenoplan_heavy_waiting",
-            "CPU-heavy requests waiting for a turn now.",
-            "gauge",
-            heavy.waiting() as f64,
-        ),
-        sample(
-            "phenoplan_heavy_capacity",
-            "CPU-heavy requests allowed at once (--max-concurrent-heavy).",
-            "gauge",
-            heavy.capacity() as f64,
-        ),
-        sample(
-            "phenoplan_heavy_rejected_total",
-            "CPU-heavy requests refused with 503 after waiting --heavy-queue-timeout-ms.",
-            "counter",
-            heavy.rejected() as f64,
-        ),
-    ]
+    let values = [
+        cache.bytes as f64,
+        cache.budget as f64,
+        cache.fields as f64,
+        cache.evictions as f64,
+        heavy.running() as f64,
+        heavy.waiting() as f64,
+        heavy.capacity() as f64,
+        heavy.rejected() as f64,
+    ];
+    FIGURES
+        .into_iter()
+        .zip(values)
+        .map(|((name, kind, help), value)| Sample {
+            name,
+            help,
+            kind,
+            value,
+        })
+        .collect()
 }

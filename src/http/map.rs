@@ -141,46 +141,44 @@ pub struct MapInput {
     pub columns: MapAxis,
 }
 
-/// The map of a field.
-#[utoipa::path(get, path = "/v1/fields/{id}/map.svg", tag = "model", security(("bearer" = [])),
-    params(("id" = String, Path, description = "Field id"), MapQuery),
-    responses(
-        (status = 200, description = "SVG image", body = String, content_type = "image/svg+xml",
-            headers(("etag" = String, description = "Changes with the field version, the last plan and the query"),
-                ("cache-control" = String, description = "`no-cache`: revalidate with `If-None-Match`"))),
-        (status = 304, description = "`If-None-Match` matched: the picture has not changed"),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unknown layer or scale", body = Problem, content_type = "application/problem+json"),
-    ))]
-pub async fn map_svg(
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    request_headers: HeaderMap,
-    ApiQuery(query): ApiQuery<MapQuery>,
-) -> Result<Response, ApiError> {
-    map_image(&state, &id, &request_headers, &query, ImageFormat::Svg).await
+/// The route of one of the two pictures ([`ImageFormat`]): its handler and its spec, which
+/// differ only in the format, the path, the body type and content type, and the 422's causes.
+macro_rules! map_route {
+    ($(#[$doc:meta])* $name:ident($format:ident): $path:literal, $body:ty, $content:literal,
+        $image:literal, $refused:literal) => {
+        $(#[$doc])*
+        #[utoipa::path(get, path = $path, tag = "model", security(("bearer" = [])),
+            params(("id" = String, Path, description = "Field id"), MapQuery),
+            responses(
+                (status = 200, description = $image, body = $body, content_type = $content,
+                    headers(("etag" = String, description = "Changes with the field version, the last plan and the query"),
+                        ("cache-control" = String, description = "`no-cache`: revalidate with `If-None-Match`"))),
+                (status = 304, description = "`If-None-Match` matched: the picture has not changed"),
+                (status = 422, description = $refused, body = Problem, content_type = "application/problem+json"),
+            ))]
+        pub async fn $name(
+            State(state): State<AppState>,
+            Path(id): Path<String>,
+            request_headers: HeaderMap,
+            ApiQuery(query): ApiQuery<MapQuery>,
+        ) -> Result<Response, ApiError> {
+            map_image(&state, &id, &request_headers, &query, ImageFormat::$format).await
+        }
+    };
 }
 
-/// The map of a field as a PNG: the SVG's picture rasterised (twice its size, the longer side
-/// at most 4,096 pixels), for reports and viewers without SVG.
-#[utoipa::path(get, path = "/v1/fields/{id}/map.png", tag = "model", security(("bearer" = [])),
-    params(("id" = String, Path, description = "Field id"), MapQuery),
-    responses(
-        (status = 200, description = "PNG image", body = PngImage, content_type = "image/png",
-            headers(("etag" = String, description = "Changes with the field version, the last plan and the query"),
-                ("cache-control" = String, description = "`no-cache`: revalidate with `If-None-Match`"))),
-        (status = 304, description = "`If-None-Match` matched: the picture has not changed"),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unknown layer or scale, or the image would exceed the request's memory limit", body = Problem, content_type = "application/problem+json"),
-    ))]
-pub async fn map_png(
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    request_headers: HeaderMap,
-    ApiQuery(query): ApiQuery<MapQuery>,
-) -> Result<Response, ApiError> {
-    map_image(&state, &id, &request_headers, &query, ImageFormat::Png).await
-}
+map_route!(
+    /// The map of a field.
+    map_svg(Svg): "/v1/fields/{id}/map.svg", String, "image/svg+xml", "SVG image",
+    "Unknown layer or scale"
+);
+
+map_route!(
+    /// The map of a field as a PNG: the SVG's picture rasterised (twice its size, the longer side
+    /// at most 4,096 pixels), for reports and viewers without SVG.
+    map_png(Png): "/v1/fields/{id}/map.png", PngImage, "image/png", "PNG image",
+    "Unknown layer or scale, or the image would exceed the request's memory limit"
+);
 
 /// The two pictures of a field: the same drawing, as vectors or rasterised.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -39,7 +39,6 @@ const DEFAULT_PAGE: usize = 1000;
     security(("bearer" = [])),
     responses(
         (status = 200, description = "Stored (committed) or recognised as duplicates", body = IngestResult),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "A reading is not valid; nothing was stored", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn post_measurements(
@@ -157,7 +156,6 @@ async fn check_plan_ids(
     security(("bearer" = [])),
     responses(
         (status = 200, description = "One page of readings", body = MeasurementPage),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Bad limit or cursor", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn list_measurements(

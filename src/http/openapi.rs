@@ -4,16 +4,18 @@
 //! cannot disagree; `api/openapi.json` is the serialised result of [`super::openapi`]
 //! (`phenoplan openapi > api/openapi.json`).
 //!
-//! [`finish`] makes the contract exact where the attributes cannot: bearer security is optional
-//! (`[{bearer: []}, {}]`, auth is off by default) and 401 is documented on every `/v1`
-//! operation; every operation with a body documents 400, 413, 415 and 422; every operation has a
+//! [`finish`] makes the contract exact where the attributes cannot, and writes once what many
+//! operations share: bearer security is optional (`[{bearer: []}, {}]`, auth is off by default)
+//! and 401 is documented on every `/v1` operation; every operation on a field documents 404
+//! (unknown field) unless it has its own; every operation taking `If-Match` documents 400 (not
+//! JSON, or not a version) and 412; every operation with a body documents 400, 413, 415 and 422; every operation has a
 //! `default` problem+json response for the statuses any request can meet (408, 500, 503, ...);
 //! the fit and predict bodies are `required: false`; the 201 of create-field links to the
 //! operations on the new field's id, and the 200 of plan to those on the new plan.
 
 use utoipa::openapi::content::ContentBuilder;
 use utoipa::openapi::link::LinkBuilder;
-use utoipa::openapi::path::Operation;
+use utoipa::openapi::path::{Operation, ParameterIn};
 use utoipa::openapi::response::{Response, ResponseBuilder};
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityRequirement, SecurityScheme};
 use utoipa::openapi::{Ref, RefOr, Required};
@@ -87,7 +89,6 @@ impl Modify for BearerScheme {
 /// to the document the routes produced.
 pub fn finish(mut api: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi {
     for (path, item) in api.paths.paths.iter_mut() {
-        let v1 = path.starts_with("/v1/");
         let operations = [
             &mut item.get,
             &mut item.put,
@@ -96,15 +97,25 @@ pub fn finish(mut api: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi {
             &mut item.patch,
         ];
         for operation in operations.into_iter().flatten() {
-            finish_operation(operation, v1);
+            finish_operation(operation, path);
         }
     }
     api
 }
 
-fn finish_operation(operation: &mut Operation, v1: bool) {
+fn finish_operation(operation: &mut Operation, path: &str) {
     let id = operation.operation_id.clone().unwrap_or_default();
-    if v1 {
+    if path.starts_with("/v1/fields/{id}") {
+        add_problem(operation, "404", "Unknown field");
+    }
+    let if_match = operation.parameters.iter().flatten().any(|p| {
+        matches!(p, RefOr::T(p) if p.name == "If-Match" && p.parameter_in == ParameterIn::Header)
+    });
+    if if_match {
+        add_problem(operation, "400", "Not JSON, or If-Match is not a version");
+        add_problem(operation, "412", "If-Match names another version");
+    }
+    if path.starts_with("/v1/") {
         operation.security = Some(vec![
             SecurityRequirement::new::<_, [&str; 0], &str>(BEARER, []),
             SecurityRequirement::default(),

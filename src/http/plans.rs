@@ -67,7 +67,6 @@ enum EndPlanRefusal {
     security(("bearer" = [])),
     responses(
         (status = 200, description = "One page of plans, each with its status now and its pending observations", body = PlanPage),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Bad status, robot_id, limit or cursor", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn list_plans(

@@ -35,10 +35,7 @@ pub(super) fn routes() -> OpenApiRouter<AppState> {
     responses(
         (status = 200, description = "Posterior per plot", body = PredictResponse,
             headers(("etag" = String, description = "The field version the posterior belongs to, as a strong entity tag"))),
-        (status = 400, description = "Not JSON, or If-Match is not a version", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
-        (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Unknown plot id or bad truth value", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn predict(

@@ -7,7 +7,7 @@ use axum::extract::{Path, State};
 
 use super::convert;
 use super::dto::{PoseBody, RobotBody, RobotList};
-use super::error::{ApiError, Problem};
+use super::error::ApiError;
 use super::extract::check_field_id;
 use super::state::AppState;
 use utoipa_axum::router::OpenApiRouter;
@@ -24,7 +24,6 @@ pub(super) fn routes() -> OpenApiRouter<AppState> {
     security(("bearer" = [])),
     responses(
         (status = 200, description = "Every robot that has planned on the field", body = RobotList),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn list_robots(
     State(state): State<AppState>,
