@@ -394,12 +394,18 @@ pub fn plan_status_body(status: PlanStatus) -> PlanStatusBody {
 /// A stored plan as the API answers it: the planner's answer as it was stored, with the plan's
 /// id and lifecycle as the store has them now (its pending observations while it is active).
 pub fn plan_resource(stored: &StoredPlan) -> Result<PlanResponse, ApiError> {
-    let mut plan: PlanResponse = serde_json::from_str(&stored.response_json).map_err(|e| {
+    let plan: PlanResponse = serde_json::from_str(&stored.response_json).map_err(|e| {
         ApiError::internal(format!(
             "stored plan {} of field {} does not parse: {e}",
             stored.id, stored.field_id
         ))
     })?;
+    Ok(with_lifecycle(plan, stored))
+}
+
+/// `plan` (the planner's answer as stored for `stored`) with the plan's id and lifecycle as the
+/// store has them (its pending observations while it is active).
+pub fn with_lifecycle(mut plan: PlanResponse, stored: &StoredPlan) -> PlanResponse {
     plan.plan_id = stored.id;
     plan.version = stored.version;
     plan.robot_id = stored.robot_id.clone();
@@ -419,7 +425,7 @@ pub fn plan_resource(stored: &StoredPlan) -> Result<PlanResponse, ApiError> {
     } else {
         Vec::new()
     };
-    Ok(plan)
+    plan
 }
 
 #[cfg(test)]

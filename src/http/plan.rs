@@ -54,10 +54,7 @@ pub const COMMIT_ATTEMPTS: usize = 8;
     responses(
         (status = 200, description = "The plan (stored, active)", body = PlanResponse,
             headers(("etag" = String, description = "The field version the plan was computed against, as a strong entity tag"))),
-        (status = 400, description = "Not JSON, or If-Match is not a version", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown field", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted), or (urn:phenoplan:problem:conflict) the pose lies in a corridor segment another robot has reserved, no static plot can be reached around the reserved ones, or other robots' plans kept being committed first", body = Problem, content_type = "application/problem+json"),
-        (status = 412, description = "If-Match names another version", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid request: p above the eligible plots, slack, ttl_s, robot_id or limits out of range, pose not free, no path", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn plan(
@@ -76,12 +73,11 @@ pub async fn plan(
         // commit covers a plan committed in between).
         let ((snapshot, version), plans) =
             tokio::try_join!(session_snapshot(&state, &id, expect_version), async {
-                Ok(state.store.plan_snapshot(&id).await?)
+                Ok(state.store.plan_snapshot(&id, &robot.robot_id).await?)
             },)?;
         let read_ms = ms_since(started);
         let corridors = body.corridors.unwrap_or_default();
-        let (team, conditioned_on, reserving) =
-            conditioning(&plans, &robot.robot_id, &snapshot, corridors)?;
+        let (team, conditioned_on, reserving) = conditioning(&plans, &snapshot, corridors)?;
         if !snapshot.session.is_fitted() {
             return Err(convert::not_fitted(&id));
         }
@@ -110,7 +106,8 @@ pub async fn plan(
         };
         match state.store.commit_plan(&id, new, claim).await {
             Ok(stored) => {
-                let response = convert::plan_resource(&stored)?;
+                // The answer as stored (`response_json` is `response`), with its lifecycle.
+                let response = convert::with_lifecycle(response, &stored);
                 let total_ms = ms_since(started);
                 tracing::debug!(field = %id, plan = response.plan_id, read_ms, search_ms,
                     commit_ms = total_ms - read_ms - search_ms, total_ms, "plan request time split");
@@ -133,23 +130,18 @@ pub async fn plan(
     ))
 }
 
-/// What the other robots' plans ask of this one: their active plans' pending observations (as
-/// plot indices) and, unless `corridors` are shared, the cells of their active paths still
-/// ahead of them (from their last measured observation on) and where each last stopped; with
-/// the ids of their active plans (`conditioned_on`) and of every plan that reserves a cell
-/// (named when no plan avoids them).
+/// What the other robots' plans (`plans`, the robot's own are not in it) ask of this one:
+/// their active plans' pending observations (as plot indices) and, unless `corridors` are
+/// shared, the cells of their active paths still ahead of them (from their last measured
+/// observation on) and where each last stopped; with the ids of their active plans
+/// (`conditioned_on`) and of every plan that reserves a cell (named when no plan avoids them).
 fn conditioning(
     plans: &PlanSnapshot,
-    robot: &str,
     snapshot: &Snapshot,
     corridors: CorridorsBody,
 ) -> Result<(TeamConstraints, Vec<i64>, Vec<i64>), ApiError> {
     let (session, meta) = (&snapshot.session, &snapshot.meta);
-    let others: Vec<_> = plans
-        .active
-        .iter()
-        .filter(|p| p.robot_id != robot)
-        .collect();
+    let others = &plans.active;
     let pending = others
         .iter()
         .flat_map(|p| p.pending())
@@ -163,7 +155,7 @@ fn conditioning(
     let mut reserved = Vec::new();
     let mut reserving = Vec::new();
     if corridors == CorridorsBody::Reserved {
-        for plan in others.iter().copied() {
+        for plan in others {
             let path: Vec<Cell> = convert::plan_resource(plan)?
                 .path
                 .iter()
@@ -177,11 +169,7 @@ fn conditioning(
             reserved.extend_from_slice(session.remaining_path(&path, &measured));
             reserving.push(plan.id);
         }
-        let stops = plans
-            .latest_per_robot
-            .iter()
-            .filter(|p| p.robot_id != robot);
-        for plan in stops {
+        for plan in &plans.latest_per_robot {
             if let Some(&[r, c]) = convert::plan_resource(plan)?.path.last() {
                 reserved.push((r, c));
                 reserving.push(plan.id);

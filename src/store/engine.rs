@@ -8,8 +8,8 @@
 use std::collections::HashMap;
 
 use sqlx::{
-    ColumnIndex, Database, Decode, Encode, Executor, IntoArguments, Pool, QueryBuilder, Row,
-    Transaction, Type,
+    ColumnIndex, Database, Decode, Encode, Executor, FromRow, IntoArguments, Pool, QueryBuilder,
+    Row, Transaction, Type,
 };
 use tokio::sync::{Mutex, MutexGuard};
 
@@ -17,7 +17,7 @@ use super::fault::FullMark;
 use super::sql::{Dialect, Statements};
 use super::{
     AppendOutcome, DEFAULT_ROBOT, FieldSummaryRow, INSERT_CHUNK, NewField, NewMeasurement, NewPlan,
-    PlanClaim, PlanQuery, PlanSnapshot, PlanStatus, Store, StoreError, StoreFuture, StoredField,
+    PlanClaim, PlanObservationRow, PlanQuery, PlanSnapshot, PlanStatus, StoreError, StoredField,
     StoredFit, StoredMeasurement, StoredPlan, check_claim, check_lml, check_paging,
     field_not_found, generate_id, plan_not_found, split_outcome, validate_batch,
     validate_new_field,
@@ -75,6 +75,11 @@ where
             writer: dialect.serialises_writers().then(|| Mutex::new(())),
             full: FullMark::default(),
         }
+    }
+
+    /// The SQL this engine speaks.
+    pub(super) fn dialect(&self) -> Dialect {
+        self.dialect
     }
 
     /// Waits for this process's other writers, where the dialect serialises them.
@@ -404,7 +409,7 @@ where
             .bind(claim.robot_id.as_str())
             .execute(&mut *tx)
             .await?;
-        let id: i64 = sqlx::query_scalar(self.sql.insert_plan.as_str())
+        let row = sqlx::query(self.sql.insert_plan.as_str())
             .bind(field_id)
             .bind(plan.version)
             .bind(plan.request_json.as_str())
@@ -414,6 +419,8 @@ where
             .bind(conditioned_on.as_str())
             .fetch_one(&mut *tx)
             .await?;
+        let mut stored = Self::plan_from_row(&row)?;
+        let id = stored.id;
         let rows: Vec<(i64, &(String, super::MeasurementKind))> =
             (0i64..).zip(claim.observations.iter()).collect();
         for chunk in rows.chunks(INSERT_CHUNK) {
@@ -426,9 +433,18 @@ where
             });
             insert.build().execute(&mut *tx).await?;
         }
-        let stored = self.plan_in(&mut tx, field_id, id).await?;
         tx.commit().await?;
-        stored.ok_or_else(|| StoreError::Invalid(format!("plan {id} vanished in its commit")))
+        // What a read of the plan would return: its observations as inserted, all pending.
+        stored.observations = claim
+            .observations
+            .iter()
+            .map(|(plot_id, kind)| PlanObservationRow {
+                plot_id: plot_id.clone(),
+                kind: *kind,
+                measured_seq: None,
+            })
+            .collect();
+        Ok(stored)
     }
 
     /// The plan `id` of `field_id` with its observations, read on `conn`.
@@ -510,33 +526,73 @@ where
         Ok(plans)
     }
 
-    pub(super) async fn plan_snapshot(&self, field_id: &str) -> Result<PlanSnapshot, StoreError> {
-        let mut tx = self.field_snapshot(field_id).await?;
-        let latest_plan: i64 = sqlx::query_scalar(self.sql.latest_plan.as_str())
+    /// One snapshot, in three queries whatever the number of plans: the field's latest plan id
+    /// (and that the field exists), the other robots' active and latest plans in one listing,
+    /// and the active ones' observations (skipped when no other robot has an active plan).
+    pub(super) async fn plan_snapshot(
+        &self,
+        field_id: &str,
+        robot_id: &str,
+    ) -> Result<PlanSnapshot, StoreError> {
+        let mut tx = self.begin(self.dialect.begin_snapshot()).await?;
+        let latest_plan: i64 = sqlx::query_scalar(self.sql.field_latest_plan.as_str())
             .bind(field_id)
-            .fetch_one(&mut *tx)
-            .await?;
-        let rows = sqlx::query(self.sql.active_plans.as_str())
-            .bind(field_id)
-            .fetch_all(&mut *tx)
-            .await?;
-        let mut active = Vec::with_capacity(rows.len());
-        for row in &rows {
-            active.push(self.with_observations(&mut tx, row).await?);
-        }
-        let latest_per_robot = sqlx::query(self.sql.latest_per_robot.as_str())
-            .bind(field_id)
-            .fetch_all(&mut *tx)
+            .fetch_optional(&mut *tx)
             .await?
-            .iter()
-            .map(Self::plan_from_row)
-            .collect::<Result<_, _>>()?;
+            .ok_or_else(|| field_not_found(field_id))?;
+        let rows = sqlx::query(self.sql.snapshot_plans.as_str())
+            .bind(field_id)
+            .bind(robot_id)
+            .fetch_all(&mut *tx)
+            .await?;
+        let (mut active, mut latest_per_robot) = (Vec::new(), Vec::new());
+        for row in &rows {
+            let plan = Self::plan_from_row(row)?;
+            if row.try_get("is_latest")? {
+                latest_per_robot.push(plan.clone());
+            }
+            if row.try_get("is_active")? {
+                active.push(plan);
+            }
+        }
+        active.sort_by_key(|p| p.id);
+        if !active.is_empty() {
+            self.attach_observations(&mut tx, field_id, robot_id, &mut active)
+                .await?;
+        }
         tx.commit().await?;
         Ok(PlanSnapshot {
             latest_plan,
             active,
             latest_per_robot,
         })
+    }
+
+    /// Gives each of `plans` (active plans of `field_id` not of `robot_id`) its observations,
+    /// read in one statement on `conn`.
+    async fn attach_observations(
+        &self,
+        conn: &mut DB::Connection,
+        field_id: &str,
+        robot_id: &str,
+        plans: &mut [StoredPlan],
+    ) -> Result<(), StoreError> {
+        let rows = sqlx::query(self.sql.active_observations.as_str())
+            .bind(field_id)
+            .bind(robot_id)
+            .fetch_all(&mut *conn)
+            .await?;
+        let mut by_plan: HashMap<i64, Vec<PlanObservationRow>> = HashMap::new();
+        for row in &rows {
+            by_plan
+                .entry(row.try_get("plan_id")?)
+                .or_default()
+                .push(PlanObservationRow::from_row(row)?);
+        }
+        for plan in plans {
+            plan.observations = by_plan.remove(&plan.id).unwrap_or_default();
+        }
+        Ok(())
     }
 
     pub(super) async fn latest_plans(&self, field_id: &str) -> Result<Vec<StoredPlan>, StoreError> {
@@ -656,49 +712,3 @@ where
         })
     }
 }
-
-/// The object-safe face of the engine, once per backend: each listed method boxes the engine's
-/// inherent method of the same name (inherent methods win the lookup). Implemented for the two
-/// concrete backends, which meet the engine's bounds, so the bound list is written once (above).
-macro_rules! store_for_backends {
-    ($($db:ty),+) => {$(
-        impl Store for Engine<$db> {
-            fn backend(&self) -> &'static str {
-                self.dialect.name()
-            }
-            boxed_engine_methods! { 'a;
-                create_field(new: NewField) -> StoredField;
-                list_fields() -> Vec<FieldSummaryRow>;
-                get_field(id: &'a str) -> Option<StoredField>;
-                delete_field(id: &'a str) -> bool;
-                field_version(id: &'a str) -> Option<i64>;
-                append_measurements(field_id: &'a str, batch: Vec<NewMeasurement>) -> AppendOutcome;
-                measurements(field_id: &'a str, after_seq: i64, limit: i64) -> Vec<StoredMeasurement>;
-                save_fit(field_id: &'a str, hyperparameters_json: String, log_marginal_likelihood: f64) -> i64;
-                last_fit(field_id: &'a str) -> Option<StoredFit>;
-                save_plan(field_id: &'a str, plan: NewPlan) -> i64;
-                last_plan(field_id: &'a str) -> Option<StoredPlan>;
-                commit_plan(field_id: &'a str, plan: NewPlan, claim: PlanClaim) -> StoredPlan;
-                plan(field_id: &'a str, plan_id: i64) -> Option<StoredPlan>;
-                plans(field_id: &'a str, query: PlanQuery) -> Vec<StoredPlan>;
-                plan_snapshot(field_id: &'a str) -> PlanSnapshot;
-                latest_plans(field_id: &'a str) -> Vec<StoredPlan>;
-                finish_plan(field_id: &'a str, plan_id: i64, status: PlanStatus) -> StoredPlan;
-                ping() -> ();
-            }
-        }
-    )+};
-}
-
-/// One `Store` method per line `name(args) -> T;`: `fn name<'a>(&'a self, args) ->
-/// StoreFuture<'a, T>` boxing the inherent method `name` (the lifetime is passed in, so the
-/// listed argument types can name it).
-macro_rules! boxed_engine_methods {
-    ($lt:lifetime; $($name:ident($($arg:ident: $ty:ty),*) -> $out:ty;)*) => {$(
-        fn $name<$lt>(&$lt self, $($arg: $ty),*) -> StoreFuture<$lt, $out> {
-            Box::pin(self.$name($($arg),*))
-        }
-    )*};
-}
-
-store_for_backends!(sqlx::Sqlite, sqlx::Postgres);

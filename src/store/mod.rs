@@ -274,86 +274,87 @@ pub struct StoredFit {
     pub created_at: String,
 }
 
-/// The persistence interface, used as `Arc<dyn Store>`; `engine.rs` implements it once for both
-/// backends.
-pub trait Store: Send + Sync + 'static {
-    /// `"sqlite"` or `"postgres"` (for logs and readiness output).
-    fn backend(&self) -> &'static str;
+/// Declares [`Store`] from one list of its methods, `name(arguments) -> T;` (each returns
+/// [`StoreFuture`]`<'a, T>`; the lifetime is passed in so the argument types can name it), and
+/// implements it for the engine over both backends: each method boxes the engine's inherent
+/// method of the same name (inherent methods win the lookup). Every signature is written once.
+macro_rules! store_methods {
+    ($lt:lifetime; $($(#[$doc:meta])* $name:ident($($arg:ident: $ty:ty),*) -> $out:ty;)*) => {
+        /// The persistence interface, used as `Arc<dyn Store>`; `engine.rs` implements it once
+        /// for both backends.
+        pub trait Store: Send + Sync + 'static {
+            /// `"sqlite"` or `"postgres"` (for logs and readiness output).
+            fn backend(&self) -> &'static str;
+            $($(#[$doc])* fn $name<$lt>(&$lt self, $($arg: $ty),*) -> StoreFuture<$lt, $out>;)*
+        }
+        store_methods!(@impl engine::Engine<sqlx::Sqlite>, $lt; $($name($($arg: $ty),*) -> $out;)*);
+        store_methods!(@impl engine::Engine<sqlx::Postgres>, $lt; $($name($($arg: $ty),*) -> $out;)*);
+    };
+    (@impl $engine:ty, $lt:lifetime; $($name:ident($($arg:ident: $ty:ty),*) -> $out:ty;)*) => {
+        impl Store for $engine {
+            fn backend(&self) -> &'static str {
+                self.dialect().name()
+            }
+            $(fn $name<$lt>(&$lt self, $($arg: $ty),*) -> StoreFuture<$lt, $out> {
+                Box::pin(self.$name($($arg),*))
+            })*
+        }
+    };
+}
+
+store_methods! { 'a;
     /// Insert a field at version 0. `Conflict` if the id is taken.
-    fn create_field(&self, new: NewField) -> StoreFuture<'_, StoredField>;
+    create_field(new: NewField) -> StoredField;
     /// All fields, ordered by creation time then id.
-    fn list_fields(&self) -> StoreFuture<'_, Vec<FieldSummaryRow>>;
+    list_fields() -> Vec<FieldSummaryRow>;
     /// The field with this id and its counts; `None` if it does not exist.
-    fn get_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<StoredField>>;
+    get_field(id: &'a str) -> Option<StoredField>;
     /// Delete a field and (cascade) its readings, fits and plans. `false` if it did not exist.
-    fn delete_field<'a>(&'a self, id: &'a str) -> StoreFuture<'a, bool>;
+    delete_field(id: &'a str) -> bool;
     /// The field's current version alone (cheap staleness check); `None` if it does not exist.
-    fn field_version<'a>(&'a self, id: &'a str) -> StoreFuture<'a, Option<i64>>;
+    field_version(id: &'a str) -> Option<i64>;
     /// One transaction: lock the field (PostgreSQL: `SELECT ... FOR UPDATE`; SQLite:
     /// `BEGIN IMMEDIATE`), insert every reading whose `measurement_id` is new for the field,
     /// bump the version by 1 if anything was accepted, commit; only then return. The batch is
     /// validated first and stored whole or not at all. `NotFound` if the field does not exist.
-    fn append_measurements<'a>(
-        &'a self,
-        field_id: &'a str,
-        batch: Vec<NewMeasurement>,
-    ) -> StoreFuture<'a, AppendOutcome>;
+    append_measurements(field_id: &'a str, batch: Vec<NewMeasurement>) -> AppendOutcome;
     /// Readings with `seq > after_seq` in storage order, at most `limit` (paging, replay,
     /// catch-up). `NotFound` if the field does not exist.
-    fn measurements<'a>(
-        &'a self,
-        field_id: &'a str,
-        after_seq: i64,
-        limit: i64,
-    ) -> StoreFuture<'a, Vec<StoredMeasurement>>;
+    measurements(field_id: &'a str, after_seq: i64, limit: i64) -> Vec<StoredMeasurement>;
     /// Record a fit, make it the field's hyperparameters and bump the version; returns the new
     /// version.
-    fn save_fit<'a>(
-        &'a self,
-        field_id: &'a str,
-        hyperparameters_json: String,
-        log_marginal_likelihood: f64,
-    ) -> StoreFuture<'a, i64>;
+    save_fit(field_id: &'a str, hyperparameters_json: String, log_marginal_likelihood: f64) -> i64;
     /// The most recent fit, if any.
-    fn last_fit<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredFit>>;
+    last_fit(field_id: &'a str) -> Option<StoredFit>;
     /// Record a plan computed against `version` for robot `default` (does not bump the
     /// version); returns its id. [`Store::commit_plan`] with [`PlanClaim::default_robot`].
-    fn save_plan<'a>(&'a self, field_id: &'a str, plan: NewPlan) -> StoreFuture<'a, i64>;
+    save_plan(field_id: &'a str, plan: NewPlan) -> i64;
     /// One transaction with the field locked: unless a plan newer than `claim.after_plan`
     /// exists ([`StoreError::Stale`], nothing stored), supersede the robot's active plan on the
     /// field, store this one as active (expiring `claim.ttl_s` from now by the database's
     /// clock) with its observations, commit. Does not bump the field version.
-    fn commit_plan<'a>(
-        &'a self,
-        field_id: &'a str,
-        plan: NewPlan,
-        claim: PlanClaim,
-    ) -> StoreFuture<'a, StoredPlan>;
+    commit_plan(field_id: &'a str, plan: NewPlan, claim: PlanClaim) -> StoredPlan;
     /// The plan `plan_id` of field `field_id` (`None` when the field has no such plan);
     /// `NotFound` if the field does not exist.
-    fn plan<'a>(&'a self, field_id: &'a str, plan_id: i64) -> StoreFuture<'a, Option<StoredPlan>>;
+    plan(field_id: &'a str, plan_id: i64) -> Option<StoredPlan>;
     /// One page of the field's plans ([`PlanQuery`]); `NotFound` if the field does not exist.
-    fn plans<'a>(&'a self, field_id: &'a str, query: PlanQuery)
-    -> StoreFuture<'a, Vec<StoredPlan>>;
-    /// The field's latest plan id and its active plans, in one snapshot.
-    fn plan_snapshot<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, PlanSnapshot>;
+    plans(field_id: &'a str, query: PlanQuery) -> Vec<StoredPlan>;
+    /// What a new plan for robot `robot_id` must respect, in one snapshot: the field's latest
+    /// plan id and the other robots' active and latest plans ([`PlanSnapshot`]); `NotFound` if
+    /// the field does not exist.
+    plan_snapshot(field_id: &'a str, robot_id: &'a str) -> PlanSnapshot;
     /// Each robot's latest plan on the field (whatever its status), by robot id, without
     /// their observations; `NotFound` if the field does not exist.
-    fn latest_plans<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Vec<StoredPlan>>;
+    latest_plans(field_id: &'a str) -> Vec<StoredPlan>;
     /// Ends an active plan as `done` or `abandoned` (one transaction with the field locked);
     /// `NotFound` (entity `plan`) when the field has no such plan, [`StoreError::PlanNotActive`]
     /// when it is not active (nothing changes then).
-    fn finish_plan<'a>(
-        &'a self,
-        field_id: &'a str,
-        plan_id: i64,
-        status: PlanStatus,
-    ) -> StoreFuture<'a, StoredPlan>;
+    finish_plan(field_id: &'a str, plan_id: i64, status: PlanStatus) -> StoredPlan;
     /// The most recent plan, if any.
-    fn last_plan<'a>(&'a self, field_id: &'a str) -> StoreFuture<'a, Option<StoredPlan>>;
+    last_plan(field_id: &'a str) -> Option<StoredPlan>;
     /// Readiness: a round trip to the database, and while the last write failed because the
     /// disk was full, a real probe write (`Full` until one commits).
-    fn ping(&self) -> StoreFuture<'_, ()>;
+    ping() -> ();
 }
 
 /// Pool limits for `open_with`.

@@ -124,15 +124,16 @@ pub struct PlanQuery {
     pub limit: i64,
 }
 
-/// The plans a new plan must respect, read in one snapshot: [`Store::plan_snapshot`].
+/// The plans a new plan for one robot must respect, read in one snapshot:
+/// [`Store::plan_snapshot`]. The robot's own plans are not in it.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PlanSnapshot {
-    /// The field's latest plan id (0: none), for [`PlanClaim::after_plan`].
+    /// The field's latest plan id (0: none; any robot's), for [`PlanClaim::after_plan`].
     pub latest_plan: i64,
-    /// The plans active now, in id order, with their observations.
+    /// The other robots' plans active now, in id order, with their observations.
     pub active: Vec<StoredPlan>,
-    /// Each robot's latest plan (whatever its status), by robot id, without observations:
-    /// where each robot last stopped.
+    /// Each other robot's latest plan (whatever its status), by robot id, without
+    /// observations: where each robot last stopped.
     pub latest_per_robot: Vec<StoredPlan>,
 }
 

@@ -193,7 +193,7 @@ pub(super) struct Statements {
     /// `$1..$2`: field id, robot id; supersedes the robot's active plan on the field.
     pub supersede_plans: String,
     /// `$1..$7`: field id, version, request, response, robot id, ttl seconds, conditioned-on
-    /// JSON; inserts an active plan, returns its id.
+    /// JSON; inserts an active plan, returns its row (the columns of `select_plan`).
     pub insert_plan: String,
     /// The head of the multi-row insert of a plan's observations (4 values per row).
     pub insert_plan_observations: String,
@@ -203,8 +203,15 @@ pub(super) struct Statements {
     pub select_plan: String,
     /// `$1..$5`: field id, after id, active only (0/1), robot id or NULL, limit.
     pub page_plans: String,
-    /// `$1`: field id; the active plans in id order.
-    pub active_plans: String,
+    /// `$1`: field id; its latest plan id (0 when it has none), no row when there is no such
+    /// field.
+    pub field_latest_plan: String,
+    /// `$1..$2`: field id, robot id; the other robots' plans active now and each other robot's
+    /// latest plan, by robot id then plan id, each with `is_active` and `is_latest`.
+    pub snapshot_plans: String,
+    /// `$1..$2`: field id, robot id; the observations of the other robots' plans marked active
+    /// (expired or not), by plan id then path order, each with its `plan_id`.
+    pub active_observations: String,
     /// `$1`: field id; each robot's latest plan, by robot id.
     pub latest_per_robot: String,
     /// `$1`: field id; the pending observations of its active plans with their robot.
@@ -288,8 +295,9 @@ impl Statements {
             insert_plan: format!(
                 "INSERT INTO plans (field_id, version, request, response, robot_id, status, \
                  expires_at, conditioned_on) VALUES ($1, $2, $3, $4, $5, 'active', {}, $7) \
-                 RETURNING id",
-                d.seconds_from_now("$6")
+                 RETURNING {}",
+                d.seconds_from_now("$6"),
+                d.plan_columns()
             ),
             insert_plan_observations:
                 "INSERT INTO plan_observations (plan_id, position, plot_id, kind) ".into(),
@@ -307,11 +315,26 @@ impl Statements {
                 d.plan_columns(),
                 d.plan_active("plans")
             ),
-            active_plans: format!(
-                "SELECT {} FROM plans WHERE plans.field_id = $1 AND {} ORDER BY plans.id",
-                d.plan_columns(),
-                d.plan_active("plans")
+            field_latest_plan: "SELECT (SELECT COALESCE(MAX(plans.id), 0) FROM plans \
+                                WHERE plans.field_id = fields.id) FROM fields WHERE id = $1"
+                .into(),
+            snapshot_plans: format!(
+                "WITH latest AS (SELECT MAX(id) AS id FROM plans WHERE field_id = $1 \
+                 GROUP BY robot_id) \
+                 SELECT {columns}, ({active}) AS is_active, \
+                 plans.id IN (SELECT id FROM latest) AS is_latest FROM plans \
+                 WHERE plans.field_id = $1 AND plans.robot_id <> $2 \
+                 AND (({active}) OR plans.id IN (SELECT id FROM latest)) \
+                 ORDER BY plans.robot_id, plans.id",
+                columns = d.plan_columns(),
+                active = d.plan_active("plans")
             ),
+            active_observations: "SELECT o.plan_id, o.plot_id, o.kind, o.measured_seq \
+                                  FROM plan_observations o JOIN plans ON plans.id = o.plan_id \
+                                  WHERE plans.field_id = $1 AND plans.robot_id <> $2 \
+                                  AND plans.status = 'active' \
+                                  ORDER BY o.plan_id, o.position"
+                .into(),
             latest_per_robot: format!(
                 "SELECT {} FROM plans WHERE plans.id IN \
                  (SELECT MAX(id) FROM plans WHERE field_id = $1 GROUP BY robot_id) \
