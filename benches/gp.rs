@@ -7,6 +7,9 @@ use divan::{Bencher, black_box};
 use faer::Mat;
 use phenoplan::gp::{ExactGp, FitOptions, Hyperparameters, MeanSpec, fit_hyperparameters};
 
+#[path = "common/plots.rs"]
+mod plots;
+
 fn main() {
     divan::main();
 }
@@ -21,24 +24,16 @@ struct FieldData {
 
 fn field(columns: usize, ranges: usize) -> FieldData {
     let n = columns * ranges;
-    let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    let mut uniform = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut uniform = plots::uniform_stream();
     let mut x = Mat::zeros(n, 4);
     let mut y = Vec::with_capacity(n);
     let mut noise_var = Vec::with_capacity(n);
     for i in 0..n {
-        let (c, r) = ((i % columns) as f64, (i / columns) as f64);
-        let leaf = 0.5 + 0.5 * (0.3 * c).sin() * (0.2 * r).cos() + 0.05 * uniform();
-        let veg = 0.4 + 0.3 * (0.15 * (c + r)).sin() + 0.05 * uniform();
-        x[(i, 0)] = c;
-        x[(i, 1)] = r;
-        x[(i, 2)] = leaf;
-        x[(i, 3)] = veg;
+        let features = plots::plot_features(i, columns, &mut uniform);
+        for (k, v) in features.into_iter().enumerate() {
+            x[(i, k)] = v;
+        }
+        let [c, r, leaf, _] = features;
         let truth = 120.0 + 15.0 * (0.4 * c).sin() + 10.0 * (0.25 * r).cos() + 20.0 * leaf;
         let mobile = i % 4 != 0;
         let var: f64 = if mobile { 6.25 } else { 0.25 };

@@ -12,6 +12,9 @@ use phenoplan::gp::{
     Nugget, TaskObservations, fit_multitask,
 };
 
+#[path = "common/plots.rs"]
+mod common;
+
 fn main() {
     divan::main();
 }
@@ -30,22 +33,15 @@ struct Field {
 
 fn field(columns: usize, ranges: usize, per_trait: usize) -> Field {
     let n = columns * ranges;
-    let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    let mut uniform = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut uniform = common::uniform_stream();
     let mut plots = Mat::zeros(n, 4);
     let mut latent: [Vec<f64>; TRAITS] = Default::default();
     for i in 0..n {
-        let (c, r) = ((i % columns) as f64, (i / columns) as f64);
-        let leaf = 0.5 + 0.5 * (0.3 * c).sin() * (0.2 * r).cos() + 0.05 * uniform();
-        let veg = 0.4 + 0.3 * (0.15 * (c + r)).sin() + 0.05 * uniform();
-        for (k, v) in [c, r, leaf, veg].into_iter().enumerate() {
+        let features = common::plot_features(i, columns, &mut uniform);
+        for (k, v) in features.into_iter().enumerate() {
             plots[(i, k)] = v;
         }
+        let [c, r, leaf, _] = features;
         let g = 15.0 * (0.4 * c).sin() + 10.0 * (0.25 * r).cos() + 20.0 * leaf;
         let h = 5.0 * (0.3 * r).sin();
         for (values, v) in

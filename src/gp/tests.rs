@@ -14,8 +14,8 @@ fn hyper(d: usize) -> Hyperparameters {
     }
 }
 
-/// Deterministic pseudo-random points in [0, 5)^d.
-fn points(n: usize, d: usize, seed: u64) -> Mat<f64> {
+/// Deterministic pseudo-random points in [0, 5)^d (also the multi-task tests').
+pub(super) fn points(n: usize, d: usize, seed: u64) -> Mat<f64> {
     let mut s = seed
         .wrapping_mul(6364136223846793005)
         .wrapping_add(1442695040888963407);

@@ -9,7 +9,7 @@ Regenerate (Python 3.11; the versions the committed file was made with are in it
     /tmp/mtgv/bin/pip install torch==2.15.0 gpytorch==1.15.2 numpy==2.4.6
     /tmp/mtgv/bin/python -W ignore tests/golden/multitask_golden.py 11 tests/golden/multitask_golden.json
 
-tests/gp_multitask_golden.rs checks phenoplan's gp::MultitaskGp against the file to 1e-8 relative.
+tests/gp_golden/multitask.rs checks phenoplan's gp::MultitaskGp against the file to 1e-8 relative.
 
 Model (GPyTorch's Hadamard multi-task GP): k((x, t), (x', t')) = ScaleKernel(MaternKernel(nu=1.5,
 ARD)) (x, x') * IndexKernel(t, t'), IndexKernel's B = covar_factor covar_factor^T + diag(var),

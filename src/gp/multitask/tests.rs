@@ -8,21 +8,9 @@ use faer::Mat;
 use faer::linalg::solvers::Solve;
 use proptest::prelude::*;
 
+use super::super::tests::points;
 use super::super::{ExactGp, FitOptions, Hyperparameters, MeanSpec, fit_hyperparameters};
 use super::*;
-
-/// Deterministic pseudo-random points in [0, 5)^d.
-fn points(n: usize, d: usize, seed: u64) -> Mat<f64> {
-    let mut s = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    Mat::from_fn(n, d, |_, _| {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s % 10_000) as f64 / 2000.0
-    })
-}
 
 /// A smooth value per trait at row i of x.
 fn truth(x: &Mat<f64>, i: usize, t: usize) -> f64 {

@@ -1,25 +1,13 @@
-//! The GP engine against scikit-learn's golden vectors (tests/golden/gp_golden.json, made by
+//! The exact GP against scikit-learn's golden vectors (tests/golden/gp_golden.json, made by
 //! tests/golden/gp_golden.py; tests/golden/README.md says how to regenerate them):
 //! zero mean (`MeanSpec::Fixed(0.0)`), nugget 0, per-observation noise variances.
 
-use faer::Mat;
 use phenoplan::gp::{
     ExactGp, FitOptions, Hyperparameters, Matern32, MeanSpec, fit_hyperparameters, gaussian_entropy,
 };
 use serde::Deserialize;
 
-const GOLDEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/gp_golden.json");
-
-#[derive(Deserialize)]
-struct Golden {
-    cases: Vec<Case>,
-}
-
-#[derive(Deserialize)]
-struct KernelSpec {
-    outputscale: f64,
-    lengthscales: Vec<f64>,
-}
+use super::{Expected, Golden, KernelSpec, Points, assert_rel, golden, rows};
 
 #[derive(Deserialize)]
 struct Grad {
@@ -36,42 +24,17 @@ struct Fit {
 struct Case {
     name: String,
     kernel: KernelSpec,
-    train_x: Vec<Vec<f64>>,
-    train_y: Vec<f64>,
-    noise_var: Vec<f64>,
-    test_x: Vec<Vec<f64>>,
-    kernel_train_test: Vec<Vec<f64>>,
-    posterior_mean: Vec<f64>,
-    posterior_var: Vec<f64>,
-    posterior_cov: Vec<Vec<f64>>,
+    #[serde(flatten)]
+    points: Points,
+    #[serde(flatten)]
+    want: Expected,
     entropy_test_set: f64,
-    log_marginal_likelihood: f64,
     lml_grad: Grad,
     fit: Option<Fit>,
 }
 
-fn load() -> Golden {
-    let text = std::fs::read_to_string(GOLDEN).unwrap_or_else(|e| {
-        panic!("golden GP vectors missing at {GOLDEN} ({e}); they are required, not optional")
-    });
-    serde_json::from_str(&text).expect("gp_golden.json does not parse")
-}
-
-fn rows(v: &[Vec<f64>]) -> Mat<f64> {
-    Mat::from_fn(v.len(), v[0].len(), |i, j| v[i][j])
-}
-
-/// |got - want| <= tol x |want| (plain relative error; an exact 0 must be met to `tol`).
-fn assert_rel(what: &str, got: f64, want: f64, tol: f64) {
-    let err = if want == 0.0 {
-        got.abs()
-    } else {
-        (got - want).abs() / want.abs()
-    };
-    assert!(
-        err <= tol,
-        "{what}: got {got}, want {want} (relative error {err:e} > {tol:e})"
-    );
+fn load() -> Golden<Case> {
+    golden("gp_golden.json")
 }
 
 fn gp_for(case: &Case) -> ExactGp {
@@ -83,9 +46,9 @@ fn gp_for(case: &Case) -> ExactGp {
     ExactGp::new(
         hyper,
         MeanSpec::Fixed(0.0),
-        rows(&case.train_x).as_ref(),
-        &case.train_y,
-        &case.noise_var,
+        rows(&case.points.train_x).as_ref(),
+        &case.points.train_y,
+        &case.points.noise_var,
     )
     .unwrap_or_else(|e| panic!("{}: {e}", case.name))
 }
@@ -104,8 +67,11 @@ fn kernel_values_match_sklearn() {
             outputscale: case.kernel.outputscale,
             lengthscales: case.kernel.lengthscales.clone(),
         };
-        let m = k.matrix(rows(&case.train_x).as_ref(), rows(&case.test_x).as_ref());
-        for (i, row) in case.kernel_train_test.iter().enumerate() {
+        let m = k.matrix(
+            rows(&case.points.train_x).as_ref(),
+            rows(&case.points.test_x).as_ref(),
+        );
+        for (i, row) in case.want.kernel_train_test.iter().enumerate() {
             for (j, &want) in row.iter().enumerate() {
                 assert_rel(&format!("{} K[{i},{j}]", case.name), m[(i, j)], want, 1e-8);
             }
@@ -118,19 +84,19 @@ fn posterior_mean_variance_covariance_match_sklearn() {
     for case in load().cases {
         let gp = gp_for(&case);
         assert_eq!(gp.jitter(), 0.0, "{} needed jitter", case.name);
-        let xs = rows(&case.test_x);
+        let xs = rows(&case.points.test_x);
         let (mean, var) = gp.posterior_mean_variance(xs.as_ref()).unwrap();
         for j in 0..xs.nrows() {
             assert_rel(
                 &format!("{} mean[{j}]", case.name),
                 mean[j],
-                case.posterior_mean[j],
+                case.want.posterior_mean[j],
                 1e-8,
             );
             assert_rel(
                 &format!("{} var[{j}]", case.name),
                 var[j],
-                case.posterior_var[j],
+                case.want.posterior_var[j],
                 1e-8,
             );
         }
@@ -138,7 +104,7 @@ fn posterior_mean_variance_covariance_match_sklearn() {
         let cross = gp
             .posterior_cross_covariance(xs.as_ref(), xs.as_ref())
             .unwrap();
-        for (i, row) in case.posterior_cov.iter().enumerate() {
+        for (i, row) in case.want.posterior_cov.iter().enumerate() {
             for (j, &want) in row.iter().enumerate() {
                 let what = format!("{} cov[{i},{j}]", case.name);
                 assert_rel(&what, cov[(i, j)], want, 1e-8);
@@ -162,7 +128,7 @@ fn log_marginal_likelihood_and_gradient_match_sklearn() {
         assert_rel(
             &format!("{} lml", case.name),
             gp.log_marginal_likelihood(),
-            case.log_marginal_likelihood,
+            case.want.log_marginal_likelihood,
             1e-6,
         );
         let g = gp.log_marginal_likelihood_gradient();
@@ -192,11 +158,11 @@ fn fit_reaches_sklearns_optimum() {
             fix_nugget: Some(0.0),
             ..FitOptions::default()
         };
-        let x = rows(&case.train_x);
+        let x = rows(&case.points.train_x);
         let res = fit_hyperparameters(
             x.as_ref(),
-            &case.train_y,
-            &case.noise_var,
+            &case.points.train_y,
+            &case.points.noise_var,
             MeanSpec::Fixed(0.0),
             &opts,
         )
@@ -215,8 +181,8 @@ fn fit_reaches_sklearns_optimum() {
             res.hyperparameters.clone(),
             MeanSpec::Fixed(0.0),
             x.as_ref(),
-            &case.train_y,
-            &case.noise_var,
+            &case.points.train_y,
+            &case.points.noise_var,
         )
         .unwrap();
         assert!((gp.log_marginal_likelihood() - res.log_marginal_likelihood).abs() < 1e-8);

@@ -10,22 +10,9 @@ use phenoplan::gp::{
 };
 use serde::Deserialize;
 
-const GOLDEN: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/tests/golden/multitask_golden.json"
-);
+use super::{Expected, Golden, KernelSpec, Points, golden, rows};
+
 const TOL: f64 = 1e-8;
-
-#[derive(Deserialize)]
-struct Golden {
-    cases: Vec<Case>,
-}
-
-#[derive(Deserialize)]
-struct KernelSpec {
-    outputscale: f64,
-    lengthscales: Vec<f64>,
-}
 
 #[derive(Deserialize)]
 #[serde(untagged)]
@@ -51,46 +38,26 @@ struct Case {
     traits: usize,
     rank: usize,
     kernel: KernelSpec,
+    #[serde(flatten)]
+    points: Points,
+    #[serde(flatten)]
+    want: Expected,
     coregionalization: Coreg,
     b_matrix: Vec<Vec<f64>>,
     nugget: Nugget,
     means: Vec<f64>,
-    train_x: Vec<Vec<f64>>,
     train_traits: Vec<usize>,
-    train_y: Vec<f64>,
-    noise_var: Vec<f64>,
-    test_x: Vec<Vec<f64>>,
     test_traits: Vec<usize>,
-    kernel_train_test: Vec<Vec<f64>>,
-    posterior_mean: Vec<f64>,
-    posterior_var: Vec<f64>,
-    posterior_cov: Vec<Vec<f64>>,
-    log_marginal_likelihood: f64,
     lml_grad: Grad,
 }
 
-fn load() -> Golden {
-    let text = std::fs::read_to_string(GOLDEN).unwrap_or_else(|e| {
-        panic!("golden multi-task vectors missing at {GOLDEN} ({e}); they are required")
-    });
-    serde_json::from_str(&text).expect("multitask_golden.json does not parse")
+fn load() -> Golden<Case> {
+    golden("multitask_golden.json")
 }
 
-fn rows(v: &[Vec<f64>]) -> Mat<f64> {
-    Mat::from_fn(v.len(), v[0].len(), |i, j| v[i][j])
-}
-
-/// |got - want| <= tol x |want| (plain relative error).
+/// [`super::assert_rel`] to 1e-8.
 fn assert_rel(what: &str, got: f64, want: f64) {
-    let err = if want == 0.0 {
-        got.abs()
-    } else {
-        (got - want).abs() / want.abs()
-    };
-    assert!(
-        err <= TOL,
-        "{what}: got {got}, want {want} (relative error {err:e} > {TOL:e})"
-    );
+    super::assert_rel(what, got, want, TOL);
 }
 
 fn assert_all(what: &str, got: &[f64], want: &[f64]) {
@@ -120,8 +87,8 @@ fn gp_for(case: &Case, x: &Mat<f64>) -> MultitaskGp {
     let obs = TaskObservations {
         x: x.as_ref(),
         traits: &case.train_traits,
-        y: &case.train_y,
-        noise_var: &case.noise_var,
+        y: &case.points.train_y,
+        noise_var: &case.points.noise_var,
     };
     let gp =
         MultitaskGp::new(hyper(case), &means, obs).unwrap_or_else(|e| panic!("{}: {e}", case.name));
@@ -139,6 +106,7 @@ fn golden_file_has_heterotopic_cases_of_rank_one_two_and_a_full_b() {
         assert_eq!(case.traits, 3);
         // every trait is observed somewhere and missing at some plot
         let plots: std::collections::BTreeSet<Vec<u64>> = case
+            .points
             .train_x
             .iter()
             .map(|r| r.iter().map(|v| v.to_bits()).collect())
@@ -153,14 +121,14 @@ fn golden_file_has_heterotopic_cases_of_rank_one_two_and_a_full_b() {
 #[test]
 fn coregionalization_and_kernel_match_gpytorch() {
     for case in load().cases {
-        let gp = gp_for(&case, &rows(&case.train_x));
+        let gp = gp_for(&case, &rows(&case.points.train_x));
         let b = gp.coregionalization_matrix();
         for (a, row) in case.b_matrix.iter().enumerate() {
             for (c, &want) in row.iter().enumerate() {
                 assert_rel(&format!("{} B[{a},{c}]", case.name), b[(a, c)], want);
             }
         }
-        let (x, xs) = (rows(&case.train_x), rows(&case.test_x));
+        let (x, xs) = (rows(&case.points.train_x), rows(&case.points.test_x));
         let k = gp
             .kernel_matrix(
                 x.as_ref(),
@@ -169,7 +137,7 @@ fn coregionalization_and_kernel_match_gpytorch() {
                 &case.test_traits,
             )
             .unwrap();
-        for (i, row) in case.kernel_train_test.iter().enumerate() {
+        for (i, row) in case.want.kernel_train_test.iter().enumerate() {
             for (j, &want) in row.iter().enumerate() {
                 assert_rel(&format!("{} K[{i},{j}]", case.name), k[(i, j)], want);
             }
@@ -180,20 +148,28 @@ fn coregionalization_and_kernel_match_gpytorch() {
 #[test]
 fn posterior_mean_variance_covariance_match_gpytorch() {
     for case in load().cases {
-        let gp = gp_for(&case, &rows(&case.train_x));
-        let xs = rows(&case.test_x);
+        let gp = gp_for(&case, &rows(&case.points.train_x));
+        let xs = rows(&case.points.test_x);
         let (mean, var) = gp
             .posterior_mean_variance(xs.as_ref(), &case.test_traits)
             .unwrap();
-        assert_all(&format!("{} mean", case.name), &mean, &case.posterior_mean);
-        assert_all(&format!("{} var", case.name), &var, &case.posterior_var);
+        assert_all(
+            &format!("{} mean", case.name),
+            &mean,
+            &case.want.posterior_mean,
+        );
+        assert_all(
+            &format!("{} var", case.name),
+            &var,
+            &case.want.posterior_var,
+        );
         let cov = gp
             .posterior_covariance(xs.as_ref(), &case.test_traits)
             .unwrap();
         // the conditional covariance with no hypotheticals is the same posterior
         let cond = MultitaskConditional::new(&gp, xs.as_ref(), &case.test_traits).unwrap();
         let cond = cond.matrix().unwrap();
-        for (i, row) in case.posterior_cov.iter().enumerate() {
+        for (i, row) in case.want.posterior_cov.iter().enumerate() {
             for (j, &want) in row.iter().enumerate() {
                 let what = format!("{} cov[{i},{j}]", case.name);
                 assert_rel(&what, cov[(i, j)], want);
@@ -206,12 +182,12 @@ fn posterior_mean_variance_covariance_match_gpytorch() {
 #[test]
 fn log_marginal_likelihood_and_gradient_match_gpytorch() {
     for case in load().cases {
-        let gp = gp_for(&case, &rows(&case.train_x));
+        let gp = gp_for(&case, &rows(&case.points.train_x));
         let name = &case.name;
         assert_rel(
             &format!("{name} lml"),
             gp.log_marginal_likelihood(),
-            case.log_marginal_likelihood,
+            case.want.log_marginal_likelihood,
         );
         let g = gp.log_marginal_likelihood_gradient().unwrap();
         let want = &case.lml_grad;
