@@ -106,11 +106,15 @@ where
     async fn lock_for_write(&self, field_id: &str) -> Result<WriteLock<'_, DB>, StoreError> {
         let writer = self.writer().await;
         let mut tx = self.begin(self.dialect.begin_write()).await?;
-        let (version, has_active_plans): (i64, bool) = sqlx::query_as(self.sql.lock_field.as_str())
+        let version: i64 = sqlx::query_scalar(self.sql.lock_field.as_str())
             .bind(field_id)
             .fetch_optional(&mut *tx)
             .await?
             .ok_or_else(|| field_not_found(field_id))?;
+        let has_active_plans: bool = sqlx::query_scalar(self.sql.active_plans_exist.as_str())
+            .bind(field_id)
+            .fetch_one(&mut *tx)
+            .await?;
         Ok(WriteLock {
             _writer: writer,
             tx,

@@ -165,9 +165,13 @@ pub(super) struct Statements {
     pub delete_field: String,
     /// `$1`: field id; its version.
     pub field_version: String,
-    /// `$1`: field id; its version and whether any of its plans is marked active (expired or
-    /// not), with the field row locked for this transaction's writes.
+    /// `$1`: field id; its version, with the field row locked for this transaction's writes.
     pub lock_field: String,
+    /// `$1`: field id; whether any of its plans is marked active (expired or not). A statement
+    /// of its own after [`Self::lock_field`]: on PostgreSQL a subquery of the locking statement
+    /// would read the snapshot from before the wait for the lock, and miss a plan committed
+    /// meanwhile (READ COMMITTED re-reads only the locked row).
+    pub active_plans_exist: String,
     /// `$1`: field id; a row if the field exists.
     pub field_exists: String,
     /// The head of the multi-row insert of readings (the `VALUES` follow, 10 per row).
@@ -247,11 +251,10 @@ impl Statements {
             ),
             delete_field: "DELETE FROM fields WHERE id = $1 RETURNING id".into(),
             field_version: "SELECT version FROM fields WHERE id = $1".into(),
-            lock_field: format!(
-                "SELECT version, EXISTS (SELECT 1 FROM plans WHERE plans.field_id = fields.id \
-                 AND plans.status = 'active') AS has_active_plans FROM fields WHERE id = $1{}",
-                d.for_update()
-            ),
+            lock_field: format!("SELECT version FROM fields WHERE id = $1{}", d.for_update()),
+            active_plans_exist: "SELECT EXISTS (SELECT 1 FROM plans WHERE field_id = $1 \
+                                 AND status = 'active')"
+                .into(),
             field_exists: "SELECT id FROM fields WHERE id = $1".into(),
             insert_readings: "INSERT INTO measurements (field_id, measurement_id, plot_id, kind, \
                               value, std, robot_id, measured_at, version, plan_id) "
@@ -383,8 +386,7 @@ mod tests {
     fn the_dialects_differ_only_where_the_backends_do() {
         let (s, p) = (Dialect::Sqlite.statements(), Dialect::Postgres.statements());
         assert_eq!(s.insert_field, p.insert_field);
-        assert!(s.lock_field.starts_with("SELECT version, EXISTS ("));
-        assert!(s.lock_field.ends_with("FROM fields WHERE id = $1"));
+        assert_eq!(s.lock_field, "SELECT version FROM fields WHERE id = $1");
         assert!(p.lock_field.ends_with(" FOR UPDATE"));
         assert!(
             s.page_readings
