@@ -121,7 +121,7 @@ impl Objective for NegLml<'_, '_> {
             h.nugget,
         )
         .ok();
-        let value = factored.as_ref().map(|f| -f.lml);
+        let value = factored.as_ref().map(|f| -f.whitened.lml);
         self.last = factored.map(|f| (h, x_scaled, f));
         value
     }

@@ -33,7 +33,7 @@ pub(crate) fn lml_from_factor(l: MatRef<'_, f64>, z: &[f64]) -> f64 {
 }
 
 /// Column-major view of one matrix column as a slice.
-fn col_slice(m: MatRef<'_, f64>, j: usize) -> &[f64] {
+pub(super) fn col_slice(m: MatRef<'_, f64>, j: usize) -> &[f64] {
     m.col(j)
         .try_as_col_major()
         .expect("owned matrix columns are contiguous")
@@ -42,7 +42,7 @@ fn col_slice(m: MatRef<'_, f64>, j: usize) -> &[f64] {
 
 /// Rows of `x_scaled` (row-major, d features) stored feature-major, so loops over points
 /// vectorise.
-fn feature_major(x_scaled: &[f64], d: usize) -> Vec<f64> {
+pub(super) fn feature_major(x_scaled: &[f64], d: usize) -> Vec<f64> {
     let n = x_scaled.len() / d;
     let mut out = vec![0.0; n * d];
     for i in 0..n {
@@ -51,6 +51,94 @@ fn feature_major(x_scaled: &[f64], d: usize) -> Vec<f64> {
         }
     }
     out
+}
+
+/// Overwrites `r2[i - j - 1]` with the squared scaled distance between points i and j for every
+/// i > j (`x_fm` feature-major, n points of d features).
+pub(super) fn squared_distances_below(x_fm: &[f64], n: usize, d: usize, j: usize, r2: &mut [f64]) {
+    r2.fill(0.0);
+    for k in 0..d {
+        let feature = &x_fm[k * n..(k + 1) * n];
+        let fj = feature[j];
+        for (acc, &fi) in r2.iter_mut().zip(&feature[j + 1..]) {
+            let t = fi - fj;
+            *acc += t * t;
+        }
+    }
+}
+
+/// Adds sum_{i > j} weighted[i] Delta_ik^2 to `g_l[k]` for every feature k (the lengthscale
+/// gradient's pass over column j; `x_fm` feature-major, n points).
+pub(super) fn add_lengthscale_terms(
+    g_l: &mut [f64],
+    x_fm: &[f64],
+    n: usize,
+    j: usize,
+    weighted: &[f64],
+) {
+    for (k, gk) in g_l.iter_mut().enumerate() {
+        let feature = &x_fm[k * n..(k + 1) * n];
+        let fj = feature[j];
+        let mut acc = 0.0;
+        for (wi, &fi) in weighted[j + 1..].iter().zip(&feature[j + 1..]) {
+            let t = fi - fj;
+            acc += wi * t * t;
+        }
+        *gk += acc;
+    }
+}
+
+/// alpha = C^-1 r (= L^-T z) and the lower triangle of C^-1, from the factor L and z = L^-1 r.
+pub(super) fn alpha_and_inverse(l: MatRef<'_, f64>, z: &[f64]) -> (Vec<f64>, Mat<f64>) {
+    let n = z.len();
+    let mut alpha = Mat::from_fn(n, 1, |i, _| z[i]);
+    super::cholesky::solve_lower_transpose_in_place(l, alpha.as_mut());
+    let alpha: Vec<f64> = (0..n).map(|i| alpha[(i, 0)]).collect();
+    let mut cinv = Mat::<f64>::zeros(n, n);
+    let mut buf =
+        MemBuffer::new(faer::linalg::cholesky::llt::inverse::inverse_scratch::<f64>(n, Par::Seq));
+    faer::linalg::cholesky::llt::inverse::inverse(
+        cinv.as_mut(),
+        l,
+        Par::Seq,
+        MemStack::new(&mut buf),
+    );
+    (alpha, cinv)
+}
+
+/// A covariance C factored (with jitter escalation) and the residual whitened against it.
+#[derive(Clone, Debug)]
+pub(super) struct Whitened {
+    /// Lower Cholesky factor of C (+ jitter I).
+    pub l: Mat<f64>,
+    /// Absolute jitter added to C's diagonal (0 normally).
+    pub jitter: f64,
+    /// L^-1 r.
+    pub z: Vec<f64>,
+    /// The log marginal likelihood (finite).
+    pub lml: f64,
+}
+
+/// Factors `c` (lower triangle read; `what` names it in errors) and whitens `residual`; fails
+/// with [`GpError::NonFinite`] (naming `what_lml`) when the likelihood is not finite.
+pub(super) fn factor_and_whiten(
+    c: MatRef<'_, f64>,
+    residual: &[f64],
+    what: &str,
+    what_lml: &str,
+) -> Result<Whitened, GpError> {
+    let n = residual.len();
+    let (l, jitter) = factor_with_jitter(c, what)?;
+    let mut z = Mat::from_fn(n, 1, |i, _| residual[i]);
+    solve_lower_in_place(l.as_ref(), z.as_mut());
+    let z: Vec<f64> = (0..n).map(|i| z[(i, 0)]).collect();
+    let lml = lml_from_factor(l.as_ref(), &z);
+    if !lml.is_finite() {
+        return Err(GpError::NonFinite {
+            what: what_lml.into(),
+        });
+    }
+    Ok(Whitened { l, jitter, z, lml })
 }
 
 /// For column j, fills `k_col[i]` = k(x_i, x_j) and `e_col[i]` = exp(-sqrt(3) r_ij) for i > j.
@@ -64,15 +152,7 @@ fn kernel_column_below(
 ) {
     let s = kernel.outputscale;
     let r2 = &mut k_col[j + 1..n];
-    r2.fill(0.0);
-    for k in 0..kernel.dim() {
-        let feature = &x_fm[k * n..(k + 1) * n];
-        let fj = feature[j];
-        for (acc, &fi) in r2.iter_mut().zip(&feature[j + 1..]) {
-            let t = fi - fj;
-            *acc += t * t;
-        }
-    }
+    squared_distances_below(x_fm, n, kernel.dim(), j, r2);
     for (kv, ev) in r2.iter_mut().zip(&mut e_col[j + 1..n]) {
         let t = SQRT3 * kv.sqrt();
         let e = exp_nonpositive(-t);
@@ -102,20 +182,7 @@ pub(crate) fn lml_gradient_from_factor(
     if n == 0 {
         return grad;
     }
-    // alpha = L^-T z
-    let mut alpha = Mat::from_fn(n, 1, |i, _| z[i]);
-    super::cholesky::solve_lower_transpose_in_place(l, alpha.as_mut());
-    let alpha: Vec<f64> = (0..n).map(|i| alpha[(i, 0)]).collect();
-    // C^-1, lower triangle only
-    let mut cinv = Mat::<f64>::zeros(n, n);
-    let mut buf =
-        MemBuffer::new(faer::linalg::cholesky::llt::inverse::inverse_scratch::<f64>(n, Par::Seq));
-    faer::linalg::cholesky::llt::inverse::inverse(
-        cinv.as_mut(),
-        l,
-        Par::Seq,
-        MemStack::new(&mut buf),
-    );
+    let (alpha, cinv) = alpha_and_inverse(l, z);
     let s = kernel.outputscale;
     let x_fm = feature_major(x_scaled, d);
     let (mut k_buf, mut e_buf) = (vec![0.0; n], vec![0.0; n]);
@@ -143,16 +210,7 @@ pub(crate) fn lml_gradient_from_factor(
             weighted[i] = w * 3.0 * s * e_col[i];
         }
         // dk/dlog l_d = 3 s exp(-sqrt(3) r) (Delta_d / l_d)^2
-        for (k, gk) in g_l.iter_mut().enumerate() {
-            let feature = &x_fm[k * n..(k + 1) * n];
-            let fj = feature[j];
-            let mut acc = 0.0;
-            for (wi, &fi) in weighted[j + 1..].iter().zip(&feature[j + 1..]) {
-                let t = fi - fj;
-                acc += wi * t * t;
-            }
-            *gk += acc;
-        }
+        add_lengthscale_terms(&mut g_l, &x_fm, n, j, &weighted);
     }
     grad.log_outputscale = 0.5 * g_s;
     grad.log_lengthscales = g_l.into_iter().map(|g| 0.5 * g).collect();
@@ -165,10 +223,9 @@ pub(crate) fn lml_gradient_from_factor(
 pub(crate) struct Factored {
     /// C itself (lower triangle): its strict lower triangle is K.
     c: Mat<f64>,
-    l: Mat<f64>,
-    z: Vec<f64>,
     exp_neg: Mat<f64>,
-    pub lml: f64,
+    /// The factor of C, the whitened residual and the LML.
+    pub whitened: Whitened,
 }
 
 /// Factors C (with jitter escalation) for scaled inputs; `residual` = y - m.
@@ -199,22 +256,16 @@ pub(crate) fn factorise(
         kernel_column_below(kernel, &x_fm, n, j, k_col, e_col);
         k_col[j] = kernel.outputscale + noise_var[j] + nugget;
     }
-    let (l, _) = factor_with_jitter(c.as_ref(), "observation covariance C")?;
-    let mut z = Mat::from_fn(n, 1, |i, _| residual[i]);
-    solve_lower_in_place(l.as_ref(), z.as_mut());
-    let z: Vec<f64> = (0..n).map(|i| z[(i, 0)]).collect();
-    let lml = lml_from_factor(l.as_ref(), &z);
-    if !lml.is_finite() {
-        return Err(GpError::NonFinite {
-            what: "log marginal likelihood".into(),
-        });
-    }
+    let whitened = factor_and_whiten(
+        c.as_ref(),
+        residual,
+        "observation covariance C",
+        "log marginal likelihood",
+    )?;
     Ok(Factored {
         c,
-        l,
-        z,
         exp_neg,
-        lml,
+        whitened,
     })
 }
 
@@ -227,8 +278,8 @@ impl Factored {
         nugget: f64,
     ) -> Result<LmlGradient, GpError> {
         let g = lml_gradient_from_factor(
-            self.l.as_ref(),
-            &self.z,
+            self.whitened.l.as_ref(),
+            &self.whitened.z,
             kernel,
             x_scaled,
             nugget,

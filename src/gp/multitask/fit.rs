@@ -188,7 +188,7 @@ impl Objective for NegLml<'_, '_> {
             noise_var: p.obs.noise_var,
         };
         let factored = factorise(&setting, &data, &p.residual).ok();
-        let value = factored.as_ref().map(|f| -f.lml);
+        let value = factored.as_ref().map(|f| -f.whitened.lml);
         self.last = factored.map(|factored| Evaluated {
             hyper,
             b,

@@ -8,18 +8,16 @@
 //! chain rule (dW = 2 G W, d log kappa_t = G_tt kappa_t). Owns the formulas; `model.rs` and
 //! `fit.rs` drive them.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::{Mat, MatRef, Par};
+use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
 
-use super::super::cholesky::{
-    factor_with_jitter, logdet_of_factor, solve_lower_in_place, solve_lower_transpose_in_place,
-};
 use super::super::kernel::{SQRT3, exp_nonpositive};
+use super::super::lml::{
+    Whitened, add_lengthscale_terms, alpha_and_inverse, col_slice, factor_and_whiten,
+    feature_major, squared_distances_below,
+};
 use super::super::{GpError, Matern32};
 use super::{Coregionalization, Nugget};
-
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 /// Gradient of the multi-task log marginal likelihood, in the parametrisation the fit uses.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,13 +75,8 @@ pub(super) struct Data<'a> {
 pub(super) struct Factored {
     /// kx = s m32 between every pair of training inputs (n x n, both triangles).
     pub kx: Mat<f64>,
-    /// Lower Cholesky factor of C (+ jitter I).
-    pub l: Mat<f64>,
-    /// Absolute jitter added to C's diagonal (0 normally).
-    pub jitter: f64,
-    /// L^-1 r.
-    pub z: Vec<f64>,
-    pub lml: f64,
+    /// The factor of C (+ jitter I), L^-1 r and the LML.
+    pub whitened: Whitened,
 }
 
 /// Factors C (jitter escalation as everywhere in the engine); `residual` = y - m_t.
@@ -109,25 +102,13 @@ pub(super) fn factorise(
     for i in 0..n {
         c[(i, i)] += data.noise_var[i] + setting.nugget[t[i]];
     }
-    let (l, jitter) = factor_with_jitter(c.as_ref(), "multi-task observation covariance C")?;
-    let mut zm = Mat::from_fn(n, 1, |i, _| residual[i]);
-    solve_lower_in_place(l.as_ref(), zm.as_mut());
-    let z: Vec<f64> = (0..n).map(|i| zm[(i, 0)]).collect();
-    let lml = -0.5 * z.iter().map(|v| v * v).sum::<f64>()
-        - 0.5 * logdet_of_factor(l.as_ref())
-        - 0.5 * n as f64 * LN_2PI;
-    if !lml.is_finite() {
-        return Err(GpError::NonFinite {
-            what: "multi-task log marginal likelihood".into(),
-        });
-    }
-    Ok(Factored {
-        kx,
-        l,
-        jitter,
-        z,
-        lml,
-    })
+    let whitened = factor_and_whiten(
+        c.as_ref(),
+        residual,
+        "multi-task observation covariance C",
+        "multi-task log marginal likelihood",
+    )?;
+    Ok(Factored { kx, whitened })
 }
 
 /// The gradient before the chain rule to W, kappa and the nugget parametrisation.
@@ -142,45 +123,15 @@ struct RawGradient {
     g_mean: Vec<f64>,
 }
 
-/// alpha = C^-1 r and the lower triangle of C^-1, from the factor.
-fn alpha_and_inverse(l: MatRef<'_, f64>, z: &[f64]) -> (Vec<f64>, Mat<f64>) {
-    let n = z.len();
-    let mut alpha = Mat::from_fn(n, 1, |i, _| z[i]);
-    solve_lower_transpose_in_place(l, alpha.as_mut());
-    let alpha: Vec<f64> = (0..n).map(|i| alpha[(i, 0)]).collect();
-    let mut cinv = Mat::<f64>::zeros(n, n);
-    let mut buf =
-        MemBuffer::new(faer::linalg::cholesky::llt::inverse::inverse_scratch::<f64>(n, Par::Seq));
-    faer::linalg::cholesky::llt::inverse::inverse(
-        cinv.as_mut(),
-        l,
-        Par::Seq,
-        MemStack::new(&mut buf),
-    );
-    (alpha, cinv)
-}
-
-fn col(m: MatRef<'_, f64>, j: usize) -> &[f64] {
-    m.col(j)
-        .try_as_col_major()
-        .expect("owned matrix columns are contiguous")
-        .as_slice()
-}
-
 /// One pass over the pairs (i > j) and the diagonal: O(n^2 d) after the O(n^3) inverse.
 fn raw_gradient(setting: &Setting<'_>, data: &Data<'_>, f: &Factored) -> RawGradient {
-    let n = f.z.len();
+    let n = f.whitened.z.len();
     let (d, nt) = (setting.kernel.dim(), setting.b.nrows());
     let s = setting.kernel.outputscale;
-    let (alpha, cinv) = alpha_and_inverse(f.l.as_ref(), &f.z);
+    let (alpha, cinv) = alpha_and_inverse(f.whitened.l.as_ref(), &f.whitened.z);
     let tr = data.traits;
     // feature-major scaled inputs, so the loops over points vectorise
-    let mut x_fm = vec![0.0; n * d];
-    for i in 0..n {
-        for k in 0..d {
-            x_fm[k * n + i] = data.x_scaled[i * d + k];
-        }
-    }
+    let x_fm = feature_major(data.x_scaled, d);
     let mut raw = RawGradient {
         g_s: 0.0,
         g_l: vec![0.0; d],
@@ -197,17 +148,8 @@ fn raw_gradient(setting: &Setting<'_>, data: &Data<'_>, f: &Factored) -> RawGrad
         raw.g_b[(tj, tj)] += mjj * s;
         raw.g_nugget[tj] += 0.5 * mjj;
         raw.g_mean[tj] += aj;
-        let below = &mut r2[j + 1..n];
-        below.fill(0.0);
-        for k in 0..d {
-            let feature = &x_fm[k * n..(k + 1) * n];
-            let fj = feature[j];
-            for (acc, &fi) in below.iter_mut().zip(&feature[j + 1..]) {
-                let t = fi - fj;
-                *acc += t * t;
-            }
-        }
-        let (kx_col, cinv_col) = (col(f.kx.as_ref(), j), col(cinv.as_ref(), j));
+        squared_distances_below(&x_fm, n, d, j, &mut r2[j + 1..n]);
+        let (kx_col, cinv_col) = (col_slice(f.kx.as_ref(), j), col_slice(cinv.as_ref(), j));
         for i in (j + 1)..n {
             // both triangles: 2 M_ij
             let m = 2.0 * (alpha[i] * aj - cinv_col[i]);
@@ -220,16 +162,7 @@ fn raw_gradient(setting: &Setting<'_>, data: &Data<'_>, f: &Factored) -> RawGrad
             let e = exp_nonpositive(-SQRT3 * r2[i].sqrt());
             weighted[i] = m * bij * 3.0 * s * e;
         }
-        for (k, gk) in raw.g_l.iter_mut().enumerate() {
-            let feature = &x_fm[k * n..(k + 1) * n];
-            let fj = feature[j];
-            let mut acc = 0.0;
-            for (wi, &fi) in weighted[j + 1..].iter().zip(&feature[j + 1..]) {
-                let t = fi - fj;
-                acc += wi * t * t;
-            }
-            *gk += acc;
-        }
+        add_lengthscale_terms(&mut raw.g_l, &x_fm, n, j, &weighted);
     }
     raw.g_s *= 0.5;
     for g in &mut raw.g_l {
