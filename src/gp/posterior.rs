@@ -11,6 +11,25 @@ use crate::work::WorkBudget;
 /// Query points whitened at once by `posterior_mean_variance`.
 const QUERY_BLOCK: usize = 512;
 
+/// cov -= va^T vb: the prior cross-kernel minus what the data explain (Sigma = K - V^T V).
+pub(super) fn subtract_explained(cov: &mut Mat<f64>, va: MatRef<'_, f64>, vb: MatRef<'_, f64>) {
+    faer::linalg::matmul::matmul(cov.as_mut(), Accum::Add, va.transpose(), vb, -1.0, Par::Seq);
+}
+
+/// Makes a square covariance exactly symmetric (each pair averaged) and clamps its diagonal at
+/// 0 against round-off.
+pub(super) fn symmetrise_clamped(cov: &mut Mat<f64>) {
+    let m = cov.nrows();
+    for j in 0..m {
+        for i in 0..j {
+            let avg = 0.5 * (cov[(i, j)] + cov[(j, i)]);
+            cov[(i, j)] = avg;
+            cov[(j, i)] = avg;
+        }
+        cov[(j, j)] = cov[(j, j)].max(0.0);
+    }
+}
+
 impl ExactGp {
     pub(crate) fn check_query(&self, what: &str, x: MatRef<'_, f64>) -> Result<(), GpError> {
         if x.ncols() != self.dim() {
@@ -91,24 +110,9 @@ impl ExactGp {
         let mut cov = self.kernel.matrix(x_star, x_star);
         if !self.is_empty() {
             let v = self.whiten(x_star);
-            faer::linalg::matmul::matmul(
-                cov.as_mut(),
-                Accum::Add,
-                v.transpose(),
-                v.as_ref(),
-                -1.0,
-                Par::Seq,
-            );
+            subtract_explained(&mut cov, v.as_ref(), v.as_ref());
         }
-        let m = cov.nrows();
-        for j in 0..m {
-            for i in 0..j {
-                let avg = 0.5 * (cov[(i, j)] + cov[(j, i)]);
-                cov[(i, j)] = avg;
-                cov[(j, i)] = avg;
-            }
-            cov[(j, j)] = cov[(j, j)].max(0.0);
-        }
+        symmetrise_clamped(&mut cov);
         check_finite_mat("posterior covariance", cov.as_ref())?;
         Ok(cov)
     }
@@ -123,16 +127,8 @@ impl ExactGp {
         self.check_query("second point set", b)?;
         let mut cov = self.kernel.matrix(a, b);
         if !self.is_empty() {
-            let va = self.whiten(a);
-            let vb = self.whiten(b);
-            faer::linalg::matmul::matmul(
-                cov.as_mut(),
-                Accum::Add,
-                va.transpose(),
-                vb.as_ref(),
-                -1.0,
-                Par::Seq,
-            );
+            let (va, vb) = (self.whiten(a), self.whiten(b));
+            subtract_explained(&mut cov, va.as_ref(), vb.as_ref());
         }
         check_finite_mat("posterior cross-covariance", cov.as_ref())?;
         Ok(cov)

@@ -5,9 +5,10 @@
 //! Invariant: the factor, the whitened residual and the per-trait means always match the
 //! observations and hyperparameters the GP was built with (it is rebuilt, never patched).
 
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Mat, MatRef};
 
 use super::super::cholesky::solve_lower_in_place;
+use super::super::posterior::{subtract_explained, symmetrise_clamped};
 use super::super::{
     GpError, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
 };
@@ -87,7 +88,7 @@ impl MultitaskGp {
             },
             &residual,
         )?;
-        check_finite_slice("multi-task whitened residual", &factored.z)?;
+        check_finite_slice("multi-task whitened residual", &factored.whitened.z)?;
         Ok(MultitaskGp {
             hyper,
             kernel,
@@ -146,12 +147,12 @@ impl MultitaskGp {
 
     /// Absolute jitter that had to be added to C's diagonal (0 in the normal case).
     pub fn jitter(&self) -> f64 {
-        self.factored.jitter
+        self.factored.whitened.jitter
     }
 
     /// The lower Cholesky factor L of C (n x n).
     pub fn cholesky_factor(&self) -> MatRef<'_, f64> {
-        self.factored.l.as_ref()
+        self.factored.whitened.l.as_ref()
     }
 
     /// The observations the GP holds, in the order given.
@@ -251,7 +252,7 @@ impl MultitaskGp {
             return Ok((mean, prior));
         }
         let v = self.whiten_scaled(&self.kernel.scaled_rows(x_star), traits);
-        let z = &self.factored.z;
+        let z = &self.factored.whitened.z;
         let mut var = Vec::with_capacity(traits.len());
         for j in 0..traits.len() {
             let col = v.col(j);
@@ -282,14 +283,7 @@ impl MultitaskGp {
         let mut cov = self.scaled_kernel(&sa, ta, &sb, tb);
         if !self.is_empty() && !ta.is_empty() && !tb.is_empty() {
             let (va, vb) = (self.whiten_scaled(&sa, ta), self.whiten_scaled(&sb, tb));
-            faer::linalg::matmul::matmul(
-                cov.as_mut(),
-                Accum::Add,
-                va.transpose(),
-                vb.as_ref(),
-                -1.0,
-                Par::Seq,
-            );
+            subtract_explained(&mut cov, va.as_ref(), vb.as_ref());
         }
         check_finite_mat("multi-task posterior cross-covariance", cov.as_ref())?;
         Ok(cov)
@@ -303,21 +297,13 @@ impl MultitaskGp {
         traits: &[usize],
     ) -> Result<Mat<f64>, GpError> {
         let mut cov = self.posterior_cross_covariance(x_star, traits, x_star, traits)?;
-        let m = cov.nrows();
-        for j in 0..m {
-            for i in 0..j {
-                let avg = 0.5 * (cov[(i, j)] + cov[(j, i)]);
-                cov[(i, j)] = avg;
-                cov[(j, i)] = avg;
-            }
-            cov[(j, j)] = cov[(j, j)].max(0.0);
-        }
+        symmetrise_clamped(&mut cov);
         Ok(cov)
     }
 
     /// log p(y | X, T, theta) (the jitter, if any, is part of C).
     pub fn log_marginal_likelihood(&self) -> f64 {
-        self.factored.lml
+        self.factored.whitened.lml
     }
 
     /// Analytic gradient of [`Self::log_marginal_likelihood`] (see [`MultitaskLmlGradient`]).
