@@ -26,6 +26,26 @@ pub(super) const SOLVE_BLOCK: usize = 128;
 /// The budget is checked every this many candidates while a hypothetical is conditioned on.
 const CHECK_EVERY: usize = 256;
 
+/// Checks a hypothetical observation of candidate `j` (of `len`) with noise variance
+/// `noise_var`: the index in range, the variance finite and non-negative.
+pub(super) fn check_candidate(j: usize, len: usize, noise_var: f64) -> Result<(), GpError> {
+    if j >= len {
+        return Err(GpError::IndexOutOfRange { index: j, len });
+    }
+    check_noise("hypothetical noise variance", &[noise_var])
+}
+
+/// A copy of `cov` after `condition` (the "what if" of a conditional covariance, never
+/// committed to `cov`).
+pub(super) fn conditioned_copy<C: Clone>(
+    cov: &C,
+    condition: impl FnOnce(&mut C) -> Result<(), GpError>,
+) -> Result<C, GpError> {
+    let mut next = cov.clone();
+    condition(&mut next)?;
+    Ok(next)
+}
+
 /// Conditional covariance of a candidate set (see the module doc).
 #[derive(Clone, Debug)]
 pub struct ConditionalCovariance<'a> {
@@ -231,13 +251,7 @@ impl<'a> ConditionalCovariance<'a> {
     /// Conditions on a hypothetical observation of candidate `j` (e.g. a plot chosen for a
     /// static reading) with noise variance `noise_var`.
     pub fn condition_on_candidate(&mut self, j: usize, noise_var: f64) -> Result<(), GpError> {
-        if j >= self.len() {
-            return Err(GpError::IndexOutOfRange {
-                index: j,
-                len: self.len(),
-            });
-        }
-        check_noise("hypothetical noise variance", &[noise_var])?;
+        check_candidate(j, self.len(), noise_var)?;
         let (n, d) = (self.gp.len(), self.gp.dim());
         let point = self.embedded[j * d..(j + 1) * d].to_vec();
         let w = self.u[j * self.stride..j * self.stride + n].to_vec();
@@ -248,16 +262,12 @@ impl<'a> ConditionalCovariance<'a> {
     /// Candidate variances after one more hypothetical observation at the raw point `x_new`
     /// (not committed).
     pub fn what_if(&self, x_new: &[f64], noise_var: f64) -> Result<Vec<f64>, GpError> {
-        let mut next = self.clone();
-        next.condition(x_new, noise_var)?;
-        Ok(next.variances)
+        Ok(conditioned_copy(self, |c| c.condition(x_new, noise_var))?.variances)
     }
 
     /// Candidate variances after one more hypothetical observation of candidate `j`.
     pub fn what_if_candidate(&self, j: usize, noise_var: f64) -> Result<Vec<f64>, GpError> {
-        let mut next = self.clone();
-        next.condition_on_candidate(j, noise_var)?;
-        Ok(next.variances)
+        Ok(conditioned_copy(self, |c| c.condition_on_candidate(j, noise_var))?.variances)
     }
 
     /// Appends hypothetical h (embedded `point`, whitened `w`): one row of L_H and one entry of

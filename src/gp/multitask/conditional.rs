@@ -11,6 +11,7 @@
 use faer::{Mat, MatRef};
 
 use super::super::cholesky::IncrementalCholesky;
+use super::super::conditional::{check_candidate, conditioned_copy};
 use super::super::{GpError, check_finite_mat, check_finite_slice, check_noise};
 use super::MultitaskGp;
 
@@ -152,13 +153,7 @@ impl<'a> MultitaskConditional<'a> {
     /// Conditions on a hypothetical observation of candidate `j` with noise variance
     /// `noise_var` (the candidate's trait's nugget is added).
     pub fn condition_on_candidate(&mut self, j: usize, noise_var: f64) -> Result<(), GpError> {
-        if j >= self.len() {
-            return Err(GpError::IndexOutOfRange {
-                index: j,
-                len: self.len(),
-            });
-        }
-        check_noise("hypothetical noise variance", &[noise_var])?;
+        check_candidate(j, self.len(), noise_var)?;
         let n = self.gp.len();
         let (point, w) = (self.point(j).to_vec(), self.u[j][..n].to_vec());
         self.append(&point, self.traits[j], w, noise_var)?;
@@ -168,9 +163,7 @@ impl<'a> MultitaskConditional<'a> {
     /// Candidate variances after one more hypothetical observation of candidate `j` (not
     /// committed).
     pub fn what_if_candidate(&self, j: usize, noise_var: f64) -> Result<Vec<f64>, GpError> {
-        let mut next = self.clone();
-        next.condition_on_candidate(j, noise_var)?;
-        Ok(next.variances)
+        Ok(conditioned_copy(self, |c| c.condition_on_candidate(j, noise_var))?.variances)
     }
 
     /// Appends hypothetical h (embedded `point` of trait `t`, whitened `w`): one row of L_H and
