@@ -1,5 +1,6 @@
 //! Hyperparameter fitting by maximum marginal likelihood over log s, log l_d and (unless fixed)
-//! log sigma_n^2, with the analytic gradient and the box-bounded L-BFGS of `lbfgs.rs`.
+//! log sigma_n^2, with the analytic gradient and the box-bounded L-BFGS of `lbfgs.rs` (the
+//! objective and the restarts are `starts.rs`'s, shared with the multi-task fit).
 //!
 //! Starts: the first is l_d = std of feature d, s = var(y), a small nugget; the others are drawn
 //! from a seeded RNG around it. Bounds are wide enough to reach scikit-learn's optimum
@@ -7,20 +8,19 @@
 //! constant (the data mean for `MeanSpec::Data`), never a parameter.
 
 use faer::MatRef;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::lbfgs::{LbfgsOptions, Objective, minimize};
 use super::lml::{Factored, factorise};
-use crate::work::{Interrupted, WorkBudget};
+use super::starts::{
+    Likelihood, ParameterBox, Schedule, feature_spread_and_std, mean_and_var, run_starts,
+};
+use crate::work::WorkBudget;
 
 use super::{
     GpError, Hyperparameters, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
 };
-
-/// L-BFGS iterations a random restart gets before it must beat the best optimum so far.
-const SCREEN_ITERATIONS: usize = 10;
 
 /// How to fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -65,9 +65,7 @@ struct Problem<'a> {
     residual: Vec<f64>,
     noise_var: &'a [f64],
     fix_nugget: Option<f64>,
-    lo: Vec<f64>,
-    hi: Vec<f64>,
-    start: Vec<f64>,
+    space: ParameterBox,
 }
 
 impl Problem<'_> {
@@ -93,57 +91,52 @@ impl Problem<'_> {
     }
 }
 
-/// -LML over theta, caching the last factorisation so the gradient reuses it.
-struct NegLml<'p, 'a> {
-    problem: &'p Problem<'a>,
-    last: Option<(Hyperparameters, Vec<f64>, Factored)>,
-    budget: &'p WorkBudget,
-    /// Set once the budget ran out; every later evaluation fails at once.
-    interrupted: Option<Interrupted>,
-}
+impl Likelihood for Problem<'_> {
+    type Evaluated = (Hyperparameters, Vec<f64>, Factored);
 
-impl Objective for NegLml<'_, '_> {
-    fn value(&mut self, theta: &[f64]) -> Option<f64> {
-        if let Err(e) = self.budget.check() {
-            self.interrupted = Some(e);
-        }
-        if self.interrupted.is_some() {
-            self.last = None;
-            return None;
-        }
-        let h = self.problem.hyper(theta);
-        let x_scaled = h.kernel().scaled_rows(self.problem.x_raw);
+    fn evaluate(&self, theta: &[f64]) -> Option<(f64, Self::Evaluated)> {
+        let h = self.hyper(theta);
+        let x_scaled = h.kernel().scaled_rows(self.x_raw);
         let factored = factorise(
             &h.kernel(),
             &x_scaled,
-            &self.problem.residual,
-            self.problem.noise_var,
+            &self.residual,
+            self.noise_var,
             h.nugget,
         )
-        .ok();
-        let value = factored.as_ref().map(|f| -f.whitened.lml);
-        self.last = factored.map(|f| (h, x_scaled, f));
-        value
+        .ok()?;
+        Some((-factored.whitened.lml, (h, x_scaled, factored)))
     }
 
-    fn gradient(&mut self) -> Option<Vec<f64>> {
-        let (h, x_scaled, factored) = self.last.as_ref()?;
+    fn gradient(&self, (h, x_scaled, factored): &Self::Evaluated) -> Option<Vec<f64>> {
         let grad = factored.gradient(&h.kernel(), x_scaled, h.nugget).ok()?;
         let mut g = Vec::with_capacity(grad.log_lengthscales.len() + 2);
         g.push(-grad.log_outputscale);
         g.extend(grad.log_lengthscales.iter().map(|v| -v));
-        if self.problem.fix_nugget.is_none() {
+        if self.fix_nugget.is_none() {
             g.push(-grad.log_nugget);
         }
         Some(g)
     }
-}
 
-fn mean_and_var(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
-    let n = v.clone().count().max(1) as f64;
-    let m = v.clone().sum::<f64>() / n;
-    let var = v.map(|x| (x - m) * (x - m)).sum::<f64>() / n;
-    (m, var)
+    fn parameters(&self) -> &ParameterBox {
+        &self.space
+    }
+
+    /// Log parameters moved by up to a decade (the nugget two).
+    fn random_start(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
+        let ln10 = std::f64::consts::LN_10;
+        let mut theta = self.space.start.clone();
+        for (i, t) in theta.iter_mut().enumerate() {
+            let spread = if self.fix_nugget.is_none() && i == self.dim() + 1 {
+                2.0 * ln10
+            } else {
+                ln10
+            };
+            *t = (*t + rng.random_range(-spread..spread)).clamp(self.space.lo[i], self.space.hi[i]);
+        }
+        theta
+    }
 }
 
 /// Maximises the log marginal likelihood of (x, y, noise_var) under `mean`.
@@ -212,13 +205,7 @@ pub fn fit_hyperparameters_within(
     let mut hi = vec![(1e5f64.max(1e6 * vy)).ln()];
     let mut start = vec![vy.ln()];
     for k in 0..d {
-        let col = (0..n).map(|i| x[(i, k)]);
-        let (_, var) = mean_and_var(col.clone());
-        let (min, max) = col.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(v), b.max(v))
-        });
-        let spread = if max > min { max - min } else { 1.0 };
-        let std = if var > 0.0 { var.sqrt() } else { 1.0 };
+        let (spread, std) = feature_spread_and_std(x, k);
         lo.push((1e-5f64.min(1e-3 * spread)).ln());
         hi.push((1e3f64.max(1e3 * spread)).ln());
         start.push(std.ln());
@@ -246,98 +233,17 @@ pub fn fit_hyperparameters_within(
         residual: y.iter().map(|v| v - m).collect(),
         noise_var,
         fix_nugget: opts.fix_nugget,
-        lo,
-        hi,
-        start,
+        space: ParameterBox { lo, hi, start },
     };
-
-    let lbfgs = LbfgsOptions {
-        max_iterations: opts.max_iterations,
-        ..LbfgsOptions::default()
-    };
-    // random restarts are screened: a few iterations, then polished only if they already beat
-    // the best optimum so far (all starts usually reach the same optimum; this keeps a fit at
-    // n = 375 to ~100 likelihood evaluations instead of ~3x that)
-    let screen = LbfgsOptions {
-        max_iterations: SCREEN_ITERATIONS.min(opts.max_iterations),
-        ..lbfgs
-    };
-    let mut objective = NegLml {
-        problem: &problem,
-        last: None,
-        budget,
-        interrupted: None,
-    };
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let ln10 = std::f64::consts::LN_10;
-    let mut best: Option<(Vec<f64>, f64)> = None;
-    let mut iterations = 0;
-    let mut evaluations = 0;
-    for start_index in 0..opts.restarts.max(1) {
-        let mut theta = problem.start.clone();
-        if start_index > 0 {
-            for (i, t) in theta.iter_mut().enumerate() {
-                let spread = if opts.fix_nugget.is_none() && i == d + 1 {
-                    2.0 * ln10
-                } else {
-                    ln10
-                };
-                *t = (*t + rng.random_range(-spread..spread)).clamp(problem.lo[i], problem.hi[i]);
-            }
-        }
-        let first = start_index == 0 || best.is_none();
-        let settings = if first { &lbfgs } else { &screen };
-        let started = minimize(&mut objective, &theta, &problem.lo, &problem.hi, settings);
-        if let Some(e) = objective.interrupted {
-            return Err(e.into());
-        }
-        let Some(mut out) = started else {
-            continue;
-        };
-        let beats_best = |f: f64| best.as_ref().is_none_or(|(_, b)| f < *b);
-        if !first && beats_best(out.f) && out.iterations >= screen.max_iterations {
-            let polish = LbfgsOptions {
-                max_iterations: opts.max_iterations.saturating_sub(out.iterations),
-                ..lbfgs
-            };
-            let polished = minimize(&mut objective, &out.x, &problem.lo, &problem.hi, &polish);
-            if let Some(e) = objective.interrupted {
-                return Err(e.into());
-            }
-            if let Some(more) = polished {
-                out = super::lbfgs::LbfgsOutcome {
-                    iterations: out.iterations + more.iterations,
-                    evaluations: out.evaluations + more.evaluations,
-                    ..more
-                };
-            }
-        }
-        iterations += out.iterations;
-        evaluations += out.evaluations;
-        tracing::debug!(
-            start_index,
-            lml = -out.f,
-            out.iterations,
-            out.evaluations,
-            "fit start"
-        );
-        if beats_best(out.f) {
-            best = Some((out.x, out.f));
-        }
-    }
-    let Some((theta, f)) = best else {
-        return Err(GpError::FitFailed {
-            reason: "the covariance could not be factored at any start".into(),
-        });
-    };
-    tracing::debug!(lml = -f, iterations, evaluations, "fit done");
-    let hyperparameters = problem.hyper(&theta);
+    let schedule = Schedule::new(opts.restarts, opts.max_iterations, opts.seed);
+    let best = run_starts(&problem, schedule, budget, "covariance")?;
+    let hyperparameters = problem.hyper(&best.theta);
     hyperparameters.validate(d)?;
     Ok(FitResult {
         hyperparameters,
-        log_marginal_likelihood: -f,
-        iterations,
-        evaluations,
+        log_marginal_likelihood: -best.f,
+        iterations: best.iterations,
+        evaluations: best.evaluations,
     })
 }
 

@@ -24,6 +24,7 @@ mod lml;
 mod multitask;
 mod posterior;
 mod select;
+mod starts;
 
 pub use cholesky::IncrementalCholesky;
 pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};

@@ -1,6 +1,7 @@
 //! Maximum-likelihood fit of the multi-task GP over log s, log l_d, W (T x rank), log kappa_t
 //! and log nugget(s) (shared or per trait, unless fixed), with the analytic gradient of
-//! `lml.rs` and the engine's box-bounded L-BFGS; restarts screened as in `gp/fit.rs`.
+//! `lml.rs` and the engine's box-bounded L-BFGS; the objective and the screened restarts are
+//! `gp/starts.rs`'s, as in the single-task fit.
 //! A B given directly stays fixed (only s, l and the nuggets are learned). The per-trait means
 //! are constants (`MeanSpec`), never parameters, as in the single-task fit.
 //!
@@ -10,21 +11,20 @@
 //! around it from a seeded RNG.
 
 use faer::Mat;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::super::lbfgs::{LbfgsOptions, LbfgsOutcome, Objective, minimize};
+use super::super::starts::{
+    Likelihood, ParameterBox, Schedule, feature_spread_and_std, mean_and_var, run_starts,
+};
 use super::super::{GpError, MAX_NUGGET, MeanSpec};
 use super::lml::{Data, Factored, Setting, factorise, gradient};
 use super::model::{TaskObservations, check_observations, resolve_means};
 use super::{
     Coregionalization, MultitaskHyperparameters, Nugget, clamp_lengthscale, clamp_outputscale,
 };
-use crate::work::{Interrupted, WorkBudget};
-
-/// L-BFGS iterations a random restart gets before it must beat the best optimum so far.
-const SCREEN_ITERATIONS: usize = 10;
+use crate::work::WorkBudget;
 
 /// How the nugget is treated by the fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -89,9 +89,7 @@ struct Problem<'a> {
     rank: usize,
     fixed_b: Option<Vec<Vec<f64>>>,
     nugget: NuggetFit,
-    lo: Vec<f64>,
-    hi: Vec<f64>,
-    start: Vec<f64>,
+    space: ParameterBox,
     /// sqrt(v_t): the scale of W's random perturbations.
     w_scale: Vec<f64>,
 }
@@ -154,24 +152,11 @@ struct Evaluated {
     factored: Factored,
 }
 
-/// -LML over theta, caching the last factorisation so the gradient reuses it.
-struct NegLml<'p, 'a> {
-    problem: &'p Problem<'a>,
-    last: Option<Evaluated>,
-    budget: &'p WorkBudget,
-    interrupted: Option<Interrupted>,
-}
+impl Likelihood for Problem<'_> {
+    type Evaluated = Evaluated;
 
-impl Objective for NegLml<'_, '_> {
-    fn value(&mut self, theta: &[f64]) -> Option<f64> {
-        if let Err(e) = self.budget.check() {
-            self.interrupted = Some(e);
-        }
-        if self.interrupted.is_some() {
-            self.last = None;
-            return None;
-        }
-        let p = self.problem;
+    fn evaluate(&self, theta: &[f64]) -> Option<(f64, Evaluated)> {
+        let p = self;
         let hyper = p.hyper(theta);
         let kernel = hyper.kernel();
         let b = hyper.coregionalization.matrix();
@@ -187,21 +172,20 @@ impl Objective for NegLml<'_, '_> {
             traits: p.obs.traits,
             noise_var: p.obs.noise_var,
         };
-        let factored = factorise(&setting, &data, &p.residual).ok();
-        let value = factored.as_ref().map(|f| -f.whitened.lml);
-        self.last = factored.map(|factored| Evaluated {
+        let factored = factorise(&setting, &data, &p.residual).ok()?;
+        let value = -factored.whitened.lml;
+        let evaluated = Evaluated {
             hyper,
             b,
             nugget,
             x_scaled,
             factored,
-        });
-        value
+        };
+        Some((value, evaluated))
     }
 
-    fn gradient(&mut self) -> Option<Vec<f64>> {
-        let p = self.problem;
-        let e = self.last.as_ref()?;
+    fn gradient(&self, e: &Evaluated) -> Option<Vec<f64>> {
+        let p = self;
         let kernel = e.hyper.kernel();
         let setting = Setting {
             kernel: &kernel,
@@ -221,7 +205,7 @@ impl Objective for NegLml<'_, '_> {
             &e.hyper.nugget,
         )
         .ok()?;
-        let mut out = Vec::with_capacity(p.start.len());
+        let mut out = Vec::with_capacity(p.space.start.len());
         out.push(-g.log_outputscale);
         out.extend(g.log_lengthscales.iter().map(|v| -v));
         if p.learns_b() {
@@ -233,12 +217,14 @@ impl Objective for NegLml<'_, '_> {
         }
         Some(out)
     }
-}
 
-fn mean_and_var(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
-    let n = v.clone().count().max(1) as f64;
-    let m = v.clone().sum::<f64>() / n;
-    (m, v.map(|x| (x - m) * (x - m)).sum::<f64>() / n)
+    fn parameters(&self) -> &ParameterBox {
+        &self.space
+    }
+
+    fn random_start(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
+        random_start(self, rng)
+    }
 }
 
 /// Maximises the log marginal likelihood of `obs` (with `traits` traits, `means` one per
@@ -262,15 +248,15 @@ pub fn fit_multitask_within(
     budget: &WorkBudget,
 ) -> Result<MultitaskFitResult, GpError> {
     let problem = problem(obs, traits, means, opts)?;
-    let (theta, f, iterations, evaluations) = run_starts(&problem, opts, budget)?;
-    tracing::debug!(lml = -f, iterations, evaluations, "multi-task fit done");
-    let hyperparameters = problem.hyper(&theta);
+    let schedule = Schedule::new(opts.restarts, opts.max_iterations, opts.seed);
+    let best = run_starts(&problem, schedule, budget, "multi-task covariance")?;
+    let hyperparameters = problem.hyper(&best.theta);
     hyperparameters.validate(problem.dim())?;
     Ok(MultitaskFitResult {
         hyperparameters,
-        log_marginal_likelihood: -f,
-        iterations,
-        evaluations,
+        log_marginal_likelihood: -best.f,
+        iterations: best.iterations,
+        evaluations: best.evaluations,
     })
 }
 
@@ -339,9 +325,11 @@ fn problem<'a>(
         },
         fixed_b: opts.coregionalization.clone(),
         nugget: opts.nugget.clone(),
-        lo: vec![1e-5f64.ln()],
-        hi: vec![1e5f64.ln()],
-        start: vec![0.0],
+        space: ParameterBox {
+            lo: vec![1e-5f64.ln()],
+            hi: vec![1e5f64.ln()],
+            start: vec![0.0],
+        },
         w_scale: v_t.iter().map(|v| v.sqrt()).collect(),
     };
     lay_out_box(&mut p, &v_t);
@@ -350,20 +338,14 @@ fn problem<'a>(
 
 /// Lengthscale, W, kappa and nugget entries of the box and the start.
 fn lay_out_box(p: &mut Problem<'_>, v_t: &[f64]) {
-    let (n, d, nt, rank) = (p.obs.x.nrows(), p.dim(), p.nt, p.rank);
+    let (d, nt, rank) = (p.dim(), p.nt, p.rank);
     let push = |p: &mut Problem<'_>, lo: f64, hi: f64, start: f64| {
-        p.lo.push(lo);
-        p.hi.push(hi);
-        p.start.push(start.clamp(lo, hi));
+        p.space.lo.push(lo);
+        p.space.hi.push(hi);
+        p.space.start.push(start.clamp(lo, hi));
     };
     for k in 0..d {
-        let column = (0..n).map(|i| p.obs.x[(i, k)]);
-        let (_, var) = mean_and_var(column.clone());
-        let (min, max) = column.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(v), b.max(v))
-        });
-        let spread = if max > min { max - min } else { 1.0 };
-        let std = if var > 0.0 { var.sqrt() } else { 1.0 };
+        let (spread, std) = feature_spread_and_std(p.obs.x, k);
         let lo = clamp_lengthscale(1e-5f64.min(1e-3 * spread)).ln();
         let hi = clamp_lengthscale(1e3f64.max(1e3 * spread)).ln();
         push(p, lo, hi, std.ln());
@@ -406,7 +388,7 @@ fn random_start(p: &Problem<'_>, rng: &mut ChaCha8Rng) -> Vec<f64> {
     let ln10 = std::f64::consts::LN_10;
     let w_range = p.w_offset()..p.w_offset() + if p.learns_b() { p.nt * p.rank } else { 0 };
     let nugget_from = w_range.end + if p.learns_b() { p.nt } else { 0 };
-    let mut theta = p.start.clone();
+    let mut theta = p.space.start.clone();
     for (i, t) in theta.iter_mut().enumerate() {
         let step = if w_range.contains(&i) {
             p.w_scale[(i - w_range.start) / p.rank] * rng.random_range(-1.0..1.0)
@@ -415,82 +397,7 @@ fn random_start(p: &Problem<'_>, rng: &mut ChaCha8Rng) -> Vec<f64> {
         } else {
             ln10 * rng.random_range(-1.0..1.0)
         };
-        *t = (*t + step).clamp(p.lo[i], p.hi[i]);
+        *t = (*t + step).clamp(p.space.lo[i], p.space.hi[i]);
     }
     theta
-}
-
-/// Runs every start (random ones screened, then polished only if they beat the best so far);
-/// returns the best theta, its -LML, and the iterations and evaluations spent.
-fn run_starts(
-    p: &Problem<'_>,
-    opts: &MultitaskFitOptions,
-    budget: &WorkBudget,
-) -> Result<(Vec<f64>, f64, usize, usize), GpError> {
-    let full = LbfgsOptions {
-        max_iterations: opts.max_iterations,
-        ..LbfgsOptions::default()
-    };
-    let screen = LbfgsOptions {
-        max_iterations: SCREEN_ITERATIONS.min(opts.max_iterations),
-        ..full
-    };
-    let mut objective = NegLml {
-        problem: p,
-        last: None,
-        budget,
-        interrupted: None,
-    };
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let mut best: Option<(Vec<f64>, f64)> = None;
-    let (mut iterations, mut evaluations) = (0, 0);
-    let run = |objective: &mut NegLml<'_, '_>, x: &[f64], o: &LbfgsOptions| {
-        let out = minimize(objective, x, &p.lo, &p.hi, o);
-        match objective.interrupted {
-            Some(e) => Err(GpError::from(e)),
-            None => Ok(out),
-        }
-    };
-    for start_index in 0..opts.restarts.max(1) {
-        let theta = match start_index {
-            0 => p.start.clone(),
-            _ => random_start(p, &mut rng),
-        };
-        let first = best.is_none();
-        let Some(mut out) = run(&mut objective, &theta, if first { &full } else { &screen })?
-        else {
-            continue;
-        };
-        let beats = |f: f64, best: &Option<(Vec<f64>, f64)>| best.as_ref().is_none_or(|b| f < b.1);
-        if !first && beats(out.f, &best) && out.iterations >= screen.max_iterations {
-            let polish = LbfgsOptions {
-                max_iterations: opts.max_iterations.saturating_sub(out.iterations),
-                ..full
-            };
-            if let Some(more) = run(&mut objective, &out.x, &polish)? {
-                out = LbfgsOutcome {
-                    iterations: out.iterations + more.iterations,
-                    evaluations: out.evaluations + more.evaluations,
-                    ..more
-                };
-            }
-        }
-        iterations += out.iterations;
-        evaluations += out.evaluations;
-        tracing::debug!(
-            start_index,
-            lml = -out.f,
-            out.iterations,
-            "multi-task fit start"
-        );
-        if beats(out.f, &best) {
-            best = Some((out.x, out.f));
-        }
-    }
-    match best {
-        Some((theta, f)) => Ok((theta, f, iterations, evaluations)),
-        None => Err(GpError::FitFailed {
-            reason: "the multi-task covariance could not be factored at any start".into(),
-        }),
-    }
 }
