@@ -16,6 +16,21 @@ pub(super) fn subtract_explained(cov: &mut Mat<f64>, va: MatRef<'_, f64>, vb: Ma
     faer::linalg::matmul::matmul(cov.as_mut(), Accum::Add, va.transpose(), vb, -1.0, Par::Seq);
 }
 
+/// The posterior cross-covariance K_ab - V_a^T V_b from the prior cross-kernel `prior` and the
+/// whitened point sets (None where there is nothing to subtract), checked finite (`what` names
+/// it in the error).
+pub(super) fn posterior_from_prior(
+    mut prior: Mat<f64>,
+    whitened: Option<(Mat<f64>, Mat<f64>)>,
+    what: &str,
+) -> Result<Mat<f64>, GpError> {
+    if let Some((va, vb)) = whitened {
+        subtract_explained(&mut prior, va.as_ref(), vb.as_ref());
+    }
+    check_finite_mat(what, prior.as_ref())?;
+    Ok(prior)
+}
+
 /// Makes a square covariance exactly symmetric (each pair averaged) and clamps its diagonal at
 /// 0 against round-off.
 pub(super) fn symmetrise_clamped(cov: &mut Mat<f64>) {
@@ -125,13 +140,12 @@ impl ExactGp {
     ) -> Result<Mat<f64>, GpError> {
         self.check_query("first point set", a)?;
         self.check_query("second point set", b)?;
-        let mut cov = self.kernel.matrix(a, b);
-        if !self.is_empty() {
-            let (va, vb) = (self.whiten(a), self.whiten(b));
-            subtract_explained(&mut cov, va.as_ref(), vb.as_ref());
-        }
-        check_finite_mat("posterior cross-covariance", cov.as_ref())?;
-        Ok(cov)
+        let whitened = (!self.is_empty()).then(|| (self.whiten(a), self.whiten(b)));
+        posterior_from_prior(
+            self.kernel.matrix(a, b),
+            whitened,
+            "posterior cross-covariance",
+        )
     }
 
     /// Posterior variance of f at every candidate after adding one hypothetical observation at

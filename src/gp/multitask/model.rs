@@ -8,7 +8,7 @@
 use faer::{Mat, MatRef};
 
 use super::super::cholesky::solve_lower_in_place;
-use super::super::posterior::{subtract_explained, symmetrise_clamped};
+use super::super::posterior::{posterior_from_prior, symmetrise_clamped};
 use super::super::{
     GpError, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
 };
@@ -280,13 +280,10 @@ impl MultitaskGp {
         self.check_query("first point set", a, ta)?;
         self.check_query("second point set", b, tb)?;
         let (sa, sb) = (self.kernel.scaled_rows(a), self.kernel.scaled_rows(b));
-        let mut cov = self.scaled_kernel(&sa, ta, &sb, tb);
-        if !self.is_empty() && !ta.is_empty() && !tb.is_empty() {
-            let (va, vb) = (self.whiten_scaled(&sa, ta), self.whiten_scaled(&sb, tb));
-            subtract_explained(&mut cov, va.as_ref(), vb.as_ref());
-        }
-        check_finite_mat("multi-task posterior cross-covariance", cov.as_ref())?;
-        Ok(cov)
+        let prior = self.scaled_kernel(&sa, ta, &sb, tb);
+        let whitened = (!self.is_empty() && !ta.is_empty() && !tb.is_empty())
+            .then(|| (self.whiten_scaled(&sa, ta), self.whiten_scaled(&sb, tb)));
+        posterior_from_prior(prior, whitened, "multi-task posterior cross-covariance")
     }
 
     /// Full posterior covariance of f at the (x_star row, trait) pairs (symmetrised, the
