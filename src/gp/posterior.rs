@@ -11,6 +11,40 @@ use crate::work::WorkBudget;
 /// Query points whitened at once by `posterior_mean_variance`.
 const QUERY_BLOCK: usize = 512;
 
+/// cov -= va^T vb: the prior cross-kernel minus what the data explain (Sigma = K - V^T V).
+pub(super) fn subtract_explained(cov: &mut Mat<f64>, va: MatRef<'_, f64>, vb: MatRef<'_, f64>) {
+    faer::linalg::matmul::matmul(cov.as_mut(), Accum::Add, va.transpose(), vb, -1.0, Par::Seq);
+}
+
+/// The posterior cross-covariance K_ab - V_a^T V_b from the prior cross-kernel `prior` and the
+/// whitened point sets (None where there is nothing to subtract), checked finite (`what` names
+/// it in the error).
+pub(super) fn posterior_from_prior(
+    mut prior: Mat<f64>,
+    whitened: Option<(Mat<f64>, Mat<f64>)>,
+    what: &str,
+) -> Result<Mat<f64>, GpError> {
+    if let Some((va, vb)) = whitened {
+        subtract_explained(&mut prior, va.as_ref(), vb.as_ref());
+    }
+    check_finite_mat(what, prior.as_ref())?;
+    Ok(prior)
+}
+
+/// Makes a square covariance exactly symmetric (each pair averaged) and clamps its diagonal at
+/// 0 against round-off.
+pub(super) fn symmetrise_clamped(cov: &mut Mat<f64>) {
+    let m = cov.nrows();
+    for j in 0..m {
+        for i in 0..j {
+            let avg = 0.5 * (cov[(i, j)] + cov[(j, i)]);
+            cov[(i, j)] = avg;
+            cov[(j, i)] = avg;
+        }
+        cov[(j, j)] = cov[(j, j)].max(0.0);
+    }
+}
+
 impl ExactGp {
     pub(crate) fn check_query(&self, what: &str, x: MatRef<'_, f64>) -> Result<(), GpError> {
         if x.ncols() != self.dim() {
@@ -91,24 +125,9 @@ impl ExactGp {
         let mut cov = self.kernel.matrix(x_star, x_star);
         if !self.is_empty() {
             let v = self.whiten(x_star);
-            faer::linalg::matmul::matmul(
-                cov.as_mut(),
-                Accum::Add,
-                v.transpose(),
-                v.as_ref(),
-                -1.0,
-                Par::Seq,
-            );
+            subtract_explained(&mut cov, v.as_ref(), v.as_ref());
         }
-        let m = cov.nrows();
-        for j in 0..m {
-            for i in 0..j {
-                let avg = 0.5 * (cov[(i, j)] + cov[(j, i)]);
-                cov[(i, j)] = avg;
-                cov[(j, i)] = avg;
-            }
-            cov[(j, j)] = cov[(j, j)].max(0.0);
-        }
+        symmetrise_clamped(&mut cov);
         check_finite_mat("posterior covariance", cov.as_ref())?;
         Ok(cov)
     }
@@ -121,21 +140,12 @@ impl ExactGp {
     ) -> Result<Mat<f64>, GpError> {
         self.check_query("first point set", a)?;
         self.check_query("second point set", b)?;
-        let mut cov = self.kernel.matrix(a, b);
-        if !self.is_empty() {
-            let va = self.whiten(a);
-            let vb = self.whiten(b);
-            faer::linalg::matmul::matmul(
-                cov.as_mut(),
-                Accum::Add,
-                va.transpose(),
-                vb.as_ref(),
-                -1.0,
-                Par::Seq,
-            );
-        }
-        check_finite_mat("posterior cross-covariance", cov.as_ref())?;
-        Ok(cov)
+        let whitened = (!self.is_empty()).then(|| (self.whiten(a), self.whiten(b)));
+        posterior_from_prior(
+            self.kernel.matrix(a, b),
+            whitened,
+            "posterior cross-covariance",
+        )
     }
 
     /// Posterior variance of f at every candidate after adding one hypothetical observation at
