@@ -203,6 +203,19 @@ struct Robot {
     rng: ChaCha8Rng,
 }
 
+impl Robot {
+    /// Where it stops next: the end pose of its latest plan, its pose before its first.
+    fn next_stop(&self) -> Pose {
+        match &self.walk {
+            Some(walk) if !walk.plan.path.is_empty() => Pose {
+                cell: *walk.plan.path.last().expect("non-empty"),
+                heading: walk.plan.end_heading,
+            },
+            _ => self.pose,
+        }
+    }
+}
+
 /// The start cells of `robots` robots: distinct entries of the headland (the boundary alley,
 /// row 0 if it is an alley, else the last row), at plot columns spread evenly from the first to
 /// the last (one robot: the paper's start, plot column 0), heading into the field.
@@ -272,17 +285,11 @@ fn constraints_for(
             && let Some(&end) = walk.plan.path.last()
         {
             team.reserved.push(end);
-            team.anchors.push(Pose {
-                cell: end,
-                heading: walk.plan.end_heading,
-            });
-        } else {
-            team.anchors.push(other.pose);
+        }
+        if territory == TerritoryChoice::Nearest {
+            team.anchors.push(other.next_stop());
         }
         team.reserved.push(other.pose.cell);
-    }
-    if territory == TerritoryChoice::Field {
-        team.anchors.clear();
     }
     team
 }
