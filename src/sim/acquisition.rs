@@ -11,7 +11,7 @@
 
 use std::fmt::Write as _;
 
-use super::output::{ExperimentOutput, mae_at};
+use super::output::{ExperimentOutput, fixed6, mae_at, push_csv_line};
 use super::protocol::Setting;
 use crate::plan::{Criterion, Selection, Strategy};
 
@@ -202,10 +202,17 @@ pub fn csv(curves: &[PairedCurve]) -> String {
     let mut out = String::from("setting,distance,sims,mae_mean,mae_se,diff_mean,diff_se\n");
     for c in curves {
         for p in &c.points {
-            let _ = writeln!(
-                out,
-                "{},{},{},{:.6},{:.6},{:.6},{:.6}",
-                c.setting, p.distance, p.sims, p.mae_mean, p.mae_se, p.diff_mean, p.diff_se
+            push_csv_line(
+                &mut out,
+                &[
+                    &c.setting,
+                    &p.distance,
+                    &p.sims,
+                    &fixed6(p.mae_mean),
+                    &fixed6(p.mae_se),
+                    &fixed6(p.diff_mean),
+                    &fixed6(p.diff_se),
+                ],
             );
         }
     }

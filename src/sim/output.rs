@@ -134,6 +134,23 @@ pub fn summarize(exp: &ExperimentOutput) -> Vec<SummaryRow> {
         .collect()
 }
 
+/// Appends one CSV line: the fields' `Display` forms joined by commas, then a newline. Every
+/// CSV the simulator writes goes through it (no field needs quoting: names are identifiers).
+pub fn push_csv_line(out: &mut String, fields: &[&dyn std::fmt::Display]) {
+    for (i, field) in fields.iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        let _ = write!(out, "{field}");
+    }
+    out.push('\n');
+}
+
+/// `v` with six decimals, the fixed form of the summaries' statistics.
+pub fn fixed6(v: f64) -> String {
+    format!("{v:.6}")
+}
+
 /// `curves.csv`: experiment,setting,sim,distance,mae,samples.
 pub fn curves_csv(experiments: &[ExperimentOutput]) -> String {
     let mut out = String::from("experiment,setting,sim,distance,mae,samples\n");
@@ -141,10 +158,16 @@ pub fn curves_csv(experiments: &[ExperimentOutput]) -> String {
         for s in &exp.settings {
             for (sim, curve) in s.curves.iter().enumerate() {
                 for p in curve {
-                    let _ = writeln!(
-                        out,
-                        "{},{},{},{},{},{}",
-                        exp.experiment, s.name, sim, p.distance, p.mae, p.samples
+                    push_csv_line(
+                        &mut out,
+                        &[
+                            &exp.experiment,
+                            &s.name,
+                            &sim,
+                            &p.distance,
+                            &p.mae,
+                            &p.samples,
+                        ],
                     );
                 }
             }
@@ -162,10 +185,17 @@ pub fn summary_csv(rows: &[SummaryRow]) -> String {
             .paper
             .map(|p| format!("{:.2}", p.mean))
             .unwrap_or_default();
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{:.6},{:.6},{}",
-            r.experiment, r.setting, r.sims, r.distance, r.mae_mean, r.mae_std, paper
+        push_csv_line(
+            &mut out,
+            &[
+                &r.experiment,
+                &r.setting,
+                &r.sims,
+                &r.distance,
+                &fixed6(r.mae_mean),
+                &fixed6(r.mae_std),
+                &paper,
+            ],
         );
     }
     out

@@ -9,6 +9,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
+use super::output::{fixed6, push_csv_line};
 use super::robots::{Coordination, TeamPoint, TeamRun};
 use super::svg::{
     BOTTOM, COLOURS, LEFT, PANEL_HEIGHT, RIGHT, TOP, WIDTH, escape, nice_step, tick_label, unit_of,
@@ -242,16 +243,17 @@ pub fn robots_csv(runs: &[TeamRun]) -> String {
     for r in runs {
         for (axis, curve) in [("time", &r.by_time), ("distance", &r.by_distance)] {
             for p in curve {
-                let _ = writeln!(
-                    out,
-                    "{},{},{},{},{},{},{}",
-                    r.coordination.name(),
-                    r.robots,
-                    r.sim,
-                    axis,
-                    p.x,
-                    p.mae,
-                    p.samples
+                push_csv_line(
+                    &mut out,
+                    &[
+                        &r.coordination.name(),
+                        &r.robots,
+                        &r.sim,
+                        &axis,
+                        &p.x,
+                        &p.mae,
+                        &p.samples,
+                    ],
                 );
             }
         }
@@ -260,7 +262,7 @@ pub fn robots_csv(runs: &[TeamRun]) -> String {
 }
 
 fn opt6(v: Option<f64>) -> String {
-    v.map(|v| format!("{v:.6}")).unwrap_or_default()
+    v.map(fixed6).unwrap_or_default()
 }
 
 /// `robots_summary.csv`, one line per summary row (empty fields where a statistic does not
@@ -273,30 +275,32 @@ pub fn summary_csv(rows: &[TeamSummary]) -> String {
          none_minus_team_time_se,total_distance,plans,waits,segment_conflicts,static_conflicts\n",
     );
     for r in rows {
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{},{}",
-            r.coordination.name(),
-            r.robots,
-            r.sims,
-            r.horizon,
-            r.mae_at_time.mean,
-            r.mae_at_time.se,
-            opt6(r.mae_at_distance.map(|m| m.mean)),
-            opt6(r.mae_at_distance.map(|m| m.se)),
-            opt6(r.reach_share.map(|m| m.mean)),
-            opt6(r.reach_share.map(|m| m.se)),
-            r.unreached,
-            opt6(r.mean_curve_share),
-            opt6(r.vs_none_at_distance.map(|m| m.mean)),
-            opt6(r.vs_none_at_distance.map(|m| m.se)),
-            opt6(r.vs_none_at_time.map(|m| m.mean)),
-            opt6(r.vs_none_at_time.map(|m| m.se)),
-            r.total_distance,
-            r.plans,
-            r.waits,
-            r.segment_conflicts,
-            r.static_conflicts,
+        let fixed3 = |v: f64| format!("{v:.3}");
+        push_csv_line(
+            &mut out,
+            &[
+                &r.coordination.name(),
+                &r.robots,
+                &r.sims,
+                &r.horizon,
+                &fixed6(r.mae_at_time.mean),
+                &fixed6(r.mae_at_time.se),
+                &opt6(r.mae_at_distance.map(|m| m.mean)),
+                &opt6(r.mae_at_distance.map(|m| m.se)),
+                &opt6(r.reach_share.map(|m| m.mean)),
+                &opt6(r.reach_share.map(|m| m.se)),
+                &r.unreached,
+                &opt6(r.mean_curve_share),
+                &opt6(r.vs_none_at_distance.map(|m| m.mean)),
+                &opt6(r.vs_none_at_distance.map(|m| m.se)),
+                &opt6(r.vs_none_at_time.map(|m| m.mean)),
+                &opt6(r.vs_none_at_time.map(|m| m.se)),
+                &fixed3(r.total_distance),
+                &fixed3(r.plans),
+                &fixed3(r.waits),
+                &r.segment_conflicts,
+                &r.static_conflicts,
+            ],
         );
     }
     out
