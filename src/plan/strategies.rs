@@ -16,7 +16,7 @@ use crate::fusion::MeasurementKind;
 use super::enumerate::enumerate_cells;
 use super::greedy::select_static_plots_by;
 use super::score::{Scorer, observations_along, score_observations_within};
-use super::search::{exact_search, exact_search_above, for_each_candidate};
+use super::search::{SearchOutcome, exact_search, exact_search_above, for_each_candidate};
 use super::segmented::{SharedScorer, plan_segmented_with};
 use super::space::Space;
 use super::{
@@ -41,9 +41,10 @@ pub(crate) const AUTO_EXACT_SHARE: u32 = 32;
 /// The least time from the plan's start to the end of `auto`'s exact phase (within the limit).
 pub(crate) const AUTO_EXACT_AT_LEAST: Duration = Duration::from_millis(150);
 /// A whole-batch region of at most this many plots (the paper's field has 375) makes a search
-/// space whose bound tables and candidates are few: its exact phase may run until
-/// 1/[`AUTO_SMALL_EXACT_SHARE`] of the time limit from the plan's start, so that it finishes on
-/// a slow or busy machine too (in a release build it takes milliseconds there).
+/// space whose bound tables and candidates are few: `auto` runs its exact search first (the
+/// segmented plan only when it does not finish), until 1/[`AUTO_SMALL_EXACT_SHARE`] of the time
+/// limit from the plan's start, so that it finishes on a slow or busy machine too (in a release
+/// build it takes milliseconds there).
 pub(crate) const AUTO_SMALL_REGION: usize = 500;
 /// See [`AUTO_SMALL_REGION`].
 pub(crate) const AUTO_SMALL_EXACT_SHARE: u32 = 4;
@@ -149,18 +150,28 @@ fn full_space<'c, 'm>(
 fn exact_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let (space, mut scorer, _) = full_space(cx, statics)?;
     let outcome = exact_search(&space, &mut scorer, &[], cx.limits)?;
-    let best = outcome
-        .best
-        .ok_or_else(|| no_path(outcome.candidates, cx.limits))?;
+    let candidates = outcome.candidates;
+    searched_plan(cx, &space, statics, outcome).ok_or_else(|| no_path(candidates, cx.limits))
+}
+
+/// The plan of a search over the whole batch's `space`: its best candidate (`complete` when the
+/// search finished); `None` when it found none.
+fn searched_plan(
+    cx: &Ctx<'_, '_>,
+    space: &Space<'_>,
+    statics: &[usize],
+    outcome: SearchOutcome,
+) -> Option<Plan> {
+    let best = outcome.best?;
     let cells = space.path_cells(&best.edges);
     let found = found_in(
-        &space,
+        space,
         cells,
         best.score,
         outcome.candidates,
         outcome.complete,
     );
-    Ok(finish(cx, statics.to_vec(), found))
+    Some(finish(cx, statics.to_vec(), found))
 }
 
 fn enumerate_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
@@ -185,27 +196,21 @@ fn segmented_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError
 }
 
 /// `auto`: the whole batch's space and scorer first, when its region fits the exact planner
-/// (one set-up for the legs and the exact phase); then the segmented plan (within the exact
-/// planner's budget, its leg searches until [`AUTO_SEGMENTED_SHARE`] of the time limit from the
-/// plan's start, at least [`AUTO_SEGMENTED_AT_LEAST`]), scored with that scorer; then the exact
-/// search for a better candidate, pruned from its root on by the segmented plan's score, until
+/// (one set-up for every phase). A region of at most [`AUTO_SMALL_REGION`] plots (the paper's
+/// field) gets the exact search first, until [`AUTO_SMALL_EXACT_SHARE`] of the time limit from
+/// the plan's start (at least [`AUTO_EXACT_AT_LEAST`]): when it finishes, its optimum is the
+/// answer, with no segmented plan made. Otherwise the segmented plan (within the exact planner's
+/// budget, its leg searches until [`AUTO_SEGMENTED_SHARE`] of the time limit from the plan's
+/// start, at least [`AUTO_SEGMENTED_AT_LEAST`]), scored with that scorer; on a small region the
+/// better of it and the exact search's best so far, on a larger one then the exact search for a
+/// better candidate, pruned from its root on by the segmented plan's score, until
 /// [`AUTO_EXACT_SHARE`] of the time limit from the plan's start (at least
-/// [`AUTO_EXACT_AT_LEAST`]; [`AUTO_SMALL_EXACT_SHARE`] for a region of at most
-/// [`AUTO_SMALL_REGION`] plots): an answer never waits long for a search that does not finish.
+/// [`AUTO_EXACT_AT_LEAST`]): an answer never waits long for a search that does not finish.
 /// `complete: true` only for the optimum: the exact search finished (its plan is the exact
 /// planner's), or proved that nothing beats the segmented plan.
 fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     let limits = cx.limits;
-    let time_limit = cx.req.time_limit;
-    let begun = limits
-        .deadline
-        .checked_sub(time_limit)
-        .unwrap_or_else(Instant::now);
-    let phase_end = |share: u32, at_least: Duration| {
-        limits
-            .deadline
-            .min(begun + (time_limit / share).max(at_least))
-    };
+    let phase_end = auto_phase_end(cx);
     let searches = limits.sub(
         limits.max_candidates,
         phase_end(AUTO_SEGMENTED_SHARE, AUTO_SEGMENTED_AT_LEAST),
@@ -221,6 +226,30 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     } else {
         None
     };
+    let mut first = None;
+    if let Some((space, scorer, _)) = whole.as_mut()
+        && scorer.plots.len() <= AUTO_SMALL_REGION
+    {
+        let _span = tracing::debug_span!("auto: exact first").entered();
+        let share = limits.sub(
+            limits.max_candidates,
+            phase_end(AUTO_SMALL_EXACT_SHARE, AUTO_EXACT_AT_LEAST),
+        );
+        match exact_search(space, scorer, &[], &share) {
+            Ok(outcome) => match searched_plan(cx, space, statics, outcome) {
+                Some(plan) if plan.complete => return Ok(plan),
+                plan => first = plan,
+            },
+            // Out of time before a candidate: the segmented plan gets the rest.
+            Err(PlanError::TimeLimit { .. }) if !limits.expired() => {}
+            Err(e) => return Err(e),
+        }
+    }
+    let spent = first.as_ref().map_or(0, |plan| plan.candidates);
+    let searches = limits.sub(
+        limits.max_candidates.saturating_sub(spent).max(1),
+        searches.deadline,
+    );
     let found = {
         let _span = tracing::debug_span!("auto: segmented").entered();
         match plan_segmented_with(&cx.within(&searches), statics, shared(&mut whole)) {
@@ -233,16 +262,18 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
     };
     let mut segmented = finish(cx, statics.to_vec(), found);
     segmented.complete = false; // not known to be the optimum yet
+    segmented.candidates += spent;
+    if let Some(first) = first {
+        return Ok(better_of(first, segmented));
+    }
     let Some((space, mut scorer, _)) = whole else {
         return Ok(segmented);
     };
     let left = limits.max_candidates.saturating_sub(segmented.candidates);
-    let share = if scorer.plots.len() <= AUTO_SMALL_REGION {
-        AUTO_SMALL_EXACT_SHARE
-    } else {
-        AUTO_EXACT_SHARE
-    };
-    let exact = limits.sub(left.max(1), phase_end(share, AUTO_EXACT_AT_LEAST));
+    let exact = limits.sub(
+        left.max(1),
+        phase_end(AUTO_EXACT_SHARE, AUTO_EXACT_AT_LEAST),
+    );
     if exact.expired() {
         return Ok(segmented);
     }
@@ -252,6 +283,31 @@ fn auto_plan(cx: &Ctx<'_, '_>, statics: &[usize]) -> Result<Plan, PlanError> {
         // Out of time before a search: the segmented plan stands.
         Err(PlanError::TimeLimit { .. }) => Ok(segmented),
         Err(e) => Err(e),
+    }
+}
+
+/// When `auto`'s phase with 1/`share` of the time limit (at least `at_least`) ends: counted
+/// from the plan's start, never after its deadline.
+fn auto_phase_end(cx: &Ctx<'_, '_>) -> impl Fn(u32, Duration) -> Instant {
+    let (deadline, time_limit) = (cx.limits.deadline, cx.req.time_limit);
+    let begun = deadline
+        .checked_sub(time_limit)
+        .unwrap_or_else(Instant::now);
+    move |share, at_least| deadline.min(begun + (time_limit / share).max(at_least))
+}
+
+/// The unfinished exact search's best against the segmented plan (which already counts both
+/// phases' candidates): the exact one only when it scores higher.
+fn better_of(exact: Plan, segmented: Plan) -> Plan {
+    let tol = 1e-9 * (1.0 + segmented.score.abs());
+    if exact.score > segmented.score + tol {
+        Plan {
+            candidates: segmented.candidates,
+            complete: false,
+            ..exact
+        }
+    } else {
+        segmented
     }
 }
 
