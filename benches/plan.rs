@@ -7,6 +7,7 @@
 //! with 500 to 2,000 readings, against the exact optimum (30 s limit) where it finishes.
 //! `-- acquisition` times the auto plan (slack 0, default limits) on the paper's field for every
 //! static selection x path criterion.
+//! `-- paper-slack0` times 400 plans each of the exact and the auto planner at slack 0 there.
 //! Run: `cargo bench --bench plan` (`-- paper`, `-- big` or `-- latency` for one part;
 //! `-- latency-auto` for the latency table without the exact planner's column).
 
@@ -107,12 +108,23 @@ fn main() {
         .init();
     // `cargo bench --bench plan -- paper` (or `big`, `latency`, `latency-auto`) runs one part
     // only; `latency-auto` skips the exact planner's runs (up to 30 s each).
-    let only: Option<String> = std::env::args()
-        .skip(1)
-        .find(|a| ["paper", "big", "latency", "latency-auto", "acquisition"].contains(&a.as_str()));
+    let only: Option<String> = std::env::args().skip(1).find(|a| {
+        [
+            "paper",
+            "paper-slack0",
+            "big",
+            "latency",
+            "latency-auto",
+            "acquisition",
+        ]
+        .contains(&a.as_str())
+    });
     let run = |part: &str| only.as_deref().is_none_or(|o| o == part);
     if run("paper") {
         paper_field();
+    }
+    if only.as_deref() == Some("paper-slack0") {
+        paper_slack0();
     }
     if run("big") {
         big_field();
@@ -155,6 +167,23 @@ fn acquisition() {
                 &plan,
             );
         }
+    }
+}
+
+/// The paper's field at slack 0 with the exact and the auto planner, 400 plans each, twice in
+/// alternation: the figure the single plans of [`paper_field`] are too few to pin down.
+fn paper_slack0() {
+    let paper = setup(15, 25, 5, 40, [3.0, 5.0], 7);
+    let pose = Pose::new((0, 0), Heading::S);
+    println!("paper field, slack 0, p = 4: median of 400 plans");
+    for planner in [Planner::Exact, Planner::Auto, Planner::Exact, Planner::Auto] {
+        let req = PlanRequest {
+            planner,
+            time_limit: Duration::from_secs(60),
+            ..PlanRequest::new(pose, 4, 0)
+        };
+        let (d, plan) = time(&paper, &req, 400);
+        report(&format!("{planner:?} slack 0"), d, &plan);
     }
 }
 

@@ -1,7 +1,8 @@
-//! Greedy max-variance selection, lazily (the static set A* of `crate::plan::greedy`): every
-//! candidate starts with an upper bound of its variance from its nearest readings, and only the
-//! candidates whose bound beats the best exact variance so far are whitened against all the
-//! data, with the arithmetic of `ConditionalCovariance`, so the picks are the plain greedy's.
+//! Greedy max-variance selection (the static set A* of `crate::plan::greedy`); on large data
+//! sets lazily: every candidate starts with an upper bound of its variance from its nearest
+//! readings, and only the candidates whose bound beats the best exact variance so far are
+//! whitened against all the data, with the arithmetic of `ConditionalCovariance`, so the picks
+//! are the plain greedy's (which small data sets get directly).
 //! Owns no covariance of its own beyond the rows it whitens; see `conditional` for the algebra.
 
 use faer::MatRef;
@@ -9,7 +10,7 @@ use faer::MatRef;
 use super::cholesky::IncrementalCholesky;
 use super::conditional::{ONE_SOLVE, SOLVE_BLOCK, whiten_into};
 use super::kernel::Kernel;
-use super::{ExactGp, GpError, check_finite_slice, check_noise};
+use super::{ConditionalCovariance, ExactGp, GpError, check_finite_slice, check_noise};
 use crate::work::WorkBudget;
 
 /// Nearest data points whose exact conditioning bounds a candidate's variance from above.
@@ -18,11 +19,17 @@ const LOCAL_POINTS: usize = 8;
 /// Candidates whitened together when the lazy selection needs exact variances.
 const EXACT_BATCH: usize = 32;
 
+/// Up to this many data points the selection whitens every candidate at once (O(n^2) each: at
+/// the paper's 40 readings a few hundred flops, less than the lazy bound's nearest points and
+/// their Cholesky); the picks are the same either way.
+const DIRECT_MAX_DATA: usize = 64;
+
 /// Greedy max-variance selection of `count` candidates (rows of `candidates`): `count` times,
 /// the candidate with the largest Sigma(c, c) given the data and the candidates chosen so far
 /// (each conditioned on as an observation with noise variance `noise_var`), ties to the lowest
 /// index. Returns positions in selection order; the same picks as conditioning a full
-/// `ConditionalCovariance` of all candidates step by step, but lazily:
+/// `ConditionalCovariance` of all candidates step by step (which is what it does on at most
+/// [`DIRECT_MAX_DATA`] data points), but lazily:
 ///
 /// A candidate's variance given the data is at most its variance given any subset of it (more
 /// observations never add variance), and it only shrinks as candidates are chosen. So every
@@ -47,6 +54,22 @@ pub(crate) fn select_max_variance_within(
             len: m,
         });
     }
+    if gp.len() <= DIRECT_MAX_DATA {
+        select_directly(gp, candidates, count, noise_var, budget)
+    } else {
+        select_lazily(gp, candidates, count, noise_var, budget)
+    }
+}
+
+/// [`select_max_variance_within`] by the lazy bounds (checked arguments).
+fn select_lazily(
+    gp: &ExactGp,
+    candidates: MatRef<'_, f64>,
+    count: usize,
+    noise_var: f64,
+    budget: &WorkBudget,
+) -> Result<Vec<usize>, GpError> {
+    let m = candidates.nrows();
     let started = std::time::Instant::now();
     let mut lazy = LazySelection::new(gp, gp.kernel.scaled_rows(candidates), count, noise_var);
     let bounds_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -64,6 +87,37 @@ pub(crate) fn select_max_variance_within(
         total_ms = started.elapsed().as_secs_f64() * 1e3,
         "lazy max-variance selection"
     );
+    Ok(chosen)
+}
+
+/// [`select_max_variance_within`] on a small data set (checked arguments): every candidate's
+/// variance from one `ConditionalCovariance`, conditioned on each pick in turn.
+fn select_directly(
+    gp: &ExactGp,
+    candidates: MatRef<'_, f64>,
+    count: usize,
+    noise_var: f64,
+    budget: &WorkBudget,
+) -> Result<Vec<usize>, GpError> {
+    let mut cov = ConditionalCovariance::new_within(gp, candidates, count, budget)?;
+    let mut taken = vec![false; cov.len()];
+    let mut chosen = Vec::with_capacity(count);
+    for _ in 0..count {
+        budget.check()?;
+        let variances = cov.variances();
+        let mut best: Option<usize> = None;
+        for (j, &v) in variances.iter().enumerate() {
+            if !taken[j] && best.is_none_or(|b| v > variances[b]) {
+                best = Some(j);
+            }
+        }
+        let Some(j) = best else {
+            break; // count <= candidates, checked by the caller
+        };
+        taken[j] = true;
+        chosen.push(j);
+        cov.condition_on_candidate(j, noise_var)?;
+    }
     Ok(chosen)
 }
 
@@ -512,7 +566,7 @@ mod lazy_tests {
     }
 
     #[test]
-    fn lazy_selection_picks_what_the_plain_greedy_picks() {
+    fn lazy_and_direct_selections_pick_what_the_plain_greedy_picks() {
         for (side, every, lengthscale, noise) in [
             (30, 7, 3.0, 0.25),
             (30, 13, 1.0, 0.25),
@@ -522,19 +576,15 @@ mod lazy_tests {
         ] {
             let (gp, cands) = case(side, every, lengthscale, noise);
             for count in [1, 4, 9] {
-                let lazy = select_max_variance_within(
-                    &gp,
-                    cands.as_ref(),
-                    count,
-                    0.3,
-                    &WorkBudget::unlimited(),
-                )
-                .unwrap();
-                assert_eq!(
-                    lazy,
-                    plain(&gp, cands.as_ref(), count, 0.3),
-                    "side {side}, every {every}, count {count}"
-                );
+                let unlimited = &WorkBudget::unlimited();
+                let expected = plain(&gp, cands.as_ref(), count, 0.3);
+                let lazy = select_lazily(&gp, cands.as_ref(), count, 0.3, unlimited).unwrap();
+                let direct = select_directly(&gp, cands.as_ref(), count, 0.3, unlimited).unwrap();
+                let chosen = select_max_variance_within(&gp, cands.as_ref(), count, 0.3, unlimited);
+                let case = format!("side {side}, every {every}, count {count}");
+                assert_eq!(lazy, expected, "lazy: {case}");
+                assert_eq!(direct, expected, "direct: {case}");
+                assert_eq!(chosen.unwrap(), expected, "{case}");
             }
         }
     }
@@ -584,9 +634,11 @@ mod lazy_tests {
         )
         .unwrap();
         let cands = Mat::from_fn(10, 1, |i, _| i as f64 * 10.0);
-        let got = select_max_variance_within(&gp, cands.as_ref(), 3, 0.1, &WorkBudget::unlimited())
-            .unwrap();
+        let got = select_lazily(&gp, cands.as_ref(), 3, 0.1, &WorkBudget::unlimited()).unwrap();
         assert_eq!(got, plain(&gp, cands.as_ref(), 3, 0.1));
+        let direct =
+            select_max_variance_within(&gp, cands.as_ref(), 3, 0.1, &WorkBudget::unlimited());
+        assert_eq!(direct.unwrap(), got);
         // Spaced far apart: each pick lowers its neighbours a little, ties go to the lowest.
         assert_eq!(got, vec![0, 2, 4]);
     }
