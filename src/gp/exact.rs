@@ -389,7 +389,7 @@ fn whitened_targets(l: MatRef<'_, f64>, y: &[f64]) -> Result<(Vec<f64>, Vec<f64>
 }
 
 /// Validates a batch of observations against the feature dimension.
-fn check_observations(
+pub(crate) fn check_observations(
     x: MatRef<'_, f64>,
     y: &[f64],
     noise_var: &[f64],

@@ -12,7 +12,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::lml::{Factored, factorise};
+use super::lml::{Factored, LmlGradient, factorise};
 use super::starts::{
     Likelihood, ParameterBox, Schedule, feature_spread_and_std, mean_and_var, run_starts,
 };
@@ -59,21 +59,24 @@ pub struct FitResult {
     pub evaluations: usize,
 }
 
-/// Log-space box for the parameter vector [log s, log l_1.., (log nugget)].
-struct Problem<'a> {
-    x_raw: MatRef<'a, f64>,
-    residual: Vec<f64>,
-    noise_var: &'a [f64],
+/// The data of a single-task fit and the log-space box for its parameter vector
+/// [log s, log l_1.., (log nugget)] (shared with the Vecchia fit, `vecchia/fit.rs`).
+pub(super) struct Problem<'a> {
+    pub(super) x_raw: MatRef<'a, f64>,
+    /// y - m.
+    pub(super) residual: Vec<f64>,
+    pub(super) noise_var: &'a [f64],
     fix_nugget: Option<f64>,
-    space: ParameterBox,
+    pub(super) space: ParameterBox,
 }
 
-impl Problem<'_> {
+impl<'a> Problem<'a> {
     fn dim(&self) -> usize {
         self.x_raw.ncols()
     }
 
-    fn hyper(&self, theta: &[f64]) -> Hyperparameters {
+    /// The hyperparameters at theta (inside their accepted ranges).
+    pub(super) fn hyper(&self, theta: &[f64]) -> Hyperparameters {
         let d = self.dim();
         // Clamped against exp(ln x) rounding one ulp past the accepted range.
         let clamp = |v: f64, (lo, hi): (f64, f64)| v.clamp(lo, hi);
@@ -88,6 +91,102 @@ impl Problem<'_> {
                 None => theta[d + 1].exp().min(super::MAX_NUGGET),
             },
         }
+    }
+
+    /// d(-LML)/dtheta laid out like theta (the nugget entry only when it is fitted).
+    pub(super) fn negated_gradient(&self, grad: &LmlGradient) -> Vec<f64> {
+        let mut g = Vec::with_capacity(grad.log_lengthscales.len() + 2);
+        g.push(-grad.log_outputscale);
+        g.extend(grad.log_lengthscales.iter().map(|v| -v));
+        if self.fix_nugget.is_none() {
+            g.push(-grad.log_nugget);
+        }
+        g
+    }
+
+    /// Checks the data and builds the box and the first start from their statistics.
+    pub(super) fn new(
+        x: MatRef<'a, f64>,
+        y: &[f64],
+        noise_var: &'a [f64],
+        mean: MeanSpec,
+        opts: &FitOptions,
+    ) -> Result<Self, GpError> {
+        let n = x.nrows();
+        let d = x.ncols();
+        if n == 0 {
+            return Err(GpError::FitFailed {
+                reason: "no observations to fit on".into(),
+            });
+        }
+        if d == 0 {
+            return Err(GpError::Dimension {
+                what: "feature count (a GP needs at least one feature)".into(),
+                expected: 1,
+                got: 0,
+            });
+        }
+        for (what, len) in [("targets y", y.len()), ("noise variances", noise_var.len())] {
+            if len != n {
+                return Err(GpError::Dimension {
+                    what: what.into(),
+                    expected: n,
+                    got: len,
+                });
+            }
+        }
+        check_finite_mat("fit features", x)?;
+        check_finite_slice("fit targets", y)?;
+        check_noise("fit noise variances", noise_var)?;
+        if let Some(v) = opts.fix_nugget {
+            check_noise("fixed nugget", &[v])?;
+        }
+        let m = match mean {
+            MeanSpec::Fixed(m) if m.is_finite() => m,
+            MeanSpec::Fixed(_) => {
+                return Err(GpError::NonFinite {
+                    what: "fixed mean".into(),
+                });
+            }
+            MeanSpec::Data => y.iter().sum::<f64>() / n as f64,
+        };
+        let (_, var_y) = mean_and_var(y.iter().copied());
+        let vy = if var_y > 0.0 { var_y } else { 1.0 };
+
+        let mut lo = vec![(1e-5f64.min(1e-5 * vy)).ln()];
+        let mut hi = vec![(1e5f64.max(1e6 * vy)).ln()];
+        let mut start = vec![vy.ln()];
+        for k in 0..d {
+            let (spread, std) = feature_spread_and_std(x, k);
+            lo.push((1e-5f64.min(1e-3 * spread)).ln());
+            hi.push((1e3f64.max(1e3 * spread)).ln());
+            start.push(std.ln());
+        }
+        if opts.fix_nugget.is_none() {
+            lo.push((1e-8 * vy).ln());
+            hi.push((1e3 * vy).ln());
+            start.push((1e-3 * vy).ln());
+        }
+        // The box never leaves the accepted ranges, so every fit result is a valid configuration.
+        let (s_lo, s_hi) = super::OUTPUTSCALE_RANGE;
+        let (l_lo, l_hi) = super::LENGTHSCALE_RANGE;
+        for i in 0..start.len() {
+            let (min, max) = match i {
+                0 => (s_lo, s_hi),
+                i if i <= d => (l_lo, l_hi),
+                _ => (f64::MIN_POSITIVE, super::MAX_NUGGET),
+            };
+            lo[i] = lo[i].clamp(min.ln(), max.ln());
+            hi[i] = hi[i].clamp(min.ln(), max.ln());
+            start[i] = start[i].clamp(lo[i], hi[i]);
+        }
+        Ok(Problem {
+            x_raw: x,
+            residual: y.iter().map(|v| v - m).collect(),
+            noise_var,
+            fix_nugget: opts.fix_nugget,
+            space: ParameterBox { lo, hi, start },
+        })
     }
 }
 
@@ -110,13 +209,7 @@ impl Likelihood for Problem<'_> {
 
     fn gradient(&self, (h, x_scaled, factored): &Self::Evaluated) -> Option<Vec<f64>> {
         let grad = factored.gradient(&h.kernel(), x_scaled, h.nugget).ok()?;
-        let mut g = Vec::with_capacity(grad.log_lengthscales.len() + 2);
-        g.push(-grad.log_outputscale);
-        g.extend(grad.log_lengthscales.iter().map(|v| -v));
-        if self.fix_nugget.is_none() {
-            g.push(-grad.log_nugget);
-        }
-        Some(g)
+        Some(self.negated_gradient(&grad))
     }
 
     fn parameters(&self) -> &ParameterBox {
@@ -160,85 +253,11 @@ pub fn fit_hyperparameters_within(
     opts: &FitOptions,
     budget: &WorkBudget,
 ) -> Result<FitResult, GpError> {
-    let n = x.nrows();
-    let d = x.ncols();
-    if n == 0 {
-        return Err(GpError::FitFailed {
-            reason: "no observations to fit on".into(),
-        });
-    }
-    if d == 0 {
-        return Err(GpError::Dimension {
-            what: "feature count (a GP needs at least one feature)".into(),
-            expected: 1,
-            got: 0,
-        });
-    }
-    for (what, len) in [("targets y", y.len()), ("noise variances", noise_var.len())] {
-        if len != n {
-            return Err(GpError::Dimension {
-                what: what.into(),
-                expected: n,
-                got: len,
-            });
-        }
-    }
-    check_finite_mat("fit features", x)?;
-    check_finite_slice("fit targets", y)?;
-    check_noise("fit noise variances", noise_var)?;
-    if let Some(v) = opts.fix_nugget {
-        check_noise("fixed nugget", &[v])?;
-    }
-    let m = match mean {
-        MeanSpec::Fixed(m) if m.is_finite() => m,
-        MeanSpec::Fixed(_) => {
-            return Err(GpError::NonFinite {
-                what: "fixed mean".into(),
-            });
-        }
-        MeanSpec::Data => y.iter().sum::<f64>() / n as f64,
-    };
-    let (_, var_y) = mean_and_var(y.iter().copied());
-    let vy = if var_y > 0.0 { var_y } else { 1.0 };
-
-    let mut lo = vec![(1e-5f64.min(1e-5 * vy)).ln()];
-    let mut hi = vec![(1e5f64.max(1e6 * vy)).ln()];
-    let mut start = vec![vy.ln()];
-    for k in 0..d {
-        let (spread, std) = feature_spread_and_std(x, k);
-        lo.push((1e-5f64.min(1e-3 * spread)).ln());
-        hi.push((1e3f64.max(1e3 * spread)).ln());
-        start.push(std.ln());
-    }
-    if opts.fix_nugget.is_none() {
-        lo.push((1e-8 * vy).ln());
-        hi.push((1e3 * vy).ln());
-        start.push((1e-3 * vy).ln());
-    }
-    // The box never leaves the accepted ranges, so every fit result is a valid configuration.
-    let (s_lo, s_hi) = super::OUTPUTSCALE_RANGE;
-    let (l_lo, l_hi) = super::LENGTHSCALE_RANGE;
-    for i in 0..start.len() {
-        let (min, max) = match i {
-            0 => (s_lo, s_hi),
-            i if i <= d => (l_lo, l_hi),
-            _ => (f64::MIN_POSITIVE, super::MAX_NUGGET),
-        };
-        lo[i] = lo[i].clamp(min.ln(), max.ln());
-        hi[i] = hi[i].clamp(min.ln(), max.ln());
-        start[i] = start[i].clamp(lo[i], hi[i]);
-    }
-    let problem = Problem {
-        x_raw: x,
-        residual: y.iter().map(|v| v - m).collect(),
-        noise_var,
-        fix_nugget: opts.fix_nugget,
-        space: ParameterBox { lo, hi, start },
-    };
+    let problem = Problem::new(x, y, noise_var, mean, opts)?;
     let schedule = Schedule::new(opts.restarts, opts.max_iterations, opts.seed);
     let best = run_starts(&problem, schedule, budget, "covariance")?;
     let hyperparameters = problem.hyper(&best.theta);
-    hyperparameters.validate(d)?;
+    hyperparameters.validate(x.ncols())?;
     Ok(FitResult {
         hyperparameters,
         log_marginal_likelihood: -best.f,

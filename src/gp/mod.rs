@@ -25,6 +25,7 @@ mod multitask;
 mod posterior;
 mod select;
 mod starts;
+pub mod vecchia;
 
 pub use cholesky::IncrementalCholesky;
 pub use entropy::{gaussian_entropy, gaussian_entropy_from_logdet};

@@ -1,0 +1,181 @@
+//! The Vecchia GP on large fields (`cargo bench --bench large`; prints its figures): a
+//! 10,000-plot field (100 plot columns x 100 ranges, 2,000 readings) and a 100,000-plot field
+//! (250 plot columns x 400 ranges, 20,000 readings), the 4 features of `benches/gp.rs`.
+//! For each: fit time (default fit options, default conditioning sets), predict-all time
+//! (posterior mean and variance at every plot). On the 10,000-plot field also the exact GP (fit
+//! and predict) and the MAE of both posterior means against the generating truth.
+//! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all
+//! < 2 s; the approximation's MAE within 2 % of the exact GP's.
+//! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute).
+
+use std::time::{Duration, Instant};
+
+use faer::Mat;
+use phenoplan::gp::vecchia::{VecchiaGp, VecchiaOptions, fit_vecchia};
+use phenoplan::gp::{ExactGp, FitOptions, FitResult, MeanSpec, fit_hyperparameters};
+use phenoplan::work::WorkBudget;
+use rand::SeedableRng;
+use rand::seq::index::sample;
+use rand_chacha::ChaCha8Rng;
+
+#[path = "common/plots.rs"]
+mod plots;
+
+/// Every plot's features and true value, and the readings (a random subset of the plots).
+struct Field {
+    plots: Mat<f64>,
+    truth: Vec<f64>,
+    x: Mat<f64>,
+    y: Vec<f64>,
+    noise_var: Vec<f64>,
+}
+
+fn field(columns: usize, ranges: usize, readings: usize) -> Field {
+    let n = columns * ranges;
+    let mut uniform = plots::uniform_stream();
+    let mut features = Mat::zeros(n, 4);
+    let mut truth = Vec::with_capacity(n);
+    for i in 0..n {
+        let f = plots::plot_features(i, columns, &mut uniform);
+        for (k, v) in f.into_iter().enumerate() {
+            features[(i, k)] = v;
+        }
+        let [c, r, leaf, _] = f;
+        truth.push(120.0 + 15.0 * (0.4 * c).sin() + 10.0 * (0.25 * r).cos() + 20.0 * leaf);
+    }
+    let mut read = sample(&mut ChaCha8Rng::seed_from_u64(1), n, readings).into_vec();
+    read.sort_unstable();
+    let x = Mat::from_fn(readings, 4, |r, k| features[(read[r], k)]);
+    let noise_var: Vec<f64> = (0..readings)
+        .map(|r| if r % 4 == 0 { 0.25 } else { 6.25 })
+        .collect();
+    let y = read
+        .iter()
+        .zip(&noise_var)
+        .map(|(&i, v)| truth[i] + v.sqrt() * (2.0 * uniform() - 1.0))
+        .collect();
+    Field {
+        plots: features,
+        truth,
+        x,
+        y,
+        noise_var,
+    }
+}
+
+/// The median of `runs` timings of `f`, and its last result.
+fn timed<T>(runs: usize, mut f: impl FnMut() -> T) -> (Duration, T) {
+    let mut times = Vec::with_capacity(runs);
+    let mut last = None;
+    for _ in 0..runs {
+        let start = Instant::now();
+        last = Some(f());
+        times.push(start.elapsed());
+    }
+    times.sort();
+    (times[runs / 2], last.expect("at least one run"))
+}
+
+fn mae(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len() as f64
+}
+
+fn describe(fit: &FitResult) -> String {
+    let h = &fit.hyperparameters;
+    format!(
+        "LML {:.1}, {} evaluations; s {:.3}, l {:?}, nugget {:.3e}",
+        fit.log_marginal_likelihood,
+        fit.evaluations,
+        h.outputscale,
+        h.lengthscales
+            .iter()
+            .map(|l| format!("{l:.3}"))
+            .collect::<Vec<_>>(),
+        h.nugget
+    )
+}
+
+/// Fits and predicts every plot with the Vecchia GP; returns the posterior mean.
+fn vecchia_run(name: &str, data: &Field, fit_runs: usize, predict_runs: usize) -> Vec<f64> {
+    let options = VecchiaOptions::default();
+    let opts = FitOptions::default();
+    let (fit_time, fit) = timed(fit_runs, || {
+        fit_vecchia(
+            data.x.as_ref(),
+            &data.y,
+            &data.noise_var,
+            MeanSpec::Data,
+            &opts,
+            &options,
+            &WorkBudget::unlimited(),
+        )
+        .expect("Vecchia fit")
+    });
+    println!("{name}: Vecchia fit {fit_time:.2?} ({})", describe(&fit));
+    let (build_time, gp) = timed(fit_runs, || {
+        VecchiaGp::new(
+            fit.hyperparameters.clone(),
+            options,
+            MeanSpec::Data,
+            data.x.as_ref(),
+            &data.y,
+            &data.noise_var,
+            &WorkBudget::unlimited(),
+        )
+        .expect("Vecchia GP")
+    });
+    println!("{name}: Vecchia GP built at the fit {build_time:.2?}");
+    let (predict_time, (mean, var)) = timed(predict_runs, || {
+        gp.posterior_mean_variance(data.plots.as_ref(), &WorkBudget::unlimited())
+            .expect("Vecchia posterior")
+    });
+    println!(
+        "{name}: Vecchia predict all {} plots {predict_time:.2?} (mean variance {:.3}); MAE vs truth {:.4}",
+        data.plots.nrows(),
+        var.iter().sum::<f64>() / var.len() as f64,
+        mae(&mean, &data.truth)
+    );
+    mean
+}
+
+fn main() {
+    let small = field(100, 100, 2_000);
+    let approx = vecchia_run("10,000 plots, 2,000 readings", &small, 3, 5);
+    if std::env::var_os("PHENOPLAN_BENCH_SKIP_EXACT").is_none() {
+        let (fit_time, fit) = timed(1, || {
+            fit_hyperparameters(
+                small.x.as_ref(),
+                &small.y,
+                &small.noise_var,
+                MeanSpec::Data,
+                &FitOptions::default(),
+            )
+            .expect("exact fit")
+        });
+        println!(
+            "10,000 plots: exact fit {fit_time:.2?} ({})",
+            describe(&fit)
+        );
+        let exact = ExactGp::new(
+            fit.hyperparameters.clone(),
+            MeanSpec::Data,
+            small.x.as_ref(),
+            &small.y,
+            &small.noise_var,
+        )
+        .expect("exact GP");
+        let (predict_time, (mean, _)) = timed(1, || {
+            exact
+                .posterior_mean_variance(small.plots.as_ref())
+                .expect("exact posterior")
+        });
+        let (exact_mae, approx_mae) = (mae(&mean, &small.truth), mae(&approx, &small.truth));
+        println!(
+            "10,000 plots: exact predict all {predict_time:.2?}; MAE vs truth exact {exact_mae:.4}, Vecchia {approx_mae:.4} ({:+.2} %); mean |exact - Vecchia| {:.4}",
+            100.0 * (approx_mae - exact_mae) / exact_mae,
+            mae(&mean, &approx)
+        );
+    }
+    let large = field(250, 400, 20_000);
+    vecchia_run("100,000 plots, 20,000 readings", &large, 1, 3);
+}

@@ -1,0 +1,113 @@
+//! Maximum-likelihood fit over the Vecchia likelihood with the exact fit's box, starts and
+//! restart schedule (`gp/fit.rs`, `gp/starts.rs`). The conditioning sets depend on the
+//! lengthscales, so the fit runs in two stages: the full schedule with the sets chosen under the
+//! first start's lengthscales, then one more start from that optimum with the sets chosen again
+//! under its lengthscales. The likelihood reported is the second stage's.
+
+use faer::MatRef;
+use rand_chacha::ChaCha8Rng;
+
+use super::likelihood::{Inputs, NeighbourSets, log_likelihood};
+use super::{VecchiaOptions, random_order};
+use crate::gp::fit::Problem;
+use crate::gp::starts::{BestStart, Likelihood, ParameterBox, Schedule, run_starts};
+use crate::gp::{FitOptions, FitResult, GpError, MeanSpec};
+use crate::work::WorkBudget;
+
+/// The Vecchia -LML over the exact fit's parameter vector, for one choice of conditioning sets.
+struct VecchiaProblem<'a, 'b> {
+    base: &'b Problem<'a>,
+    sets: NeighbourSets,
+    space: ParameterBox,
+    budget: &'b WorkBudget,
+}
+
+impl Likelihood for VecchiaProblem<'_, '_> {
+    type Evaluated = Vec<f64>;
+
+    fn evaluate(&self, theta: &[f64]) -> Option<(f64, Vec<f64>)> {
+        let h = self.base.hyper(theta);
+        let kernel = h.kernel();
+        let x_scaled = kernel.scaled_rows(self.base.x_raw);
+        let inputs = Inputs {
+            kernel: &kernel,
+            x_scaled: &x_scaled,
+            residual: &self.base.residual,
+            noise_var: self.base.noise_var,
+            nugget: h.nugget,
+            sets: &self.sets,
+        };
+        let (lml, grad) = log_likelihood(&inputs, true, self.budget).ok()?;
+        Some((-lml, self.base.negated_gradient(&grad?)))
+    }
+
+    fn gradient(&self, evaluated: &Vec<f64>) -> Option<Vec<f64>> {
+        Some(evaluated.clone())
+    }
+
+    fn parameters(&self) -> &ParameterBox {
+        &self.space
+    }
+
+    fn random_start(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
+        self.base.random_start(rng)
+    }
+}
+
+/// Maximises the Vecchia log likelihood of (x, y, noise_var) under `mean`, checking `budget`
+/// during the neighbour searches and every few hundred blocks of every likelihood evaluation
+/// (stops with [`GpError::Interrupted`]).
+pub fn fit_vecchia(
+    x: MatRef<'_, f64>,
+    y: &[f64],
+    noise_var: &[f64],
+    mean: MeanSpec,
+    opts: &FitOptions,
+    vecchia: &VecchiaOptions,
+    budget: &WorkBudget,
+) -> Result<FitResult, GpError> {
+    vecchia.validate()?;
+    let base = Problem::new(x, y, noise_var, mean, opts)?;
+    let order = random_order(x.nrows(), vecchia.seed);
+    let stage = |space: ParameterBox, schedule: Schedule| -> Result<BestStart, GpError> {
+        let lengthscales = base.hyper(&space.start).lengthscales;
+        let kernel = crate::gp::Matern32 {
+            outputscale: 1.0,
+            lengthscales,
+        };
+        let sets = NeighbourSets::new(
+            &kernel.scaled_rows(x),
+            x.ncols(),
+            order.clone(),
+            vecchia.neighbours,
+            budget,
+        )?;
+        let problem = VecchiaProblem {
+            base: &base,
+            sets,
+            space,
+            budget,
+        };
+        run_starts(&problem, schedule, budget, "Vecchia covariance").map_err(|e| {
+            // an interrupted likelihood evaluation reads as an unfactorable point to the driver
+            budget.check().map_or_else(GpError::from, |()| e)
+        })
+    };
+    let first = stage(
+        base.space.clone(),
+        Schedule::new(opts.restarts, opts.max_iterations, opts.seed),
+    )?;
+    let refined = ParameterBox {
+        start: first.theta.clone(),
+        ..base.space.clone()
+    };
+    let second = stage(refined, Schedule::new(1, opts.max_iterations, opts.seed))?;
+    let hyperparameters = base.hyper(&second.theta);
+    hyperparameters.validate(x.ncols())?;
+    Ok(FitResult {
+        hyperparameters,
+        log_marginal_likelihood: -second.f,
+        iterations: first.iterations + second.iterations,
+        evaluations: first.evaluations + second.evaluations,
+    })
+}

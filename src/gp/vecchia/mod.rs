@@ -1,0 +1,316 @@
+//! [`VecchiaGp`]: a nearest-neighbour (Vecchia) GP for fields of 10,000-100,000 plots, in the
+//! same model and parameters as [`ExactGp`](crate::gp::ExactGp) (Matérn-3/2 ARD kernel,
+//! per-observation noise, a shared nugget, a constant mean).
+//!
+//! - Likelihood (`likelihood.rs`): the observations in a seeded random order, each conditioned on
+//!   its `neighbours` nearest earlier observations in the lengthscale-scaled inputs; O(n m^3) with
+//!   the analytic gradient. With m >= n it is the exact likelihood.
+//! - Prediction (NNGP): the posterior of f at a query conditions on the `prediction_neighbours`
+//!   nearest observations only (an exact GP over them); with m >= n it is the exact posterior.
+//! - Fit (`fit.rs`): the exact GP's fit driver and box over the Vecchia likelihood, in two stages
+//!   (the conditioning sets depend on the lengthscales: they are chosen under the first start's
+//!   lengthscales, then once more under the first stage's optimum, never per evaluation).
+//! - Neighbour search (`tree.rs`): an exact kd-tree search, rank-limited for the ordered sets.
+//!
+//! Every phase checks a [`WorkBudget`] every few hundred blocks or queries.
+
+mod conditional;
+mod fit;
+mod likelihood;
+mod tree;
+
+#[cfg(test)]
+mod tests;
+
+use faer::{Mat, MatRef};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+pub use conditional::VecchiaConditional;
+pub use fit::fit_vecchia;
+use likelihood::{Block, CHECK_EVERY, Inputs, NeighbourSets, log_likelihood};
+use tree::{KdTree, Nearest};
+
+use super::exact::check_observations;
+use super::{GpError, Hyperparameters, LmlGradient, Matern32, MeanSpec, check_finite_mat};
+use crate::work::WorkBudget;
+
+/// Largest accepted conditioning-set size (work per block grows as its cube).
+pub const MAX_NEIGHBOURS: usize = 512;
+
+/// How the Vecchia approximation conditions.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VecchiaOptions {
+    /// Nearest earlier observations each observation is conditioned on in the likelihood
+    /// (1..=[`MAX_NEIGHBOURS`]).
+    pub neighbours: usize,
+    /// Nearest observations a prediction conditions on (1..=[`MAX_NEIGHBOURS`]).
+    pub prediction_neighbours: usize,
+    /// Seed of the random order of the observations.
+    pub seed: u64,
+}
+
+impl Default for VecchiaOptions {
+    fn default() -> Self {
+        Self {
+            neighbours: 20,
+            prediction_neighbours: 30,
+            seed: 0,
+        }
+    }
+}
+
+impl VecchiaOptions {
+    /// Checks both set sizes against 1..=[`MAX_NEIGHBOURS`].
+    pub fn validate(&self) -> Result<(), GpError> {
+        for (name, v) in [
+            ("neighbours", self.neighbours),
+            ("prediction_neighbours", self.prediction_neighbours),
+        ] {
+            if !(1..=MAX_NEIGHBOURS).contains(&v) {
+                return Err(GpError::InvalidHyperparameter {
+                    name: name.into(),
+                    value: v as f64,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Rejects a point set without `d` columns or with a non-finite entry (`what` names it).
+fn check_points(what: &str, x: MatRef<'_, f64>, d: usize) -> Result<(), GpError> {
+    if x.ncols() != d {
+        return Err(GpError::Dimension {
+            what: format!("{what} features (columns)"),
+            expected: d,
+            got: x.ncols(),
+        });
+    }
+    check_finite_mat(what, x)
+}
+
+/// The seeded random order (rank -> observation) of `n` observations.
+fn random_order(n: usize, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
+    order
+}
+
+/// A Vecchia GP conditioned on a set of observations.
+#[derive(Clone, Debug)]
+pub struct VecchiaGp {
+    hyper: Hyperparameters,
+    kernel: Matern32,
+    options: VecchiaOptions,
+    mean_spec: MeanSpec,
+    mean: f64,
+    x: Mat<f64>,
+    /// Observations divided by the lengthscales, row-major.
+    x_scaled: Vec<f64>,
+    y: Vec<f64>,
+    noise_var: Vec<f64>,
+    sets: NeighbourSets,
+    /// Over `x_scaled`, for the prediction neighbours.
+    tree: KdTree,
+    lml: f64,
+}
+
+impl VecchiaGp {
+    /// Conditions the approximation on `x` (one row per observation), targets `y` and noise
+    /// variances (`n` may be 0: posterior = prior), checking `budget` while it searches and
+    /// factors.
+    pub fn new(
+        hyper: Hyperparameters,
+        options: VecchiaOptions,
+        mean: MeanSpec,
+        x: MatRef<'_, f64>,
+        y: &[f64],
+        noise_var: &[f64],
+        budget: &WorkBudget,
+    ) -> Result<Self, GpError> {
+        let d = x.ncols();
+        if d == 0 {
+            return Err(GpError::Dimension {
+                what: "feature count (the Vecchia GP needs at least one feature)".into(),
+                expected: 1,
+                got: 0,
+            });
+        }
+        options.validate()?;
+        hyper.validate(d)?;
+        check_observations(x, y, noise_var, d)?;
+        let mean_value = match mean {
+            MeanSpec::Fixed(v) if v.is_finite() => v,
+            MeanSpec::Fixed(_) => {
+                return Err(GpError::NonFinite {
+                    what: "fixed mean".into(),
+                });
+            }
+            MeanSpec::Data if y.is_empty() => 0.0,
+            MeanSpec::Data => y.iter().sum::<f64>() / y.len() as f64,
+        };
+        let kernel = hyper.kernel();
+        let x_scaled = kernel.scaled_rows(x);
+        let n = y.len();
+        let sets = NeighbourSets::new(
+            &x_scaled,
+            d,
+            random_order(n, options.seed),
+            options.neighbours,
+            budget,
+        )?;
+        let tree = KdTree::new(&x_scaled, d, &vec![0; n]);
+        let mut gp = VecchiaGp {
+            hyper,
+            kernel,
+            options,
+            mean_spec: mean,
+            mean: mean_value,
+            x: x.to_owned(),
+            x_scaled,
+            y: y.to_vec(),
+            noise_var: noise_var.to_vec(),
+            sets,
+            tree,
+            lml: 0.0,
+        };
+        gp.lml = gp.likelihood(false, budget)?.0;
+        Ok(gp)
+    }
+
+    /// The same observations and options under other hyperparameters (e.g. after a fit).
+    pub fn with_hyperparameters(
+        &self,
+        hyper: Hyperparameters,
+        budget: &WorkBudget,
+    ) -> Result<Self, GpError> {
+        Self::new(
+            hyper,
+            self.options,
+            self.mean_spec,
+            self.x.as_ref(),
+            &self.y,
+            &self.noise_var,
+            budget,
+        )
+    }
+
+    fn likelihood(
+        &self,
+        want_gradient: bool,
+        budget: &WorkBudget,
+    ) -> Result<(f64, Option<LmlGradient>), GpError> {
+        let residual: Vec<f64> = self.y.iter().map(|v| v - self.mean).collect();
+        let inputs = Inputs {
+            kernel: &self.kernel,
+            x_scaled: &self.x_scaled,
+            residual: &residual,
+            noise_var: &self.noise_var,
+            nugget: self.hyper.nugget,
+            sets: &self.sets,
+        };
+        log_likelihood(&inputs, want_gradient, budget)
+    }
+
+    /// Number of observations (each has a rank in the order).
+    pub fn len(&self) -> usize {
+        self.sets.order.len()
+    }
+
+    /// True when there are no observations.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Number of input features.
+    pub fn dim(&self) -> usize {
+        self.x.ncols()
+    }
+
+    /// The hyperparameters the GP was built with.
+    pub fn hyperparameters(&self) -> &Hyperparameters {
+        &self.hyper
+    }
+
+    /// The conditioning-set sizes and ordering seed.
+    pub fn options(&self) -> VecchiaOptions {
+        self.options
+    }
+
+    /// The constant prior mean m in use (the data mean when `MeanSpec::Data`).
+    pub fn mean_value(&self) -> f64 {
+        self.mean
+    }
+
+    /// The Vecchia approximation of log p(y | X, theta).
+    pub fn log_marginal_likelihood(&self) -> f64 {
+        self.lml
+    }
+
+    /// Analytic gradient of [`Self::log_marginal_likelihood`] w.r.t. log s, log l_d and
+    /// log sigma_n^2 (the same parameters as the exact GP's). O(n m^3).
+    pub fn log_marginal_likelihood_gradient(&self) -> Result<LmlGradient, GpError> {
+        let (_, grad) = self.likelihood(true, &WorkBudget::unlimited())?;
+        Ok(grad.unwrap_or(LmlGradient {
+            log_outputscale: 0.0,
+            log_lengthscales: vec![0.0; self.dim()],
+            log_nugget: 0.0,
+        }))
+    }
+
+    /// Posterior mean and variance of the latent f at each row of `x_star`, each conditioned on
+    /// its `prediction_neighbours` nearest observations; checks `budget` every few hundred
+    /// queries.
+    pub fn posterior_mean_variance(
+        &self,
+        x_star: MatRef<'_, f64>,
+        budget: &WorkBudget,
+    ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+        let d = self.dim();
+        check_points("query points", x_star, d)?;
+        let m = x_star.nrows();
+        let s = self.kernel.outputscale;
+        let k = self.options.prediction_neighbours.min(self.len());
+        let residual: Vec<f64> = self.y.iter().map(|v| v - self.mean).collect();
+        let (mut mean, mut var) = (Vec::with_capacity(m), Vec::with_capacity(m));
+        let mut block = Block::default();
+        let (mut query, mut r_n) = (Vec::new(), Vec::new());
+        for j in 0..m {
+            if j % CHECK_EVERY == 0 {
+                budget.check()?;
+            }
+            if k == 0 {
+                mean.push(self.mean);
+                var.push(s);
+                continue;
+            }
+            query.clear();
+            query.extend((0..d).map(|c| x_star[(j, c)] / self.hyper.lengthscales[c]));
+            let mut near = Nearest::new(k);
+            self.tree.search(&query, usize::MAX, &mut near);
+            block.points.clear();
+            block.points.extend(near.indices());
+            let w = block.whiten_query(
+                &self.kernel,
+                &self.x_scaled,
+                &self.noise_var,
+                self.hyper.nugget,
+                &query,
+                || format!("prediction neighbourhood of query point {j}"),
+            )?;
+            r_n.clear();
+            r_n.extend(block.points.iter().map(|&p| residual[p]));
+            let z = block.chol.solve_lower(&r_n);
+            let dot: f64 = w.iter().zip(&z).map(|(a, b)| a * b).sum();
+            let sq: f64 = w.iter().map(|a| a * a).sum();
+            mean.push(self.mean + dot);
+            var.push((s - sq).max(0.0));
+        }
+        super::check_finite_slice("posterior mean", &mean)?;
+        super::check_finite_slice("posterior variance", &var)?;
+        Ok((mean, var))
+    }
+}
