@@ -1,8 +1,9 @@
 //! Maximum-likelihood fit over the Vecchia likelihood with the exact fit's box, starts and
 //! restart schedule (`gp/fit.rs`, `gp/starts.rs`). The conditioning sets depend on the
-//! lengthscales, so the fit runs in two stages: the full schedule with the sets chosen under the
-//! first start's lengthscales, then one more start from that optimum with the sets chosen again
-//! under its lengthscales. The likelihood reported is the second stage's.
+//! lengthscales, so the fit runs in two stages (as GpGp's `m_seq`): the full schedule with small
+//! sets ([`FIRST_STAGE_NEIGHBOURS`]) chosen under the first start's lengthscales, then one more
+//! start from that optimum with sets of the requested size chosen under its lengthscales. The
+//! likelihood reported is the second stage's.
 
 use faer::MatRef;
 use rand_chacha::ChaCha8Rng;
@@ -13,6 +14,10 @@ use crate::gp::fit::Problem;
 use crate::gp::starts::{BestStart, Likelihood, ParameterBox, Schedule, run_starts};
 use crate::gp::{FitOptions, FitResult, GpError, MeanSpec};
 use crate::work::WorkBudget;
+
+/// Conditioning-set size of the first stage (at most the requested size): cheap evaluations
+/// for the restarts, which only have to find the basin.
+pub const FIRST_STAGE_NEIGHBOURS: usize = 10;
 
 /// The Vecchia -LML over the exact fit's parameter vector, for one choice of conditioning sets.
 struct VecchiaProblem<'a, 'b> {
@@ -69,19 +74,13 @@ pub fn fit_vecchia(
     vecchia.validate()?;
     let base = Problem::new(x, y, noise_var, mean, opts)?;
     let order = random_order(x.nrows(), vecchia.seed);
-    let stage = |space: ParameterBox, schedule: Schedule| -> Result<BestStart, GpError> {
+    let stage = |space: ParameterBox, schedule: Schedule, m: usize| -> Result<BestStart, GpError> {
         let lengthscales = base.hyper(&space.start).lengthscales;
         let kernel = crate::gp::Matern32 {
             outputscale: 1.0,
             lengthscales,
         };
-        let sets = NeighbourSets::new(
-            &kernel.scaled_rows(x),
-            x.ncols(),
-            order.clone(),
-            vecchia.neighbours,
-            budget,
-        )?;
+        let sets = NeighbourSets::new(&kernel.scaled_rows(x), x.ncols(), order.clone(), m, budget)?;
         let problem = VecchiaProblem {
             base: &base,
             sets,
@@ -96,12 +95,17 @@ pub fn fit_vecchia(
     let first = stage(
         base.space.clone(),
         Schedule::new(opts.restarts, opts.max_iterations, opts.seed),
+        FIRST_STAGE_NEIGHBOURS.min(vecchia.neighbours),
     )?;
     let refined = ParameterBox {
         start: first.theta.clone(),
         ..base.space.clone()
     };
-    let second = stage(refined, Schedule::new(1, opts.max_iterations, opts.seed))?;
+    let second = stage(
+        refined,
+        Schedule::new(1, opts.max_iterations, opts.seed),
+        vecchia.neighbours,
+    )?;
     let hyperparameters = base.hyper(&second.theta);
     hyperparameters.validate(x.ncols())?;
     Ok(FitResult {

@@ -8,8 +8,9 @@
 //! - Prediction (NNGP): the posterior of f at a query conditions on the `prediction_neighbours`
 //!   nearest observations only (an exact GP over them); with m >= n it is the exact posterior.
 //! - Fit (`fit.rs`): the exact GP's fit driver and box over the Vecchia likelihood, in two stages
-//!   (the conditioning sets depend on the lengthscales: they are chosen under the first start's
-//!   lengthscales, then once more under the first stage's optimum, never per evaluation).
+//!   (the conditioning sets depend on the lengthscales: small sets chosen under the first start's
+//!   lengthscales for the restarts, then full-size sets chosen under the first stage's optimum
+//!   for one more start; never re-chosen per evaluation).
 //! - Neighbour search (`tree.rs`): an exact kd-tree search, rank-limited for the ordered sets.
 //!
 //! Every phase checks a [`WorkBudget`] every few hundred blocks or queries.
@@ -29,7 +30,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 pub use conditional::VecchiaConditional;
-pub use fit::fit_vecchia;
+pub use fit::{FIRST_STAGE_NEIGHBOURS, fit_vecchia};
 use likelihood::{Block, CHECK_EVERY, Inputs, NeighbourSets, log_likelihood};
 use tree::{KdTree, Nearest};
 
