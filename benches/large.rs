@@ -3,7 +3,9 @@
 //! (250 plot columns x 400 ranges, 20,000 readings), the 4 features of `benches/gp.rs`.
 //! For each: fit time (default fit options, default conditioning sets), predict-all time
 //! (posterior mean and variance at every plot). On the 10,000-plot field also the exact GP (fit
-//! and predict) and the MAE of both posterior means against the generating truth.
+//! and predict), the MAE of both posterior means against the generating truth, and the Vecchia
+//! posterior at the exact fit's hyperparameters with 30, 60 and 100 prediction neighbours (the
+//! prediction's share of the gap).
 //! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all
 //! < 2 s; the approximation's MAE within 2 % of the exact GP's.
 //! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute).
@@ -175,6 +177,34 @@ fn main() {
             100.0 * (approx_mae - exact_mae) / exact_mae,
             mae(&mean, &approx)
         );
+        // the prediction's share of the gap: the Vecchia posterior at the exact fit's
+        // hyperparameters, by conditioning-set size
+        for m in [30, 60, 100] {
+            let options = VecchiaOptions {
+                prediction_neighbours: m,
+                ..VecchiaOptions::default()
+            };
+            let gp = VecchiaGp::new(
+                fit.hyperparameters.clone(),
+                options,
+                MeanSpec::Data,
+                small.x.as_ref(),
+                &small.y,
+                &small.noise_var,
+                &WorkBudget::unlimited(),
+            )
+            .expect("Vecchia GP");
+            let (time, (vm, _)) = timed(1, || {
+                gp.posterior_mean_variance(small.plots.as_ref(), &WorkBudget::unlimited())
+                    .expect("Vecchia posterior")
+            });
+            println!(
+                "10,000 plots, exact fit's hyperparameters, {m} prediction neighbours: predict all {time:.2?}; MAE vs truth {:.4} ({:+.2} % of exact); mean |exact - Vecchia| {:.4}",
+                mae(&vm, &small.truth),
+                100.0 * (mae(&vm, &small.truth) - exact_mae) / exact_mae,
+                mae(&vm, &mean)
+            );
+        }
     }
     let large = field(250, 400, 20_000);
     vecchia_run("100,000 plots, 20,000 readings", &large, 1, 3);
