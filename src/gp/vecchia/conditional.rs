@@ -85,7 +85,7 @@ impl<'a> VecchiaConditional<'a> {
             if c % CHECK_EVERY == 0 {
                 budget.check()?;
             }
-            cov.variances[c] = cov.variance_of(c, &mut block)?;
+            cov.variances[c] = cov.variance_of(c, &cov.neighbours[c], (&[], 0.0), &mut block)?;
         }
         Ok(cov)
     }
@@ -146,56 +146,33 @@ impl<'a> VecchiaConditional<'a> {
     }
 
     /// Candidate variances after one more hypothetical observation of candidate `j` (not
-    /// committed).
+    /// committed; only the candidates it reaches are computed).
     pub fn what_if_candidate(&self, j: usize, noise_var: f64) -> Result<Vec<f64>, GpError> {
-        let mut next = self.clone();
-        next.condition_on_candidate(j, noise_var)?;
-        Ok(next.variances)
+        if j >= self.len() {
+            return Err(GpError::IndexOutOfRange {
+                index: j,
+                len: self.len(),
+            });
+        }
+        let d = self.gp.dim();
+        let mut variances = self.variances.clone();
+        for (c, _, v) in self.trial(&self.embedded[j * d..(j + 1) * d], noise_var)? {
+            variances[c] = v;
+        }
+        Ok(variances)
     }
 
     fn condition_scaled(&mut self, scaled: &[f64], noise_var: f64) -> Result<Vec<usize>, GpError> {
-        check_noise("hypothetical noise variance", &[noise_var])?;
-        let d = self.gp.dim();
-        let k = self.gp.options.prediction_neighbours;
-        let id = self.noise.len();
-        let mut reached = Vec::new();
-        self.tree.within(scaled, self.radius2, &mut reached);
-        reached.sort_unstable();
-        let mut changed = Vec::new();
-        let mut before = Vec::new();
-        for c in reached {
-            let dist2 = distance2(&self.embedded[c * d..(c + 1) * d], scaled);
-            let list = &mut self.neighbours[c];
-            if list.len() >= k && list[k - 1].0 <= dist2 {
-                continue;
-            }
-            before.push(list.clone());
-            let at = list.partition_point(|&(r, _)| r <= dist2);
-            list.insert(at, (dist2, id));
-            list.truncate(2 * k);
-            changed.push(c);
-        }
+        let joined = self.trial(scaled, noise_var)?;
         self.points.extend_from_slice(scaled);
         self.noise.push(noise_var);
-        let mut block = Block::default();
-        let fresh: Result<Vec<f64>, GpError> = (changed.iter())
-            .map(|&c| self.variance_of(c, &mut block))
-            .collect();
-        let fresh = match fresh {
-            Ok(v) => v,
-            Err(e) => {
-                // nothing is committed
-                self.points.truncate(id * d);
-                self.noise.truncate(id);
-                for (&c, list) in changed.iter().zip(before) {
-                    self.neighbours[c] = list;
-                }
-                return Err(e);
-            }
-        };
-        for (&c, v) in changed.iter().zip(fresh) {
+        let mut changed = Vec::with_capacity(joined.len());
+        for (c, list, v) in joined {
+            self.neighbours[c] = list;
             self.variances[c] = v;
+            changed.push(c);
         }
+        let k = self.gp.options.prediction_neighbours;
         if self.radius2.is_infinite() {
             // some list was short: see whether they are all full now (lists only fill up and
             // shrink their radius, so a finite bound stays valid without a recount)
@@ -207,21 +184,65 @@ impl<'a> VecchiaConditional<'a> {
         Ok(changed)
     }
 
-    /// s - k*^T C_NN^-1 k* over candidate `c`'s neighbours.
-    fn variance_of(&self, c: usize, block: &mut Block) -> Result<f64, GpError> {
+    /// The candidates a hypothetical at the scaled point `scaled` joins, each with its new
+    /// neighbour list and variance (nothing committed).
+    fn trial(&self, scaled: &[f64], noise_var: f64) -> Result<Vec<Joined>, GpError> {
+        check_noise("hypothetical noise variance", &[noise_var])?;
+        let d = self.gp.dim();
+        let k = self.gp.options.prediction_neighbours;
+        let id = self.noise.len();
+        let mut reached = Vec::new();
+        self.tree.within(scaled, self.radius2, &mut reached);
+        reached.sort_unstable();
+        let mut block = Block::default();
+        let mut joined = Vec::new();
+        for c in reached {
+            let dist2 = distance2(&self.embedded[c * d..(c + 1) * d], scaled);
+            let list = &self.neighbours[c];
+            if list.len() >= k && list[k - 1].0 <= dist2 {
+                continue;
+            }
+            let mut list = list.clone();
+            let at = list.partition_point(|&(r, _)| r <= dist2);
+            list.insert(at, (dist2, id));
+            list.truncate(2 * k);
+            let v = self.variance_of(c, &list, (scaled, noise_var), &mut block)?;
+            joined.push((c, list, v));
+        }
+        Ok(joined)
+    }
+
+    /// s - k*^T C_NN^-1 k* for candidate `c` over the points of `list` (an id past the stored
+    /// points is the trial point `extra`: scaled coordinates and noise variance).
+    fn variance_of(
+        &self,
+        c: usize,
+        list: &[(f64, usize)],
+        extra: (&[f64], f64),
+        block: &mut Block,
+    ) -> Result<f64, GpError> {
         let d = self.gp.dim();
         let s = self.gp.kernel.outputscale;
-        block.points.clear();
-        block
-            .points
-            .extend(self.neighbours[c].iter().map(|&(_, p)| p));
-        if block.points.is_empty() {
+        if list.is_empty() {
             return Ok(s);
         }
+        // the block's own points, numbered 0..q
+        let (mut store, mut noise) = (Vec::with_capacity(list.len() * d), Vec::new());
+        for &(_, p) in list {
+            if p < self.noise.len() {
+                store.extend_from_slice(&self.points[p * d..(p + 1) * d]);
+                noise.push(self.noise[p]);
+            } else {
+                store.extend_from_slice(extra.0);
+                noise.push(extra.1);
+            }
+        }
+        block.points.clear();
+        block.points.extend(0..list.len());
         let w = block.whiten_query(
             &self.gp.kernel,
-            &self.points,
-            &self.noise,
+            &store,
+            &noise,
             self.gp.hyper.nugget,
             &self.embedded[c * d..(c + 1) * d],
             || format!("conditioning neighbourhood of candidate {c}"),
@@ -236,6 +257,9 @@ impl<'a> VecchiaConditional<'a> {
         }
     }
 }
+
+/// A candidate a hypothetical reaches: its index, new neighbour list and new variance.
+type Joined = (usize, Vec<(f64, usize)>, f64);
 
 fn distance2(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()

@@ -445,8 +445,10 @@ fn vecchia_conditional_is_local_and_close_to_exact() {
         VecchiaConditional::new(&approx, plots.as_ref(), &WorkBudget::unlimited()).unwrap();
     for j in [1usize, 31, 454, 898, 610] {
         let before = cv.variances().to_vec();
+        let what_if = cv.what_if_candidate(j, 0.1).unwrap();
         ce.condition_on_candidate(j, 0.1).unwrap();
         let changed = cv.condition_on_candidate(j, 0.1).unwrap();
+        assert_eq!(what_if, cv.variances(), "what-if of candidate {j}");
         assert!(
             changed.contains(&j) && changed.len() < 100,
             "{} changed",
