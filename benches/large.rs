@@ -2,7 +2,8 @@
 //! 10,000-plot field (100 plot columns x 100 ranges, 2,000 readings) and a 100,000-plot field
 //! (250 plot columns x 400 ranges, 20,000 readings), the 4 features of `benches/gp.rs`.
 //! For each: fit time (default fit options, default conditioning sets), predict-all time
-//! (posterior mean and variance at every plot). On the 10,000-plot field also the exact GP (fit
+//! (posterior mean and variance at every plot), and the conditional variances greedy selection
+//! uses (set-up over every plot, then 20 max-variance conditionings). On the 10,000-plot field also the exact GP (fit
 //! and predict), the MAE of both posterior means against the generating truth, and the Vecchia
 //! posterior at the exact fit's hyperparameters with 30, 60 and 100 prediction neighbours (the
 //! prediction's share of the gap).
@@ -13,7 +14,7 @@
 use std::time::{Duration, Instant};
 
 use faer::Mat;
-use phenoplan::gp::vecchia::{VecchiaGp, VecchiaOptions, fit_vecchia};
+use phenoplan::gp::vecchia::{VecchiaConditional, VecchiaGp, VecchiaOptions, fit_vecchia};
 use phenoplan::gp::{ExactGp, FitOptions, FitResult, MeanSpec, fit_hyperparameters};
 use phenoplan::work::WorkBudget;
 use rand::SeedableRng;
@@ -137,7 +138,33 @@ fn vecchia_run(name: &str, data: &Field, fit_runs: usize, predict_runs: usize) -
         var.iter().sum::<f64>() / var.len() as f64,
         mae(&mean, &data.truth)
     );
+    greedy_steps(name, &gp, data);
     mean
+}
+
+/// Greedy max-variance selection of 20 plots on the conditional variances over every plot:
+/// set-up time, and the time of the 20 conditionings (the argmax scan excluded).
+fn greedy_steps(name: &str, gp: &VecchiaGp, data: &Field) {
+    let (setup_time, mut cond) = timed(1, || {
+        VecchiaConditional::new(gp, data.plots.as_ref(), &WorkBudget::unlimited())
+            .expect("conditional variances")
+    });
+    let (mut conditioning, mut changed) = (Duration::ZERO, 0);
+    for _ in 0..20 {
+        let best = (0..cond.len())
+            .max_by(|&a, &b| cond.variances()[a].total_cmp(&cond.variances()[b]))
+            .expect("plots");
+        let start = Instant::now();
+        changed += cond
+            .condition_on_candidate(best, 0.25)
+            .expect("conditioning")
+            .len();
+        conditioning += start.elapsed();
+    }
+    println!(
+        "{name}: conditional variances of every plot set up in {setup_time:.2?}; 20 greedy conditionings {conditioning:.2?} ({:.0} plots changed per step)",
+        changed as f64 / 20.0
+    );
 }
 
 fn main() {
