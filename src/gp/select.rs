@@ -55,51 +55,23 @@ pub(crate) fn select_max_variance_within(
         });
     }
     if gp.len() <= DIRECT_MAX_DATA {
-        select_directly(gp, candidates, count, noise_var, budget)
+        let cov = ConditionalCovariance::new_within(gp, candidates, count, budget)?;
+        select_directly(cov, count, noise_var, budget)
     } else {
-        select_lazily(gp, candidates, count, noise_var, budget)
+        let started = std::time::Instant::now();
+        let lazy = LazySelection::new(gp, gp.kernel.scaled_rows(candidates), count, noise_var);
+        lazy.select(count, started, budget)
     }
-}
-
-/// [`select_max_variance_within`] by the lazy bounds (checked arguments).
-fn select_lazily(
-    gp: &ExactGp,
-    candidates: MatRef<'_, f64>,
-    count: usize,
-    noise_var: f64,
-    budget: &WorkBudget,
-) -> Result<Vec<usize>, GpError> {
-    let m = candidates.nrows();
-    let started = std::time::Instant::now();
-    let mut lazy = LazySelection::new(gp, gp.kernel.scaled_rows(candidates), count, noise_var);
-    let bounds_ms = started.elapsed().as_secs_f64() * 1e3;
-    let mut chosen = Vec::with_capacity(count);
-    for _ in 0..count {
-        budget.check()?;
-        let j = lazy.pick(budget)?;
-        lazy.choose(j)?;
-        chosen.push(j);
-    }
-    tracing::debug!(
-        candidates = m,
-        whitened = lazy.exact.iter().filter(|row| row.is_some()).count(),
-        bounds_ms,
-        total_ms = started.elapsed().as_secs_f64() * 1e3,
-        "lazy max-variance selection"
-    );
-    Ok(chosen)
 }
 
 /// [`select_max_variance_within`] on a small data set (checked arguments): every candidate's
-/// variance from one `ConditionalCovariance`, conditioned on each pick in turn.
+/// variance from `cov` (the candidates given the data), conditioned on each pick in turn.
 fn select_directly(
-    gp: &ExactGp,
-    candidates: MatRef<'_, f64>,
+    mut cov: ConditionalCovariance<'_>,
     count: usize,
     noise_var: f64,
     budget: &WorkBudget,
 ) -> Result<Vec<usize>, GpError> {
-    let mut cov = ConditionalCovariance::new_within(gp, candidates, count, budget)?;
     let mut taken = vec![false; cov.len()];
     let mut chosen = Vec::with_capacity(count);
     for _ in 0..count {
@@ -174,6 +146,32 @@ struct LazySelection<'a> {
 }
 
 impl<'a> LazySelection<'a> {
+    /// [`select_max_variance_within`] by the lazy bounds (checked arguments), the bounds made
+    /// since `started`.
+    fn select(
+        mut self,
+        count: usize,
+        started: std::time::Instant,
+        budget: &WorkBudget,
+    ) -> Result<Vec<usize>, GpError> {
+        let bounds_ms = started.elapsed().as_secs_f64() * 1e3;
+        let mut chosen = Vec::with_capacity(count);
+        for _ in 0..count {
+            budget.check()?;
+            let j = self.pick(budget)?;
+            self.choose(j)?;
+            chosen.push(j);
+        }
+        tracing::debug!(
+            candidates = self.exact.len(),
+            whitened = self.exact.iter().filter(|row| row.is_some()).count(),
+            bounds_ms,
+            total_ms = started.elapsed().as_secs_f64() * 1e3,
+            "lazy max-variance selection"
+        );
+        Ok(chosen)
+    }
+
     fn new(gp: &'a ExactGp, embedded: Vec<f64>, count: usize, noise_var: f64) -> Self {
         let d = gp.dim();
         let m = embedded.len() / d.max(1);
@@ -541,6 +539,13 @@ mod lazy_tests {
         chosen
     }
 
+    /// The lazy selection whatever the data's size.
+    fn lazily(gp: &ExactGp, cands: MatRef<'_, f64>, count: usize, noise: f64) -> Vec<usize> {
+        let lazy = LazySelection::new(gp, gp.kernel.scaled_rows(cands), count, noise);
+        lazy.select(count, std::time::Instant::now(), &WorkBudget::unlimited())
+            .unwrap()
+    }
+
     /// A grid of candidates (column, range) and a GP on every `every`-th of them, plus a few
     /// repeated points (ties and near-singular data).
     fn case(side: usize, every: usize, lengthscale: f64, noise: f64) -> (ExactGp, Mat<f64>) {
@@ -578,8 +583,9 @@ mod lazy_tests {
             for count in [1, 4, 9] {
                 let unlimited = &WorkBudget::unlimited();
                 let expected = plain(&gp, cands.as_ref(), count, 0.3);
-                let lazy = select_lazily(&gp, cands.as_ref(), count, 0.3, unlimited).unwrap();
-                let direct = select_directly(&gp, cands.as_ref(), count, 0.3, unlimited).unwrap();
+                let lazy = lazily(&gp, cands.as_ref(), count, 0.3);
+                let cov = ConditionalCovariance::new(&gp, cands.as_ref(), count).unwrap();
+                let direct = select_directly(cov, count, 0.3, unlimited).unwrap();
                 let chosen = select_max_variance_within(&gp, cands.as_ref(), count, 0.3, unlimited);
                 let case = format!("side {side}, every {every}, count {count}");
                 assert_eq!(lazy, expected, "lazy: {case}");
@@ -634,7 +640,7 @@ mod lazy_tests {
         )
         .unwrap();
         let cands = Mat::from_fn(10, 1, |i, _| i as f64 * 10.0);
-        let got = select_lazily(&gp, cands.as_ref(), 3, 0.1, &WorkBudget::unlimited()).unwrap();
+        let got = lazily(&gp, cands.as_ref(), 3, 0.1);
         assert_eq!(got, plain(&gp, cands.as_ref(), 3, 0.1));
         let direct =
             select_max_variance_within(&gp, cands.as_ref(), 3, 0.1, &WorkBudget::unlimited());
