@@ -46,6 +46,7 @@ fn batch() -> Vec<NewMeasurement> {
             robot_id: Some("robot-1".into()),
             measured_at: Some("2026-05-01T10:00:00Z".into()),
             plan_id: None,
+            trait_name: "value".into(),
         })
         .collect()
 }

@@ -86,6 +86,8 @@ pub enum ReadingMember {
     RobotId,
     /// `measured_at`: the client's timestamp.
     MeasuredAt,
+    /// `trait`: the trait (phenotype) the reading measures.
+    Trait,
 }
 
 impl ReadingMember {
@@ -98,6 +100,7 @@ impl ReadingMember {
             ReadingMember::MeasurementId => "measurement_id",
             ReadingMember::RobotId => "robot_id",
             ReadingMember::MeasuredAt => "measured_at",
+            ReadingMember::Trait => "trait",
         }
     }
 }
@@ -235,16 +238,20 @@ pub struct Reading {
     pub value: f64,
     /// The reading's own standard deviation; `None` = the field's default for its kind.
     pub std: Option<f64>,
+    /// Index of the trait measured, in the field's trait list (0 on a field of one trait).
+    pub trait_index: usize,
 }
 
 impl Reading {
-    /// A reading of `plot` with the field's default noise for its kind (`std: None`).
+    /// A reading of `plot`'s first trait with the field's default noise for its kind
+    /// (`std: None`).
     pub fn new(plot: usize, kind: MeasurementKind, value: f64) -> Reading {
         Reading {
             plot,
             kind,
             value,
             std: None,
+            trait_index: 0,
         }
     }
 
@@ -466,6 +473,7 @@ mod tests {
                 kind: MeasurementKind::Mobile,
                 value: 4.0,
                 std: Some(1.0),
+                trait_index: 0,
             },
             Reading::new(2, MeasurementKind::Static, f64::NAN),
             Reading {
@@ -473,6 +481,7 @@ mod tests {
                 kind: MeasurementKind::Static,
                 value: 1.0,
                 std: Some(-1.0),
+                trait_index: 0,
             },
         ];
         let f = fuse_measurements(&rs, &NOISE, FusionMode::Precision);
@@ -511,6 +520,7 @@ mod tests {
                     },
                     value,
                     std,
+                    trait_index: 0,
                 })
                 .collect()
         })

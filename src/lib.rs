@@ -53,12 +53,13 @@
 //!     }),
 //!     fusion: FusionMode::Precision,
 //!     unit: Some("cm".into()),
+//!     traits: Vec::new(),
 //! };
 //! // Validates the configuration (the same rules as `POST /v1/fields`).
 //! let mut session = FieldSession::new(config)?;
 //!
 //! // Two readings of plot 0 (repeats are averaged, static and mobile fused) and one of plot 7.
-//! let reading = |plot, kind, value| Reading { plot, kind, value, std: None };
+//! let reading = |plot, kind, value| Reading { plot, kind, value, std: None, trait_index: 0 };
 //! session.apply_readings(&[
 //!     reading(0, MeasurementKind::Static, 101.0),
 //!     reading(0, MeasurementKind::Mobile, 97.5),

@@ -11,8 +11,12 @@
 //! observations and around the corridor segments they reserve) is in `planning.rs` and
 //! `corridors.rs`.
 //!
+//! Readings are fused per (plot, trait): slot `plot * traits + trait` of `plot_readings` and
+//! `fused`. The GP models the field's first trait.
+//!
 //! Invariant: `gp` (when present) holds exactly one observation per non-holdout plot that has
-//! readings, the plot's fused value and variance; `gp_row[plot]` says which row.
+//! readings of the first trait, the plot's fused value and variance; `gp_row[plot]` says which
+//! row.
 
 use std::collections::HashMap;
 
@@ -94,10 +98,44 @@ pub struct FieldConfig {
     /// [`MAX_UNIT_LEN`] characters, not blank; `None`: none given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub unit: Option<String>,
+    /// The traits the field measures, 1 to [`MAX_TRAITS`], names distinct; empty: the one
+    /// trait [`DEFAULT_TRAIT`] (what every field created without traits stores). A trait's
+    /// index in [`FieldConfig::trait_specs`] is its index everywhere else.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub traits: Vec<TraitSpec>,
 }
 
 /// Longest accepted [`FieldConfig::unit`], in characters.
 pub const MAX_UNIT_LEN: usize = 32;
+/// Most traits a field may measure.
+pub const MAX_TRAITS: usize = 16;
+/// The name of the one trait of a field created without traits.
+pub const DEFAULT_TRAIT: &str = "value";
+
+/// One trait (phenotype) a field measures.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TraitSpec {
+    /// The trait's name, unique in the field, as readings name it ([`crate::fusion::is_label`]).
+    pub name: String,
+    /// The trait's unit (rules of [`FieldConfig::unit`]); `None`: the field's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<String>,
+    /// Default reading noise of this trait; `None`: the field's [`FieldConfig::noise`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseModel>,
+}
+
+impl TraitSpec {
+    /// The one trait of a field created without traits: [`DEFAULT_TRAIT`], the field's unit
+    /// and noise.
+    pub fn default_trait() -> TraitSpec {
+        TraitSpec {
+            name: DEFAULT_TRAIT.into(),
+            unit: None,
+            noise: None,
+        }
+    }
+}
 
 impl FieldConfig {
     /// The format tag of [`FieldConfig::to_stored_json`]. Format 1 was the same members plus a
@@ -114,6 +152,60 @@ impl FieldConfig {
         match format {
             1 | Self::FORMAT => serde_json::from_str(json).map_err(StoredConfigError::Parse),
             other => Err(StoredConfigError::UnknownFormat(other)),
+        }
+    }
+
+    /// The field's traits: [`FieldConfig::traits`], or the one default trait when that is empty.
+    pub fn trait_specs(&self) -> std::borrow::Cow<'_, [TraitSpec]> {
+        if self.traits.is_empty() {
+            std::borrow::Cow::Owned(vec![TraitSpec::default_trait()])
+        } else {
+            std::borrow::Cow::Borrowed(&self.traits)
+        }
+    }
+
+    /// Number of traits (at least 1).
+    pub fn trait_count(&self) -> usize {
+        self.traits.len().max(1)
+    }
+
+    /// The default reading noise of trait `t`: its own, else the field's.
+    pub fn trait_noise(&self, t: usize) -> &NoiseModel {
+        self.traits
+            .get(t)
+            .and_then(|tr| tr.noise.as_ref())
+            .unwrap_or(&self.noise)
+    }
+
+    /// The index of the trait a reading names: the rule of a reading's `trait` (required when
+    /// the field has more than one trait, else it may be omitted; it must name one of the
+    /// field's traits).
+    pub fn trait_index(&self, name: Option<&str>) -> Result<usize, ReadingProblem> {
+        let specs = self.trait_specs();
+        let names = || {
+            specs
+                .iter()
+                .map(|t| format!("{:?}", t.name))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        match name {
+            None if specs.len() == 1 => Ok(0),
+            None => Err(ReadingProblem {
+                member: ReadingMember::Trait,
+                reason: format!(
+                    "trait is required: the field measures {} traits ({})",
+                    specs.len(),
+                    names()
+                ),
+            }),
+            Some(name) => specs
+                .iter()
+                .position(|t| t.name == name)
+                .ok_or_else(|| ReadingProblem {
+                    member: ReadingMember::Trait,
+                    reason: format!("unknown trait {name:?}: the field measures {}", names()),
+                }),
         }
     }
 }
@@ -228,8 +320,12 @@ pub struct FieldSession {
     /// One row per plot, in plot order.
     features: Mat<f64>,
     holdout: Vec<bool>,
+    /// Number of traits (at least 1).
+    traits: usize,
     readings: Vec<Reading>,
+    /// Per (plot, trait) slot.
     plot_readings: Vec<Vec<Reading>>,
+    /// Per (plot, trait) slot.
     fused: Vec<Option<FusedObservation>>,
     has_static: Vec<bool>,
     gp: Option<ExactGp>,
@@ -239,7 +335,7 @@ pub struct FieldSession {
 pub use planning::TeamConstraints;
 pub use validate::{
     ConfigLimits, ConfigLocation, FieldDraft, GpMember, LayoutMember, NoiseMember, PlotDraft,
-    PlotMember, PlotPosition, RowsRangesMember,
+    PlotMember, PlotPosition, RowsRangesMember, TraitMember,
 };
 
 impl FieldSession {
@@ -263,14 +359,16 @@ impl FieldSession {
             }
         }
         let holdout = config.plots.iter().map(|p| p.holdout).collect();
+        let traits = config.trait_count();
         FieldSession {
             field,
             index,
             features,
             holdout,
+            traits,
             readings: Vec::new(),
-            plot_readings: vec![Vec::new(); n],
-            fused: vec![None; n],
+            plot_readings: vec![Vec::new(); n * traits],
+            fused: vec![None; n * traits],
             has_static: vec![false; n],
             gp: None,
             gp_row: vec![None; n],
@@ -331,9 +429,24 @@ impl FieldSession {
         counts
     }
 
-    /// The fused observation of a plot, if it has readings.
+    /// The fused observation of a plot's first trait, if it has readings of it.
     pub fn fused(&self, plot: usize) -> Option<&FusedObservation> {
-        self.fused.get(plot).and_then(Option::as_ref)
+        self.fused_trait(plot, 0)
+    }
+
+    /// The fused observation of trait `t` of a plot, if it has readings of it.
+    pub fn fused_trait(&self, plot: usize, t: usize) -> Option<&FusedObservation> {
+        if t >= self.traits {
+            return None;
+        }
+        self.fused
+            .get(plot * self.traits + t)
+            .and_then(Option::as_ref)
+    }
+
+    /// Number of traits the field measures (at least 1).
+    pub fn trait_count(&self) -> usize {
+        self.traits
     }
 
     /// True when the session has GP hyperparameters (so it can plan and predict).
@@ -362,8 +475,8 @@ impl FieldSession {
                 size_of::<PlotSpec>()
                     + 2 * p.id.len()
                     + 16 * p.features.len()
-                    + size_of::<Vec<Reading>>()
-                    + size_of::<Option<FusedObservation>>()
+                    + self.traits
+                        * (size_of::<Vec<Reading>>() + size_of::<Option<FusedObservation>>())
                     + size_of::<Option<usize>>()
                     + size_of::<Cell>()
                     + 48
@@ -390,6 +503,15 @@ impl FieldSession {
                 return Err(bad(ReadingProblem {
                     member: ReadingMember::PlotId,
                     reason: format!("unknown plot index {}", r.plot),
+                }));
+            }
+            if r.trait_index >= self.traits {
+                return Err(bad(ReadingProblem {
+                    member: ReadingMember::Trait,
+                    reason: format!(
+                        "unknown trait index {}, the field has {} traits",
+                        r.trait_index, self.traits
+                    ),
                 }));
             }
             check_measure(r.value, r.std).map_err(bad)?;
@@ -425,21 +547,26 @@ impl FieldSession {
             if self.holdout[r.plot] {
                 continue;
             }
-            self.plot_readings[r.plot].push(*r);
-            touched.push(r.plot);
+            let slot = r.plot * self.traits + r.trait_index;
+            self.plot_readings[slot].push(*r);
+            touched.push(slot);
         }
         touched.sort_unstable();
         touched.dedup();
         let mut new_rows = Vec::new();
-        for &plot in &touched {
+        for &slot in &touched {
+            let (plot, t) = (slot / self.traits, slot % self.traits);
             let fused = fuse_measurements(
-                &self.plot_readings[plot],
-                &self.config.noise,
+                &self.plot_readings[slot],
+                self.config.trait_noise(t),
                 self.config.fusion,
             );
             // Validated readings always fuse to one observation.
             let Some(&obs) = fused.first() else { continue };
-            self.fused[plot] = Some(obs);
+            self.fused[slot] = Some(obs);
+            if t != 0 {
+                continue;
+            }
             if let Some(gp) = self.gp.as_mut() {
                 match self.gp_row[plot] {
                     Some(row) => gp.update_observation(row, obs.value, obs.variance)?,
@@ -491,9 +618,10 @@ impl FieldSession {
         Ok(())
     }
 
+    /// Plots with an observation of the first trait (the GP's).
     fn observed_plots(&self) -> Vec<usize> {
         (0..self.plot_count())
-            .filter(|&p| self.fused[p].is_some())
+            .filter(|&p| self.fused[p * self.traits].is_some())
             .collect()
     }
 
@@ -515,7 +643,7 @@ impl FieldSession {
 
     /// Features, fused values and fused variances of plots that have an observation.
     fn observations_of(&self, plots: &[usize]) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
-        let fused = |p: usize| self.fused[p].expect("plot has an observation");
+        let fused = |p: usize| self.fused[p * self.traits].expect("plot has an observation");
         (
             self.gather_features(plots),
             plots.iter().map(|&p| fused(p).value).collect(),
@@ -528,10 +656,14 @@ impl FieldSession {
         Mat::from_fn(plots.len(), dims, |i, d| self.features[(plots[i], d)])
     }
 
-    /// Number of observations the GP conditions on (non-holdout plots with readings): the n of
-    /// a fit.
+    /// Number of observations the GP conditions on (non-holdout plots with readings of the
+    /// first trait): the n of a fit.
     pub fn observation_count(&self) -> usize {
-        self.fused.iter().filter(|f| f.is_some()).count()
+        self.fused
+            .iter()
+            .step_by(self.traits)
+            .filter(|f| f.is_some())
+            .count()
     }
 
     /// Fits the hyperparameters by maximum marginal likelihood on the current fused data.

@@ -485,6 +485,7 @@ fn legacy_model() -> FieldConfig {
         }),
         fusion: FusionMode::Paper,
         unit: None,
+        traits: Vec::new(),
     }
 }
 
@@ -513,7 +514,8 @@ async fn legacy_field_reads_back_after_migrating(url: &str) {
 }
 
 /// Builds a database at release 0002 (from its `init` and `probe` migrations, connecting with
-/// `options`) holding the legacy field, then opens it as a store at `url` and reads it back.
+/// `options`) holding the legacy field and one reading, then opens it as a store at `url` and
+/// reads both back.
 async fn migration_converts_stored_configurations<DB>(
     options: <DB::Connection as sqlx::Connection>::Options,
     url: &str,
@@ -534,8 +536,13 @@ async fn migration_converts_stored_configurations<DB>(
         .execute(&pool)
         .await
         .unwrap();
+    sqlx::query(INSERT_LEGACY_READING)
+        .execute(&pool)
+        .await
+        .unwrap();
     pool.close().await;
     legacy_field_reads_back_after_migrating(url).await;
+    legacy_reading_is_the_default_traits(url).await;
 }
 
 #[tokio::test]
@@ -569,6 +576,37 @@ async fn postgres_migration_converts_stored_configurations() {
         .await;
     })
     .await;
+}
+
+/// A reading as the server stored it before readings named their trait (migration 0006).
+const INSERT_LEGACY_READING: &str = "INSERT INTO measurements (field_id, measurement_id, \
+                                     plot_id, kind, value, version) \
+                                     VALUES ('legacy', 'old-1', 'A1', 'static', 4.5, 1)";
+
+/// The legacy reading is the default trait's after migrating; a new reading keeps the trait
+/// it names.
+async fn legacy_reading_is_the_default_traits(url: &str) {
+    let store = connect(url).await;
+    let new = NewMeasurement {
+        trait_name: "plant_height".into(),
+        ..reading("new-1", "A1", "mobile", 7.0)
+    };
+    store
+        .append_measurements("legacy", vec![new])
+        .await
+        .unwrap();
+    let stored = store.measurements("legacy", 0, 10).await.unwrap();
+    let got: Vec<(&str, &str, f64)> = stored
+        .iter()
+        .map(|m| {
+            let r = &m.reading;
+            (r.measurement_id.as_str(), r.trait_name.as_str(), r.value)
+        })
+        .collect();
+    assert_eq!(
+        got,
+        [("old-1", "value", 4.5), ("new-1", "plant_height", 7.0)]
+    );
 }
 
 macro_rules! on_both_backends {

@@ -295,6 +295,7 @@ mod tests {
                 gp: None,
                 fusion: FusionMode::default(),
                 unit: None,
+                traits: Vec::new(),
             },
         ))
     }

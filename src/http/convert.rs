@@ -12,7 +12,7 @@ use super::cache::FieldMeta;
 use super::dto::{
     CreateField, CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, LayoutBody,
     MeanBody, NoiseBody, PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody, PlotInfo,
-    RowsRangesBody, SelectionBody, StrategyBody,
+    RowsRangesBody, SelectionBody, StrategyBody, TraitBody,
 };
 use super::error::ApiError;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
@@ -23,7 +23,7 @@ use crate::gp::MeanSpec;
 use crate::plan::{Criterion, PlanError, Planner, Selection, Strategy};
 use crate::session::{
     ConfigLocation, FieldDraft, GpConfig, GpMember, LayoutMember, NoiseMember, PlotDraft,
-    PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError,
+    PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError, TraitMember, TraitSpec,
 };
 use crate::store::{PlanStatus, StoredMeasurement, StoredPlan};
 
@@ -72,6 +72,29 @@ pub fn noise_body(noise: &NoiseModel) -> NoiseBody {
     NoiseBody {
         static_std: noise.static_std,
         mobile_std: noise.mobile_std,
+    }
+}
+
+fn noise_model(noise: &NoiseBody) -> NoiseModel {
+    NoiseModel {
+        static_std: noise.static_std,
+        mobile_std: noise.mobile_std,
+    }
+}
+
+pub fn trait_body(t: &TraitSpec) -> TraitBody {
+    TraitBody {
+        name: t.name.clone(),
+        unit: t.unit.clone(),
+        noise: t.noise.as_ref().map(noise_body),
+    }
+}
+
+fn trait_spec(t: TraitBody) -> TraitSpec {
+    TraitSpec {
+        name: t.name,
+        unit: t.unit,
+        noise: t.noise.as_ref().map(noise_model),
     }
 }
 
@@ -139,16 +162,16 @@ impl From<CreateField> for FieldDraft {
                     holdout: p.holdout,
                 })
                 .collect(),
-            noise: NoiseModel {
-                static_std: body.noise.static_std,
-                mobile_std: body.noise.mobile_std,
-            },
+            noise: noise_model(&body.noise),
             gp: body.gp.as_ref().map(gp_config),
             fusion: match body.fusion.unwrap_or_default() {
                 FusionBody::Precision => FusionMode::Precision,
                 FusionBody::Paper => FusionMode::Paper,
             },
             unit: body.unit,
+            traits: body
+                .traits
+                .map(|traits| traits.into_iter().map(trait_spec).collect()),
         }
     }
 }
@@ -179,8 +202,13 @@ pub fn config_pointer(at: &ConfigLocation) -> String {
             };
             format!("/layout/rows_ranges/{name}")
         }
-        ConfigLocation::Noise(NoiseMember::StaticStd) => "/noise/static_std".into(),
-        ConfigLocation::Noise(NoiseMember::MobileStd) => "/noise/mobile_std".into(),
+        ConfigLocation::Noise(member) => format!("/noise/{}", noise_member(member)),
+        ConfigLocation::Traits => "/traits".into(),
+        ConfigLocation::Trait { index, member } => match member {
+            TraitMember::Name => format!("/traits/{index}/name"),
+            TraitMember::Unit => format!("/traits/{index}/unit"),
+            TraitMember::Noise(m) => format!("/traits/{index}/noise/{}", noise_member(m)),
+        },
         ConfigLocation::Gp(member) => match member {
             GpMember::Outputscale => "/gp/outputscale".into(),
             GpMember::Lengthscales => "/gp/lengthscales".into(),
@@ -188,6 +216,13 @@ pub fn config_pointer(at: &ConfigLocation) -> String {
             GpMember::Nugget => "/gp/nugget".into(),
             GpMember::Mean => "/gp/mean".into(),
         },
+    }
+}
+
+fn noise_member(member: NoiseMember) -> &'static str {
+    match member {
+        NoiseMember::StaticStd => "static_std",
+        NoiseMember::MobileStd => "mobile_std",
     }
 }
 
@@ -215,8 +250,8 @@ pub fn kind_body(kind: MeasurementKind) -> KindBody {
     }
 }
 
-/// A stored reading as the session's `Reading`; `None` for a plot the field does not have
-/// (cannot happen for readings ingested through this server, which validates plot ids).
+/// A stored reading as the session's `Reading`; `None` for a plot or trait the field does not
+/// have (cannot happen for readings ingested through this server, which validates both).
 pub fn reading(meta: &FieldMeta, m: &StoredMeasurement) -> Option<Reading> {
     let r = &m.reading;
     Some(Reading {
@@ -224,6 +259,7 @@ pub fn reading(meta: &FieldMeta, m: &StoredMeasurement) -> Option<Reading> {
         kind: r.kind,
         value: r.value,
         std: r.std,
+        trait_index: meta.config.trait_index(Some(&r.trait_name)).ok()?,
     })
 }
 
@@ -456,6 +492,21 @@ mod tests {
                 ConfigLocation::Gp(GpMember::Lengthscale(1)),
                 "/gp/lengthscales/1",
             ),
+            (ConfigLocation::Traits, "/traits"),
+            (
+                ConfigLocation::Trait {
+                    index: 2,
+                    member: TraitMember::Name,
+                },
+                "/traits/2/name",
+            ),
+            (
+                ConfigLocation::Trait {
+                    index: 1,
+                    member: TraitMember::Noise(NoiseMember::MobileStd),
+                },
+                "/traits/1/noise/mobile_std",
+            ),
         ];
         for (at, pointer) in cases {
             assert_eq!(config_pointer(&at), pointer, "{at:?}");
@@ -463,6 +514,10 @@ mod tests {
         assert_eq!(
             reading_pointer(3, ReadingMember::MeasuredAt),
             "/measurements/3/measured_at"
+        );
+        assert_eq!(
+            reading_pointer(0, ReadingMember::Trait),
+            "/measurements/0/trait"
         );
     }
 

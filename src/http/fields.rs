@@ -206,5 +206,6 @@ fn detail(stored: &StoredField, meta: &FieldMeta) -> Result<FieldDetail, ApiErro
         fusion: convert::fusion_body(c.fusion),
         plots: c.plots.iter().map(convert::plot_info).collect(),
         unit: c.unit.clone(),
+        traits: c.trait_specs().iter().map(convert::trait_body).collect(),
     })
 }

@@ -1,7 +1,7 @@
 //! `POST /v1/fields/{id}/measurements` (ingest) and `GET` (paged listing).
 //!
 //! A batch is validated whole against the field's configuration before anything is written
-//! (unknown plot, then the readings' own rules of [`crate::fusion`]: non-finite or huge value,
+//! (unknown plot, unknown or missing trait, then the readings' own rules of [`crate::fusion`]: non-finite or huge value,
 //! non-positive std, over-long ids; 422 with a pointer to the reading), then appended in one
 //! store transaction that is committed before the response.
 //! Idempotency is the store's: a `measurement_id` the field has seen is counted as a duplicate.
@@ -77,6 +77,7 @@ pub fn validate_batch(
             ),
         ));
     }
+    let traits = meta.config.trait_specs();
     let mut rows = Vec::with_capacity(batch.measurements.len());
     for (i, m) in batch.measurements.iter().enumerate() {
         if meta.plot_index(&m.plot_id).is_none() {
@@ -90,6 +91,10 @@ pub fn validate_batch(
             (ReadingMember::RobotId, &m.robot_id),
             (ReadingMember::MeasuredAt, &m.measured_at),
         ];
+        let trait_index = meta
+            .config
+            .trait_index(m.trait_name.as_deref())
+            .map_err(|e| convert::reading_problem(i, e))?;
         check_measure(m.value, m.std)
             .and_then(|()| {
                 labels
@@ -98,6 +103,7 @@ pub fn validate_batch(
                     .collect::<Result<(), _>>()
             })
             .map_err(|e| super::convert::reading_problem(i, e))?;
+        let trait_name = traits[trait_index].name.clone();
         rows.push(NewMeasurement {
             measurement_id: m.measurement_id.clone().unwrap_or_else(generate_id),
             plot_id: m.plot_id.clone(),
@@ -107,6 +113,7 @@ pub fn validate_batch(
             robot_id: m.robot_id.clone(),
             measured_at: m.measured_at.clone(),
             plan_id: m.plan_id,
+            trait_name,
         });
     }
     Ok(rows)
@@ -186,6 +193,7 @@ fn stored_to_body(m: StoredMeasurement) -> StoredMeasurementBody {
         robot_id: r.robot_id,
         measured_at: r.measured_at,
         plan_id: r.plan_id,
+        trait_name: r.trait_name,
         received_at: m.received_at,
         version: m.version,
     }

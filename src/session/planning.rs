@@ -209,11 +209,10 @@ impl FieldSession {
     }
 
     /// sigma_s^2 and sigma_m^2 of the field's default reading noise.
+    /// Default variances of a static and a mobile reading of the modelled (first) trait.
     fn noise_variances(&self) -> (f64, f64) {
-        (
-            self.config.noise.static_std.powi(2),
-            self.config.noise.mobile_std.powi(2),
-        )
+        let noise = self.config.trait_noise(0);
+        (noise.static_std.powi(2), noise.mobile_std.powi(2))
     }
 
     /// `gp` with `pending` appended as observations with the field's noise of their kind

@@ -46,6 +46,7 @@ fn config(with_gp: bool) -> FieldConfig {
         }),
         fusion: FusionMode::Precision,
         unit: None,
+        traits: Vec::new(),
     }
 }
 
@@ -550,4 +551,138 @@ fn a_team_plan_takes_its_static_plots_from_its_territory() {
     let plan = s.plan_for_team(&wide, &team, &budget).unwrap();
     assert_eq!(plan.static_plots.len(), inside + 1);
     assert!(plan.static_plots.iter().any(|&p| !nearer(p)), "{plan:?}");
+}
+
+fn three_traits() -> Vec<TraitSpec> {
+    let spec = |name: &str, noise: Option<NoiseModel>| TraitSpec {
+        name: name.into(),
+        unit: None,
+        noise,
+    };
+    vec![
+        spec("height", None),
+        spec(
+            "width",
+            Some(NoiseModel {
+                static_std: 0.1,
+                mobile_std: 0.2,
+            }),
+        ),
+        spec("count", None),
+    ]
+}
+
+#[test]
+fn readings_fuse_per_plot_and_trait_and_the_gp_models_the_first_trait() {
+    let mut c = config(true);
+    c.traits = three_traits();
+    let mut s = FieldSession::new(c).unwrap();
+    assert_eq!(s.trait_count(), 3);
+    let of = |plot, trait_index, value| Reading {
+        trait_index,
+        ..Reading::new(plot, MeasurementKind::Static, value)
+    };
+    s.apply_readings(&[of(0, 0, 10.0), of(0, 1, 2.0), of(1, 1, 3.0), of(0, 1, 4.0)])
+        .unwrap();
+    // Each (plot, trait) fuses alone, with the trait's own noise when it has one.
+    assert_eq!(s.fused_trait(0, 0).map(|f| f.value), Some(10.0));
+    assert_eq!(s.fused_trait(0, 0).map(|f| f.variance), Some(0.25));
+    let width = s.fused_trait(0, 1).unwrap();
+    assert!((width.value - 3.0).abs() < 1e-12);
+    assert!((width.variance - 0.01 / 2.0).abs() < 1e-15);
+    assert!(s.fused_trait(0, 2).is_none() && s.fused_trait(1, 0).is_none());
+    assert!(s.fused_trait(0, 3).is_none(), "no such trait");
+    assert_eq!(s.fused(0), s.fused_trait(0, 0));
+    // The GP holds plot 0's first trait only; plot 1 has no reading of it.
+    assert_eq!((s.gp_observations(), s.observation_count()), (1, 1));
+    assert_eq!(s.reading_counts().observed_plots, 2);
+    let err = s
+        .apply_readings(&[of(2, 0, 1.0), of(2, 3, 1.0)])
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SessionError::InvalidReading {
+                index: 1,
+                member: ReadingMember::Trait,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert_eq!(s.readings().len(), 4, "the bad batch changed nothing");
+}
+
+#[test]
+fn a_reading_names_a_trait_of_the_field() {
+    let one = config(false);
+    assert_eq!(one.trait_index(None), Ok(0));
+    assert_eq!(one.trait_index(Some(DEFAULT_TRAIT)), Ok(0));
+    assert_eq!(
+        one.trait_index(Some("height")).unwrap_err().member,
+        ReadingMember::Trait
+    );
+    let mut many = config(false);
+    many.traits = three_traits();
+    assert_eq!(many.trait_index(Some("count")), Ok(2));
+    let missing = many.trait_index(None).unwrap_err();
+    assert!(missing.reason.contains("required"), "{missing}");
+    assert!(many.trait_index(Some("value")).is_err());
+}
+
+#[test]
+fn invalid_traits_point_at_the_trait() {
+    let cases: [(Vec<TraitSpec>, ConfigLocation); 4] = [
+        (Vec::new(), ConfigLocation::Traits),
+        (
+            vec![TraitSpec::default_trait(); MAX_TRAITS + 1],
+            ConfigLocation::Traits,
+        ),
+        (
+            {
+                let mut t = three_traits();
+                t[2].name = "height".into();
+                t
+            },
+            ConfigLocation::Trait {
+                index: 2,
+                member: TraitMember::Name,
+            },
+        ),
+        (
+            {
+                let mut t = three_traits();
+                t[1].noise = Some(NoiseModel {
+                    static_std: 1.0,
+                    mobile_std: f64::NAN,
+                });
+                t
+            },
+            ConfigLocation::Trait {
+                index: 1,
+                member: TraitMember::Noise(NoiseMember::MobileStd),
+            },
+        ),
+    ];
+    for (traits, at) in cases {
+        let mut draft = FieldDraft::from(config(false));
+        draft.traits = Some(traits);
+        let err = FieldConfig::validate(draft, &ConfigLimits::default()).unwrap_err();
+        assert!(
+            matches!(&err, SessionError::InvalidConfig { at: got, .. } if *got == at),
+            "{err:?} is not at {at:?}"
+        );
+    }
+}
+
+#[test]
+fn a_field_without_traits_stores_no_traits_member_and_reads_back() {
+    let c = config(true);
+    let json = c.to_stored_json().unwrap();
+    assert!(!json.contains("traits"), "{json}");
+    let mut many = c.clone();
+    many.traits = three_traits();
+    let back = FieldConfig::from_stored_json(FieldConfig::FORMAT, &many.to_stored_json().unwrap());
+    assert_eq!(back.unwrap(), many);
+    assert_eq!(c.trait_specs().as_ref(), [TraitSpec::default_trait()]);
 }

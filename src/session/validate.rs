@@ -11,7 +11,7 @@
 
 use std::collections::{HashMap, HashSet};
 
-use super::{FieldConfig, GpConfig, MAX_UNIT_LEN, PlotSpec, SessionError};
+use super::{FieldConfig, GpConfig, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec, SessionError, TraitSpec};
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec, MAX_CELLS};
 use crate::fusion::{FusionMode, MAX_ABS_VALUE, MAX_ID_LEN, NoiseModel, has_control, is_label};
 use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, MeanSpec, OUTPUTSCALE_RANGE};
@@ -42,6 +42,26 @@ pub enum ConfigLocation {
     Noise(NoiseMember),
     /// A member of the GP hyperparameters.
     Gp(GpMember),
+    /// The list of traits as a whole.
+    Traits,
+    /// A member of one trait.
+    Trait {
+        /// 0-based index of the trait in the list.
+        index: usize,
+        /// The member of that trait.
+        member: TraitMember,
+    },
+}
+
+/// A member of one trait.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TraitMember {
+    /// The trait's name (not a label, or used by another trait).
+    Name,
+    /// The trait's unit.
+    Unit,
+    /// A member of the trait's noise model.
+    Noise(NoiseMember),
 }
 
 /// A member of one plot.
@@ -150,6 +170,8 @@ pub struct FieldDraft {
     pub fusion: FusionMode,
     /// See [`FieldConfig::unit`].
     pub unit: Option<String>,
+    /// See [`FieldConfig::traits`]; `None`: the one default trait (an empty list is refused).
+    pub traits: Option<Vec<TraitSpec>>,
 }
 
 /// The sizes a deployment allows beyond the rules themselves.
@@ -191,6 +213,7 @@ impl From<FieldConfig> for FieldDraft {
             gp: config.gp,
             fusion: config.fusion,
             unit: config.unit,
+            traits: (!config.traits.is_empty()).then_some(config.traits),
         }
     }
 }
@@ -212,9 +235,12 @@ impl FieldConfig {
         limits: &ConfigLimits,
     ) -> Result<(FieldConfig, Field), SessionError> {
         check_name(&draft.name)?;
-        check_unit(draft.unit.as_deref())?;
+        check_unit(draft.unit.as_deref(), ConfigLocation::Unit)?;
         check_feature_names(&draft.features)?;
-        check_noise(&draft.noise)?;
+        check_noise(&draft.noise, ConfigLocation::Noise)?;
+        if let Some(traits) = &draft.traits {
+            check_traits(traits)?;
+        }
         if let Some(gp) = &draft.gp {
             gp.validate(draft.features.len())?;
         }
@@ -272,6 +298,7 @@ impl FieldConfig {
             gp: draft.gp,
             fusion: draft.fusion,
             unit: draft.unit,
+            traits: draft.traits.unwrap_or_default(),
         };
         Ok((config, field))
     }
@@ -289,12 +316,12 @@ fn check_name(name: &str) -> Result<(), SessionError> {
     Ok(())
 }
 
-fn check_unit(unit: Option<&str>) -> Result<(), SessionError> {
+fn check_unit(unit: Option<&str>, at: ConfigLocation) -> Result<(), SessionError> {
     if let Some(unit) = unit
         && (unit.trim().is_empty() || unit.chars().count() > MAX_UNIT_LEN || has_control(unit))
     {
         return Err(invalid(
-            ConfigLocation::Unit,
+            at,
             format!(
                 "unit must be 1 to {MAX_UNIT_LEN} characters, not blank, without control characters"
             ),
@@ -328,7 +355,46 @@ fn check_feature_names(features: &[String]) -> Result<(), SessionError> {
     Ok(())
 }
 
-fn check_noise(noise: &NoiseModel) -> Result<(), SessionError> {
+/// 1 to [`MAX_TRAITS`] traits (counted before anything per trait is built), names labels and
+/// distinct, units and noise by the field's own rules.
+fn check_traits(traits: &[TraitSpec]) -> Result<(), SessionError> {
+    if traits.is_empty() || traits.len() > MAX_TRAITS {
+        return Err(invalid(
+            ConfigLocation::Traits,
+            format!(
+                "{} traits given, a field measures 1 to {MAX_TRAITS} (omit traits for the one trait \"value\")",
+                traits.len()
+            ),
+        ));
+    }
+    for (index, t) in traits.iter().enumerate() {
+        let at = |member| ConfigLocation::Trait { index, member };
+        if t.name.trim().is_empty() || !is_label(&t.name) {
+            return Err(invalid(
+                at(TraitMember::Name),
+                format!(
+                    "trait name must be 1 to {MAX_ID_LEN} characters, not blank, without control characters"
+                ),
+            ));
+        }
+        if let Some(first) = traits[..index].iter().position(|u| u.name == t.name) {
+            return Err(invalid(
+                at(TraitMember::Name),
+                format!("trait name {:?} is also used by trait {first}", t.name),
+            ));
+        }
+        check_unit(t.unit.as_deref(), at(TraitMember::Unit))?;
+        if let Some(noise) = &t.noise {
+            check_noise(noise, |m| at(TraitMember::Noise(m)))?;
+        }
+    }
+    Ok(())
+}
+
+fn check_noise(
+    noise: &NoiseModel,
+    at: impl Fn(NoiseMember) -> ConfigLocation,
+) -> Result<(), SessionError> {
     let stds = [
         (NoiseMember::StaticStd, "static_std", noise.static_std),
         (NoiseMember::MobileStd, "mobile_std", noise.mobile_std),
@@ -336,7 +402,7 @@ fn check_noise(noise: &NoiseModel) -> Result<(), SessionError> {
     for (member, what, value) in stds {
         if !(value.is_finite() && value > 0.0 && value <= MAX_ABS_VALUE) {
             return Err(invalid(
-                ConfigLocation::Noise(member),
+                at(member),
                 format!("{what} must be a positive finite number, got {value}"),
             ));
         }

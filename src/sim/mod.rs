@@ -494,6 +494,7 @@ pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
             kind: MeasurementKind::Static,
             value: p.truth,
             std: None,
+            trait_index: 0,
         })
         .collect();
     session.apply_readings(&readings)?;

@@ -186,6 +186,7 @@ impl SimField {
             gp,
             fusion,
             unit: None,
+            traits: Vec::new(),
         }
     }
 
@@ -209,6 +210,7 @@ pub(crate) fn draw(
         kind,
         value: (truth + noise).max(0.0),
         std: None,
+        trait_index: 0,
     }
 }
 

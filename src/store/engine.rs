@@ -218,7 +218,8 @@ where
                     .push_bind(m.robot_id.as_deref())
                     .push_bind(m.measured_at.as_deref())
                     .push_bind(version)
-                    .push_bind(m.plan_id);
+                    .push_bind(m.plan_id)
+                    .push_bind(m.trait_name.as_str());
             });
             insert.push(self.sql.insert_readings_tail.as_str());
             for row in insert.build().fetch_all(&mut *tx).await? {

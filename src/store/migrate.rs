@@ -34,6 +34,11 @@ const SQLITE: &[(i64, &str, &str)] = &[
         "plans robot index",
         include_str!("../../migrations/sqlite/0005_plans_robot_index.sql"),
     ),
+    (
+        6,
+        "reading traits",
+        include_str!("../../migrations/sqlite/0006_reading_traits.sql"),
+    ),
 ];
 
 /// (version, description, SQL) of each PostgreSQL migration, in order.
@@ -62,6 +67,11 @@ const POSTGRES: &[(i64, &str, &str)] = &[
         5,
         "plans robot index",
         include_str!("../../migrations/postgres/0005_plans_robot_index.sql"),
+    ),
+    (
+        6,
+        "reading traits",
+        include_str!("../../migrations/postgres/0006_reading_traits.sql"),
     ),
 ];
 

@@ -229,6 +229,14 @@ pub struct NewMeasurement {
     /// the plan is the field's and the reading's robot's).
     #[serde(default)]
     pub plan_id: Option<i64>,
+    /// Name of the trait measured ([`crate::fusion::is_label`]; the caller checks it is one of
+    /// the field's). Readings stored before fields had traits are the default trait's.
+    #[serde(default = "default_trait_name")]
+    pub trait_name: String,
+}
+
+fn default_trait_name() -> String {
+    crate::session::DEFAULT_TRAIT.into()
 }
 
 /// A stored reading: the `NewMeasurement` plus where and when it landed.
@@ -450,6 +458,7 @@ fn validate_batch(batch: &[NewMeasurement]) -> Result<(), StoreError> {
             (ReadingMember::PlotId, Some(m.plot_id.as_str())),
             (ReadingMember::RobotId, m.robot_id.as_deref()),
             (ReadingMember::MeasuredAt, m.measured_at.as_deref()),
+            (ReadingMember::Trait, Some(m.trait_name.as_str())),
         ];
         labels
             .into_iter()
@@ -461,7 +470,7 @@ fn validate_batch(batch: &[NewMeasurement]) -> Result<(), StoreError> {
     Ok(())
 }
 
-/// Rows per multi-row `INSERT` (10 parameters each; well under SQLite's 32,766 and PostgreSQL's
+/// Rows per multi-row `INSERT` (11 parameters each; well under SQLite's 32,766 and PostgreSQL's
 /// 65,535 bound parameters).
 const INSERT_CHUNK: usize = 1000;
 
@@ -533,6 +542,7 @@ mod tests {
             robot_id: None,
             measured_at: None,
             plan_id: None,
+            trait_name: "value".into(),
         }
     }
 

@@ -257,7 +257,7 @@ impl Statements {
                 .into(),
             field_exists: "SELECT id FROM fields WHERE id = $1".into(),
             insert_readings: "INSERT INTO measurements (field_id, measurement_id, plot_id, kind, \
-                              value, std, robot_id, measured_at, version, plan_id) "
+                              value, std, robot_id, measured_at, version, plan_id, trait_name) "
                 .into(),
             insert_readings_tail: format!(
                 " ON CONFLICT (field_id, measurement_id) DO NOTHING \
@@ -269,7 +269,7 @@ impl Statements {
                 .into(),
             page_readings: format!(
                 "SELECT seq, version, measurement_id, plot_id, kind, value, std, robot_id, \
-                 measured_at, plan_id, {} FROM measurements \
+                 measured_at, plan_id, trait_name, {} FROM measurements \
                  WHERE field_id = $1 AND seq > $2 ORDER BY seq LIMIT $3",
                 d.utc("received_at")
             ),
@@ -390,7 +390,7 @@ mod tests {
         assert!(p.lock_field.ends_with(" FOR UPDATE"));
         assert!(
             s.page_readings
-                .contains("measured_at, plan_id, received_at FROM")
+                .contains("measured_at, plan_id, trait_name, received_at FROM")
         );
         assert!(
             p.page_readings.contains(

@@ -21,6 +21,7 @@ mod operations;
 mod overload;
 mod robots;
 mod soak;
+mod traits;
 mod versions;
 mod walkthrough;
 

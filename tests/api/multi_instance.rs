@@ -560,6 +560,7 @@ pub fn reference_prediction(detail: &Value, readings: &[Value], version: i64) ->
             kind: serde_json::from_value::<MeasurementKind>(m["kind"].clone()).expect("kind"),
             value: m["value"].as_f64().expect("value"),
             std: m["std"].as_f64(),
+            trait_index: 0,
         })
         .collect();
     session.apply_readings(&replay).expect("replay");

@@ -409,6 +409,7 @@ fn test_config() -> FieldConfig {
         }),
         fusion: FusionMode::Precision,
         unit: None,
+        traits: Vec::new(),
     }
 }
 

@@ -27,6 +27,7 @@ pub fn reading(id: &str, plot: &str, kind: &str, value: f64) -> NewMeasurement {
         robot_id: None,
         measured_at: None,
         plan_id: None,
+        trait_name: "value".into(),
     }
 }
 

@@ -89,6 +89,23 @@ pub struct NoiseBody {
     pub mobile_std: f64,
 }
 
+/// One trait (phenotype) the field measures.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"name": "plant_height", "unit": "cm", "noise": {"static_std": 0.5, "mobile_std": 2.5}}))]
+pub struct TraitBody {
+    /// Unique in the field; readings name it in `trait` (1 to 200 characters, not blank).
+    #[schema(min_length = 1, max_length = 200, pattern = r"\S")]
+    pub name: String,
+    /// The trait's unit (1 to 32 characters); default: the field's `unit`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 32)]
+    pub unit: Option<String>,
+    /// Default reading noise of this trait; default: the field's `noise`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseBody>,
+}
+
 /// The string `"data"`: the GP mean is the mean of the fused targets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -177,6 +194,11 @@ pub struct CreateField {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(min_length = 1, max_length = 32)]
     pub unit: Option<String>,
+    /// The traits the field measures, 1 to 16, names distinct (default: the one trait `value`).
+    /// A reading names its trait in `trait`, required when there is more than one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_items = 1, max_items = 16)]
+    pub traits: Option<Vec<TraitBody>>,
 }
 
 /// A field as listed by `GET /v1/fields`.
@@ -238,6 +260,9 @@ pub struct FieldDetail {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(nullable = false)]
     pub unit: Option<String>,
+    /// The traits the field measures, in order (`[{"name": "value"}]` for a field created
+    /// without traits).
+    pub traits: Vec<TraitBody>,
     pub plots: Vec<PlotInfo>,
 }
 

@@ -48,6 +48,11 @@ pub struct MeasurementBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1)]
     pub plan_id: Option<i64>,
+    /// The trait measured: one of the field's trait names; required when the field has more
+    /// than one trait (default: its only trait).
+    #[serde(rename = "trait", default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 200)]
+    pub trait_name: Option<String>,
 }
 
 /// `POST /v1/fields/{id}/measurements`: validated whole and stored whole or not at all.
@@ -78,7 +83,7 @@ pub struct IngestResult {
 /// A stored reading.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"seq": 17, "measurement_id": "r7-1", "plot_id": "A1", "kind": "static", "value": 112.5,
-    "std": null, "robot_id": null, "measured_at": null, "plan_id": null, "received_at": "2026-06-01T10:15:01.120Z", "version": 4}))]
+    "std": null, "robot_id": null, "measured_at": null, "plan_id": null, "trait": "value", "received_at": "2026-06-01T10:15:01.120Z", "version": 4}))]
 pub struct StoredMeasurementBody {
     /// Storage order within the field.
     pub seq: i64,
@@ -97,6 +102,9 @@ pub struct StoredMeasurementBody {
     /// The plan the reading named.
     #[schema(required = true)]
     pub plan_id: Option<i64>,
+    /// The trait measured (`value` on a field created without traits).
+    #[serde(rename = "trait")]
+    pub trait_name: String,
     /// When the server stored the reading.
     #[schema(format = DateTime)]
     pub received_at: String,

@@ -1,0 +1,180 @@
+//! Several traits per field (DESIGN.md section 11) through the real server, on both backends:
+//! a field's traits on create and in its detail, readings naming their trait, stored and listed
+//! with it, and bad traits refused with a pointer, storing nothing.
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use crate::backend_tests;
+use crate::helpers::{
+    Api, Backend, COLUMNS, RANGES, TestApp, assert_problem, plot_id, test_field, test_holdout,
+    truth, with_database,
+};
+
+backend_tests!(
+    a_three_trait_field_stores_and_lists_readings_per_trait,
+    bad_traits_are_refused_with_a_pointer_and_store_nothing
+);
+
+/// The traits of the test fields here: height in cm, width with its own noise, a count.
+fn three_traits() -> Value {
+    json!([
+        {"name": "plant_height", "unit": "cm"},
+        {"name": "plant_width", "noise": {"static_std": 0.1, "mobile_std": 0.3}},
+        {"name": "plant_count"}
+    ])
+}
+
+/// The test field (with hyperparameters when `gp`) measuring [`three_traits`].
+fn trait_field(gp: bool) -> Value {
+    let mut field = test_field(gp);
+    field["traits"] = three_traits();
+    field
+}
+
+/// A reading of trait `name` (truth scaled per trait) at plot column `c`, range `r`.
+fn trait_reading(id: &str, c: usize, r: usize, kind: &str, name: &str) -> Value {
+    let scale = match name {
+        "plant_width" => 0.2,
+        "plant_count" => 3.0,
+        _ => 1.0,
+    };
+    json!({"measurement_id": id, "plot_id": plot_id(c, r), "kind": kind,
+        "value": scale * truth(c, r), "trait": name})
+}
+
+/// Heterotopic readings: every non-holdout plot has its height, every other one its width, every
+/// third its count.
+fn mixed_readings() -> Vec<Value> {
+    let mut out = Vec::new();
+    for c in 0..COLUMNS {
+        for r in 1..=RANGES {
+            if test_holdout(c, r) {
+                continue;
+            }
+            let k = c * RANGES + r;
+            out.push(trait_reading(
+                &format!("h{k}"),
+                c,
+                r,
+                "static",
+                "plant_height",
+            ));
+            if k.is_multiple_of(2) {
+                out.push(trait_reading(
+                    &format!("w{k}"),
+                    c,
+                    r,
+                    "mobile",
+                    "plant_width",
+                ));
+            }
+            if k.is_multiple_of(3) {
+                out.push(trait_reading(
+                    &format!("n{k}"),
+                    c,
+                    r,
+                    "static",
+                    "plant_count",
+                ));
+            }
+        }
+    }
+    out
+}
+
+async fn measurement_count(api: &Api, id: &str) -> i64 {
+    api.field(id).await["measurement_count"].as_i64().unwrap()
+}
+
+async fn a_three_trait_field_stores_and_lists_readings_per_trait(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let (id, created) = api.create_field(&trait_field(true)).await;
+        assert_eq!(created["traits"], three_traits());
+        assert_eq!(api.field(&id).await["traits"], three_traits());
+        let batch = mixed_readings();
+        let n = batch.len() as u64;
+        assert_eq!(api.ingest(&id, Value::Array(batch.clone())).await, (n, 0, 1));
+        let stored = api.all_measurements(&id, 7).await;
+        let traits: Vec<(&str, &str)> = stored
+            .iter()
+            .map(|m| (m["measurement_id"].as_str().unwrap(), m["trait"].as_str().unwrap()))
+            .collect();
+        let sent: Vec<(&str, &str)> = batch
+            .iter()
+            .map(|m| (m["measurement_id"].as_str().unwrap(), m["trait"].as_str().unwrap()))
+            .collect();
+        assert_eq!(traits, sent);
+        // The model answers on the catch-up of every trait's readings.
+        let resp = api.post_json(&format!("/v1/fields/{id}/predict"), &json!({})).await;
+        let predicted = api.expect_status(resp, StatusCode::OK, "predict").await;
+        assert!(!predicted["predictions"].as_array().unwrap().is_empty());
+
+        // A field created without traits has the one trait `value`; its readings may name it.
+        let (plain, detail) = api.create_field(&test_field(true)).await;
+        assert_eq!(detail["traits"], json!([{"name": "value"}]));
+        let named = json!([{"plot_id": plot_id(0, 1), "kind": "static", "value": 1.0, "trait": "value"},
+            {"plot_id": plot_id(0, 2), "kind": "static", "value": 2.0}]);
+        assert_eq!(api.ingest(&plain, named).await.0, 2);
+        let stored = api.all_measurements(&plain, 10).await;
+        assert!(stored.iter().all(|m| m["trait"] == "value"), "{stored:?}");
+        app.stop().await;
+    })
+    .await;
+}
+
+async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let many: Vec<Value> = (0..17).map(|i| json!({"name": format!("t{i}")})).collect();
+        let bad_fields = [
+            (json!([]), "/traits"),
+            (Value::Array(many), "/traits"),
+            (json!([{"name": "a"}, {"name": "a"}]), "/traits/1/name"),
+            (json!([{"name": " "}]), "/traits/0/name"),
+            (json!([{"name": "a", "unit": ""}]), "/traits/0/unit"),
+            (
+                json!([{"name": "a"}, {"name": "b", "noise": {"static_std": 0.0, "mobile_std": 1.0}}]),
+                "/traits/1/noise/static_std",
+            ),
+        ];
+        for (traits, pointer) in bad_fields {
+            let mut body = test_field(true);
+            body["traits"] = traits;
+            let resp = api.post_json("/v1/fields", &body).await;
+            assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
+        }
+        let listed = api.json_ok(api.get("/v1/fields").await).await;
+        assert_eq!(listed["fields"], json!([]), "no field was stored");
+
+        let (id, _) = api.create_field(&trait_field(true)).await;
+        let ok = trait_reading("ok", 0, 1, "static", "plant_height");
+        let mut unnamed = trait_reading("unnamed", 0, 2, "static", "plant_height");
+        unnamed.as_object_mut().unwrap().remove("trait");
+        let bad_batches = [
+            (
+                json!([ok, trait_reading("x", 0, 2, "static", "leaf_area")]),
+                "/measurements/1/trait",
+            ),
+            (json!([unnamed, ok]), "/measurements/0/trait"),
+            (json!([ok, trait_reading("v", 0, 2, "static", "value")]), "/measurements/1/trait"),
+        ];
+        for (batch, pointer) in bad_batches {
+            let resp = api.post_measurements(&id, batch).await;
+            let problem = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
+            assert!(problem["detail"].as_str().unwrap().contains("trait"), "{problem}");
+        }
+        assert_eq!(measurement_count(&api, &id).await, 0, "no batch stored anything");
+
+        let (plain, _) = api.create_field(&test_field(true)).await;
+        let other = trait_reading("h", 0, 1, "static", "plant_height");
+        let resp = api.post_measurements(&plain, json!([other])).await;
+        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/measurements/0/trait")).await;
+        assert_eq!(measurement_count(&api, &plain).await, 0);
+        app.stop().await;
+    })
+    .await;
+}
