@@ -11,14 +11,16 @@
 //! observations and around the corridor segments they reserve) is in `planning.rs` and
 //! `corridors.rs`.
 //!
-//! Readings are fused per (plot, trait): slot `plot * traits + trait` of `plot_readings` and
-//! `fused`. The GP models the field's first trait.
+//! Readings are fused per (plot, trait): slot `plot * traits + trait` of `plot_readings`,
+//! `fused` and `gp_row`. The model is independent per trait (DESIGN.md section 11): one GP per
+//! trait, each with its own hyperparameters ([`GpConfig::for_trait`]); planning uses the first
+//! trait's.
 //!
-//! Invariant: `gp` (when present) holds exactly one observation per non-holdout plot that has
-//! readings of the first trait, the plot's fused value and variance; `gp_row[plot]` says which
-//! row.
+//! Invariant: `gps` is empty (no hyperparameters) or holds one GP per trait; GP `t` holds exactly
+//! one observation per non-holdout plot that has readings of trait `t`, the fused value and
+//! variance; `gp_row[slot]` says which row.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use faer::Mat;
 use serde::{Deserialize, Serialize};
@@ -61,9 +63,19 @@ pub struct GpConfig {
     /// A number, or `"data"` (the mean of the fused targets; the default).
     #[serde(default)]
     pub mean: MeanSpec,
+    /// On a field of several traits: the hyperparameters of the traits that have their own, by
+    /// trait name (each without `traits` of its own); every other trait uses the members above.
+    /// Empty on a field of one trait.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub traits: BTreeMap<String, GpConfig>,
 }
 
 impl GpConfig {
+    /// The hyperparameters of the trait named `name`: its own, else these.
+    pub fn for_trait(&self, name: &str) -> &GpConfig {
+        self.traits.get(name).unwrap_or(self)
+    }
+
     fn hyperparameters(&self) -> Hyperparameters {
         Hyperparameters {
             outputscale: self.outputscale,
@@ -328,7 +340,9 @@ pub struct FieldSession {
     /// Per (plot, trait) slot.
     fused: Vec<Option<FusedObservation>>,
     has_static: Vec<bool>,
-    gp: Option<ExactGp>,
+    /// Empty until the field has hyperparameters, then one GP per trait.
+    gps: Vec<ExactGp>,
+    /// Per (plot, trait) slot: the row of its trait's GP.
     gp_row: Vec<Option<usize>>,
 }
 
@@ -370,8 +384,8 @@ impl FieldSession {
             plot_readings: vec![Vec::new(); n * traits],
             fused: vec![None; n * traits],
             has_static: vec![false; n],
-            gp: None,
-            gp_row: vec![None; n],
+            gps: Vec::new(),
+            gp_row: vec![None; n * traits],
             config,
         }
     }
@@ -451,12 +465,17 @@ impl FieldSession {
 
     /// True when the session has GP hyperparameters (so it can plan and predict).
     pub fn is_fitted(&self) -> bool {
-        self.gp.is_some()
+        !self.gps.is_empty()
     }
 
-    /// Observations the GP is conditioned on (0 when not fitted).
+    /// The first trait's GP (the one plans use); `None` when not fitted.
+    fn gp(&self) -> Option<&ExactGp> {
+        self.gps.first()
+    }
+
+    /// Observations the GPs are conditioned on, over every trait (0 when not fitted).
     pub fn gp_observations(&self) -> usize {
-        self.gp.as_ref().map_or(0, ExactGp::len)
+        self.gps.iter().map(ExactGp::len).sum()
     }
 
     /// Approximate heap bytes this session holds, for a cache budget: the GP (its n x n factor
@@ -483,10 +502,14 @@ impl FieldSession {
             })
             .sum();
         let readings = 2 * self.readings.len() * size_of::<Reading>();
-        let gp = self.gp.as_ref().map_or(0, |gp| {
-            let cap = gp.len() + gp.len() / 2;
-            8 * (cap * cap + cap * (2 * dims + 4))
-        });
+        let gp: usize = self
+            .gps
+            .iter()
+            .map(|gp| {
+                let cap = gp.len() + gp.len() / 2;
+                8 * (cap * cap + cap * (2 * dims + 4))
+            })
+            .sum();
         size_of::<Self>() + 16 * cells + plots + readings + gp
     }
 
@@ -553,7 +576,7 @@ impl FieldSession {
         }
         touched.sort_unstable();
         touched.dedup();
-        let mut new_rows = Vec::new();
+        let mut new_rows: Vec<Vec<usize>> = vec![Vec::new(); self.gps.len()];
         for &slot in &touched {
             let (plot, t) = (slot / self.traits, slot % self.traits);
             let fused = fuse_measurements(
@@ -564,25 +587,23 @@ impl FieldSession {
             // Validated readings always fuse to one observation.
             let Some(&obs) = fused.first() else { continue };
             self.fused[slot] = Some(obs);
-            if t != 0 {
-                continue;
-            }
-            if let Some(gp) = self.gp.as_mut() {
-                match self.gp_row[plot] {
+            if let Some(gp) = self.gps.get_mut(t) {
+                match self.gp_row[slot] {
                     Some(row) => gp.update_observation(row, obs.value, obs.variance)?,
-                    None => new_rows.push(plot),
+                    None => new_rows[t].push(plot),
                 }
             }
         }
-        if !new_rows.is_empty() {
-            let (x, y, v) = self.observations_of(&new_rows);
-            let Some(gp) = self.gp.as_mut() else {
-                return Ok(());
-            };
+        for (t, plots) in new_rows.iter().enumerate() {
+            if plots.is_empty() {
+                continue;
+            }
+            let (x, y, v) = self.observations_of(plots, t);
+            let gp = &mut self.gps[t];
             let start = gp.len();
             gp.append_observations(x.as_ref(), &y, &v)?;
-            for (k, &p) in new_rows.iter().enumerate() {
-                self.gp_row[p] = Some(start + k);
+            for (k, &p) in plots.iter().enumerate() {
+                self.gp_row[p * self.traits + t] = Some(start + k);
             }
         }
         Ok(())
@@ -608,7 +629,7 @@ impl FieldSession {
 
     /// Replaces the hyperparameters and rebuilds the GP on the current data.
     pub fn set_gp(&mut self, gp: GpConfig) -> Result<(), SessionError> {
-        gp.validate(self.config.features.len())?;
+        gp.validate_for(self.config.features.len(), &self.config.trait_specs())?;
         let old = self.config.gp.replace(gp);
         if let Err(e) = self.rebuild_gp() {
             self.config.gp = old;
@@ -618,32 +639,54 @@ impl FieldSession {
         Ok(())
     }
 
-    /// Plots with an observation of the first trait (the GP's).
-    fn observed_plots(&self) -> Vec<usize> {
+    /// Plots with an observation of trait `t`.
+    fn observed_plots(&self, t: usize) -> Vec<usize> {
         (0..self.plot_count())
-            .filter(|&p| self.fused[p * self.traits].is_some())
+            .filter(|&p| self.fused[p * self.traits + t].is_some())
             .collect()
     }
 
+    /// The hyperparameters of trait `t`, when the field has any.
+    fn trait_gp_config(&self, t: usize) -> Option<&GpConfig> {
+        let gp = self.config.gp.as_ref()?;
+        Some(match self.config.traits.get(t) {
+            Some(spec) => gp.for_trait(&spec.name),
+            None => gp,
+        })
+    }
+
     fn rebuild_gp(&mut self) -> Result<(), SessionError> {
-        self.gp_row = vec![None; self.plot_count()];
-        let Some(cfg) = &self.config.gp else {
-            self.gp = None;
+        self.gp_row = vec![None; self.fused.len()];
+        self.gps.clear();
+        if self.config.gp.is_none() {
             return Ok(());
-        };
-        let plots = self.observed_plots();
-        let (x, y, v) = self.observations_of(&plots);
-        let gp = ExactGp::new(cfg.hyperparameters(), cfg.mean, x.as_ref(), &y, &v)?;
-        for (row, &p) in plots.iter().enumerate() {
-            self.gp_row[p] = Some(row);
         }
-        self.gp = Some(gp);
+        let mut gps = Vec::with_capacity(self.traits);
+        for t in 0..self.traits {
+            let Some(cfg) = self.trait_gp_config(t) else {
+                break;
+            };
+            let plots = self.observed_plots(t);
+            let (x, y, v) = self.observations_of(&plots, t);
+            gps.push(ExactGp::new(
+                cfg.hyperparameters(),
+                cfg.mean,
+                x.as_ref(),
+                &y,
+                &v,
+            )?);
+            for (row, &p) in plots.iter().enumerate() {
+                self.gp_row[p * self.traits + t] = Some(row);
+            }
+        }
+        self.gps = gps;
         Ok(())
     }
 
-    /// Features, fused values and fused variances of plots that have an observation.
-    fn observations_of(&self, plots: &[usize]) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
-        let fused = |p: usize| self.fused[p * self.traits].expect("plot has an observation");
+    /// Features, fused values and fused variances of trait `t` at plots that have an
+    /// observation of it.
+    fn observations_of(&self, plots: &[usize], t: usize) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
+        let fused = |p: usize| self.fused[p * self.traits + t].expect("plot has an observation");
         (
             self.gather_features(plots),
             plots.iter().map(|&p| fused(p).value).collect(),
@@ -656,14 +699,20 @@ impl FieldSession {
         Mat::from_fn(plots.len(), dims, |i, d| self.features[(plots[i], d)])
     }
 
-    /// Number of observations the GP conditions on (non-holdout plots with readings of the
-    /// first trait): the n of a fit.
+    /// Number of observations the largest of the traits' GPs conditions on (non-holdout plots
+    /// with readings of its trait): the n of a fit.
     pub fn observation_count(&self) -> usize {
-        self.fused
-            .iter()
-            .step_by(self.traits)
-            .filter(|f| f.is_some())
-            .count()
+        (0..self.traits)
+            .map(|t| {
+                self.fused
+                    .iter()
+                    .skip(t)
+                    .step_by(self.traits)
+                    .filter(|f| f.is_some())
+                    .count()
+            })
+            .max()
+            .unwrap_or(0)
     }
 
     /// Fits the hyperparameters by maximum marginal likelihood on the current fused data.
@@ -671,15 +720,40 @@ impl FieldSession {
     /// [`SessionError::Interrupted`] once `budget` runs out (checked before every likelihood
     /// evaluation).
     pub fn fit(&self, opts: &FitOptions, budget: &WorkBudget) -> Result<FitResult, SessionError> {
-        let plots = self.observed_plots();
+        self.fit_trait(0, opts, budget)
+    }
+
+    /// [`FieldSession::fit`] of every trait, in trait order (independently: the joint log
+    /// marginal likelihood is their sum).
+    pub fn fit_traits(
+        &self,
+        opts: &FitOptions,
+        budget: &WorkBudget,
+    ) -> Result<Vec<FitResult>, SessionError> {
+        (0..self.traits)
+            .map(|t| self.fit_trait(t, opts, budget))
+            .collect()
+    }
+
+    fn fit_trait(
+        &self,
+        t: usize,
+        opts: &FitOptions,
+        budget: &WorkBudget,
+    ) -> Result<FitResult, SessionError> {
+        let plots = self.observed_plots(t);
         if plots.len() < 2 {
+            let of = match self.config.traits.get(t) {
+                Some(spec) if self.traits > 1 => format!(" of trait {:?}", spec.name),
+                _ => String::new(),
+            };
             return Err(SessionError::CannotFit(format!(
-                "fitting needs readings of at least 2 plots that are not holdout, the field has {}",
+                "fitting needs readings{of} of at least 2 plots that are not holdout, the field has {}",
                 plots.len()
             )));
         }
-        let mean = self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default();
-        let (x, y, v) = self.observations_of(&plots);
+        let mean = self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default();
+        let (x, y, v) = self.observations_of(&plots, t);
         crate::gp::fit_hyperparameters_within(x.as_ref(), &y, &v, mean, opts, budget).map_err(|e| {
             match e {
                 GpError::Interrupted(cause) => SessionError::Interrupted {
@@ -693,13 +767,35 @@ impl FieldSession {
 
     /// The GP configuration a fit result becomes, keeping the field's mean setting.
     pub fn gp_config_from_fit(&self, fit: &FitResult) -> GpConfig {
+        self.trait_config_from_fit(0, fit)
+    }
+
+    fn trait_config_from_fit(&self, t: usize, fit: &FitResult) -> GpConfig {
         let h = &fit.hyperparameters;
         GpConfig {
             outputscale: h.outputscale,
             lengthscales: h.lengthscales.clone(),
             nugget: h.nugget,
-            mean: self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default(),
+            mean: self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default(),
+            traits: BTreeMap::new(),
         }
+    }
+
+    /// The GP configuration of [`FieldSession::fit_traits`]' results: the first trait's as the
+    /// shared members and, on a field of several traits, every trait's by name.
+    pub fn gp_config_from_fits(&self, fits: &[FitResult]) -> Option<GpConfig> {
+        let mut gp = self.trait_config_from_fit(0, fits.first()?);
+        if self.traits > 1 {
+            gp.traits = self
+                .config
+                .traits
+                .iter()
+                .zip(fits)
+                .enumerate()
+                .map(|(t, (spec, fit))| (spec.name.clone(), self.trait_config_from_fit(t, fit)))
+                .collect();
+        }
+        Some(gp)
     }
 
     /// Posterior mean and variance of the latent phenotype at the given plots (in blocks,
@@ -709,7 +805,17 @@ impl FieldSession {
         plots: &[usize],
         budget: &WorkBudget,
     ) -> Result<Vec<Prediction>, SessionError> {
-        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        self.predict_trait(plots, 0, budget)
+    }
+
+    /// [`FieldSession::predict`] of trait `t` (below [`FieldSession::trait_count`]).
+    pub fn predict_trait(
+        &self,
+        plots: &[usize],
+        t: usize,
+        budget: &WorkBudget,
+    ) -> Result<Vec<Prediction>, SessionError> {
+        let gp = self.gps.get(t).ok_or(SessionError::NotFitted)?;
         let x = self.gather_features(plots);
         let (mean, var) = gp
             .posterior_mean_variance_within(x.as_ref(), budget)

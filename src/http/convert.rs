@@ -53,11 +53,18 @@ pub fn gp_config(gp: &GpBody) -> GpConfig {
             MeanBody::Fixed(m) => MeanSpec::Fixed(m),
             MeanBody::Data(DataMean::Data) => MeanSpec::Data,
         },
+        traits: gp
+            .traits
+            .iter()
+            .flatten()
+            .map(|(name, own)| (name.clone(), gp_config(own)))
+            .collect(),
     }
 }
 
 pub fn gp_body(gp: &GpConfig) -> GpBody {
     GpBody {
+        model: None,
         outputscale: gp.outputscale,
         lengthscales: gp.lengthscales.clone(),
         nugget: gp.nugget,
@@ -65,6 +72,12 @@ pub fn gp_body(gp: &GpConfig) -> GpBody {
             MeanSpec::Fixed(m) => MeanBody::Fixed(m),
             MeanSpec::Data => MeanBody::Data(DataMean::Data),
         },
+        traits: (!gp.traits.is_empty()).then(|| {
+            gp.traits
+                .iter()
+                .map(|(name, own)| (name.clone(), gp_body(own)))
+                .collect()
+        }),
     }
 }
 
@@ -209,13 +222,45 @@ pub fn config_pointer(at: &ConfigLocation) -> String {
             TraitMember::Unit => format!("/traits/{index}/unit"),
             TraitMember::Noise(m) => format!("/traits/{index}/noise/{}", noise_member(m)),
         },
-        ConfigLocation::Gp(member) => match member {
-            GpMember::Outputscale => "/gp/outputscale".into(),
-            GpMember::Lengthscales => "/gp/lengthscales".into(),
-            GpMember::Lengthscale(d) => format!("/gp/lengthscales/{d}"),
-            GpMember::Nugget => "/gp/nugget".into(),
-            GpMember::Mean => "/gp/mean".into(),
-        },
+        ConfigLocation::Gp(member) => format!("/gp/{}", gp_member(member)),
+        ConfigLocation::TraitGp { index, member } => {
+            format!("/gp/traits/{index}/{}", gp_member(member))
+        }
+    }
+}
+
+/// [`config_pointer`] with the field's trait names, so that a location in a trait's own
+/// hyperparameters names the trait's member of `gp.traits`.
+pub fn config_pointer_named(at: &ConfigLocation, traits: &[String]) -> String {
+    match *at {
+        ConfigLocation::TraitGp { index, member } if index < traits.len() => format!(
+            "{}/{}",
+            super::error::pointer(["gp", "traits", traits[index].as_str()]),
+            gp_member(member)
+        ),
+        _ => config_pointer(at),
+    }
+}
+
+/// A configuration error as a 422 whose pointer names the trait at fault by its name
+/// ([`config_pointer_named`]); other errors as [`ApiError::from`].
+pub fn config_error(err: SessionError, traits: &[String]) -> ApiError {
+    match err {
+        SessionError::InvalidConfig { at, reason } => {
+            ApiError::validation(config_pointer_named(&at, traits), reason)
+        }
+        other => other.into(),
+    }
+}
+
+fn gp_member(member: GpMember) -> String {
+    match member {
+        GpMember::Outputscale => "outputscale".into(),
+        GpMember::Lengthscales => "lengthscales".into(),
+        GpMember::Lengthscale(d) => format!("lengthscales/{d}"),
+        GpMember::Nugget => "nugget".into(),
+        GpMember::Mean => "mean".into(),
+        GpMember::Traits => "traits".into(),
     }
 }
 

@@ -57,7 +57,12 @@ pub async fn create_field(
         max_cells: state.limits.max_cells,
     };
     let (config, config_json, hyperparameters_json) = tokio::task::spawn_blocking(move || {
-        let (config, _) = FieldConfig::validate(FieldDraft::from(body), &limits)?;
+        let names: Vec<String> = match &body.traits {
+            Some(traits) => traits.iter().map(|t| t.name.clone()).collect(),
+            None => vec![crate::session::DEFAULT_TRAIT.into()],
+        };
+        let (config, _) = FieldConfig::validate(FieldDraft::from(body), &limits)
+            .map_err(|e| convert::config_error(e, &names))?;
         let hyperparameters_json = config.gp.as_ref().map(to_json).transpose()?;
         let config_json = config.to_stored_json().map_err(ApiError::internal)?;
         Ok::<_, ApiError>((config, config_json, hyperparameters_json))

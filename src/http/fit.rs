@@ -1,5 +1,6 @@
 //! `POST /v1/fields/{id}/fit`: maximum-marginal-likelihood hyperparameters on the field's
-//! current fused data, stored (a new field version) and used from then on.
+//! current fused data (on a field of several traits: each trait's, independently), stored (a
+//! new field version) and used from then on.
 //!
 //! The optimisation runs on a blocking thread under the field's lock; the result is stored
 //! before the response, and every session (in this instance or another) picks it up at its
@@ -70,9 +71,14 @@ pub async fn fit(
             if bytes > max_bytes {
                 return Err(convert::too_much_memory("", "this fit", bytes, max_bytes));
             }
-            let result = session.fit(&opts, budget)?;
-            let gp = session.gp_config_from_fit(&result);
-            Ok((gp, result.log_marginal_likelihood, result.iterations))
+            // One independent fit per trait: the joint likelihood is their sum.
+            let results = session.fit_traits(&opts, budget)?;
+            let gp = session
+                .gp_config_from_fits(&results)
+                .ok_or_else(|| ApiError::internal("a field has at least one trait"))?;
+            let lml = results.iter().map(|r| r.log_marginal_likelihood).sum::<f64>();
+            let iterations = results.iter().map(|r| r.iterations).sum::<usize>();
+            Ok((gp, lml, iterations))
         })
         .await?;
     let elapsed = started.elapsed();

@@ -210,7 +210,8 @@ async fn map_image(
         Drawn::NotModified(response) => return Ok(response),
         Drawn::Input(drawn) => *drawn,
     };
-    let etag = input_etag(&input, team, query, format.as_str());
+    // The session may be ahead of the version first read: tag what was drawn.
+    let etag = map_etag(input.version, team, query, format.as_str());
     let mut response = match format {
         ImageFormat::Svg => (
             [(header::CONTENT_TYPE, "image/svg+xml")],
@@ -251,18 +252,6 @@ enum Drawn {
     Input(Box<(MapInput, u64)>),
 }
 
-/// The tag of a drawn map: the session may be ahead of the version first read, so tag what was
-/// drawn.
-fn input_etag(input: &MapInput, team: u64, query: &MapQuery, format: &str) -> String {
-    map_etag(
-        input.version,
-        team,
-        query.layer.unwrap_or_default(),
-        query.scale.unwrap_or_default(),
-        format,
-    )
-}
-
 /// Answers a matching `If-None-Match` with a 304 before any work; otherwise gathers what the
 /// map of `id` shows (layer values, readings, the last plan) from the caught-up session.
 async fn draw(
@@ -283,7 +272,7 @@ async fn draw(
     let mut latest = state.store.latest_plans(id).await?;
     latest.sort_by(|a, b| a.robot_id.cmp(&b.robot_id));
     let team = super::convert::team_tag(&latest);
-    let etag = map_etag(version, team, layer, scale, format);
+    let etag = map_etag(version, team, query, format);
     if if_none_match(request_headers, &etag) {
         return Ok(Drawn::NotModified(not_modified(&etag)));
     }
@@ -299,17 +288,28 @@ async fn draw(
     let work = Work::Predict {
         plots: meta.config.plots.len(),
     };
-    let unit = meta.config.unit.clone();
-    let title = format!("field {}", meta.config.name);
+    let t = match &query.trait_name {
+        None => 0,
+        Some(name) => meta
+            .config
+            .trait_index(Some(name))
+            .map_err(|e| ApiError::validation("/trait", e.reason))?,
+    };
+    let traits = meta.config.trait_specs();
+    let unit = traits[t].unit.clone().or_else(|| meta.config.unit.clone());
+    let title = match traits.len() {
+        1 => format!("field {}", meta.config.name),
+        _ => format!("field {}: {}", meta.config.name, traits[t].name),
+    };
     let (mut input, seen) =
         with_session_as(state, id, None, work, move |session, _meta, budget| {
-            let values = layer_values(session, layer, budget)?;
+            let values = layer_values(session, layer, t, budget)?;
             let mut input = map_input(session, layer, values);
             input.title = title;
             input.unit = unit;
             input.scale = scale;
             input.fixed_range = match scale {
-                MapScale::Fixed => fixed_range(session, layer, &input.plots),
+                MapScale::Fixed => fixed_range(session, layer, t, &input.plots),
                 MapScale::Auto => None,
             };
             input.plans = plans
@@ -325,17 +325,24 @@ async fn draw(
 
 /// The map's entity tag: it changes with the field version, the robots' latest plans (`team`,
 /// [`super::convert::team_tag`]), the query and the format (`svg`, `png`).
-fn map_etag(version: i64, team: u64, layer: MapLayer, scale: MapScale, format: &str) -> String {
-    let layer = match layer {
+fn map_etag(version: i64, team: u64, query: &MapQuery, format: &str) -> String {
+    let layer = match query.layer.unwrap_or_default() {
         MapLayer::Mean => "mean",
         MapLayer::Std => "std",
         MapLayer::Samples => "samples",
     };
-    let scale = match scale {
+    let scale = match query.scale.unwrap_or_default() {
         MapScale::Fixed => "fixed",
         MapScale::Auto => "auto",
     };
-    format!("\"map-{version}-{team:016x}-{layer}-{scale}-{format}\"")
+    let tag = format!("map-{version}-{team:016x}-{layer}-{scale}-{format}");
+    match &query.trait_name {
+        None => format!("\"{tag}\""),
+        Some(name) => format!(
+            "\"{tag}-{:016x}\"",
+            super::convert::content_hash(name.as_bytes())
+        ),
+    }
 }
 
 /// Whether `If-None-Match` names `etag` (or is `*`); weak tags match too (RFC 9110 13.1.2).
@@ -364,16 +371,17 @@ pub fn not_modified(etag: &str) -> Response {
     response
 }
 
-/// The layer's value per plot (None for every plot without a model).
+/// The layer's value per plot for trait `t` (None for every plot without a model).
 fn layer_values(
     session: &FieldSession,
     layer: MapLayer,
+    t: usize,
     budget: &crate::work::WorkBudget,
 ) -> Result<Vec<Option<f64>>, ApiError> {
     let n = session.plot_count();
     if layer == MapLayer::Samples {
         let mut counts = vec![0usize; n];
-        for r in session.readings() {
+        for r in session.readings().iter().filter(|r| r.trait_index == t) {
             counts[r.plot] += 1;
         }
         return Ok(counts.into_iter().map(|c| Some(c as f64)).collect());
@@ -383,7 +391,7 @@ fn layer_values(
     }
     let all: Vec<usize> = (0..n).collect();
     Ok(session
-        .predict(&all, budget)?
+        .predict_trait(&all, t, budget)?
         .into_iter()
         .map(|p| {
             Some(if layer == MapLayer::Std {
@@ -489,13 +497,18 @@ fn axes(session: &FieldSession) -> (MapAxis, MapAxis) {
 pub fn fixed_range(
     session: &FieldSession,
     layer: MapLayer,
+    t: usize,
     plots: &[MapPlot],
 ) -> Option<(f64, f64)> {
     if layer == MapLayer::Samples {
         let most = plots.iter().filter_map(|p| p.value).fold(0.0_f64, f64::max);
         return Some((0.0, most.max(1.0)));
     }
-    let gp = session.config().gp.as_ref()?;
+    let config = session.config();
+    let gp = match config.traits.get(t) {
+        Some(spec) => config.gp.as_ref()?.for_trait(&spec.name),
+        None => config.gp.as_ref()?,
+    };
     let prior_std = gp.outputscale.max(0.0).sqrt();
     if layer == MapLayer::Std {
         return Some((0.0, prior_std));
@@ -504,7 +517,7 @@ pub fn fixed_range(
         MeanSpec::Fixed(m) => m,
         MeanSpec::Data => {
             let (sum, count) = (0..session.plot_count())
-                .filter_map(|p| session.fused(p))
+                .filter_map(|p| session.fused_trait(p, t))
                 .fold((0.0, 0usize), |(s, c), f| (s + f.value, c + 1));
             if count == 0 { 0.0 } else { sum / count as f64 }
         }

@@ -1,6 +1,8 @@
 //! `POST /v1/fields/{id}/predict`: posterior mean and variance of the latent trait per plot,
-//! for given plots, all plots, or the holdout set; with ground truth also the mean absolute
-//! error over the truth's plots, which the live page's progress log records. `If-Match:
+//! for given plots, all plots, or the holdout set (on a field of several traits: per trait,
+//! every trait or those `traits` names, each prediction naming its trait); with ground truth
+//! also the mean absolute error over the truth's plots (on a field of several traits: per trait,
+//! `mae` their mean), which the live page's progress log records. `If-Match:
 //! <version>` answers only at that version (412 otherwise), like plan.
 
 use std::collections::BTreeMap;
@@ -10,13 +12,15 @@ use axum::extract::{Path, State};
 
 use super::cache::FieldMeta;
 use super::convert;
-use super::dto::{PredictBody, PredictResponse, PredictionBody};
+use super::dto::{PredictBody, PredictResponse, PredictionBody, TruthBody};
 use super::error::{ApiError, Problem};
 use super::extract::{ETag, IfMatch, OptionalJson};
 use super::live::{Work, with_session_as};
 use super::progress::ProgressPoint;
 use super::state::AppState;
 use crate::fusion::MAX_ABS_VALUE;
+use crate::session::FieldSession;
+use crate::work::WorkBudget;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -45,76 +49,118 @@ pub async fn predict(
     OptionalJson(body): OptionalJson<PredictBody>,
 ) -> Result<(ETag, Json<PredictResponse>), ApiError> {
     let meta = state.field_meta(&id).await?;
-    let (wanted, truth) = resolve(&meta, &body)?;
+    let targets = resolve(&meta, &body)?;
     let max_bytes = state.limits.max_request_bytes;
     let expect_version = if_match.version()?;
     let work = Work::Predict {
-        plots: wanted.len() + truth.len(),
+        plots: targets.traits.len() * targets.wanted.len() + targets.truth.len(),
     };
-    let truth_count = truth.len();
-    let ((predictions, mae, counts), version) = with_session_as(
+    let truth_count = targets.truth.len();
+    let (answer, version) = with_session_as(
         &state,
         &id,
         expect_version,
         work,
-        move |session, meta, budget| {
-            if !session.is_fitted() {
-                return Err(convert::not_fitted(&meta.id));
-            }
-            // Predict the requested plots and the truth's plots in one call.
-            let mut plots = wanted.clone();
-            plots.extend(truth.iter().map(|(p, _)| *p));
-            let bytes = session.predict_bytes(plots.len());
-            if bytes > max_bytes {
-                return Err(convert::too_much_memory(
-                    "/plot_ids",
-                    "this prediction",
-                    bytes,
-                    max_bytes,
-                ));
-            }
-            let all = session.predict(&plots, budget)?;
-            if all
-                .iter()
-                .any(|p| !(p.mean.is_finite() && p.variance.is_finite()))
-            {
-                return Err(ApiError::internal(format!(
-                    "non-finite posterior in field {}",
-                    meta.id
-                )));
-            }
-            let (head, tail) = all.split_at(wanted.len());
-            let mae = (!truth.is_empty()).then(|| {
-                tail.iter()
-                    .zip(&truth)
-                    .map(|(p, (_, t))| (p.mean - t).abs())
-                    .sum::<f64>()
-                    / truth.len() as f64
-            });
-            let predictions = head
-                .iter()
-                .map(|p| PredictionBody {
-                    plot_id: session.plot_id(p.plot).to_string(),
-                    mean: p.mean,
-                    variance: p.variance,
-                })
-                .collect();
-            let counts = session.reading_counts();
-            Ok((predictions, mae, counts))
-        },
+        move |session, meta, budget| answer(session, meta, &targets, max_bytes, budget),
     )
     .await?;
-    if let Some(mae) = mae {
-        record_error(&state, &id, version, (mae, truth_count), counts);
+    if let Some(mae) = answer.mae {
+        record_error(&state, &id, version, (mae, truth_count), answer.counts);
     }
     Ok((
         ETag(version),
         Json(PredictResponse {
-            predictions,
-            mae,
+            predictions: answer.predictions,
+            mae: answer.mae,
+            mae_by_trait: answer.mae_by_trait,
             version,
         }),
     ))
+}
+
+/// What [`answer`] computed.
+struct Answer {
+    predictions: Vec<PredictionBody>,
+    mae: Option<f64>,
+    mae_by_trait: Option<BTreeMap<String, f64>>,
+    counts: crate::session::ReadingCounts,
+}
+
+/// The posterior of every wanted (trait, plot) and the errors against the truth. Each trait's
+/// wanted plots and truth plots are predicted in one call.
+fn answer(
+    session: &FieldSession,
+    meta: &FieldMeta,
+    targets: &Targets,
+    max_bytes: u64,
+    budget: &WorkBudget,
+) -> Result<Answer, ApiError> {
+    if !session.is_fitted() {
+        return Err(convert::not_fitted(&meta.id));
+    }
+    let bytes = session.predict_bytes(targets.wanted.len() + targets.truth.len());
+    if bytes > max_bytes {
+        return Err(convert::too_much_memory(
+            "/plot_ids",
+            "this prediction",
+            bytes,
+            max_bytes,
+        ));
+    }
+    let traits = meta.config.trait_specs();
+    let several = traits.len() > 1;
+    let mut predictions = Vec::new();
+    let mut errors: BTreeMap<usize, (f64, usize)> = BTreeMap::new();
+    for t in 0..traits.len() {
+        let truth: Vec<&(usize, usize, f64)> =
+            targets.truth.iter().filter(|(tr, ..)| *tr == t).collect();
+        let wanted: &[usize] = if targets.traits.contains(&t) {
+            &targets.wanted
+        } else {
+            &[]
+        };
+        if wanted.is_empty() && truth.is_empty() {
+            continue;
+        }
+        let mut plots = wanted.to_vec();
+        plots.extend(truth.iter().map(|(_, p, _)| *p));
+        let all = session.predict_trait(&plots, t, budget)?;
+        if all
+            .iter()
+            .any(|p| !(p.mean.is_finite() && p.variance.is_finite()))
+        {
+            return Err(ApiError::internal(format!(
+                "non-finite posterior in field {}",
+                meta.id
+            )));
+        }
+        let (head, tail) = all.split_at(wanted.len());
+        if !truth.is_empty() {
+            let sum = tail
+                .iter()
+                .zip(&truth)
+                .map(|(p, (.., v))| (p.mean - v).abs());
+            errors.insert(t, (sum.sum::<f64>(), truth.len()));
+        }
+        predictions.extend(head.iter().map(|p| PredictionBody {
+            plot_id: session.plot_id(p.plot).to_string(),
+            mean: p.mean,
+            variance: p.variance,
+            trait_name: several.then(|| traits[t].name.clone()),
+        }));
+    }
+    let by_trait: BTreeMap<String, f64> = errors
+        .iter()
+        .map(|(&t, &(sum, n))| (traits[t].name.clone(), sum / n as f64))
+        .collect();
+    let mae =
+        (!by_trait.is_empty()).then(|| by_trait.values().sum::<f64>() / by_trait.len() as f64);
+    Ok(Answer {
+        predictions,
+        mae,
+        mae_by_trait: (several && !by_trait.is_empty()).then_some(by_trait),
+        counts: session.reading_counts(),
+    })
 }
 
 /// Records the MAE over `truth_plots` plots at `version` in the live page's progress log.
@@ -133,13 +179,33 @@ fn record_error(
     state.progress.record(id, None, point);
 }
 
-/// The plot indices to predict and the (plot, truth) pairs, validated against the field.
-/// Plot indices to predict, and (plot, true value) pairs.
-type Targets = (Vec<usize>, Vec<(usize, f64)>);
+/// What to predict, validated against the field.
+struct Targets {
+    /// Plot indices to predict.
+    wanted: Vec<usize>,
+    /// Trait indices to predict them for.
+    traits: Vec<usize>,
+    /// (trait, plot, true value) triples.
+    truth: Vec<(usize, usize, f64)>,
+}
 
 fn resolve(meta: &FieldMeta, body: &PredictBody) -> Result<Targets, ApiError> {
+    let wanted = wanted_plots(meta, body)?;
+    let traits = wanted_traits(meta, body.traits.as_deref())?;
+    let truth = match &body.truth {
+        Some(t) => truth_triples(meta, t)?,
+        None => Vec::new(),
+    };
+    Ok(Targets {
+        wanted,
+        traits,
+        truth,
+    })
+}
+
+fn wanted_plots(meta: &FieldMeta, body: &PredictBody) -> Result<Vec<usize>, ApiError> {
     let plots = &meta.config.plots;
-    let wanted = match &body.plot_ids {
+    Ok(match &body.plot_ids {
         Some(_) if body.holdout => {
             return Err(ApiError::validation(
                 "/holdout",
@@ -176,24 +242,81 @@ fn resolve(meta: &FieldMeta, body: &PredictBody) -> Result<Targets, ApiError> {
         }
         None if body.holdout => (0..plots.len()).filter(|&p| plots[p].holdout).collect(),
         None => (0..plots.len()).collect(),
+    })
+}
+
+/// The trait indices `names` name (each once, in the field's order); every trait when absent.
+fn wanted_traits(meta: &FieldMeta, names: Option<&[String]>) -> Result<Vec<usize>, ApiError> {
+    let count = meta.config.trait_count();
+    let Some(names) = names else {
+        return Ok((0..count).collect());
     };
-    let truth: &BTreeMap<String, f64> = match &body.truth {
-        Some(t) => t,
-        None => return Ok((wanted, Vec::new())),
-    };
-    let mut pairs = Vec::with_capacity(truth.len());
-    for (id, value) in truth {
-        let pointer = super::error::pointer(["truth", id.as_str()]);
-        let plot = meta.plot_index(id).ok_or_else(|| {
-            ApiError::validation(pointer.clone(), format!("unknown plot id {id:?}"))
-        })?;
-        if !(value.is_finite() && value.abs() <= MAX_ABS_VALUE) {
-            return Err(ApiError::validation(
-                pointer,
-                format!("truth value {value} is not a finite number"),
-            ));
-        }
-        pairs.push((plot, *value));
+    if names.len() > count {
+        return Err(ApiError::validation(
+            "/traits",
+            format!("{} traits given, the field has {count}", names.len()),
+        ));
     }
-    Ok((wanted, pairs))
+    let mut wanted = vec![false; count];
+    for (i, name) in names.iter().enumerate() {
+        let t = meta
+            .config
+            .trait_index(Some(name))
+            .map_err(|e| ApiError::validation(format!("/traits/{i}"), e.reason))?;
+        wanted[t] = true;
+    }
+    Ok((0..count).filter(|&t| wanted[t]).collect())
+}
+
+/// The truth as (trait, plot, value): plot id -> value on a field of one trait, trait name ->
+/// plot id -> value on a field of several.
+fn truth_triples(
+    meta: &FieldMeta,
+    truth: &BTreeMap<String, TruthBody>,
+) -> Result<Vec<(usize, usize, f64)>, ApiError> {
+    let several = meta.config.trait_count() > 1;
+    let mut out = Vec::new();
+    for (key, entry) in truth {
+        match (several, entry) {
+            (false, TruthBody::Value(v)) => out.push((0, truth_value(meta, &[key], *v)?)),
+            (true, TruthBody::ByPlot(values)) => {
+                let t = meta.config.trait_index(Some(key)).map_err(|e| {
+                    ApiError::validation(super::error::pointer(["truth", key.as_str()]), e.reason)
+                })?;
+                for (id, v) in values {
+                    out.push((t, truth_value(meta, &[key, id], *v)?));
+                }
+            }
+            (false, TruthBody::ByPlot(_)) => {
+                return Err(ApiError::validation(
+                    super::error::pointer(["truth", key.as_str()]),
+                    "the field has one trait: truth maps a plot id to its true value",
+                ));
+            }
+            (true, TruthBody::Value(_)) => {
+                return Err(ApiError::validation(
+                    super::error::pointer(["truth", key.as_str()]),
+                    "the field has several traits: truth maps a trait name to plot id -> value",
+                ));
+            }
+        }
+    }
+    Ok(out.into_iter().map(|(t, (p, v))| (t, p, v)).collect())
+}
+
+/// The plot and value of one truth entry at `path` under `/truth` (its last segment the plot id).
+fn truth_value(meta: &FieldMeta, path: &[&String], value: f64) -> Result<(usize, f64), ApiError> {
+    let pointer =
+        super::error::pointer(std::iter::once("truth").chain(path.iter().map(|s| s.as_str())));
+    let id = path[path.len() - 1];
+    let plot = meta
+        .plot_index(id)
+        .ok_or_else(|| ApiError::validation(pointer.clone(), format!("unknown plot id {id:?}")))?;
+    if !(value.is_finite() && value.abs() <= MAX_ABS_VALUE) {
+        return Err(ApiError::validation(
+            pointer,
+            format!("truth value {value} is not a finite number"),
+        ));
+    }
+    Ok((plot, value))
 }

@@ -21,7 +21,7 @@ impl FieldSession {
     /// the region (at most every plot: n x plots, twice, plus the dense cache); naive plans:
     /// the covariance of `distance` observations.
     pub fn plan_bytes(&self, req: &PlanRequest) -> u64 {
-        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let n = self.gp().map_or(0, |gp| gp.len()) as u64;
         let plots = self.plot_count() as u64;
         let cells = (self.field.layout().height() as u64) * (self.field.layout().width() as u64);
         let p = req.p as u64;
@@ -59,7 +59,7 @@ impl FieldSession {
         if pending == 0 {
             return self.plan_bytes(req);
         }
-        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let n = self.gp().map_or(0, |gp| gp.len()) as u64;
         let m = n.saturating_add(pending as u64);
         let cap = m.saturating_add(m / 2);
         let dims = self.features.ncols() as u64;
@@ -74,7 +74,7 @@ impl FieldSession {
 
     /// Estimated peak working memory of predicting `plots` plots, in bytes.
     pub fn predict_bytes(&self, plots: usize) -> u64 {
-        let n = self.gp.as_ref().map_or(0, |gp| gp.len()) as u64;
+        let n = self.gp().map_or(0, |gp| gp.len()) as u64;
         let m = plots as u64;
         let d = self.features.ncols() as u64;
         8 * n.saturating_mul(512) + 8 * m.saturating_mul(d + 2)

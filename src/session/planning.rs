@@ -77,7 +77,7 @@ impl FieldSession {
                 "the corridor segments other robots have reserved cut the field apart".into(),
             ));
         };
-        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let gp = self.gp().ok_or(SessionError::NotFitted)?;
         let pending = self.known_pending(&team.pending);
         let conditioned = self.conditioned_gp(gp, &pending)?;
         let mut has_static = self.static_or_pending(&pending);
@@ -191,7 +191,7 @@ impl FieldSession {
         anchors: &[Pose],
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
-        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let gp = self.gp().ok_or(SessionError::NotFitted)?;
         let (static_var, mobile_var) = self.noise_variances();
         let pending = self.known_pending(pending);
         let conditioned = self.conditioned_gp(gp, &pending)?;

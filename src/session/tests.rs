@@ -43,6 +43,7 @@ fn config(with_gp: bool) -> FieldConfig {
             lengthscales: vec![1.5, 2.0],
             nugget: 0.01,
             mean: MeanSpec::Data,
+            traits: Default::default(),
         }),
         fusion: FusionMode::Precision,
         unit: None,
@@ -362,6 +363,7 @@ fn the_edges_of_the_accepted_ranges_stay_computable() {
             lengthscales,
             nugget,
             mean: MeanSpec::Data,
+            traits: Default::default(),
         });
         cfg.noise = NoiseModel {
             static_std: std,
@@ -529,7 +531,7 @@ fn a_team_plan_takes_its_static_plots_from_its_territory() {
     for &p in &outside {
         has_static[p] = true;
     }
-    let gp = s.gp.as_ref().unwrap();
+    let gp = s.gp().unwrap();
     let (static_var, mobile_var) = (0.25, 6.25);
     let model = crate::plan::PlanModel {
         gp,
@@ -573,7 +575,7 @@ fn three_traits() -> Vec<TraitSpec> {
 }
 
 #[test]
-fn readings_fuse_per_plot_and_trait_and_the_gp_models_the_first_trait() {
+fn readings_fuse_per_plot_and_trait_into_one_gp_per_trait() {
     let mut c = config(true);
     c.traits = three_traits();
     let mut s = FieldSession::new(c).unwrap();
@@ -593,8 +595,8 @@ fn readings_fuse_per_plot_and_trait_and_the_gp_models_the_first_trait() {
     assert!(s.fused_trait(0, 2).is_none() && s.fused_trait(1, 0).is_none());
     assert!(s.fused_trait(0, 3).is_none(), "no such trait");
     assert_eq!(s.fused(0), s.fused_trait(0, 0));
-    // The GP holds plot 0's first trait only; plot 1 has no reading of it.
-    assert_eq!((s.gp_observations(), s.observation_count()), (1, 1));
+    // One GP per trait: height at plot 0, width at plots 0 and 1, no count yet.
+    assert_eq!((s.gp_observations(), s.observation_count()), (3, 2));
     assert_eq!(s.reading_counts().observed_plots, 2);
     let err = s
         .apply_readings(&[of(2, 0, 1.0), of(2, 3, 1.0)])

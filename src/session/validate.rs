@@ -51,6 +51,13 @@ pub enum ConfigLocation {
         /// The member of that trait.
         member: TraitMember,
     },
+    /// A member of one trait's own GP hyperparameters (`gp.traits`, keyed by the trait's name).
+    TraitGp {
+        /// 0-based index of the trait in the field's trait list.
+        index: usize,
+        /// The member of that trait's hyperparameters.
+        member: GpMember,
+    },
 }
 
 /// A member of one trait.
@@ -125,6 +132,9 @@ pub enum GpMember {
     Nugget,
     /// `mean`.
     Mean,
+    /// `traits`: the per-trait hyperparameters (a name that is no trait of the field, or
+    /// `traits` within a trait's own).
+    Traits,
 }
 
 /// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
@@ -242,7 +252,9 @@ impl FieldConfig {
             check_traits(traits)?;
         }
         if let Some(gp) = &draft.gp {
-            gp.validate(draft.features.len())?;
+            let default = [TraitSpec::default_trait()];
+            let traits = draft.traits.as_deref().unwrap_or(&default);
+            gp.validate_for(draft.features.len(), traits)?;
         }
         if draft.plots.is_empty() {
             return Err(invalid(
@@ -519,8 +531,41 @@ fn in_range(
 }
 
 impl GpConfig {
-    /// Checks the hyperparameters for `features` feature dimensions.
+    /// [`GpConfig::validate`] on a field measuring `traits`: every name in
+    /// [`GpConfig::traits`] is one of them, and each trait's own hyperparameters (located in
+    /// that trait's) have no `traits` of their own.
+    pub fn validate_for(&self, features: usize, traits: &[TraitSpec]) -> Result<(), SessionError> {
+        for (name, own) in &self.traits {
+            let Some(index) = traits.iter().position(|t| &t.name == name) else {
+                return Err(invalid(
+                    ConfigLocation::Gp(GpMember::Traits),
+                    format!("gp.traits names {name:?}, which is no trait of the field"),
+                ));
+            };
+            let at = |member| ConfigLocation::TraitGp { index, member };
+            if !own.traits.is_empty() {
+                return Err(invalid(
+                    at(GpMember::Traits),
+                    "a trait's own hyperparameters have no traits of their own",
+                ));
+            }
+            own.validate(features).map_err(|e| match e {
+                SessionError::InvalidConfig {
+                    at: ConfigLocation::Gp(member),
+                    reason,
+                } => invalid(at(member), reason),
+                other => other,
+            })?;
+        }
+        self.validate(features)
+    }
+
+    /// Checks the hyperparameters for `features` feature dimensions (and those of
+    /// [`GpConfig::traits`], located at the shared member).
     pub fn validate(&self, features: usize) -> Result<(), SessionError> {
+        for own in self.traits.values() {
+            own.validate(features)?;
+        }
         in_range(
             GpMember::Outputscale,
             "outputscale",

@@ -1,18 +1,21 @@
 //! Several traits per field (DESIGN.md section 11) through the real server, on both backends:
 //! a field's traits on create and in its detail, readings naming their trait, stored and listed
-//! with it, and bad traits refused with a pointer, storing nothing.
+//! with it; the independent model end to end (fit every trait, predict and map per trait, truth
+//! and errors per trait); bad traits and per-trait hyperparameters refused with a pointer,
+//! storing nothing.
 
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
 use crate::backend_tests;
 use crate::helpers::{
-    Api, Backend, COLUMNS, RANGES, TestApp, assert_problem, plot_id, test_field, test_holdout,
-    truth, with_database,
+    Api, Backend, COLUMNS, RANGES, TestApp, assert_problem, plot_id, test_field, test_gp,
+    test_holdout, truth, with_database,
 };
 
 backend_tests!(
     a_three_trait_field_stores_and_lists_readings_per_trait,
+    a_three_trait_field_fits_predicts_and_maps_each_trait,
     bad_traits_are_refused_with_a_pointer_and_store_nothing
 );
 
@@ -125,6 +128,100 @@ async fn a_three_trait_field_stores_and_lists_readings_per_trait(backend: Backen
     .await;
 }
 
+async fn predict(api: &Api, id: &str, body: Value) -> Value {
+    let resp = api
+        .post_json(&format!("/v1/fields/{id}/predict"), &body)
+        .await;
+    api.expect_status(resp, StatusCode::OK, "predict").await
+}
+
+/// (trait, plot id) -> posterior mean of a prediction response.
+fn means(answer: &Value) -> std::collections::BTreeMap<(String, String), f64> {
+    answer["predictions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            let key = (
+                p["trait"].as_str().unwrap().to_string(),
+                p["plot_id"].as_str().unwrap().to_string(),
+            );
+            (key, p["mean"].as_f64().unwrap())
+        })
+        .collect()
+}
+
+async fn a_three_trait_field_fits_predicts_and_maps_each_trait(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let (id, _) = api.create_field(&trait_field(false)).await;
+        api.ingest(&id, Value::Array(mixed_readings())).await;
+        // Fitting learns every trait's hyperparameters, each on its own readings.
+        let resp = api.post_json(&format!("/v1/fields/{id}/fit"), &json!({"restarts": 2})).await;
+        let fit = api.expect_status(resp, StatusCode::OK, "fit").await;
+        let own = &fit["hyperparameters"]["traits"];
+        for name in ["plant_height", "plant_width", "plant_count"] {
+            assert!(own[name]["outputscale"].as_f64().unwrap() > 0.0, "{fit}");
+        }
+        assert_eq!(fit["hyperparameters"]["outputscale"], own["plant_height"]["outputscale"]);
+        assert_ne!(own["plant_count"]["outputscale"], own["plant_width"]["outputscale"]);
+        assert_eq!(api.field(&id).await["gp"], fit["hyperparameters"]);
+
+        // Every trait of every plot, each prediction naming its trait; each trait on its own scale.
+        let all = means(&predict(&api, &id, json!({})).await);
+        assert_eq!(all.len(), 3 * COLUMNS * RANGES);
+        let at = |name: &str| all[&(name.to_string(), plot_id(1, 2))];
+        let height = truth(1, 2);
+        assert!((at("plant_height") - height).abs() < 0.5, "{all:?}");
+        assert!((at("plant_width") - 0.2 * height).abs() < 0.5, "{all:?}");
+        assert!((at("plant_count") - 3.0 * height).abs() < 3.0, "{all:?}");
+        // `traits` filters; the answers are the same.
+        let some = predict(&api, &id, json!({"traits": ["plant_count", "plant_width"], "plot_ids": [plot_id(1, 2)]})).await;
+        let some = means(&some);
+        assert_eq!(some.keys().map(|k| k.0.as_str()).collect::<Vec<_>>(), ["plant_count", "plant_width"]);
+        for (key, mean) in &some {
+            assert!((mean - all[key]).abs() < 1e-9, "{key:?}");
+        }
+        // Truth by trait, then plot: an error per trait, `mae` their mean.
+        let truth_body = json!({"plant_height": {plot_id(0, 6): truth(0, 6), plot_id(3, 1): truth(3, 1)},
+            "plant_width": {plot_id(0, 6): 0.2 * truth(0, 6)}});
+        let scored = predict(&api, &id, json!({"plot_ids": [], "truth": truth_body})).await;
+        let by_trait = scored["mae_by_trait"].as_object().unwrap();
+        assert_eq!(by_trait.keys().collect::<Vec<_>>(), ["plant_height", "plant_width"]);
+        let h = (all[&("plant_height".into(), plot_id(0, 6))] - truth(0, 6)).abs()
+            + (all[&("plant_height".into(), plot_id(3, 1))] - truth(3, 1)).abs();
+        assert!((by_trait["plant_height"].as_f64().unwrap() - h / 2.0).abs() < 1e-9);
+        let mean = (by_trait["plant_height"].as_f64().unwrap() + by_trait["plant_width"].as_f64().unwrap()) / 2.0;
+        assert!((scored["mae"].as_f64().unwrap() - mean).abs() < 1e-12, "{scored}");
+        for (body, pointer) in [
+            (json!({"traits": ["leaf_area"]}), "/traits/0"),
+            (json!({"truth": {plot_id(0, 6): 1.0}}), "/truth/c0r6"),
+            (json!({"truth": {"plant_width": {"zz": 1.0}}}), "/truth/plant_width/zz"),
+        ] {
+            let resp = api.post_json(&format!("/v1/fields/{id}/predict"), &body).await;
+            assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
+        }
+
+        // The map draws one trait at a time (the first by default), each its own picture.
+        let mut tags = Vec::new();
+        for query in ["", "?trait=plant_height", "?trait=plant_count&layer=samples", "?trait=plant_width&scale=fixed"] {
+            let resp = api.get(&format!("/v1/fields/{id}/map.svg{query}")).await;
+            assert_eq!(resp.status(), StatusCode::OK, "{query}");
+            tags.push(resp.headers()["etag"].to_str().unwrap().to_string());
+            let svg = resp.text().await.unwrap();
+            assert!(svg.starts_with("<svg") && !svg.contains("NaN"), "{query}");
+        }
+        tags.sort();
+        tags.dedup();
+        assert_eq!(tags.len(), 4, "each query its own tag");
+        let resp = api.get(&format!("/v1/fields/{id}/map.svg?trait=leaf_area")).await;
+        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/trait")).await;
+        app.stop().await;
+    })
+    .await;
+}
+
 async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
@@ -144,6 +241,31 @@ async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backen
         for (traits, pointer) in bad_fields {
             let mut body = test_field(true);
             body["traits"] = traits;
+            let resp = api.post_json("/v1/fields", &body).await;
+            assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
+        }
+        let own_gp = |name: &str, own: Value| {
+            let mut body = trait_field(true);
+            body["gp"]["traits"] = json!({ name: own });
+            body
+        };
+        let bad_gps = [
+            (own_gp("leaf_area", test_gp(true)), "/gp/traits"),
+            (
+                own_gp("plant_width", json!({"outputscale": 1.0, "lengthscales": [0.0, 1.0], "nugget": 0.0})),
+                "/gp/traits/plant_width/lengthscales/0",
+            ),
+            (
+                own_gp("plant_count", json!({"outputscale": 1.0, "lengthscales": [1.0], "nugget": 0.0})),
+                "/gp/traits/plant_count/lengthscales",
+            ),
+            (
+                own_gp("plant_count", json!({"outputscale": 1.0, "lengthscales": [1.0, 1.0], "nugget": 0.0,
+                    "traits": {"plant_count": test_gp(true)}})),
+                "/gp/traits/plant_count/traits",
+            ),
+        ];
+        for (body, pointer) in bad_gps {
             let resp = api.post_json("/v1/fields", &body).await;
             assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;
         }

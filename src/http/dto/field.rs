@@ -1,5 +1,7 @@
 //! Bodies of `POST/GET/DELETE /v1/fields`: layout, plots, noise, GP hyperparameters, fusion.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -127,11 +129,24 @@ impl Default for MeanBody {
     }
 }
 
-/// Matern 3/2 ARD hyperparameters (one lengthscale per feature) and the nugget variance.
+/// The model of a field of several traits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum GpModelBody {
+    /// One GP per trait, each with its own hyperparameters (`traits`, else the shared ones).
+    Independent,
+}
+
+/// Matern 3/2 ARD hyperparameters (one lengthscale per feature) and the nugget variance. On a
+/// field of several traits, each trait has a GP of its own (`model: "independent"`) with these
+/// hyperparameters or, when `traits` names it, its own.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"outputscale": 4.0, "lengthscales": [3.0, 4.0, 0.3, 0.1], "nugget": 0.01, "mean": "data"}))]
 pub struct GpBody {
+    /// `independent` (the default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<GpModelBody>,
     /// Kernel outputscale s, between 1e-12 and 1e24.
     #[schema(minimum = 1e-12, maximum = 1e24)]
     pub outputscale: f64,
@@ -143,6 +158,11 @@ pub struct GpBody {
     pub nugget: f64,
     #[serde(default)]
     pub mean: MeanBody,
+    /// Trait name -> that trait's own hyperparameters (without `traits`); traits not named use
+    /// the members above. Fitting a field of several traits answers every trait's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(no_recursion)]
+    pub traits: Option<BTreeMap<String, GpBody>>,
 }
 
 /// How repeated readings of one plot are fused (DESIGN.md section 4).

@@ -375,10 +375,26 @@ pub struct PredictBody {
     /// Predict the holdout plots.
     #[serde(default)]
     pub holdout: bool,
-    /// Ground truth by plot id; the response then has the mean absolute error over those plots.
+    /// Ground truth by plot id (on a field of several traits: by trait name, then plot id); the
+    /// response then has the mean absolute error over those plots.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<BTreeMap<String, Bounded>>, inline)]
-    pub truth: Option<BTreeMap<String, f64>>,
+    #[schema(value_type = Option<BTreeMap<String, TruthBody>>, inline)]
+    pub truth: Option<BTreeMap<String, TruthBody>>,
+    /// The traits to predict, by name (default: every trait of the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_items = 16)]
+    pub traits: Option<Vec<String>>,
+}
+
+/// One entry of `truth`: a plot's true value, or (on a field of several traits) one trait's
+/// true values by plot id.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum TruthBody {
+    #[schema(value_type = Bounded)]
+    Value(f64),
+    #[schema(value_type = BTreeMap<String, Bounded>)]
+    ByPlot(BTreeMap<String, f64>),
 }
 
 /// Posterior of the latent trait at one plot.
@@ -388,6 +404,10 @@ pub struct PredictionBody {
     pub plot_id: String,
     pub mean: f64,
     pub variance: f64,
+    /// The trait predicted (present on a field of several traits).
+    #[serde(rename = "trait", default, skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
+    pub trait_name: Option<String>,
 }
 
 /// `POST /v1/fields/{id}/predict` response.
@@ -399,6 +419,11 @@ pub struct PredictResponse {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(nullable = false)]
     pub mae: Option<f64>,
+    /// On a field of several traits, with truth: the mean absolute error of each trait that has
+    /// truth (`mae` is their mean).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
+    pub mae_by_trait: Option<BTreeMap<String, f64>>,
     /// The field version the posterior belongs to (also the `ETag`).
     pub version: i64,
 }
@@ -434,7 +459,7 @@ pub enum MapScale {
 pub struct PngImage(pub Vec<u8>);
 
 /// `GET /v1/fields/{id}/map.svg` and `map.png`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, IntoParams)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct MapQuery {
     /// mean (default), std or samples.
@@ -442,6 +467,11 @@ pub struct MapQuery {
     /// auto (default: this picture's range) or fixed (the prior's range, comparable across
     /// snapshots). The samples layer always runs from 0 to the most readings of a plot.
     pub scale: Option<MapScale>,
+    /// The trait to draw, by name (default: the field's first trait); the samples layer counts
+    /// that trait's readings.
+    #[serde(rename = "trait")]
+    #[param(rename = "trait", min_length = 1, max_length = 200)]
+    pub trait_name: Option<String>,
 }
 
 /// A robot of the field as its plans tell: where its latest plan leaves it.
