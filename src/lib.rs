@@ -50,7 +50,7 @@
 //!         lengthscales: vec![1.5, 2.0],
 //!         nugget: 0.01,
 //!         mean: MeanSpec::Data,
-//!         traits: Default::default(),
+//!         ..Default::default()
 //!     }),
 //!     fusion: FusionMode::Precision,
 //!     unit: Some("cm".into()),

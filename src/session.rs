@@ -30,7 +30,11 @@ use crate::fusion::{
     FusedObservation, FusionMode, MeasurementKind, NoiseModel, Reading, ReadingMember,
     ReadingProblem, check_measure, fuse_measurements,
 };
-use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
+use crate::gp::{
+    Coregionalization, ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec,
+    MultitaskFitOptions, MultitaskGp, MultitaskHyperparameters, Nugget, NuggetFit,
+    TaskObservations,
+};
 use crate::plan::PlanError;
 use crate::work::{Interrupted, WorkBudget};
 
@@ -49,7 +53,7 @@ pub struct PlotSpec {
 }
 
 /// GP hyperparameters as a field stores them.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct GpConfig {
     /// Outputscale (prior variance of the latent phenotype), within
     /// [`crate::gp::OUTPUTSCALE_RANGE`].
@@ -68,6 +72,34 @@ pub struct GpConfig {
     /// Empty on a field of one trait.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub traits: BTreeMap<String, GpConfig>,
+    /// One GP per trait (the default) or one multi-task GP over every trait.
+    #[serde(default, skip_serializing_if = "GpModelKind::is_independent")]
+    pub model: GpModelKind,
+    /// Multi-task model: B (T x T, symmetric positive definite, traits in the field's order),
+    /// which `outputscale` multiplies; `None`: the identity.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coregionalization: Option<Vec<Vec<f64>>>,
+    /// Multi-task model: the rank of W a fit learns (B = W W^T + diag(kappa)), 1 to T;
+    /// `None`: 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rank: Option<usize>,
+}
+
+/// The model of a field's traits (DESIGN.md section 11).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GpModelKind {
+    /// One GP per trait, each with its own hyperparameters.
+    #[default]
+    Independent,
+    /// One GP over every (plot, trait): k = s B[t, t'] m32(x, x'; l).
+    Multitask,
+}
+
+impl GpModelKind {
+    fn is_independent(&self) -> bool {
+        *self == GpModelKind::Independent
+    }
 }
 
 impl GpConfig {
@@ -344,6 +376,9 @@ pub struct FieldSession {
     gps: Vec<ExactGp>,
     /// Per (plot, trait) slot: the row of its trait's GP.
     gp_row: Vec<Option<usize>>,
+    /// The multi-task model's GP over every (plot, trait) observation (then `gps` are its
+    /// per-trait marginals, which plans use); `None` for the independent model.
+    mt: Option<MultitaskGp>,
 }
 
 pub use planning::TeamConstraints;
@@ -386,6 +421,7 @@ impl FieldSession {
             has_static: vec![false; n],
             gps: Vec::new(),
             gp_row: vec![None; n * traits],
+            mt: None,
             config,
         }
     }
@@ -606,6 +642,9 @@ impl FieldSession {
                 self.gp_row[p * self.traits + t] = Some(start + k);
             }
         }
+        if self.mt.is_some() {
+            self.mt = self.build_multitask()?;
+        }
         Ok(())
     }
 
@@ -658,9 +697,11 @@ impl FieldSession {
     fn rebuild_gp(&mut self) -> Result<(), SessionError> {
         self.gp_row = vec![None; self.fused.len()];
         self.gps.clear();
+        self.mt = None;
         if self.config.gp.is_none() {
             return Ok(());
         }
+        let multitask = self.build_multitask()?;
         let mut gps = Vec::with_capacity(self.traits);
         for t in 0..self.traits {
             let Some(cfg) = self.trait_gp_config(t) else {
@@ -668,19 +709,79 @@ impl FieldSession {
             };
             let plots = self.observed_plots(t);
             let (x, y, v) = self.observations_of(&plots, t);
-            gps.push(ExactGp::new(
-                cfg.hyperparameters(),
-                cfg.mean,
-                x.as_ref(),
-                &y,
-                &v,
-            )?);
+            let mut hyper = cfg.hyperparameters();
+            if let Some(b) = &cfg.coregionalization {
+                // The multi-task model's marginal of trait t: s B[t, t] m32.
+                hyper.outputscale *= b[t][t];
+            }
+            gps.push(ExactGp::new(hyper, cfg.mean, x.as_ref(), &y, &v)?);
             for (row, &p) in plots.iter().enumerate() {
                 self.gp_row[p * self.traits + t] = Some(row);
             }
         }
         self.gps = gps;
+        self.mt = multitask;
         Ok(())
+    }
+
+    /// The multi-task model's hyperparameters in the form of the GP library, from the field's.
+    fn multitask_hyperparameters(&self, cfg: &GpConfig) -> MultitaskHyperparameters {
+        let t = self.traits;
+        let identity = || {
+            (0..t)
+                .map(|i| (0..t).map(|j| f64::from(u8::from(i == j))).collect())
+                .collect()
+        };
+        MultitaskHyperparameters {
+            outputscale: cfg.outputscale,
+            lengthscales: cfg.lengthscales.clone(),
+            coregionalization: Coregionalization::Full {
+                b: cfg.coregionalization.clone().unwrap_or_else(identity),
+            },
+            nugget: Nugget::Shared(cfg.nugget),
+        }
+    }
+
+    /// The multi-task GP on every (plot, trait) observation, when the field's model is
+    /// multitask.
+    fn build_multitask(&self) -> Result<Option<MultitaskGp>, SessionError> {
+        let Some(cfg) = self.config.gp.as_ref() else {
+            return Ok(None);
+        };
+        if cfg.model != GpModelKind::Multitask {
+            return Ok(None);
+        }
+        let (x, traits, y, v) = self.task_observations();
+        let obs = TaskObservations {
+            x: x.as_ref(),
+            traits: &traits,
+            y: &y,
+            noise_var: &v,
+        };
+        let means = vec![cfg.mean; self.traits];
+        Ok(Some(MultitaskGp::new(
+            self.multitask_hyperparameters(cfg),
+            &means,
+            obs,
+        )?))
+    }
+
+    /// Every fused (plot, trait) observation in slot order: features, trait indices, values and
+    /// variances.
+    fn task_observations(&self) -> (Mat<f64>, Vec<usize>, Vec<f64>, Vec<f64>) {
+        let slots: Vec<(usize, &FusedObservation)> = self
+            .fused
+            .iter()
+            .enumerate()
+            .filter_map(|(slot, f)| f.as_ref().map(|f| (slot, f)))
+            .collect();
+        let plots: Vec<usize> = slots.iter().map(|(s, _)| s / self.traits).collect();
+        (
+            self.gather_features(&plots),
+            slots.iter().map(|(s, _)| s % self.traits).collect(),
+            slots.iter().map(|(_, f)| f.value).collect(),
+            slots.iter().map(|(_, f)| f.variance).collect(),
+        )
     }
 
     /// Features, fused values and fused variances of trait `t` at plots that have an
@@ -777,8 +878,79 @@ impl FieldSession {
             lengthscales: h.lengthscales.clone(),
             nugget: h.nugget,
             mean: self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default(),
-            traits: BTreeMap::new(),
+            ..GpConfig::default()
         }
+    }
+
+    /// Fits the field's model (`model`, the rank of W for the multi-task one): each trait's GP
+    /// independently (the log marginal likelihood is their sum), or the multi-task GP on every
+    /// observation. Returns the configuration, its log marginal likelihood and the iterations.
+    pub fn fit_model(
+        &self,
+        model: GpModelKind,
+        rank: Option<usize>,
+        opts: &FitOptions,
+        budget: &WorkBudget,
+    ) -> Result<(GpConfig, f64, usize), SessionError> {
+        if model == GpModelKind::Independent {
+            let results = self.fit_traits(opts, budget)?;
+            let gp = self
+                .gp_config_from_fits(&results)
+                .ok_or_else(|| SessionError::CannotFit("the field has no trait".into()))?;
+            let lml = results.iter().map(|r| r.log_marginal_likelihood).sum();
+            return Ok((gp, lml, results.iter().map(|r| r.iterations).sum()));
+        }
+        let (x, traits, y, v) = self.task_observations();
+        if y.len() < 2 {
+            return Err(SessionError::CannotFit(format!(
+                "fitting needs at least 2 observations of plots that are not holdout, the field has {}",
+                y.len()
+            )));
+        }
+        let rank = rank.unwrap_or(1);
+        let mean = self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default();
+        let mt_opts = MultitaskFitOptions {
+            restarts: opts.restarts,
+            max_iterations: opts.max_iterations,
+            seed: opts.seed,
+            rank,
+            coregionalization: None,
+            nugget: opts
+                .fix_nugget
+                .map_or(NuggetFit::Shared, |n| NuggetFit::Fixed(Nugget::Shared(n))),
+        };
+        let obs = TaskObservations {
+            x: x.as_ref(),
+            traits: &traits,
+            y: &y,
+            noise_var: &v,
+        };
+        let means = vec![mean; self.traits];
+        let fit = crate::gp::fit_multitask_within(obs, self.traits, &means, &mt_opts, budget)
+            .map_err(|e| match e {
+                GpError::Interrupted(cause) => SessionError::Interrupted {
+                    cause,
+                    phase: "fitting the hyperparameters",
+                },
+                other => SessionError::Gp(other),
+            })?;
+        let h = &fit.hyperparameters;
+        let b = h.coregionalization.matrix();
+        let gp = GpConfig {
+            outputscale: h.outputscale,
+            lengthscales: h.lengthscales.clone(),
+            nugget: h.nugget.per_trait(self.traits)[0],
+            mean,
+            model,
+            coregionalization: Some(
+                (0..self.traits)
+                    .map(|i| (0..self.traits).map(|j| b[(i, j)]).collect())
+                    .collect(),
+            ),
+            rank: Some(rank),
+            ..GpConfig::default()
+        };
+        Ok((gp, fit.log_marginal_likelihood, fit.iterations))
     }
 
     /// The GP configuration of [`FieldSession::fit_traits`]' results: the first trait's as the
@@ -817,15 +989,20 @@ impl FieldSession {
     ) -> Result<Vec<Prediction>, SessionError> {
         let gp = self.gps.get(t).ok_or(SessionError::NotFitted)?;
         let x = self.gather_features(plots);
-        let (mean, var) = gp
-            .posterior_mean_variance_within(x.as_ref(), budget)
-            .map_err(|e| match e {
-                GpError::Interrupted(cause) => SessionError::Interrupted {
-                    cause,
-                    phase: "predicting",
-                },
-                other => SessionError::Gp(other),
-            })?;
+        let posterior = match &self.mt {
+            Some(mt) => budget
+                .check()
+                .map_err(GpError::Interrupted)
+                .and_then(|()| mt.posterior_mean_variance(x.as_ref(), &vec![t; plots.len()])),
+            None => gp.posterior_mean_variance_within(x.as_ref(), budget),
+        };
+        let (mean, var) = posterior.map_err(|e| match e {
+            GpError::Interrupted(cause) => SessionError::Interrupted {
+                cause,
+                phase: "predicting",
+            },
+            other => SessionError::Gp(other),
+        })?;
         Ok(plots
             .iter()
             .zip(mean.into_iter().zip(var))

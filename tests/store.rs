@@ -482,7 +482,7 @@ fn legacy_model() -> FieldConfig {
             lengthscales: vec![1.0, 2.0],
             nugget: 0.01,
             mean: MeanSpec::Fixed(-3.5),
-            traits: Default::default(),
+            ..Default::default()
         }),
         fusion: FusionMode::Paper,
         unit: None,

@@ -10,9 +10,9 @@ use axum::http::StatusCode;
 
 use super::cache::FieldMeta;
 use super::dto::{
-    CreateField, CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, LayoutBody,
-    MeanBody, NoiseBody, PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody, PlotInfo,
-    RowsRangesBody, SelectionBody, StrategyBody, TraitBody,
+    CreateField, CriterionBody, DataMean, FusionBody, GpBody, GpModelBody, HeadingBody, KindBody,
+    LayoutBody, MeanBody, NoiseBody, PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody,
+    PlotInfo, RowsRangesBody, SelectionBody, StrategyBody, TraitBody,
 };
 use super::error::ApiError;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
@@ -22,8 +22,9 @@ use crate::fusion::{
 use crate::gp::MeanSpec;
 use crate::plan::{Criterion, PlanError, Planner, Selection, Strategy};
 use crate::session::{
-    ConfigLocation, FieldDraft, GpConfig, GpMember, LayoutMember, NoiseMember, PlotDraft,
-    PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError, TraitMember, TraitSpec,
+    ConfigLocation, FieldDraft, GpConfig, GpMember, GpModelKind, LayoutMember, NoiseMember,
+    PlotDraft, PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError, TraitMember,
+    TraitSpec,
 };
 use crate::store::{PlanStatus, StoredMeasurement, StoredPlan};
 
@@ -59,12 +60,24 @@ pub fn gp_config(gp: &GpBody) -> GpConfig {
             .flatten()
             .map(|(name, own)| (name.clone(), gp_config(own)))
             .collect(),
+        model: gp.model.map(gp_model).unwrap_or_default(),
+        coregionalization: gp.coregionalization.clone(),
+        rank: gp.rank,
+    }
+}
+
+pub fn gp_model(model: GpModelBody) -> GpModelKind {
+    match model {
+        GpModelBody::Independent => GpModelKind::Independent,
+        GpModelBody::Multitask => GpModelKind::Multitask,
     }
 }
 
 pub fn gp_body(gp: &GpConfig) -> GpBody {
     GpBody {
-        model: None,
+        model: (gp.model == GpModelKind::Multitask).then_some(GpModelBody::Multitask),
+        coregionalization: gp.coregionalization.clone(),
+        rank: gp.rank,
         outputscale: gp.outputscale,
         lengthscales: gp.lengthscales.clone(),
         nugget: gp.nugget,
@@ -261,6 +274,9 @@ fn gp_member(member: GpMember) -> String {
         GpMember::Nugget => "nugget".into(),
         GpMember::Mean => "mean".into(),
         GpMember::Traits => "traits".into(),
+        GpMember::Coregionalization => "coregionalization".into(),
+        GpMember::CoregionalizationRow(i) => format!("coregionalization/{i}"),
+        GpMember::Rank => "rank".into(),
     }
 }
 

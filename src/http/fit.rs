@@ -53,7 +53,8 @@ pub async fn fit(
         state.limits.max_request_bytes,
     );
     let started = Instant::now();
-    let ((gp, lml, iterations), _) =
+    let (model, rank) = (body.model.map(convert::gp_model), body.rank);
+    let ((gp, lml, iterations, checked), _) =
         with_session_as(&state, &id, None, Work::Heavy, move |session, _, budget| {
             let n = session.observation_count();
             if n > max_n {
@@ -71,20 +72,21 @@ pub async fn fit(
             if bytes > max_bytes {
                 return Err(convert::too_much_memory("", "this fit", bytes, max_bytes));
             }
-            // One independent fit per trait: the joint likelihood is their sum.
-            let results = session.fit_traits(&opts, budget)?;
-            let gp = session
-                .gp_config_from_fits(&results)
-                .ok_or_else(|| ApiError::internal("a field has at least one trait"))?;
-            let lml = results.iter().map(|r| r.log_marginal_likelihood).sum::<f64>();
-            let iterations = results.iter().map(|r| r.iterations).sum::<usize>();
-            Ok((gp, lml, iterations))
+            let current = session.config().gp.as_ref();
+            let model = model
+                .or(current.map(|g| g.model))
+                .unwrap_or_default();
+            let rank = rank.or(current.and_then(|g| g.rank));
+            let (gp, lml, iterations) = session.fit_model(model, rank, &opts, budget)?;
+            // What is stored must be what a client may send back (POST /v1/fields checks these
+            // bounds).
+            let checked = gp.validate_for(gp.lengthscales.len(), &session.config().trait_specs());
+            Ok((gp, lml, iterations, checked))
         })
         .await?;
     let elapsed = started.elapsed();
     state.metrics.record_fit(elapsed);
-    // What is stored must be what a client may send back (POST /v1/fields checks these bounds).
-    if let Err(e) = gp.validate(gp.lengthscales.len()) {
+    if let Err(e) = checked {
         let reason = match e {
             SessionError::InvalidConfig { reason, .. } => reason,
             other => other.to_string(),

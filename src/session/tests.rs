@@ -43,7 +43,7 @@ fn config(with_gp: bool) -> FieldConfig {
             lengthscales: vec![1.5, 2.0],
             nugget: 0.01,
             mean: MeanSpec::Data,
-            traits: Default::default(),
+            ..Default::default()
         }),
         fusion: FusionMode::Precision,
         unit: None,
@@ -363,7 +363,7 @@ fn the_edges_of_the_accepted_ranges_stay_computable() {
             lengthscales,
             nugget,
             mean: MeanSpec::Data,
-            traits: Default::default(),
+            ..Default::default()
         });
         cfg.noise = NoiseModel {
             static_std: std,
@@ -687,4 +687,109 @@ fn a_field_without_traits_stores_no_traits_member_and_reads_back() {
     let back = FieldConfig::from_stored_json(FieldConfig::FORMAT, &many.to_stored_json().unwrap());
     assert_eq!(back.unwrap(), many);
     assert_eq!(c.trait_specs().as_ref(), [TraitSpec::default_trait()]);
+}
+
+/// A multi-task field with B = I predicts each trait as the independent model with the same
+/// hyperparameters; with B correlated, a trait's posterior moves with the other traits' data.
+#[test]
+fn the_multitask_model_with_identity_b_is_the_independent_model() {
+    let mut c = config(true);
+    c.traits = three_traits();
+    let readings: Vec<Reading> = (0..15)
+        .flat_map(|p| {
+            (0..3)
+                .filter(move |t| (p + t) % 2 == 0)
+                .map(move |t| Reading {
+                    trait_index: t,
+                    ..Reading::new(p, MeasurementKind::Static, truth(p) * (t + 1) as f64)
+                })
+        })
+        .collect();
+    let mut independent = FieldSession::new(c.clone()).unwrap();
+    independent.apply_readings(&readings).unwrap();
+    let gp = c.gp.as_mut().unwrap();
+    gp.model = GpModelKind::Multitask;
+    let mut multitask = FieldSession::new(c.clone()).unwrap();
+    multitask.apply_readings(&readings[..7]).unwrap();
+    multitask.apply_readings(&readings[7..]).unwrap();
+    let all: Vec<usize> = (0..multitask.plot_count()).collect();
+    let budget = WorkBudget::unlimited();
+    for t in 0..3 {
+        let a = independent.predict_trait(&all, t, &budget).unwrap();
+        let b = multitask.predict_trait(&all, t, &budget).unwrap();
+        for (a, b) in a.iter().zip(&b) {
+            assert!((a.mean - b.mean).abs() < 1e-8, "trait {t}: {a:?} vs {b:?}");
+            assert!(
+                (a.variance - b.variance).abs() < 1e-8,
+                "trait {t}: {a:?} vs {b:?}"
+            );
+        }
+    }
+    // Correlated traits: plot 16's width is unread, its height is; the height pulls it.
+    let mut correlated = c;
+    correlated.gp.as_mut().unwrap().coregionalization = Some(vec![
+        vec![1.0, 0.9, 0.0],
+        vec![0.9, 1.0, 0.0],
+        vec![0.0, 0.0, 1.0],
+    ]);
+    let mut s = FieldSession::new(correlated).unwrap();
+    s.apply_readings(&readings).unwrap();
+    let before = s.predict_trait(&[16], 1, &budget).unwrap()[0];
+    s.apply_readings(&[Reading::new(16, MeasurementKind::Static, 500.0)])
+        .unwrap();
+    let after = s.predict_trait(&[16], 1, &budget).unwrap()[0];
+    assert!(after.mean > before.mean + 1.0, "{before:?} -> {after:?}");
+    assert!(after.variance < before.variance, "{before:?} -> {after:?}");
+}
+
+#[test]
+fn multitask_members_are_checked_where_they_lie() {
+    let at = |member| ConfigLocation::Gp(member);
+    type Case = (Option<Vec<Vec<f64>>>, Option<usize>, ConfigLocation);
+    let cases: [Case; 4] = [
+        (
+            Some(vec![vec![1.0; 3]; 2]),
+            None,
+            at(GpMember::Coregionalization),
+        ),
+        (
+            Some(vec![
+                vec![1.0, 0.0, 0.0],
+                vec![0.0, 1.0],
+                vec![0.0, 0.0, 1.0],
+            ]),
+            None,
+            at(GpMember::CoregionalizationRow(1)),
+        ),
+        (
+            Some(vec![
+                vec![1.0, 2.0, 0.0],
+                vec![2.0, 1.0, 0.0],
+                vec![0.0, 0.0, 1.0],
+            ]),
+            None,
+            at(GpMember::Coregionalization),
+        ),
+        (None, Some(4), at(GpMember::Rank)),
+    ];
+    for (b, rank, location) in cases {
+        let mut draft = FieldDraft::from(config(true));
+        draft.traits = Some(three_traits());
+        let gp = draft.gp.as_mut().unwrap();
+        gp.model = GpModelKind::Multitask;
+        gp.coregionalization = b;
+        gp.rank = rank;
+        let err = FieldConfig::validate(draft, &ConfigLimits::default()).unwrap_err();
+        assert!(
+            matches!(&err, SessionError::InvalidConfig { at, .. } if *at == location),
+            "{err:?} is not at {location:?}"
+        );
+    }
+    let mut draft = FieldDraft::from(config(true));
+    draft.gp.as_mut().unwrap().rank = Some(1);
+    let err = FieldConfig::validate(draft, &ConfigLimits::default()).unwrap_err();
+    assert!(
+        matches!(&err, SessionError::InvalidConfig { at, .. } if *at == ConfigLocation::Gp(GpMember::Rank)),
+        "only the multitask model takes a rank: {err:?}"
+    );
 }

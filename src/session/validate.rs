@@ -11,7 +11,9 @@
 
 use std::collections::{HashMap, HashSet};
 
-use super::{FieldConfig, GpConfig, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec, SessionError, TraitSpec};
+use super::{
+    FieldConfig, GpConfig, GpModelKind, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec, SessionError, TraitSpec,
+};
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec, MAX_CELLS};
 use crate::fusion::{FusionMode, MAX_ABS_VALUE, MAX_ID_LEN, NoiseModel, has_control, is_label};
 use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, MeanSpec, OUTPUTSCALE_RANGE};
@@ -135,6 +137,13 @@ pub enum GpMember {
     /// `traits`: the per-trait hyperparameters (a name that is no trait of the field, or
     /// `traits` within a trait's own).
     Traits,
+    /// `coregionalization` as a whole (B: not one row per trait, not symmetric positive
+    /// definite, or given for the independent model).
+    Coregionalization,
+    /// One row of `coregionalization` (not one entry per trait, or an entry out of range).
+    CoregionalizationRow(usize),
+    /// `rank`.
+    Rank,
 }
 
 /// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
@@ -512,6 +521,71 @@ fn plot_location(err: &FieldError) -> ConfigLocation {
     }
 }
 
+impl GpConfig {
+    /// The multi-task members: B T x T, finite, symmetric positive definite; rank 1 to T; both
+    /// only for the multi-task model, which has no per-trait hyperparameters.
+    fn check_model(&self, traits: usize) -> Result<(), SessionError> {
+        let at = |m| ConfigLocation::Gp(m);
+        if self.model == GpModelKind::Independent {
+            let given = [
+                (
+                    GpMember::Coregionalization,
+                    self.coregionalization.is_some(),
+                ),
+                (GpMember::Rank, self.rank.is_some()),
+            ];
+            if let Some((member, _)) = given.into_iter().find(|g| g.1) {
+                return Err(invalid(
+                    at(member),
+                    "only the multitask model takes this member",
+                ));
+            }
+            return Ok(());
+        }
+        if !self.traits.is_empty() {
+            return Err(invalid(
+                at(GpMember::Traits),
+                "the multitask model has one set of hyperparameters for every trait",
+            ));
+        }
+        if let Some(rank) = self.rank
+            && !(1..=traits).contains(&rank)
+        {
+            return Err(invalid(
+                at(GpMember::Rank),
+                format!("rank must be 1 to the field's {traits} traits, got {rank}"),
+            ));
+        }
+        let Some(b) = &self.coregionalization else {
+            return Ok(());
+        };
+        if b.len() != traits {
+            return Err(invalid(
+                at(GpMember::Coregionalization),
+                format!("B has {} rows, the field has {traits} traits", b.len()),
+            ));
+        }
+        if let Some(i) = b.iter().position(|row| row.len() != traits) {
+            return Err(invalid(
+                at(GpMember::CoregionalizationRow(i)),
+                format!(
+                    "row {i} of B has {} entries, the field has {traits} traits",
+                    b[i].len()
+                ),
+            ));
+        }
+        crate::gp::Coregionalization::Full { b: b.clone() }
+            .validated_matrix()
+            .map(drop)
+            .map_err(|e| {
+                invalid(
+                    at(GpMember::Coregionalization),
+                    format!("B must be symmetric positive definite with finite entries: {e}"),
+                )
+            })
+    }
+}
+
 /// A 422-style problem at GP member `member` unless `lo <= value <= hi`.
 fn in_range(
     member: GpMember,
@@ -535,6 +609,7 @@ impl GpConfig {
     /// [`GpConfig::traits`] is one of them, and each trait's own hyperparameters (located in
     /// that trait's) have no `traits` of their own.
     pub fn validate_for(&self, features: usize, traits: &[TraitSpec]) -> Result<(), SessionError> {
+        self.check_model(traits.len())?;
         for (name, own) in &self.traits {
             let Some(index) = traits.iter().position(|t| &t.name == name) else {
                 return Err(invalid(

@@ -406,7 +406,7 @@ fn test_config() -> FieldConfig {
             lengthscales: vec![2.0, 3.0],
             nugget: 0.01,
             mean: MeanSpec::Data,
-            traits: Default::default(),
+            ..Default::default()
         }),
         fusion: FusionMode::Precision,
         unit: None,

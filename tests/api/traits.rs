@@ -16,6 +16,7 @@ use crate::helpers::{
 backend_tests!(
     a_three_trait_field_stores_and_lists_readings_per_trait,
     a_three_trait_field_fits_predicts_and_maps_each_trait,
+    a_multitask_field_shares_what_it_learns_across_traits,
     bad_traits_are_refused_with_a_pointer_and_store_nothing
 );
 
@@ -222,6 +223,63 @@ async fn a_three_trait_field_fits_predicts_and_maps_each_trait(backend: Backend)
     .await;
 }
 
+/// The multi-task model of [`trait_field`]: B correlating height and width.
+fn multitask_gp() -> Value {
+    let mut gp = test_gp(true);
+    gp["model"] = json!("multitask");
+    gp["coregionalization"] = json!([[1.0, 0.8, 0.0], [0.8, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    gp
+}
+
+async fn a_multitask_field_shares_what_it_learns_across_traits(backend: Backend) {
+    with_database(backend, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        let mut body = trait_field(false);
+        body["gp"] = multitask_gp();
+        let (id, created) = api.create_field(&body).await;
+        assert_eq!(created["gp"]["model"], "multitask");
+        assert_eq!(created["gp"]["coregionalization"], multitask_gp()["coregionalization"]);
+        // Heights everywhere but c2r3; no width there either.
+        let far = (2, 3);
+        let heights: Vec<Value> = (0..COLUMNS)
+            .flat_map(|c| (1..=RANGES).map(move |r| (c, r)))
+            .filter(|&(c, r)| (c, r) != far && !test_holdout(c, r))
+            .map(|(c, r)| trait_reading(&format!("h{c}-{r}"), c, r, "static", "plant_height"))
+            .collect();
+        api.ingest(&id, Value::Array(heights)).await;
+        let width_at = |answer: &Value| means(answer)[&("plant_width".to_string(), plot_id(far.0, far.1))];
+        let one = json!({"plot_ids": [plot_id(far.0, far.1)], "traits": ["plant_width"]});
+        let before = width_at(&predict(&api, &id, one.clone()).await);
+        // A high height at c2r3 raises the (correlated) width there, not the count.
+        let tall = json!({"plot_id": plot_id(far.0, far.1), "kind": "static", "value": 100.0, "trait": "plant_height"});
+        api.ingest(&id, json!([tall])).await;
+        let after = width_at(&predict(&api, &id, one).await);
+        assert!(after > before + 1.0, "width {before} -> {after}");
+
+        // Fitting learns B (rank 1 here) with the kernel; it is stored and answered.
+        let readings = mixed_readings();
+        api.ingest(&id, Value::Array(readings)).await;
+        let resp = api
+            .post_json(&format!("/v1/fields/{id}/fit"), &json!({"restarts": 1, "max_iterations": 50, "rank": 2}))
+            .await;
+        let fit = api.expect_status(resp, StatusCode::OK, "fit").await;
+        let gp = &fit["hyperparameters"];
+        assert_eq!((gp["model"].as_str(), gp["rank"].as_u64()), (Some("multitask"), Some(2)));
+        let b = gp["coregionalization"].as_array().unwrap();
+        assert_eq!(b.len(), 3);
+        assert_eq!(b[0][1], b[1][0], "B is symmetric");
+        assert!(fit["log_marginal_likelihood"].as_f64().unwrap().is_finite());
+        assert_eq!(api.field(&id).await["gp"], *gp);
+        let all = predict(&api, &id, json!({})).await;
+        assert_eq!(all["predictions"].as_array().unwrap().len(), 3 * COLUMNS * RANGES);
+        let resp = api.get(&format!("/v1/fields/{id}/map.svg?trait=plant_count")).await;
+        assert_eq!(resp.status(), StatusCode::OK);
+        app.stop().await;
+    })
+    .await;
+}
+
 async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backend) {
     with_database(backend, |db| async move {
         let app = TestApp::spawn(&db).await;
@@ -265,6 +323,28 @@ async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backen
                 "/gp/traits/plant_count/traits",
             ),
         ];
+        let multitask = |member: &str, value: Value| {
+            let mut body = trait_field(true);
+            body["gp"] = multitask_gp();
+            body["gp"][member] = value;
+            body
+        };
+        let bad_gps = bad_gps.into_iter().chain([
+            (multitask("coregionalization", json!([[1.0, 0.9], [0.9, 1.0]])), "/gp/coregionalization"),
+            (
+                multitask("coregionalization", json!([[1.0, 0.0, 0.0], [0.0, 1.0], [0.0, 0.0, 1.0]])),
+                "/gp/coregionalization/1",
+            ),
+            (
+                multitask("coregionalization", json!([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]])),
+                "/gp/coregionalization",
+            ),
+            (
+                multitask("coregionalization", json!([[1.0, 0.5, 0.0], [0.4, 1.0, 0.0], [0.0, 0.0, 1.0]])),
+                "/gp/coregionalization",
+            ),
+            (multitask("rank", json!(4)), "/gp/rank"),
+        ]);
         for (body, pointer) in bad_gps {
             let resp = api.post_json("/v1/fields", &body).await;
             assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(pointer)).await;

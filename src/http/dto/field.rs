@@ -135,6 +135,9 @@ impl Default for MeanBody {
 pub enum GpModelBody {
     /// One GP per trait, each with its own hyperparameters (`traits`, else the shared ones).
     Independent,
+    /// One GP over every (plot, trait): k = outputscale * B[t, t'] * m32(x, x'; lengthscales),
+    /// B = `coregionalization`.
+    Multitask,
 }
 
 /// Matern 3/2 ARD hyperparameters (one lengthscale per feature) and the nugget variance. On a
@@ -163,6 +166,16 @@ pub struct GpBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(no_recursion)]
     pub traits: Option<BTreeMap<String, GpBody>>,
+    /// Multitask model: B, one row per trait in the field's order, symmetric positive definite
+    /// (default: the identity); `outputscale` multiplies it (give 1 to let B carry the scale).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_items = 16)]
+    pub coregionalization: Option<Vec<Vec<f64>>>,
+    /// Multitask model: the rank of W a fit learns (B = W W^T + diag(kappa)), 1 to the number of
+    /// traits (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 16)]
+    pub rank: Option<usize>,
 }
 
 /// How repeated readings of one plot are fused (DESIGN.md section 4).

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Deserializer, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use super::{Bounded, Cell, GpBody, KindBody};
+use super::{Bounded, Cell, GpBody, GpModelBody, KindBody};
 
 /// `POST /v1/fields/{id}/fit` (the body is optional).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -31,6 +31,13 @@ pub struct FitBody {
         skip_serializing_if = "Option::is_none"
     )]
     pub seed: Option<u64>,
+    /// The model to fit (default: the field's, else `independent`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<GpModelBody>,
+    /// Multitask model: the rank of W to learn (default: the field's, else 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 16)]
+    pub rank: Option<usize>,
 }
 
 /// A seed within what the schema's `format: int64` promises (a larger one is a 422 at `/seed`).
