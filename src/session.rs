@@ -83,6 +83,14 @@ pub struct GpConfig {
     /// `None`: 1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rank: Option<usize>,
+    /// Multi-task model: one nugget per trait, in the field's order (`nugget` holds the
+    /// first's); empty: `nugget` for every trait.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub nuggets: Vec<f64>,
+    /// Multi-task model: one mean per trait, in the field's order (`mean` holds the first's);
+    /// empty: `mean` for every trait.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub means: Vec<MeanSpec>,
 }
 
 /// The model of a field's traits (DESIGN.md section 11).
@@ -714,7 +722,9 @@ impl FieldSession {
                 // The multi-task model's marginal of trait t: s B[t, t] m32.
                 hyper.outputscale *= b[t][t];
             }
-            gps.push(ExactGp::new(hyper, cfg.mean, x.as_ref(), &y, &v)?);
+            hyper.nugget = cfg.nuggets.get(t).copied().unwrap_or(hyper.nugget);
+            let mean = cfg.means.get(t).copied().unwrap_or(cfg.mean);
+            gps.push(ExactGp::new(hyper, mean, x.as_ref(), &y, &v)?);
             for (row, &p) in plots.iter().enumerate() {
                 self.gp_row[p * self.traits + t] = Some(row);
             }
@@ -738,8 +748,18 @@ impl FieldSession {
             coregionalization: Coregionalization::Full {
                 b: cfg.coregionalization.clone().unwrap_or_else(identity),
             },
-            nugget: Nugget::Shared(cfg.nugget),
+            nugget: match cfg.nuggets.is_empty() {
+                true => Nugget::Shared(cfg.nugget),
+                false => Nugget::PerTrait(cfg.nuggets.clone()),
+            },
         }
+    }
+
+    /// The mean of each trait under `cfg`.
+    fn trait_means(&self, cfg: &GpConfig) -> Vec<MeanSpec> {
+        (0..self.traits)
+            .map(|t| cfg.means.get(t).copied().unwrap_or(cfg.mean))
+            .collect()
     }
 
     /// The multi-task GP on every (plot, trait) observation, when the field's model is
@@ -758,7 +778,7 @@ impl FieldSession {
             y: &y,
             noise_var: &v,
         };
-        let means = vec![cfg.mean; self.traits];
+        let means = self.trait_means(cfg);
         Ok(Some(MultitaskGp::new(
             self.multitask_hyperparameters(cfg),
             &means,
@@ -908,16 +928,19 @@ impl FieldSession {
             )));
         }
         let rank = rank.unwrap_or(1);
-        let mean = self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default();
+        let current = self.config.gp.clone().unwrap_or_default();
+        let per_trait = !current.nuggets.is_empty();
         let mt_opts = MultitaskFitOptions {
             restarts: opts.restarts,
             max_iterations: opts.max_iterations,
             seed: opts.seed,
             rank,
             coregionalization: None,
-            nugget: opts
-                .fix_nugget
-                .map_or(NuggetFit::Shared, |n| NuggetFit::Fixed(Nugget::Shared(n))),
+            nugget: match (opts.fix_nugget, per_trait) {
+                (Some(n), _) => NuggetFit::Fixed(Nugget::Shared(n)),
+                (None, true) => NuggetFit::PerTrait,
+                (None, false) => NuggetFit::Shared,
+            },
         };
         let obs = TaskObservations {
             x: x.as_ref(),
@@ -925,7 +948,7 @@ impl FieldSession {
             y: &y,
             noise_var: &v,
         };
-        let means = vec![mean; self.traits];
+        let means = self.trait_means(&current);
         let fit = crate::gp::fit_multitask_within(obs, self.traits, &means, &mt_opts, budget)
             .map_err(|e| match e {
                 GpError::Interrupted(cause) => SessionError::Interrupted {
@@ -936,11 +959,14 @@ impl FieldSession {
             })?;
         let h = &fit.hyperparameters;
         let b = h.coregionalization.matrix();
+        let nuggets = h.nugget.per_trait(self.traits);
         let gp = GpConfig {
             outputscale: h.outputscale,
             lengthscales: h.lengthscales.clone(),
-            nugget: h.nugget.per_trait(self.traits)[0],
-            mean,
+            nugget: nuggets[0],
+            nuggets: if per_trait { nuggets } else { Vec::new() },
+            mean: current.mean,
+            means: current.means,
             model,
             coregionalization: Some(
                 (0..self.traits)

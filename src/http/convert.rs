@@ -11,8 +11,9 @@ use axum::http::StatusCode;
 use super::cache::FieldMeta;
 use super::dto::{
     CreateField, CriterionBody, DataMean, FusionBody, GpBody, GpModelBody, HeadingBody, KindBody,
-    LayoutBody, MeanBody, NoiseBody, PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody,
-    PlotInfo, RowsRangesBody, SelectionBody, StrategyBody, TraitBody,
+    LayoutBody, MeanBody, MeanValueBody, NoiseBody, NuggetBody, PlanResponse, PlanStatusBody,
+    PlannedObservation, PlannerBody, PlotInfo, RowsRangesBody, SelectionBody, StrategyBody,
+    TraitBody,
 };
 use super::error::ApiError;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
@@ -45,15 +46,42 @@ pub fn team_tag(latest: &[StoredPlan]) -> u64 {
     content_hash(text.as_bytes())
 }
 
+fn mean_spec(mean: MeanValueBody) -> MeanSpec {
+    match mean {
+        MeanValueBody::Fixed(m) => MeanSpec::Fixed(m),
+        MeanValueBody::Data(DataMean::Data) => MeanSpec::Data,
+    }
+}
+
+fn mean_value_body(mean: MeanSpec) -> MeanValueBody {
+    match mean {
+        MeanSpec::Fixed(m) => MeanValueBody::Fixed(m),
+        MeanSpec::Data => MeanValueBody::Data(DataMean::Data),
+    }
+}
+
 pub fn gp_config(gp: &GpBody) -> GpConfig {
+    // Per-trait values: the shared member holds the first trait's (what a field of one trait
+    // and the checks of the shared members see).
+    let (nugget, nuggets) = match &gp.nugget {
+        NuggetBody::Shared(v) => (*v, Vec::new()),
+        NuggetBody::PerTrait(v) => (v.first().copied().unwrap_or(0.0), v.clone()),
+    };
+    let (mean, means) = match &gp.mean {
+        MeanBody::Fixed(m) => (MeanSpec::Fixed(*m), Vec::new()),
+        MeanBody::Data(DataMean::Data) => (MeanSpec::Data, Vec::new()),
+        MeanBody::PerTrait(v) => {
+            let means: Vec<MeanSpec> = v.iter().copied().map(mean_spec).collect();
+            (means.first().copied().unwrap_or_default(), means)
+        }
+    };
     GpConfig {
         outputscale: gp.outputscale,
         lengthscales: gp.lengthscales.clone(),
-        nugget: gp.nugget,
-        mean: match gp.mean {
-            MeanBody::Fixed(m) => MeanSpec::Fixed(m),
-            MeanBody::Data(DataMean::Data) => MeanSpec::Data,
-        },
+        nugget,
+        nuggets,
+        mean,
+        means,
         traits: gp
             .traits
             .iter()
@@ -80,10 +108,16 @@ pub fn gp_body(gp: &GpConfig) -> GpBody {
         rank: gp.rank,
         outputscale: gp.outputscale,
         lengthscales: gp.lengthscales.clone(),
-        nugget: gp.nugget,
-        mean: match gp.mean {
-            MeanSpec::Fixed(m) => MeanBody::Fixed(m),
-            MeanSpec::Data => MeanBody::Data(DataMean::Data),
+        nugget: match gp.nuggets.is_empty() {
+            true => NuggetBody::Shared(gp.nugget),
+            false => NuggetBody::PerTrait(gp.nuggets.clone()),
+        },
+        mean: match (gp.means.is_empty(), gp.mean) {
+            (false, _) => {
+                MeanBody::PerTrait(gp.means.iter().copied().map(mean_value_body).collect())
+            }
+            (true, MeanSpec::Fixed(m)) => MeanBody::Fixed(m),
+            (true, MeanSpec::Data) => MeanBody::Data(DataMean::Data),
         },
         traits: (!gp.traits.is_empty()).then(|| {
             gp.traits

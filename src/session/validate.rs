@@ -533,6 +533,8 @@ impl GpConfig {
                     self.coregionalization.is_some(),
                 ),
                 (GpMember::Rank, self.rank.is_some()),
+                (GpMember::Nugget, !self.nuggets.is_empty()),
+                (GpMember::Mean, !self.means.is_empty()),
             ];
             if let Some((member, _)) = given.into_iter().find(|g| g.1) {
                 return Err(invalid(
@@ -548,6 +550,7 @@ impl GpConfig {
                 "the multitask model has one set of hyperparameters for every trait",
             ));
         }
+        self.check_per_trait(traits)?;
         if let Some(rank) = self.rank
             && !(1..=traits).contains(&rank)
         {
@@ -583,6 +586,39 @@ impl GpConfig {
                     format!("B must be symmetric positive definite with finite entries: {e}"),
                 )
             })
+    }
+}
+
+impl GpConfig {
+    /// The multi-task model's per-trait nuggets and means: one per trait, each as the shared
+    /// member's rule.
+    fn check_per_trait(&self, traits: usize) -> Result<(), SessionError> {
+        let lengths = [
+            (GpMember::Nugget, self.nuggets.len()),
+            (GpMember::Mean, self.means.len()),
+        ];
+        for (member, len) in lengths {
+            if len != 0 && len != traits {
+                return Err(invalid(
+                    ConfigLocation::Gp(member),
+                    format!("{len} values given, one per trait: the field has {traits}"),
+                ));
+            }
+        }
+        for &n in &self.nuggets {
+            in_range(GpMember::Nugget, "every nugget", n, (0.0, MAX_NUGGET))?;
+        }
+        for &m in &self.means {
+            if let MeanSpec::Fixed(m) = m
+                && !(m.is_finite() && m.abs() <= MAX_ABS_VALUE)
+            {
+                return Err(invalid(
+                    ConfigLocation::Gp(GpMember::Mean),
+                    format!("every mean must be a finite number or \"data\", got {m}"),
+                ));
+            }
+        }
+        Ok(())
     }
 }
 

@@ -187,10 +187,16 @@ fn schema_bounds_are_the_server_defaults() {
     let (low, high) = phenoplan::gp::LENGTHSCALE_RANGE;
     assert_eq!(gp["lengthscales"]["items"]["minimum"].as_f64(), Some(low));
     assert_eq!(gp["lengthscales"]["items"]["maximum"].as_f64(), Some(high));
-    assert_eq!(gp["nugget"]["minimum"].as_f64(), Some(0.0));
+    // A nugget is a number or one per trait, each a `NuggetValue`.
+    assert_eq!(gp["nugget"]["$ref"], "#/components/schemas/NuggetBody");
+    let nugget = &schemas["NuggetValue"];
+    assert_eq!(nugget["minimum"].as_f64(), Some(0.0));
+    assert_eq!(nugget["maximum"].as_f64(), Some(phenoplan::gp::MAX_NUGGET));
+    let forms = &schemas["NuggetBody"]["oneOf"];
+    assert_eq!(forms[0]["$ref"], "#/components/schemas/NuggetValue");
     assert_eq!(
-        gp["nugget"]["maximum"].as_f64(),
-        Some(phenoplan::gp::MAX_NUGGET)
+        forms[1]["items"]["$ref"],
+        "#/components/schemas/NuggetValue"
     );
     let batch = &schemas["MeasurementBatch"]["properties"];
     assert_eq!(batch["measurements"]["maxItems"], DEFAULT_MAX_BATCH as u64);

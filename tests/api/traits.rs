@@ -223,10 +223,13 @@ async fn a_three_trait_field_fits_predicts_and_maps_each_trait(backend: Backend)
     .await;
 }
 
-/// The multi-task model of [`trait_field`]: B correlating height and width.
+/// The multi-task model of [`trait_field`]: B correlating height and width, a nugget and a mean
+/// per trait.
 fn multitask_gp() -> Value {
     let mut gp = test_gp(true);
     gp["model"] = json!("multitask");
+    gp["nugget"] = json!([0.01, 0.001, 0.1]);
+    gp["mean"] = json!(["data", "data", 30.0]);
     gp["coregionalization"] = json!([[1.0, 0.8, 0.0], [0.8, 1.0, 0.0], [0.0, 0.0, 1.0]]);
     gp
 }
@@ -239,7 +242,9 @@ async fn a_multitask_field_shares_what_it_learns_across_traits(backend: Backend)
         body["gp"] = multitask_gp();
         let (id, created) = api.create_field(&body).await;
         assert_eq!(created["gp"]["model"], "multitask");
-        assert_eq!(created["gp"]["coregionalization"], multitask_gp()["coregionalization"]);
+        for member in ["coregionalization", "nugget", "mean"] {
+            assert_eq!(created["gp"][member], multitask_gp()[member], "{member}");
+        }
         // Heights everywhere but c2r3; no width there either.
         let far = (2, 3);
         let heights: Vec<Value> = (0..COLUMNS)
@@ -269,6 +274,8 @@ async fn a_multitask_field_shares_what_it_learns_across_traits(backend: Backend)
         let b = gp["coregionalization"].as_array().unwrap();
         assert_eq!(b.len(), 3);
         assert_eq!(b[0][1], b[1][0], "B is symmetric");
+        assert_eq!(gp["nugget"].as_array().map(Vec::len), Some(3), "a nugget per trait");
+        assert_eq!(gp["mean"], multitask_gp()["mean"]);
         assert!(fit["log_marginal_likelihood"].as_f64().unwrap().is_finite());
         assert_eq!(api.field(&id).await["gp"], *gp);
         let all = predict(&api, &id, json!({})).await;
@@ -344,6 +351,17 @@ async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backen
                 "/gp/coregionalization",
             ),
             (multitask("rank", json!(4)), "/gp/rank"),
+            (multitask("nugget", json!([0.1, 0.1])), "/gp/nugget"),
+            (multitask("nugget", json!([0.1, -1.0, 0.1])), "/gp/nugget"),
+            (multitask("mean", json!([1.0, "data"])), "/gp/mean"),
+            (
+                {
+                    let mut body = trait_field(true);
+                    body["gp"]["nugget"] = json!([0.1, 0.1, 0.1]);
+                    body
+                },
+                "/gp/nugget",
+            ),
         ]);
         for (body, pointer) in bad_gps {
             let resp = api.post_json("/v1/fields", &body).await;

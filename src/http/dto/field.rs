@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::{Bounded, Cell, FeatureName, Lengthscale};
+use super::{Bounded, Cell, FeatureName, Lengthscale, NuggetValue};
 
 /// The occupancy grid of a field: `{"grid": [...]}` or `{"rows_ranges": {...}}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -115,12 +115,34 @@ pub enum DataMean {
     Data,
 }
 
-/// The constant GP mean: a number, or `"data"` (the mean of the fused targets).
+/// A constant GP mean: a number, or `"data"` (the mean of the fused targets).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum MeanValueBody {
+    Fixed(f64),
+    Data(DataMean),
+}
+
+/// The constant GP mean: a number, or `"data"` (the mean of the fused targets); for the
+/// multitask model also one of those per trait, in the field's order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum MeanBody {
     Fixed(f64),
     Data(DataMean),
+    #[schema(title = "PerTraitMean")]
+    PerTrait(Vec<MeanValueBody>),
+}
+
+/// The nugget variance: a number (every trait), or for the multitask model one per trait, in
+/// the field's order; each between 0 and 1e24.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum NuggetBody {
+    #[schema(title = "SharedNugget", value_type = NuggetValue)]
+    Shared(f64),
+    #[schema(title = "PerTraitNugget", value_type = Vec<NuggetValue>)]
+    PerTrait(Vec<f64>),
 }
 
 impl Default for MeanBody {
@@ -157,8 +179,7 @@ pub struct GpBody {
     #[schema(value_type = Vec<Lengthscale>, inline)]
     pub lengthscales: Vec<f64>,
     /// Nugget variance added to every observation, between 0 and 1e24.
-    #[schema(minimum = 0.0, maximum = 1e24)]
-    pub nugget: f64,
+    pub nugget: NuggetBody,
     #[serde(default)]
     pub mean: MeanBody,
     /// Trait name -> that trait's own hyperparameters (without `traits`); traits not named use

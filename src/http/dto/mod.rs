@@ -54,17 +54,22 @@ impl ToSchema for Cell {
 /// (`measurements::MAX_ABS_VALUE`; the contract test checks the two agree).
 pub const SCHEMA_MAX_ABS: f64 = 1e12;
 
+/// The schema of a double between `low` and `high`.
+fn number_within(low: f64, high: f64) -> RefOr<Schema> {
+    ObjectBuilder::new()
+        .schema_type(Type::Number)
+        .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
+        .minimum(Some(low))
+        .maximum(Some(high))
+        .into()
+}
+
 /// Schema of a finite number of magnitude at most 1e12 (item type of feature values).
 pub struct Bounded;
 
 impl PartialSchema for Bounded {
     fn schema() -> RefOr<Schema> {
-        ObjectBuilder::new()
-            .schema_type(Type::Number)
-            .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
-            .minimum(Some(-SCHEMA_MAX_ABS))
-            .maximum(Some(SCHEMA_MAX_ABS))
-            .into()
+        number_within(-SCHEMA_MAX_ABS, SCHEMA_MAX_ABS)
     }
 }
 
@@ -76,16 +81,22 @@ pub struct Lengthscale;
 impl PartialSchema for Lengthscale {
     fn schema() -> RefOr<Schema> {
         let (low, high) = crate::gp::LENGTHSCALE_RANGE;
-        ObjectBuilder::new()
-            .schema_type(Type::Number)
-            .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
-            .minimum(Some(low))
-            .maximum(Some(high))
-            .into()
+        number_within(low, high)
     }
 }
 
 impl ToSchema for Lengthscale {}
+
+/// Schema of a nugget variance: 0 to [`crate::gp::MAX_NUGGET`].
+pub struct NuggetValue;
+
+impl PartialSchema for NuggetValue {
+    fn schema() -> RefOr<Schema> {
+        number_within(0.0, crate::gp::MAX_NUGGET)
+    }
+}
+
+impl ToSchema for NuggetValue {}
 
 /// Schema of a feature name: a non-empty string.
 pub struct FeatureName;
