@@ -398,3 +398,36 @@ async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backen
     })
     .await;
 }
+
+/// The README's traits block runs as written: the readings are stored, B3's width follows its
+/// height, the fit learns B of rank 2 and the map of one trait is drawn.
+#[test]
+fn readme_traits_block_runs() {
+    let block = crate::walkthrough::readme_sh_block("## Several traits per field");
+    let run = crate::walkthrough::run_readme_block(&block, "traits.db");
+    let [ingest, predicted, fit] = &run.printed[..] else {
+        panic!("three answers expected: {}", run.stdout);
+    };
+    assert_eq!(
+        ingest,
+        &json!({"accepted": 6, "duplicates": 0, "version": 1})
+    );
+    let width = &predicted["predictions"][0];
+    assert_eq!(
+        (&width["plot_id"], &width["trait"]),
+        (&json!("B3"), &json!("plant_width"))
+    );
+    // B3's height (131) is above the heights' mean, and width follows it (B[0][1] > 0).
+    let mean = width["mean"].as_f64().unwrap();
+    assert!(mean > (9.1 + 8.7) / 2.0, "width at B3 {mean}");
+    let gp = &fit["hyperparameters"];
+    assert_eq!(
+        (&gp["model"], &gp["rank"]),
+        (&json!("multitask"), &json!(2))
+    );
+    let svg = std::fs::read_to_string(run.work.join("width.svg")).unwrap();
+    assert!(
+        svg.starts_with("<svg") && svg.contains("plant_width"),
+        "the map of the width"
+    );
+}
