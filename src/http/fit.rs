@@ -56,7 +56,9 @@ pub async fn fit(
     let (model, rank) = (body.model.map(convert::gp_model), body.rank);
     let ((gp, lml, iterations, checked), _) =
         with_session_as(&state, &id, None, Work::Heavy, move |session, _, budget| {
-            let n = session.observation_count();
+            let current = session.config().gp.as_ref();
+            let model = model.or(current.map(|g| g.model)).unwrap_or_default();
+            let n = session.fit_observations(model);
             if n > max_n {
                 return Err(ApiError::new(
                     StatusCode::UNPROCESSABLE_ENTITY,
@@ -68,14 +70,10 @@ pub async fn fit(
                 )
                 .at(""));
             }
-            let bytes = session.fit_bytes();
+            let bytes = session.fit_bytes_of(model);
             if bytes > max_bytes {
                 return Err(convert::too_much_memory("", "this fit", bytes, max_bytes));
             }
-            let current = session.config().gp.as_ref();
-            let model = model
-                .or(current.map(|g| g.model))
-                .unwrap_or_default();
             let rank = rank.or(current.and_then(|g| g.rank));
             let (gp, lml, iterations) = session.fit_model(model, rank, &opts, budget)?;
             // What is stored must be what a client may send back (POST /v1/fields checks these

@@ -4,15 +4,31 @@
 //! Each estimate is an upper bound from sizes alone (observations n, plots, cells, p, distance),
 //! computed with saturating arithmetic; nothing here allocates or touches the GP.
 
-use super::FieldSession;
+use super::{FieldSession, GpModelKind};
 use crate::plan::{PlanRequest, Strategy};
 
 impl FieldSession {
     /// Estimated peak working memory of [`FieldSession::fit`] in bytes: the covariance, its
     /// factor and its inverse (n x n each) plus one scratch matrix.
     pub fn fit_bytes(&self) -> u64 {
-        let n = self.observation_count() as u64;
+        self.fit_bytes_of(GpModelKind::Independent)
+    }
+
+    /// [`FieldSession::fit_bytes`] of a fit of `model` ([`FieldSession::fit_model`]): n is
+    /// [`FieldSession::fit_observations`].
+    pub fn fit_bytes_of(&self, model: GpModelKind) -> u64 {
+        let n = self.fit_observations(model) as u64;
         n.saturating_mul(n).saturating_mul(4 * 8)
+    }
+
+    /// The n of a fit of `model`: the largest trait's observations for the independent model
+    /// (its traits are fitted one after another), every (plot, trait) observation for the
+    /// multi-task one.
+    pub fn fit_observations(&self, model: GpModelKind) -> usize {
+        match model {
+            GpModelKind::Independent => self.observation_count(),
+            GpModelKind::Multitask => self.fused.iter().filter(|f| f.is_some()).count(),
+        }
     }
 
     /// Estimated peak working memory of [`FieldSession::plan`] in bytes, before any of it is
@@ -74,7 +90,10 @@ impl FieldSession {
 
     /// Estimated peak working memory of predicting `plots` plots, in bytes.
     pub fn predict_bytes(&self, plots: usize) -> u64 {
-        let n = self.gp().map_or(0, |gp| gp.len()) as u64;
+        let n = match &self.mt {
+            Some(mt) => mt.len(),
+            None => self.gp().map_or(0, |gp| gp.len()),
+        } as u64;
         let m = plots as u64;
         let d = self.features.ncols() as u64;
         8 * n.saturating_mul(512) + 8 * m.saturating_mul(d + 2)
