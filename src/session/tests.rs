@@ -793,3 +793,36 @@ fn multitask_members_are_checked_where_they_lie() {
         "only the multitask model takes a rank: {err:?}"
     );
 }
+
+/// On a field of one trait the multi-task model (B = [[b]]) is today's GP with outputscale s b.
+#[test]
+fn a_one_trait_multitask_field_is_the_single_trait_gp() {
+    let readings: Vec<Reading> = (0..17)
+        .map(|p| Reading::new(p, MeasurementKind::Mobile, truth(p)))
+        .chain([Reading::new(3, MeasurementKind::Static, truth(3) + 0.5)])
+        .collect();
+    let mut single = config(true);
+    single.gp.as_mut().unwrap().outputscale = 25.0 * 2.5;
+    let mut one = FieldSession::new(single).unwrap();
+    one.apply_readings(&readings).unwrap();
+    let mut c = config(true);
+    let gp = c.gp.as_mut().unwrap();
+    gp.model = GpModelKind::Multitask;
+    gp.coregionalization = Some(vec![vec![2.5]]);
+    let mut mt = FieldSession::new(c).unwrap();
+    mt.apply_readings(&readings[..5]).unwrap();
+    mt.apply_readings(&readings[5..]).unwrap();
+    let all: Vec<usize> = (0..mt.plot_count()).collect();
+    let budget = WorkBudget::unlimited();
+    let (a, b) = (
+        one.predict(&all, &budget).unwrap(),
+        mt.predict(&all, &budget).unwrap(),
+    );
+    for (a, b) in a.iter().zip(&b) {
+        let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + x.abs());
+        assert!(
+            close(a.mean, b.mean) && close(a.variance, b.variance),
+            "{a:?} vs {b:?}"
+        );
+    }
+}
