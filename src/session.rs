@@ -11,10 +11,16 @@
 //! observations and around the corridor segments they reserve) is in `planning.rs` and
 //! `corridors.rs`.
 //!
-//! Invariant: `gp` (when present) holds exactly one observation per non-holdout plot that has
-//! readings, the plot's fused value and variance; `gp_row[plot]` says which row.
+//! Readings are fused per (plot, trait): slot `plot * traits + trait` of `plot_readings`,
+//! `fused` and `gp_row`. The model is independent per trait (DESIGN.md section 11): one GP per
+//! trait, each with its own hyperparameters ([`GpConfig::for_trait`]); planning uses the first
+//! trait's.
+//!
+//! Invariant: `gps` is empty (no hyperparameters) or holds one GP per trait; GP `t` holds exactly
+//! one observation per non-holdout plot that has readings of trait `t`, the fused value and
+//! variance; `gp_row[slot]` says which row.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use faer::Mat;
 use serde::{Deserialize, Serialize};
@@ -24,7 +30,11 @@ use crate::fusion::{
     FusedObservation, FusionMode, MeasurementKind, NoiseModel, Reading, ReadingMember,
     ReadingProblem, check_measure, fuse_measurements,
 };
-use crate::gp::{ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec};
+use crate::gp::{
+    Coregionalization, ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec,
+    MultitaskFitOptions, MultitaskGp, MultitaskHyperparameters, Nugget, NuggetFit,
+    TaskObservations,
+};
 use crate::plan::PlanError;
 use crate::work::{Interrupted, WorkBudget};
 
@@ -43,7 +53,7 @@ pub struct PlotSpec {
 }
 
 /// GP hyperparameters as a field stores them.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct GpConfig {
     /// Outputscale (prior variance of the latent phenotype), within
     /// [`crate::gp::OUTPUTSCALE_RANGE`].
@@ -57,9 +67,55 @@ pub struct GpConfig {
     /// A number, or `"data"` (the mean of the fused targets; the default).
     #[serde(default)]
     pub mean: MeanSpec,
+    /// On a field of several traits: the hyperparameters of the traits that have their own, by
+    /// trait name (each without `traits` of its own); every other trait uses the members above.
+    /// Empty on a field of one trait.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub traits: BTreeMap<String, GpConfig>,
+    /// One GP per trait (the default) or one multi-task GP over every trait.
+    #[serde(default, skip_serializing_if = "GpModelKind::is_independent")]
+    pub model: GpModelKind,
+    /// Multi-task model: B (T x T, symmetric positive definite, traits in the field's order),
+    /// which `outputscale` multiplies; `None`: the identity.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coregionalization: Option<Vec<Vec<f64>>>,
+    /// Multi-task model: the rank of W a fit learns (B = W W^T + diag(kappa)), 1 to T;
+    /// `None`: 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rank: Option<usize>,
+    /// Multi-task model: one nugget per trait, in the field's order (`nugget` holds the
+    /// first's); empty: `nugget` for every trait.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub nuggets: Vec<f64>,
+    /// Multi-task model: one mean per trait, in the field's order (`mean` holds the first's);
+    /// empty: `mean` for every trait.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub means: Vec<MeanSpec>,
+}
+
+/// The model of a field's traits (DESIGN.md section 11).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GpModelKind {
+    /// One GP per trait, each with its own hyperparameters.
+    #[default]
+    Independent,
+    /// One GP over every (plot, trait): k = s B[t, t'] m32(x, x'; l).
+    Multitask,
+}
+
+impl GpModelKind {
+    fn is_independent(&self) -> bool {
+        *self == GpModelKind::Independent
+    }
 }
 
 impl GpConfig {
+    /// The hyperparameters of the trait named `name`: its own, else these.
+    pub fn for_trait(&self, name: &str) -> &GpConfig {
+        self.traits.get(name).unwrap_or(self)
+    }
+
     fn hyperparameters(&self) -> Hyperparameters {
         Hyperparameters {
             outputscale: self.outputscale,
@@ -94,10 +150,44 @@ pub struct FieldConfig {
     /// [`MAX_UNIT_LEN`] characters, not blank; `None`: none given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub unit: Option<String>,
+    /// The traits the field measures, 1 to [`MAX_TRAITS`], names distinct; empty: the one
+    /// trait [`DEFAULT_TRAIT`] (what every field created without traits stores). A trait's
+    /// index in [`FieldConfig::trait_specs`] is its index everywhere else.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub traits: Vec<TraitSpec>,
 }
 
 /// Longest accepted [`FieldConfig::unit`], in characters.
 pub const MAX_UNIT_LEN: usize = 32;
+/// Most traits a field may measure.
+pub const MAX_TRAITS: usize = 16;
+/// The name of the one trait of a field created without traits.
+pub const DEFAULT_TRAIT: &str = "value";
+
+/// One trait (phenotype) a field measures.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TraitSpec {
+    /// The trait's name, unique in the field, as readings name it ([`crate::fusion::is_label`]).
+    pub name: String,
+    /// The trait's unit (rules of [`FieldConfig::unit`]); `None`: the field's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<String>,
+    /// Default reading noise of this trait; `None`: the field's [`FieldConfig::noise`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseModel>,
+}
+
+impl TraitSpec {
+    /// The one trait of a field created without traits: [`DEFAULT_TRAIT`], the field's unit
+    /// and noise.
+    pub fn default_trait() -> TraitSpec {
+        TraitSpec {
+            name: DEFAULT_TRAIT.into(),
+            unit: None,
+            noise: None,
+        }
+    }
+}
 
 impl FieldConfig {
     /// The format tag of [`FieldConfig::to_stored_json`]. Format 1 was the same members plus a
@@ -114,6 +204,60 @@ impl FieldConfig {
         match format {
             1 | Self::FORMAT => serde_json::from_str(json).map_err(StoredConfigError::Parse),
             other => Err(StoredConfigError::UnknownFormat(other)),
+        }
+    }
+
+    /// The field's traits: [`FieldConfig::traits`], or the one default trait when that is empty.
+    pub fn trait_specs(&self) -> std::borrow::Cow<'_, [TraitSpec]> {
+        if self.traits.is_empty() {
+            std::borrow::Cow::Owned(vec![TraitSpec::default_trait()])
+        } else {
+            std::borrow::Cow::Borrowed(&self.traits)
+        }
+    }
+
+    /// Number of traits (at least 1).
+    pub fn trait_count(&self) -> usize {
+        self.traits.len().max(1)
+    }
+
+    /// The default reading noise of trait `t`: its own, else the field's.
+    pub fn trait_noise(&self, t: usize) -> &NoiseModel {
+        self.traits
+            .get(t)
+            .and_then(|tr| tr.noise.as_ref())
+            .unwrap_or(&self.noise)
+    }
+
+    /// The index of the trait a reading names: the rule of a reading's `trait` (required when
+    /// the field has more than one trait, else it may be omitted; it must name one of the
+    /// field's traits).
+    pub fn trait_index(&self, name: Option<&str>) -> Result<usize, ReadingProblem> {
+        let specs = self.trait_specs();
+        let names = || {
+            specs
+                .iter()
+                .map(|t| format!("{:?}", t.name))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        match name {
+            None if specs.len() == 1 => Ok(0),
+            None => Err(ReadingProblem {
+                member: ReadingMember::Trait,
+                reason: format!(
+                    "trait is required: the field measures {} traits ({})",
+                    specs.len(),
+                    names()
+                ),
+            }),
+            Some(name) => specs
+                .iter()
+                .position(|t| t.name == name)
+                .ok_or_else(|| ReadingProblem {
+                    member: ReadingMember::Trait,
+                    reason: format!("unknown trait {name:?}: the field measures {}", names()),
+                }),
         }
     }
 }
@@ -228,18 +372,27 @@ pub struct FieldSession {
     /// One row per plot, in plot order.
     features: Mat<f64>,
     holdout: Vec<bool>,
+    /// Number of traits (at least 1).
+    traits: usize,
     readings: Vec<Reading>,
+    /// Per (plot, trait) slot.
     plot_readings: Vec<Vec<Reading>>,
+    /// Per (plot, trait) slot.
     fused: Vec<Option<FusedObservation>>,
     has_static: Vec<bool>,
-    gp: Option<ExactGp>,
+    /// Empty until the field has hyperparameters, then one GP per trait.
+    gps: Vec<ExactGp>,
+    /// Per (plot, trait) slot: the row of its trait's GP.
     gp_row: Vec<Option<usize>>,
+    /// The multi-task model's GP over every (plot, trait) observation (then `gps` are its
+    /// per-trait marginals, which plans use); `None` for the independent model.
+    mt: Option<MultitaskGp>,
 }
 
 pub use planning::TeamConstraints;
 pub use validate::{
     ConfigLimits, ConfigLocation, FieldDraft, GpMember, LayoutMember, NoiseMember, PlotDraft,
-    PlotMember, PlotPosition, RowsRangesMember,
+    PlotMember, PlotPosition, RowsRangesMember, TraitMember,
 };
 
 impl FieldSession {
@@ -263,17 +416,20 @@ impl FieldSession {
             }
         }
         let holdout = config.plots.iter().map(|p| p.holdout).collect();
+        let traits = config.trait_count();
         FieldSession {
             field,
             index,
             features,
             holdout,
+            traits,
             readings: Vec::new(),
-            plot_readings: vec![Vec::new(); n],
-            fused: vec![None; n],
+            plot_readings: vec![Vec::new(); n * traits],
+            fused: vec![None; n * traits],
             has_static: vec![false; n],
-            gp: None,
-            gp_row: vec![None; n],
+            gps: Vec::new(),
+            gp_row: vec![None; n * traits],
+            mt: None,
             config,
         }
     }
@@ -331,19 +487,39 @@ impl FieldSession {
         counts
     }
 
-    /// The fused observation of a plot, if it has readings.
+    /// The fused observation of a plot's first trait, if it has readings of it.
     pub fn fused(&self, plot: usize) -> Option<&FusedObservation> {
-        self.fused.get(plot).and_then(Option::as_ref)
+        self.fused_trait(plot, 0)
+    }
+
+    /// The fused observation of trait `t` of a plot, if it has readings of it.
+    pub fn fused_trait(&self, plot: usize, t: usize) -> Option<&FusedObservation> {
+        if t >= self.traits {
+            return None;
+        }
+        self.fused
+            .get(plot * self.traits + t)
+            .and_then(Option::as_ref)
+    }
+
+    /// Number of traits the field measures (at least 1).
+    pub fn trait_count(&self) -> usize {
+        self.traits
     }
 
     /// True when the session has GP hyperparameters (so it can plan and predict).
     pub fn is_fitted(&self) -> bool {
-        self.gp.is_some()
+        !self.gps.is_empty()
     }
 
-    /// Observations the GP is conditioned on (0 when not fitted).
+    /// The first trait's GP (the one plans use); `None` when not fitted.
+    fn gp(&self) -> Option<&ExactGp> {
+        self.gps.first()
+    }
+
+    /// Observations the GPs are conditioned on, over every trait (0 when not fitted).
     pub fn gp_observations(&self) -> usize {
-        self.gp.as_ref().map_or(0, ExactGp::len)
+        self.gps.iter().map(ExactGp::len).sum()
     }
 
     /// Approximate heap bytes this session holds, for a cache budget: the GP (its n x n factor
@@ -362,18 +538,22 @@ impl FieldSession {
                 size_of::<PlotSpec>()
                     + 2 * p.id.len()
                     + 16 * p.features.len()
-                    + size_of::<Vec<Reading>>()
-                    + size_of::<Option<FusedObservation>>()
+                    + self.traits
+                        * (size_of::<Vec<Reading>>() + size_of::<Option<FusedObservation>>())
                     + size_of::<Option<usize>>()
                     + size_of::<Cell>()
                     + 48
             })
             .sum();
         let readings = 2 * self.readings.len() * size_of::<Reading>();
-        let gp = self.gp.as_ref().map_or(0, |gp| {
-            let cap = gp.len() + gp.len() / 2;
-            8 * (cap * cap + cap * (2 * dims + 4))
-        });
+        let gp: usize = self
+            .gps
+            .iter()
+            .map(|gp| {
+                let cap = gp.len() + gp.len() / 2;
+                8 * (cap * cap + cap * (2 * dims + 4))
+            })
+            .sum();
         size_of::<Self>() + 16 * cells + plots + readings + gp
     }
 
@@ -390,6 +570,15 @@ impl FieldSession {
                 return Err(bad(ReadingProblem {
                     member: ReadingMember::PlotId,
                     reason: format!("unknown plot index {}", r.plot),
+                }));
+            }
+            if r.trait_index >= self.traits {
+                return Err(bad(ReadingProblem {
+                    member: ReadingMember::Trait,
+                    reason: format!(
+                        "unknown trait index {}, the field has {} traits",
+                        r.trait_index, self.traits
+                    ),
                 }));
             }
             check_measure(r.value, r.std).map_err(bad)?;
@@ -425,38 +614,44 @@ impl FieldSession {
             if self.holdout[r.plot] {
                 continue;
             }
-            self.plot_readings[r.plot].push(*r);
-            touched.push(r.plot);
+            let slot = r.plot * self.traits + r.trait_index;
+            self.plot_readings[slot].push(*r);
+            touched.push(slot);
         }
         touched.sort_unstable();
         touched.dedup();
-        let mut new_rows = Vec::new();
-        for &plot in &touched {
+        let mut new_rows: Vec<Vec<usize>> = vec![Vec::new(); self.gps.len()];
+        for &slot in &touched {
+            let (plot, t) = (slot / self.traits, slot % self.traits);
             let fused = fuse_measurements(
-                &self.plot_readings[plot],
-                &self.config.noise,
+                &self.plot_readings[slot],
+                self.config.trait_noise(t),
                 self.config.fusion,
             );
             // Validated readings always fuse to one observation.
             let Some(&obs) = fused.first() else { continue };
-            self.fused[plot] = Some(obs);
-            if let Some(gp) = self.gp.as_mut() {
-                match self.gp_row[plot] {
+            self.fused[slot] = Some(obs);
+            if let Some(gp) = self.gps.get_mut(t) {
+                match self.gp_row[slot] {
                     Some(row) => gp.update_observation(row, obs.value, obs.variance)?,
-                    None => new_rows.push(plot),
+                    None => new_rows[t].push(plot),
                 }
             }
         }
-        if !new_rows.is_empty() {
-            let (x, y, v) = self.observations_of(&new_rows);
-            let Some(gp) = self.gp.as_mut() else {
-                return Ok(());
-            };
+        for (t, plots) in new_rows.iter().enumerate() {
+            if plots.is_empty() {
+                continue;
+            }
+            let (x, y, v) = self.observations_of(plots, t);
+            let gp = &mut self.gps[t];
             let start = gp.len();
             gp.append_observations(x.as_ref(), &y, &v)?;
-            for (k, &p) in new_rows.iter().enumerate() {
-                self.gp_row[p] = Some(start + k);
+            for (k, &p) in plots.iter().enumerate() {
+                self.gp_row[p * self.traits + t] = Some(start + k);
             }
+        }
+        if self.mt.is_some() {
+            self.mt = self.build_multitask()?;
         }
         Ok(())
     }
@@ -481,7 +676,7 @@ impl FieldSession {
 
     /// Replaces the hyperparameters and rebuilds the GP on the current data.
     pub fn set_gp(&mut self, gp: GpConfig) -> Result<(), SessionError> {
-        gp.validate(self.config.features.len())?;
+        gp.validate_for(self.config.features.len(), &self.config.trait_specs())?;
         let old = self.config.gp.replace(gp);
         if let Err(e) = self.rebuild_gp() {
             self.config.gp = old;
@@ -491,31 +686,128 @@ impl FieldSession {
         Ok(())
     }
 
-    fn observed_plots(&self) -> Vec<usize> {
+    /// Plots with an observation of trait `t`.
+    fn observed_plots(&self, t: usize) -> Vec<usize> {
         (0..self.plot_count())
-            .filter(|&p| self.fused[p].is_some())
+            .filter(|&p| self.fused[p * self.traits + t].is_some())
             .collect()
     }
 
+    /// The hyperparameters of trait `t`, when the field has any.
+    fn trait_gp_config(&self, t: usize) -> Option<&GpConfig> {
+        let gp = self.config.gp.as_ref()?;
+        Some(match self.config.traits.get(t) {
+            Some(spec) => gp.for_trait(&spec.name),
+            None => gp,
+        })
+    }
+
     fn rebuild_gp(&mut self) -> Result<(), SessionError> {
-        self.gp_row = vec![None; self.plot_count()];
-        let Some(cfg) = &self.config.gp else {
-            self.gp = None;
+        self.gp_row = vec![None; self.fused.len()];
+        self.gps.clear();
+        self.mt = None;
+        if self.config.gp.is_none() {
             return Ok(());
-        };
-        let plots = self.observed_plots();
-        let (x, y, v) = self.observations_of(&plots);
-        let gp = ExactGp::new(cfg.hyperparameters(), cfg.mean, x.as_ref(), &y, &v)?;
-        for (row, &p) in plots.iter().enumerate() {
-            self.gp_row[p] = Some(row);
         }
-        self.gp = Some(gp);
+        let multitask = self.build_multitask()?;
+        let mut gps = Vec::with_capacity(self.traits);
+        for t in 0..self.traits {
+            let Some(cfg) = self.trait_gp_config(t) else {
+                break;
+            };
+            let plots = self.observed_plots(t);
+            let (x, y, v) = self.observations_of(&plots, t);
+            let mut hyper = cfg.hyperparameters();
+            if let Some(b) = &cfg.coregionalization {
+                // The multi-task model's marginal of trait t: s B[t, t] m32.
+                hyper.outputscale *= b[t][t];
+            }
+            hyper.nugget = cfg.nuggets.get(t).copied().unwrap_or(hyper.nugget);
+            let mean = cfg.means.get(t).copied().unwrap_or(cfg.mean);
+            gps.push(ExactGp::new(hyper, mean, x.as_ref(), &y, &v)?);
+            for (row, &p) in plots.iter().enumerate() {
+                self.gp_row[p * self.traits + t] = Some(row);
+            }
+        }
+        self.gps = gps;
+        self.mt = multitask;
         Ok(())
     }
 
-    /// Features, fused values and fused variances of plots that have an observation.
-    fn observations_of(&self, plots: &[usize]) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
-        let fused = |p: usize| self.fused[p].expect("plot has an observation");
+    /// The multi-task model's hyperparameters in the form of the GP library, from the field's.
+    fn multitask_hyperparameters(&self, cfg: &GpConfig) -> MultitaskHyperparameters {
+        let t = self.traits;
+        let identity = || {
+            (0..t)
+                .map(|i| (0..t).map(|j| f64::from(u8::from(i == j))).collect())
+                .collect()
+        };
+        MultitaskHyperparameters {
+            outputscale: cfg.outputscale,
+            lengthscales: cfg.lengthscales.clone(),
+            coregionalization: Coregionalization::Full {
+                b: cfg.coregionalization.clone().unwrap_or_else(identity),
+            },
+            nugget: match cfg.nuggets.is_empty() {
+                true => Nugget::Shared(cfg.nugget),
+                false => Nugget::PerTrait(cfg.nuggets.clone()),
+            },
+        }
+    }
+
+    /// The mean of each trait under `cfg`.
+    fn trait_means(&self, cfg: &GpConfig) -> Vec<MeanSpec> {
+        (0..self.traits)
+            .map(|t| cfg.means.get(t).copied().unwrap_or(cfg.mean))
+            .collect()
+    }
+
+    /// The multi-task GP on every (plot, trait) observation, when the field's model is
+    /// multitask.
+    fn build_multitask(&self) -> Result<Option<MultitaskGp>, SessionError> {
+        let Some(cfg) = self.config.gp.as_ref() else {
+            return Ok(None);
+        };
+        if cfg.model != GpModelKind::Multitask {
+            return Ok(None);
+        }
+        let (x, traits, y, v) = self.task_observations();
+        let obs = TaskObservations {
+            x: x.as_ref(),
+            traits: &traits,
+            y: &y,
+            noise_var: &v,
+        };
+        let means = self.trait_means(cfg);
+        Ok(Some(MultitaskGp::new(
+            self.multitask_hyperparameters(cfg),
+            &means,
+            obs,
+        )?))
+    }
+
+    /// Every fused (plot, trait) observation in slot order: features, trait indices, values and
+    /// variances.
+    fn task_observations(&self) -> (Mat<f64>, Vec<usize>, Vec<f64>, Vec<f64>) {
+        let slots: Vec<(usize, &FusedObservation)> = self
+            .fused
+            .iter()
+            .enumerate()
+            .filter_map(|(slot, f)| f.as_ref().map(|f| (slot, f)))
+            .collect();
+        let plots: Vec<usize> = slots.iter().map(|(s, _)| s / self.traits).collect();
+        (
+            self.gather_features(&plots),
+            slots.iter().map(|(s, _)| s % self.traits).collect(),
+            slots.iter().map(|(_, f)| f.value).collect(),
+            slots.iter().map(|(_, f)| f.variance).collect(),
+        )
+    }
+
+    /// Features, fused values and fused variances of trait `t` at plots that have an
+    /// observation of it.
+    fn observations_of(&self, plots: &[usize], t: usize) -> (Mat<f64>, Vec<f64>, Vec<f64>) {
+        let fused = |p: usize| self.fused[p * self.traits + t].expect("plot has an observation");
         (
             self.gather_features(plots),
             plots.iter().map(|&p| fused(p).value).collect(),
@@ -528,10 +820,20 @@ impl FieldSession {
         Mat::from_fn(plots.len(), dims, |i, d| self.features[(plots[i], d)])
     }
 
-    /// Number of observations the GP conditions on (non-holdout plots with readings): the n of
-    /// a fit.
+    /// Number of observations the largest of the traits' GPs conditions on (non-holdout plots
+    /// with readings of its trait): the n of a fit.
     pub fn observation_count(&self) -> usize {
-        self.fused.iter().filter(|f| f.is_some()).count()
+        (0..self.traits)
+            .map(|t| {
+                self.fused
+                    .iter()
+                    .skip(t)
+                    .step_by(self.traits)
+                    .filter(|f| f.is_some())
+                    .count()
+            })
+            .max()
+            .unwrap_or(0)
     }
 
     /// Fits the hyperparameters by maximum marginal likelihood on the current fused data.
@@ -539,15 +841,40 @@ impl FieldSession {
     /// [`SessionError::Interrupted`] once `budget` runs out (checked before every likelihood
     /// evaluation).
     pub fn fit(&self, opts: &FitOptions, budget: &WorkBudget) -> Result<FitResult, SessionError> {
-        let plots = self.observed_plots();
+        self.fit_trait(0, opts, budget)
+    }
+
+    /// [`FieldSession::fit`] of every trait, in trait order (independently: the joint log
+    /// marginal likelihood is their sum).
+    pub fn fit_traits(
+        &self,
+        opts: &FitOptions,
+        budget: &WorkBudget,
+    ) -> Result<Vec<FitResult>, SessionError> {
+        (0..self.traits)
+            .map(|t| self.fit_trait(t, opts, budget))
+            .collect()
+    }
+
+    fn fit_trait(
+        &self,
+        t: usize,
+        opts: &FitOptions,
+        budget: &WorkBudget,
+    ) -> Result<FitResult, SessionError> {
+        let plots = self.observed_plots(t);
         if plots.len() < 2 {
+            let of = match self.config.traits.get(t) {
+                Some(spec) if self.traits > 1 => format!(" of trait {:?}", spec.name),
+                _ => String::new(),
+            };
             return Err(SessionError::CannotFit(format!(
-                "fitting needs readings of at least 2 plots that are not holdout, the field has {}",
+                "fitting needs readings{of} of at least 2 plots that are not holdout, the field has {}",
                 plots.len()
             )));
         }
-        let mean = self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default();
-        let (x, y, v) = self.observations_of(&plots);
+        let mean = self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default();
+        let (x, y, v) = self.observations_of(&plots, t);
         crate::gp::fit_hyperparameters_within(x.as_ref(), &y, &v, mean, opts, budget).map_err(|e| {
             match e {
                 GpError::Interrupted(cause) => SessionError::Interrupted {
@@ -561,13 +888,112 @@ impl FieldSession {
 
     /// The GP configuration a fit result becomes, keeping the field's mean setting.
     pub fn gp_config_from_fit(&self, fit: &FitResult) -> GpConfig {
+        self.trait_config_from_fit(0, fit)
+    }
+
+    fn trait_config_from_fit(&self, t: usize, fit: &FitResult) -> GpConfig {
         let h = &fit.hyperparameters;
         GpConfig {
             outputscale: h.outputscale,
             lengthscales: h.lengthscales.clone(),
             nugget: h.nugget,
-            mean: self.config.gp.as_ref().map(|g| g.mean).unwrap_or_default(),
+            mean: self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default(),
+            ..GpConfig::default()
         }
+    }
+
+    /// Fits the field's model (`model`, the rank of W for the multi-task one): each trait's GP
+    /// independently (the log marginal likelihood is their sum), or the multi-task GP on every
+    /// observation. Returns the configuration, its log marginal likelihood and the iterations.
+    pub fn fit_model(
+        &self,
+        model: GpModelKind,
+        rank: Option<usize>,
+        opts: &FitOptions,
+        budget: &WorkBudget,
+    ) -> Result<(GpConfig, f64, usize), SessionError> {
+        if model == GpModelKind::Independent {
+            let results = self.fit_traits(opts, budget)?;
+            let gp = self
+                .gp_config_from_fits(&results)
+                .ok_or_else(|| SessionError::CannotFit("the field has no trait".into()))?;
+            let lml = results.iter().map(|r| r.log_marginal_likelihood).sum();
+            return Ok((gp, lml, results.iter().map(|r| r.iterations).sum()));
+        }
+        let (x, traits, y, v) = self.task_observations();
+        if y.len() < 2 {
+            return Err(SessionError::CannotFit(format!(
+                "fitting needs at least 2 observations of plots that are not holdout, the field has {}",
+                y.len()
+            )));
+        }
+        let rank = rank.unwrap_or(1);
+        let current = self.config.gp.clone().unwrap_or_default();
+        let per_trait = !current.nuggets.is_empty();
+        let mt_opts = MultitaskFitOptions {
+            restarts: opts.restarts,
+            max_iterations: opts.max_iterations,
+            seed: opts.seed,
+            rank,
+            coregionalization: None,
+            nugget: match (opts.fix_nugget, per_trait) {
+                (Some(n), _) => NuggetFit::Fixed(Nugget::Shared(n)),
+                (None, true) => NuggetFit::PerTrait,
+                (None, false) => NuggetFit::Shared,
+            },
+        };
+        let obs = TaskObservations {
+            x: x.as_ref(),
+            traits: &traits,
+            y: &y,
+            noise_var: &v,
+        };
+        let means = self.trait_means(&current);
+        let fit = crate::gp::fit_multitask_within(obs, self.traits, &means, &mt_opts, budget)
+            .map_err(|e| match e {
+                GpError::Interrupted(cause) => SessionError::Interrupted {
+                    cause,
+                    phase: "fitting the hyperparameters",
+                },
+                other => SessionError::Gp(other),
+            })?;
+        let h = &fit.hyperparameters;
+        let b = h.coregionalization.matrix();
+        let nuggets = h.nugget.per_trait(self.traits);
+        let gp = GpConfig {
+            outputscale: h.outputscale,
+            lengthscales: h.lengthscales.clone(),
+            nugget: nuggets[0],
+            nuggets: if per_trait { nuggets } else { Vec::new() },
+            mean: current.mean,
+            means: current.means,
+            model,
+            coregionalization: Some(
+                (0..self.traits)
+                    .map(|i| (0..self.traits).map(|j| b[(i, j)]).collect())
+                    .collect(),
+            ),
+            rank: Some(rank),
+            ..GpConfig::default()
+        };
+        Ok((gp, fit.log_marginal_likelihood, fit.iterations))
+    }
+
+    /// The GP configuration of [`FieldSession::fit_traits`]' results: the first trait's as the
+    /// shared members and, on a field of several traits, every trait's by name.
+    pub fn gp_config_from_fits(&self, fits: &[FitResult]) -> Option<GpConfig> {
+        let mut gp = self.trait_config_from_fit(0, fits.first()?);
+        if self.traits > 1 {
+            gp.traits = self
+                .config
+                .traits
+                .iter()
+                .zip(fits)
+                .enumerate()
+                .map(|(t, (spec, fit))| (spec.name.clone(), self.trait_config_from_fit(t, fit)))
+                .collect();
+        }
+        Some(gp)
     }
 
     /// Posterior mean and variance of the latent phenotype at the given plots (in blocks,
@@ -577,17 +1003,32 @@ impl FieldSession {
         plots: &[usize],
         budget: &WorkBudget,
     ) -> Result<Vec<Prediction>, SessionError> {
-        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        self.predict_trait(plots, 0, budget)
+    }
+
+    /// [`FieldSession::predict`] of trait `t` (below [`FieldSession::trait_count`]).
+    pub fn predict_trait(
+        &self,
+        plots: &[usize],
+        t: usize,
+        budget: &WorkBudget,
+    ) -> Result<Vec<Prediction>, SessionError> {
+        let gp = self.gps.get(t).ok_or(SessionError::NotFitted)?;
         let x = self.gather_features(plots);
-        let (mean, var) = gp
-            .posterior_mean_variance_within(x.as_ref(), budget)
-            .map_err(|e| match e {
-                GpError::Interrupted(cause) => SessionError::Interrupted {
-                    cause,
-                    phase: "predicting",
-                },
-                other => SessionError::Gp(other),
-            })?;
+        let posterior = match &self.mt {
+            Some(mt) => budget
+                .check()
+                .map_err(GpError::Interrupted)
+                .and_then(|()| mt.posterior_mean_variance(x.as_ref(), &vec![t; plots.len()])),
+            None => gp.posterior_mean_variance_within(x.as_ref(), budget),
+        };
+        let (mean, var) = posterior.map_err(|e| match e {
+            GpError::Interrupted(cause) => SessionError::Interrupted {
+                cause,
+                phase: "predicting",
+            },
+            other => SessionError::Gp(other),
+        })?;
         Ok(plots
             .iter()
             .zip(mean.into_iter().zip(var))

@@ -10,9 +10,10 @@ use axum::http::StatusCode;
 
 use super::cache::FieldMeta;
 use super::dto::{
-    CreateField, CriterionBody, DataMean, FusionBody, GpBody, HeadingBody, KindBody, LayoutBody,
-    MeanBody, NoiseBody, PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody, PlotInfo,
-    RowsRangesBody, SelectionBody, StrategyBody,
+    CreateField, CriterionBody, DataMean, FusionBody, GpBody, GpModelBody, HeadingBody, KindBody,
+    LayoutBody, MeanBody, MeanValueBody, NoiseBody, NuggetBody, PlanResponse, PlanStatusBody,
+    PlannedObservation, PlannerBody, PlotInfo, RowsRangesBody, SelectionBody, StrategyBody,
+    TraitBody,
 };
 use super::error::ApiError;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
@@ -22,8 +23,9 @@ use crate::fusion::{
 use crate::gp::MeanSpec;
 use crate::plan::{Criterion, PlanError, Planner, Selection, Strategy};
 use crate::session::{
-    ConfigLocation, FieldDraft, GpConfig, GpMember, LayoutMember, NoiseMember, PlotDraft,
-    PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError,
+    ConfigLocation, FieldDraft, GpConfig, GpMember, GpModelKind, LayoutMember, NoiseMember,
+    PlotDraft, PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError, TraitMember,
+    TraitSpec,
 };
 use crate::store::{PlanStatus, StoredMeasurement, StoredPlan};
 
@@ -44,27 +46,85 @@ pub fn team_tag(latest: &[StoredPlan]) -> u64 {
     content_hash(text.as_bytes())
 }
 
+fn mean_spec(mean: MeanValueBody) -> MeanSpec {
+    match mean {
+        MeanValueBody::Fixed(m) => MeanSpec::Fixed(m),
+        MeanValueBody::Data(DataMean::Data) => MeanSpec::Data,
+    }
+}
+
+fn mean_value_body(mean: MeanSpec) -> MeanValueBody {
+    match mean {
+        MeanSpec::Fixed(m) => MeanValueBody::Fixed(m),
+        MeanSpec::Data => MeanValueBody::Data(DataMean::Data),
+    }
+}
+
 pub fn gp_config(gp: &GpBody) -> GpConfig {
+    // Per-trait values: the shared member holds the first trait's (what a field of one trait
+    // and the checks of the shared members see).
+    let (nugget, nuggets) = match &gp.nugget {
+        NuggetBody::Shared(v) => (*v, Vec::new()),
+        NuggetBody::PerTrait(v) => (v.first().copied().unwrap_or(0.0), v.clone()),
+    };
+    let (mean, means) = match &gp.mean {
+        MeanBody::Fixed(m) => (MeanSpec::Fixed(*m), Vec::new()),
+        MeanBody::Data(DataMean::Data) => (MeanSpec::Data, Vec::new()),
+        MeanBody::PerTrait(v) => {
+            let means: Vec<MeanSpec> = v.iter().copied().map(mean_spec).collect();
+            (means.first().copied().unwrap_or_default(), means)
+        }
+    };
     GpConfig {
         outputscale: gp.outputscale,
         lengthscales: gp.lengthscales.clone(),
-        nugget: gp.nugget,
-        mean: match gp.mean {
-            MeanBody::Fixed(m) => MeanSpec::Fixed(m),
-            MeanBody::Data(DataMean::Data) => MeanSpec::Data,
-        },
+        nugget,
+        nuggets,
+        mean,
+        means,
+        traits: gp
+            .traits
+            .iter()
+            .flatten()
+            .map(|(name, own)| (name.clone(), gp_config(own)))
+            .collect(),
+        model: gp.model.map(gp_model).unwrap_or_default(),
+        coregionalization: gp.coregionalization.clone(),
+        rank: gp.rank,
+    }
+}
+
+pub fn gp_model(model: GpModelBody) -> GpModelKind {
+    match model {
+        GpModelBody::Independent => GpModelKind::Independent,
+        GpModelBody::Multitask => GpModelKind::Multitask,
     }
 }
 
 pub fn gp_body(gp: &GpConfig) -> GpBody {
     GpBody {
+        model: (gp.model == GpModelKind::Multitask).then_some(GpModelBody::Multitask),
+        coregionalization: gp.coregionalization.clone(),
+        rank: gp.rank,
         outputscale: gp.outputscale,
         lengthscales: gp.lengthscales.clone(),
-        nugget: gp.nugget,
-        mean: match gp.mean {
-            MeanSpec::Fixed(m) => MeanBody::Fixed(m),
-            MeanSpec::Data => MeanBody::Data(DataMean::Data),
+        nugget: match gp.nuggets.is_empty() {
+            true => NuggetBody::Shared(gp.nugget),
+            false => NuggetBody::PerTrait(gp.nuggets.clone()),
         },
+        mean: match (gp.means.is_empty(), gp.mean) {
+            (false, _) => {
+                MeanBody::PerTrait(gp.means.iter().copied().map(mean_value_body).collect())
+            }
+            (true, MeanSpec::Fixed(m)) => MeanBody::Fixed(m),
+            (true, MeanSpec::Data) => MeanBody::Data(DataMean::Data),
+        },
+        traits: (!gp.traits.is_empty()).then(|| {
+            gp.traits
+                .iter()
+                .map(|(name, own)| (name.clone(), gp_body(own)))
+                .collect()
+        }),
     }
 }
 
@@ -72,6 +132,29 @@ pub fn noise_body(noise: &NoiseModel) -> NoiseBody {
     NoiseBody {
         static_std: noise.static_std,
         mobile_std: noise.mobile_std,
+    }
+}
+
+fn noise_model(noise: &NoiseBody) -> NoiseModel {
+    NoiseModel {
+        static_std: noise.static_std,
+        mobile_std: noise.mobile_std,
+    }
+}
+
+pub fn trait_body(t: &TraitSpec) -> TraitBody {
+    TraitBody {
+        name: t.name.clone(),
+        unit: t.unit.clone(),
+        noise: t.noise.as_ref().map(noise_body),
+    }
+}
+
+fn trait_spec(t: TraitBody) -> TraitSpec {
+    TraitSpec {
+        name: t.name,
+        unit: t.unit,
+        noise: t.noise.as_ref().map(noise_model),
     }
 }
 
@@ -139,16 +222,16 @@ impl From<CreateField> for FieldDraft {
                     holdout: p.holdout,
                 })
                 .collect(),
-            noise: NoiseModel {
-                static_std: body.noise.static_std,
-                mobile_std: body.noise.mobile_std,
-            },
+            noise: noise_model(&body.noise),
             gp: body.gp.as_ref().map(gp_config),
             fusion: match body.fusion.unwrap_or_default() {
                 FusionBody::Precision => FusionMode::Precision,
                 FusionBody::Paper => FusionMode::Paper,
             },
             unit: body.unit,
+            traits: body
+                .traits
+                .map(|traits| traits.into_iter().map(trait_spec).collect()),
         }
     }
 }
@@ -179,15 +262,62 @@ pub fn config_pointer(at: &ConfigLocation) -> String {
             };
             format!("/layout/rows_ranges/{name}")
         }
-        ConfigLocation::Noise(NoiseMember::StaticStd) => "/noise/static_std".into(),
-        ConfigLocation::Noise(NoiseMember::MobileStd) => "/noise/mobile_std".into(),
-        ConfigLocation::Gp(member) => match member {
-            GpMember::Outputscale => "/gp/outputscale".into(),
-            GpMember::Lengthscales => "/gp/lengthscales".into(),
-            GpMember::Lengthscale(d) => format!("/gp/lengthscales/{d}"),
-            GpMember::Nugget => "/gp/nugget".into(),
-            GpMember::Mean => "/gp/mean".into(),
+        ConfigLocation::Noise(member) => format!("/noise/{}", noise_member(member)),
+        ConfigLocation::Traits => "/traits".into(),
+        ConfigLocation::Trait { index, member } => match member {
+            TraitMember::Name => format!("/traits/{index}/name"),
+            TraitMember::Unit => format!("/traits/{index}/unit"),
+            TraitMember::Noise(m) => format!("/traits/{index}/noise/{}", noise_member(m)),
         },
+        ConfigLocation::Gp(member) => format!("/gp/{}", gp_member(member)),
+        ConfigLocation::TraitGp { index, member } => {
+            format!("/gp/traits/{index}/{}", gp_member(member))
+        }
+    }
+}
+
+/// [`config_pointer`] with the field's trait names, so that a location in a trait's own
+/// hyperparameters names the trait's member of `gp.traits`.
+pub fn config_pointer_named(at: &ConfigLocation, traits: &[String]) -> String {
+    match *at {
+        ConfigLocation::TraitGp { index, member } if index < traits.len() => format!(
+            "{}/{}",
+            super::error::pointer(["gp", "traits", traits[index].as_str()]),
+            gp_member(member)
+        ),
+        _ => config_pointer(at),
+    }
+}
+
+/// A configuration error as a 422 whose pointer names the trait at fault by its name
+/// ([`config_pointer_named`]); other errors as [`ApiError::from`].
+pub fn config_error(err: SessionError, traits: &[String]) -> ApiError {
+    match err {
+        SessionError::InvalidConfig { at, reason } => {
+            ApiError::validation(config_pointer_named(&at, traits), reason)
+        }
+        other => other.into(),
+    }
+}
+
+fn gp_member(member: GpMember) -> String {
+    match member {
+        GpMember::Outputscale => "outputscale".into(),
+        GpMember::Lengthscales => "lengthscales".into(),
+        GpMember::Lengthscale(d) => format!("lengthscales/{d}"),
+        GpMember::Nugget => "nugget".into(),
+        GpMember::Mean => "mean".into(),
+        GpMember::Traits => "traits".into(),
+        GpMember::Coregionalization => "coregionalization".into(),
+        GpMember::CoregionalizationRow(i) => format!("coregionalization/{i}"),
+        GpMember::Rank => "rank".into(),
+    }
+}
+
+fn noise_member(member: NoiseMember) -> &'static str {
+    match member {
+        NoiseMember::StaticStd => "static_std",
+        NoiseMember::MobileStd => "mobile_std",
     }
 }
 
@@ -215,8 +345,8 @@ pub fn kind_body(kind: MeasurementKind) -> KindBody {
     }
 }
 
-/// A stored reading as the session's `Reading`; `None` for a plot the field does not have
-/// (cannot happen for readings ingested through this server, which validates plot ids).
+/// A stored reading as the session's `Reading`; `None` for a plot or trait the field does not
+/// have (cannot happen for readings ingested through this server, which validates both).
 pub fn reading(meta: &FieldMeta, m: &StoredMeasurement) -> Option<Reading> {
     let r = &m.reading;
     Some(Reading {
@@ -224,6 +354,7 @@ pub fn reading(meta: &FieldMeta, m: &StoredMeasurement) -> Option<Reading> {
         kind: r.kind,
         value: r.value,
         std: r.std,
+        trait_index: meta.config.trait_index(Some(&r.trait_name)).ok()?,
     })
 }
 
@@ -456,6 +587,21 @@ mod tests {
                 ConfigLocation::Gp(GpMember::Lengthscale(1)),
                 "/gp/lengthscales/1",
             ),
+            (ConfigLocation::Traits, "/traits"),
+            (
+                ConfigLocation::Trait {
+                    index: 2,
+                    member: TraitMember::Name,
+                },
+                "/traits/2/name",
+            ),
+            (
+                ConfigLocation::Trait {
+                    index: 1,
+                    member: TraitMember::Noise(NoiseMember::MobileStd),
+                },
+                "/traits/1/noise/mobile_std",
+            ),
         ];
         for (at, pointer) in cases {
             assert_eq!(config_pointer(&at), pointer, "{at:?}");
@@ -463,6 +609,10 @@ mod tests {
         assert_eq!(
             reading_pointer(3, ReadingMember::MeasuredAt),
             "/measurements/3/measured_at"
+        );
+        assert_eq!(
+            reading_pointer(0, ReadingMember::Trait),
+            "/measurements/0/trait"
         );
     }
 

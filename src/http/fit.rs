@@ -1,5 +1,6 @@
 //! `POST /v1/fields/{id}/fit`: maximum-marginal-likelihood hyperparameters on the field's
-//! current fused data, stored (a new field version) and used from then on.
+//! current fused data (on a field of several traits: each trait's, independently), stored (a
+//! new field version) and used from then on.
 //!
 //! The optimisation runs on a blocking thread under the field's lock; the result is stored
 //! before the response, and every session (in this instance or another) picks it up at its
@@ -52,9 +53,12 @@ pub async fn fit(
         state.limits.max_request_bytes,
     );
     let started = Instant::now();
-    let ((gp, lml, iterations), _) =
+    let (model, rank) = (body.model.map(convert::gp_model), body.rank);
+    let ((gp, lml, iterations, checked), _) =
         with_session_as(&state, &id, None, Work::Heavy, move |session, _, budget| {
-            let n = session.observation_count();
+            let current = session.config().gp.as_ref();
+            let model = model.or(current.map(|g| g.model)).unwrap_or_default();
+            let n = session.fit_observations(model);
             if n > max_n {
                 return Err(ApiError::new(
                     StatusCode::UNPROCESSABLE_ENTITY,
@@ -66,19 +70,21 @@ pub async fn fit(
                 )
                 .at(""));
             }
-            let bytes = session.fit_bytes();
+            let bytes = session.fit_bytes_of(model);
             if bytes > max_bytes {
                 return Err(convert::too_much_memory("", "this fit", bytes, max_bytes));
             }
-            let result = session.fit(&opts, budget)?;
-            let gp = session.gp_config_from_fit(&result);
-            Ok((gp, result.log_marginal_likelihood, result.iterations))
+            let rank = rank.or(current.and_then(|g| g.rank));
+            let (gp, lml, iterations) = session.fit_model(model, rank, &opts, budget)?;
+            // What is stored must be what a client may send back (POST /v1/fields checks these
+            // bounds).
+            let checked = gp.validate_for(gp.lengthscales.len(), &session.config().trait_specs());
+            Ok((gp, lml, iterations, checked))
         })
         .await?;
     let elapsed = started.elapsed();
     state.metrics.record_fit(elapsed);
-    // What is stored must be what a client may send back (POST /v1/fields checks these bounds).
-    if let Err(e) = gp.validate(gp.lengthscales.len()) {
+    if let Err(e) = checked {
         let reason = match e {
             SessionError::InvalidConfig { reason, .. } => reason,
             other => other.to_string(),

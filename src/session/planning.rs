@@ -77,7 +77,7 @@ impl FieldSession {
                 "the corridor segments other robots have reserved cut the field apart".into(),
             ));
         };
-        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let gp = self.gp().ok_or(SessionError::NotFitted)?;
         let pending = self.known_pending(&team.pending);
         let conditioned = self.conditioned_gp(gp, &pending)?;
         let mut has_static = self.static_or_pending(&pending);
@@ -191,7 +191,7 @@ impl FieldSession {
         anchors: &[Pose],
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
-        let gp = self.gp.as_ref().ok_or(SessionError::NotFitted)?;
+        let gp = self.gp().ok_or(SessionError::NotFitted)?;
         let (static_var, mobile_var) = self.noise_variances();
         let pending = self.known_pending(pending);
         let conditioned = self.conditioned_gp(gp, &pending)?;
@@ -209,11 +209,10 @@ impl FieldSession {
     }
 
     /// sigma_s^2 and sigma_m^2 of the field's default reading noise.
+    /// Default variances of a static and a mobile reading of the modelled (first) trait.
     fn noise_variances(&self) -> (f64, f64) {
-        (
-            self.config.noise.static_std.powi(2),
-            self.config.noise.mobile_std.powi(2),
-        )
+        let noise = self.config.trait_noise(0);
+        (noise.static_std.powi(2), noise.mobile_std.powi(2))
     }
 
     /// `gp` with `pending` appended as observations with the field's noise of their kind

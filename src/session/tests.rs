@@ -43,9 +43,11 @@ fn config(with_gp: bool) -> FieldConfig {
             lengthscales: vec![1.5, 2.0],
             nugget: 0.01,
             mean: MeanSpec::Data,
+            ..Default::default()
         }),
         fusion: FusionMode::Precision,
         unit: None,
+        traits: Vec::new(),
     }
 }
 
@@ -361,6 +363,7 @@ fn the_edges_of_the_accepted_ranges_stay_computable() {
             lengthscales,
             nugget,
             mean: MeanSpec::Data,
+            ..Default::default()
         });
         cfg.noise = NoiseModel {
             static_std: std,
@@ -528,7 +531,7 @@ fn a_team_plan_takes_its_static_plots_from_its_territory() {
     for &p in &outside {
         has_static[p] = true;
     }
-    let gp = s.gp.as_ref().unwrap();
+    let gp = s.gp().unwrap();
     let (static_var, mobile_var) = (0.25, 6.25);
     let model = crate::plan::PlanModel {
         gp,
@@ -550,4 +553,276 @@ fn a_team_plan_takes_its_static_plots_from_its_territory() {
     let plan = s.plan_for_team(&wide, &team, &budget).unwrap();
     assert_eq!(plan.static_plots.len(), inside + 1);
     assert!(plan.static_plots.iter().any(|&p| !nearer(p)), "{plan:?}");
+}
+
+fn three_traits() -> Vec<TraitSpec> {
+    let spec = |name: &str, noise: Option<NoiseModel>| TraitSpec {
+        name: name.into(),
+        unit: None,
+        noise,
+    };
+    vec![
+        spec("height", None),
+        spec(
+            "width",
+            Some(NoiseModel {
+                static_std: 0.1,
+                mobile_std: 0.2,
+            }),
+        ),
+        spec("count", None),
+    ]
+}
+
+#[test]
+fn readings_fuse_per_plot_and_trait_into_one_gp_per_trait() {
+    let mut c = config(true);
+    c.traits = three_traits();
+    let mut s = FieldSession::new(c).unwrap();
+    assert_eq!(s.trait_count(), 3);
+    let of = |plot, trait_index, value| Reading {
+        trait_index,
+        ..Reading::new(plot, MeasurementKind::Static, value)
+    };
+    s.apply_readings(&[of(0, 0, 10.0), of(0, 1, 2.0), of(1, 1, 3.0), of(0, 1, 4.0)])
+        .unwrap();
+    // Each (plot, trait) fuses alone, with the trait's own noise when it has one.
+    assert_eq!(s.fused_trait(0, 0).map(|f| f.value), Some(10.0));
+    assert_eq!(s.fused_trait(0, 0).map(|f| f.variance), Some(0.25));
+    let width = s.fused_trait(0, 1).unwrap();
+    assert!((width.value - 3.0).abs() < 1e-12);
+    assert!((width.variance - 0.01 / 2.0).abs() < 1e-15);
+    assert!(s.fused_trait(0, 2).is_none() && s.fused_trait(1, 0).is_none());
+    assert!(s.fused_trait(0, 3).is_none(), "no such trait");
+    assert_eq!(s.fused(0), s.fused_trait(0, 0));
+    // One GP per trait: height at plot 0, width at plots 0 and 1, no count yet.
+    assert_eq!((s.gp_observations(), s.observation_count()), (3, 2));
+    assert_eq!(s.reading_counts().observed_plots, 2);
+    let err = s
+        .apply_readings(&[of(2, 0, 1.0), of(2, 3, 1.0)])
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SessionError::InvalidReading {
+                index: 1,
+                member: ReadingMember::Trait,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert_eq!(s.readings().len(), 4, "the bad batch changed nothing");
+}
+
+#[test]
+fn a_reading_names_a_trait_of_the_field() {
+    let one = config(false);
+    assert_eq!(one.trait_index(None), Ok(0));
+    assert_eq!(one.trait_index(Some(DEFAULT_TRAIT)), Ok(0));
+    assert_eq!(
+        one.trait_index(Some("height")).unwrap_err().member,
+        ReadingMember::Trait
+    );
+    let mut many = config(false);
+    many.traits = three_traits();
+    assert_eq!(many.trait_index(Some("count")), Ok(2));
+    let missing = many.trait_index(None).unwrap_err();
+    assert!(missing.reason.contains("required"), "{missing}");
+    assert!(many.trait_index(Some("value")).is_err());
+}
+
+#[test]
+fn invalid_traits_point_at_the_trait() {
+    let cases: [(Vec<TraitSpec>, ConfigLocation); 4] = [
+        (Vec::new(), ConfigLocation::Traits),
+        (
+            vec![TraitSpec::default_trait(); MAX_TRAITS + 1],
+            ConfigLocation::Traits,
+        ),
+        (
+            {
+                let mut t = three_traits();
+                t[2].name = "height".into();
+                t
+            },
+            ConfigLocation::Trait {
+                index: 2,
+                member: TraitMember::Name,
+            },
+        ),
+        (
+            {
+                let mut t = three_traits();
+                t[1].noise = Some(NoiseModel {
+                    static_std: 1.0,
+                    mobile_std: f64::NAN,
+                });
+                t
+            },
+            ConfigLocation::Trait {
+                index: 1,
+                member: TraitMember::Noise(NoiseMember::MobileStd),
+            },
+        ),
+    ];
+    for (traits, at) in cases {
+        let mut draft = FieldDraft::from(config(false));
+        draft.traits = Some(traits);
+        let err = FieldConfig::validate(draft, &ConfigLimits::default()).unwrap_err();
+        assert!(
+            matches!(&err, SessionError::InvalidConfig { at: got, .. } if *got == at),
+            "{err:?} is not at {at:?}"
+        );
+    }
+}
+
+#[test]
+fn a_field_without_traits_stores_no_traits_member_and_reads_back() {
+    let c = config(true);
+    let json = c.to_stored_json().unwrap();
+    assert!(!json.contains("traits"), "{json}");
+    let mut many = c.clone();
+    many.traits = three_traits();
+    let back = FieldConfig::from_stored_json(FieldConfig::FORMAT, &many.to_stored_json().unwrap());
+    assert_eq!(back.unwrap(), many);
+    assert_eq!(c.trait_specs().as_ref(), [TraitSpec::default_trait()]);
+}
+
+/// A multi-task field with B = I predicts each trait as the independent model with the same
+/// hyperparameters; with B correlated, a trait's posterior moves with the other traits' data.
+#[test]
+fn the_multitask_model_with_identity_b_is_the_independent_model() {
+    let mut c = config(true);
+    c.traits = three_traits();
+    let readings: Vec<Reading> = (0..15)
+        .flat_map(|p| {
+            (0..3)
+                .filter(move |t| (p + t) % 2 == 0)
+                .map(move |t| Reading {
+                    trait_index: t,
+                    ..Reading::new(p, MeasurementKind::Static, truth(p) * (t + 1) as f64)
+                })
+        })
+        .collect();
+    let mut independent = FieldSession::new(c.clone()).unwrap();
+    independent.apply_readings(&readings).unwrap();
+    let gp = c.gp.as_mut().unwrap();
+    gp.model = GpModelKind::Multitask;
+    let mut multitask = FieldSession::new(c.clone()).unwrap();
+    multitask.apply_readings(&readings[..7]).unwrap();
+    multitask.apply_readings(&readings[7..]).unwrap();
+    let all: Vec<usize> = (0..multitask.plot_count()).collect();
+    let budget = WorkBudget::unlimited();
+    for t in 0..3 {
+        let a = independent.predict_trait(&all, t, &budget).unwrap();
+        let b = multitask.predict_trait(&all, t, &budget).unwrap();
+        for (a, b) in a.iter().zip(&b) {
+            assert!((a.mean - b.mean).abs() < 1e-8, "trait {t}: {a:?} vs {b:?}");
+            assert!(
+                (a.variance - b.variance).abs() < 1e-8,
+                "trait {t}: {a:?} vs {b:?}"
+            );
+        }
+    }
+    // Correlated traits: plot 16's width is unread, its height is; the height pulls it.
+    let mut correlated = c;
+    correlated.gp.as_mut().unwrap().coregionalization = Some(vec![
+        vec![1.0, 0.9, 0.0],
+        vec![0.9, 1.0, 0.0],
+        vec![0.0, 0.0, 1.0],
+    ]);
+    let mut s = FieldSession::new(correlated).unwrap();
+    s.apply_readings(&readings).unwrap();
+    let before = s.predict_trait(&[16], 1, &budget).unwrap()[0];
+    s.apply_readings(&[Reading::new(16, MeasurementKind::Static, 500.0)])
+        .unwrap();
+    let after = s.predict_trait(&[16], 1, &budget).unwrap()[0];
+    assert!(after.mean > before.mean + 1.0, "{before:?} -> {after:?}");
+    assert!(after.variance < before.variance, "{before:?} -> {after:?}");
+}
+
+#[test]
+fn multitask_members_are_checked_where_they_lie() {
+    let at = |member| ConfigLocation::Gp(member);
+    type Case = (Option<Vec<Vec<f64>>>, Option<usize>, ConfigLocation);
+    let cases: [Case; 4] = [
+        (
+            Some(vec![vec![1.0; 3]; 2]),
+            None,
+            at(GpMember::Coregionalization),
+        ),
+        (
+            Some(vec![
+                vec![1.0, 0.0, 0.0],
+                vec![0.0, 1.0],
+                vec![0.0, 0.0, 1.0],
+            ]),
+            None,
+            at(GpMember::CoregionalizationRow(1)),
+        ),
+        (
+            Some(vec![
+                vec![1.0, 2.0, 0.0],
+                vec![2.0, 1.0, 0.0],
+                vec![0.0, 0.0, 1.0],
+            ]),
+            None,
+            at(GpMember::Coregionalization),
+        ),
+        (None, Some(4), at(GpMember::Rank)),
+    ];
+    for (b, rank, location) in cases {
+        let mut draft = FieldDraft::from(config(true));
+        draft.traits = Some(three_traits());
+        let gp = draft.gp.as_mut().unwrap();
+        gp.model = GpModelKind::Multitask;
+        gp.coregionalization = b;
+        gp.rank = rank;
+        let err = FieldConfig::validate(draft, &ConfigLimits::default()).unwrap_err();
+        assert!(
+            matches!(&err, SessionError::InvalidConfig { at, .. } if *at == location),
+            "{err:?} is not at {location:?}"
+        );
+    }
+    let mut draft = FieldDraft::from(config(true));
+    draft.gp.as_mut().unwrap().rank = Some(1);
+    let err = FieldConfig::validate(draft, &ConfigLimits::default()).unwrap_err();
+    assert!(
+        matches!(&err, SessionError::InvalidConfig { at, .. } if *at == ConfigLocation::Gp(GpMember::Rank)),
+        "only the multitask model takes a rank: {err:?}"
+    );
+}
+
+/// On a field of one trait the multi-task model (B = [[b]]) is today's GP with outputscale s b.
+#[test]
+fn a_one_trait_multitask_field_is_the_single_trait_gp() {
+    let readings: Vec<Reading> = (0..17)
+        .map(|p| Reading::new(p, MeasurementKind::Mobile, truth(p)))
+        .chain([Reading::new(3, MeasurementKind::Static, truth(3) + 0.5)])
+        .collect();
+    let mut single = config(true);
+    single.gp.as_mut().unwrap().outputscale = 25.0 * 2.5;
+    let mut one = FieldSession::new(single).unwrap();
+    one.apply_readings(&readings).unwrap();
+    let mut c = config(true);
+    let gp = c.gp.as_mut().unwrap();
+    gp.model = GpModelKind::Multitask;
+    gp.coregionalization = Some(vec![vec![2.5]]);
+    let mut mt = FieldSession::new(c).unwrap();
+    mt.apply_readings(&readings[..5]).unwrap();
+    mt.apply_readings(&readings[5..]).unwrap();
+    let all: Vec<usize> = (0..mt.plot_count()).collect();
+    let budget = WorkBudget::unlimited();
+    let (a, b) = (
+        one.predict(&all, &budget).unwrap(),
+        mt.predict(&all, &budget).unwrap(),
+    );
+    for (a, b) in a.iter().zip(&b) {
+        let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + x.abs());
+        assert!(
+            close(a.mean, b.mean) && close(a.variance, b.variance),
+            "{a:?} vs {b:?}"
+        );
+    }
 }

@@ -11,7 +11,9 @@
 
 use std::collections::{HashMap, HashSet};
 
-use super::{FieldConfig, GpConfig, MAX_UNIT_LEN, PlotSpec, SessionError};
+use super::{
+    FieldConfig, GpConfig, GpModelKind, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec, SessionError, TraitSpec,
+};
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec, MAX_CELLS};
 use crate::fusion::{FusionMode, MAX_ABS_VALUE, MAX_ID_LEN, NoiseModel, has_control, is_label};
 use crate::gp::{LENGTHSCALE_RANGE, MAX_NUGGET, MeanSpec, OUTPUTSCALE_RANGE};
@@ -42,6 +44,33 @@ pub enum ConfigLocation {
     Noise(NoiseMember),
     /// A member of the GP hyperparameters.
     Gp(GpMember),
+    /// The list of traits as a whole.
+    Traits,
+    /// A member of one trait.
+    Trait {
+        /// 0-based index of the trait in the list.
+        index: usize,
+        /// The member of that trait.
+        member: TraitMember,
+    },
+    /// A member of one trait's own GP hyperparameters (`gp.traits`, keyed by the trait's name).
+    TraitGp {
+        /// 0-based index of the trait in the field's trait list.
+        index: usize,
+        /// The member of that trait's hyperparameters.
+        member: GpMember,
+    },
+}
+
+/// A member of one trait.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TraitMember {
+    /// The trait's name (not a label, or used by another trait).
+    Name,
+    /// The trait's unit.
+    Unit,
+    /// A member of the trait's noise model.
+    Noise(NoiseMember),
 }
 
 /// A member of one plot.
@@ -105,6 +134,16 @@ pub enum GpMember {
     Nugget,
     /// `mean`.
     Mean,
+    /// `traits`: the per-trait hyperparameters (a name that is no trait of the field, or
+    /// `traits` within a trait's own).
+    Traits,
+    /// `coregionalization` as a whole (B: not one row per trait, not symmetric positive
+    /// definite, or given for the independent model).
+    Coregionalization,
+    /// One row of `coregionalization` (not one entry per trait, or an entry out of range).
+    CoregionalizationRow(usize),
+    /// `rank`.
+    Rank,
 }
 
 /// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
@@ -150,6 +189,8 @@ pub struct FieldDraft {
     pub fusion: FusionMode,
     /// See [`FieldConfig::unit`].
     pub unit: Option<String>,
+    /// See [`FieldConfig::traits`]; `None`: the one default trait (an empty list is refused).
+    pub traits: Option<Vec<TraitSpec>>,
 }
 
 /// The sizes a deployment allows beyond the rules themselves.
@@ -191,6 +232,7 @@ impl From<FieldConfig> for FieldDraft {
             gp: config.gp,
             fusion: config.fusion,
             unit: config.unit,
+            traits: (!config.traits.is_empty()).then_some(config.traits),
         }
     }
 }
@@ -212,11 +254,16 @@ impl FieldConfig {
         limits: &ConfigLimits,
     ) -> Result<(FieldConfig, Field), SessionError> {
         check_name(&draft.name)?;
-        check_unit(draft.unit.as_deref())?;
+        check_unit(draft.unit.as_deref(), ConfigLocation::Unit)?;
         check_feature_names(&draft.features)?;
-        check_noise(&draft.noise)?;
+        check_noise(&draft.noise, ConfigLocation::Noise)?;
+        if let Some(traits) = &draft.traits {
+            check_traits(traits)?;
+        }
         if let Some(gp) = &draft.gp {
-            gp.validate(draft.features.len())?;
+            let default = [TraitSpec::default_trait()];
+            let traits = draft.traits.as_deref().unwrap_or(&default);
+            gp.validate_for(draft.features.len(), traits)?;
         }
         if draft.plots.is_empty() {
             return Err(invalid(
@@ -272,6 +319,7 @@ impl FieldConfig {
             gp: draft.gp,
             fusion: draft.fusion,
             unit: draft.unit,
+            traits: draft.traits.unwrap_or_default(),
         };
         Ok((config, field))
     }
@@ -289,12 +337,12 @@ fn check_name(name: &str) -> Result<(), SessionError> {
     Ok(())
 }
 
-fn check_unit(unit: Option<&str>) -> Result<(), SessionError> {
+fn check_unit(unit: Option<&str>, at: ConfigLocation) -> Result<(), SessionError> {
     if let Some(unit) = unit
         && (unit.trim().is_empty() || unit.chars().count() > MAX_UNIT_LEN || has_control(unit))
     {
         return Err(invalid(
-            ConfigLocation::Unit,
+            at,
             format!(
                 "unit must be 1 to {MAX_UNIT_LEN} characters, not blank, without control characters"
             ),
@@ -328,7 +376,46 @@ fn check_feature_names(features: &[String]) -> Result<(), SessionError> {
     Ok(())
 }
 
-fn check_noise(noise: &NoiseModel) -> Result<(), SessionError> {
+/// 1 to [`MAX_TRAITS`] traits (counted before anything per trait is built), names labels and
+/// distinct, units and noise by the field's own rules.
+fn check_traits(traits: &[TraitSpec]) -> Result<(), SessionError> {
+    if traits.is_empty() || traits.len() > MAX_TRAITS {
+        return Err(invalid(
+            ConfigLocation::Traits,
+            format!(
+                "{} traits given, a field measures 1 to {MAX_TRAITS} (omit traits for the one trait \"value\")",
+                traits.len()
+            ),
+        ));
+    }
+    for (index, t) in traits.iter().enumerate() {
+        let at = |member| ConfigLocation::Trait { index, member };
+        if t.name.trim().is_empty() || !is_label(&t.name) {
+            return Err(invalid(
+                at(TraitMember::Name),
+                format!(
+                    "trait name must be 1 to {MAX_ID_LEN} characters, not blank, without control characters"
+                ),
+            ));
+        }
+        if let Some(first) = traits[..index].iter().position(|u| u.name == t.name) {
+            return Err(invalid(
+                at(TraitMember::Name),
+                format!("trait name {:?} is also used by trait {first}", t.name),
+            ));
+        }
+        check_unit(t.unit.as_deref(), at(TraitMember::Unit))?;
+        if let Some(noise) = &t.noise {
+            check_noise(noise, |m| at(TraitMember::Noise(m)))?;
+        }
+    }
+    Ok(())
+}
+
+fn check_noise(
+    noise: &NoiseModel,
+    at: impl Fn(NoiseMember) -> ConfigLocation,
+) -> Result<(), SessionError> {
     let stds = [
         (NoiseMember::StaticStd, "static_std", noise.static_std),
         (NoiseMember::MobileStd, "mobile_std", noise.mobile_std),
@@ -336,7 +423,7 @@ fn check_noise(noise: &NoiseModel) -> Result<(), SessionError> {
     for (member, what, value) in stds {
         if !(value.is_finite() && value > 0.0 && value <= MAX_ABS_VALUE) {
             return Err(invalid(
-                ConfigLocation::Noise(member),
+                at(member),
                 format!("{what} must be a positive finite number, got {value}"),
             ));
         }
@@ -434,6 +521,107 @@ fn plot_location(err: &FieldError) -> ConfigLocation {
     }
 }
 
+impl GpConfig {
+    /// The multi-task members: B T x T, finite, symmetric positive definite; rank 1 to T; both
+    /// only for the multi-task model, which has no per-trait hyperparameters.
+    fn check_model(&self, traits: usize) -> Result<(), SessionError> {
+        let at = |m| ConfigLocation::Gp(m);
+        if self.model == GpModelKind::Independent {
+            let given = [
+                (
+                    GpMember::Coregionalization,
+                    self.coregionalization.is_some(),
+                ),
+                (GpMember::Rank, self.rank.is_some()),
+                (GpMember::Nugget, !self.nuggets.is_empty()),
+                (GpMember::Mean, !self.means.is_empty()),
+            ];
+            if let Some((member, _)) = given.into_iter().find(|g| g.1) {
+                return Err(invalid(
+                    at(member),
+                    "only the multitask model takes this member",
+                ));
+            }
+            return Ok(());
+        }
+        if !self.traits.is_empty() {
+            return Err(invalid(
+                at(GpMember::Traits),
+                "the multitask model has one set of hyperparameters for every trait",
+            ));
+        }
+        self.check_per_trait(traits)?;
+        if let Some(rank) = self.rank
+            && !(1..=traits).contains(&rank)
+        {
+            return Err(invalid(
+                at(GpMember::Rank),
+                format!("rank must be 1 to the field's {traits} traits, got {rank}"),
+            ));
+        }
+        let Some(b) = &self.coregionalization else {
+            return Ok(());
+        };
+        if b.len() != traits {
+            return Err(invalid(
+                at(GpMember::Coregionalization),
+                format!("B has {} rows, the field has {traits} traits", b.len()),
+            ));
+        }
+        if let Some(i) = b.iter().position(|row| row.len() != traits) {
+            return Err(invalid(
+                at(GpMember::CoregionalizationRow(i)),
+                format!(
+                    "row {i} of B has {} entries, the field has {traits} traits",
+                    b[i].len()
+                ),
+            ));
+        }
+        crate::gp::Coregionalization::Full { b: b.clone() }
+            .validated_matrix()
+            .map(drop)
+            .map_err(|e| {
+                invalid(
+                    at(GpMember::Coregionalization),
+                    format!("B must be symmetric positive definite with finite entries: {e}"),
+                )
+            })
+    }
+}
+
+impl GpConfig {
+    /// The multi-task model's per-trait nuggets and means: one per trait, each as the shared
+    /// member's rule.
+    fn check_per_trait(&self, traits: usize) -> Result<(), SessionError> {
+        let lengths = [
+            (GpMember::Nugget, self.nuggets.len()),
+            (GpMember::Mean, self.means.len()),
+        ];
+        for (member, len) in lengths {
+            if len != 0 && len != traits {
+                return Err(invalid(
+                    ConfigLocation::Gp(member),
+                    format!("{len} values given, one per trait: the field has {traits}"),
+                ));
+            }
+        }
+        for &n in &self.nuggets {
+            in_range(GpMember::Nugget, "every nugget", n, (0.0, MAX_NUGGET))?;
+        }
+        for &m in &self.means {
+            if let MeanSpec::Fixed(m) = m
+                && !(m.is_finite() && m.abs() <= MAX_ABS_VALUE)
+            {
+                return Err(invalid(
+                    ConfigLocation::Gp(GpMember::Mean),
+                    format!("every mean must be a finite number or \"data\", got {m}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A 422-style problem at GP member `member` unless `lo <= value <= hi`.
 fn in_range(
     member: GpMember,
@@ -453,8 +641,42 @@ fn in_range(
 }
 
 impl GpConfig {
-    /// Checks the hyperparameters for `features` feature dimensions.
+    /// [`GpConfig::validate`] on a field measuring `traits`: every name in
+    /// [`GpConfig::traits`] is one of them, and each trait's own hyperparameters (located in
+    /// that trait's) have no `traits` of their own.
+    pub fn validate_for(&self, features: usize, traits: &[TraitSpec]) -> Result<(), SessionError> {
+        self.check_model(traits.len())?;
+        for (name, own) in &self.traits {
+            let Some(index) = traits.iter().position(|t| &t.name == name) else {
+                return Err(invalid(
+                    ConfigLocation::Gp(GpMember::Traits),
+                    format!("gp.traits names {name:?}, which is no trait of the field"),
+                ));
+            };
+            let at = |member| ConfigLocation::TraitGp { index, member };
+            if !own.traits.is_empty() {
+                return Err(invalid(
+                    at(GpMember::Traits),
+                    "a trait's own hyperparameters have no traits of their own",
+                ));
+            }
+            own.validate(features).map_err(|e| match e {
+                SessionError::InvalidConfig {
+                    at: ConfigLocation::Gp(member),
+                    reason,
+                } => invalid(at(member), reason),
+                other => other,
+            })?;
+        }
+        self.validate(features)
+    }
+
+    /// Checks the hyperparameters for `features` feature dimensions (and those of
+    /// [`GpConfig::traits`], located at the shared member).
     pub fn validate(&self, features: usize) -> Result<(), SessionError> {
+        for own in self.traits.values() {
+            own.validate(features)?;
+        }
         in_range(
             GpMember::Outputscale,
             "outputscale",

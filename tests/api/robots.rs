@@ -406,9 +406,11 @@ fn test_config() -> FieldConfig {
             lengthscales: vec![2.0, 3.0],
             nugget: 0.01,
             mean: MeanSpec::Data,
+            ..Default::default()
         }),
         fusion: FusionMode::Precision,
         unit: None,
+        traits: Vec::new(),
     }
 }
 

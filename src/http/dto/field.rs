@@ -1,9 +1,11 @@
 //! Bodies of `POST/GET/DELETE /v1/fields`: layout, plots, noise, GP hyperparameters, fusion.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::{Bounded, Cell, FeatureName, Lengthscale};
+use super::{Bounded, Cell, FeatureName, Lengthscale, NuggetValue};
 
 /// The occupancy grid of a field: `{"grid": [...]}` or `{"rows_ranges": {...}}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -89,6 +91,23 @@ pub struct NoiseBody {
     pub mobile_std: f64,
 }
 
+/// One trait (phenotype) the field measures.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"name": "plant_height", "unit": "cm", "noise": {"static_std": 0.5, "mobile_std": 2.5}}))]
+pub struct TraitBody {
+    /// Unique in the field; readings name it in `trait` (1 to 200 characters, not blank).
+    #[schema(min_length = 1, max_length = 200, pattern = r"\S")]
+    pub name: String,
+    /// The trait's unit (1 to 32 characters); default: the field's `unit`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 32)]
+    pub unit: Option<String>,
+    /// Default reading noise of this trait; default: the field's `noise`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseBody>,
+}
+
 /// The string `"data"`: the GP mean is the mean of the fused targets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -96,12 +115,34 @@ pub enum DataMean {
     Data,
 }
 
-/// The constant GP mean: a number, or `"data"` (the mean of the fused targets).
+/// A constant GP mean: a number, or `"data"` (the mean of the fused targets).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum MeanValueBody {
+    Fixed(f64),
+    Data(DataMean),
+}
+
+/// The constant GP mean: a number, or `"data"` (the mean of the fused targets); for the
+/// multitask model also one of those per trait, in the field's order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum MeanBody {
     Fixed(f64),
     Data(DataMean),
+    #[schema(title = "PerTraitMean")]
+    PerTrait(Vec<MeanValueBody>),
+}
+
+/// The nugget variance: a number (every trait), or for the multitask model one per trait, in
+/// the field's order; each between 0 and 1e24.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum NuggetBody {
+    #[schema(title = "SharedNugget", value_type = NuggetValue)]
+    Shared(f64),
+    #[schema(title = "PerTraitNugget", value_type = Vec<NuggetValue>)]
+    PerTrait(Vec<f64>),
 }
 
 impl Default for MeanBody {
@@ -110,11 +151,27 @@ impl Default for MeanBody {
     }
 }
 
-/// Matern 3/2 ARD hyperparameters (one lengthscale per feature) and the nugget variance.
+/// The model of a field of several traits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum GpModelBody {
+    /// One GP per trait, each with its own hyperparameters (`traits`, else the shared ones).
+    Independent,
+    /// One GP over every (plot, trait): k = outputscale * B[t, t'] * m32(x, x'; lengthscales),
+    /// B = `coregionalization`.
+    Multitask,
+}
+
+/// Matern 3/2 ARD hyperparameters (one lengthscale per feature) and the nugget variance. On a
+/// field of several traits, each trait has a GP of its own (`model: "independent"`) with these
+/// hyperparameters or, when `traits` names it, its own.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"outputscale": 4.0, "lengthscales": [3.0, 4.0, 0.3, 0.1], "nugget": 0.01, "mean": "data"}))]
 pub struct GpBody {
+    /// `independent` (the default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<GpModelBody>,
     /// Kernel outputscale s, between 1e-12 and 1e24.
     #[schema(minimum = 1e-12, maximum = 1e24)]
     pub outputscale: f64,
@@ -122,10 +179,24 @@ pub struct GpBody {
     #[schema(value_type = Vec<Lengthscale>, inline)]
     pub lengthscales: Vec<f64>,
     /// Nugget variance added to every observation, between 0 and 1e24.
-    #[schema(minimum = 0.0, maximum = 1e24)]
-    pub nugget: f64,
+    pub nugget: NuggetBody,
     #[serde(default)]
     pub mean: MeanBody,
+    /// Trait name -> that trait's own hyperparameters (without `traits`); traits not named use
+    /// the members above. Fitting a field of several traits answers every trait's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(no_recursion)]
+    pub traits: Option<BTreeMap<String, GpBody>>,
+    /// Multitask model: B, one row per trait in the field's order, symmetric positive definite
+    /// (default: the identity); `outputscale` multiplies it (give 1 to let B carry the scale).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_items = 16)]
+    pub coregionalization: Option<Vec<Vec<f64>>>,
+    /// Multitask model: the rank of W a fit learns (B = W W^T + diag(kappa)), 1 to the number of
+    /// traits (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 16)]
+    pub rank: Option<usize>,
 }
 
 /// How repeated readings of one plot are fused (DESIGN.md section 4).
@@ -177,6 +248,11 @@ pub struct CreateField {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(min_length = 1, max_length = 32)]
     pub unit: Option<String>,
+    /// The traits the field measures, 1 to 16, names distinct (default: the one trait `value`).
+    /// A reading names its trait in `trait`, required when there is more than one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_items = 1, max_items = 16)]
+    pub traits: Option<Vec<TraitBody>>,
 }
 
 /// A field as listed by `GET /v1/fields`.
@@ -238,6 +314,9 @@ pub struct FieldDetail {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(nullable = false)]
     pub unit: Option<String>,
+    /// The traits the field measures, in order (`[{"name": "value"}]` for a field created
+    /// without traits).
+    pub traits: Vec<TraitBody>,
     pub plots: Vec<PlotInfo>,
 }
 
