@@ -401,16 +401,16 @@ fn test_config() -> FieldConfig {
             static_std: 0.5,
             mobile_std: 2.5,
         },
+        fusion: FusionMode::Precision,
+        unit: None,
+        traits: Vec::new(),
+        // The mean is the data's (the default).
         gp: Some(GpConfig {
             outputscale: 4.0,
             lengthscales: vec![2.0, 3.0],
             nugget: 0.01,
-            mean: MeanSpec::Data,
             ..Default::default()
         }),
-        fusion: FusionMode::Precision,
-        unit: None,
-        traits: Vec::new(),
     }
 }
 

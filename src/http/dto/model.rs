@@ -25,11 +25,8 @@ pub struct FitBody {
     #[schema(minimum = 1, maximum = 5000)]
     pub max_iterations: Option<usize>,
     /// Seed of the restarts (default 0; 0 to 2^63 - 1, the range of `format: int64`).
-    #[serde(
-        default,
-        deserialize_with = "signed_range_seed",
-        skip_serializing_if = "Option::is_none"
-    )]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(deserialize_with = "seed")]
     pub seed: Option<u64>,
     /// The model to fit (default: the field's, else `independent`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -41,7 +38,7 @@ pub struct FitBody {
 }
 
 /// A seed within what the schema's `format: int64` promises (a larger one is a 422 at `/seed`).
-fn signed_range_seed<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Option<u64>, D::Error> {
+fn seed<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Option<u64>, D::Error> {
     let seed = Option::<u64>::deserialize(deserializer)?;
     match seed {
         Some(s) if s > i64::MAX as u64 => Err(serde::de::Error::custom(format!(
@@ -173,11 +170,8 @@ pub struct PlanBody {
     pub time_limit_ms: Option<u64>,
     /// Seed of the randomised strategies (default 0; 0 to 2^63 - 1, the range of
     /// `format: int64`).
-    #[serde(
-        default,
-        deserialize_with = "signed_range_seed",
-        skip_serializing_if = "Option::is_none"
-    )]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(deserialize_with = "seed")]
     pub seed: Option<u64>,
     /// Distance budget: truncate the path after this many moves (at least 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
