@@ -1016,10 +1016,9 @@ impl FieldSession {
         let gp = self.gps.get(t).ok_or(SessionError::NotFitted)?;
         let x = self.gather_features(plots);
         let posterior = match &self.mt {
-            Some(mt) => budget
-                .check()
-                .map_err(GpError::Interrupted)
-                .and_then(|()| mt.posterior_mean_variance(x.as_ref(), &vec![t; plots.len()])),
+            Some(mt) => {
+                mt.posterior_mean_variance_within(x.as_ref(), &vec![t; plots.len()], budget)
+            }
             None => gp.posterior_mean_variance_within(x.as_ref(), budget),
         };
         let (mean, var) = posterior.map_err(|e| match e {

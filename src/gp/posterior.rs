@@ -9,7 +9,7 @@ use super::{ConditionalCovariance, ExactGp, GpError, check_finite_mat, check_fin
 use crate::work::WorkBudget;
 
 /// Query points whitened at once by `posterior_mean_variance`.
-const QUERY_BLOCK: usize = 512;
+pub(super) const QUERY_BLOCK: usize = 512;
 
 /// cov -= va^T vb: the prior cross-kernel minus what the data explain (Sigma = K - V^T V).
 pub(super) fn subtract_explained(cov: &mut Mat<f64>, va: MatRef<'_, f64>, vb: MatRef<'_, f64>) {

@@ -8,12 +8,13 @@
 use faer::{Mat, MatRef};
 
 use super::super::cholesky::solve_lower_in_place;
-use super::super::posterior::{posterior_from_prior, symmetrise_clamped};
+use super::super::posterior::{QUERY_BLOCK, posterior_from_prior, symmetrise_clamped};
 use super::super::{
     GpError, Matern32, MeanSpec, check_finite_mat, check_finite_slice, check_noise,
 };
 use super::lml::{Data, Factored, Setting, factorise, gradient};
 use super::{MultitaskHyperparameters, MultitaskLmlGradient};
+use crate::work::WorkBudget;
 
 /// Heterotopic observations: row i of `x` is observation i's features, `traits[i]` its trait
 /// (0-based, below the trait count), `y[i]` its value and `noise_var[i]` its noise variance
@@ -244,25 +245,46 @@ impl MultitaskGp {
         x_star: MatRef<'_, f64>,
         traits: &[usize],
     ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+        self.posterior_mean_variance_within(x_star, traits, &WorkBudget::unlimited())
+    }
+
+    /// [`MultitaskGp::posterior_mean_variance`] in blocks of [`QUERY_BLOCK`] query pairs (which
+    /// bound the whitened block's memory), checking `budget` before each.
+    pub fn posterior_mean_variance_within(
+        &self,
+        x_star: MatRef<'_, f64>,
+        traits: &[usize],
+        budget: &WorkBudget,
+    ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
         self.check_query("query points", x_star, traits)?;
+        budget.check()?;
         let s = self.kernel.diag_value();
         let prior: Vec<f64> = traits.iter().map(|&t| s * self.b[(t, t)]).collect();
         let mut mean: Vec<f64> = traits.iter().map(|&t| self.means[t]).collect();
         if self.is_empty() {
             return Ok((mean, prior));
         }
-        let v = self.whiten_scaled(&self.kernel.scaled_rows(x_star), traits);
+        let scaled = self.kernel.scaled_rows(x_star);
         let z = &self.factored.whitened.z;
+        let d = self.dim();
         let mut var = Vec::with_capacity(traits.len());
-        for j in 0..traits.len() {
-            let col = v.col(j);
-            let (mut dot, mut sq) = (0.0, 0.0);
-            for (i, zi) in z.iter().enumerate() {
-                dot += col[i] * zi;
-                sq += col[i] * col[i];
+        for (block, start) in scaled
+            .chunks(QUERY_BLOCK * d)
+            .zip((0..).step_by(QUERY_BLOCK))
+        {
+            budget.check()?;
+            let tq = &traits[start..start + block.len() / d];
+            let v = self.whiten_scaled(block, tq);
+            for j in 0..tq.len() {
+                let col = v.col(j);
+                let (mut dot, mut sq) = (0.0, 0.0);
+                for (i, zi) in z.iter().enumerate() {
+                    dot += col[i] * zi;
+                    sq += col[i] * col[i];
+                }
+                mean[start + j] += dot;
+                var.push((prior[start + j] - sq).max(0.0));
             }
-            mean[j] += dot;
-            var.push((prior[j] - sq).max(0.0));
         }
         check_finite_slice("multi-task posterior mean", &mean)?;
         check_finite_slice("multi-task posterior variance", &var)?;

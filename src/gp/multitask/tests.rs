@@ -8,9 +8,11 @@ use faer::Mat;
 use faer::linalg::solvers::Solve;
 use proptest::prelude::*;
 
+use super::super::posterior::QUERY_BLOCK;
 use super::super::tests::points;
 use super::super::{ExactGp, FitOptions, Hyperparameters, MeanSpec, fit_hyperparameters};
 use super::*;
+use crate::work::WorkBudget;
 
 /// A smooth value per trait at row i of x.
 fn truth(x: &Mat<f64>, i: usize, t: usize) -> f64 {
@@ -297,6 +299,38 @@ fn heterotopic_data_equal_the_dense_computation_on_the_observed_subset() {
         }
         assert!(rel(gp.log_marginal_likelihood(), dl) < 1e-10);
     }
+}
+
+/// More query pairs than one block: the blocks' answers equal the pairs' one at a time, and a
+/// cancelled budget stops the prediction.
+#[test]
+fn predictions_in_blocks_equal_one_pair_at_a_time_and_stop_when_cancelled() {
+    let het = heterotopic(&points(14, 2, 5), 6);
+    let gp = MultitaskGp::new(
+        hyper3(2, Nugget::Shared(0.03)),
+        &[MeanSpec::Data; 3],
+        het.obs(),
+    )
+    .unwrap();
+    let m = 2 * QUERY_BLOCK + 37;
+    let queries = points(m, 2, 91);
+    let qt: Vec<usize> = (0..m).map(|r| (r * 7) % 3).collect();
+    let (mean, var) = gp.posterior_mean_variance(queries.as_ref(), &qt).unwrap();
+    for j in (0..m)
+        .step_by(53)
+        .chain([QUERY_BLOCK - 1, QUERY_BLOCK, m - 1])
+    {
+        let one = Mat::from_fn(1, 2, |_, k| queries[(j, k)]);
+        let (m1, v1) = gp
+            .posterior_mean_variance(one.as_ref(), &qt[j..=j])
+            .unwrap();
+        assert!(rel(mean[j], m1[0]) < 1e-12, "mean[{j}]");
+        assert!(rel(var[j], v1[0]) < 1e-12, "var[{j}]");
+    }
+    let budget = WorkBudget::unlimited();
+    budget.cancel();
+    let stopped = gp.posterior_mean_variance_within(queries.as_ref(), &qt, &budget);
+    assert!(matches!(stopped, Err(GpError::Interrupted(_))));
 }
 
 #[test]
