@@ -33,8 +33,7 @@ fn field(columns: usize, ranges: usize) -> FieldData {
         for (k, v) in features.into_iter().enumerate() {
             x[(i, k)] = v;
         }
-        let [c, r, leaf, _] = features;
-        let truth = 120.0 + 15.0 * (0.4 * c).sin() + 10.0 * (0.25 * r).cos() + 20.0 * leaf;
+        let truth = 120.0 + plots::smooth_signal(features);
         let mobile = i % 4 != 0;
         let var: f64 = if mobile { 6.25 } else { 0.25 };
         y.push(truth + var.sqrt() * (2.0 * uniform() - 1.0));

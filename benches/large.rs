@@ -43,8 +43,7 @@ fn field(columns: usize, ranges: usize, readings: usize) -> Field {
         for (k, v) in f.into_iter().enumerate() {
             features[(i, k)] = v;
         }
-        let [c, r, leaf, _] = f;
-        truth.push(120.0 + 15.0 * (0.4 * c).sin() + 10.0 * (0.25 * r).cos() + 20.0 * leaf);
+        truth.push(120.0 + plots::smooth_signal(f));
     }
     let mut read = sample(&mut ChaCha8Rng::seed_from_u64(1), n, readings).into_vec();
     read.sort_unstable();

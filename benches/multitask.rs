@@ -41,8 +41,8 @@ fn field(columns: usize, ranges: usize, per_trait: usize) -> Field {
         for (k, v) in features.into_iter().enumerate() {
             plots[(i, k)] = v;
         }
-        let [c, r, leaf, _] = features;
-        let g = 15.0 * (0.4 * c).sin() + 10.0 * (0.25 * r).cos() + 20.0 * leaf;
+        let r = features[1];
+        let g = common::smooth_signal(features);
         let h = 5.0 * (0.3 * r).sin();
         for (values, v) in
             latent
