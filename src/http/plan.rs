@@ -24,7 +24,7 @@ use axum::extract::{Path, State};
 use super::config::DEFAULT_PLAN_TTL_S;
 use super::convert;
 use super::dto::{CorridorsBody, PlanBody, PlanResponse, PlannedObservation, TerritoryBody};
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, pointer};
 use super::extract::{ApiJson, ETag, IfMatch, check_robot_id};
 use super::live::{Snapshot, run_heavy, session_snapshot};
 use super::state::AppState;
@@ -82,8 +82,8 @@ pub async fn plan(
         if !snapshot.session.is_fitted() {
             return Err(convert::not_fitted(&id));
         }
-        let mut response =
-            search(&state, snapshot.session, request.clone(), team, reserving).await?;
+        let request = with_measured_traits(&request, &body, &snapshot.session)?;
+        let mut response = search(&state, snapshot.session, request, team, reserving).await?;
         let search_ms = ms_since(started) - read_ms;
         response.version = version;
         response.robot_id = robot.robot_id.clone();
@@ -240,7 +240,7 @@ async fn search(
                 ),
                 other => other.into(),
             })?;
-        let mut response = plan_response(&session, &plan);
+        let mut response = plan_response(&session, &plan, &request.measures);
         response.corridor_limited =
             request.strategy.naive_kind().is_none() && plan.static_plots.len() < request.p;
         Ok(response)
@@ -271,9 +271,83 @@ fn plan_robot(body: &PlanBody, state: &AppState) -> Result<PlanClaim, ApiError> 
     })
 }
 
-/// The wire form of `plan` (plot indices named by their ids; stored, then answered).
-fn plan_response(session: &FieldSession, plan: &Plan) -> PlanResponse {
+/// Longest accepted trait weight.
+const MAX_TRAIT_WEIGHT: f64 = 1e6;
+
+/// `request` with the traits `body` measures and their weights as the field's trait indices
+/// (every trait, in the field's order, when `measures` is absent), or a 422 naming the member:
+/// an unknown or repeated trait in `measures`, a weight of an unknown or unmeasured trait, or
+/// one not in (0, 1e6].
+fn with_measured_traits(
+    request: &PlanRequest,
+    body: &PlanBody,
+    session: &FieldSession,
+) -> Result<PlanRequest, ApiError> {
+    let specs = session.config().trait_specs();
+    let index_of = |name: &str| specs.iter().position(|t| t.name == name);
+    let mut measures: Vec<usize> = Vec::new();
+    match &body.measures {
+        None => measures.extend(0..specs.len()),
+        Some(names) if names.is_empty() => {
+            return Err(ApiError::validation(
+                "/measures",
+                "measures must name at least one trait (omit it to measure every trait)",
+            ));
+        }
+        Some(names) => {
+            for (i, name) in names.iter().enumerate() {
+                let Some(t) = index_of(name) else {
+                    return Err(ApiError::validation(
+                        format!("/measures/{i}"),
+                        format!("the field has no trait {name:?}"),
+                    ));
+                };
+                if measures.contains(&t) {
+                    return Err(ApiError::validation(
+                        format!("/measures/{i}"),
+                        format!("trait {name:?} is measured twice"),
+                    ));
+                }
+                measures.push(t);
+            }
+        }
+    }
+    measures.sort_unstable();
+    let mut weights = vec![1.0; measures.len()];
+    for (name, &w) in body.weights.iter().flatten() {
+        let at = pointer(["weights", name.as_str()]);
+        let Some(t) = index_of(name) else {
+            return Err(ApiError::validation(
+                at,
+                format!("the field has no trait {name:?}"),
+            ));
+        };
+        let Some(k) = measures.iter().position(|&m| m == t) else {
+            return Err(ApiError::validation(
+                at,
+                format!("trait {name:?} has a weight but is not measured"),
+            ));
+        };
+        if !(w > 0.0 && w <= MAX_TRAIT_WEIGHT) {
+            return Err(ApiError::validation(
+                at,
+                format!("a trait weight must be positive and at most {MAX_TRAIT_WEIGHT}, got {w}"),
+            ));
+        }
+        weights[k] = w;
+    }
+    Ok(PlanRequest {
+        measures,
+        weights,
+        ..request.clone()
+    })
+}
+
+/// The wire form of `plan` (plot indices named by their ids; stored, then answered), whose
+/// plot entries measure the traits `measures` (indices).
+fn plan_response(session: &FieldSession, plan: &Plan, measures: &[usize]) -> PlanResponse {
     let id_of = |plot: usize| session.plot_id(plot).to_string();
+    let specs = session.config().trait_specs();
     PlanResponse {
         plan_id: 0,
         static_plots: plan.static_plots.iter().map(|&p| id_of(p)).collect(),
@@ -287,6 +361,7 @@ fn plan_response(session: &FieldSession, plan: &Plan) -> PlanResponse {
                 kind: convert::kind_body(o.kind),
             })
             .collect(),
+        measures: measures.iter().map(|&t| specs[t].name.clone()).collect(),
         length: plan.length,
         budget: plan.budget,
         c_min: plan.c_min,

@@ -63,6 +63,7 @@ impl PlanFixture {
             has_static: &self.has_static,
             static_var: self.static_var,
             mobile_var: self.mobile_var,
+            traits: None,
         }
     }
 }

@@ -13,11 +13,16 @@
 //!   holdout plots included exactly like any other unmeasured plot), evaluated on its dense
 //!   posterior covariance by `gp::select_dense_within`.
 //!
-//! Owns only which plots are eligible; the objectives' algebra is `gp`'s.
+//! - several traits ([`super::TraitModel`]): the plot whose static observations of every
+//!   measured trait have the largest joint entropy (weighted chain rule, `traits.rs`) given D,
+//!   the pending observations and the plots chosen so far; every plot evaluated at every pick.
+//!
+//! Owns only which plots are eligible; the objectives' algebra is `gp`'s (and `traits.rs`'s).
 
 use faer::Mat;
 
-use super::{PlanError, PlanModel, Selection};
+use super::traits::UnitCovariance;
+use super::{PlanError, PlanModel, Selection, checkpoint};
 use crate::gp::{
     DENSE_SELECTION_MAX_POINTS, DenseObjective, select_dense_within, select_max_variance_within,
 };
@@ -59,6 +64,9 @@ pub fn select_static_plots_by(
     if p == 0 {
         return Ok(Vec::new());
     }
+    if model.traits.is_some() {
+        return select_joint(model, &eligible, p, budget);
+    }
     let features = model.plot_features;
     let gp_err = |e| PlanError::from_gp(e, PHASE);
     let objective = match selection {
@@ -98,4 +106,37 @@ pub fn select_static_plots_by(
         budget,
     )
     .map_err(gp_err)
+}
+
+/// Plots between two budget checks while a joint pick is evaluated.
+const CHECK_EVERY: usize = 256;
+
+/// The greedy joint-entropy static set over several traits (see the module doc).
+fn select_joint(
+    model: &PlanModel<'_>,
+    eligible: &[usize],
+    p: usize,
+    budget: &WorkBudget,
+) -> Result<Vec<usize>, PlanError> {
+    let mut cov = UnitCovariance::new_within(model, eligible, p, PHASE, budget)?;
+    let mut chosen = vec![false; eligible.len()];
+    let mut picks = Vec::with_capacity(p);
+    for _ in 0..p {
+        let mut best: Option<(f64, usize)> = None;
+        for (i, _) in chosen.iter().enumerate().filter(|(_, c)| !**c) {
+            if i % CHECK_EVERY == 0 {
+                checkpoint(budget, PHASE)?;
+            }
+            let h = cov.static_entropy(i)?;
+            if best.is_none_or(|(b, _)| h > b) {
+                best = Some((h, i));
+            }
+        }
+        let (_, i) = best.ok_or_else(|| PlanError::Internal("no eligible plot left".into()))?;
+        chosen[i] = true;
+        picks.push(eligible[i]);
+        cov.condition_on_local_plot(i)
+            .map_err(|e| PlanError::from_gp(e, PHASE))?;
+    }
+    Ok(picks)
 }

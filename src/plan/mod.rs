@@ -27,6 +27,9 @@ mod strategies;
 #[cfg(test)]
 mod tests;
 mod tour;
+mod traits;
+#[cfg(test)]
+mod traits_tests;
 mod walk;
 
 use std::time::{Duration, Instant};
@@ -41,6 +44,7 @@ use crate::work::{Interrupted, WorkBudget};
 
 pub use greedy::{select_static_plots, select_static_plots_by, select_static_plots_within};
 pub use score::{observations_along, score_observations, score_observations_within};
+pub use traits::{Hypothetical, TraitGp, TraitModel};
 
 /// Which plan to make (DESIGN.md 5.9).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -179,6 +183,12 @@ pub struct PlanRequest {
     pub seed: u64,
     /// Naive strategies: cells to advance (default: the max-entropy plan's c_min, or 20).
     pub distance: Option<usize>,
+    /// Trait indices every plot entry measures (empty: every trait of the field). The
+    /// session turns them into the model's [`TraitModel`]; the planner reads only that.
+    pub measures: Vec<usize>,
+    /// Weight of each measured trait (one per `measures` entry, or per field trait when
+    /// `measures` is empty; empty: 1 each).
+    pub weights: Vec<f64>,
 }
 
 impl PlanRequest {
@@ -196,6 +206,8 @@ impl PlanRequest {
             time_limit: DEFAULT_TIME_LIMIT,
             seed: 0,
             distance: None,
+            measures: Vec::new(),
+            weights: Vec::new(),
         }
     }
 }
@@ -230,6 +242,10 @@ pub struct PlanModel<'a> {
     pub static_var: f64,
     /// sigma_m^2.
     pub mobile_var: f64,
+    /// Several traits measured at every plot entry: the plan reads their GPs, noises and
+    /// weights from here and `gp`, `static_var` and `mobile_var` are not used. `None`: one
+    /// trait, `gp`'s.
+    pub traits: Option<&'a TraitModel<'a>>,
 }
 
 /// One measurement the plan takes, in path order.
@@ -549,7 +565,22 @@ fn validate(field: &Field, model: &PlanModel<'_>, req: &PlanRequest) -> Result<(
             });
         }
     }
-    if model.mobile_var + model.gp.hyperparameters().nugget <= 0.0 {
+    if let Some(traits) = model.traits {
+        traits.validate(model.plot_features.ncols())?;
+        if req.criterion == Criterion::VarianceReduction {
+            return Err(PlanError::InvalidRequest {
+                reason: "criterion variance_reduction scores one trait; use entropy or mutual_information to plan for several traits".into(),
+            });
+        }
+        if req.selection != Selection::MaxVariance {
+            return Err(PlanError::InvalidRequest {
+                reason: format!(
+                    "selection {} takes one trait; max_variance (the joint entropy of a plot's traits) plans for several",
+                    req.selection.name()
+                ),
+            });
+        }
+    } else if model.mobile_var + model.gp.hyperparameters().nugget <= 0.0 {
         return Err(PlanError::InvalidRequest {
             reason: "mobile noise variance plus nugget must be positive (repeated mobile readings would be singular)".into(),
         });

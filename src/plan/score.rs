@@ -19,6 +19,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 
 use faer::Mat;
 
+use super::traits::{LN_2PI_E, UnitCovariance};
 use super::{Criterion, PathObservation, PlanError, PlanModel, checkpoint};
 use crate::field::{Cell, Field};
 use crate::fusion::MeasurementKind;
@@ -27,10 +28,7 @@ use crate::gp::{
 };
 use crate::work::WorkBudget;
 
-/// ln(2 pi e).
-const LN_2PI_E: f64 = 2.837_877_066_409_345_3;
-
-/// Lazily filled cache of conditional covariances between local ids.
+/// Lazily filled cache of conditional covariances between units (see `traits.rs`).
 enum Cache {
     /// m x m, NaN = not computed yet.
     Dense(Vec<f64>),
@@ -55,23 +53,25 @@ impl Hasher for PairHasher {
     }
 }
 
-/// Regions up to this size cache covariances in a dense matrix, larger ones in a hash map.
+/// Regions of up to this many units cache covariances in a dense matrix, larger ones in a hash
+/// map.
 const DENSE_CACHE_LIMIT: usize = 2048;
 
 const PHASE: &str = "setting up the path covariance";
 
 /// The conditional covariance of a region and the criterion that scores observations of it.
 ///
-/// Sigma = the region's [`ConditionalCovariance`] given D and the static observations of A*
-/// (sigma_s^2 each). Off-diagonal entries are computed on first use and cached, so a search pays
-/// only for the pairs it meets (the region of a large field would not fit a dense matrix).
+/// Sigma = the covariance of the region's units ([`UnitCovariance`]: one per plot, or one per
+/// (plot, measured trait)) given D and the static observations of A* (sigma_s^2 each).
+/// Off-diagonal entries are computed on first use and cached, so a search pays only for the
+/// pairs it meets (the region of a large field would not fit a dense matrix). Observation lists
+/// hold local plot ids; one plot observation appends K units to the factor (see
+/// [`Scorer::factor_rows`]).
 pub(crate) struct Scorer<'g> {
     /// Region plot ids (local id = position).
     pub plots: Vec<usize>,
-    cov: ConditionalCovariance<'g>,
+    cov: UnitCovariance<'g>,
     cache: Cache,
-    /// sigma^2 of one mobile observation (sigma_m^2 + nugget + the GP's jitter).
-    pub noise: f64,
     pub criterion: Criterion,
     /// Variance reduction: Sigma over every plot of the field (given D and A*), and g_t over
     /// the field (N entries each) of the observations in `vr_ids`, the longest prefix of the
@@ -106,17 +106,16 @@ impl<'g> Scorer<'g> {
         let rows =
             |ids: &[usize]| Mat::from_fn(ids.len(), feats.ncols(), |i, k| feats[(ids[i], k)]);
         let gp_err = |e| PlanError::from_gp(e, PHASE);
-        let mut cov = ConditionalCovariance::new_within(
-            model.gp,
-            rows(&plots).as_ref(),
-            statics.len(),
-            budget,
-        )
-        .map_err(gp_err)?;
+        let mut cov = UnitCovariance::new_within(model, &plots, statics.len(), PHASE, budget)?;
         checkpoint(budget, PHASE)?;
-        cov.condition_on_points_within(rows(statics).as_ref(), model.static_var, budget)
+        cov.condition_on_plots_within(statics, budget)
             .map_err(gp_err)?;
         let field_sigma = if criterion == Criterion::VarianceReduction {
+            if cov.per_plot() != 1 || model.traits.is_some() {
+                return Err(PlanError::InvalidRequest {
+                    reason: "criterion variance_reduction scores one trait".into(),
+                });
+            }
             let n = feats.nrows();
             if n > DENSE_SELECTION_MAX_POINTS {
                 return Err(PlanError::InvalidRequest {
@@ -136,7 +135,7 @@ impl<'g> Scorer<'g> {
         } else {
             None
         };
-        let m = plots.len();
+        let m = plots.len() * cov.per_plot();
         let cache = if m <= DENSE_CACHE_LIMIT {
             Cache::Dense(vec![f64::NAN; m * m])
         } else {
@@ -144,7 +143,6 @@ impl<'g> Scorer<'g> {
         };
         Ok(Scorer {
             plots,
-            noise: cov.observation_noise(model.mobile_var),
             cov,
             cache,
             criterion,
@@ -163,14 +161,19 @@ impl<'g> Scorer<'g> {
         local
     }
 
-    /// Conditional covariance between two local ids.
+    /// Rows of the factor of `observations` plot observations (K per plot observation).
     #[inline]
-    pub fn cov(&mut self, i: u32, j: u32) -> f64 {
-        let (i, j) = (i as usize, j as usize);
+    pub fn factor_rows(&self, observations: usize) -> usize {
+        observations * self.cov.per_plot()
+    }
+
+    /// Conditional covariance between two units.
+    #[inline]
+    pub(super) fn cov(&mut self, i: usize, j: usize) -> f64 {
         if i == j {
             return self.cov.variance(i);
         }
-        let m = self.plots.len();
+        let m = self.plots.len() * self.cov.per_plot();
         let (lo, hi) = if i < j { (i, j) } else { (j, i) };
         match &self.cache {
             Cache::Dense(c) if !c[lo * m + hi].is_nan() => return c[lo * m + hi],
@@ -234,7 +237,8 @@ impl<'g> Scorer<'g> {
     }
 
     /// Appends a mobile observation of local id `i` after the observations `obs` (whose factor is
-    /// `chol`); returns its score term. `cross` is scratch space.
+    /// `chol`, [`Scorer::factor_rows`] rows): one unit per measured trait, in order; returns
+    /// their weighted score terms. `cross` is scratch space.
     pub fn push(
         &mut self,
         chol: &mut IncrementalCholesky,
@@ -242,36 +246,76 @@ impl<'g> Scorer<'g> {
         i: u32,
         cross: &mut Vec<f64>,
     ) -> Result<f64, PlanError> {
-        cross.clear();
-        for &j in obs.iter() {
-            let c = self.cov(i, j);
-            cross.push(c);
+        let k = self.cov.per_plot();
+        let mut total = 0.0;
+        for a in 0..k {
+            let u = i as usize * k + a;
+            cross.clear();
+            for &j in obs.iter() {
+                for b in 0..k {
+                    let c = self.cov(u, j as usize * k + b);
+                    cross.push(c);
+                }
+            }
+            for b in 0..a {
+                let c = self.cov(u, i as usize * k + b);
+                cross.push(c);
+            }
+            let noise = self.cov.mobile_noise(a);
+            let ln_pivot2 = chol.push(cross, self.cov.variance(u) + noise)?;
+            if a + 1 == k {
+                obs.push(i);
+            }
+            // The score term of the observation (see the module doc).
+            let term = match self.criterion {
+                Criterion::Entropy => 0.5 * (LN_2PI_E + ln_pivot2),
+                Criterion::MutualInformation => 0.5 * (ln_pivot2 - noise.ln()),
+                Criterion::VarianceReduction => self.vr_gain(chol, obs)?,
+            };
+            total += self.cov.weight(a) * term;
         }
-        let ln_pivot2 = chol.push(cross, self.cov.variance(i as usize) + self.noise)?;
-        obs.push(i);
-        // The score term of the observation (see the module doc).
-        Ok(match self.criterion {
-            Criterion::Entropy => 0.5 * (LN_2PI_E + ln_pivot2),
-            Criterion::MutualInformation => 0.5 * (ln_pivot2 - self.noise.ln()),
-            Criterion::VarianceReduction => self.vr_gain(chol, obs)?,
-        })
+        Ok(total)
     }
 
     /// The score of a list of mobile observations (local ids) computed from scratch with a dense
     /// factorisation: the reference the incremental scores are checked against.
     pub fn score_from_scratch(&mut self, obs: &[u32]) -> Result<f64, PlanError> {
-        let k = obs.len();
+        let per_plot = self.cov.per_plot();
+        // The units of the observations, in order.
+        let units: Vec<usize> = obs
+            .iter()
+            .flat_map(|&o| (0..per_plot).map(move |a| o as usize * per_plot + a))
+            .collect();
+        let k = units.len();
         if k == 0 {
             return Ok(0.0);
         }
+        let noise = |a: usize, cov: &UnitCovariance| cov.mobile_noise(units[a] % per_plot);
         let mut c = Mat::<f64>::zeros(k, k);
         for a in 0..k {
             for b in 0..=a {
-                let v = self.cov(obs[a], obs[b]) + if a == b { self.noise } else { 0.0 };
+                let v =
+                    self.cov(units[a], units[b]) + if a == b { noise(a, &self.cov) } else { 0.0 };
                 c[(a, b)] = v;
                 c[(b, a)] = v;
             }
         }
+        if per_plot > 1 || !self.cov.unit_weights() {
+            // The weighted chain rule in path order (see `traits.rs`).
+            let mut chol = IncrementalCholesky::with_capacity(k);
+            let mut total = 0.0;
+            for a in 0..k {
+                let cross: Vec<f64> = (0..a).map(|b| c[(a, b)]).collect();
+                let ln_pivot2 = chol.push(&cross, c[(a, a)])?;
+                let term = match self.criterion {
+                    Criterion::MutualInformation => 0.5 * (ln_pivot2 - noise(a, &self.cov).ln()),
+                    _ => 0.5 * (LN_2PI_E + ln_pivot2),
+                };
+                total += self.cov.weight(units[a] % per_plot) * term;
+            }
+            return Ok(total);
+        }
+        let noise = self.cov.mobile_noise(0);
         if let Some(sigma) = self.field_sigma.as_ref() {
             // sum_v k_v^T C^-1 k_v, k_v = Sigma(v, P_m) over the field, through a dense factor
             // of C.
@@ -293,7 +337,7 @@ impl<'g> Scorer<'g> {
         let h = gaussian_entropy(c.as_ref())?;
         Ok(if self.criterion == Criterion::MutualInformation {
             // H(y) - H(y | f), H(y | f) = k/2 ln(2 pi e sigma^2).
-            h - 0.5 * k as f64 * (LN_2PI_E + self.noise.ln())
+            h - 0.5 * k as f64 * (LN_2PI_E + noise.ln())
         } else {
             h
         })

@@ -103,6 +103,7 @@ pub(crate) fn exact_search_with(
     floor: f64,
 ) -> Result<SearchOutcome, PlanError> {
     let cap = prefix.len() + space.budget + 1;
+    let rows = scorer.factor_rows(cap);
     let bound_start = std::time::Instant::now();
     let bound = FutureBound::new_within(space, scorer, mask_goal_limit, &limits.budget)?;
     let bound_ms = bound_start.elapsed().as_secs_f64() * 1e3;
@@ -110,9 +111,9 @@ pub(crate) fn exact_search_with(
         space,
         scorer,
         bound,
-        chol: IncrementalCholesky::with_capacity(cap),
+        chol: IncrementalCholesky::with_capacity(rows),
         obs: Vec::with_capacity(cap),
-        cross: Vec::with_capacity(cap),
+        cross: Vec::with_capacity(rows),
         stack: Vec::with_capacity(space.budget + 1),
         best: None,
         floor,
@@ -252,7 +253,7 @@ impl Sink for Exact<'_, '_, '_> {
 
     fn leave(&mut self, _step: &Step) {
         if let Some((_, mark)) = self.stack.pop() {
-            self.chol.truncate(mark);
+            self.chol.truncate(self.scorer.factor_rows(mark));
             self.obs.truncate(mark);
         }
     }

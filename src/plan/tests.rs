@@ -367,7 +367,7 @@ fn scorer_covariance_matches_gp_with_statics_appended() {
     let want = gp.posterior_covariance(xr.as_ref()).unwrap();
     for i in 0..region.len() {
         for j in 0..region.len() {
-            let got = scorer.cov(i as u32, j as u32);
+            let got = scorer.cov(i, j);
             assert!(
                 (got - want[(i, j)]).abs() < 1e-9,
                 "({i},{j}): {got} vs {}",

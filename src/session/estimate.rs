@@ -37,14 +37,22 @@ impl FieldSession {
     /// the region (at most every plot: n x plots, twice, plus the dense cache); naive plans:
     /// the covariance of `distance` observations.
     pub fn plan_bytes(&self, req: &PlanRequest) -> u64 {
-        let n = self.gp().map_or(0, |gp| gp.len()) as u64;
+        // K measured traits: every plot is K units (one GP's n, or the multi-task GP's).
+        let k = match req.measures.len() {
+            0 => self.trait_count(),
+            m => m.min(self.trait_count()),
+        } as u64;
+        let n = match &self.mt {
+            Some(mt) => mt.len(),
+            None => self.gps.iter().map(|gp| gp.len()).max().unwrap_or(0),
+        } as u64;
         let plots = self.plot_count() as u64;
         let cells = (self.field.layout().height() as u64) * (self.field.layout().width() as u64);
         let p = req.p as u64;
         let eligible = self.eligible_static_plots() as u64;
-        let greedy = 8 * n.saturating_mul(eligible);
-        let region = plots;
-        let covariance = 16 * (n + p).saturating_mul(region) + 8 * region.min(2048).pow(2);
+        let greedy = 8 * n.saturating_mul(eligible).saturating_mul(k);
+        let region = plots.saturating_mul(k);
+        let covariance = 16 * (n + p * k).saturating_mul(region) + 8 * region.min(2048).pow(2);
         let tables = (p + 1).saturating_mul(cells).saturating_mul(16);
         match req.strategy {
             Strategy::NaiveStatic | Strategy::NaiveMobile => {

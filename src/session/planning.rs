@@ -9,14 +9,17 @@
 
 use std::collections::BTreeSet;
 
-use faer::Mat;
+use faer::{Mat, MatRef};
 
 use super::corridors::{Corridors, without_cells};
 use super::{FieldSession, SessionError};
 use crate::field::{Cell, Pose, distances_from};
 use crate::fusion::MeasurementKind;
 use crate::gp::ExactGp;
-use crate::plan::{PathObservation, Plan, PlanError, PlanModel, PlanRequest, plan_next_within};
+use crate::plan::{
+    Hypothetical, PathObservation, Plan, PlanError, PlanModel, PlanRequest, TraitGp, TraitModel,
+    plan_next_within,
+};
 use crate::work::WorkBudget;
 
 /// What the other robots' active plans ask of a new plan (DESIGN.md section 10).
@@ -77,24 +80,15 @@ impl FieldSession {
                 "the corridor segments other robots have reserved cut the field apart".into(),
             ));
         };
-        let gp = self.gp().ok_or(SessionError::NotFitted)?;
         let pending = self.known_pending(&team.pending);
-        let conditioned = self.conditioned_gp(gp, &pending)?;
-        let mut has_static = self.static_or_pending(&pending);
+        let traits = self.plan_traits(req, &pending)?;
+        let mut has_static = self.static_or_pending(&pending, traits.measures());
         self.restrict_to_territory(&mut has_static, req, &team.anchors);
         let dims = self.features.ncols();
         let features = Mat::from_fn(kept.len(), dims, |i, d| self.features[(kept[i], d)]);
         let holdout: Vec<bool> = kept.iter().map(|&p| self.holdout[p]).collect();
         let has_static: Vec<bool> = kept.iter().map(|&p| has_static[p]).collect();
-        let (static_var, mobile_var) = self.noise_variances();
-        let model = PlanModel {
-            gp: conditioned.as_ref().unwrap_or(gp),
-            plot_features: features.as_ref(),
-            holdout: &holdout,
-            has_static: &has_static,
-            static_var,
-            mobile_var,
-        };
+        let model = traits.model(features.as_ref(), &holdout, &has_static);
         let mut plan = plan_reachable(&sub, &model, req, budget)?;
         for p in plan.static_plots.iter_mut() {
             *p = kept[*p];
@@ -151,9 +145,22 @@ impl FieldSession {
             .collect()
     }
 
-    /// Per plot: has a static reading, or is the static plot of a pending observation.
-    fn static_or_pending(&self, pending: &[PathObservation]) -> Vec<bool> {
-        let mut has_static = self.has_static.clone();
+    /// Per plot: has a static reading of every trait of `measures` (on a single-trait field: a
+    /// static reading), or is the static plot of a pending observation.
+    fn static_or_pending(&self, pending: &[PathObservation], measures: &[usize]) -> Vec<bool> {
+        let mut has_static = if self.traits == 1 {
+            self.has_static.clone()
+        } else {
+            (0..self.plot_count())
+                .map(|p| {
+                    measures.iter().all(|&t| {
+                        self.plot_readings[p * self.traits + t]
+                            .iter()
+                            .any(|r| r.kind == MeasurementKind::Static)
+                    })
+                })
+                .collect()
+        };
         for o in pending {
             if o.kind == MeasurementKind::Static {
                 has_static[o.plot] = true;
@@ -191,42 +198,120 @@ impl FieldSession {
         anchors: &[Pose],
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
-        let gp = self.gp().ok_or(SessionError::NotFitted)?;
-        let (static_var, mobile_var) = self.noise_variances();
         let pending = self.known_pending(pending);
-        let conditioned = self.conditioned_gp(gp, &pending)?;
-        let mut has_static = self.static_or_pending(&pending);
+        let traits = self.plan_traits(req, &pending)?;
+        let mut has_static = self.static_or_pending(&pending, traits.measures());
         self.restrict_to_territory(&mut has_static, req, anchors);
-        let model = PlanModel {
-            gp: conditioned.as_ref().unwrap_or(gp),
-            plot_features: self.features.as_ref(),
-            holdout: &self.holdout,
-            has_static: &has_static,
-            static_var,
-            mobile_var,
-        };
+        let model = traits.model(self.features.as_ref(), &self.holdout, &has_static);
         Ok(plan_next_within(&self.field, &model, req, budget)?)
     }
 
-    /// sigma_s^2 and sigma_m^2 of the field's default reading noise.
-    /// Default variances of a static and a mobile reading of the modelled (first) trait.
-    fn noise_variances(&self) -> (f64, f64) {
-        let noise = self.config.trait_noise(0);
-        (noise.static_std.powi(2), noise.mobile_std.powi(2))
+    /// The model of a plan for the traits `req` measures (DESIGN.md section 11), conditioned on
+    /// `pending` (which take every trait of the field): one trait of the independent model is
+    /// that trait's GP, as on a single-trait field; several traits, or any of the multi-task
+    /// model, are a [`TraitModel`] whose criterion is over the joint observations.
+    fn plan_traits(
+        &self,
+        req: &PlanRequest,
+        pending: &[PathObservation],
+    ) -> Result<PlanTraits<'_>, SessionError> {
+        if self.gps.is_empty() {
+            return Err(SessionError::NotFitted);
+        }
+        let traits = self.trait_count();
+        let invalid = |reason: String| SessionError::Plan(PlanError::InvalidRequest { reason });
+        let mut measures = req.measures.clone();
+        if measures.is_empty() {
+            measures = (0..traits).collect();
+        }
+        if let Some(&t) = measures.iter().find(|&&t| t >= traits) {
+            return Err(invalid(format!(
+                "trait {t} measured, the field has {traits} traits"
+            )));
+        }
+        let mut weighted: Vec<(usize, f64)> = match req.weights.len() {
+            0 => measures.iter().map(|&t| (t, 1.0)).collect(),
+            n if n == measures.len() => measures.iter().copied().zip(req.weights.clone()).collect(),
+            n => {
+                return Err(invalid(format!(
+                    "{n} weights for {} measured traits",
+                    measures.len()
+                )));
+            }
+        };
+        weighted.sort_by_key(|&(t, _)| t);
+        if weighted.windows(2).any(|w| w[0].0 == w[1].0) {
+            return Err(invalid("a trait is measured twice".into()));
+        }
+        let variances = |t: usize| {
+            let noise = self.config.trait_noise(t);
+            (noise.static_std.powi(2), noise.mobile_std.powi(2))
+        };
+        if let ([(t, _)], None) = (weighted.as_slice(), &self.mt) {
+            let gp = &self.gps[*t];
+            let (static_var, mobile_var) = variances(*t);
+            let conditioned = self.conditioned_gp(gp, pending, *t)?.map(Box::new);
+            return Ok(PlanTraits::One {
+                trait_index: *t,
+                gp,
+                conditioned,
+                static_var,
+                mobile_var,
+            });
+        }
+        let gp = match &self.mt {
+            Some(mt) => TraitGp::Multitask(mt),
+            None => TraitGp::Independent(&self.gps),
+        };
+        let mut model = TraitModel {
+            gp,
+            measures: weighted.iter().map(|&(t, _)| t).collect(),
+            weights: weighted.iter().map(|&(_, w)| w).collect(),
+            static_var: Vec::with_capacity(weighted.len()),
+            mobile_var: Vec::with_capacity(weighted.len()),
+            pending: Vec::with_capacity(pending.len() * traits),
+        };
+        for &(t, _) in &weighted {
+            let (static_var, mobile_var) = variances(t);
+            model.static_var.push(static_var);
+            model.mobile_var.push(mobile_var);
+        }
+        for o in pending {
+            let features: Vec<f64> = (0..self.features.ncols())
+                .map(|d| self.features[(o.plot, d)])
+                .collect();
+            for t in 0..traits {
+                let (static_var, mobile_var) = variances(t);
+                model.pending.push(Hypothetical {
+                    features: features.clone(),
+                    trait_index: t,
+                    noise_var: match o.kind {
+                        MeasurementKind::Static => static_var,
+                        MeasurementKind::Mobile => mobile_var,
+                    },
+                });
+            }
+        }
+        Ok(PlanTraits::Several {
+            first: &self.gps[model.measures[0]],
+            model,
+        })
     }
 
-    /// `gp` with `pending` appended as observations with the field's noise of their kind
-    /// (the GP adds the nugget); `None` when there is nothing to add. The values are the
-    /// GP's prior mean, which leaves a data mean where it is (variances ignore them anyway).
+    /// `gp` (trait `t`'s) with `pending` appended as observations with the trait's noise of
+    /// their kind (the GP adds the nugget); `None` when there is nothing to add. The values are
+    /// the GP's prior mean, which leaves a data mean where it is (variances ignore them anyway).
     fn conditioned_gp(
         &self,
         gp: &ExactGp,
         pending: &[PathObservation],
+        t: usize,
     ) -> Result<Option<ExactGp>, SessionError> {
         if pending.is_empty() {
             return Ok(None);
         }
-        let (static_var, mobile_var) = self.noise_variances();
+        let noise = self.config.trait_noise(t);
+        let (static_var, mobile_var) = (noise.static_std.powi(2), noise.mobile_std.powi(2));
         let plots: Vec<usize> = pending.iter().map(|o| o.plot).collect();
         let x = self.gather_features(&plots);
         let y = vec![gp.mean_value(); plots.len()];
@@ -277,6 +362,69 @@ fn plan_reachable(
                 p -= 1;
             }
             Err(other) => return Err(SessionError::Plan(other)),
+        }
+    }
+}
+
+/// The model a plan reads for the traits it measures ([`FieldSession::plan_traits`]).
+enum PlanTraits<'s> {
+    /// One trait of the independent model: its GP (conditioned on the pending observations).
+    One {
+        trait_index: usize,
+        gp: &'s ExactGp,
+        conditioned: Option<Box<ExactGp>>,
+        static_var: f64,
+        mobile_var: f64,
+    },
+    /// Several traits, or the multi-task model (`first`: the first measured trait's GP, which
+    /// the planner's single-trait checks read).
+    Several {
+        first: &'s ExactGp,
+        model: TraitModel<'s>,
+    },
+}
+
+impl PlanTraits<'_> {
+    /// The traits the plan measures.
+    fn measures(&self) -> &[usize] {
+        match self {
+            PlanTraits::One { trait_index, .. } => std::slice::from_ref(trait_index),
+            PlanTraits::Several { model, .. } => &model.measures,
+        }
+    }
+
+    /// The planner's model over `plot_features` (one row per plot of the planned field).
+    fn model<'m>(
+        &'m self,
+        plot_features: MatRef<'m, f64>,
+        holdout: &'m [bool],
+        has_static: &'m [bool],
+    ) -> PlanModel<'m> {
+        match self {
+            PlanTraits::One {
+                gp,
+                conditioned,
+                static_var,
+                mobile_var,
+                ..
+            } => PlanModel {
+                gp: conditioned.as_deref().unwrap_or(gp),
+                plot_features,
+                holdout,
+                has_static,
+                static_var: *static_var,
+                mobile_var: *mobile_var,
+                traits: None,
+            },
+            PlanTraits::Several { first, model } => PlanModel {
+                gp: first,
+                plot_features,
+                holdout,
+                has_static,
+                static_var: model.static_var[0],
+                mobile_var: model.mobile_var[0],
+                traits: Some(model),
+            },
         }
     }
 }

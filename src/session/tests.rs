@@ -182,6 +182,8 @@ fn plans_from_the_top_left_alley() {
                 time_limit: Duration::from_secs(5),
                 seed: 1,
                 distance: None,
+                measures: Vec::new(),
+                weights: Vec::new(),
             },
             &WorkBudget::unlimited(),
         )
@@ -540,6 +542,7 @@ fn a_team_plan_takes_its_static_plots_from_its_territory() {
         has_static: &has_static,
         static_var,
         mobile_var,
+        traits: None,
     };
     let direct = crate::plan::plan_next_within(s.field(), &model, &request, &budget).unwrap();
     assert_eq!(plan.static_plots, direct.static_plots);
@@ -825,4 +828,55 @@ fn a_one_trait_multitask_field_is_the_single_trait_gp() {
             "{a:?} vs {b:?}"
         );
     }
+}
+
+#[test]
+fn a_plot_is_a_static_candidate_until_every_measured_trait_has_a_static_reading() {
+    let mut c = config(true);
+    c.traits = three_traits();
+    let mut s = FieldSession::new(c).unwrap();
+    let n = s.plot_count();
+    // Every plot has a static height; plot 0 a static width too.
+    let mut readings: Vec<Reading> = (0..n)
+        .map(|p| Reading::new(p, MeasurementKind::Static, truth(p)))
+        .collect();
+    readings.push(Reading {
+        trait_index: 1,
+        ..Reading::new(0, MeasurementKind::Static, 1.0)
+    });
+    s.apply_readings(&readings).unwrap();
+    let req = |measures: Vec<usize>, p: usize| PlanRequest {
+        measures,
+        ..PlanRequest::new(Pose::new((0, 0), Heading::S), p, 2)
+    };
+    let budget = WorkBudget::unlimited();
+    let err = s.plan(&req(vec![0], 1), &budget).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SessionError::Plan(PlanError::NotEnoughPlots { eligible: 0, .. })
+        ),
+        "{err:?}"
+    );
+    // Widths and counts are still to be read statically almost everywhere.
+    for measures in [vec![1], vec![0, 1], vec![]] {
+        let plan = s.plan(&req(measures.clone(), 2), &budget).unwrap();
+        assert_eq!(plan.static_plots.len(), 2, "{measures:?}");
+        assert!(!plan.static_plots.contains(&0), "plot 0 has its width");
+        assert!(plan.score.is_finite());
+    }
+    let err = s.plan(&req(vec![0, 3], 1), &budget).unwrap_err();
+    assert!(
+        matches!(err, SessionError::Plan(PlanError::InvalidRequest { .. })),
+        "{err:?}"
+    );
+    let weighted = PlanRequest {
+        weights: vec![1.0],
+        ..req(vec![0, 1], 1)
+    };
+    let err = s.plan(&weighted, &budget).unwrap_err();
+    assert!(
+        matches!(err, SessionError::Plan(PlanError::InvalidRequest { .. })),
+        "{err:?}"
+    );
 }

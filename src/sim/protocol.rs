@@ -426,6 +426,8 @@ fn run_setting(
             time_limit: opts.time_limit,
             seed: labelled_seed(seed, &key, &[batch]),
             distance: naive.then(|| opts.distance - travelled),
+            measures: Vec::new(),
+            weights: Vec::new(),
         };
         let plan = match session.plan(&request, &WorkBudget::unlimited()) {
             Ok(plan) => plan,

@@ -541,6 +541,8 @@ fn plan_next(
         time_limit: protocol.time_limit,
         seed: labelled_seed(seed, "robot-plan", &[i as u64, robot.batches]),
         distance: None,
+        measures: Vec::new(),
+        weights: Vec::new(),
     };
     let budget = WorkBudget::unlimited();
     let answer = match coordination {
@@ -779,6 +781,8 @@ mod tests {
             time_limit: opts.protocol.time_limit,
             seed: labelled_seed(seed, "robot-plan", &[robot, 0]),
             distance: None,
+            measures: Vec::new(),
+            weights: Vec::new(),
         };
         let budget = WorkBudget::unlimited();
         let (team, none) = (&runs[0], &runs[1]);

@@ -463,6 +463,7 @@ fn direct_plan(pending: &[Value], body: &Value) -> phenoplan::plan::Plan {
         has_static: &has_static,
         static_var: 0.25,
         mobile_var: 6.25,
+        traits: None,
     };
     let cell = &body["pose"]["cell"];
     let pose = Pose::new(

@@ -1,8 +1,9 @@
 //! Several traits per field (DESIGN.md section 11) through the real server, on both backends:
 //! a field's traits on create and in its detail, readings naming their trait, stored and listed
 //! with it; the independent model end to end (fit every trait, predict and map per trait, truth
-//! and errors per trait); bad traits and per-trait hyperparameters refused with a pointer,
-//! storing nothing.
+//! and errors per trait); plans over the joint observations of the measured traits (both
+//! models); bad traits, per-trait hyperparameters and trait sets of a plan refused with a
+//! pointer, storing nothing.
 
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -218,6 +219,7 @@ async fn a_three_trait_field_fits_predicts_and_maps_each_trait(backend: Backend)
         assert_eq!(tags.len(), 4, "each query its own tag");
         let resp = api.get(&format!("/v1/fields/{id}/map.svg?trait=leaf_area")).await;
         assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/trait")).await;
+        plans_measure_the_joint_traits(&api, &api.field(&id).await["gp"]).await;
         app.stop().await;
     })
     .await;
@@ -282,9 +284,93 @@ async fn a_multitask_field_shares_what_it_learns_across_traits(backend: Backend)
         assert_eq!(all["predictions"].as_array().unwrap().len(), 3 * COLUMNS * RANGES);
         let resp = api.get(&format!("/v1/fields/{id}/map.svg?trait=plant_count")).await;
         assert_eq!(resp.status(), StatusCode::OK);
+        plans_measure_the_joint_traits(&api, &api.field(&id).await["gp"]).await;
         app.stop().await;
     })
     .await;
+}
+
+/// Plans on a 3-trait field with hyperparameters `gp` and every fourth of the mixed readings:
+/// every trait by default, a subset with `measures`, weights per trait; bad trait sets are 422s
+/// with a pointer and store no plan.
+async fn plans_measure_the_joint_traits(api: &Api, gp: &Value) {
+    let mut body = trait_field(false);
+    body["gp"] = gp.clone();
+    let (id, _) = api.create_field(&body).await;
+    let id = id.as_str();
+    let some: Vec<Value> = mixed_readings().into_iter().step_by(4).collect();
+    api.ingest(id, Value::Array(some)).await;
+    let plan = |extra: Value| {
+        let mut body = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 3, "slack": 2, "corridors": "shared",
+            "territory": "field"});
+        for (k, v) in extra.as_object().unwrap() {
+            body[k] = v.clone();
+        }
+        body
+    };
+    let url = format!("/v1/fields/{id}/plan");
+    let resp = api.post_json(&url, &plan(json!({}))).await;
+    let all = api.expect_status(resp, StatusCode::OK, "joint plan").await;
+    assert_eq!(
+        all["measures"],
+        json!(["plant_height", "plant_width", "plant_count"])
+    );
+    assert_eq!(all["static_plots"].as_array().unwrap().len(), 3);
+    assert!(all["score"].as_f64().unwrap().is_finite());
+    let resp = api
+        .post_json(&url, &plan(json!({"measures": ["plant_count", "plant_width"], "weights": {"plant_count": 2.5}})))
+        .await;
+    let two = api.expect_status(resp, StatusCode::OK, "two traits").await;
+    assert_eq!(two["measures"], json!(["plant_width", "plant_count"]));
+    let resp = api
+        .post_json(&url, &plan(json!({"measures": ["plant_width"]})))
+        .await;
+    let one = api.expect_status(resp, StatusCode::OK, "one trait").await;
+    assert_eq!(one["measures"], json!(["plant_width"]));
+    let before = stored_plans(api, id).await;
+    assert_eq!(before, 3);
+    for (extra, at) in [
+        (json!({"measures": ["plant_mass"]}), "/measures/0"),
+        (
+            json!({"measures": ["plant_width", "plant_width"]}),
+            "/measures/1",
+        ),
+        (json!({"measures": []}), "/measures"),
+        (
+            json!({"weights": {"plant/mass": 1.0}}),
+            "/weights/plant~1mass",
+        ),
+        (
+            json!({"measures": ["plant_width"], "weights": {"plant_count": 1.0}}),
+            "/weights/plant_count",
+        ),
+        (
+            json!({"weights": {"plant_width": 0.0}}),
+            "/weights/plant_width",
+        ),
+        (
+            json!({"weights": {"plant_width": -1.0}}),
+            "/weights/plant_width",
+        ),
+    ] {
+        let resp = api.post_json(&url, &plan(extra.clone())).await;
+        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some(at)).await;
+    }
+    assert_eq!(
+        stored_plans(api, id).await,
+        before,
+        "a refused plan stores nothing"
+    );
+}
+
+async fn stored_plans(api: &Api, id: &str) -> usize {
+    let resp = api
+        .get(&format!("/v1/fields/{id}/plans?status=all&limit=100"))
+        .await;
+    api.expect_status(resp, StatusCode::OK, "plans").await["plans"]
+        .as_array()
+        .unwrap()
+        .len()
 }
 
 async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backend) {
@@ -405,9 +491,16 @@ async fn bad_traits_are_refused_with_a_pointer_and_store_nothing(backend: Backen
 fn readme_traits_block_runs() {
     let block = crate::walkthrough::readme_sh_block("## Several traits per field");
     let run = crate::walkthrough::run_readme_block(&block, "traits.db");
-    let [ingest, predicted, fit] = &run.printed[..] else {
-        panic!("three answers expected: {}", run.stdout);
+    let [ingest, predicted, fit, joint, width_only] = &run.printed[..] else {
+        panic!("five answers expected: {}", run.stdout);
     };
+    assert_eq!(
+        joint["measures"],
+        json!(["plant_height", "plant_width", "plant_count"])
+    );
+    assert_eq!(joint["static_plots"].as_array().map(Vec::len), Some(2));
+    assert_eq!(width_only["measures"], json!(["plant_width"]));
+    assert_eq!(width_only["plan_id"], json!(2));
     assert_eq!(
         ingest,
         &json!({"accepted": 6, "duplicates": 0, "version": 1})

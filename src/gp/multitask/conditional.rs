@@ -11,9 +11,10 @@
 use faer::{Mat, MatRef};
 
 use super::super::cholesky::IncrementalCholesky;
-use super::super::conditional::{check_candidate, conditioned_copy};
+use super::super::conditional::{SOLVE_BLOCK, check_candidate, conditioned_copy};
 use super::super::{GpError, check_finite_mat, check_finite_slice, check_noise};
 use super::MultitaskGp;
+use crate::work::WorkBudget;
 
 /// Conditional covariance of a candidate (x, t) set (see the module doc).
 #[derive(Clone, Debug)]
@@ -42,17 +43,33 @@ impl<'a> MultitaskConditional<'a> {
         candidates: MatRef<'_, f64>,
         traits: &[usize],
     ) -> Result<Self, GpError> {
+        Self::new_within(gp, candidates, traits, &WorkBudget::unlimited())
+    }
+
+    /// [`MultitaskConditional::new`], whitening the candidates in blocks of `SOLVE_BLOCK` and
+    /// checking `budget` before each (a column of the solve does not depend on the others).
+    pub fn new_within(
+        gp: &'a MultitaskGp,
+        candidates: MatRef<'_, f64>,
+        traits: &[usize],
+        budget: &WorkBudget,
+    ) -> Result<Self, GpError> {
         gp.check_query("candidate points", candidates, traits)?;
+        budget.check()?;
         let embedded = gp.kernel.scaled_rows(candidates);
-        let m = traits.len();
-        let u: Vec<Vec<f64>> = if gp.is_empty() || m == 0 {
-            vec![Vec::new(); m]
-        } else {
-            let v = gp.whiten_scaled(&embedded, traits);
-            (0..m)
-                .map(|j| (0..gp.len()).map(|i| v[(i, j)]).collect())
-                .collect()
-        };
+        let (m, d) = (traits.len(), gp.dim());
+        let mut u: Vec<Vec<f64>> = Vec::with_capacity(m);
+        if gp.is_empty() {
+            u.resize(m, Vec::new());
+        }
+        let mut start = 0;
+        while u.len() < m {
+            budget.check()?;
+            let end = (start + SOLVE_BLOCK).min(m);
+            let v = gp.whiten_scaled(&embedded[start * d..end * d], &traits[start..end]);
+            u.extend((0..end - start).map(|j| (0..gp.len()).map(|i| v[(i, j)]).collect()));
+            start = end;
+        }
         for row in &u {
             check_finite_slice("multi-task conditional covariance", row)?;
         }
@@ -84,6 +101,12 @@ impl<'a> MultitaskConditional<'a> {
     /// Number of hypothetical observations conditioned on so far.
     pub fn conditioned(&self) -> usize {
         self.factor.len()
+    }
+
+    /// The variance one observation of trait `t` with noise variance `noise_var` adds to its
+    /// own entry: `noise_var` plus the trait's nugget and the GP's jitter.
+    pub fn observation_noise(&self, t: usize, noise_var: f64) -> f64 {
+        noise_var + self.gp.nugget[t] + self.gp.jitter()
     }
 
     /// Sigma(c, c) of every candidate.

@@ -196,6 +196,18 @@ pub struct PlanBody {
     /// `nearest`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub territory: Option<TerritoryBody>,
+    /// The traits every plot entry measures, by name (default: every trait of the field). The
+    /// criterion and the static selection score the joint observations of these traits (the
+    /// multi-task model: their cross-trait correlation included).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_items = 1, max_items = 16)]
+    pub measures: Option<Vec<String>>,
+    /// Weight of each measured trait's observations in the criterion, by trait name (default
+    /// 1 each; positive, at most 1000000). With unequal weights the criterion is the chain
+    /// rule in path order (plot by plot, the traits in the field's order), each observation's
+    /// term times its trait's weight.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<BTreeMap<String, f64>>,
 }
 
 /// Which plots a robot of a team takes its static plots from.
@@ -253,7 +265,7 @@ pub struct PlannedObservation {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"plan_id": 12, "static_plots": ["A2"], "path": [[0, 0], [1, 0], [2, 0]], "end_heading": "S",
     "observations": [{"plot_id": "A1", "kind": "mobile"}, {"plot_id": "A2", "kind": "static"}],
-    "length": 2, "budget": 2, "c_min": 2, "c_min_exact": true, "slack_unused": 0, "score": 1.73, "candidates": 1,
+    "measures": ["value"], "length": 2, "budget": 2, "c_min": 2, "c_min_exact": true, "slack_unused": 0, "score": 1.73, "candidates": 1,
     "complete": true, "elapsed_ms": 0.4, "version": 3, "robot_id": "default", "status": "active",
     "created_at": "2026-06-01T10:15:01.120Z", "expires_at": "2026-06-01T11:15:01.120Z",
     "finished_at": null, "conditioned_on": [], "corridor_limited": false,
@@ -269,6 +281,10 @@ pub struct PlanResponse {
     pub end_heading: HeadingBody,
     /// The readings to take, in path order.
     pub observations: Vec<PlannedObservation>,
+    /// The traits every observation of the plan measures (one reading of each per entry).
+    #[serde(default)]
+    #[schema(required = true)]
+    pub measures: Vec<String>,
     /// Moves in the path.
     pub length: usize,
     /// Cost bound used: the shortest tour plus slack (naive strategies: the distance).
