@@ -144,16 +144,23 @@ fn conditioning(
 ) -> Result<(TeamConstraints, Vec<i64>, Vec<i64>), ApiError> {
     let (session, meta) = (&snapshot.session, &snapshot.meta);
     let others = &plans.active;
-    let pending = others
-        .iter()
-        .flat_map(|p| p.pending())
-        .filter_map(|o| {
-            Some(PathObservation {
-                plot: meta.plot_index(&o.plot_id)?,
-                kind: o.kind,
-            })
-        })
-        .collect();
+    let specs = session.config().trait_specs();
+    let (mut pending, mut pending_traits) = (Vec::new(), Vec::new());
+    for plan in others {
+        // The traits the plan reads (its answer names them; none: a plan from before traits
+        // were planned, which read every trait).
+        let reads: Vec<usize> = convert::plan_resource(plan)?
+            .measures
+            .iter()
+            .filter_map(|name| specs.iter().position(|t| &t.name == name))
+            .collect();
+        for o in plan.pending() {
+            if let Some(plot) = meta.plot_index(&o.plot_id) {
+                pending.push(PathObservation { plot, kind: o.kind });
+                pending_traits.push(reads.clone());
+            }
+        }
+    }
     let stops: Vec<PlanResponse> = plans
         .latest_per_robot
         .iter()
@@ -199,6 +206,7 @@ fn conditioning(
     Ok((
         TeamConstraints {
             pending,
+            pending_traits,
             reserved,
             anchors,
         },

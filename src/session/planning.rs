@@ -28,6 +28,9 @@ pub struct TeamConstraints {
     /// Their pending observations: the new plan is conditioned on them, and their static plots
     /// are not its candidates.
     pub pending: Vec<PathObservation>,
+    /// The trait indices each entry of `pending` reads (its plan's `measures`), in the same
+    /// order; an entry that is missing or empty reads every trait of the field.
+    pub pending_traits: Vec<Vec<usize>>,
     /// Cells whose corridor segments are reserved for them: the paths of their active plans and
     /// the cell where each last stopped. Empty: corridors are shared.
     pub reserved: Vec<Cell>,
@@ -55,12 +58,14 @@ impl FieldSession {
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
         if team.reserved.is_empty() {
-            return self.plan_in_territory(req, &team.pending, &team.anchors, budget);
+            let pending = self.known_pending(&team.pending, &team.pending_traits);
+            return self.plan_in_territory(req, &pending, &team.anchors, budget);
         }
         let corridors = Corridors::of(&self.field);
         let segments = corridors.segments_of(&team.reserved);
         if segments.is_empty() {
-            return self.plan_in_territory(req, &team.pending, &team.anchors, budget);
+            let pending = self.known_pending(&team.pending, &team.pending_traits);
+            return self.plan_in_territory(req, &pending, &team.anchors, budget);
         }
         if corridors
             .segment_at(req.pose.cell)
@@ -80,7 +85,7 @@ impl FieldSession {
                 "the corridor segments other robots have reserved cut the field apart".into(),
             ));
         };
-        let pending = self.known_pending(&team.pending);
+        let pending = self.known_pending(&team.pending, &team.pending_traits);
         let traits = self.plan_traits(req, &pending)?;
         let mut has_static = self.static_or_pending(&pending, traits.measures());
         self.restrict_to_territory(&mut has_static, req, &team.anchors);
@@ -136,18 +141,33 @@ impl FieldSession {
         }
     }
 
-    /// `pending` without holdout plots and plot indices the field does not have.
-    fn known_pending(&self, pending: &[PathObservation]) -> Vec<PathObservation> {
+    /// `pending` without holdout plots and plot indices the field does not have, each with the
+    /// traits it reads (`traits`, index-aligned; missing, empty: every trait; indices the field
+    /// does not have are dropped).
+    fn known_pending(&self, pending: &[PathObservation], traits: &[Vec<usize>]) -> Vec<Pending> {
+        let every: Vec<usize> = (0..self.traits).collect();
         pending
             .iter()
-            .filter(|o| o.plot < self.plot_count() && !self.holdout[o.plot])
-            .copied()
+            .enumerate()
+            .filter(|(_, o)| o.plot < self.plot_count() && !self.holdout[o.plot])
+            .map(|(i, &observation)| {
+                let reads: Vec<usize> = match traits.get(i) {
+                    Some(t) if !t.is_empty() => {
+                        t.iter().copied().filter(|&t| t < self.traits).collect()
+                    }
+                    _ => every.clone(),
+                };
+                Pending {
+                    observation,
+                    traits: reads,
+                }
+            })
             .collect()
     }
 
     /// Per plot: has a static reading of every trait of `measures` (on a single-trait field: a
     /// static reading), or is the static plot of a pending observation.
-    fn static_or_pending(&self, pending: &[PathObservation], measures: &[usize]) -> Vec<bool> {
+    fn static_or_pending(&self, pending: &[Pending], measures: &[usize]) -> Vec<bool> {
         let mut has_static = if self.traits == 1 {
             self.has_static.clone()
         } else {
@@ -161,7 +181,7 @@ impl FieldSession {
                 })
                 .collect()
         };
-        for o in pending {
+        for o in pending.iter().map(|p| &p.observation) {
             if o.kind == MeasurementKind::Static {
                 has_static[o.plot] = true;
             }
@@ -186,7 +206,8 @@ impl FieldSession {
         pending: &[PathObservation],
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
-        self.plan_in_territory(req, pending, &[], budget)
+        let pending = self.known_pending(pending, &[]);
+        self.plan_in_territory(req, &pending, &[], budget)
     }
 
     /// [`FieldSession::plan_conditioned`] with static plots from the robot's territory
@@ -194,26 +215,25 @@ impl FieldSession {
     fn plan_in_territory(
         &self,
         req: &PlanRequest,
-        pending: &[PathObservation],
+        pending: &[Pending],
         anchors: &[Pose],
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
-        let pending = self.known_pending(pending);
-        let traits = self.plan_traits(req, &pending)?;
-        let mut has_static = self.static_or_pending(&pending, traits.measures());
+        let traits = self.plan_traits(req, pending)?;
+        let mut has_static = self.static_or_pending(pending, traits.measures());
         self.restrict_to_territory(&mut has_static, req, anchors);
         let model = traits.model(self.features.as_ref(), &self.holdout, &has_static);
         Ok(plan_next_within(&self.field, &model, req, budget)?)
     }
 
     /// The model of a plan for the traits `req` measures (DESIGN.md section 11), conditioned on
-    /// `pending` (which take every trait of the field): one trait of the independent model is
+    /// `pending` (each on the traits it reads): one trait of the independent model is
     /// that trait's GP, as on a single-trait field; several traits, or any of the multi-task
     /// model, are a [`TraitModel`] whose criterion is over the joint observations.
     fn plan_traits(
         &self,
         req: &PlanRequest,
-        pending: &[PathObservation],
+        pending: &[Pending],
     ) -> Result<PlanTraits<'_>, SessionError> {
         if self.gps.is_empty() {
             return Err(SessionError::NotFitted);
@@ -250,7 +270,12 @@ impl FieldSession {
         if let ([(t, _)], None) = (weighted.as_slice(), &self.mt) {
             let gp = &self.gps[*t];
             let (static_var, mobile_var) = variances(*t);
-            let conditioned = self.conditioned_gp(gp, pending, *t)?.map(Box::new);
+            let reading_t: Vec<PathObservation> = pending
+                .iter()
+                .filter(|p| p.traits.contains(t))
+                .map(|p| p.observation)
+                .collect();
+            let conditioned = self.conditioned_gp(gp, &reading_t, *t)?.map(Box::new);
             return Ok(PlanTraits::One {
                 trait_index: *t,
                 gp,
@@ -276,11 +301,15 @@ impl FieldSession {
             model.static_var.push(static_var);
             model.mobile_var.push(mobile_var);
         }
-        for o in pending {
+        for Pending {
+            observation: o,
+            traits,
+        } in pending
+        {
             let features: Vec<f64> = (0..self.features.ncols())
                 .map(|d| self.features[(o.plot, d)])
                 .collect();
-            for t in 0..traits {
+            for &t in traits {
                 let (static_var, mobile_var) = variances(t);
                 model.pending.push(Hypothetical {
                     features: features.clone(),
@@ -427,4 +456,10 @@ impl PlanTraits<'_> {
             },
         }
     }
+}
+
+/// Another robot's pending observation and the traits it reads.
+struct Pending {
+    observation: PathObservation,
+    traits: Vec<usize>,
 }

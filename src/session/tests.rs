@@ -465,6 +465,7 @@ fn corridor_segments_are_the_plot_columns_between_alleys() {
     request.planner = Planner::Exact;
     let team = TeamConstraints {
         pending: Vec::new(),
+        pending_traits: Vec::new(),
         reserved: vec![s.field().plot_cell(1)],
         anchors: Vec::new(),
     };
@@ -879,4 +880,53 @@ fn a_plot_is_a_static_candidate_until_every_measured_trait_has_a_static_reading(
         matches!(err, SessionError::Plan(PlanError::InvalidRequest { .. })),
         "{err:?}"
     );
+}
+
+#[test]
+fn other_robots_pending_readings_condition_only_the_traits_their_plans_read() {
+    let mut c = config(true);
+    c.traits = three_traits();
+    let mut s = FieldSession::new(c).unwrap();
+    let readings: Vec<Reading> = [0, 7, 14]
+        .iter()
+        .flat_map(|&p| {
+            (0..3).map(move |t| Reading {
+                trait_index: t,
+                ..Reading::new(p, MeasurementKind::Static, truth(p))
+            })
+        })
+        .collect();
+    s.apply_readings(&readings).unwrap();
+    let obs = |plot, kind| PathObservation { plot, kind };
+    let few = vec![obs(5, MeasurementKind::Static)];
+    let more = vec![
+        obs(5, MeasurementKind::Static),
+        obs(4, MeasurementKind::Mobile),
+        obs(3, MeasurementKind::Mobile),
+    ];
+    let req = PlanRequest {
+        measures: vec![0],
+        ..PlanRequest::new(Pose::new((0, 0), Heading::S), 2, 2)
+    };
+    let plan = |pending: &Vec<PathObservation>, reads: Vec<usize>| {
+        let team = TeamConstraints {
+            pending_traits: vec![reads; pending.len()],
+            pending: pending.clone(),
+            ..TeamConstraints::default()
+        };
+        s.plan_for_team(&req, &team, &WorkBudget::unlimited())
+            .unwrap()
+    };
+    // Readings of the width say nothing about the height (independent model): the mobile
+    // ones change nothing; the static one only takes its plot out of the batch.
+    let (a, b) = (plan(&few, vec![1]), plan(&more, vec![1]));
+    assert_eq!((&a.static_plots, &a.path), (&b.static_plots, &b.path));
+    assert_eq!(a.score, b.score);
+    assert!(!a.static_plots.contains(&5));
+    // Readings of the height do.
+    let (c, d) = (plan(&few, vec![0]), plan(&more, vec![0]));
+    assert!(c.score != d.score, "{} {}", c.score, d.score);
+    // No list: every trait.
+    let e = plan(&more, Vec::new());
+    assert_eq!(e.score, d.score);
 }

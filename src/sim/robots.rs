@@ -816,6 +816,7 @@ mod tests {
         assert_eq!((a.time, b.time), (0, 0));
         let a_constraints = TeamConstraints {
             pending: Vec::new(),
+            pending_traits: Vec::new(),
             reserved: vec![b.pose.cell],
             anchors: vec![b.pose],
         };
@@ -829,6 +830,7 @@ mod tests {
         reserved.push(a.pose.cell);
         let expected = TeamConstraints {
             pending: a_plan.observations.clone(),
+            pending_traits: Vec::new(),
             reserved,
             anchors: vec![Pose {
                 cell: *a_plan.path.last().expect("end"),
