@@ -231,23 +231,30 @@ fn plan_bench(bencher: Bencher, traits: Traits) {
         static_var: vec![0.25; TRAITS],
         mobile_var: vec![4.0; TRAITS],
         pending: Vec::new(),
+        cache: Default::default(),
     };
-    let joint = match traits {
+    // A fresh trait model per plan, as the session makes one per request (its cache is the
+    // plan's).
+    let joint = || match traits {
         Traits::One => None,
         Traits::Multitask => Some(trait_model(TraitGp::Multitask(&mt))),
         Traits::Independent => Some(trait_model(TraitGp::Independent(&gps))),
     };
-    let model = PlanModel {
-        gp: &gps[0],
-        plot_features: data.plots.as_ref(),
-        holdout: &holdout,
-        has_static: &has_static,
-        static_var: 0.25,
-        mobile_var: 4.0,
-        traits: joint.as_ref(),
-    };
     let req = PlanRequest::new(Pose::new((0, 0), Heading::S), 4, 5);
-    let plan = plan_next(&layout_field, &model, &req).expect("a plan");
+    let plan_once = || {
+        let joint = joint();
+        let model = PlanModel {
+            gp: &gps[0],
+            plot_features: data.plots.as_ref(),
+            holdout: &holdout,
+            has_static: &has_static,
+            static_var: 0.25,
+            mobile_var: 4.0,
+            traits: joint.as_ref(),
+        };
+        plan_next(&layout_field, black_box(&model), &req).expect("a plan")
+    };
+    let plan = plan_once();
     eprintln!(
         "plan p=4 slack 5, {} trait(s): score {:.4}, length {}, complete {}, {} candidates",
         if matches!(traits, Traits::One) {
@@ -260,7 +267,7 @@ fn plan_bench(bencher: Bencher, traits: Traits) {
         plan.complete,
         plan.candidates
     );
-    bencher.bench_local(|| plan_next(&layout_field, black_box(&model), &req).unwrap());
+    bencher.bench_local(plan_once);
 }
 
 #[divan::bench(sample_count = 10, sample_size = 1)]

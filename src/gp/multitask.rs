@@ -21,7 +21,7 @@ mod model;
 #[cfg(test)]
 mod tests;
 
-pub use conditional::MultitaskConditional;
+pub use conditional::{MultitaskConditional, WhitenedUnits};
 pub use fit::{
     MultitaskFitOptions, MultitaskFitResult, NuggetFit, fit_multitask, fit_multitask_within,
 };

@@ -121,7 +121,7 @@ fn select_joint(
     let mut cov = UnitCovariance::new_within(model, eligible, p, PHASE, budget)?;
     let mut chosen = vec![false; eligible.len()];
     let mut picks = Vec::with_capacity(p);
-    for _ in 0..p {
+    for pick in 0..p {
         let mut best: Option<(f64, usize)> = None;
         for (i, _) in chosen.iter().enumerate().filter(|(_, c)| !**c) {
             if i % CHECK_EVERY == 0 {
@@ -135,8 +135,10 @@ fn select_joint(
         let (_, i) = best.ok_or_else(|| PlanError::Internal("no eligible plot left".into()))?;
         chosen[i] = true;
         picks.push(eligible[i]);
-        cov.condition_on_local_plot(i)
-            .map_err(|e| PlanError::from_gp(e, PHASE))?;
+        if pick + 1 < p {
+            cov.condition_on_local_plot(i)
+                .map_err(|e| PlanError::from_gp(e, PHASE))?;
+        }
     }
     Ok(picks)
 }

@@ -44,7 +44,7 @@ use crate::work::{Interrupted, WorkBudget};
 
 pub use greedy::{select_static_plots, select_static_plots_by, select_static_plots_within};
 pub use score::{observations_along, score_observations, score_observations_within};
-pub use traits::{Hypothetical, TraitGp, TraitModel};
+pub use traits::{Hypothetical, TraitCache, TraitGp, TraitModel};
 
 /// Which plan to make (DESIGN.md 5.9).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]

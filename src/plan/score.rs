@@ -30,8 +30,11 @@ use crate::work::WorkBudget;
 
 /// Lazily filled cache of conditional covariances between units (see `traits.rs`).
 enum Cache {
-    /// m x m, NaN = not computed yet.
-    Dense(Vec<f64>),
+    /// m x m values (zero-allocated, so untouched pages cost nothing) and which are known.
+    Dense {
+        values: Vec<f64>,
+        known: Vec<u64>,
+    },
     Sparse(HashMap<u64, f64, BuildHasherDefault<PairHasher>>),
 }
 
@@ -137,7 +140,10 @@ impl<'g> Scorer<'g> {
         };
         let m = plots.len() * cov.per_plot();
         let cache = if m <= DENSE_CACHE_LIMIT {
-            Cache::Dense(vec![f64::NAN; m * m])
+            Cache::Dense {
+                values: vec![0.0; m * m],
+                known: vec![0; (m * m).div_ceil(64)],
+            }
         } else {
             Cache::Sparse(HashMap::default())
         };
@@ -175,18 +181,24 @@ impl<'g> Scorer<'g> {
         }
         let m = self.plots.len() * self.cov.per_plot();
         let (lo, hi) = if i < j { (i, j) } else { (j, i) };
+        let at = lo * m + hi;
         match &self.cache {
-            Cache::Dense(c) if !c[lo * m + hi].is_nan() => return c[lo * m + hi],
+            Cache::Dense { values, known } if known[at / 64] >> (at % 64) & 1 == 1 => {
+                return values[at];
+            }
             Cache::Sparse(c) => {
                 if let Some(&v) = c.get(&((lo as u64) << 32 | hi as u64)) {
                     return v;
                 }
             }
-            Cache::Dense(_) => {}
+            Cache::Dense { .. } => {}
         }
         let v = self.cov.entry(lo, hi);
         match &mut self.cache {
-            Cache::Dense(c) => c[lo * m + hi] = v,
+            Cache::Dense { values, known } => {
+                values[at] = v;
+                known[at / 64] |= 1 << (at % 64);
+            }
             Cache::Sparse(c) => {
                 c.insert((lo as u64) << 32 | hi as u64, v);
             }

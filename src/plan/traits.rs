@@ -19,11 +19,14 @@
 //! Owns the unit layout and the conditioning on statics and pending observations; no search,
 //! no selection order, no criterion beyond the per-unit noise and weight.
 
+use std::sync::OnceLock;
+
 use faer::{Mat, MatRef};
 
 use super::{PlanError, PlanModel};
 use crate::gp::{
-    ConditionalCovariance, ExactGp, GpError, IncrementalCholesky, MultitaskConditional, MultitaskGp,
+    ConditionalCovariance, ExactGp, GpError, IncrementalCholesky, MultitaskConditional,
+    MultitaskGp, WhitenedUnits,
 };
 use crate::work::WorkBudget;
 
@@ -85,6 +88,48 @@ pub struct TraitModel<'a> {
     pub mobile_var: Vec<f64>,
     /// Observations other robots' plans will take, conditioned on before anything else.
     pub pending: Vec<Hypothetical>,
+    /// Work shared by the phases of one plan (`Default`: empty).
+    pub cache: TraitCache,
+}
+
+/// What the phases of one plan share: under the multi-task model, the units of every plot of
+/// the planned field given D, whitened once (the costly O(n^2 m) solve) for the static selection
+/// and every path scorer, each of which takes its subset. Kept with the plot features it was
+/// made for; other features are whitened afresh.
+#[derive(Clone, Debug, Default)]
+pub struct TraitCache {
+    units: OnceLock<(Mat<f64>, WhitenedUnits)>,
+}
+
+impl TraitCache {
+    /// The multi-task conditional of the units (plot-major, `measures` within a plot) of
+    /// `plots` (rows of `features`) given D.
+    fn units_of<'a>(
+        &self,
+        gp: &'a MultitaskGp,
+        features: MatRef<'_, f64>,
+        measures: &[usize],
+        plots: &[usize],
+        budget: &WorkBudget,
+    ) -> Result<MultitaskConditional<'a>, GpError> {
+        let k = measures.len();
+        let ids: Vec<usize> = plots
+            .iter()
+            .flat_map(|&p| (0..k).map(move |a| p * k + a))
+            .collect();
+        if let Some((made_for, units)) = self.units.get()
+            && made_for.as_ref() == features
+        {
+            return MultitaskConditional::from_units(gp, units, &ids);
+        }
+        let n = features.nrows();
+        let ux = Mat::from_fn(n * k, features.ncols(), |u, d| features[(u / k, d)]);
+        let traits: Vec<usize> = (0..n * k).map(|u| measures[u % k]).collect();
+        let units = MultitaskConditional::new_within(gp, ux.as_ref(), &traits, budget)?.units();
+        let subset = MultitaskConditional::from_units(gp, &units, &ids)?;
+        let _ = self.units.set((features.to_owned(), units));
+        Ok(subset)
+    }
 }
 
 impl TraitModel<'_> {
@@ -234,10 +279,9 @@ impl<'g> UnitCovariance<'g> {
                 (Source::Independent(covs), m, s)
             }
             TraitGp::Multitask(gp) => {
-                let k = tm.measures.len();
-                let ux = Mat::from_fn(plots.len() * k, feats.ncols(), |u, d| x[(u / k, d)]);
-                let traits: Vec<usize> = (0..plots.len() * k).map(|u| tm.measures[u % k]).collect();
-                let mut cov = MultitaskConditional::new_within(gp, ux.as_ref(), &traits, budget)
+                let mut cov = tm
+                    .cache
+                    .units_of(gp, feats, &tm.measures, plots, budget)
                     .map_err(gp_err)?;
                 for h in &tm.pending {
                     super::checkpoint(budget, phase)?;

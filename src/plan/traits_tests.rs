@@ -72,6 +72,7 @@ fn trait_model<'a>(gp: TraitGp<'a>, measures: &[usize], weights: &[f64]) -> Trai
         static_var: measures.iter().map(|&t| 0.25 * (1.0 + t as f64)).collect(),
         mobile_var: measures.iter().map(|&t| 6.25 * (1.0 + t as f64)).collect(),
         pending: Vec::new(),
+        cache: Default::default(),
     }
 }
 

@@ -295,6 +295,7 @@ impl FieldSession {
             static_var: Vec::with_capacity(weighted.len()),
             mobile_var: Vec::with_capacity(weighted.len()),
             pending: Vec::with_capacity(pending.len() * traits),
+            cache: Default::default(),
         };
         for &(t, _) in &weighted {
             let (static_var, mobile_var) = variances(t);
@@ -323,7 +324,7 @@ impl FieldSession {
         }
         Ok(PlanTraits::Several {
             first: &self.gps[model.measures[0]],
-            model,
+            model: Box::new(model),
         })
     }
 
@@ -409,7 +410,7 @@ enum PlanTraits<'s> {
     /// the planner's single-trait checks read).
     Several {
         first: &'s ExactGp,
-        model: TraitModel<'s>,
+        model: Box<TraitModel<'s>>,
     },
 }
 

@@ -16,6 +16,15 @@ use super::super::{GpError, check_finite_mat, check_finite_slice, check_noise};
 use super::MultitaskGp;
 use crate::work::WorkBudget;
 
+/// Candidates of a [`MultitaskConditional`] given the data only, without the GP (see
+/// [`MultitaskConditional::units`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct WhitenedUnits {
+    embedded: Vec<f64>,
+    traits: Vec<usize>,
+    u: Vec<Vec<f64>>,
+}
+
 /// Conditional covariance of a candidate (x, t) set (see the module doc).
 #[derive(Clone, Debug)]
 pub struct MultitaskConditional<'a> {
@@ -25,6 +34,8 @@ pub struct MultitaskConditional<'a> {
     traits: Vec<usize>,
     /// u_c per candidate: n data entries, then one per hypothetical.
     u: Vec<Vec<f64>>,
+    /// |u_c|^2, accumulated entry by entry in order.
+    sumsq: Vec<f64>,
     /// Sigma(c, c), clamped at 0 against round-off.
     variances: Vec<f64>,
     /// Embedded hypotheticals, their traits and L^-1 K(D, h) (n entries each).
@@ -73,12 +84,67 @@ impl<'a> MultitaskConditional<'a> {
         for row in &u {
             check_finite_slice("multi-task conditional covariance", row)?;
         }
+        Self::given_data(gp, embedded, traits.to_vec(), u)
+    }
+
+    /// The candidates given the data only (their embedding, traits and whitened kernel
+    /// columns), without the GP: kept to make conditionals of subsets of them later
+    /// ([`MultitaskConditional::from_units`]) without solving again.
+    pub fn units(&self) -> WhitenedUnits {
+        let n = self.gp.len();
+        WhitenedUnits {
+            embedded: self.embedded.clone(),
+            traits: self.traits.clone(),
+            u: self.u.iter().map(|r| r[..n].to_vec()).collect(),
+        }
+    }
+
+    /// The conditional covariance of the candidates `ids` of `units` (in that order) given the
+    /// data only; `units` must come from a conditional of `gp`. O(|ids| n), no solve: one
+    /// whitening of a large candidate set serves every subset of it.
+    pub fn from_units(
+        gp: &'a MultitaskGp,
+        units: &WhitenedUnits,
+        ids: &[usize],
+    ) -> Result<Self, GpError> {
+        let (d, n, len) = (gp.dim(), gp.len(), units.traits.len());
+        if units.embedded.len() != len * d || units.u.iter().any(|r| r.len() != n) {
+            return Err(GpError::Dimension {
+                what: "whitened units of another GP".into(),
+                expected: n,
+                got: units.u.first().map_or(0, Vec::len),
+            });
+        }
+        let mut embedded = Vec::with_capacity(ids.len() * d);
+        let mut traits = Vec::with_capacity(ids.len());
+        let mut u = Vec::with_capacity(ids.len());
+        for &c in ids {
+            if c >= len {
+                return Err(GpError::IndexOutOfRange { index: c, len });
+            }
+            embedded.extend_from_slice(&units.embedded[c * d..(c + 1) * d]);
+            traits.push(units.traits[c]);
+            u.push(units.u[c].clone());
+        }
+        Self::given_data(gp, embedded, traits, u)
+    }
+
+    /// The conditional of embedded candidates with their traits and whitened columns `u`
+    /// (n entries each), without hypotheticals.
+    fn given_data(
+        gp: &'a MultitaskGp,
+        embedded: Vec<f64>,
+        traits: Vec<usize>,
+        u: Vec<Vec<f64>>,
+    ) -> Result<Self, GpError> {
+        let sumsq = u.iter().map(|r| dot(r, r)).collect();
         let mut cov = Self {
             gp,
             embedded,
-            traits: traits.to_vec(),
+            variances: Vec::with_capacity(traits.len()),
+            traits,
             u,
-            variances: Vec::with_capacity(m),
+            sumsq,
             hyp_embedded: Vec::new(),
             hyp_traits: Vec::new(),
             hyp_whitened: Vec::new(),
@@ -126,8 +192,8 @@ impl<'a> MultitaskConditional<'a> {
 
     /// Sigma(i, j) between two candidates, O(n + t).
     pub fn entry(&self, i: usize, j: usize) -> f64 {
-        let dot: f64 = self.u[i].iter().zip(&self.u[j]).map(|(a, b)| a * b).sum();
-        self.k(self.point(i), self.traits[i], self.point(j), self.traits[j]) - dot
+        self.k(self.point(i), self.traits[i], self.point(j), self.traits[j])
+            - dot(&self.u[i], &self.u[j])
     }
 
     /// The whole m x m matrix Sigma (symmetric, diagonal = [`Self::variances`]).
@@ -199,7 +265,6 @@ impl<'a> MultitaskConditional<'a> {
         noise_var: f64,
     ) -> Result<(), GpError> {
         let (d, q) = (self.gp.dim(), self.conditioned());
-        let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(x, y)| x * y).sum() };
         let cross: Vec<f64> = (0..q)
             .map(|s| {
                 let hs = &self.hyp_embedded[s * d..(s + 1) * d];
@@ -221,8 +286,9 @@ impl<'a> MultitaskConditional<'a> {
             self.factor.truncate(q);
             return Err(e);
         }
-        for (uc, v) in self.u.iter_mut().zip(new_entries) {
+        for ((uc, sq), v) in self.u.iter_mut().zip(&mut self.sumsq).zip(new_entries) {
             uc.push(v);
+            *sq += v * v;
         }
         self.hyp_embedded.extend_from_slice(point);
         self.hyp_traits.push(t);
@@ -236,10 +302,31 @@ impl<'a> MultitaskConditional<'a> {
         self.variances = (0..self.len())
             .map(|c| {
                 let t = self.traits[c];
-                let sq: f64 = self.u[c].iter().map(|v| v * v).sum();
-                (s * self.gp.b[(t, t)] - sq).max(0.0)
+                (s * self.gp.b[(t, t)] - self.sumsq[c]).max(0.0)
             })
             .collect();
         check_finite_slice("multi-task conditional covariance", &self.variances)
     }
+}
+
+/// a . b over the shorter of the two, in four interleaved partial sums (independent chains the
+/// CPU overlaps: the conditional's O(n) products are its hot loop).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0; 4];
+    let mut chunks_a = a.chunks_exact(4);
+    let mut chunks_b = b.chunks_exact(4);
+    for (x, y) in (&mut chunks_a).zip(&mut chunks_b) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = chunks_a
+        .remainder()
+        .iter()
+        .zip(chunks_b.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
