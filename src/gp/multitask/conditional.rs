@@ -277,9 +277,17 @@ impl<'a> MultitaskConditional<'a> {
         let row = self.factor.row(q).to_vec();
         let n = self.gp.len();
         let mut new_entries = Vec::with_capacity(self.len());
+        // Consecutive candidates at one point (a plot's traits) share the spatial kernel.
+        let mut spatial: Option<(usize, f64)> = None;
         for c in 0..self.len() {
             let uc = &self.u[c];
-            let sigma = self.k(point, t, self.point(c), self.traits[c]) - dot(&w, &uc[..n]);
+            let pc = self.point(c);
+            let m32 = match spatial {
+                Some((prev, v)) if self.point(prev) == pc => v,
+                _ => self.gp.kernel.value_scaled(point, pc),
+            };
+            spatial = Some((c, m32));
+            let sigma = m32 * self.gp.b[(t, self.traits[c])] - dot(&w, &uc[..n]);
             new_entries.push((sigma - dot(&row[..q], &uc[n..n + q])) / row[q]);
         }
         if let Err(e) = check_finite_slice("multi-task conditional covariance", &new_entries) {

@@ -223,13 +223,22 @@ impl MultitaskGp {
         if na == 0 || nb == 0 {
             return Mat::zeros(na, nb);
         }
-        let mut k = self.kernel.matrix_scaled(a, b);
+        // A point repeated in consecutive rows of `b` (one plot's traits) shares its spatial
+        // column: the spatial kernel is evaluated once per run of equal rows.
+        let d = self.dim();
+        let mut column_of = Vec::with_capacity(nb);
+        let mut distinct: Vec<f64> = Vec::with_capacity(b.len());
         for j in 0..nb {
-            for i in 0..na {
-                k[(i, j)] *= self.b[(ta[i], tb[j])];
+            let row = &b[j * d..(j + 1) * d];
+            if distinct.len() < d || &distinct[distinct.len() - d..] != row {
+                distinct.extend_from_slice(row);
             }
+            column_of.push(distinct.len() / d - 1);
         }
-        k
+        let spatial = self.kernel.matrix_scaled(a, &distinct);
+        Mat::from_fn(na, nb, |i, j| {
+            spatial[(i, column_of[j])] * self.b[(ta[i], tb[j])]
+        })
     }
 
     /// V = L^-1 K((X, T), queries) for scaled query rows (n x m).
