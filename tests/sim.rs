@@ -114,6 +114,11 @@ fn simulate_short(
 
 /// [`simulate`] on the demo field (alley every 5 ranges, 20 test plots, one fit restart).
 fn simulate_demo(extra: &[&str]) -> (tempfile::TempDir, SimulateReport) {
+    simulate_demo_data(&demo_csv(), extra)
+}
+
+/// [`simulate_demo`] of another CSV of the demo field's shape.
+fn simulate_demo_data(data: &Path, extra: &[&str]) -> (tempfile::TempDir, SimulateReport) {
     let demo: Vec<&str> = [
         "--alley-every",
         "5",
@@ -125,7 +130,7 @@ fn simulate_demo(extra: &[&str]) -> (tempfile::TempDir, SimulateReport) {
     .into_iter()
     .chain(extra.iter().copied())
     .collect();
-    simulate(Some(&demo_csv()), &demo)
+    simulate(Some(data), &demo)
 }
 
 #[test]
@@ -326,4 +331,175 @@ fn committed_demo_field_is_what_demo_field_writes() {
         );
     }
     assert_eq!(gc["mean"], "data");
+}
+
+/// A demo field of three traits (correlation 0.8) written as CSV, without the demo body's fit.
+fn three_trait_csv(dir: &Path) -> PathBuf {
+    let opts = phenoplan::sim::demo::DemoOptions {
+        traits: 3,
+        correlation: 0.8,
+        ..phenoplan::sim::demo::DemoOptions::default()
+    };
+    let path = dir.join("three_traits.csv");
+    std::fs::write(
+        &path,
+        phenoplan::sim::demo::csv(&phenoplan::sim::demo::generate(&opts)),
+    )
+    .expect("write the CSV");
+    path
+}
+
+/// A tiny `--experiment traits` on the three-trait demo field: traits.csv has one row per
+/// (model, planning, trait) and distance with finite values, every multi-task row is paired
+/// with the independent one, every `only_` row with its joint run; one seed, one file.
+#[test]
+fn traits_experiment_writes_one_row_per_model_planning_and_trait() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = three_trait_csv(dir.path());
+    let run = |threads: &str| {
+        let (out, report) = simulate_demo_data(
+            &data,
+            &[
+                "--experiment",
+                "traits",
+                "--targets",
+                "trait_1,trait_2,trait_3",
+                "--sims",
+                "2",
+                "--distance",
+                "20",
+                "--fit-fraction",
+                "0.3",
+                "--threads",
+                threads,
+            ],
+        );
+        assert_eq!(report.plots, 200);
+        assert!(report.table.contains("multitask"), "{}", report.table);
+        read(&out.path().join("traits.csv"))
+    };
+    let text = run("1");
+    assert_eq!(text, run("2"), "same seed, different threads");
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("field,model,planning,trait,distance,sims,mae_mean,mae_se,baseline,diff_mean,diff_se")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    // (2 models x joint + 1 model x 3 only_) x 3 traits ... only_t reads trait t alone.
+    let at_end: Vec<&Vec<&str>> = rows.iter().filter(|r| r[4] == "20").collect();
+    assert_eq!(at_end.len(), 2 * 3 + 3, "{text}");
+    assert_eq!(rows.len(), at_end.len() * 3, "distances 0, 10, 20");
+    let mut keys: Vec<(&str, &str, &str)> = at_end.iter().map(|r| (r[1], r[2], r[3])).collect();
+    keys.sort_unstable();
+    keys.dedup();
+    assert_eq!(
+        keys.len(),
+        at_end.len(),
+        "one row per (model, planning, trait)"
+    );
+    for r in &rows {
+        assert_eq!(r.len(), 11, "{r:?}");
+        assert_eq!(r[0], "three_traits");
+        assert_eq!(r[5], "2");
+        for v in &r[6..8] {
+            let v: f64 = v.parse().expect("a number");
+            assert!(v.is_finite() && v >= 0.0, "{r:?}");
+        }
+        match (r[1], r[2]) {
+            ("independent", "joint") => assert_eq!(&r[8..], ["", "", ""], "{r:?}"),
+            ("multitask", "joint") => assert_eq!(r[8], "independent/joint"),
+            (model, planning) => {
+                assert!(planning.starts_with("only_trait_"), "{r:?}");
+                assert_eq!(r[8], format!("{model}/joint"));
+                assert_eq!(planning, format!("only_{}", r[3]), "{r:?}");
+            }
+        }
+        if !r[9].is_empty() {
+            let d: f64 = r[9].parse().expect("diff");
+            let se: f64 = r[10].parse().expect("se");
+            assert!(d.is_finite() && se.is_finite() && se >= 0.0, "{r:?}");
+        }
+    }
+    // At distance 0 the only_ runs are the joint run's start: a paired difference of 0.
+    for r in rows.iter().filter(|r| r[4] == "0" && r[2] != "joint") {
+        assert_eq!(r[9], "0.000000", "{r:?}");
+    }
+}
+
+/// `--targets` on the sorghum table with the multi-task model: MAE per trait against distance.
+#[test]
+fn sorghum_targets_with_the_multitask_model() {
+    let (out, report) = simulate(
+        None,
+        &[
+            "--targets",
+            "plant_height,plant_width,plant_count",
+            "--model",
+            "multitask",
+            "--sims",
+            "1",
+            "--distance",
+            "20",
+            "--fit-fraction",
+            "0.2",
+            "--fit-restarts",
+            "1",
+        ],
+    );
+    assert_eq!(report.plots, 347);
+    let text = read(&out.path().join("traits.csv"));
+    let rows: Vec<&str> = text.lines().skip(1).collect();
+    assert_eq!(rows.len(), 3 * 3, "three traits x distances 0, 10, 20");
+    for r in &rows {
+        assert!(r.starts_with("sorghum_2018,multitask,joint,"), "{r}");
+    }
+    assert!(rows[2].starts_with("sorghum_2018,multitask,joint,plant_height,20,1,"));
+    assert!(
+        rows.iter().any(|r| r.contains(",plant_width,"))
+            && rows.iter().any(|r| r.contains(",plant_count,"))
+    );
+    let e = run_simulate(&args(
+        None,
+        out.path(),
+        &["--targets", "plant_height", "--experiment", "robots"],
+    ))
+    .expect_err("--targets with robots");
+    assert!(e.to_string().contains("--experiment traits"), "{e}");
+}
+
+/// `demo-field --traits 3`: one CSV column per trait and the body's `traits`.
+#[test]
+fn demo_field_of_three_traits_lists_them() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let dir = out.path().display().to_string();
+    let a = DemoFieldArgs::try_parse_from([
+        "demo-field",
+        "--out",
+        &dir,
+        "--traits",
+        "3",
+        "--correlation",
+        "0.8",
+    ])
+    .expect("arguments parse");
+    run_demo_field(&a).expect("demo field");
+    let csv = read(&out.path().join("demo_field.csv"));
+    assert!(csv.starts_with("row,range,vegetation_index,leaf_fill,trait_1,trait_2,trait_3\n"));
+    assert_eq!(csv.lines().count(), 201);
+    let body: serde_json::Value =
+        serde_json::from_str(&read(&out.path().join("demo_field.json"))).expect("json");
+    let names: Vec<&str> = body["traits"]
+        .as_array()
+        .expect("traits")
+        .iter()
+        .filter_map(|t| t["name"].as_str())
+        .collect();
+    assert_eq!(names, ["trait_1", "trait_2", "trait_3"]);
+    assert_eq!(body["gp"]["model"], "multitask");
+    assert_eq!(body["gp"]["rank"], 1);
+    assert_eq!(
+        body["gp"]["coregionalization"].as_array().map(Vec::len),
+        Some(3)
+    );
 }

@@ -101,7 +101,7 @@ impl PairedCurve {
 }
 
 /// Mean and standard error of the mean (sample std / sqrt n; 0 below two values).
-fn mean_se(values: &[f64]) -> (f64, f64) {
+pub(crate) fn mean_se(values: &[f64]) -> (f64, f64) {
     let n = values.len();
     if n == 0 {
         return (0.0, 0.0);

@@ -3,6 +3,16 @@
 //! partly explains), written in the sorghum CSV's shape so the simulator reads it, and a ready
 //! `POST /v1/fields` body for the README's walk-through.
 //!
+//! With `traits` = T > 1 the field measures T traits `trait_1..trait_T` of known cross-trait
+//! correlation r (`correlation`, in [0, 1]): one shared smooth field S and T own smooth fields
+//! O_t (each a sum of `bumps` Gaussian bumps) are centred and orthonormalised over the field's
+//! plots (Gram-Schmidt, S first), so each has empirical mean 0 and variance 1 and any two are
+//! uncorrelated; trait t's smooth part is sqrt(r) S + sqrt(1 - r) O_t, whose empirical
+//! correlation with any other trait's is exactly r. Its value is 45 + 10 * that smooth part plus
+//! its own per-plot effect N(0, 1.5^2), clamped to 15..=90 (rarely active): the values'
+//! correlation is about r * 100 / 102.25. The features follow trait_1 as they follow the height
+//! of the one-trait field. The one-trait field (the default) is generated exactly as before.
+//!
 //! Owns generation and the two file formats; fitting the body's GP hyperparameters is done by the
 //! caller (`sim::run_demo_field`) through the engine's fit. Deterministic for a seed.
 
@@ -25,6 +35,10 @@ pub struct DemoOptions {
     pub bumps: usize,
     /// Generator seed: equal options give byte-identical output.
     pub seed: u64,
+    /// Number of traits, at least 1 (1: the plant-height field of before).
+    pub traits: usize,
+    /// The cross-trait correlation of the smooth parts when `traits` > 1, in [0, 1].
+    pub correlation: f64,
 }
 
 impl Default for DemoOptions {
@@ -35,6 +49,8 @@ impl Default for DemoOptions {
             alley_every: 5,
             bumps: 7,
             seed: 2019,
+            traits: 1,
+            correlation: 0.8,
         }
     }
 }
@@ -50,8 +66,9 @@ pub struct DemoPlot {
     pub vegetation_index: f64,
     /// Leaf fill fraction, in 0.02..=0.98 (5 decimals).
     pub leaf_fill: f64,
-    /// The ground-truth target, in 15..=90 (3 decimals).
-    pub plant_height: f64,
+    /// The ground-truth traits in [`trait_names`] order (one: the plant height), each in
+    /// 15..=90 (3 decimals).
+    pub traits: Vec<f64>,
 }
 
 impl DemoPlot {
@@ -73,6 +90,15 @@ impl DemoPlot {
 
 /// Feature names of the demo field's GP inputs (the simulator's default too).
 pub const DEMO_FEATURES: [&str; 4] = ["row", "range", "leaf_fill", "vegetation_index"];
+
+/// The CSV columns (and field trait names) of `count` traits: `plant_height` for one,
+/// `trait_1..trait_count` for several.
+pub fn trait_names(count: usize) -> Vec<String> {
+    if count <= 1 {
+        return vec!["plant_height".to_string()];
+    }
+    (1..=count).map(|t| format!("trait_{t}")).collect()
+}
 
 struct Bump {
     column: f64,
@@ -109,6 +135,9 @@ fn round_to(v: f64, decimals: i32) -> f64 {
 
 /// Generates the plots, sorted by row then range (like the sorghum CSV).
 pub fn generate(opts: &DemoOptions) -> Vec<DemoPlot> {
+    if opts.traits > 1 {
+        return generate_traits(opts);
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let height_bumps = bumps(&mut rng, opts, -14.0, 22.0);
     let vi_bumps = bumps(&mut rng, opts, -1.0, 1.0);
@@ -120,34 +149,119 @@ pub fn generate(opts: &DemoOptions) -> Vec<DemoPlot> {
             let spatial = 45.0 + height_bumps.iter().map(|b| b.at(c, r)).sum::<f64>();
             let genotype = 3.0 * unit.sample(&mut rng);
             let height = (spatial + genotype).clamp(15.0, 90.0);
-            // Leaf fill tracks the height (incl. the genotype effect) with its own noise; the
-            // vegetation index is a second smooth field plus a weak height signal.
-            let leaf_fill =
-                (0.22 + 0.006 * (height - 45.0) + 0.015 * unit.sample(&mut rng)).clamp(0.02, 0.98);
-            let vi = 0.083
-                + 0.006 * vi_bumps.iter().map(|b| b.at(c, r)).sum::<f64>()
-                + 0.0002 * (height - 45.0)
-                + 0.002 * unit.sample(&mut rng);
-            plots.push(DemoPlot {
-                row: 2 + 2 * column as i64,
+            plots.push(plot_with_features(
+                column,
                 range,
-                vegetation_index: round_to(vi.clamp(0.01, 0.2), 5),
-                leaf_fill: round_to(leaf_fill, 5),
-                plant_height: round_to(height, 3),
-            });
+                vec![height],
+                &vi_bumps,
+                &mut rng,
+            ));
         }
     }
     plots
 }
 
-/// `demo_field.csv`: row,range,vegetation_index,leaf_fill,plant_height.
+/// The plot at (column, range) with `traits` (the first drives the features): leaf fill tracks
+/// it with its own noise; the vegetation index is a second smooth field plus a weak signal of it.
+fn plot_with_features(
+    column: usize,
+    range: usize,
+    traits: Vec<f64>,
+    vi_bumps: &[Bump],
+    rng: &mut ChaCha8Rng,
+) -> DemoPlot {
+    let unit = Normal::new(0.0, 1.0).expect("unit normal");
+    let (c, r) = (column as f64, range as f64);
+    let height = traits.first().copied().unwrap_or(45.0);
+    let leaf_fill = (0.22 + 0.006 * (height - 45.0) + 0.015 * unit.sample(rng)).clamp(0.02, 0.98);
+    let vi = 0.083
+        + 0.006 * vi_bumps.iter().map(|b| b.at(c, r)).sum::<f64>()
+        + 0.0002 * (height - 45.0)
+        + 0.002 * unit.sample(rng);
+    DemoPlot {
+        row: 2 + 2 * column as i64,
+        range,
+        vegetation_index: round_to(vi.clamp(0.01, 0.2), 5),
+        leaf_fill: round_to(leaf_fill, 5),
+        traits: traits.into_iter().map(|v| round_to(v, 3)).collect(),
+    }
+}
+
+/// The smooth parts of `opts.traits` traits over the plots (column-major like [`generate`]),
+/// `[trait][plot]`: sqrt(r) S + sqrt(1 - r) O_t of orthonormalised S and O_t (module doc).
+pub fn smooth_traits(opts: &DemoOptions, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
+    let r = opts.correlation.clamp(0.0, 1.0);
+    let cells: Vec<(f64, f64)> = (0..opts.plot_columns)
+        .flat_map(|c| (1..=opts.ranges).map(move |r| (c as f64, r as f64)))
+        .collect();
+    let mut basis: Vec<Vec<f64>> = Vec::with_capacity(opts.traits + 1);
+    for _ in 0..=opts.traits {
+        let field = bumps(rng, opts, -1.0, 1.0);
+        let mut v: Vec<f64> = cells
+            .iter()
+            .map(|&(c, r)| field.iter().map(|b| b.at(c, r)).sum())
+            .collect();
+        let n = v.len().max(1) as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        v.iter_mut().for_each(|x| *x -= mean);
+        for u in &basis {
+            let dot: f64 = v.iter().zip(u).map(|(a, b)| a * b).sum::<f64>() / n;
+            v.iter_mut().zip(u).for_each(|(a, b)| *a -= dot * b);
+        }
+        let sd = (v.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
+        // A degenerate field (no bumps) stays 0 rather than dividing by 0.
+        let scale = if sd > 1e-12 { 1.0 / sd } else { 0.0 };
+        v.iter_mut().for_each(|x| *x *= scale);
+        basis.push(v);
+    }
+    let shared = &basis[0];
+    basis[1..]
+        .iter()
+        .map(|own| {
+            shared
+                .iter()
+                .zip(own)
+                .map(|(s, o)| r.sqrt() * s + (1.0 - r).sqrt() * o)
+                .collect()
+        })
+        .collect()
+}
+
+/// [`generate`] of a field of several traits (module doc).
+fn generate_traits(opts: &DemoOptions) -> Vec<DemoPlot> {
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let smooth = smooth_traits(opts, &mut rng);
+    let vi_bumps = bumps(&mut rng, opts, -1.0, 1.0);
+    let unit = Normal::new(0.0, 1.0).expect("unit normal");
+    let mut plots = Vec::with_capacity(opts.plot_columns * opts.ranges);
+    for column in 0..opts.plot_columns {
+        for range in 1..=opts.ranges {
+            let i = column * opts.ranges + range - 1;
+            let traits = smooth
+                .iter()
+                .map(|s| (45.0 + 10.0 * s[i] + 1.5 * unit.sample(&mut rng)).clamp(15.0, 90.0))
+                .collect();
+            plots.push(plot_with_features(
+                column, range, traits, &vi_bumps, &mut rng,
+            ));
+        }
+    }
+    plots
+}
+
+/// `demo_field.csv`: row,range,vegetation_index,leaf_fill, then the traits ([`trait_names`]:
+/// plant_height for one).
 pub fn csv(plots: &[DemoPlot]) -> String {
-    let mut out = String::from("row,range,vegetation_index,leaf_fill,plant_height\n");
+    let count = plots.first().map_or(1, |p| p.traits.len());
+    let mut out = format!(
+        "row,range,vegetation_index,leaf_fill,{}\n",
+        trait_names(count).join(",")
+    );
     for p in plots {
-        out.push_str(&format!(
-            "{},{},{},{},{}\n",
-            p.row, p.range, p.vegetation_index, p.leaf_fill, p.plant_height
-        ));
+        let mut fields: Vec<&dyn std::fmt::Display> =
+            vec![&p.row, &p.range, &p.vegetation_index, &p.leaf_fill];
+        fields.extend(p.traits.iter().map(|v| v as &dyn std::fmt::Display));
+        super::output::push_csv_line(&mut out, &fields);
     }
     out
 }
@@ -184,6 +298,13 @@ pub fn field_body(
         "noise": {"static_std": static_std, "mobile_std": mobile_std},
         "fusion": "precision",
     });
+    if opts.traits > 1 {
+        let traits: Vec<Value> = trait_names(opts.traits)
+            .into_iter()
+            .map(|name| json!({"name": name}))
+            .collect();
+        body["traits"] = Value::Array(traits);
+    }
     if let Some(gp) = gp {
         body["gp"] = gp;
     }
@@ -206,17 +327,17 @@ mod tests {
         });
         assert_ne!(a, other);
         for p in &a {
-            assert!((15.0..=90.0).contains(&p.plant_height));
+            assert!((15.0..=90.0).contains(&p.traits[0]));
             assert!((0.0..=1.0).contains(&p.leaf_fill));
             assert!(p.vegetation_index > 0.0);
         }
         // Leaf fill carries height information (the GP feature is useful).
         let n = a.len() as f64;
-        let mh = a.iter().map(|p| p.plant_height).sum::<f64>() / n;
+        let mh = a.iter().map(|p| p.traits[0]).sum::<f64>() / n;
         let ml = a.iter().map(|p| p.leaf_fill).sum::<f64>() / n;
         let cov: f64 = a
             .iter()
-            .map(|p| (p.plant_height - mh) * (p.leaf_fill - ml))
+            .map(|p| (p.traits[0] - mh) * (p.leaf_fill - ml))
             .sum();
         assert!(cov > 0.0);
     }
@@ -234,5 +355,60 @@ mod tests {
         let text = csv(&plots);
         assert_eq!(text.lines().count(), 201);
         assert!(text.starts_with("row,range,vegetation_index,leaf_fill,plant_height\n2,1,"));
+    }
+
+    /// Pearson correlation of two equally long series.
+    fn correlation(a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len() as f64;
+        let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+        let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+        let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+        let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+        cov / (va * vb).sqrt()
+    }
+
+    #[test]
+    fn several_traits_have_the_asked_correlation() {
+        let opts = DemoOptions {
+            plot_columns: 30,
+            ranges: 40,
+            alley_every: 5,
+            bumps: 30,
+            seed: 5,
+            traits: 3,
+            correlation: 0.8,
+        };
+        let smooth = smooth_traits(&opts, &mut ChaCha8Rng::seed_from_u64(opts.seed));
+        assert_eq!(smooth.len(), 3);
+        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+            let r = correlation(&smooth[a], &smooth[b]);
+            assert!((r - 0.8).abs() < 1e-9, "smooth parts {a}, {b}: {r}");
+        }
+        let plots = generate(&opts);
+        assert_eq!(plots.len(), 1200);
+        assert!(plots.iter().all(|p| p.traits.len() == 3));
+        let values: Vec<Vec<f64>> = (0..3)
+            .map(|t| plots.iter().map(|p| p.traits[t]).collect())
+            .collect();
+        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+            let r = correlation(&values[a], &values[b]);
+            assert!(
+                (r - 0.8 * 100.0 / 102.25).abs() < 0.03,
+                "traits {a}, {b}: {r}"
+            );
+        }
+        assert_eq!(generate(&opts), plots, "seeded");
+        let uncorrelated = DemoOptions {
+            correlation: 0.0,
+            ..opts.clone()
+        };
+        let smooth = smooth_traits(&uncorrelated, &mut ChaCha8Rng::seed_from_u64(5));
+        assert!(correlation(&smooth[0], &smooth[1]).abs() < 1e-9);
+        let text = csv(&plots);
+        assert!(
+            text.starts_with("row,range,vegetation_index,leaf_fill,trait_1,trait_2,trait_3\n2,1,")
+        );
+        let body = field_body(&plots, &opts, 0.5, 2.5, None);
+        assert_eq!(body["traits"][2]["name"], "trait_3");
     }
 }

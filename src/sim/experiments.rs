@@ -27,6 +27,9 @@ pub enum ExperimentChoice {
     Robots,
     /// Every static selection x path criterion against MaxEnt, paired (200 sims by default)
     Acquisition,
+    /// Several traits (`--targets`): independent vs multi-task models on the same readings,
+    /// planning per trait vs jointly
+    Traits,
 }
 
 impl ExperimentChoice {
@@ -44,6 +47,8 @@ impl ExperimentChoice {
             // Not one of the paper's experiments: `run_simulate` runs it (`sim::robots`).
             Self::Robots => Vec::new(),
             Self::Acquisition => vec![Experiment::Acquisition],
+            // Not one of the paper's experiments: `run_simulate` runs it (`sim::traits`).
+            Self::Traits => Vec::new(),
         }
     }
 

@@ -16,6 +16,7 @@ pub mod robots;
 pub mod robots_output;
 pub mod runner;
 pub mod svg;
+pub mod traits;
 
 use crate::work::WorkBudget;
 use std::path::{Path, PathBuf};
@@ -25,7 +26,7 @@ use crate::field::FieldError;
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
 use crate::gp::FitOptions;
 use crate::plan::{Criterion, Planner, Selection};
-use crate::session::{FieldSession, SessionError};
+use crate::session::{FieldSession, GpModelKind, SessionError};
 use data::{CsvTable, GroundTruth, LayoutOptions};
 use experiments::{ExperimentChoice, RunPlan};
 use output::{ExperimentOutput, SummaryRow};
@@ -106,6 +107,18 @@ pub struct SimulateArgs {
     /// Target column (what the GP predicts)
     #[arg(long, default_value = "plant_height")]
     pub target: String,
+    /// Target columns of a run of several traits, comma-separated: every plot entry reads each
+    /// (with --experiment strategies, the default: MaxEnt with --model; --experiment traits
+    /// defaults to plant_height,plant_width,plant_count)
+    #[arg(long, value_delimiter = ',')]
+    pub targets: Vec<String>,
+    /// Model of a run of several traits: independent | multitask (--experiment traits: the
+    /// model that plans; both are compared)
+    #[arg(long, default_value = "independent", value_parser = serde_enum::<GpModelKind>)]
+    pub model: GpModelKind,
+    /// Rank of the multi-task model's W (B = W W^T + diag(kappa)), 1 to the number of targets
+    #[arg(long, default_value_t = 1)]
+    pub rank: usize,
     /// GP input columns, comma-separated
     #[arg(
         long,
@@ -234,16 +247,34 @@ impl SimulateArgs {
     /// The ground truth: the `--data` file, else the embedded sorghum table, laid out as the
     /// layout flags say.
     pub fn ground_truth(&self) -> Result<GroundTruth, SimError> {
+        Ok(self
+            .ground_truths(std::slice::from_ref(&self.target))?
+            .remove(0))
+    }
+
+    /// [`SimulateArgs::ground_truth`] of each of `targets` (the table read once).
+    pub fn ground_truths(&self, targets: &[String]) -> Result<Vec<GroundTruth>, SimError> {
         let layout = self.layout();
-        match &self.data {
-            Some(path) => GroundTruth::read(path, &self.target, &self.features, &layout),
-            None => GroundTruth::from_table(
-                &CsvTable::parse(SORGHUM_CSV, SORGHUM_NAME)?,
-                SORGHUM_NAME,
-                &self.target,
-                &self.features,
-                &layout,
+        let (table, source) = match &self.data {
+            Some(path) => (CsvTable::read(path)?, path.display().to_string()),
+            None => (
+                CsvTable::parse(SORGHUM_CSV, SORGHUM_NAME)?,
+                SORGHUM_NAME.to_string(),
             ),
+        };
+        targets
+            .iter()
+            .map(|target| GroundTruth::from_table(&table, &source, target, &self.features, &layout))
+            .collect()
+    }
+
+    /// The targets of a run of several traits: `--targets`, else (`--experiment traits`) the
+    /// sorghum table's three.
+    fn trait_targets(&self) -> Vec<String> {
+        if self.targets.is_empty() {
+            traits::DEFAULT_TARGETS.map(String::from).to_vec()
+        } else {
+            self.targets.clone()
         }
     }
 
@@ -313,13 +344,16 @@ fn create_dir(path: &Path) -> Result<(), SimError> {
 /// summary.csv and curves.svg into `--out`, and returns the printed table with the results.
 pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
     args.validate()?;
+    let threads = args.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    });
+    if args.experiment == ExperimentChoice::Traits || !args.targets.is_empty() {
+        return run_traits(args, threads);
+    }
     let truth = args.ground_truth()?;
     truth.check_layout()?;
     let layout = truth.layout_description();
     let field = SimField::new(truth)?;
-    let threads = args.threads.unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
     if args.experiment == ExperimentChoice::Robots {
         return run_robots(args, &field, threads);
     }
@@ -383,6 +417,72 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<SimulateReport, SimError> {
         elapsed,
         plots: field.plot_count(),
         files,
+    })
+}
+
+/// A run of several traits (`--targets`, `--experiment traits`): writes traits.csv.
+fn run_traits(args: &SimulateArgs, threads: usize) -> Result<SimulateReport, SimError> {
+    if !matches!(
+        args.experiment,
+        ExperimentChoice::Traits | ExperimentChoice::Strategies
+    ) {
+        return Err(SimError::Invalid(
+            "--targets runs several traits: with --experiment traits, or strategies (the \
+             default: MaxEnt with --model)"
+                .into(),
+        ));
+    }
+    let targets = args.trait_targets();
+    if targets.len() > crate::session::MAX_TRAITS {
+        return Err(SimError::Invalid(format!(
+            "at most {} targets",
+            crate::session::MAX_TRAITS
+        )));
+    }
+    if args.rank == 0 || args.rank > targets.len() {
+        return Err(SimError::Invalid(format!(
+            "--rank must be 1 to the number of targets ({})",
+            targets.len()
+        )));
+    }
+    let truths = args.ground_truths(&targets)?;
+    if let Some(first) = truths.first() {
+        first.check_layout()?;
+    }
+    let field = traits::TraitsField::new(truths)?;
+    let opts = traits::TraitsOptions {
+        protocol: args.protocol(),
+        mobile_std: args.mobile_std,
+        model: args.model,
+        rank: args.rank,
+        compare: args.experiment == ExperimentChoice::Traits,
+    };
+    let started = Instant::now();
+    let sims = traits::run(
+        &field,
+        &opts,
+        args.sims.unwrap_or_else(|| args.experiment.default_sims()),
+        args.seed,
+        threads,
+        !args.no_progress,
+    )?;
+    let elapsed = started.elapsed();
+    let rows = traits::rows(&field, &sims);
+    let source = args
+        .data
+        .as_deref()
+        .unwrap_or(Path::new(SORGHUM_NAME))
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    create_dir(&args.out)?;
+    write_file(&args.out.join("traits.csv"), &traits::csv(&source, &rows))?;
+    Ok(SimulateReport {
+        experiments: Vec::new(),
+        summary: Vec::new(),
+        table: traits::table(&rows, args.distance),
+        elapsed,
+        plots: field.field.plot_count(),
+        files: vec!["traits.csv".to_string()],
     })
 }
 
@@ -452,23 +552,42 @@ pub struct DemoFieldArgs {
     /// sigma_m written into the body's noise model
     #[arg(long, default_value_t = 2.5)]
     pub mobile_std: f64,
+    /// Number of traits (columns trait_1..trait_N when more than 1; 1: plant_height)
+    #[arg(long, default_value_t = 1)]
+    pub traits: usize,
+    /// Cross-trait correlation of the traits' smooth parts, in [0, 1] (with --traits > 1)
+    #[arg(long, default_value_t = 0.8)]
+    pub correlation: f64,
 }
 
-/// Generates the demo field, fits GP hyperparameters to it (one static reading of every plot at
-/// its true value, through the engine's fit), and writes demo_field.csv and demo_field.json.
+/// Generates the demo field, fits GP hyperparameters to it (one static reading of every plot and
+/// trait at its true value, through the engine's fit: the multi-task model of rank 1 when there
+/// are several traits), and writes demo_field.csv and demo_field.json.
 pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
+    if !(1..=crate::session::MAX_TRAITS).contains(&args.traits) {
+        return Err(SimError::Invalid(format!(
+            "--traits must be 1 to {}",
+            crate::session::MAX_TRAITS
+        )));
+    }
+    if !(0.0..=1.0).contains(&args.correlation) {
+        return Err(SimError::Invalid("--correlation must be in [0, 1]".into()));
+    }
     let opts = demo::DemoOptions {
         seed: args.seed,
+        traits: args.traits,
+        correlation: args.correlation,
         ..demo::DemoOptions::default()
     };
     let plots = demo::generate(&opts);
     let csv = demo::csv(&plots);
     let table = CsvTable::parse(&csv, "demo_field.csv")?;
     let features: Vec<String> = demo::DEMO_FEATURES.iter().map(|s| s.to_string()).collect();
+    let names = demo::trait_names(args.traits);
     let truth = GroundTruth::from_table(
         &table,
         "demo_field.csv",
-        "plant_height",
+        &names[0],
         &features,
         &LayoutOptions {
             max_range: None,
@@ -482,36 +601,51 @@ pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
         mobile_std: args.mobile_std,
     };
     let holdout = vec![false; field.plot_count()];
-    let mut session =
-        FieldSession::new(field.config(&holdout, noise, None, FusionMode::Precision))?;
-    let readings: Vec<Reading> = field
-        .truth
-        .plots
+    let mut config = field.config(&holdout, noise, None, FusionMode::Precision);
+    if args.traits > 1 {
+        config.traits = traits::trait_specs(&names, &vec![noise; names.len()]);
+        config.gp = Some(traits::multitask_start(args.traits, features.len()));
+    }
+    let mut session = FieldSession::new(config)?;
+    let readings: Vec<Reading> = plots
         .iter()
         .enumerate()
-        .map(|(i, p)| Reading {
-            plot: i,
-            kind: MeasurementKind::Static,
-            value: p.truth,
-            std: None,
-            trait_index: 0,
+        .flat_map(|(i, p)| {
+            p.traits.iter().enumerate().map(move |(t, &value)| Reading {
+                plot: i,
+                kind: MeasurementKind::Static,
+                value,
+                std: None,
+                trait_index: t,
+            })
         })
         .collect();
     session.apply_readings(&readings)?;
-    let fit = session.fit(
-        &FitOptions {
-            seed: args.seed,
-            ..FitOptions::default()
-        },
-        &WorkBudget::unlimited(),
-    )?;
-    let h = fit.hyperparameters;
-    let gp = serde_json::json!({
-        "outputscale": round_sig(h.outputscale),
-        "lengthscales": h.lengthscales.iter().map(|&l| round_sig(l)).collect::<Vec<_>>(),
-        "nugget": round_sig(h.nugget),
-        "mean": "data",
-    });
+    let fit_options = FitOptions {
+        seed: args.seed,
+        ..FitOptions::default()
+    };
+    let gp = if args.traits > 1 {
+        let (gp, _, _) = session.fit_model(
+            GpModelKind::Multitask,
+            Some(1),
+            &fit_options,
+            &WorkBudget::unlimited(),
+        )?;
+        let value =
+            serde_json::to_value(&gp).map_err(|e| SimError::Invalid(format!("demo gp: {e}")))?;
+        round_numbers(value)
+    } else {
+        let h = session
+            .fit(&fit_options, &WorkBudget::unlimited())?
+            .hyperparameters;
+        serde_json::json!({
+            "outputscale": round_sig(h.outputscale),
+            "lengthscales": h.lengthscales.iter().map(|&l| round_sig(l)).collect::<Vec<_>>(),
+            "nugget": round_sig(h.nugget),
+            "mean": "data",
+        })
+    };
     let body = demo::field_body(&plots, &opts, args.static_std, args.mobile_std, Some(gp));
     create_dir(&args.out)?;
     let csv_path = args.out.join("demo_field.csv");
@@ -522,6 +656,25 @@ pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
     text.push('\n');
     write_file(&json_path, &text)?;
     Ok(vec![csv_path, json_path])
+}
+
+/// Every number of a JSON value to six significant digits ([`round_sig`]).
+fn round_numbers(value: serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match value {
+        // Integers (the rank) stay integers.
+        Value::Number(n) if n.is_f64() => n
+            .as_f64()
+            .and_then(|v| serde_json::Number::from_f64(round_sig(v)))
+            .map_or(Value::Number(n), Value::Number),
+        Value::Array(items) => Value::Array(items.into_iter().map(round_numbers).collect()),
+        Value::Object(map) => Value::Object(
+            map.into_iter()
+                .map(|(k, v)| (k, round_numbers(v)))
+                .collect(),
+        ),
+        other => other,
+    }
 }
 
 /// Six significant digits: readable hyperparameters in the committed JSON.

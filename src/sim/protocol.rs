@@ -24,8 +24,8 @@ use super::runner::labelled_seed;
 use crate::field::{Cell, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec};
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
 use crate::gp::FitOptions;
-use crate::plan::{Criterion, Plan, PlanRequest, Planner, Selection, Strategy};
-use crate::session::{FieldConfig, FieldSession, GpConfig, PlotSpec};
+use crate::plan::{Criterion, PathObservation, Plan, PlanRequest, Planner, Selection, Strategy};
+use crate::session::{FieldConfig, FieldSession, GpConfig, PlotSpec, SessionError};
 
 /// What one setting simulates (one curve per simulation).
 #[derive(Clone, Debug, PartialEq)]
@@ -245,6 +245,63 @@ impl SharedStart {
     }
 }
 
+/// A simulation's random test set and the plots left for fitting and pilots.
+pub(crate) struct Split {
+    /// Per plot: in the test set.
+    pub(crate) holdout: Vec<bool>,
+    /// The test plots, ascending.
+    pub(crate) test: Vec<usize>,
+    /// The other plots in random order: the first [`Split::fit_count`] are read to fit, the
+    /// pilots are drawn from all of them.
+    pub(crate) rest: Vec<usize>,
+}
+
+impl Split {
+    /// The random test set of simulation `seed` (errors when the field is too small).
+    pub(crate) fn new(n: usize, opts: &ProtocolOptions, seed: u64) -> Result<Self, SimError> {
+        if opts.test_plots + opts.pilots.max(2) > n {
+            return Err(SimError::Invalid(format!(
+                "{n} plots are too few for {} test plots and {} pilots",
+                opts.test_plots, opts.pilots
+            )));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "split", &[]));
+        let mut order: Vec<usize> = (0..n).collect();
+        order.shuffle(&mut rng);
+        let mut test = order[..opts.test_plots].to_vec();
+        test.sort_unstable();
+        let mut holdout = vec![false; n];
+        for &t in &test {
+            holdout[t] = true;
+        }
+        Ok(Self {
+            holdout,
+            test,
+            rest: order[opts.test_plots..].to_vec(),
+        })
+    }
+
+    /// The plots read once to fit: a share `fit_fraction` of the non-test plots (at least 2).
+    pub(crate) fn fit_plots(&self, opts: &ProtocolOptions) -> &[usize] {
+        let rest = &self.rest;
+        let count = ((rest.len() as f64 * opts.fit_fraction).round() as usize).clamp(2, rest.len());
+        &rest[..count]
+    }
+
+    /// The pilot plots (random non-test plots) and the generator their readings continue from.
+    pub(crate) fn pilot_plots(
+        &self,
+        opts: &ProtocolOptions,
+        seed: u64,
+    ) -> (Vec<usize>, ChaCha8Rng) {
+        let mut plots = self.rest.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "pilots", &[]));
+        plots.shuffle(&mut rng);
+        plots.truncate(opts.pilots);
+        (plots, rng)
+    }
+}
+
 /// The shared start of simulation `seed`: a random test set, hyperparameters fitted on a share
 /// of the other plots (then fixed, those readings forgotten), random static pilots.
 pub(crate) fn shared_start(
@@ -252,29 +309,13 @@ pub(crate) fn shared_start(
     opts: &ProtocolOptions,
     seed: u64,
 ) -> Result<SharedStart, SimError> {
-    let n = field.plot_count();
     let truth = &field.truth.plots;
-    if opts.test_plots + opts.pilots.max(2) > n {
-        return Err(SimError::Invalid(format!(
-            "{n} plots are too few for {} test plots and {} pilots",
-            opts.test_plots, opts.pilots
-        )));
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "split", &[]));
-    let mut order: Vec<usize> = (0..n).collect();
-    order.shuffle(&mut rng);
-    let mut test = order[..opts.test_plots].to_vec();
-    test.sort_unstable();
-    let rest = &order[opts.test_plots..];
-    let mut holdout = vec![false; n];
-    for &t in &test {
-        holdout[t] = true;
-    }
+    let split = Split::new(field.plot_count(), opts, seed)?;
     // Fit on a share of the non-test plots, one static reading each; the readings are then
     // forgotten (only the hyperparameters are kept).
-    let fit_count = ((rest.len() as f64 * opts.fit_fraction).round() as usize).clamp(2, rest.len());
     let mut noise_rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "fit-readings", &[]));
-    let fit_readings: Vec<Reading> = rest[..fit_count]
+    let fit_readings: Vec<Reading> = split
+        .fit_plots(opts)
         .iter()
         .map(|&i| {
             draw(
@@ -290,23 +331,14 @@ pub(crate) fn shared_start(
         static_std: opts.static_std,
         mobile_std: opts.static_std,
     };
-    let mut fit_session = FieldSession::new(field.config(&holdout, noise, None, opts.fusion))?;
+    let mut fit_session =
+        FieldSession::new(field.config(&split.holdout, noise, None, opts.fusion))?;
     fit_session.apply_readings(&fit_readings)?;
-    let fit = fit_session.fit(
-        &FitOptions {
-            restarts: opts.fit_restarts,
-            seed: labelled_seed(seed, "fit", &[]),
-            ..FitOptions::default()
-        },
-        &WorkBudget::unlimited(),
-    )?;
+    let fit = fit_session.fit(&fit_options(opts, seed), &WorkBudget::unlimited())?;
     // The field's default mean setting: the mean of the fused targets.
     let gp = fit_session.gp_config_from_fit(&fit);
     // Pilots: random non-test plots, static, no travel.
-    let mut pilot_plots = rest.to_vec();
-    let mut pilot_rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, "pilots", &[]));
-    pilot_plots.shuffle(&mut pilot_rng);
-    pilot_plots.truncate(opts.pilots);
+    let (pilot_plots, mut pilot_rng) = split.pilot_plots(opts, seed);
     let pilots = pilot_plots
         .iter()
         .map(|&i| {
@@ -320,11 +352,20 @@ pub(crate) fn shared_start(
         })
         .collect();
     Ok(SharedStart {
-        holdout,
-        test,
+        holdout: split.holdout,
+        test: split.test,
         gp,
         pilots,
     })
+}
+
+/// The hyperparameter fit of simulation `seed`.
+pub(crate) fn fit_options(opts: &ProtocolOptions, seed: u64) -> FitOptions {
+    FitOptions {
+        restarts: opts.fit_restarts,
+        seed: labelled_seed(seed, "fit", &[]),
+        ..FitOptions::default()
+    }
 }
 
 /// Mean absolute error of the posterior mean on the test plots.
@@ -333,7 +374,17 @@ pub(crate) fn test_mae(
     test: &[usize],
     truth: &[f64],
 ) -> Result<f64, SimError> {
-    let predictions = session.predict(test, &WorkBudget::unlimited())?;
+    test_mae_of(session, test, truth, 0)
+}
+
+/// [`test_mae`] of trait `t` (`truth`: that trait's values in plot order).
+pub(crate) fn test_mae_of(
+    session: &FieldSession,
+    test: &[usize],
+    truth: &[f64],
+    t: usize,
+) -> Result<f64, SimError> {
+    let predictions = session.predict_trait(test, t, &WorkBudget::unlimited())?;
     let total: f64 = predictions
         .iter()
         .map(|p| (p.mean - truth[p.plot]).abs())
@@ -383,58 +434,62 @@ pub(crate) fn observation_steps(field: &SimField, plan: &Plan) -> Result<Vec<usi
     Ok(steps)
 }
 
-fn run_setting(
+/// What [`walk`] drives: the model(s) a robot's plans come from and its readings go to.
+pub(crate) trait Mission {
+    /// Plots a static batch may still choose (0 ends a non-naive mission).
+    fn eligible(&self) -> usize;
+    /// The plan of the next batch.
+    fn plan(&mut self, request: &PlanRequest) -> Result<Plan, SessionError>;
+    /// Appends the readings the robot takes at `obs` (entering its plot).
+    fn observe(&mut self, obs: &PathObservation, pending: &mut Vec<Reading>);
+    /// Applies the readings taken since the last call.
+    fn apply(&mut self, readings: &[Reading]) -> Result<(), SimError>;
+    /// Records the test-set error after `distance` cells of travel.
+    fn record(&mut self, distance: usize) -> Result<(), SimError>;
+}
+
+/// Walks a mission: batches planned from the robot's pose (`template` with the pose, p, seed
+/// and, for the naive strategies, the distance left filled in), walked cell by cell, each
+/// observation's readings taken as the robot enters its plot and applied at every record mark,
+/// until `opts.distance` cells (the last path cut at it). Records at 0, every `record_every`
+/// cells and at the budget; a robot that stops early (nothing left to plan) records its final
+/// model at the remaining marks, so every curve has the same distance grid. Plan seeds are
+/// `labelled_seed(seed, key, [batch])`.
+pub(crate) fn walk(
     field: &SimField,
-    start: &SharedStart,
-    setting: &Setting,
     opts: &ProtocolOptions,
+    template: &PlanRequest,
     seed: u64,
-) -> Result<Vec<CurvePoint>, SimError> {
-    let truth = field.truth.truth();
-    let key = setting.key();
-    let mut session = start.session(field, opts, setting.mobile_std)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(seed, &key, &[]));
+    key: &str,
+    mission: &mut dyn Mission,
+) -> Result<(), SimError> {
     let every = opts.record_every.max(1);
-    let mut curve = vec![CurvePoint {
-        distance: 0,
-        mae: test_mae(&session, &start.test, &truth)?,
-        samples: session.readings().len(),
-    }];
+    mission.record(0)?;
+    let mut recorded = 0usize;
     let mut pose = opts.start;
     let mut travelled = 0usize;
     let mut batch = 0u64;
-    let (selection, criterion) = setting.acquisition(opts);
     let naive = matches!(
-        setting.strategy,
+        template.strategy,
         Strategy::NaiveStatic | Strategy::NaiveMobile
     );
     'batches: while travelled < opts.distance {
         // Near the end of a small field fewer plots are left for a static batch.
-        let eligible = session.eligible_static_plots();
+        let eligible = mission.eligible();
         if eligible == 0 && !naive {
             break;
         }
         let request = PlanRequest {
             pose,
             p: opts.p.min(eligible).max(1),
-            slack: setting.slack,
-            strategy: setting.strategy,
-            criterion,
-            selection,
-            planner: opts.planner,
-            max_candidates: opts.max_candidates,
-            time_limit: opts.time_limit,
-            seed: labelled_seed(seed, &key, &[batch]),
+            seed: labelled_seed(seed, key, &[batch]),
             distance: naive.then(|| opts.distance - travelled),
-            measures: Vec::new(),
-            weights: Vec::new(),
+            ..template.clone()
         };
-        let plan = match session.plan(&request, &WorkBudget::unlimited()) {
+        let plan = match mission.plan(&request) {
             Ok(plan) => plan,
             // Nothing left to plan for (every eligible plot measured): the robot stops.
-            Err(crate::session::SessionError::Plan(crate::plan::PlanError::NotEnoughPlots {
-                ..
-            })) => break,
+            Err(SessionError::Plan(crate::plan::PlanError::NotEnoughPlots { .. })) => break,
             Err(e) => return Err(e.into()),
         };
         if plan.path.len() < 2 {
@@ -446,28 +501,20 @@ fn run_setting(
         for k in 1..plan.path.len() {
             travelled += 1;
             while next_obs < steps.len() && steps[next_obs] == k {
-                let obs = &plan.observations[next_obs];
-                let std = match obs.kind {
-                    MeasurementKind::Static => opts.static_std,
-                    MeasurementKind::Mobile => setting.mobile_std,
-                };
-                pending.push(draw(truth[obs.plot], std, &mut rng, obs.plot, obs.kind));
+                mission.observe(&plan.observations[next_obs], &mut pending);
                 next_obs += 1;
             }
             if travelled.is_multiple_of(every) || travelled == opts.distance {
-                session.apply_readings(&pending)?;
+                mission.apply(&pending)?;
                 pending.clear();
-                curve.push(CurvePoint {
-                    distance: travelled,
-                    mae: test_mae(&session, &start.test, &truth)?,
-                    samples: session.readings().len(),
-                });
+                mission.record(travelled)?;
+                recorded = travelled;
             }
             if travelled >= opts.distance {
                 break 'batches;
             }
         }
-        session.apply_readings(&pending)?;
+        mission.apply(&pending)?;
         let end = plan.path.last().copied().unwrap_or(pose.cell);
         pose = Pose {
             cell: end,
@@ -475,20 +522,100 @@ fn run_setting(
         };
         batch += 1;
     }
-    // A robot that stopped early (nothing left to plan) keeps its final model for the remaining
-    // marks, so every curve has the same distance grid.
-    let mut d = curve.last().map_or(0, |p| p.distance);
-    if d < opts.distance {
-        let mae = test_mae(&session, &start.test, &truth)?;
-        let samples = session.readings().len();
-        while d < opts.distance {
-            d = ((d / every + 1) * every).min(opts.distance);
-            curve.push(CurvePoint {
-                distance: d,
-                mae,
-                samples,
-            });
-        }
+    while recorded < opts.distance {
+        recorded = ((recorded / every + 1) * every).min(opts.distance);
+        mission.record(recorded)?;
     }
-    Ok(curve)
+    Ok(())
+}
+
+/// One setting's robot: one session, readings drawn from one stream, one curve.
+struct SettingMission<'a> {
+    session: FieldSession,
+    truth: &'a [f64],
+    test: &'a [usize],
+    static_std: f64,
+    mobile_std: f64,
+    rng: ChaCha8Rng,
+    curve: Vec<CurvePoint>,
+}
+
+impl Mission for SettingMission<'_> {
+    fn eligible(&self) -> usize {
+        self.session.eligible_static_plots()
+    }
+
+    fn plan(&mut self, request: &PlanRequest) -> Result<Plan, SessionError> {
+        self.session.plan(request, &WorkBudget::unlimited())
+    }
+
+    fn observe(&mut self, obs: &PathObservation, pending: &mut Vec<Reading>) {
+        let std = match obs.kind {
+            MeasurementKind::Static => self.static_std,
+            MeasurementKind::Mobile => self.mobile_std,
+        };
+        pending.push(draw(
+            self.truth[obs.plot],
+            std,
+            &mut self.rng,
+            obs.plot,
+            obs.kind,
+        ));
+    }
+
+    fn apply(&mut self, readings: &[Reading]) -> Result<(), SimError> {
+        Ok(self.session.apply_readings(readings)?)
+    }
+
+    fn record(&mut self, distance: usize) -> Result<(), SimError> {
+        self.curve.push(CurvePoint {
+            distance,
+            mae: test_mae(&self.session, self.test, self.truth)?,
+            samples: self.session.readings().len(),
+        });
+        Ok(())
+    }
+}
+
+/// The plan request of `setting` under `opts` (pose, p, seed and distance are [`walk`]'s).
+pub(crate) fn request_template(setting: &Setting, opts: &ProtocolOptions) -> PlanRequest {
+    let (selection, criterion) = setting.acquisition(opts);
+    PlanRequest {
+        strategy: setting.strategy,
+        criterion,
+        selection,
+        planner: opts.planner,
+        max_candidates: opts.max_candidates,
+        time_limit: opts.time_limit,
+        ..PlanRequest::new(opts.start, opts.p, setting.slack)
+    }
+}
+
+fn run_setting(
+    field: &SimField,
+    start: &SharedStart,
+    setting: &Setting,
+    opts: &ProtocolOptions,
+    seed: u64,
+) -> Result<Vec<CurvePoint>, SimError> {
+    let truth = field.truth.truth();
+    let key = setting.key();
+    let mut mission = SettingMission {
+        session: start.session(field, opts, setting.mobile_std)?,
+        truth: &truth,
+        test: &start.test,
+        static_std: opts.static_std,
+        mobile_std: setting.mobile_std,
+        rng: ChaCha8Rng::seed_from_u64(labelled_seed(seed, &key, &[])),
+        curve: Vec::new(),
+    };
+    walk(
+        field,
+        opts,
+        &request_template(setting, opts),
+        seed,
+        &key,
+        &mut mission,
+    )?;
+    Ok(mission.curve)
 }
