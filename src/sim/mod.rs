@@ -561,8 +561,8 @@ pub struct DemoFieldArgs {
 }
 
 /// Generates the demo field, fits GP hyperparameters to it (one static reading of every plot and
-/// trait at its true value, through the engine's fit: the multi-task model of rank 1 when there
-/// are several traits), and writes demo_field.csv and demo_field.json.
+/// trait at its true value, through the engine's fit: the multi-task model of rank 1, one start,
+/// when there are several traits), and writes demo_field.csv and demo_field.json.
 pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
     if !(1..=crate::session::MAX_TRAITS).contains(&args.traits) {
         return Err(SimError::Invalid(format!(
@@ -626,10 +626,15 @@ pub fn run_demo_field(args: &DemoFieldArgs) -> Result<Vec<PathBuf>, SimError> {
         ..FitOptions::default()
     };
     let gp = if args.traits > 1 {
+        // One start: the multi-task fit over every (plot, trait) is the slow one.
+        let one_start = FitOptions {
+            restarts: 1,
+            ..fit_options
+        };
         let (gp, _, _) = session.fit_model(
             GpModelKind::Multitask,
             Some(1),
-            &fit_options,
+            &one_start,
             &WorkBudget::unlimited(),
         )?;
         let value =

@@ -403,15 +403,19 @@ impl Mission for TraitsMission<'_> {
     }
 }
 
-/// The MaxEnt request every run plans with (`measured`: the traits a plan entry reads).
-fn template(opts: &TraitsOptions) -> PlanRequest {
+/// The MaxEnt request every run plans with, scoring the joint readings of `measures` (empty:
+/// every trait).
+fn template(opts: &TraitsOptions, measures: Vec<usize>) -> PlanRequest {
     let setting = Setting {
         strategy: Strategy::MaxEntropy,
         mobile_std: opts.mobile_std,
         slack: 0,
         acquisition: None,
     };
-    request_template(&setting, &opts.protocol)
+    PlanRequest {
+        measures,
+        ..request_template(&setting, &opts.protocol)
+    }
 }
 
 /// Walks one run: `models`' sessions (the first plans) reading `measured`.
@@ -428,6 +432,12 @@ fn run_one(
         .iter()
         .map(|&m| Ok((m, start.session(field, opts, m)?)))
         .collect::<Result<Vec<_>, SimError>>()?;
+    // The joint run plans for every trait (`measures` empty), the others for what they read.
+    let measures = if planning == JOINT {
+        Vec::new()
+    } else {
+        measured.clone()
+    };
     let mut mission = TraitsMission {
         field,
         opts,
@@ -441,7 +451,7 @@ fn run_one(
     walk(
         &field.field,
         &opts.protocol,
-        &template(opts),
+        &template(opts, measures),
         seed,
         &format!("{NAME}/{planning}"),
         &mut mission,
