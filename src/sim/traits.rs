@@ -220,27 +220,31 @@ pub fn model_name(model: GpModelKind) -> &'static str {
     }
 }
 
-/// The reading of trait `t` at `plot` (its `visit`-th of the stream `label`): its own noise
-/// stream of the simulation `seed`.
-#[allow(clippy::too_many_arguments)]
-fn reading(
-    field: &TraitsField,
+/// A named noise stream of one simulation: every reading drawn from it has its own generator,
+/// seeded by the simulation's seed, the label, the plot, the trait and the visit.
+#[derive(Clone, Copy)]
+struct Stream<'a> {
     seed: u64,
-    label: &str,
-    plot: usize,
-    t: usize,
-    visit: usize,
-    kind: MeasurementKind,
-    std: f64,
-) -> Reading {
-    let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(
-        seed,
-        label,
-        &[plot as u64, t as u64, visit as u64],
-    ));
-    Reading {
-        trait_index: t,
-        ..draw(field.truth[t][plot], std, &mut rng, plot, kind)
+    label: &'a str,
+}
+
+impl Stream<'_> {
+    /// The reading of trait `t` at `plot` on the robot's `visit`-th entry into it.
+    fn reading(
+        self,
+        field: &TraitsField,
+        plot: usize,
+        t: usize,
+        visit: usize,
+        kind: MeasurementKind,
+        std: f64,
+    ) -> Reading {
+        let parts = [plot as u64, t as u64, visit as u64];
+        let mut rng = ChaCha8Rng::seed_from_u64(labelled_seed(self.seed, self.label, &parts));
+        Reading {
+            trait_index: t,
+            ..draw(field.truth[t][plot], std, &mut rng, plot, kind)
+        }
     }
 }
 
@@ -257,7 +261,8 @@ fn static_readings(
         .flat_map(|&plot| {
             (0..field.trait_count()).map(move |t| {
                 let std = opts.protocol.static_std * field.scale[t];
-                reading(field, seed, label, plot, t, 0, MeasurementKind::Static, std)
+                let stream = Stream { seed, label };
+                stream.reading(field, plot, t, 0, MeasurementKind::Static, std)
             })
         })
         .collect()
@@ -376,9 +381,11 @@ impl Mission for TraitsMission<'_> {
                 MeasurementKind::Static => noise.static_std,
                 MeasurementKind::Mobile => noise.mobile_std,
             };
-            pending.push(reading(
-                self.field, self.seed, "walk", obs.plot, t, visit, obs.kind, std,
-            ));
+            let stream = Stream {
+                seed: self.seed,
+                label: "walk",
+            };
+            pending.push(stream.reading(self.field, obs.plot, t, visit, obs.kind, std));
         }
     }
 
