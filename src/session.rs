@@ -13,8 +13,8 @@
 //!
 //! Readings are fused per (plot, trait): slot `plot * traits + trait` of `plot_readings`,
 //! `fused` and `gp_row`. The model is independent per trait (DESIGN.md section 11): one GP per
-//! trait, each with its own hyperparameters ([`GpConfig::for_trait`]); planning uses the first
-//! trait's.
+//! trait, each with its own hyperparameters ([`GpConfig::for_trait`]), or multi-task (`mt`);
+//! a plan reads the traits it measures (`planning.rs`).
 //!
 //! Invariant: `gps` is empty (no hyperparameters) or holds one GP per trait; GP `t` holds exactly
 //! one observation per non-holdout plot that has readings of trait `t`, the fused value and
@@ -385,7 +385,7 @@ pub struct FieldSession {
     /// Per (plot, trait) slot: the row of its trait's GP.
     gp_row: Vec<Option<usize>>,
     /// The multi-task model's GP over every (plot, trait) observation (then `gps` are its
-    /// per-trait marginals, which plans use); `None` for the independent model.
+    /// per-trait marginals; plans read `mt`); `None` for the independent model.
     mt: Option<MultitaskGp>,
 }
 
@@ -512,7 +512,7 @@ impl FieldSession {
         !self.gps.is_empty()
     }
 
-    /// The first trait's GP (the one plans use); `None` when not fitted.
+    /// The first trait's GP (the size estimates' reference); `None` when not fitted.
     fn gp(&self) -> Option<&ExactGp> {
         self.gps.first()
     }

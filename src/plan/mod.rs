@@ -3,7 +3,8 @@
 //! strategies of the paper (DESIGN.md section 5).
 //!
 //! Shape: `greedy` and `score` read the model only through `gp::ConditionalCovariance` (no
-//! kernel parameters here); `space` builds the junction graph of a request, `walk` is the one
+//! kernel parameters here), over several traits through `traits.rs`'s covariance of
+//! (plot, trait) units; `space` builds the junction graph of a request, `walk` is the one
 //! depth-first walk over it, of which `search` (the exact search, the plain candidate visitor)
 //! holds the sinks; `enumerate` walks the cell grid on its own as the tests' oracle;
 //! `strategies` and `segmented` assemble plans, every phase reading one `Ctx`.
