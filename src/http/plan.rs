@@ -144,12 +144,17 @@ fn conditioning(
 ) -> Result<(TeamConstraints, Vec<i64>, Vec<i64>), ApiError> {
     let (session, meta) = (&snapshot.session, &snapshot.meta);
     let others = &plans.active;
+    // Each active plan's stored answer, read once.
+    let answers: Vec<PlanResponse> = others
+        .iter()
+        .map(convert::plan_resource)
+        .collect::<Result<_, _>>()?;
     let specs = session.config().trait_specs();
     let (mut pending, mut pending_traits) = (Vec::new(), Vec::new());
-    for plan in others {
+    for (plan, answer) in others.iter().zip(&answers) {
         // The traits the plan reads (its answer names them; none: a plan from before traits
         // were planned, which read every trait).
-        let reads: Vec<usize> = convert::plan_resource(plan)?
+        let reads: Vec<usize> = answer
             .measures
             .iter()
             .filter_map(|name| specs.iter().position(|t| &t.name == name))
@@ -169,12 +174,8 @@ fn conditioning(
     let mut reserved = Vec::new();
     let mut reserving = Vec::new();
     if body.corridors.unwrap_or_default() == CorridorsBody::Reserved {
-        for plan in others {
-            let path: Vec<Cell> = convert::plan_resource(plan)?
-                .path
-                .iter()
-                .map(|&[r, c]| (r, c))
-                .collect();
+        for (plan, answer) in others.iter().zip(&answers) {
+            let path: Vec<Cell> = answer.path.iter().map(|&[r, c]| (r, c)).collect();
             let measured: Vec<bool> = plan
                 .observations
                 .iter()

@@ -280,9 +280,8 @@ impl<'g> Scorer<'g> {
             }
             // The score term of the observation (see the module doc).
             let term = match self.criterion {
-                Criterion::Entropy => 0.5 * (LN_2PI_E + ln_pivot2),
-                Criterion::MutualInformation => 0.5 * (ln_pivot2 - noise.ln()),
                 Criterion::VarianceReduction => self.vr_gain(chol, obs)?,
+                criterion => information_term(criterion, ln_pivot2, noise),
             };
             total += self.cov.weight(a) * term;
         }
@@ -319,10 +318,7 @@ impl<'g> Scorer<'g> {
             for a in 0..k {
                 let cross: Vec<f64> = (0..a).map(|b| c[(a, b)]).collect();
                 let ln_pivot2 = chol.push(&cross, c[(a, a)])?;
-                let term = match self.criterion {
-                    Criterion::MutualInformation => 0.5 * (ln_pivot2 - noise(a, &self.cov).ln()),
-                    _ => 0.5 * (LN_2PI_E + ln_pivot2),
-                };
+                let term = information_term(self.criterion, ln_pivot2, noise(a, &self.cov));
                 total += self.cov.weight(units[a] % per_plot) * term;
             }
             return Ok(total);
@@ -353,6 +349,16 @@ impl<'g> Scorer<'g> {
         } else {
             h
         })
+    }
+}
+
+/// The entropy or mutual-information term of one observation whose new Cholesky pivot is
+/// exp(`ln_pivot2`), with noise variance `noise` (see the module doc); variance reduction
+/// scores entropy here (its terms come from `Scorer::vr_gain`).
+fn information_term(criterion: Criterion, ln_pivot2: f64, noise: f64) -> f64 {
+    match criterion {
+        Criterion::MutualInformation => 0.5 * (ln_pivot2 - noise.ln()),
+        Criterion::Entropy | Criterion::VarianceReduction => 0.5 * (LN_2PI_E + ln_pivot2),
     }
 }
 
