@@ -20,7 +20,7 @@ use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::fusion::MAX_ABS_VALUE;
 use crate::gp::FitOptions;
-use crate::session::SessionError;
+use crate::session::{MAX_TRAITS, SessionError};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -126,6 +126,15 @@ fn fit_options(body: &FitBody) -> Result<FitOptions, ApiError> {
         return Err(ApiError::validation(
             "/max_iterations",
             format!("max_iterations must be between 1 and {MAX_ITERATIONS}, got {max_iterations}"),
+        ));
+    }
+    if let Some(rank) = body.rank
+        && !(1..=MAX_TRAITS).contains(&rank)
+    {
+        // A rank of W is at most the number of traits (the session checks the field's).
+        return Err(ApiError::validation(
+            "/rank",
+            format!("rank must be between 1 and {MAX_TRAITS}, got {rank}"),
         ));
     }
     if let Some(n) = body.fix_nugget

@@ -287,6 +287,12 @@ async fn unfitted_field_fits_then_plans(backend: Backend) {
             )
             .await;
         assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/fix_nugget")).await;
+        for rank in [0, 17] {
+            let resp = api
+                .post_json(&format!("/v1/fields/{id}/fit"), &json!({"rank": rank}))
+                .await;
+            assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/rank")).await;
+        }
         app.stop().await;
     })
     .await;
