@@ -262,6 +262,37 @@ impl VecchiaGp {
         }))
     }
 
+    /// The observations (row indices, ascending, without repeats) among the `k` nearest of
+    /// some row of `points` in the lengthscale-scaled inputs: the data a local exact model over
+    /// those points conditions on. Checks `budget` every few hundred points.
+    pub fn nearest_observations(
+        &self,
+        points: MatRef<'_, f64>,
+        k: usize,
+        budget: &WorkBudget,
+    ) -> Result<Vec<usize>, GpError> {
+        let d = self.dim();
+        check_points("points", points, d)?;
+        let k = k.min(self.len());
+        let mut chosen = vec![false; self.len()];
+        if k > 0 {
+            let mut query = Vec::with_capacity(d);
+            for j in 0..points.nrows() {
+                if j % CHECK_EVERY == 0 {
+                    budget.check()?;
+                }
+                query.clear();
+                query.extend((0..d).map(|c| points[(j, c)] / self.hyper.lengthscales[c]));
+                let mut near = Nearest::new(k);
+                self.tree.search(&query, usize::MAX, &mut near);
+                for i in near.indices() {
+                    chosen[i] = true;
+                }
+            }
+        }
+        Ok((0..chosen.len()).filter(|&i| chosen[i]).collect())
+    }
+
     /// Posterior mean and variance of the latent f at each row of `x_star`, each conditioned on
     /// its `prediction_neighbours` nearest observations; checks `budget` every few hundred
     /// queries.

@@ -466,3 +466,33 @@ fn vecchia_conditional_is_local_and_close_to_exact() {
     let gap = ve.iter().zip(va).map(|(a, b)| (a - b).abs()).sum::<f64>() / ve.iter().sum::<f64>();
     assert!(gap < 0.05, "relative variance gap {gap}");
 }
+
+#[test]
+fn nearest_observations_are_the_union_of_each_points_nearest() {
+    let (plots, _, gp) = smooth_field_gps(VecchiaOptions::default());
+    let budget = WorkBudget::unlimited();
+    let x = &gp.x;
+    // Every observation is its own nearest: asking for 1 at the observations returns them all.
+    let all = gp.nearest_observations(x.as_ref(), 1, &budget).unwrap();
+    assert_eq!(all, (0..gp.len()).collect::<Vec<_>>());
+    // k at one point: k distinct rows, the k smallest scaled distances.
+    let q = plots.as_ref().subrows(3, 1);
+    let near = gp.nearest_observations(q, 5, &budget).unwrap();
+    assert_eq!(near.len(), 5);
+    let dist = |i: usize| -> f64 {
+        (0..gp.dim())
+            .map(|c| ((q[(0, c)] - x[(i, c)]) / gp.hyperparameters().lengthscales[c]).powi(2))
+            .sum()
+    };
+    let mut order: Vec<usize> = (0..gp.len()).collect();
+    order.sort_by(|&a, &b| dist(a).total_cmp(&dist(b)));
+    let mut expected = order[..5].to_vec();
+    expected.sort_unstable();
+    assert_eq!(near, expected);
+    // More than there are: every observation; none asked: none.
+    assert_eq!(
+        gp.nearest_observations(q, 10_000, &budget).unwrap().len(),
+        gp.len()
+    );
+    assert!(gp.nearest_observations(q, 0, &budget).unwrap().is_empty());
+}
