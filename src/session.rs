@@ -33,7 +33,7 @@ use crate::fusion::{
 use crate::gp::{
     Coregionalization, ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec,
     MultitaskFitOptions, MultitaskGp, MultitaskHyperparameters, Nugget, NuggetFit,
-    TaskObservations,
+    TaskObservations, vecchia::VecchiaGp,
 };
 use crate::plan::PlanError;
 use crate::work::{Interrupted, WorkBudget};
@@ -91,6 +91,10 @@ pub struct GpConfig {
     /// empty: `mean` for every trait.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub means: Vec<MeanSpec>,
+    /// The exact GP, the Vecchia approximation, or `auto` (the default): exact while the field
+    /// is small enough for it ([`approximation`]).
+    #[serde(default, skip_serializing_if = "Approximation::is_auto")]
+    pub approximation: Approximation,
 }
 
 /// The model of a field's traits (DESIGN.md section 11).
@@ -109,6 +113,11 @@ impl GpModelKind {
         *self == GpModelKind::Independent
     }
 }
+
+pub use approximation::{
+    AUTO_EXACT_MAX_OBSERVATIONS, AUTO_EXACT_MAX_PLOTS, Approximation, PLAN_WINDOW_OBSERVATIONS,
+    PLAN_WINDOW_PLOTS,
+};
 
 impl GpConfig {
     /// The hyperparameters of the trait named `name`: its own, else these.
@@ -387,6 +396,9 @@ pub struct FieldSession {
     /// The multi-task model's GP over every (plot, trait) observation (then `gps` are its
     /// per-trait marginals; plans read `mt`); `None` for the independent model.
     mt: Option<MultitaskGp>,
+    /// On a field whose model is the Vecchia approximation ([`approximation`]): one per trait,
+    /// and `gps` is empty.
+    approx: Vec<VecchiaGp>,
 }
 
 pub use planning::TeamConstraints;
@@ -430,6 +442,7 @@ impl FieldSession {
             gps: Vec::new(),
             gp_row: vec![None; n * traits],
             mt: None,
+            approx: Vec::new(),
             config,
         }
     }
@@ -509,17 +522,22 @@ impl FieldSession {
 
     /// True when the session has GP hyperparameters (so it can plan and predict).
     pub fn is_fitted(&self) -> bool {
-        !self.gps.is_empty()
+        !self.gps.is_empty() || !self.approx.is_empty()
     }
 
-    /// The first trait's GP (the size estimates' reference); `None` when not fitted.
-    fn gp(&self) -> Option<&ExactGp> {
-        self.gps.first()
+    /// Observations of the first trait's GP, exact or approximate (the size estimates'
+    /// reference; 0 when not fitted).
+    fn first_gp_len(&self) -> usize {
+        match self.approx.first() {
+            Some(gp) => gp.len(),
+            None => self.gps.first().map_or(0, ExactGp::len),
+        }
     }
 
     /// Observations the GPs are conditioned on, over every trait (0 when not fitted).
     pub fn gp_observations(&self) -> usize {
-        self.gps.iter().map(ExactGp::len).sum()
+        self.gps.iter().map(ExactGp::len).sum::<usize>()
+            + self.approx.iter().map(VecchiaGp::len).sum::<usize>()
     }
 
     /// Approximate heap bytes this session holds, for a cache budget: the GP (its n x n factor
@@ -554,7 +572,12 @@ impl FieldSession {
                 8 * (cap * cap + cap * (2 * dims + 4))
             })
             .sum();
-        size_of::<Self>() + 16 * cells + plots + readings + gp
+        // Inputs twice (raw and scaled), targets, noises, the conditioning sets and the tree.
+        let m = crate::gp::vecchia::VecchiaOptions::default().neighbours;
+        let approx: usize = (self.approx.iter())
+            .map(|gp| 8 * gp.len() * (2 * dims + m + 8))
+            .sum();
+        size_of::<Self>() + 16 * cells + plots + readings + gp + approx
     }
 
     /// Checks a batch without applying it; the error names the first bad reading.
@@ -653,6 +676,11 @@ impl FieldSession {
         if self.mt.is_some() {
             self.mt = self.build_multitask()?;
         }
+        if self.config.gp.is_some() && self.approximation_in_use() == Approximation::Vecchia {
+            // Conditioning sets depend on the data (and an exact model may just have outgrown
+            // `auto`'s bound): rebuilt whole.
+            self.rebuild_gp()?;
+        }
         Ok(())
     }
 
@@ -705,18 +733,20 @@ impl FieldSession {
     fn rebuild_gp(&mut self) -> Result<(), SessionError> {
         self.gp_row = vec![None; self.fused.len()];
         self.gps.clear();
+        self.approx.clear();
         self.mt = None;
         if self.config.gp.is_none() {
             return Ok(());
         }
         let multitask = self.build_multitask()?;
+        let vecchia = self.approximation_in_use() == Approximation::Vecchia;
+        let mut approx = Vec::new();
         let mut gps = Vec::with_capacity(self.traits);
         for t in 0..self.traits {
             let Some(cfg) = self.trait_gp_config(t) else {
                 break;
             };
             let plots = self.observed_plots(t);
-            let (x, y, v) = self.observations_of(&plots, t);
             let mut hyper = cfg.hyperparameters();
             if let Some(b) = &cfg.coregionalization {
                 // The multi-task model's marginal of trait t: s B[t, t] m32.
@@ -724,12 +754,18 @@ impl FieldSession {
             }
             hyper.nugget = cfg.nuggets.get(t).copied().unwrap_or(hyper.nugget);
             let mean = cfg.means.get(t).copied().unwrap_or(cfg.mean);
-            gps.push(ExactGp::new(hyper, mean, x.as_ref(), &y, &v)?);
+            if vecchia {
+                approx.push(self.vecchia_gp(t, &plots, hyper, mean)?);
+            } else {
+                let (x, y, v) = self.observations_of(&plots, t);
+                gps.push(ExactGp::new(hyper, mean, x.as_ref(), &y, &v)?);
+            }
             for (row, &p) in plots.iter().enumerate() {
                 self.gp_row[p * self.traits + t] = Some(row);
             }
         }
         self.gps = gps;
+        self.approx = approx;
         self.mt = multitask;
         Ok(())
     }
@@ -875,20 +911,33 @@ impl FieldSession {
         }
         let mean = self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default();
         let (x, y, v) = self.observations_of(&plots, t);
-        crate::gp::fit_hyperparameters_within(x.as_ref(), &y, &v, mean, opts, budget).map_err(|e| {
-            match e {
-                GpError::Interrupted(cause) => SessionError::Interrupted {
-                    cause,
-                    phase: "fitting the hyperparameters",
-                },
-                other => SessionError::Gp(other),
-            }
+        let fitted = match self.approximation_in_use() {
+            Approximation::Vecchia => crate::gp::vecchia::fit_vecchia(
+                x.as_ref(),
+                &y,
+                &v,
+                mean,
+                opts,
+                &crate::gp::vecchia::VecchiaOptions::default(),
+                budget,
+            ),
+            _ => crate::gp::fit_hyperparameters_within(x.as_ref(), &y, &v, mean, opts, budget),
+        };
+        fitted.map_err(|e| match e {
+            GpError::Interrupted(cause) => SessionError::Interrupted {
+                cause,
+                phase: "fitting the hyperparameters",
+            },
+            other => SessionError::Gp(other),
         })
     }
 
     /// The GP configuration a fit result becomes, keeping the field's mean setting.
     pub fn gp_config_from_fit(&self, fit: &FitResult) -> GpConfig {
-        self.trait_config_from_fit(0, fit)
+        GpConfig {
+            approximation: self.approximation_setting(),
+            ..self.trait_config_from_fit(0, fit)
+        }
     }
 
     fn trait_config_from_fit(&self, t: usize, fit: &FitResult) -> GpConfig {
@@ -900,6 +949,14 @@ impl FieldSession {
             mean: self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default(),
             ..GpConfig::default()
         }
+    }
+
+    /// The field's `gp.approximation` setting (`auto` before it has hyperparameters).
+    fn approximation_setting(&self) -> Approximation {
+        self.config
+            .gp
+            .as_ref()
+            .map_or_else(Default::default, |g| g.approximation)
     }
 
     /// Fits the field's model (`model`, the rank of W for the multi-task one): each trait's GP
@@ -974,6 +1031,7 @@ impl FieldSession {
                     .collect(),
             ),
             rank: Some(rank),
+            approximation: current.approximation,
             ..GpConfig::default()
         };
         Ok((gp, fit.log_marginal_likelihood, fit.iterations))
@@ -982,7 +1040,7 @@ impl FieldSession {
     /// The GP configuration of [`FieldSession::fit_traits`]' results: the first trait's as the
     /// shared members and, on a field of several traits, every trait's by name.
     pub fn gp_config_from_fits(&self, fits: &[FitResult]) -> Option<GpConfig> {
-        let mut gp = self.trait_config_from_fit(0, fits.first()?);
+        let mut gp = self.gp_config_from_fit(fits.first()?);
         if self.traits > 1 {
             gp.traits = self
                 .config
@@ -1013,13 +1071,16 @@ impl FieldSession {
         t: usize,
         budget: &WorkBudget,
     ) -> Result<Vec<Prediction>, SessionError> {
-        let gp = self.gps.get(t).ok_or(SessionError::NotFitted)?;
+        if t >= self.gps.len().max(self.approx.len()) {
+            return Err(SessionError::NotFitted);
+        }
         let x = self.gather_features(plots);
-        let posterior = match &self.mt {
-            Some(mt) => {
+        let posterior = match (&self.mt, self.approx.get(t)) {
+            (Some(mt), _) => {
                 mt.posterior_mean_variance_within(x.as_ref(), &vec![t; plots.len()], budget)
             }
-            None => gp.posterior_mean_variance_within(x.as_ref(), budget),
+            (None, Some(gp)) => gp.posterior_mean_variance(x.as_ref(), budget),
+            (None, None) => self.gps[t].posterior_mean_variance_within(x.as_ref(), budget),
         };
         let (mean, var) = posterior.map_err(|e| match e {
             GpError::Interrupted(cause) => SessionError::Interrupted {
@@ -1067,6 +1128,9 @@ struct Snapshot {
     has_static: Vec<bool>,
 }
 
+mod approximation;
+#[cfg(test)]
+mod approximation_tests;
 pub mod corridors;
 mod estimate;
 mod planning;

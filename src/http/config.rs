@@ -13,7 +13,7 @@ use clap::{Args, ValueEnum};
 /// Default of `--max-body-bytes`.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 8 * 1024 * 1024;
 /// Default of `--max-plots`.
-pub const DEFAULT_MAX_PLOTS: usize = 20_000;
+pub const DEFAULT_MAX_PLOTS: usize = 100_000;
 /// Default of `--max-batch`.
 pub const DEFAULT_MAX_BATCH: usize = 10_000;
 /// Default of `--max-p`.

@@ -10,10 +10,10 @@ use axum::http::StatusCode;
 
 use super::cache::FieldMeta;
 use super::dto::{
-    CreateField, CriterionBody, DataMean, FusionBody, GpBody, GpModelBody, HeadingBody, KindBody,
-    LayoutBody, MeanBody, MeanValueBody, NoiseBody, NuggetBody, PlanResponse, PlanStatusBody,
-    PlannedObservation, PlannerBody, PlotInfo, RowsRangesBody, SelectionBody, StrategyBody,
-    TraitBody,
+    ApproximationBody, CreateField, CriterionBody, DataMean, FusionBody, GpBody, GpModelBody,
+    HeadingBody, KindBody, LayoutBody, MeanBody, MeanValueBody, NoiseBody, NuggetBody,
+    PlanResponse, PlanStatusBody, PlannedObservation, PlannerBody, PlotInfo, RowsRangesBody,
+    SelectionBody, StrategyBody, TraitBody,
 };
 use super::error::ApiError;
 use crate::field::{FieldError, Heading, LayoutSpec, RowsRangesSpec};
@@ -23,9 +23,9 @@ use crate::fusion::{
 use crate::gp::MeanSpec;
 use crate::plan::{Criterion, PlanError, Planner, Selection, Strategy};
 use crate::session::{
-    ConfigLocation, FieldDraft, GpConfig, GpMember, GpModelKind, LayoutMember, NoiseMember,
-    PlotDraft, PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError, TraitMember,
-    TraitSpec,
+    Approximation, ConfigLocation, FieldDraft, GpConfig, GpMember, GpModelKind, LayoutMember,
+    NoiseMember, PlotDraft, PlotMember, PlotPosition, PlotSpec, RowsRangesMember, SessionError,
+    TraitMember, TraitSpec,
 };
 use crate::store::{PlanStatus, StoredMeasurement, StoredPlan};
 
@@ -91,6 +91,20 @@ pub fn gp_config(gp: &GpBody) -> GpConfig {
         model: gp.model.map(gp_model).unwrap_or_default(),
         coregionalization: gp.coregionalization.clone(),
         rank: gp.rank,
+        approximation: match gp.approximation {
+            None | Some(ApproximationBody::Auto) => Approximation::Auto,
+            Some(ApproximationBody::Exact) => Approximation::Exact,
+            Some(ApproximationBody::Vecchia) => Approximation::Vecchia,
+        },
+    }
+}
+
+/// The body of a resolved or configured approximation.
+pub fn approximation_body(a: Approximation) -> ApproximationBody {
+    match a {
+        Approximation::Auto => ApproximationBody::Auto,
+        Approximation::Exact => ApproximationBody::Exact,
+        Approximation::Vecchia => ApproximationBody::Vecchia,
     }
 }
 
@@ -106,6 +120,8 @@ pub fn gp_body(gp: &GpConfig) -> GpBody {
         model: (gp.model == GpModelKind::Multitask).then_some(GpModelBody::Multitask),
         coregionalization: gp.coregionalization.clone(),
         rank: gp.rank,
+        approximation: (gp.approximation != Approximation::Auto)
+            .then(|| approximation_body(gp.approximation)),
         outputscale: gp.outputscale,
         lengthscales: gp.lengthscales.clone(),
         nugget: match gp.nuggets.is_empty() {
@@ -311,6 +327,7 @@ fn gp_member(member: GpMember) -> String {
         GpMember::Coregionalization => "coregionalization".into(),
         GpMember::CoregionalizationRow(i) => format!("coregionalization/{i}"),
         GpMember::Rank => "rank".into(),
+        GpMember::Approximation => "approximation".into(),
     }
 }
 

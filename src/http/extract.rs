@@ -18,7 +18,7 @@ use axum::response::{IntoResponse, Response};
 use serde::de::DeserializeOwned;
 use subtle::ConstantTimeEq;
 
-use super::dto::{PageQuery, PlansQuery};
+use super::dto::{PageQuery, PlansQuery, PredictBody};
 use super::error::{ApiError, unknown_field};
 
 /// A JSON request body, deserialised with a pointer to the first bad member on failure.
@@ -371,6 +371,15 @@ pub trait PageParams {
 }
 
 impl PageParams for PageQuery {
+    fn limit(&self) -> Option<usize> {
+        self.limit
+    }
+    fn cursor(&self) -> Option<&str> {
+        self.cursor.as_deref()
+    }
+}
+
+impl PageParams for PredictBody {
     fn limit(&self) -> Option<usize> {
         self.limit
     }

@@ -16,13 +16,16 @@ use axum::response::IntoResponse;
 
 use super::cache::FieldMeta;
 use super::convert;
-use super::dto::{CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize};
+use super::dto::{
+    ApproximationBody, CreateField, FieldDetail, FieldList, FieldSummary, GpBody, GridSize,
+};
 use super::error::unknown_field;
 use super::error::{ApiError, Problem};
 use super::extract::check_field_id;
 use super::extract::{ApiJson, ETag};
+use super::live::session_snapshot;
 use super::state::AppState;
-use crate::session::{ConfigLimits, FieldConfig, FieldDraft, GpConfig};
+use crate::session::{Approximation, ConfigLimits, FieldConfig, FieldDraft, GpConfig, GpModelKind};
 use crate::store::{NewField, StoredField};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -140,8 +143,40 @@ pub async fn get_field(
             meta
         }
     };
-    let detail = detail(&stored, &meta)?;
+    let mut detail = detail(&stored, &meta)?;
+    detail.approximation = approximation_in_use(&state, &stored, &meta).await?;
     Ok((ETag(detail.version), Json(detail)))
+}
+
+/// The GP that answers for a field now. Only `auto` on an independent field of at most
+/// [`crate::session::AUTO_EXACT_MAX_PLOTS`] plots with more readings than
+/// [`crate::session::AUTO_EXACT_MAX_OBSERVATIONS`] depends
+/// on the data (its observations, counted by the session); every other case follows from the
+/// configuration and the counts.
+async fn approximation_in_use(
+    state: &AppState,
+    stored: &StoredField,
+    meta: &FieldMeta,
+) -> Result<ApproximationBody, ApiError> {
+    let readings = usize::try_from(stored.measurement_count).unwrap_or(usize::MAX);
+    // Observations never exceed the readings: with as few, the answer needs no session.
+    let bound = resolve_approximation(meta, readings);
+    let resolved = match bound == resolve_approximation(meta, 0) {
+        true => bound,
+        false => {
+            let (snapshot, _) = session_snapshot(state, &stored.id, None).await?;
+            snapshot.session.approximation_in_use()
+        }
+    };
+    Ok(convert::approximation_body(resolved))
+}
+
+/// What the field's `gp.approximation` resolves to with `observations` observations of a trait.
+fn resolve_approximation(meta: &FieldMeta, observations: usize) -> Approximation {
+    let gp = meta.config.gp.as_ref();
+    let setting = gp.map_or(Approximation::Auto, |g| g.approximation);
+    let multitask = gp.is_some_and(|g| g.model == GpModelKind::Multitask);
+    setting.resolve(multitask, meta.config.plots.len(), observations)
 }
 
 /// Delete a field with its readings, fits and plans.
@@ -200,6 +235,8 @@ fn detail(stored: &StoredField, meta: &FieldMeta) -> Result<FieldDetail, ApiErro
         fit_count: stored.fit_count,
         plan_count: stored.plan_count,
         fitted: stored.hyperparameters_json.is_some(),
+        // Without readings; get_field counts them.
+        approximation: convert::approximation_body(resolve_approximation(meta, 0)),
         grid: GridSize {
             height: meta.grid.0,
             width: meta.grid.1,

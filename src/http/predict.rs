@@ -3,9 +3,12 @@
 //! every trait or those `traits` names, each prediction naming its trait); with ground truth
 //! also the mean absolute error over the truth's plots (on a field of several traits: per trait,
 //! `mae` their mean), which the live page's progress log records. `If-Match:
-//! <version>` answers only at that version (412 otherwise), like plan.
+//! <version>` answers only at that version (412 otherwise), like plan. Answers come in pages of
+//! at most [`MAX_PREDICT_PAGE`] (trait, plot) pairs (`limit`, default [`DEFAULT_PREDICT_PAGE`]):
+//! `next` is the `cursor` of the following page; truth is scored on the first page.
 
 use std::collections::BTreeMap;
+use std::ops::Range;
 
 use axum::Json;
 use axum::extract::{Path, State};
@@ -14,7 +17,7 @@ use super::cache::FieldMeta;
 use super::convert;
 use super::dto::{PredictBody, PredictResponse, PredictionBody, TruthBody};
 use super::error::{ApiError, Problem};
-use super::extract::{ETag, IfMatch, OptionalJson};
+use super::extract::{ETag, IfMatch, OptionalJson, page_bounds};
 use super::live::{Work, with_session_as};
 use super::progress::ProgressPoint;
 use super::state::AppState;
@@ -23,6 +26,11 @@ use crate::session::FieldSession;
 use crate::work::WorkBudget;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
+
+/// Predictions per page when the request gives no `limit`.
+pub const DEFAULT_PREDICT_PAGE: usize = 20_000;
+/// Most predictions one page may hold.
+pub const MAX_PREDICT_PAGE: usize = 100_000;
 
 /// This resource's routes, merged into `/v1` by [`super::router`].
 pub(super) fn routes() -> OpenApiRouter<AppState> {
@@ -35,12 +43,12 @@ pub(super) fn routes() -> OpenApiRouter<AppState> {
         ("id" = String, Path, description = "Field id"),
         ("If-Match" = Option<String>, Header, nullable = false, pattern = r#"^(\*|(W/)?"[0-9]{1,18}"|[0-9]{1,18})$"#, description = "Predict only if the field is at this version: its ETag (`\"7\"`) or the bare version (`7`); `*` matches any"),
     ),
-    request_body(content = PredictBody, description = "Which plots; absent or empty: all plots"),
+    request_body(content = PredictBody, description = "Which plots; absent or empty: all plots (in pages: see `limit`, `cursor` and `next`)"),
     responses(
         (status = 200, description = "Posterior per plot", body = PredictResponse,
             headers(("etag" = String, description = "The field version the posterior belongs to, as a strong entity tag"))),
         (status = 409, description = "The field has no hyperparameters yet (urn:phenoplan:problem:not-fitted)", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Unknown plot id or bad truth value", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unknown plot id, bad truth value, limit or cursor", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn predict(
     State(state): State<AppState>,
@@ -49,11 +57,19 @@ pub async fn predict(
     OptionalJson(body): OptionalJson<PredictBody>,
 ) -> Result<(ETag, Json<PredictResponse>), ApiError> {
     let meta = state.field_meta(&id).await?;
-    let targets = resolve(&meta, &body)?;
+    let page = page_bounds(&body, DEFAULT_PREDICT_PAGE, MAX_PREDICT_PAGE)?;
+    let mut targets = resolve(&meta, &body)?;
+    let total = targets.traits.len() * targets.wanted.len();
+    let start = usize::try_from(page.after).unwrap_or(usize::MAX).min(total);
+    targets.page = start..start.saturating_add(page.limit).min(total);
+    if start > 0 {
+        targets.truth.clear();
+    }
+    let next = (targets.page.end < total).then(|| targets.page.end.to_string());
     let max_bytes = state.limits.max_request_bytes;
     let expect_version = if_match.version()?;
     let work = Work::Predict {
-        plots: targets.traits.len() * targets.wanted.len() + targets.truth.len(),
+        plots: targets.page.len() + targets.truth.len(),
     };
     let truth_count = targets.truth.len();
     let (answer, version) = with_session_as(
@@ -74,6 +90,7 @@ pub async fn predict(
             mae: answer.mae,
             mae_by_trait: answer.mae_by_trait,
             version,
+            next,
         }),
     ))
 }
@@ -98,7 +115,7 @@ fn answer(
     if !session.is_fitted() {
         return Err(convert::not_fitted(&meta.id));
     }
-    let bytes = session.predict_bytes(targets.wanted.len() + targets.truth.len());
+    let bytes = session.predict_bytes(targets.page.len() + targets.truth.len());
     if bytes > max_bytes {
         return Err(convert::too_much_memory(
             "/plot_ids",
@@ -114,11 +131,7 @@ fn answer(
     for t in 0..traits.len() {
         let truth: Vec<&(usize, usize, f64)> =
             targets.truth.iter().filter(|(tr, ..)| *tr == t).collect();
-        let wanted: &[usize] = if targets.traits.contains(&t) {
-            &targets.wanted
-        } else {
-            &[]
-        };
+        let wanted = targets.page_of(t);
         if wanted.is_empty() && truth.is_empty() {
             continue;
         }
@@ -187,6 +200,24 @@ struct Targets {
     traits: Vec<usize>,
     /// (trait, plot, true value) triples.
     truth: Vec<(usize, usize, f64)>,
+    /// The page: positions in the (trait, plot) pairs, `traits` outer, `wanted` inner.
+    page: Range<usize>,
+}
+
+impl Targets {
+    /// The wanted plots of trait `t` on the page.
+    fn page_of(&self, t: usize) -> &[usize] {
+        let Some(i) = self.traits.iter().position(|&x| x == t) else {
+            return &[];
+        };
+        let n = self.wanted.len();
+        let (from, to) = (i * n, (i + 1) * n);
+        let (a, b) = (
+            self.page.start.clamp(from, to),
+            self.page.end.clamp(from, to),
+        );
+        &self.wanted[a - from..b - from]
+    }
 }
 
 fn resolve(meta: &FieldMeta, body: &PredictBody) -> Result<Targets, ApiError> {
@@ -196,10 +227,12 @@ fn resolve(meta: &FieldMeta, body: &PredictBody) -> Result<Targets, ApiError> {
         Some(t) => truth_triples(meta, t)?,
         None => Vec::new(),
     };
+    let page = 0..traits.len() * wanted.len();
     Ok(Targets {
         wanted,
         traits,
         truth,
+        page,
     })
 }
 

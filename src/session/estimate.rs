@@ -4,7 +4,8 @@
 //! Each estimate is an upper bound from sizes alone (observations n, plots, cells, p, distance),
 //! computed with saturating arithmetic; nothing here allocates or touches the GP.
 
-use super::{FieldSession, GpModelKind};
+use super::{Approximation, FieldSession, GpModelKind};
+use crate::gp::vecchia::{MAX_NEIGHBOURS, VecchiaOptions};
 use crate::plan::{PlanRequest, Strategy};
 
 impl FieldSession {
@@ -18,6 +19,15 @@ impl FieldSession {
     /// [`FieldSession::fit_observations`].
     pub fn fit_bytes_of(&self, model: GpModelKind) -> u64 {
         let n = self.fit_observations(model) as u64;
+        if model == GpModelKind::Independent
+            && self.approximation_in_use() == Approximation::Vecchia
+        {
+            // The Vecchia fit: per observation its conditioning set, its factor and the
+            // gradient's (d + 2) derivative blocks, each m x m.
+            let m = VecchiaOptions::default().neighbours as u64 + 1;
+            let d = self.features.ncols() as u64;
+            return 8 * n.saturating_mul(m).saturating_mul(1 + m * (d + 3));
+        }
         n.saturating_mul(n).saturating_mul(4 * 8)
     }
 
@@ -42,14 +52,10 @@ impl FieldSession {
             0 => self.trait_count(),
             m => m.min(self.trait_count()),
         } as u64;
-        let n = match &self.mt {
-            Some(mt) => mt.len(),
-            None => self.gps.iter().map(|gp| gp.len()).max().unwrap_or(0),
-        } as u64;
+        let (n, eligible) = self.plan_sizes();
         let plots = self.plot_count() as u64;
         let cells = (self.field.layout().height() as u64) * (self.field.layout().width() as u64);
         let p = req.p as u64;
-        let eligible = self.eligible_static_plots() as u64;
         let greedy = 8 * n.saturating_mul(eligible).saturating_mul(k);
         let region = plots.saturating_mul(k);
         let covariance = 16 * (n + p * k).saturating_mul(region) + 8 * region.min(2048).pow(2);
@@ -83,14 +89,14 @@ impl FieldSession {
         if pending == 0 {
             return self.plan_bytes(req);
         }
-        let n = self.gp().map_or(0, |gp| gp.len()) as u64;
+        let (n, eligible) = self.plan_sizes();
         let m = n.saturating_add(pending as u64);
         let cap = m.saturating_add(m / 2);
         let dims = self.features.ncols() as u64;
         let copy = 8 * cap
             .saturating_mul(cap)
             .saturating_add(cap.saturating_mul(2 * dims + 4));
-        let greedy = 8 * (pending as u64).saturating_mul(self.eligible_static_plots() as u64);
+        let greedy = 8 * (pending as u64).saturating_mul(eligible);
         self.plan_bytes(req)
             .saturating_add(copy)
             .saturating_add(greedy)
@@ -100,10 +106,35 @@ impl FieldSession {
     pub fn predict_bytes(&self, plots: usize) -> u64 {
         let n = match &self.mt {
             Some(mt) => mt.len(),
-            None => self.gp().map_or(0, |gp| gp.len()),
+            // The Vecchia prediction's working set is a few conditioning blocks, not n rows.
+            None if !self.approx.is_empty() => MAX_NEIGHBOURS,
+            None => self.first_gp_len(),
         } as u64;
         let m = plots as u64;
         let d = self.features.ncols() as u64;
         8 * n.saturating_mul(512) + 8 * m.saturating_mul(d + 2)
+    }
+
+    /// The n and the eligible static plots a plan's greedy selection works with: the GP's
+    /// observations (the largest trait's, or the multi-task GP's) and every eligible plot; on an
+    /// approximated field the window's ([`super::PLAN_WINDOW_OBSERVATIONS`],
+    /// [`super::PLAN_WINDOW_PLOTS`]) at most.
+    fn plan_sizes(&self) -> (u64, u64) {
+        let eligible = self.eligible_static_plots();
+        let (n, eligible) = match &self.mt {
+            Some(mt) => (mt.len(), eligible),
+            None if !self.approx.is_empty() => {
+                let n = self.approx.iter().map(|gp| gp.len()).max().unwrap_or(0);
+                (
+                    n.min(super::PLAN_WINDOW_OBSERVATIONS),
+                    eligible.min(super::PLAN_WINDOW_PLOTS),
+                )
+            }
+            None => (
+                self.gps.iter().map(|gp| gp.len()).max().unwrap_or(0),
+                eligible,
+            ),
+        };
+        (n as u64, eligible as u64)
     }
 }

@@ -86,9 +86,8 @@ impl FieldSession {
             ));
         };
         let pending = self.known_pending(&team.pending, &team.pending_traits);
-        let traits = self.plan_traits(req, &pending)?;
-        let mut has_static = self.static_or_pending(&pending, traits.measures());
-        self.restrict_to_territory(&mut has_static, req, &team.anchors);
+        let (has_static, local) = self.candidates(req, &pending, &team.anchors, budget)?;
+        let traits = self.plan_traits(self.plan_gps(&local), req, &pending)?;
         let dims = self.features.ncols();
         let features = Mat::from_fn(kept.len(), dims, |i, d| self.features[(kept[i], d)]);
         let holdout: Vec<bool> = kept.iter().map(|&p| self.holdout[p]).collect();
@@ -219,23 +218,55 @@ impl FieldSession {
         anchors: &[Pose],
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
-        let traits = self.plan_traits(req, pending)?;
-        let mut has_static = self.static_or_pending(pending, traits.measures());
-        self.restrict_to_territory(&mut has_static, req, anchors);
+        let (has_static, local) = self.candidates(req, pending, anchors, budget)?;
+        let traits = self.plan_traits(self.plan_gps(&local), req, pending)?;
         let model = traits.model(self.features.as_ref(), &self.holdout, &has_static);
         Ok(plan_next_within(&self.field, &model, req, budget)?)
+    }
+
+    /// Per plot: not a static candidate of the plan (a static reading of every measured trait,
+    /// a pending static plot, another robot's territory, outside an approximated field's
+    /// window); and on an approximated field the window's local exact GPs (empty otherwise).
+    fn candidates(
+        &self,
+        req: &PlanRequest,
+        pending: &[Pending],
+        anchors: &[Pose],
+        budget: &WorkBudget,
+    ) -> Result<(Vec<bool>, Vec<ExactGp>), SessionError> {
+        // The measured traits as plan_traits reads them (it rejects what is dropped here).
+        let mut measures: Vec<usize> = match req.measures.is_empty() {
+            true => (0..self.traits).collect(),
+            false => (req.measures.iter().copied())
+                .filter(|&t| t < self.traits)
+                .collect(),
+        };
+        measures.sort_unstable();
+        let mut has_static = self.static_or_pending(pending, &measures);
+        self.restrict_to_territory(&mut has_static, req, anchors);
+        let local = match self.restrict_to_window(&mut has_static, req) {
+            Some(window) => self.local_gps(&window, budget)?,
+            None => Vec::new(),
+        };
+        Ok((has_static, local))
+    }
+
+    /// The GPs a plan reads: the window's local ones on an approximated field, else the field's.
+    fn plan_gps<'s>(&'s self, local: &'s [ExactGp]) -> &'s [ExactGp] {
+        if local.is_empty() { &self.gps } else { local }
     }
 
     /// The model of a plan for the traits `req` measures (DESIGN.md section 11), conditioned on
     /// `pending` (each on the traits it reads): one trait of the independent model is
     /// that trait's GP, as on a single-trait field; several traits, or any of the multi-task
     /// model, are a [`TraitModel`] whose criterion is over the joint observations.
-    fn plan_traits(
-        &self,
+    fn plan_traits<'s>(
+        &'s self,
+        gps: &'s [ExactGp],
         req: &PlanRequest,
         pending: &[Pending],
-    ) -> Result<PlanTraits<'_>, SessionError> {
-        if self.gps.is_empty() {
+    ) -> Result<PlanTraits<'s>, SessionError> {
+        if gps.is_empty() {
             return Err(SessionError::NotFitted);
         }
         let traits = self.trait_count();
@@ -268,7 +299,7 @@ impl FieldSession {
             (noise.static_std.powi(2), noise.mobile_std.powi(2))
         };
         if let ([(t, _)], None) = (weighted.as_slice(), &self.mt) {
-            let gp = &self.gps[*t];
+            let gp = &gps[*t];
             let (static_var, mobile_var) = variances(*t);
             let reading_t: Vec<PathObservation> = pending
                 .iter()
@@ -277,7 +308,6 @@ impl FieldSession {
                 .collect();
             let conditioned = self.conditioned_gp(gp, &reading_t, *t)?.map(Box::new);
             return Ok(PlanTraits::One {
-                trait_index: *t,
                 gp,
                 conditioned,
                 static_var,
@@ -286,7 +316,7 @@ impl FieldSession {
         }
         let gp = match &self.mt {
             Some(mt) => TraitGp::Multitask(mt),
-            None => TraitGp::Independent(&self.gps),
+            None => TraitGp::Independent(gps),
         };
         let mut model = TraitModel {
             gp,
@@ -323,7 +353,7 @@ impl FieldSession {
             }
         }
         Ok(PlanTraits::Several {
-            first: &self.gps[model.measures[0]],
+            first: &gps[model.measures[0]],
             model: Box::new(model),
         })
     }
@@ -400,7 +430,6 @@ fn plan_reachable(
 enum PlanTraits<'s> {
     /// One trait of the independent model: its GP (conditioned on the pending observations).
     One {
-        trait_index: usize,
         gp: &'s ExactGp,
         conditioned: Option<Box<ExactGp>>,
         static_var: f64,
@@ -415,14 +444,6 @@ enum PlanTraits<'s> {
 }
 
 impl PlanTraits<'_> {
-    /// The traits the plan measures.
-    fn measures(&self) -> &[usize] {
-        match self {
-            PlanTraits::One { trait_index, .. } => std::slice::from_ref(trait_index),
-            PlanTraits::Several { model, .. } => &model.measures,
-        }
-    }
-
     /// The planner's model over `plot_features` (one row per plot of the planned field).
     fn model<'m>(
         &'m self,

@@ -534,7 +534,7 @@ fn a_team_plan_takes_its_static_plots_from_its_territory() {
     for &p in &outside {
         has_static[p] = true;
     }
-    let gp = s.gp().unwrap();
+    let gp = &s.gps[0];
     let (static_var, mobile_var) = (0.25, 6.25);
     let model = crate::plan::PlanModel {
         gp,

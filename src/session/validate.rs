@@ -12,7 +12,8 @@
 use std::collections::{HashMap, HashSet};
 
 use super::{
-    FieldConfig, GpConfig, GpModelKind, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec, SessionError, TraitSpec,
+    Approximation, FieldConfig, GpConfig, GpModelKind, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec,
+    SessionError, TraitSpec,
 };
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec, MAX_CELLS};
 use crate::fusion::{FusionMode, MAX_ABS_VALUE, MAX_ID_LEN, NoiseModel, has_control, is_label};
@@ -144,6 +145,8 @@ pub enum GpMember {
     CoregionalizationRow(usize),
     /// `rank`.
     Rank,
+    /// `approximation`.
+    Approximation,
 }
 
 /// Where a plot of a rows_ranges field lies: plot column (0-based) and range (1-based).
@@ -526,6 +529,12 @@ impl GpConfig {
     /// only for the multi-task model, which has no per-trait hyperparameters.
     fn check_model(&self, traits: usize) -> Result<(), SessionError> {
         let at = |m| ConfigLocation::Gp(m);
+        if self.model == GpModelKind::Multitask && self.approximation == Approximation::Vecchia {
+            return Err(invalid(
+                at(GpMember::Approximation),
+                "the multitask model is exact: give approximation \"exact\" or \"auto\"",
+            ));
+        }
         if self.model == GpModelKind::Independent {
             let given = [
                 (
@@ -658,6 +667,12 @@ impl GpConfig {
                 return Err(invalid(
                     at(GpMember::Traits),
                     "a trait's own hyperparameters have no traits of their own",
+                ));
+            }
+            if !own.approximation.is_auto() {
+                return Err(invalid(
+                    at(GpMember::Approximation),
+                    "the approximation is the field's: set it on gp, not on one trait",
                 ));
             }
             own.validate(features).map_err(|e| match e {

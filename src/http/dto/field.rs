@@ -151,6 +151,21 @@ impl Default for MeanBody {
     }
 }
 
+/// Which GP answers for a field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ApproximationBody {
+    /// Exact while the field is small enough (at most 20000 plots and 600 observations of a
+    /// trait, always for the multitask model), the Vecchia GP beyond.
+    Auto,
+    /// The exact GP.
+    Exact,
+    /// The Vecchia (nearest-neighbour) GP: each observation conditioned on its 20 nearest
+    /// earlier ones, each prediction on its nearest observations; linear in the observations.
+    /// Not with the multitask model.
+    Vecchia,
+}
+
 /// The model of a field of several traits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -197,6 +212,10 @@ pub struct GpBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1, maximum = 16)]
     pub rank: Option<usize>,
+    /// `auto` (the default), `exact` or `vecchia`; the field's `approximation` says which GP
+    /// answers now. Set on the field's hyperparameters, not a trait's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub approximation: Option<ApproximationBody>,
 }
 
 /// How repeated readings of one plot are fused (DESIGN.md section 4).
@@ -234,8 +253,8 @@ pub struct CreateField {
     /// Feature names, distinct and not empty; every plot gives one value per name, in this order.
     #[schema(min_items = 1, value_type = Vec<FeatureName>, inline)]
     pub features: Vec<String>,
-    /// 1 to the server's --max-plots (default 20000) plots.
-    #[schema(min_items = 1, max_items = 20000)]
+    /// 1 to the server's --max-plots (default 100000) plots.
+    #[schema(min_items = 1, max_items = 100000)]
     pub plots: Vec<PlotBody>,
     pub noise: NoiseBody,
     /// Without hyperparameters the field must be fitted (`POST .../fit`) before it can plan or predict.
@@ -282,7 +301,7 @@ pub struct FieldList {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"id": "3f2a9c0d4e5b6a7c8d9e0f1a2b3c4d5e", "name": "demo", "version": 0,
     "created_at": "2026-01-01T12:00:00.000Z", "plot_count": 3, "holdout_count": 1, "measurement_count": 0,
-    "fit_count": 0, "plan_count": 0, "fitted": true, "grid": {"height": 5, "width": 3},
+    "fit_count": 0, "plan_count": 0, "fitted": true, "approximation": "exact", "grid": {"height": 5, "width": 3},
     "layout": {"rows_ranges": {"plot_columns": 2, "ranges": 3, "alley_every": 3}},
     "features": ["row", "range"], "noise": {"static_std": 0.5, "mobile_std": 2.5},
     "gp": {"outputscale": 1.0, "lengthscales": [1.0, 2.0], "nugget": 0.01, "mean": "data"},
@@ -302,6 +321,9 @@ pub struct FieldDetail {
     pub plan_count: i64,
     /// Whether the field has GP hyperparameters; an unfitted field answers plan/predict with 409.
     pub fitted: bool,
+    /// The GP that answers for the field now (`exact` or `vecchia`), what its
+    /// `gp.approximation` resolves to at its size.
+    pub approximation: ApproximationBody,
     pub grid: GridSize,
     pub layout: LayoutBody,
     pub features: Vec<String>,

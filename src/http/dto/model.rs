@@ -401,6 +401,16 @@ pub struct PredictBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(max_items = 16)]
     pub traits: Option<Vec<String>>,
+    /// Predictions per page (default 20000, at most 100000): the (trait, plot) pairs in trait
+    /// order, then the order of `plot_ids` (or of the field's plots).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 100000)]
+    pub limit: Option<usize>,
+    /// The `next` of the previous page (absent: the first page). `truth` is scored on the first
+    /// page only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(pattern = r"^[0-9]{0,18}$")]
+    pub cursor: Option<String>,
 }
 
 /// One entry of `truth`: a plot's true value, or (on a field of several traits) one trait's
@@ -429,7 +439,7 @@ pub struct PredictionBody {
 
 /// `POST /v1/fields/{id}/predict` response.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"predictions": [{"plot_id": "B1", "mean": 103.7, "variance": 1.9}], "mae": 0.5, "version": 3}))]
+#[schema(example = json!({"predictions": [{"plot_id": "B1", "mean": 103.7, "variance": 1.9}], "mae": 0.5, "version": 3, "next": null}))]
 pub struct PredictResponse {
     pub predictions: Vec<PredictionBody>,
     /// Mean absolute error against `truth` (present only when truth was given).
@@ -443,6 +453,10 @@ pub struct PredictResponse {
     pub mae_by_trait: Option<BTreeMap<String, f64>>,
     /// The field version the posterior belongs to (also the `ETag`).
     pub version: i64,
+    /// More predictions follow: send this back as `cursor` (with the same request otherwise);
+    /// null on the last page.
+    #[schema(required = true)]
+    pub next: Option<String>,
 }
 
 /// Which quantity the map colours.

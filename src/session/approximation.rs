@@ -1,0 +1,192 @@
+//! Which GP a field's model is - exact, or the Vecchia approximation of large fields - and the
+//! local exact model a plan on an approximated field reads (DESIGN.md section 12).
+//!
+//! - [`Approximation`] is the field's setting (`gp.approximation`). `auto`, the default, is exact
+//!   while the largest trait's observations are at most [`AUTO_EXACT_MAX_OBSERVATIONS`] and the
+//!   field has at most [`AUTO_EXACT_MAX_PLOTS`] plots (so every field the server accepted before
+//!   the approximation existed is answered as before), and the Vecchia GP beyond. The multitask
+//!   model is always exact.
+//! - On an approximated field every trait's GP is a [`VecchiaGp`] (fit, predict and the map read
+//!   it), rebuilt after each accepted batch (its conditioning sets depend on the data).
+//! - A plan on an approximated field picks its static batch among the [`PLAN_WINDOW_PLOTS`]
+//!   eligible plots nearest the robot by corridor distance, and the planner reads one exact GP
+//!   per trait conditioned on the observations nearest those plots (at most
+//!   [`PLAN_WINDOW_OBSERVATIONS`]): the planner is the exact one, unchanged, and no step of it
+//!   touches every plot or every observation. Robot teams condition that local GP as they do the
+//!   field's.
+//!
+//! Owns the choice and the local model; the approximation's algebra is `gp::vecchia`'s.
+
+use serde::{Deserialize, Serialize};
+
+use super::{FieldSession, SessionError};
+use crate::field::distances_from;
+use crate::gp::vecchia::{VecchiaGp, VecchiaOptions};
+use crate::gp::{ExactGp, GpError};
+use crate::plan::PlanRequest;
+use crate::work::WorkBudget;
+
+/// `auto` stays exact up to this many observations of one trait: an exact fit there takes about
+/// a second on 2 cores (193 ms at n = 375, cubic in n).
+pub const AUTO_EXACT_MAX_OBSERVATIONS: usize = 600;
+/// `auto` stays exact on fields of at most this many plots (the largest field the server
+/// accepted before the approximation).
+pub const AUTO_EXACT_MAX_PLOTS: usize = 20_000;
+/// A plan on an approximated field chooses its static plots among this many eligible plots
+/// nearest the robot.
+pub const PLAN_WINDOW_PLOTS: usize = 1_000;
+/// The local exact GP of such a plan conditions on at most this many observations per trait.
+pub const PLAN_WINDOW_OBSERVATIONS: usize = 1_000;
+// One nearest observation per window plot always fits under the cap.
+const _: () = assert!(PLAN_WINDOW_PLOTS <= PLAN_WINDOW_OBSERVATIONS);
+
+/// Which GP answers for a field (`gp.approximation`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Approximation {
+    /// Exact while the field is small enough, the Vecchia GP beyond (see the module doc).
+    #[default]
+    Auto,
+    /// The exact GP, whatever the size.
+    Exact,
+    /// The Vecchia (nearest-neighbour) GP, whatever the size (not with the multitask model).
+    Vecchia,
+}
+
+impl Approximation {
+    pub(super) fn is_auto(&self) -> bool {
+        *self == Approximation::Auto
+    }
+
+    /// The model `self` chooses for a field of `plots` plots whose largest trait has
+    /// `observations` observations, under `model`: [`Approximation::Exact`] or
+    /// [`Approximation::Vecchia`].
+    pub fn resolve(self, multitask: bool, plots: usize, observations: usize) -> Approximation {
+        match self {
+            _ if multitask => Approximation::Exact,
+            Approximation::Auto
+                if observations > AUTO_EXACT_MAX_OBSERVATIONS || plots > AUTO_EXACT_MAX_PLOTS =>
+            {
+                Approximation::Vecchia
+            }
+            Approximation::Auto => Approximation::Exact,
+            other => other,
+        }
+    }
+}
+
+impl FieldSession {
+    /// The model the field uses now: [`Approximation::Exact`] or [`Approximation::Vecchia`]
+    /// (what the field's setting resolves to at its size).
+    pub fn approximation_in_use(&self) -> Approximation {
+        let (setting, multitask) = match &self.config.gp {
+            Some(gp) => (gp.approximation, gp.model == super::GpModelKind::Multitask),
+            None => (Approximation::Auto, false),
+        };
+        setting.resolve(multitask, self.plot_count(), self.observation_count())
+    }
+
+    /// The Vecchia GP of trait `t` over `plots` (its observations, rows in that order).
+    pub(super) fn vecchia_gp(
+        &self,
+        t: usize,
+        plots: &[usize],
+        hyper: crate::gp::Hyperparameters,
+        mean: crate::gp::MeanSpec,
+    ) -> Result<VecchiaGp, SessionError> {
+        let (x, y, v) = self.observations_of(plots, t);
+        Ok(VecchiaGp::new(
+            hyper,
+            VecchiaOptions::default(),
+            mean,
+            x.as_ref(),
+            &y,
+            &v,
+            &WorkBudget::unlimited(),
+        )?)
+    }
+
+    /// On an approximated field, marks as not a static candidate every plot outside the plan's
+    /// window (the [`PLAN_WINDOW_PLOTS`] eligible plots nearest the pose by corridor distance)
+    /// and returns the window; `None` on an exact field, or when the pose reaches no plot (the
+    /// planner then says why).
+    pub(super) fn restrict_to_window(
+        &self,
+        has_static: &mut [bool],
+        req: &PlanRequest,
+    ) -> Option<Vec<usize>> {
+        if self.approx.is_empty() {
+            return None;
+        }
+        let layout = self.field.layout();
+        if !layout.is_free(req.pose.cell) {
+            return None;
+        }
+        let d = distances_from(layout, req.pose);
+        let mut eligible: Vec<(usize, usize)> = (self.field.plot_cells().iter().enumerate())
+            .filter(|&(p, _)| !has_static[p] && !self.holdout[p])
+            .filter_map(|(p, &c)| d.min_over_headings(c).map(|d| (d, p)))
+            .collect();
+        if eligible.is_empty() {
+            return None;
+        }
+        if eligible.len() > PLAN_WINDOW_PLOTS {
+            eligible.select_nth_unstable(PLAN_WINDOW_PLOTS - 1);
+            eligible.truncate(PLAN_WINDOW_PLOTS);
+        }
+        let mut window: Vec<usize> = eligible.into_iter().map(|(_, p)| p).collect();
+        window.sort_unstable();
+        let mut inside = vec![false; has_static.len()];
+        for &p in &window {
+            inside[p] = true;
+        }
+        for (h, inside) in has_static.iter_mut().zip(inside) {
+            *h |= !inside;
+        }
+        Some(window)
+    }
+
+    /// One exact GP per trait over the observations nearest the plots of `window` (each plot's
+    /// `prediction_neighbours` nearest, halved while their union exceeds
+    /// [`PLAN_WINDOW_OBSERVATIONS`]; one each is at most the window, no more than the cap), under
+    /// the field's hyperparameters and mean.
+    pub(super) fn local_gps(
+        &self,
+        window: &[usize],
+        budget: &WorkBudget,
+    ) -> Result<Vec<ExactGp>, SessionError> {
+        let points = self.gather_features(window);
+        let interrupted = |e: GpError| match e {
+            GpError::Interrupted(cause) => SessionError::Interrupted {
+                cause,
+                phase: "building the plan's local model",
+            },
+            other => SessionError::Gp(other),
+        };
+        let mut gps = Vec::with_capacity(self.approx.len());
+        for (t, gp) in self.approx.iter().enumerate() {
+            let mut k = gp.options().prediction_neighbours;
+            let rows = loop {
+                let rows =
+                    (gp.nearest_observations(points.as_ref(), k, budget)).map_err(interrupted)?;
+                if rows.len() <= PLAN_WINDOW_OBSERVATIONS || k == 1 {
+                    break rows;
+                }
+                k /= 2;
+            };
+            let observed = self.observed_plots(t);
+            let plots: Vec<usize> = rows.iter().map(|&r| observed[r]).collect();
+            let (x, y, v) = self.observations_of(&plots, t);
+            // The field's mean, not the local data's: the local GP is the field's, restricted.
+            let mean = crate::gp::MeanSpec::Fixed(gp.mean_value());
+            gps.push(ExactGp::new(
+                gp.hyperparameters().clone(),
+                mean,
+                x.as_ref(),
+                &y,
+                &v,
+            )?);
+        }
+        Ok(gps)
+    }
+}

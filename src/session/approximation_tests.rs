@@ -1,0 +1,232 @@
+//! Tests of the field's choice of GP (`gp.approximation`) and of plans on an approximated field:
+//! `auto` switches at its bound and says so, the Vecchia field predicts close to the exact one,
+//! fits with the Vecchia likelihood, and plans from a window around the robot with a local
+//! exact GP (alone and conditioned on other robots' pending observations).
+
+use super::*;
+use crate::field::{FieldLayout, Heading, Pose, RowsRangesSpec, distances_from};
+use crate::fusion::MeasurementKind;
+use crate::plan::{PathObservation, PlanRequest};
+use crate::work::WorkBudget;
+
+/// A `columns` x `ranges` rows_ranges field, features (column, range), with hyperparameters
+/// under `approximation`.
+fn grid_config(columns: usize, ranges: usize, approximation: Approximation) -> FieldConfig {
+    let spec = RowsRangesSpec {
+        plot_columns: columns,
+        ranges,
+        alley_every: Some(10),
+        alleys_after: None,
+    };
+    let layout_spec = LayoutSpec::RowsRanges(spec);
+    let layout = FieldLayout::from_spec(&layout_spec).unwrap();
+    let mut plots = Vec::new();
+    for column in 0..columns {
+        for range in 1..=ranges {
+            plots.push(PlotSpec {
+                id: format!("c{column}r{range}"),
+                cell: layout.plot_position_cell(column, range).unwrap(),
+                features: vec![column as f64, range as f64],
+                holdout: false,
+            });
+        }
+    }
+    FieldConfig {
+        name: "large".into(),
+        layout: layout_spec,
+        features: vec!["column".into(), "range".into()],
+        plots,
+        noise: NoiseModel {
+            static_std: 0.5,
+            mobile_std: 2.5,
+        },
+        gp: Some(GpConfig {
+            outputscale: 25.0,
+            lengthscales: vec![4.0, 6.0],
+            nugget: 0.01,
+            mean: MeanSpec::Data,
+            approximation,
+            ..Default::default()
+        }),
+        fusion: FusionMode::Precision,
+        unit: None,
+        traits: Vec::new(),
+    }
+}
+
+fn smooth_truth(features: &[f64]) -> f64 {
+    100.0 + 4.0 * (features[0] / 5.0).sin() + 3.0 * (features[1] / 7.0).cos()
+}
+
+/// A static reading of every `every`-th plot, from plot `offset`.
+fn readings(s: &FieldSession, every: usize, offset: usize) -> Vec<Reading> {
+    (offset..s.plot_count())
+        .step_by(every)
+        .map(|p| {
+            let f = &s.config().plots[p].features;
+            Reading::new(p, MeasurementKind::Static, smooth_truth(f))
+        })
+        .collect()
+}
+
+#[test]
+fn auto_switches_to_vecchia_past_its_bound_and_predicts_close_to_exact() {
+    let mut s = FieldSession::new(grid_config(30, 40, Approximation::Auto)).unwrap();
+    assert_eq!(s.approximation_in_use(), Approximation::Exact);
+    // 1,200 plots, every second one read: 600 observations, the bound, stays exact.
+    s.apply_readings(&readings(&s, 2, 0)).unwrap();
+    assert_eq!(s.observation_count(), AUTO_EXACT_MAX_OBSERVATIONS);
+    assert_eq!(s.approximation_in_use(), Approximation::Exact);
+    let all: Vec<usize> = (0..s.plot_count()).collect();
+    let budget = WorkBudget::unlimited();
+    let exact = s.predict(&all, &budget).unwrap();
+    // One more observation: Vecchia, rebuilt on the same data plus the one.
+    s.apply_readings(&[Reading::new(1, MeasurementKind::Static, 100.0)])
+        .unwrap();
+    assert_eq!(s.approximation_in_use(), Approximation::Vecchia);
+    assert!(s.is_fitted());
+    assert_eq!(s.gp_observations(), AUTO_EXACT_MAX_OBSERVATIONS + 1);
+    let approx = s.predict(&all, &budget).unwrap();
+    let mut forced = s.clone();
+    let mut gp = s.config().gp.clone().unwrap();
+    gp.approximation = Approximation::Exact;
+    forced.set_gp(gp).unwrap();
+    assert_eq!(forced.approximation_in_use(), Approximation::Exact);
+    let exact_now = forced.predict(&all, &budget).unwrap();
+    let mean_gap = |a: &[Prediction], b: &[Prediction]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x.mean - y.mean).abs())
+            .sum::<f64>()
+            / a.len() as f64
+    };
+    // The one extra reading moves the exact means a little; the approximation stays as close.
+    let gap = mean_gap(&approx, &exact_now);
+    assert!(gap < 0.05, "mean gap {gap}");
+    assert!(mean_gap(&exact, &exact_now) < 0.5);
+    for (a, e) in approx.iter().zip(&exact_now) {
+        assert!(a.variance.is_finite() && a.variance >= 0.0);
+        // Fewer conditioning observations never lower a variance (up to rounding).
+        assert!(a.variance >= e.variance - 1e-6, "{a:?} vs {e:?}");
+    }
+}
+
+#[test]
+fn the_vecchia_setting_is_refused_for_the_multitask_model_and_on_a_trait() {
+    let mut cfg = grid_config(3, 4, Approximation::Vecchia);
+    let gp = cfg.gp.as_mut().unwrap();
+    gp.model = GpModelKind::Multitask;
+    let err = FieldSession::new(cfg).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SessionError::InvalidConfig {
+                at: ConfigLocation::Gp(GpMember::Approximation),
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    let mut cfg = grid_config(3, 4, Approximation::Auto);
+    cfg.traits = vec![
+        TraitSpec {
+            name: "a".into(),
+            ..TraitSpec::default_trait()
+        },
+        TraitSpec {
+            name: "b".into(),
+            ..TraitSpec::default_trait()
+        },
+    ];
+    let gp = cfg.gp.as_mut().unwrap();
+    let own = GpConfig {
+        approximation: Approximation::Exact,
+        ..gp.clone()
+    };
+    gp.traits.insert("b".into(), own);
+    let err = FieldSession::new(cfg).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SessionError::InvalidConfig {
+                at: ConfigLocation::TraitGp {
+                    index: 1,
+                    member: GpMember::Approximation
+                },
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    // auto on a multitask field is exact whatever the size.
+    assert_eq!(
+        Approximation::Auto.resolve(true, 100_000, 50_000),
+        Approximation::Exact
+    );
+    assert_eq!(
+        Approximation::Auto.resolve(false, AUTO_EXACT_MAX_PLOTS + 1, 0),
+        Approximation::Vecchia
+    );
+}
+
+#[test]
+fn a_vecchia_field_fits_with_the_vecchia_likelihood_and_keeps_its_setting() {
+    let mut s = FieldSession::new(grid_config(10, 20, Approximation::Vecchia)).unwrap();
+    s.apply_readings(&readings(&s, 3, 1)).unwrap();
+    let opts = FitOptions {
+        restarts: 0,
+        max_iterations: 30,
+        ..FitOptions::default()
+    };
+    let fit = s.fit(&opts, &WorkBudget::unlimited()).unwrap();
+    assert!(fit.log_marginal_likelihood.is_finite());
+    let gp = s.gp_config_from_fit(&fit);
+    assert_eq!(gp.approximation, Approximation::Vecchia);
+    let before = s.approx[0].log_marginal_likelihood();
+    s.set_gp(gp).unwrap();
+    assert_eq!(s.approximation_in_use(), Approximation::Vecchia);
+    // The fitted hyperparameters are likelier than the configured ones under the field's own
+    // Vecchia likelihood (its conditioning sets chosen under them, not the fit's last stage's).
+    let after = s.approx[0].log_marginal_likelihood();
+    assert!(after > before, "{after} <= {before}");
+}
+
+#[test]
+fn a_plan_on_an_approximated_field_picks_its_plots_near_the_robot() {
+    // 60 x 40 plots: 2,400, more than the window.
+    let mut s = FieldSession::new(grid_config(60, 40, Approximation::Vecchia)).unwrap();
+    s.apply_readings(&readings(&s, 7, 3)).unwrap();
+    let pose = Pose::new((0, 0), Heading::E);
+    let request = PlanRequest::new(pose, 3, 3);
+    let budget = WorkBudget::unlimited();
+    let plan = s.plan(&request, &budget).unwrap();
+    assert_eq!(plan.static_plots.len(), 3);
+    assert!(plan.score.is_finite() && plan.length <= plan.budget);
+    // The window: the PLAN_WINDOW_PLOTS eligible plots nearest by corridor distance.
+    let d = distances_from(s.field().layout(), pose);
+    let dist = |p: usize| d.min_over_headings(s.field().plot_cells()[p]).unwrap();
+    let mut eligible: Vec<usize> = (0..s.plot_count())
+        .filter(|&p| !s.has_static[p])
+        .map(dist)
+        .collect();
+    eligible.sort_unstable();
+    let edge = eligible[PLAN_WINDOW_PLOTS - 1];
+    for &p in &plan.static_plots {
+        assert!(!s.has_static[p]);
+        assert!(
+            dist(p) <= edge,
+            "plot {p} at {} beyond the window's {edge}",
+            dist(p)
+        );
+    }
+    // Conditioned on another robot's pending static plot (the plan's first), that plot is no
+    // candidate any more and the plan still answers.
+    let pending = [PathObservation {
+        plot: plan.static_plots[0],
+        kind: MeasurementKind::Static,
+    }];
+    let other = s.plan_conditioned(&request, &pending, &budget).unwrap();
+    assert!(!other.static_plots.contains(&plan.static_plots[0]));
+    // Estimates use the window's sizes, not the field's.
+    assert!(s.plan_bytes(&request) < 1 << 30);
+}
