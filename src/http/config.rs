@@ -11,7 +11,7 @@ use std::time::Duration;
 use clap::{Args, ValueEnum};
 
 /// Default of `--max-body-bytes`.
-pub const DEFAULT_MAX_BODY_BYTES: usize = 8 * 1024 * 1024;
+pub const DEFAULT_MAX_BODY_BYTES: usize = 32 * 1024 * 1024;
 /// Default of `--max-plots`.
 pub const DEFAULT_MAX_PLOTS: usize = 100_000;
 /// Default of `--max-batch`.
@@ -127,7 +127,8 @@ pub struct Limits {
     /// Largest `distance` (moves) of a naive_static / naive_mobile plan.
     #[arg(long, env = "PHENOPLAN_MAX_DISTANCE", default_value_t = DEFAULT_MAX_DISTANCE)]
     pub max_distance: usize,
-    /// Most fused observations (plots with readings) a fit may use (422 above).
+    /// Most fused observations (plots with readings) an exact fit may use (422 above; the
+    /// Vecchia fit of an approximated field is bounded by its memory estimate instead).
     #[arg(long, env = "PHENOPLAN_MAX_FIT_OBSERVATIONS", default_value_t = DEFAULT_MAX_FIT_OBSERVATIONS)]
     pub max_fit_observations: usize,
     /// Largest working memory one fit, plan or predict may need, estimated before it starts

@@ -20,7 +20,7 @@ use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::fusion::MAX_ABS_VALUE;
 use crate::gp::FitOptions;
-use crate::session::{MAX_TRAITS, SessionError};
+use crate::session::{Approximation, GpModelKind, MAX_TRAITS, SessionError};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -59,13 +59,16 @@ pub async fn fit(
             let current = session.config().gp.as_ref();
             let model = model.or(current.map(|g| g.model)).unwrap_or_default();
             let n = session.fit_observations(model);
-            if n > max_n {
+            // The Vecchia fit is linear in n: its memory estimate below bounds it.
+            let exact = model == GpModelKind::Multitask
+                || session.approximation_in_use() != Approximation::Vecchia;
+            if exact && n > max_n {
                 return Err(ApiError::new(
                     StatusCode::UNPROCESSABLE_ENTITY,
                     "too-many-observations",
                     "Too many observations to fit",
                     format!(
-                        "the field has {n} observed plots, a fit may use at most {max_n} (see --max-fit-observations)"
+                        "the field has {n} observed plots, an exact fit may use at most {max_n} (see --max-fit-observations, or set gp.approximation to vecchia)"
                     ),
                 )
                 .at(""));

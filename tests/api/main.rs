@@ -13,6 +13,7 @@ mod durability;
 mod errors;
 mod faults;
 mod fields;
+mod large;
 mod measurements;
 mod model;
 mod multi_instance;
