@@ -34,12 +34,7 @@ fn grid_config(columns: usize, ranges: usize, approximation: Approximation) -> F
     FieldConfig {
         name: "large".into(),
         layout: layout_spec,
-        features: vec!["column".into(), "range".into()],
         plots,
-        noise: NoiseModel {
-            static_std: 0.5,
-            mobile_std: 2.5,
-        },
         gp: Some(GpConfig {
             outputscale: 25.0,
             lengthscales: vec![4.0, 6.0],
@@ -48,9 +43,7 @@ fn grid_config(columns: usize, ranges: usize, approximation: Approximation) -> F
             approximation,
             ..Default::default()
         }),
-        fusion: FusionMode::Precision,
-        unit: None,
-        traits: Vec::new(),
+        ..super::tests::config(false)
     }
 }
 

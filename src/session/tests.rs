@@ -9,7 +9,7 @@ use crate::plan::{Criterion, PathObservation, PlanRequest, Planner, Strategy};
 use crate::work::WorkBudget;
 use std::time::Duration;
 
-fn config(with_gp: bool) -> FieldConfig {
+pub(super) fn config(with_gp: bool) -> FieldConfig {
     let spec = RowsRangesSpec {
         plot_columns: 3,
         ranges: 6,
