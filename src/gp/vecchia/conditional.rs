@@ -1,7 +1,9 @@
 //! [`VecchiaConditional`]: the posterior variance of f at a fixed set of candidates under the
-//! nearest-neighbour prediction rule, given the data and a growing list of hypothetical
+//! nearest-neighbour (NNGP) rule, given the data and a growing list of hypothetical
 //! observations (each with its own noise variance plus the nugget) - what greedy selection asks
-//! of [`ConditionalCovariance`](crate::gp::ConditionalCovariance), made local.
+//! of [`ConditionalCovariance`](crate::gp::ConditionalCovariance), made local. Its sets are each
+//! candidate's own, smaller than the prediction tiles' (`predict.rs`), so that a hypothetical
+//! reaches few candidates; given the data only, its variances are at least the tiles'.
 //!
 //! Every candidate starts from its `prediction_neighbours` (k) nearest observations. A new
 //! hypothetical joins the set of every candidate it is nearer to than the set's k-th entry,

@@ -5,19 +5,25 @@
 //! - Likelihood (`likelihood.rs`): the observations in a seeded random order, each conditioned on
 //!   its `neighbours` nearest earlier observations in the lengthscale-scaled inputs; O(n m^3) with
 //!   the analytic gradient. With m >= n it is the exact likelihood.
-//! - Prediction (NNGP): the posterior of f at a query conditions on the `prediction_neighbours`
-//!   nearest observations only (an exact GP over them); with m >= n it is the exact posterior.
+//! - Prediction (`predict.rs`): the queries in tiles of nearby queries, each tile conditioned on
+//!   one shared set (every query's `prediction_neighbours` nearest observations, topped up to
+//!   `tile_neighbours` with the tile centre's nearest), factored once per tile: the means are an
+//!   exact GP's over the set, the variances over the queries' own nearest. With sets of every
+//!   observation it is the exact posterior.
+//! - Conditional variances for greedy selection (`conditional.rs`): per candidate, its own
+//!   `prediction_neighbours` nearest (NNGP), so that a hypothetical observation changes few.
 //! - Fit (`fit.rs`): the exact GP's fit driver and box over the Vecchia likelihood, in two stages
 //!   (the conditioning sets depend on the lengthscales: small sets chosen under the first start's
 //!   lengthscales for the restarts, then full-size sets chosen under the first stage's optimum
 //!   for one more start; never re-chosen per evaluation).
 //! - Neighbour search (`tree.rs`): an exact kd-tree search, rank-limited for the ordered sets.
 //!
-//! Every phase checks a [`WorkBudget`] every few hundred blocks or queries.
+//! Every phase checks a [`WorkBudget`] every few hundred blocks or queries, or once per tile.
 
 mod conditional;
 mod fit;
 mod likelihood;
+mod predict;
 mod tree;
 
 #[cfg(test)]
@@ -31,7 +37,7 @@ use serde::{Deserialize, Serialize};
 
 pub use conditional::VecchiaConditional;
 pub use fit::{FIRST_STAGE_NEIGHBOURS, fit_vecchia};
-use likelihood::{Block, CHECK_EVERY, Inputs, NeighbourSets, log_likelihood};
+use likelihood::{CHECK_EVERY, Inputs, NeighbourSets, log_likelihood};
 use tree::{KdTree, Nearest};
 
 use super::exact::check_observations;
@@ -40,6 +46,8 @@ use crate::work::WorkBudget;
 
 /// Largest accepted conditioning-set size (work per block grows as its cube).
 pub const MAX_NEIGHBOURS: usize = 512;
+/// Largest accepted number of queries per prediction tile.
+pub const MAX_TILE_QUERIES: usize = 1024;
 
 /// How the Vecchia approximation conditions.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -47,10 +55,27 @@ pub struct VecchiaOptions {
     /// Nearest earlier observations each observation is conditioned on in the likelihood
     /// (1..=[`MAX_NEIGHBOURS`]).
     pub neighbours: usize,
-    /// Nearest observations a prediction conditions on (1..=[`MAX_NEIGHBOURS`]).
+    /// Nearest observations each query brings to its prediction tile (the tile's variances
+    /// condition on their union), and those a candidate's conditional variance conditions on
+    /// (1..=[`MAX_NEIGHBOURS`]).
     pub prediction_neighbours: usize,
     /// Seed of the random order of the observations.
     pub seed: u64,
+    /// Queries per prediction tile, at most (1..=[`MAX_TILE_QUERIES`]).
+    #[serde(default = "default_tile_queries")]
+    pub tile_queries: usize,
+    /// Observations a prediction tile's means condition on, at least (its queries' own nearest
+    /// may add more; 1..=[`MAX_NEIGHBOURS`]).
+    #[serde(default = "default_tile_neighbours")]
+    pub tile_neighbours: usize,
+}
+
+fn default_tile_queries() -> usize {
+    256
+}
+
+fn default_tile_neighbours() -> usize {
+    256
 }
 
 impl Default for VecchiaOptions {
@@ -59,18 +84,27 @@ impl Default for VecchiaOptions {
             neighbours: 20,
             prediction_neighbours: 30,
             seed: 0,
+            tile_queries: default_tile_queries(),
+            tile_neighbours: default_tile_neighbours(),
         }
     }
 }
 
 impl VecchiaOptions {
-    /// Checks both set sizes against 1..=[`MAX_NEIGHBOURS`].
+    /// Checks the set sizes against 1..=[`MAX_NEIGHBOURS`] and the tile size against
+    /// 1..=[`MAX_TILE_QUERIES`].
     pub fn validate(&self) -> Result<(), GpError> {
-        for (name, v) in [
-            ("neighbours", self.neighbours),
-            ("prediction_neighbours", self.prediction_neighbours),
+        for (name, v, max) in [
+            ("neighbours", self.neighbours, MAX_NEIGHBOURS),
+            (
+                "prediction_neighbours",
+                self.prediction_neighbours,
+                MAX_NEIGHBOURS,
+            ),
+            ("tile_queries", self.tile_queries, MAX_TILE_QUERIES),
+            ("tile_neighbours", self.tile_neighbours, MAX_NEIGHBOURS),
         ] {
-            if !(1..=MAX_NEIGHBOURS).contains(&v) {
+            if !(1..=max).contains(&v) {
                 return Err(GpError::InvalidHyperparameter {
                     name: name.into(),
                     value: v as f64,
@@ -293,54 +327,16 @@ impl VecchiaGp {
         Ok((0..chosen.len()).filter(|&i| chosen[i]).collect())
     }
 
-    /// Posterior mean and variance of the latent f at each row of `x_star`, each conditioned on
-    /// its `prediction_neighbours` nearest observations; checks `budget` every few hundred
-    /// queries.
+    /// Posterior mean and variance of the latent f at each row of `x_star`, the rows in tiles of
+    /// nearby queries that share one conditioning set (`predict.rs`); checks `budget` once per
+    /// tile.
     pub fn posterior_mean_variance(
         &self,
         x_star: MatRef<'_, f64>,
         budget: &WorkBudget,
     ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
-        let d = self.dim();
-        check_points("query points", x_star, d)?;
-        let m = x_star.nrows();
-        let s = self.kernel.outputscale;
-        let k = self.options.prediction_neighbours.min(self.len());
-        let residual: Vec<f64> = self.y.iter().map(|v| v - self.mean).collect();
-        let (mut mean, mut var) = (Vec::with_capacity(m), Vec::with_capacity(m));
-        let mut block = Block::default();
-        let (mut query, mut r_n) = (Vec::new(), Vec::new());
-        for j in 0..m {
-            if j % CHECK_EVERY == 0 {
-                budget.check()?;
-            }
-            if k == 0 {
-                mean.push(self.mean);
-                var.push(s);
-                continue;
-            }
-            query.clear();
-            query.extend((0..d).map(|c| x_star[(j, c)] / self.hyper.lengthscales[c]));
-            let mut near = Nearest::new(k);
-            self.tree.search(&query, usize::MAX, &mut near);
-            block.points.clear();
-            block.points.extend(near.indices());
-            let w = block.whiten_query(
-                &self.kernel,
-                &self.x_scaled,
-                &self.noise_var,
-                self.hyper.nugget,
-                &query,
-                || format!("prediction neighbourhood of query point {j}"),
-            )?;
-            r_n.clear();
-            r_n.extend(block.points.iter().map(|&p| residual[p]));
-            let z = block.chol.solve_lower(&r_n);
-            let dot: f64 = w.iter().zip(&z).map(|(a, b)| a * b).sum();
-            let sq: f64 = w.iter().map(|a| a * a).sum();
-            mean.push(self.mean + dot);
-            var.push((s - sq).max(0.0));
-        }
+        check_points("query points", x_star, self.dim())?;
+        let (mean, var) = predict::posterior_tiled(self, x_star, budget)?;
         super::check_finite_slice("posterior mean", &mean)?;
         super::check_finite_slice("posterior variance", &var)?;
         Ok((mean, var))

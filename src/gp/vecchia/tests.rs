@@ -1,5 +1,5 @@
-//! The Vecchia GP against the exact GP: equal when every earlier observation is a neighbour,
-//! close with realistic conditioning sets, its gradient against finite differences, its fit
+//! The Vecchia GP against the exact GP: equal when every earlier observation is a neighbour
+//! (and every tile's set holds every observation), close with realistic conditioning sets, its gradient against finite differences, its fit
 //! against the exact fit, and bounded work.
 
 use std::time::{Duration, Instant};
@@ -56,11 +56,14 @@ fn fit(
     fit_vecchia(x, y, v, mean, opts, options, &WorkBudget::unlimited())
 }
 
+/// Every observation in every conditioning set; small prediction tiles (several per query set).
 fn all_neighbours(n: usize) -> VecchiaOptions {
     VecchiaOptions {
         neighbours: n,
         prediction_neighbours: n,
         seed: 7,
+        tile_queries: 4,
+        tile_neighbours: n,
     }
 }
 
@@ -114,6 +117,31 @@ fn vecchia_with_every_neighbour_equals_the_exact_gp() {
                 va[j]
             );
         }
+        // tiles whose means condition on every observation but whose variances condition on
+        // the queries' own 3 nearest: exact means, larger variances
+        let few = VecchiaOptions {
+            prediction_neighbours: 3,
+            ..all_neighbours(n)
+        };
+        let approx = vecchia(hyper(d), few, mean, x.as_ref(), &y, &v).unwrap();
+        let (mf, vf) = approx
+            .posterior_mean_variance(query.as_ref(), &WorkBudget::unlimited())
+            .unwrap();
+        for j in 0..me.len() {
+            assert!(
+                rel_close(me[j], mf[j], 1e-8),
+                "mean[{j}] {} {}",
+                me[j],
+                mf[j]
+            );
+            assert!(
+                vf[j] >= ve[j] * (1.0 - 1e-9),
+                "var[{j}] {} {}",
+                ve[j],
+                vf[j]
+            );
+        }
+        assert!(vf.iter().zip(&ve).any(|(a, e)| a > &(e * 1.01)));
     }
 }
 
@@ -209,36 +237,45 @@ fn smooth_field_gps(options: VecchiaOptions) -> (Mat<f64>, ExactGp, VecchiaGp) {
     (plots, exact, approx)
 }
 
+/// Mean |exact - approx| of the posterior means, the worst gap, and the mean |exact - m|.
+fn mean_gaps(exact: &[f64], approx: &[f64], m: f64) -> (f64, f64, f64) {
+    let n = exact.len() as f64;
+    let gaps = || exact.iter().zip(approx).map(|(a, b)| (a - b).abs());
+    let spread = exact.iter().map(|a| (a - m).abs()).sum::<f64>() / n;
+    (gaps().sum::<f64>() / n, gaps().fold(0.0, f64::max), spread)
+}
+
 #[test]
 fn vecchia_posterior_with_realistic_neighbours_stays_close_to_exact() {
-    let options = VecchiaOptions {
-        neighbours: 20,
-        prediction_neighbours: 30,
-        seed: 0,
-    };
-    let (plots, exact, approx) = smooth_field_gps(options);
+    let (plots, exact, approx) = smooth_field_gps(VecchiaOptions::default());
     let (me, ve) = exact.posterior_mean_variance(plots.as_ref()).unwrap();
     let (ma, va) = approx
         .posterior_mean_variance(plots.as_ref(), &WorkBudget::unlimited())
         .unwrap();
-    let n = me.len() as f64;
-    let m = exact.mean_value();
-    let spread = me.iter().map(|a| (a - m).abs()).sum::<f64>() / n;
-    let mean_gap = me.iter().zip(&ma).map(|(a, b)| (a - b).abs()).sum::<f64>() / n;
-    let worst = me
-        .iter()
-        .zip(&ma)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
+    let (mean_gap, worst, spread) = mean_gaps(&me, &ma, exact.mean_value());
     assert!(
-        mean_gap < 0.01 * spread && worst < 0.05 * spread,
+        mean_gap < 0.002 * spread && worst < 0.01 * spread,
         "mean |exact - vecchia| {mean_gap}, worst {worst}, mean |exact - m| {spread}"
+    );
+    // tiles sharing 256 observations beat each query's own 30 alone (tiles of one query)
+    let (_, _, alone) = smooth_field_gps(VecchiaOptions {
+        tile_queries: 1,
+        tile_neighbours: 1,
+        ..VecchiaOptions::default()
+    });
+    let (mo, _) = alone
+        .posterior_mean_variance(plots.as_ref(), &WorkBudget::unlimited())
+        .unwrap();
+    let (alone_gap, _, _) = mean_gaps(&me, &mo, exact.mean_value());
+    assert!(
+        mean_gap < 0.5 * alone_gap,
+        "tiled {mean_gap}, 30 neighbours alone {alone_gap}"
     );
     // the approximation conditions on less, so its variance is no smaller (up to round-off)
     // and close to the exact one
     let var_gap =
         ve.iter().zip(&va).map(|(a, b)| (a - b).abs()).sum::<f64>() / ve.iter().sum::<f64>();
-    assert!(var_gap < 0.05, "relative variance gap {var_gap}");
+    assert!(var_gap < 0.01, "relative variance gap {var_gap}");
     assert!(ve.iter().zip(&va).all(|(e, a)| *a >= e - 1e-9 * e.max(1.0)));
     // the likelihoods agree to a fraction of a percent
     let (le, la) = (
@@ -347,17 +384,34 @@ fn vecchia_work_stops_at_the_deadline() {
         predicted.unwrap_err(),
         GpError::Interrupted(Interrupted::Cancelled)
     ));
+    // a deadline that passes in the middle of a prediction (hundreds of tiles) stops it
+    let many = points(20_000, d, 43);
+    let started = Instant::now();
+    let soon = WorkBudget::within(Duration::from_millis(20));
+    let predicted = gp.posterior_mean_variance(many.as_ref(), &soon);
+    assert!(interrupted(predicted.unwrap_err()));
+    assert!(started.elapsed() < Duration::from_secs(10));
 }
 
 #[test]
 fn vecchia_rejects_bad_options_and_inputs() {
     let x = points(10, 2, 51);
     let (y, v) = data(&x);
-    for (neighbours, prediction_neighbours) in [(0, 5), (5, 0), (MAX_NEIGHBOURS + 1, 5)] {
+    for (neighbours, prediction_neighbours, tile_queries, tile_neighbours) in [
+        (0, 5, 8, 8),
+        (5, 0, 8, 8),
+        (MAX_NEIGHBOURS + 1, 5, 8, 8),
+        (5, 5, 0, 8),
+        (5, 5, MAX_TILE_QUERIES + 1, 8),
+        (5, 5, 8, 0),
+        (5, 5, 8, MAX_NEIGHBOURS + 1),
+    ] {
         let options = VecchiaOptions {
             neighbours,
             prediction_neighbours,
             seed: 0,
+            tile_queries,
+            tile_neighbours,
         };
         let err = vecchia(hyper(2), options, MeanSpec::Data, x.as_ref(), &y, &v);
         assert!(matches!(err, Err(GpError::InvalidHyperparameter { .. })));

@@ -4,9 +4,10 @@
 //! ranked before t" (the Vecchia conditioning sets) prunes whole subtrees of later points.
 //!
 //! Results are exact and deterministic: the k smallest (squared distance, point index) pairs in
-//! lexicographic order, whatever the traversal order.
+//! lexicographic order, whatever the traversal order. Its leaves, in tree order, are compact
+//! groups of nearby points (the prediction's tiles).
 
-/// Points per leaf.
+/// Points per leaf of a search tree.
 const LEAF: usize = 16;
 /// Marks a leaf in `Node::left`.
 const NO_CHILD: usize = usize::MAX;
@@ -36,6 +37,8 @@ pub(super) struct KdTree {
     nodes: Vec<Node>,
     /// Per node: lower then upper corner of its bounding box (2 d entries).
     bounds: Vec<f64>,
+    /// Most points a leaf holds (more only when they all coincide).
+    leaf: usize,
 }
 
 /// The k nearest found so far, sorted by (squared distance, index).
@@ -92,7 +95,12 @@ impl KdTree {
     /// Builds the tree over `points` (row-major, `d` > 0 coordinates each); `ranks[i]` is point
     /// i's rank (any values when ranks are not used).
     pub(super) fn new(points: &[f64], d: usize, ranks: &[usize]) -> Self {
-        debug_assert!(d > 0);
+        Self::with_leaf(points, d, ranks, LEAF)
+    }
+
+    /// [`Self::new`] with leaves of at most `leaf` (> 0) points, unless they coincide.
+    pub(super) fn with_leaf(points: &[f64], d: usize, ranks: &[usize], leaf: usize) -> Self {
+        debug_assert!(d > 0 && leaf > 0);
         let n = points.len() / d;
         debug_assert_eq!(ranks.len(), n);
         let mut perm: Vec<usize> = (0..n).collect();
@@ -101,8 +109,9 @@ impl KdTree {
             points: Vec::new(),
             perm: Vec::new(),
             ranks: Vec::new(),
-            nodes: Vec::with_capacity(2 * n / LEAF + 1),
+            nodes: Vec::with_capacity(2 * n / leaf + 1),
             bounds: Vec::new(),
+            leaf,
         };
         if n > 0 {
             tree.build(points, ranks, &mut perm, 0, n);
@@ -150,7 +159,7 @@ impl KdTree {
         let spread = hi[axis] - lo[axis];
         self.bounds.extend_from_slice(&lo);
         self.bounds.extend_from_slice(&hi);
-        if end - start <= LEAF || spread <= 0.0 {
+        if end - start <= self.leaf || spread <= 0.0 {
             return id;
         }
         let mid = start + (end - start) / 2;
@@ -164,6 +173,13 @@ impl KdTree {
         self.nodes[id].left = left;
         self.nodes[id].right = right;
         id
+    }
+
+    /// The point indices of every leaf, leaves in tree order (neighbouring leaves are near).
+    pub(super) fn leaves(&self) -> impl Iterator<Item = &[usize]> + '_ {
+        (self.nodes.iter())
+            .filter(|node| node.left == NO_CHILD)
+            .map(|node| &self.perm[node.start..node.end])
     }
 
     /// Squared distance from `q` to node `id`'s bounding box.
