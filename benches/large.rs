@@ -2,20 +2,23 @@
 //! 10,000-plot field (100 plot columns x 100 ranges, 2,000 readings) and a 100,000-plot field
 //! (250 plot columns x 400 ranges, 20,000 readings), the 4 features of `benches/gp.rs`.
 //! For each: fit time (default fit options, default conditioning sets), predict-all time
-//! (posterior mean and variance at every plot), and the conditional variances greedy selection
-//! uses (set-up over every plot, then 20 max-variance conditionings). On the 10,000-plot field also the exact GP (fit
-//! and predict), the MAE of both posterior means against the generating truth, and the Vecchia
-//! posterior at the exact fit's hyperparameters with 30, 60 and 100 prediction neighbours (the
-//! prediction's share of the gap).
+//! (posterior mean and variance at every plot, in tiles sharing a conditioning set), and the
+//! conditional variances greedy selection uses (set-up over every plot, then 20 max-variance
+//! conditionings). On the 10,000-plot field also the exact GP (fit and predict), the MAE of both
+//! posterior means against the generating truth, and a sweep over the tiles' conditioning-set
+//! size (`tile_neighbours`, then `tile_queries`) at the Vecchia fit's and at the exact fit's
+//! hyperparameters (the latter: the prediction's share of the gap).
 //! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all
 //! < 2 s; the approximation's MAE within 2 % of the exact GP's.
-//! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute).
+//! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute) and the sweeps.
 
 use std::time::{Duration, Instant};
 
 use faer::Mat;
 use phenoplan::gp::vecchia::{VecchiaConditional, VecchiaGp, VecchiaOptions, fit_vecchia};
-use phenoplan::gp::{ExactGp, FitOptions, FitResult, MeanSpec, fit_hyperparameters};
+use phenoplan::gp::{
+    ExactGp, FitOptions, FitResult, Hyperparameters, MeanSpec, fit_hyperparameters,
+};
 use phenoplan::work::WorkBudget;
 use rand::SeedableRng;
 use rand::seq::index::sample;
@@ -97,40 +100,58 @@ fn describe(fit: &FitResult) -> String {
     )
 }
 
-/// Fits and predicts every plot with the Vecchia GP; returns the posterior mean.
-fn vecchia_run(name: &str, data: &Field, fit_runs: usize, predict_runs: usize) -> Vec<f64> {
+/// The Vecchia fit on `data`'s readings under `options`.
+fn vecchia_fit(data: &Field, options: &VecchiaOptions) -> FitResult {
+    fit_vecchia(
+        data.x.as_ref(),
+        &data.y,
+        &data.noise_var,
+        MeanSpec::Data,
+        &FitOptions::default(),
+        options,
+        &WorkBudget::unlimited(),
+    )
+    .expect("Vecchia fit")
+}
+
+/// The Vecchia GP on `data`'s readings at `hyper` under `options`.
+fn vecchia_gp(data: &Field, hyper: &Hyperparameters, options: VecchiaOptions) -> VecchiaGp {
+    VecchiaGp::new(
+        hyper.clone(),
+        options,
+        MeanSpec::Data,
+        data.x.as_ref(),
+        &data.y,
+        &data.noise_var,
+        &WorkBudget::unlimited(),
+    )
+    .expect("Vecchia GP")
+}
+
+/// Posterior mean and variance at every plot of `data`.
+fn predict_all(gp: &VecchiaGp, data: &Field) -> (Vec<f64>, Vec<f64>) {
+    gp.posterior_mean_variance(data.plots.as_ref(), &WorkBudget::unlimited())
+        .expect("Vecchia posterior")
+}
+
+/// How much larger `approx` is than `exact`, in %.
+fn gap(approx: f64, exact: f64) -> f64 {
+    100.0 * (approx - exact) / exact
+}
+
+/// Fits and predicts every plot with the Vecchia GP; returns the posterior mean and the fit.
+fn vecchia_run(
+    name: &str,
+    data: &Field,
+    fit_runs: usize,
+    predict_runs: usize,
+) -> (Vec<f64>, Hyperparameters) {
     let options = VecchiaOptions::default();
-    let opts = FitOptions::default();
-    let (fit_time, fit) = timed(fit_runs, || {
-        fit_vecchia(
-            data.x.as_ref(),
-            &data.y,
-            &data.noise_var,
-            MeanSpec::Data,
-            &opts,
-            &options,
-            &WorkBudget::unlimited(),
-        )
-        .expect("Vecchia fit")
-    });
+    let (fit_time, fit) = timed(fit_runs, || vecchia_fit(data, &options));
     println!("{name}: Vecchia fit {fit_time:.2?} ({})", describe(&fit));
-    let (build_time, gp) = timed(fit_runs, || {
-        VecchiaGp::new(
-            fit.hyperparameters.clone(),
-            options,
-            MeanSpec::Data,
-            data.x.as_ref(),
-            &data.y,
-            &data.noise_var,
-            &WorkBudget::unlimited(),
-        )
-        .expect("Vecchia GP")
-    });
+    let (build_time, gp) = timed(fit_runs, || vecchia_gp(data, &fit.hyperparameters, options));
     println!("{name}: Vecchia GP built at the fit {build_time:.2?}");
-    let (predict_time, (mean, var)) = timed(predict_runs, || {
-        gp.posterior_mean_variance(data.plots.as_ref(), &WorkBudget::unlimited())
-            .expect("Vecchia posterior")
-    });
+    let (predict_time, (mean, var)) = timed(predict_runs, || predict_all(&gp, data));
     println!(
         "{name}: Vecchia predict all {} plots {predict_time:.2?} (mean variance {:.3}); MAE vs truth {:.4}",
         data.plots.nrows(),
@@ -138,7 +159,60 @@ fn vecchia_run(name: &str, data: &Field, fit_runs: usize, predict_runs: usize) -
         mae(&mean, &data.truth)
     );
     greedy_steps(name, &gp, data);
-    mean
+    (mean, fit.hyperparameters)
+}
+
+/// Fit time and MAE gap to the exact GP's (`exact_mae`, posterior mean `exact`) of the Vecchia
+/// GP on `data`, by the likelihood's conditioning-set size.
+fn fit_sweep(data: &Field, exact: &[f64], exact_mae: f64) {
+    for neighbours in [10, 20, 30, 40] {
+        let options = VecchiaOptions {
+            neighbours,
+            ..VecchiaOptions::default()
+        };
+        let (time, fit) = timed(1, || vecchia_fit(data, &options));
+        let (mean, _) = predict_all(&vecchia_gp(data, &fit.hyperparameters, options), data);
+        let approx_mae = mae(&mean, &data.truth);
+        println!(
+            "10,000 plots, likelihood sets of {neighbours}: Vecchia fit {time:.2?} ({}); MAE vs truth {approx_mae:.4} ({:+.2} % of exact); mean |exact - Vecchia| {:.4}",
+            describe(&fit),
+            gap(approx_mae, exact_mae),
+            mae(&mean, exact)
+        );
+    }
+}
+
+/// Predict-all time and MAE gap to the exact GP's (`exact_mae`, posterior mean and variance
+/// `exact`) of the Vecchia GP at `hyper` on `data`, over a sweep of the tile options.
+fn tile_sweep(
+    label: &str,
+    hyper: &Hyperparameters,
+    data: &Field,
+    exact: (&[f64], &[f64]),
+    exact_mae: f64,
+) {
+    let default = VecchiaOptions::default();
+    let by_size = [128, 192, 256, 320, 384, 512].map(|m| VecchiaOptions {
+        tile_neighbours: m,
+        ..default
+    });
+    let by_tile = [32, 64, 128, 512].map(|t| VecchiaOptions {
+        tile_queries: t,
+        ..default
+    });
+    for options in by_size.into_iter().chain(by_tile) {
+        let gp = vecchia_gp(data, hyper, options);
+        let (time, (mean, var)) = timed(3, || predict_all(&gp, data));
+        let approx_mae = mae(&mean, &data.truth);
+        println!(
+            "10,000 plots, {label}, tiles of <= {} queries sharing >= {} observations: predict all {time:.2?}; MAE vs truth {approx_mae:.4} ({:+.2} % of exact); mean |exact - Vecchia| {:.4}; variance {:+.1} % of exact",
+            options.tile_queries,
+            options.tile_neighbours,
+            gap(approx_mae, exact_mae),
+            mae(&mean, exact.0),
+            gap(var.iter().sum(), exact.1.iter().sum())
+        );
+    }
 }
 
 /// Greedy max-variance selection of 20 plots on the conditional variances over every plot:
@@ -168,7 +242,7 @@ fn greedy_steps(name: &str, gp: &VecchiaGp, data: &Field) {
 
 fn main() {
     let small = field(100, 100, 2_000);
-    let approx = vecchia_run("10,000 plots, 2,000 readings", &small, 3, 5);
+    let (approx, approx_fit) = vecchia_run("10,000 plots, 2,000 readings", &small, 3, 5);
     if std::env::var_os("PHENOPLAN_BENCH_SKIP_EXACT").is_none() {
         let (fit_time, fit) = timed(1, || {
             fit_hyperparameters(
@@ -192,7 +266,7 @@ fn main() {
             &small.noise_var,
         )
         .expect("exact GP");
-        let (predict_time, (mean, _)) = timed(1, || {
+        let (predict_time, (mean, exact_var)) = timed(1, || {
             exact
                 .posterior_mean_variance(small.plots.as_ref())
                 .expect("exact posterior")
@@ -200,37 +274,25 @@ fn main() {
         let (exact_mae, approx_mae) = (mae(&mean, &small.truth), mae(&approx, &small.truth));
         println!(
             "10,000 plots: exact predict all {predict_time:.2?}; MAE vs truth exact {exact_mae:.4}, Vecchia {approx_mae:.4} ({:+.2} %); mean |exact - Vecchia| {:.4}",
-            100.0 * (approx_mae - exact_mae) / exact_mae,
+            gap(approx_mae, exact_mae),
             mae(&mean, &approx)
         );
-        // the prediction's share of the gap: the Vecchia posterior at the exact fit's
-        // hyperparameters, by conditioning-set size
-        for m in [30, 60, 100] {
-            let options = VecchiaOptions {
-                prediction_neighbours: m,
-                ..VecchiaOptions::default()
-            };
-            let gp = VecchiaGp::new(
-                fit.hyperparameters.clone(),
-                options,
-                MeanSpec::Data,
-                small.x.as_ref(),
-                &small.y,
-                &small.noise_var,
-                &WorkBudget::unlimited(),
-            )
-            .expect("Vecchia GP");
-            let (time, (vm, _)) = timed(1, || {
-                gp.posterior_mean_variance(small.plots.as_ref(), &WorkBudget::unlimited())
-                    .expect("Vecchia posterior")
-            });
-            println!(
-                "10,000 plots, exact fit's hyperparameters, {m} prediction neighbours: predict all {time:.2?}; MAE vs truth {:.4} ({:+.2} % of exact); mean |exact - Vecchia| {:.4}",
-                mae(&vm, &small.truth),
-                100.0 * (mae(&vm, &small.truth) - exact_mae) / exact_mae,
-                mae(&vm, &mean)
-            );
-        }
+        fit_sweep(&small, &mean, exact_mae);
+        tile_sweep(
+            "Vecchia fit's hyperparameters",
+            &approx_fit,
+            &small,
+            (&mean, &exact_var),
+            exact_mae,
+        );
+        // the prediction's share of the gap
+        tile_sweep(
+            "exact fit's hyperparameters",
+            &fit.hyperparameters,
+            &small,
+            (&mean, &exact_var),
+            exact_mae,
+        );
     }
     let large = field(250, 400, 20_000);
     vecchia_run("100,000 plots, 20,000 readings", &large, 1, 3);
