@@ -5,9 +5,10 @@
 //! (posterior mean and variance at every plot, in tiles sharing a conditioning set), and the
 //! conditional variances greedy selection uses (set-up over every plot, then 20 max-variance
 //! conditionings). On the 10,000-plot field also the exact GP (fit and predict), the MAE of both
-//! posterior means against the generating truth, and a sweep over the tiles' conditioning-set
-//! size (`tile_neighbours`, then `tile_queries`) at the Vecchia fit's and at the exact fit's
-//! hyperparameters (the latter: the prediction's share of the gap).
+//! posterior means against the generating truth, the Vecchia fit by the likelihood's set size
+//! (`neighbours` 10-40: fit time and MAE gap, the fit's share of the gap), and a sweep over the
+//! tiles' set size (`tile_neighbours`), then `tile_queries`, at the Vecchia fit's and at the
+//! exact fit's hyperparameters (the latter: the prediction's share of the gap).
 //! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all
 //! < 2 s; the approximation's MAE within 2 % of the exact GP's.
 //! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute) and the sweeps.
