@@ -16,6 +16,9 @@ mod plots;
 use std::time::{Duration, Instant};
 
 use phenoplan::http::{AppState, Limits};
+use rand::SeedableRng;
+use rand::seq::index::sample;
+use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
 /// Plot `i`'s id, position and features, and its true value.
@@ -75,11 +78,11 @@ async fn field_run(
     let started = Instant::now();
     let (created, create_time) = post(client, &format!("{base}/v1/fields"), &body).await;
     let id = created["id"].as_str().unwrap().to_string();
-    // Every (n / readings)-th plot, a quarter static.
-    let step = n / readings;
-    let all: Vec<Value> = (0..readings)
-        .map(|k| {
-            let i = k * step;
+    // A seeded random subset of the plots (as benches/large.rs), a quarter static.
+    let mut read = sample(&mut ChaCha8Rng::seed_from_u64(1), n, readings).into_vec();
+    read.sort_unstable();
+    let all: Vec<Value> = (read.iter().enumerate())
+        .map(|(k, &i)| {
             let (kind, noise) = if k % 4 == 0 {
                 ("static", 0.5)
             } else {
@@ -96,12 +99,19 @@ async fn field_run(
         post(client, &measurements, &json!({"measurements": batch})).await;
     }
     let ingest_time = t.elapsed();
+    let total = started.elapsed();
+    let field: Value = (client.get(format!("{base}/v1/fields/{id}")).send().await)
+        .expect("GET field")
+        .json()
+        .await
+        .expect("JSON body");
     println!(
-        "{name}: create {} + ingest {} = {} (approximation {})",
+        "{name}: create {} + ingest {} = {} (approximation at creation {}, after ingest {})",
         ms(create_time),
         ms(ingest_time),
-        ms(started.elapsed()),
-        created["approximation"]
+        ms(total),
+        created["approximation"],
+        field["approximation"]
     );
     let (fit, fit_time) = post(client, &format!("{base}/v1/fields/{id}/fit"), &json!({})).await;
     println!(
@@ -128,6 +138,11 @@ async fn field_run(
             / rows.len() as f64;
     }
     times.sort();
+    let (_, page_time) = post(client, &predict, &json!({})).await;
+    println!(
+        "{name}: predict the first page (default 20,000): {}",
+        ms(page_time)
+    );
     println!(
         "{name}: predict all {} plots, median of 3: {} (MAE vs truth {mae:.4})",
         n,
