@@ -223,3 +223,24 @@ fn a_plan_on_an_approximated_field_picks_its_plots_near_the_robot() {
     // Estimates use the window's sizes, not the field's.
     assert!(s.plan_bytes(&request) < 1 << 30);
 }
+
+#[test]
+fn an_approximated_field_without_readings_predicts_the_prior_and_plans() {
+    let s = FieldSession::new(grid_config(40, 30, Approximation::Vecchia)).unwrap();
+    assert!(s.is_fitted());
+    assert_eq!(s.gp_observations(), 0);
+    let budget = WorkBudget::unlimited();
+    let prior = s.predict(&[0, 17, 1199], &budget).unwrap();
+    for p in &prior {
+        // The data mean of no data is 0; the prior variance is the outputscale.
+        assert_eq!((p.mean, p.variance), (0.0, 25.0), "{p:?}");
+    }
+    let plan = s
+        .plan(
+            &PlanRequest::new(Pose::new((0, 0), Heading::E), 2, 2),
+            &budget,
+        )
+        .unwrap();
+    assert_eq!(plan.static_plots.len(), 2);
+    assert!(plan.score.is_finite());
+}
