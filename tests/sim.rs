@@ -503,3 +503,34 @@ fn demo_field_of_three_traits_lists_them() {
         Some(3)
     );
 }
+
+/// The Vecchia GP on the sorghum-sized demo field: its prediction sets cover every reading
+/// there, so every session answers as the exact one (the same plans; MAE equal up to the
+/// rounding of another factorisation: the summary's six digits are identical).
+#[test]
+fn the_vecchia_sessions_reproduce_the_exact_ones_where_their_sets_cover_every_reading() {
+    let run = |approximation: &str| {
+        let (out, _) = simulate_demo(&[
+            "--experiment",
+            "strategies",
+            "--sims",
+            "2",
+            "--distance",
+            "30",
+            "--approximation",
+            approximation,
+        ]);
+        ["curves.csv", "summary.csv"].map(|f| read(&out.path().join(f)))
+    };
+    let ([curves, summary], [exact_curves, exact_summary]) = (run("vecchia"), run("exact"));
+    assert_eq!(summary, exact_summary);
+    assert_eq!(curves.lines().count(), exact_curves.lines().count());
+    for (a, e) in curves.lines().zip(exact_curves.lines()) {
+        let (a, e): (Vec<&str>, Vec<&str>) = (a.split(',').collect(), e.split(',').collect());
+        // experiment, setting, sim, distance, mae, samples: all equal but the MAE's last digits.
+        assert_eq!((&a[..4], a[5]), (&e[..4], e[5]));
+        if let (Ok(x), Ok(y)) = (a[4].parse::<f64>(), e[4].parse::<f64>()) {
+            assert!((x - y).abs() < 1e-9, "{x} vs {y}");
+        }
+    }
+}

@@ -26,7 +26,7 @@ use crate::field::FieldError;
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
 use crate::gp::FitOptions;
 use crate::plan::{Criterion, Planner, Selection};
-use crate::session::{FieldSession, GpModelKind, SessionError};
+use crate::session::{Approximation, FieldSession, GpModelKind, SessionError};
 use data::{CsvTable, GroundTruth, LayoutOptions};
 use experiments::{ExperimentChoice, RunPlan};
 use output::{ExperimentOutput, SummaryRow};
@@ -172,6 +172,10 @@ pub struct SimulateArgs {
     /// Planner: exact | enumerate | segmented | auto
     #[arg(long, default_value = "auto", value_parser = serde_enum::<Planner>)]
     pub planner: Planner,
+    /// The GP of the simulated sessions: auto | exact | vecchia (hyperparameters from the exact
+    /// fit either way)
+    #[arg(long, default_value = "auto", value_parser = serde_enum::<Approximation>)]
+    pub approximation: Approximation,
     /// Worker threads [default: available cores]
     #[arg(long)]
     pub threads: Option<usize>,
@@ -304,6 +308,7 @@ impl SimulateArgs {
             planner: self.planner,
             max_candidates: self.max_candidates,
             time_limit: Duration::from_millis(self.time_limit_ms),
+            approximation: self.approximation,
             ..ProtocolOptions::default()
         }
     }

@@ -25,7 +25,7 @@ use crate::field::{Cell, FieldLayout, Heading, LayoutSpec, Pose, RowsRangesSpec}
 use crate::fusion::{FusionMode, MeasurementKind, NoiseModel, Reading};
 use crate::gp::FitOptions;
 use crate::plan::{Criterion, PathObservation, Plan, PlanRequest, Planner, Selection, Strategy};
-use crate::session::{FieldConfig, FieldSession, GpConfig, PlotSpec, SessionError};
+use crate::session::{Approximation, FieldConfig, FieldSession, GpConfig, PlotSpec, SessionError};
 
 /// What one setting simulates (one curve per simulation).
 #[derive(Clone, Debug, PartialEq)]
@@ -94,6 +94,9 @@ pub struct ProtocolOptions {
     pub time_limit: Duration,
     /// The robot's pose at the start of every setting.
     pub start: Pose,
+    /// The GP of every setting's session (`gp.approximation`; the hyperparameters are always
+    /// the exact fit's).
+    pub approximation: Approximation,
 }
 
 impl Default for ProtocolOptions {
@@ -118,6 +121,7 @@ impl Default for ProtocolOptions {
                 cell: (0, 0),
                 heading: Heading::S,
             },
+            approximation: Approximation::Auto,
         }
     }
 }
@@ -238,7 +242,11 @@ impl SharedStart {
             static_std: opts.static_std,
             mobile_std,
         };
-        let config = field.config(&self.holdout, noise, Some(self.gp.clone()), opts.fusion);
+        let gp = GpConfig {
+            approximation: opts.approximation,
+            ..self.gp.clone()
+        };
+        let config = field.config(&self.holdout, noise, Some(gp), opts.fusion);
         let mut session = FieldSession::new(config)?;
         session.apply_readings(&self.pilots)?;
         Ok(session)
