@@ -11,7 +11,8 @@
 //! exact fit's hyperparameters (the latter: the prediction's share of the gap).
 //! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all
 //! < 2 s; the approximation's MAE within 2 % of the exact GP's.
-//! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute) and the sweeps.
+//! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute) and the sweeps;
+//! `PHENOPLAN_BENCH_SKIP_TILES=1` only the tile sweeps.
 
 use std::time::{Duration, Instant};
 
@@ -279,6 +280,9 @@ fn main() {
             mae(&mean, &approx)
         );
         fit_sweep(&small, &mean, exact_mae);
+        if std::env::var_os("PHENOPLAN_BENCH_SKIP_TILES").is_some() {
+            return large_run();
+        }
         tile_sweep(
             "Vecchia fit's hyperparameters",
             &approx_fit,
@@ -295,6 +299,11 @@ fn main() {
             exact_mae,
         );
     }
+    large_run();
+}
+
+/// The 100,000-plot field's figures.
+fn large_run() {
     let large = field(250, 400, 20_000);
     vecchia_run("100,000 plots, 20,000 readings", &large, 1, 3);
 }

@@ -12,10 +12,13 @@
 //! C_BB^-1 = pad(C_NN^-1) + u u^T / d), so dLML/dtheta = sum_i sum_ab W_ab dC_ab/dtheta, the
 //! same kernel derivatives as the exact gradient (`gp/lml.rs`). O(n m^3) time, O(m^2) memory.
 
+use std::ops::Range;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use super::tree::{KdTree, Nearest};
-use crate::gp::cholesky::{JITTER_MAX, JITTER_START};
+use crate::gp::cholesky::{JITTER_MAX, JITTER_START, MIN_PIVOT_REL};
 use crate::gp::kernel::{SQRT3, exp_nonpositive};
-use crate::gp::{GpError, IncrementalCholesky, LmlGradient, Matern32};
+use crate::gp::{GpError, LmlGradient, Matern32};
 use crate::work::WorkBudget;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -76,45 +79,90 @@ impl NeighbourSets {
     }
 }
 
-/// Kernel values and exp(-sqrt(3) r) between the points of a block (strict lower triangles,
-/// row-major q x q), reused across blocks.
+/// One conditioning block, its buffers reused across blocks: the points' scaled coordinates (by
+/// feature, so the pair loops run over contiguous rows), kernel values and exp(-sqrt(3) r)
+/// between them and the lower Cholesky factor of its covariance (each row-major q x q, lower
+/// triangles).
 #[derive(Default)]
 pub(super) struct Block {
     pub points: Vec<usize>,
-    pub k: Vec<f64>,
-    pub e: Vec<f64>,
-    pub chol: IncrementalCholesky,
+    /// Feature c of point a at `c * q + a`.
+    coords: Vec<f64>,
+    k: Vec<f64>,
+    e: Vec<f64>,
+    diag: Vec<f64>,
+    l: Vec<f64>,
+}
+
+/// a . b over the shorter length, in four independent sums (the loop-carried add of a plain
+/// fold is what bounds the factorisation's speed).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = (ca.remainder().iter().zip(cb.remainder()))
+        .map(|(x, y)| x * y)
+        .sum();
+    let mut acc = [0.0; 4];
+    for (x, y) in ca.zip(cb) {
+        for t in 0..4 {
+            acc[t] += x[t] * y[t];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 impl Block {
-    /// Fills the pair values for `points` (rows of `x_scaled`, d coordinates each).
+    fn q(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Gathers the coordinates of `points` (rows of `x_scaled`, d each) and fills the pair values.
     pub(super) fn fill(&mut self, kernel: &Matern32, x_scaled: &[f64], d: usize) {
-        let q = self.points.len();
+        let q = self.q();
+        self.coords.resize(d * q, 0.0);
+        for (a, &p) in self.points.iter().enumerate() {
+            for (c, &v) in x_scaled[p * d..(p + 1) * d].iter().enumerate() {
+                self.coords[c * q + a] = v;
+            }
+        }
         self.k.resize(q * q, 0.0);
         self.e.resize(q * q, 0.0);
         let s = kernel.outputscale;
         for a in 0..q {
-            let pa = &x_scaled[self.points[a] * d..(self.points[a] + 1) * d];
-            for b in 0..a {
-                let pb = &x_scaled[self.points[b] * d..(self.points[b] + 1) * d];
-                let r2: f64 = pa.iter().zip(pb).map(|(u, v)| (u - v) * (u - v)).sum();
-                let t = SQRT3 * r2.sqrt();
-                let e = exp_nonpositive(-t);
-                self.e[a * q + b] = e;
-                self.k[a * q + b] = s * (1.0 + t) * e;
+            // squared distances into the e row first, then exp(-t) over them
+            let e_row = &mut self.e[a * q..a * q + a];
+            e_row.fill(0.0);
+            for col in self.coords.chunks_exact(q) {
+                let xa = col[a];
+                for (r2, xb) in e_row.iter_mut().zip(&col[..a]) {
+                    *r2 += (xa - xb) * (xa - xb);
+                }
+            }
+            for (kv, ev) in self.k[a * q..a * q + a].iter_mut().zip(e_row.iter_mut()) {
+                let t = SQRT3 * ev.sqrt();
+                let ex = exp_nonpositive(-t);
+                *ev = ex;
+                *kv = s * (1.0 + t) * ex;
             }
         }
     }
 
-    /// Factors the block with `diag(a)` on its diagonal, escalating a jitter (relative to the
-    /// mean diagonal, as for the exact GP) when it is not positive definite; returns the jitter.
+    /// Factors the block with s + `noise[p]` + `nugget` on its diagonal (p the points),
+    /// escalating a jitter (relative to the mean diagonal, as for the exact GP) when it is not
+    /// positive definite; returns the jitter.
     pub(super) fn factor(
         &mut self,
-        diag: impl Fn(usize) -> f64,
+        s: f64,
+        noise: &[f64],
+        nugget: f64,
         what: impl Fn() -> String,
     ) -> Result<f64, GpError> {
-        let q = self.points.len();
-        let scale = (0..q).map(|a| diag(a).abs()).sum::<f64>() / q.max(1) as f64;
+        let q = self.q();
+        self.diag.clear();
+        self.diag
+            .extend(self.points.iter().map(|&p| s + noise[p] + nugget));
+        let scale = self.diag.iter().map(|v| v.abs()).sum::<f64>() / q.max(1) as f64;
         let scale = if scale > 0.0 && scale.is_finite() {
             scale
         } else {
@@ -123,18 +171,14 @@ impl Block {
         let mut jitter = 0.0;
         let mut rel = JITTER_START;
         loop {
-            self.chol.truncate(0);
-            let ok = (0..q).all(|a| {
-                let cross = &self.k[a * q..a * q + a];
-                self.chol.push(cross, diag(a) + jitter).is_ok()
-            });
-            if ok {
-                return Ok(jitter);
-            }
+            let index = match self.cholesky(jitter) {
+                Ok(()) => return Ok(jitter),
+                Err(index) => index,
+            };
             if rel > JITTER_MAX * (1.0 + 1e-9) {
                 return Err(GpError::NotPositiveDefinite {
                     what: what(),
-                    index: self.chol.len(),
+                    index,
                     jitter,
                 });
             }
@@ -143,9 +187,61 @@ impl Block {
         }
     }
 
+    /// L L^T = the pair values with `diag + jitter` on the diagonal, row by row; `Err(row)`
+    /// where a pivot is not positive (below `MIN_PIVOT_REL` x its diagonal, as
+    /// [`IncrementalCholesky`](crate::gp::IncrementalCholesky)).
+    fn cholesky(&mut self, jitter: f64) -> Result<(), usize> {
+        let q = self.q();
+        self.l.resize(q * q, 0.0);
+        for i in 0..q {
+            let (done, rest) = self.l.split_at_mut(i * q);
+            let row = &mut rest[..q];
+            row[..i].copy_from_slice(&self.k[i * q..i * q + i]);
+            for j in 0..i {
+                let lj = &done[j * q..j * q + j + 1];
+                row[j] = (row[j] - dot(&row[..j], &lj[..j])) / lj[j];
+            }
+            let diag = self.diag[i] + jitter;
+            let pivot2 = diag - dot(&row[..i], &row[..i]);
+            if !(pivot2.is_finite() && pivot2 > 0.0 && pivot2 >= MIN_PIVOT_REL * diag.abs()) {
+                return Err(i);
+            }
+            row[i] = pivot2.sqrt();
+        }
+        Ok(())
+    }
+
+    /// Row i of the factor (its i + 1 leading entries).
+    fn row(&self, i: usize) -> &[f64] {
+        let q = self.q();
+        &self.l[i * q..i * q + i + 1]
+    }
+
+    /// Solves L z = b in place.
+    fn solve_lower(&self, b: &mut [f64]) {
+        for i in 0..b.len() {
+            let row = self.row(i);
+            b[i] = (b[i] - dot(&row[..i], &b[..i])) / row[i];
+        }
+    }
+
+    /// Solves L_NN^T x = c in place for both right-hand sides, L_NN the factor's leading
+    /// `x.len()` rows (column sweeps over the rows of L).
+    fn solve_leading_transpose(&self, x: &mut [f64], y: &mut [f64]) {
+        for a in (0..x.len()).rev() {
+            let row = self.row(a);
+            x[a] /= row[a];
+            y[a] /= row[a];
+            let (xa, ya) = (x[a], y[a]);
+            for ((xj, yj), lv) in x[..a].iter_mut().zip(&mut y[..a]).zip(&row[..a]) {
+                *xj -= xa * lv;
+                *yj -= ya * lv;
+            }
+        }
+    }
+
     /// Factors C over the block's points (rows of `store`, noise variances `noise` plus the
-    /// nugget) and returns L^-1 k(points, query) for the scaled point `query`; the factor stays
-    /// in `chol`.
+    /// nugget) and returns L^-1 k(points, query) for the scaled point `query`.
     pub(super) fn whiten_query(
         &mut self,
         kernel: &Matern32,
@@ -157,24 +253,12 @@ impl Block {
     ) -> Result<Vec<f64>, GpError> {
         let d = kernel.dim();
         self.fill(kernel, store, d);
-        let s = kernel.outputscale;
-        let diag: Vec<f64> = self.points.iter().map(|&p| s + noise[p] + nugget).collect();
-        self.factor(|a| diag[a], what)?;
-        let cross: Vec<f64> = (self.points.iter())
+        self.factor(kernel.outputscale, noise, nugget, what)?;
+        let mut cross: Vec<f64> = (self.points.iter())
             .map(|&p| kernel.value_scaled(&store[p * d..(p + 1) * d], query))
             .collect();
-        Ok(self.chol.solve_lower(&cross))
-    }
-
-    /// Solves L_NN^T x = c in place for the leading `k` rows of the factor.
-    fn solve_leading_transpose(&self, k: usize, c: &mut [f64]) {
-        for a in (0..k).rev() {
-            let mut acc = c[a];
-            for (j, cj) in c.iter().enumerate().take(k).skip(a + 1) {
-                acc -= self.chol.row(j)[a] * cj;
-            }
-            c[a] = acc / self.chol.row(a)[a];
-        }
+        self.solve_lower(&mut cross);
+        Ok(cross)
     }
 }
 
@@ -190,90 +274,113 @@ pub(super) struct Inputs<'a> {
     pub sets: &'a NeighbourSets,
 }
 
-/// The Vecchia LML and (when asked) its gradient w.r.t. log s, log l_d, log nugget.
+/// One chunk's share of the LML and its gradient.
+struct Partial {
+    lml: f64,
+    g_s: f64,
+    g_nug: f64,
+    g_l: Vec<f64>,
+}
+
+/// The Vecchia LML and (when asked) its gradient w.r.t. log s, log l_d, log nugget. The blocks
+/// run in chunks of [`CHECK_EVERY`] ranks (a budget check each) spread over the available
+/// cores; the chunks' sums are added in rank order, so the result does not depend on the core
+/// count.
 pub(super) fn log_likelihood(
     inputs: &Inputs<'_>,
     want_gradient: bool,
     budget: &WorkBudget,
 ) -> Result<(f64, Option<LmlGradient>), GpError> {
-    let kernel = inputs.kernel;
-    let d = kernel.dim();
-    let s = kernel.outputscale;
-    let mut block = Block::default();
-    let mut lml = 0.0;
-    let mut g_s = 0.0;
-    let mut g_nug = 0.0;
-    let mut g_l = vec![0.0; d];
-    let (mut u, mut a_n, mut r_b) = (Vec::new(), Vec::new(), Vec::new());
-    for (t, &obs) in inputs.sets.order.iter().enumerate() {
-        if t % CHECK_EVERY == 0 {
-            budget.check()?;
+    let n = inputs.sets.order.len();
+    let chunks = n.div_ceil(CHECK_EVERY);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .min(chunks)
+        .max(1);
+    let failed = AtomicBool::new(false);
+    // chunk t of worker w is w + t * threads
+    let worker = |w: usize| -> Vec<Result<Partial, GpError>> {
+        let mut block = Block::default();
+        let mut out = Vec::new();
+        for c in (w..chunks).step_by(threads) {
+            if failed.load(Ordering::Relaxed) {
+                break;
+            }
+            let ranks = c * CHECK_EVERY..((c + 1) * CHECK_EVERY).min(n);
+            let part = budget
+                .check()
+                .map_err(GpError::from)
+                .and_then(|()| chunk(inputs, ranks, want_gradient, &mut block));
+            if part.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            out.push(part);
         }
-        block.points.clear();
-        block.points.extend_from_slice(inputs.sets.neighbours(t));
-        block.points.push(obs);
-        let q = block.points.len();
-        let k = q - 1;
-        block.fill(kernel, inputs.x_scaled, d);
-        let diag_values: Vec<f64> = (block.points.iter())
-            .map(|&p| s + inputs.noise_var[p] + inputs.nugget)
-            .collect();
-        block.factor(
-            |a| diag_values[a],
-            || format!("Vecchia conditioning block of observation {obs}"),
-        )?;
-        r_b.clear();
-        r_b.extend(block.points.iter().map(|&p| inputs.residual[p]));
-        let z = block.chol.solve_lower(&r_b);
-        let l_kk = block.chol.row(k)[k];
-        let z_k = z[k];
-        lml += -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI;
-        if !want_gradient {
-            continue;
-        }
-        // u = [-C_NN^-1 c; 1] from the last row of L, a = [C_NN^-1 r_N; 0]
-        u.clear();
-        u.extend_from_slice(&block.chol.row(k)[..k]);
-        block.solve_leading_transpose(k, &mut u);
-        u.iter_mut().for_each(|v| *v = -*v);
-        u.push(1.0);
-        a_n.clear();
-        a_n.extend_from_slice(&z[..k]);
-        block.solve_leading_transpose(k, &mut a_n);
-        a_n.push(0.0);
-        let c1 = z_k / l_kk;
-        let c2 = c1 * c1 - 1.0 / (l_kk * l_kk);
-        let w =
-            |i: usize, j: usize| 0.5 * (c1 * (a_n[i] * u[j] + u[i] * a_n[j]) + c2 * u[i] * u[j]);
-        for i in 0..q {
-            let wii = w(i, i);
-            g_s += wii * s;
-            g_nug += wii * inputs.nugget;
-            let pi = &inputs.x_scaled[block.points[i] * d..(block.points[i] + 1) * d];
-            for j in 0..i {
-                // both triangles, hence 2
-                let wij = 2.0 * w(i, j);
-                g_s += wij * block.k[i * q + j];
-                let weighted = wij * 3.0 * s * block.e[i * q + j];
-                let pj = &inputs.x_scaled[block.points[j] * d..(block.points[j] + 1) * d];
-                for ((g, x), y) in g_l.iter_mut().zip(pi).zip(pj) {
-                    *g += weighted * (x - y) * (x - y);
+        out
+    };
+    let per_worker: Vec<Vec<Result<Partial, GpError>>> = if threads == 1 {
+        vec![worker(0)]
+    } else {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (1..threads)
+                .map(|w| scope.spawn(move || worker(w)))
+                .collect();
+            let mut all = vec![worker(0)];
+            all.extend(handles.into_iter().map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            }));
+            all
+        })
+    };
+    let mut total = Partial {
+        lml: 0.0,
+        g_s: 0.0,
+        g_nug: 0.0,
+        g_l: vec![0.0; inputs.kernel.dim()],
+    };
+    let mut iters: Vec<_> = per_worker.into_iter().map(Vec::into_iter).collect();
+    if failed.load(Ordering::Relaxed) {
+        // the first failure in rank order (a chunk never started reads as none)
+        let mut first = None;
+        for c in 0..chunks {
+            match iters[c % threads].next() {
+                Some(Err(e)) => {
+                    first = Some(e);
+                    break;
                 }
+                Some(Ok(_)) => {}
+                None => {}
             }
         }
+        return Err(first.unwrap_or_else(|| GpError::NonFinite {
+            what: "Vecchia log marginal likelihood".into(),
+        }));
     }
-    if !lml.is_finite() {
+    for c in 0..chunks {
+        let part = iters[c % threads]
+            .next()
+            .expect("every chunk ran")
+            .expect("no chunk failed");
+        total.lml += part.lml;
+        total.g_s += part.g_s;
+        total.g_nug += part.g_nug;
+        for (g, p) in total.g_l.iter_mut().zip(&part.g_l) {
+            *g += p;
+        }
+    }
+    if !total.lml.is_finite() {
         return Err(GpError::NonFinite {
             what: "Vecchia log marginal likelihood".into(),
         });
     }
     if !want_gradient {
-        return Ok((lml, None));
+        return Ok((total.lml, None));
     }
     let grad = LmlGradient {
-        log_outputscale: g_s,
-        log_lengthscales: g_l,
-        log_nugget: g_nug,
+        log_outputscale: total.g_s,
+        log_lengthscales: total.g_l,
+        log_nugget: total.g_nug,
     };
     let finite = grad.log_outputscale.is_finite()
         && grad.log_nugget.is_finite()
@@ -283,5 +390,81 @@ pub(super) fn log_likelihood(
             what: "Vecchia log marginal likelihood gradient".into(),
         });
     }
-    Ok((lml, Some(grad)))
+    Ok((total.lml, Some(grad)))
+}
+
+/// The blocks of the observations ranked `ranks`: log p(r_i | r_N(i)) and (when asked) its
+/// gradient, summed.
+fn chunk(
+    inputs: &Inputs<'_>,
+    ranks: Range<usize>,
+    want_gradient: bool,
+    block: &mut Block,
+) -> Result<Partial, GpError> {
+    let kernel = inputs.kernel;
+    let d = kernel.dim();
+    let s = kernel.outputscale;
+    let mut part = Partial {
+        lml: 0.0,
+        g_s: 0.0,
+        g_nug: 0.0,
+        g_l: vec![0.0; d],
+    };
+    let (mut z, mut u, mut a_n, mut w) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for t in ranks {
+        let obs = inputs.sets.order[t];
+        block.points.clear();
+        block.points.extend_from_slice(inputs.sets.neighbours(t));
+        block.points.push(obs);
+        let q = block.points.len();
+        let k = q - 1;
+        block.fill(kernel, inputs.x_scaled, d);
+        block.factor(s, inputs.noise_var, inputs.nugget, || {
+            format!("Vecchia conditioning block of observation {obs}")
+        })?;
+        z.clear();
+        z.extend(block.points.iter().map(|&p| inputs.residual[p]));
+        block.solve_lower(&mut z);
+        let l_kk = block.row(k)[k];
+        let z_k = z[k];
+        part.lml += -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI;
+        if !want_gradient {
+            continue;
+        }
+        // u = [-C_NN^-1 c; 1] from the last row of L, a = [C_NN^-1 r_N; 0]
+        u.clear();
+        u.extend_from_slice(&block.row(k)[..k]);
+        a_n.clear();
+        a_n.extend_from_slice(&z[..k]);
+        block.solve_leading_transpose(&mut u, &mut a_n);
+        u.iter_mut().for_each(|v| *v = -*v);
+        u.push(1.0);
+        a_n.push(0.0);
+        let c1 = z_k / l_kk;
+        let c2 = c1 * c1 - 1.0 / (l_kk * l_kk);
+        for i in 0..q {
+            let (ui, ai) = (u[i], a_n[i]);
+            // W_ii, then 2 W_ij for j < i (both triangles)
+            let wii = c1 * ai * ui + 0.5 * c2 * ui * ui;
+            part.g_s += wii * s;
+            part.g_nug += wii * inputs.nugget;
+            w.clear();
+            w.extend(
+                (u[..i].iter().zip(&a_n[..i]))
+                    .map(|(uj, aj)| c1 * (ai * uj + ui * aj) + c2 * ui * uj),
+            );
+            part.g_s += dot(&w, &block.k[i * q..i * q + i]);
+            // dk_ij/dlog l_c = 3 s e_ij (x_ic - x_jc)^2 in the scaled inputs
+            for (wij, e) in w.iter_mut().zip(&block.e[i * q..i * q + i]) {
+                *wij *= 3.0 * s * e;
+            }
+            for (g, col) in part.g_l.iter_mut().zip(block.coords.chunks_exact(q)) {
+                let xi = col[i];
+                *g += (w.iter().zip(&col[..i]))
+                    .map(|(wij, xj)| wij * (xi - xj) * (xi - xj))
+                    .sum::<f64>();
+            }
+        }
+    }
+    Ok(part)
 }
