@@ -167,7 +167,7 @@ fn vecchia_run(
 /// Fit time and MAE gap to the exact GP's (`exact_mae`, posterior mean `exact`) of the Vecchia
 /// GP on `data`, by the likelihood's conditioning-set size.
 fn fit_sweep(data: &Field, exact: &[f64], exact_mae: f64) {
-    for neighbours in [10, 20, 30, 40] {
+    for neighbours in [20, 30, 40, 50] {
         let options = VecchiaOptions {
             neighbours,
             ..VecchiaOptions::default()

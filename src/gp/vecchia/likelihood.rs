@@ -81,8 +81,8 @@ impl NeighbourSets {
 
 /// One conditioning block, its buffers reused across blocks: the points' scaled coordinates (by
 /// feature, so the pair loops run over contiguous rows), kernel values and exp(-sqrt(3) r)
-/// between them and the lower Cholesky factor of its covariance (each row-major q x q, lower
-/// triangles).
+/// between them (row-major q x q, strict lower triangles) and the lower Cholesky factor of its
+/// covariance (column-major q x q).
 #[derive(Default)]
 pub(super) struct Block {
     pub points: Vec<usize>,
@@ -187,56 +187,68 @@ impl Block {
         }
     }
 
-    /// L L^T = the pair values with `diag + jitter` on the diagonal, row by row; `Err(row)`
-    /// where a pivot is not positive (below `MIN_PIVOT_REL` x its diagonal, as
+    /// L L^T = the pair values with `diag + jitter` on the diagonal, right-looking by columns
+    /// (the trailing updates are independent axpys, which vectorise); `Err(column)` where a
+    /// pivot is not positive (below `MIN_PIVOT_REL` x its diagonal, as
     /// [`IncrementalCholesky`](crate::gp::IncrementalCholesky)).
     fn cholesky(&mut self, jitter: f64) -> Result<(), usize> {
         let q = self.q();
         self.l.resize(q * q, 0.0);
-        for i in 0..q {
-            let (done, rest) = self.l.split_at_mut(i * q);
-            let row = &mut rest[..q];
-            row[..i].copy_from_slice(&self.k[i * q..i * q + i]);
-            for j in 0..i {
-                let lj = &done[j * q..j * q + j + 1];
-                row[j] = (row[j] - dot(&row[..j], &lj[..j])) / lj[j];
+        for (j, col) in self.l.chunks_exact_mut(q).enumerate() {
+            col[j] = self.diag[j] + jitter;
+            for (i, v) in col.iter_mut().enumerate().skip(j + 1) {
+                *v = self.k[i * q + j];
             }
-            let diag = self.diag[i] + jitter;
-            let pivot2 = diag - dot(&row[..i], &row[..i]);
+        }
+        for j in 0..q {
+            let (done, rest) = self.l.split_at_mut((j + 1) * q);
+            let col = &mut done[j * q..];
+            let diag = self.diag[j] + jitter;
+            let pivot2 = col[j];
             if !(pivot2.is_finite() && pivot2 > 0.0 && pivot2 >= MIN_PIVOT_REL * diag.abs()) {
-                return Err(i);
+                return Err(j);
             }
-            row[i] = pivot2.sqrt();
+            let pivot = pivot2.sqrt();
+            col[j] = pivot;
+            col[j + 1..].iter_mut().for_each(|v| *v /= pivot);
+            let col = &done[j * q..];
+            for (l, trailing) in rest.chunks_exact_mut(q).enumerate() {
+                let l = j + 1 + l;
+                let f = col[l];
+                for (t, c) in trailing[l..].iter_mut().zip(&col[l..]) {
+                    *t -= f * c;
+                }
+            }
         }
         Ok(())
     }
 
-    /// Row i of the factor (its i + 1 leading entries).
-    fn row(&self, i: usize) -> &[f64] {
-        let q = self.q();
-        &self.l[i * q..i * q + i + 1]
+    /// L_ij (column-major).
+    fn l(&self, i: usize, j: usize) -> f64 {
+        self.l[j * self.q() + i]
     }
 
-    /// Solves L z = b in place.
+    /// Solves L z = b in place (column sweeps).
     fn solve_lower(&self, b: &mut [f64]) {
-        for i in 0..b.len() {
-            let row = self.row(i);
-            b[i] = (b[i] - dot(&row[..i], &b[..i])) / row[i];
+        let q = self.q();
+        for (j, col) in self.l.chunks_exact(q).enumerate().take(b.len()) {
+            b[j] /= col[j];
+            let bj = b[j];
+            for (bi, c) in b[j + 1..].iter_mut().zip(&col[j + 1..]) {
+                *bi -= bj * c;
+            }
         }
     }
 
     /// Solves L_NN^T x = c in place for both right-hand sides, L_NN the factor's leading
-    /// `x.len()` rows (column sweeps over the rows of L).
+    /// `x.len()` rows (a dot with each column of L).
     fn solve_leading_transpose(&self, x: &mut [f64], y: &mut [f64]) {
-        for a in (0..x.len()).rev() {
-            let row = self.row(a);
-            x[a] /= row[a];
-            y[a] /= row[a];
-            let (xa, ya) = (x[a], y[a]);
-            for ((xj, yj), lv) in x[..a].iter_mut().zip(&mut y[..a]).zip(&row[..a]) {
-                *xj -= xa * lv;
-                *yj -= ya * lv;
-            }
+        let q = self.q();
+        let k = x.len();
+        for a in (0..k).rev() {
+            let col = &self.l[a * q + a + 1..a * q + k];
+            x[a] = (x[a] - dot(col, &x[a + 1..k])) / self.l(a, a);
+            y[a] = (y[a] - dot(col, &y[a + 1..k])) / self.l(a, a);
         }
     }
 
@@ -425,7 +437,7 @@ fn chunk(
         z.clear();
         z.extend(block.points.iter().map(|&p| inputs.residual[p]));
         block.solve_lower(&mut z);
-        let l_kk = block.row(k)[k];
+        let l_kk = block.l(k, k);
         let z_k = z[k];
         part.lml += -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI;
         if !want_gradient {
@@ -433,7 +445,7 @@ fn chunk(
         }
         // u = [-C_NN^-1 c; 1] from the last row of L, a = [C_NN^-1 r_N; 0]
         u.clear();
-        u.extend_from_slice(&block.row(k)[..k]);
+        u.extend((0..k).map(|j| block.l(k, j)));
         a_n.clear();
         a_n.extend_from_slice(&z[..k]);
         block.solve_leading_transpose(&mut u, &mut a_n);

@@ -81,7 +81,7 @@ fn default_tile_neighbours() -> usize {
 impl Default for VecchiaOptions {
     fn default() -> Self {
         Self {
-            neighbours: 20,
+            neighbours: 40,
             prediction_neighbours: 30,
             seed: 0,
             tile_queries: default_tile_queries(),

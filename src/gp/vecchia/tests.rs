@@ -416,11 +416,15 @@ fn vecchia_rejects_bad_options_and_inputs() {
         let err = vecchia(hyper(2), options, MeanSpec::Data, x.as_ref(), &y, &v);
         assert!(matches!(err, Err(GpError::InvalidHyperparameter { .. })));
     }
-    // options stored before the tiles existed read with the default tiles
+    // options stored before the tiles existed read with the default tiles (and keep their sets)
     let stored: VecchiaOptions =
         serde_json::from_str(r#"{"neighbours": 20, "prediction_neighbours": 30, "seed": 0}"#)
             .unwrap();
-    assert_eq!(stored, VecchiaOptions::default());
+    let before = VecchiaOptions {
+        neighbours: 20,
+        ..VecchiaOptions::default()
+    };
+    assert_eq!(stored, before);
     let options = VecchiaOptions::default();
     let err = vecchia(hyper(3), options, MeanSpec::Data, x.as_ref(), &y, &v);
     assert!(matches!(err, Err(GpError::Dimension { .. })));
