@@ -6,7 +6,7 @@
 //! conditional variances greedy selection uses (set-up over every plot, then 20 max-variance
 //! conditionings). On the 10,000-plot field also the exact GP (fit and predict), the MAE of both
 //! posterior means against the generating truth, the Vecchia fit by the likelihood's set size
-//! (`neighbours` 10-40: fit time and MAE gap, the fit's share of the gap), and a sweep over the
+//! (`neighbours` 20-50: fit time and MAE gap, the fit's share of the gap), and a sweep over the
 //! tiles' set size (`tile_neighbours`), then `tile_queries`, at the Vecchia fit's and at the
 //! exact fit's hyperparameters (the latter: the prediction's share of the gap).
 //! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all

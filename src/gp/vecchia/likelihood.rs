@@ -10,7 +10,9 @@
 //! Gaussian terms w.r.t. the block is W = 1/2 [(e/d)(a u^T + u a^T) + (e^2/d^2 - 1/d) u u^T] with
 //! u = [-C_NN^-1 c; 1], a = [C_NN^-1 r_N; 0] and e = u . r_B (the block-inverse identity
 //! C_BB^-1 = pad(C_NN^-1) + u u^T / d), so dLML/dtheta = sum_i sum_ab W_ab dC_ab/dtheta, the
-//! same kernel derivatives as the exact gradient (`gp/lml.rs`). O(n m^3) time, O(m^2) memory.
+//! same kernel derivatives as the exact gradient (`gp/lml.rs`). O(n m^3) time, O(d m^2) memory
+//! per core: the blocks run in chunks of ranks over the available cores, each chunk's sums added
+//! in rank order (the same result on any core count).
 
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -90,6 +92,8 @@ pub(super) struct Block {
     coords: Vec<f64>,
     k: Vec<f64>,
     e: Vec<f64>,
+    /// (x_ac - x_bc)^2 of feature c at `c * q * q + a * q + b` (b < a), for the gradient.
+    sq: Vec<f64>,
     diag: Vec<f64>,
     l: Vec<f64>,
 }
@@ -129,14 +133,20 @@ impl Block {
         self.k.resize(q * q, 0.0);
         self.e.resize(q * q, 0.0);
         let s = kernel.outputscale;
+        self.sq.resize(d * q * q, 0.0);
         for a in 0..q {
             // squared distances into the e row first, then exp(-t) over them
             let e_row = &mut self.e[a * q..a * q + a];
             e_row.fill(0.0);
-            for col in self.coords.chunks_exact(q) {
+            for (col, sq) in self
+                .coords
+                .chunks_exact(q)
+                .zip(self.sq.chunks_exact_mut(q * q))
+            {
                 let xa = col[a];
-                for (r2, xb) in e_row.iter_mut().zip(&col[..a]) {
-                    *r2 += (xa - xb) * (xa - xb);
+                for ((r2, xb), sq) in e_row.iter_mut().zip(&col[..a]).zip(&mut sq[a * q..]) {
+                    *sq = (xa - xb) * (xa - xb);
+                    *r2 += *sq;
                 }
             }
             for (kv, ev) in self.k[a * q..a * q + a].iter_mut().zip(e_row.iter_mut()) {
@@ -470,11 +480,8 @@ fn chunk(
             for (wij, e) in w.iter_mut().zip(&block.e[i * q..i * q + i]) {
                 *wij *= 3.0 * s * e;
             }
-            for (g, col) in part.g_l.iter_mut().zip(block.coords.chunks_exact(q)) {
-                let xi = col[i];
-                *g += (w.iter().zip(&col[..i]))
-                    .map(|(wij, xj)| wij * (xi - xj) * (xi - xj))
-                    .sum::<f64>();
+            for (g, sq) in part.g_l.iter_mut().zip(block.sq.chunks_exact(q * q)) {
+                *g += dot(&w, &sq[i * q..i * q + i]);
             }
         }
     }

@@ -4,7 +4,8 @@
 //!
 //! - Likelihood (`likelihood.rs`): the observations in a seeded random order, each conditioned on
 //!   its `neighbours` nearest earlier observations in the lengthscale-scaled inputs; O(n m^3) with
-//!   the analytic gradient. With m >= n it is the exact likelihood.
+//!   the analytic gradient, the blocks spread over the available cores. With m >= n it is the
+//!   exact likelihood.
 //! - Prediction (`predict.rs`): the queries in tiles of nearby queries, each tile conditioned on
 //!   one shared set (every query's `prediction_neighbours` nearest observations, topped up to
 //!   `tile_neighbours` with the tile centre's nearest), factored once per tile: the means are an
