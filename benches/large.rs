@@ -6,12 +6,13 @@
 //! conditional variances greedy selection uses (set-up over every plot, then 20 max-variance
 //! conditionings). On the 10,000-plot field also the exact GP (fit and predict), the MAE of both
 //! posterior means against the generating truth, the Vecchia fit by the likelihood's set size
-//! (`neighbours` 10-40: fit time and MAE gap, the fit's share of the gap), and a sweep over the
+//! (`neighbours` 20-50: fit time and MAE gap, the fit's share of the gap), and a sweep over the
 //! tiles' set size (`tile_neighbours`), then `tile_queries`, at the Vecchia fit's and at the
 //! exact fit's hyperparameters (the latter: the prediction's share of the gap).
 //! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all
 //! < 2 s; the approximation's MAE within 2 % of the exact GP's.
-//! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute) and the sweeps.
+//! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact fit at n = 2,000 (about a minute) and the sweeps;
+//! `PHENOPLAN_BENCH_SKIP_TILES=1` only the tile sweeps.
 
 use std::time::{Duration, Instant};
 
@@ -166,7 +167,7 @@ fn vecchia_run(
 /// Fit time and MAE gap to the exact GP's (`exact_mae`, posterior mean `exact`) of the Vecchia
 /// GP on `data`, by the likelihood's conditioning-set size.
 fn fit_sweep(data: &Field, exact: &[f64], exact_mae: f64) {
-    for neighbours in [10, 20, 30, 40] {
+    for neighbours in [20, 30, 40, 50] {
         let options = VecchiaOptions {
             neighbours,
             ..VecchiaOptions::default()
@@ -279,6 +280,9 @@ fn main() {
             mae(&mean, &approx)
         );
         fit_sweep(&small, &mean, exact_mae);
+        if std::env::var_os("PHENOPLAN_BENCH_SKIP_TILES").is_some() {
+            return large_run();
+        }
         tile_sweep(
             "Vecchia fit's hyperparameters",
             &approx_fit,
@@ -295,6 +299,11 @@ fn main() {
             exact_mae,
         );
     }
+    large_run();
+}
+
+/// The 100,000-plot field's figures.
+fn large_run() {
     let large = field(250, 400, 20_000);
     vecchia_run("100,000 plots, 20,000 readings", &large, 1, 3);
 }
