@@ -22,11 +22,15 @@ impl FieldSession {
         if model == GpModelKind::Independent
             && self.approximation_in_use() == Approximation::Vecchia
         {
-            // The Vecchia fit: per observation its conditioning set, its factor and the
-            // gradient's (d + 2) derivative blocks, each m x m.
+            // The Vecchia fit: every observation's conditioning set (m indices), its inputs
+            // (raw and scaled) and targets, the restarts' copies of the sets, and one block's
+            // scratch per core (the factor and the gradient's d + 2 derivative blocks, m x m).
             let m = VecchiaOptions::default().neighbours as u64 + 1;
             let d = self.features.ncols() as u64;
-            return 8 * n.saturating_mul(m).saturating_mul(1 + m * (d + 3));
+            let cores = std::thread::available_parallelism().map_or(1, |c| c.get()) as u64;
+            let per_observation = 8 * (2 * m + 2 * d + 8);
+            let scratch = 8 * cores * (d + 4) * m * m;
+            return n.saturating_mul(per_observation).saturating_add(scratch);
         }
         n.saturating_mul(n).saturating_mul(4 * 8)
     }

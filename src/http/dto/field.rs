@@ -160,7 +160,7 @@ pub enum ApproximationBody {
     Auto,
     /// The exact GP.
     Exact,
-    /// The Vecchia (nearest-neighbour) GP: each observation conditioned on its 20 nearest
+    /// The Vecchia (nearest-neighbour) GP: each observation conditioned on its 40 nearest
     /// earlier ones, each prediction on its nearest observations; linear in the observations.
     /// Not with the multitask model.
     Vecchia,
