@@ -12,14 +12,16 @@
 
 #[path = "common/plots.rs"]
 mod plots;
+#[path = "common/server.rs"]
+mod server;
 
 use std::time::{Duration, Instant};
 
-use phenoplan::http::{AppState, Limits};
 use rand::SeedableRng;
 use rand::seq::index::sample;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
+use server::BenchServer;
 
 /// Plot `i`'s id, position and features, and its true value.
 fn plots_of(columns: usize, ranges: usize) -> (Vec<Value>, Vec<f64>) {
@@ -168,18 +170,8 @@ async fn field_run(
 }
 
 async fn run() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let db = dir.path().join("large.db");
-    let store = phenoplan::store::open(db.to_str().unwrap())
-        .await
-        .expect("open SQLite");
-    let state = AppState::new(store, Limits::default(), None);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let base = format!("http://{}", listener.local_addr().unwrap());
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(phenoplan::http::run(listener, state, async {
-        let _ = stopped.await;
-    }));
+    let server = BenchServer::start("large.db").await;
+    let base = server.base.clone();
     let client = reqwest::Client::builder()
         .no_proxy()
         .timeout(Duration::from_secs(600))
@@ -189,8 +181,7 @@ async fn run() {
     field_run(&base, &client, 100, 100, 2_000).await;
     field_run(&base, &client, 250, 400, 20_000).await;
     drop(client);
-    let _ = stop.send(());
-    server.await.expect("server task").expect("shutdown");
+    server.stop().await;
 }
 
 fn main() {

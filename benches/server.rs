@@ -9,12 +9,14 @@
 
 #[path = "../tests/common/fields.rs"]
 mod fields;
+#[path = "common/server.rs"]
+mod server;
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use phenoplan::http::{AppState, Limits};
 use serde_json::{Value, json};
+use server::BenchServer;
 
 const PLOT_COLUMNS: usize = 15;
 const RANGES: usize = 25;
@@ -146,20 +148,9 @@ async fn paced(
 }
 
 async fn run() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let db = dir.path().join("bench.db");
-    let store = phenoplan::store::open(db.to_str().unwrap())
-        .await
-        .expect("open SQLite");
-    let state = AppState::new(store, Limits::default(), None);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let base = format!("http://{}", listener.local_addr().unwrap());
-    // The library's own serving loop (connection limits and timeouts, graceful shutdown), as
-    // `phenoplan serve` runs it, stopped by `stop` instead of a signal.
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(phenoplan::http::run(listener, state, async {
-        let _ = stopped.await;
-    }));
+    // The library's own serving loop (connection limits and timeouts, graceful shutdown).
+    let server = BenchServer::start("bench.db").await;
+    let base = server.base.clone();
     let client = reqwest::Client::builder().no_proxy().build().unwrap();
     println!("phenoplan server benchmark on {base} (SQLite file, WAL, synchronous=FULL)");
 
@@ -229,11 +220,7 @@ async fn run() {
     }
     team_plans(&client, &plan_path).await;
     drop(client);
-    let _ = stop.send(());
-    server
-        .await
-        .expect("server task")
-        .expect("the server shuts down");
+    server.stop().await;
 }
 
 /// A plan for one robot with three other robots' plans active (conditioned on their pending
