@@ -225,6 +225,16 @@ impl FieldConfig {
         }
     }
 
+    /// What the field's `gp.approximation` resolves to when its largest trait has
+    /// `observations` observations ([`Approximation::resolve`]; `auto` without hyperparameters).
+    pub fn approximation_at(&self, observations: usize) -> Approximation {
+        let (setting, multitask) = match &self.gp {
+            Some(gp) => (gp.approximation, gp.model == GpModelKind::Multitask),
+            None => (Approximation::Auto, false),
+        };
+        setting.resolve(multitask, self.plots.len(), observations)
+    }
+
     /// Number of traits (at least 1).
     pub fn trait_count(&self) -> usize {
         self.traits.len().max(1)
@@ -362,11 +372,15 @@ pub enum SessionError {
 
 impl From<GpError> for SessionError {
     fn from(err: GpError) -> Self {
+        SessionError::from_gp_in(err, "GP computation")
+    }
+}
+
+impl SessionError {
+    /// `err` of the GP, an interruption naming `phase` as the work that was running.
+    pub(crate) fn from_gp_in(err: GpError, phase: &'static str) -> Self {
         match err {
-            GpError::Interrupted(cause) => SessionError::Interrupted {
-                cause,
-                phase: "GP computation",
-            },
+            GpError::Interrupted(cause) => SessionError::Interrupted { cause, phase },
             other => SessionError::Gp(other),
         }
     }
@@ -923,13 +937,7 @@ impl FieldSession {
             ),
             _ => crate::gp::fit_hyperparameters_within(x.as_ref(), &y, &v, mean, opts, budget),
         };
-        fitted.map_err(|e| match e {
-            GpError::Interrupted(cause) => SessionError::Interrupted {
-                cause,
-                phase: "fitting the hyperparameters",
-            },
-            other => SessionError::Gp(other),
-        })
+        fitted.map_err(|e| SessionError::from_gp_in(e, "fitting the hyperparameters"))
     }
 
     /// The GP configuration a fit result becomes, keeping the field's mean setting.
@@ -1007,13 +1015,7 @@ impl FieldSession {
         };
         let means = self.trait_means(&current);
         let fit = crate::gp::fit_multitask_within(obs, self.traits, &means, &mt_opts, budget)
-            .map_err(|e| match e {
-                GpError::Interrupted(cause) => SessionError::Interrupted {
-                    cause,
-                    phase: "fitting the hyperparameters",
-                },
-                other => SessionError::Gp(other),
-            })?;
+            .map_err(|e| SessionError::from_gp_in(e, "fitting the hyperparameters"))?;
         let h = &fit.hyperparameters;
         let b = h.coregionalization.matrix();
         let nuggets = h.nugget.per_trait(self.traits);
@@ -1082,13 +1084,7 @@ impl FieldSession {
             (None, Some(gp)) => gp.posterior_mean_variance(x.as_ref(), budget),
             (None, None) => self.gps[t].posterior_mean_variance_within(x.as_ref(), budget),
         };
-        let (mean, var) = posterior.map_err(|e| match e {
-            GpError::Interrupted(cause) => SessionError::Interrupted {
-                cause,
-                phase: "predicting",
-            },
-            other => SessionError::Gp(other),
-        })?;
+        let (mean, var) = posterior.map_err(|e| SessionError::from_gp_in(e, "predicting"))?;
         Ok(plots
             .iter()
             .zip(mean.into_iter().zip(var))

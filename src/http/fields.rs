@@ -25,7 +25,7 @@ use super::extract::check_field_id;
 use super::extract::{ApiJson, ETag};
 use super::live::session_snapshot;
 use super::state::AppState;
-use crate::session::{Approximation, ConfigLimits, FieldConfig, FieldDraft, GpConfig, GpModelKind};
+use crate::session::{ConfigLimits, FieldConfig, FieldDraft, GpConfig};
 use crate::store::{NewField, StoredField};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -160,8 +160,8 @@ async fn approximation_in_use(
 ) -> Result<ApproximationBody, ApiError> {
     let readings = usize::try_from(stored.measurement_count).unwrap_or(usize::MAX);
     // Observations never exceed the readings: with as few, the answer needs no session.
-    let bound = resolve_approximation(meta, readings);
-    let resolved = match bound == resolve_approximation(meta, 0) {
+    let bound = meta.config.approximation_at(readings);
+    let resolved = match bound == meta.config.approximation_at(0) {
         true => bound,
         false => {
             let (snapshot, _) = session_snapshot(state, &stored.id, None).await?;
@@ -169,14 +169,6 @@ async fn approximation_in_use(
         }
     };
     Ok(convert::approximation_body(resolved))
-}
-
-/// What the field's `gp.approximation` resolves to with `observations` observations of a trait.
-fn resolve_approximation(meta: &FieldMeta, observations: usize) -> Approximation {
-    let gp = meta.config.gp.as_ref();
-    let setting = gp.map_or(Approximation::Auto, |g| g.approximation);
-    let multitask = gp.is_some_and(|g| g.model == GpModelKind::Multitask);
-    setting.resolve(multitask, meta.config.plots.len(), observations)
 }
 
 /// Delete a field with its readings, fits and plans.
@@ -236,7 +228,7 @@ fn detail(stored: &StoredField, meta: &FieldMeta) -> Result<FieldDetail, ApiErro
         plan_count: stored.plan_count,
         fitted: stored.hyperparameters_json.is_some(),
         // Without readings; get_field counts them.
-        approximation: convert::approximation_body(resolve_approximation(meta, 0)),
+        approximation: convert::approximation_body(meta.config.approximation_at(0)),
         grid: GridSize {
             height: meta.grid.0,
             width: meta.grid.1,

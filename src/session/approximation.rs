@@ -21,8 +21,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{FieldSession, SessionError};
 use crate::field::distances_from;
+use crate::gp::ExactGp;
 use crate::gp::vecchia::{VecchiaGp, VecchiaOptions};
-use crate::gp::{ExactGp, GpError};
 use crate::plan::PlanRequest;
 use crate::work::WorkBudget;
 
@@ -79,11 +79,7 @@ impl FieldSession {
     /// The model the field uses now: [`Approximation::Exact`] or [`Approximation::Vecchia`]
     /// (what the field's setting resolves to at its size).
     pub fn approximation_in_use(&self) -> Approximation {
-        let (setting, multitask) = match &self.config.gp {
-            Some(gp) => (gp.approximation, gp.model == super::GpModelKind::Multitask),
-            None => (Approximation::Auto, false),
-        };
-        setting.resolve(multitask, self.plot_count(), self.observation_count())
+        self.config.approximation_at(self.observation_count())
     }
 
     /// The Vecchia GP of trait `t` over `plots` (its observations, rows in that order).
@@ -156,13 +152,7 @@ impl FieldSession {
         budget: &WorkBudget,
     ) -> Result<Vec<ExactGp>, SessionError> {
         let points = self.gather_features(window);
-        let interrupted = |e: GpError| match e {
-            GpError::Interrupted(cause) => SessionError::Interrupted {
-                cause,
-                phase: "building the plan's local model",
-            },
-            other => SessionError::Gp(other),
-        };
+        let interrupted = |e| SessionError::from_gp_in(e, "building the plan's local model");
         let mut gps = Vec::with_capacity(self.approx.len());
         for (t, gp) in self.approx.iter().enumerate() {
             let mut k = gp.options().prediction_neighbours;
