@@ -450,6 +450,15 @@ pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, Ap
             limits.max_distance as i128,
         )?;
     }
+    if let Some(w) = body.window {
+        within(
+            "window",
+            "--max-plots",
+            w as i128,
+            1,
+            limits.max_plots as i128,
+        )?;
+    }
     let [r, c] = body.pose.cell;
     let pose = Pose::new((r, c), convert::heading(body.pose.heading));
     let mut request = PlanRequest::new(pose, p as usize, slack as usize);
@@ -461,6 +470,7 @@ pub fn plan_request(body: &PlanBody, state: &AppState) -> Result<PlanRequest, Ap
     request.time_limit = Duration::from_millis(time_limit_ms);
     request.seed = body.seed.unwrap_or(0);
     request.distance = body.distance;
+    request.window = body.window;
     Ok(request)
 }
 

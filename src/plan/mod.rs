@@ -190,6 +190,10 @@ pub struct PlanRequest {
     /// Weight of each measured trait (one per `measures` entry, or per field trait when
     /// `measures` is empty; empty: 1 each).
     pub weights: Vec<f64>,
+    /// The static plots are chosen among this many eligible plots nearest the robot by
+    /// corridor distance (`None`: every eligible plot). The session applies it (and a window
+    /// of its own on an approximated field); the planner reads the plots it leaves.
+    pub window: Option<usize>,
 }
 
 impl PlanRequest {
@@ -209,6 +213,7 @@ impl PlanRequest {
             distance: None,
             measures: Vec::new(),
             weights: Vec::new(),
+            window: None,
         }
     }
 }

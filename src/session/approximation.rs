@@ -13,7 +13,10 @@
 //!   per trait conditioned on the observations nearest those plots (at most
 //!   [`PLAN_WINDOW_OBSERVATIONS`]): the planner is the exact one, unchanged, and no step of it
 //!   touches every plot or every observation. Robot teams condition that local GP as they do the
-//!   field's.
+//!   field's. The window is a request's own too (`PlanRequest::window`, any field: a batch
+//!   that keeps the robot near where it is), at most [`PLAN_WINDOW_PLOTS`] on an approximated
+//!   field; [`FieldSession::score_route`] scores any route as a plan's (on an approximated
+//!   field on the local GP around the route), which is how a plan's score is checked exactly.
 //!
 //! Owns the choice and the local model; the approximation's algebra is `gp::vecchia`'s.
 
@@ -102,18 +105,25 @@ impl FieldSession {
         )?)
     }
 
-    /// On an approximated field, marks as not a static candidate every plot outside the plan's
-    /// window (the [`PLAN_WINDOW_PLOTS`] eligible plots nearest the pose by corridor distance)
-    /// and returns the window; `None` on an exact field, or when the pose reaches no plot (the
+    /// The plan's window, in plots: the request's (`req.window`), at most [`PLAN_WINDOW_PLOTS`]
+    /// on an approximated field and that by default there; `None`: every eligible plot.
+    pub(super) fn window_plots(&self, req: &PlanRequest) -> Option<usize> {
+        match (self.approx.is_empty(), req.window) {
+            (true, window) => window,
+            (false, window) => Some(window.map_or(PLAN_WINDOW_PLOTS, |w| w.min(PLAN_WINDOW_PLOTS))),
+        }
+    }
+
+    /// Marks as not a static candidate every plot outside the plan's window (the
+    /// [`FieldSession::window_plots`] eligible plots nearest the pose by corridor distance)
+    /// and returns the window; `None` without a window, or when the pose reaches no plot (the
     /// planner then says why).
     pub(super) fn restrict_to_window(
         &self,
         has_static: &mut [bool],
         req: &PlanRequest,
     ) -> Option<Vec<usize>> {
-        if self.approx.is_empty() {
-            return None;
-        }
+        let size = self.window_plots(req)?;
         let layout = self.field.layout();
         if !layout.is_free(req.pose.cell) {
             return None;
@@ -126,9 +136,11 @@ impl FieldSession {
         if eligible.is_empty() {
             return None;
         }
-        if eligible.len() > PLAN_WINDOW_PLOTS {
-            eligible.select_nth_unstable(PLAN_WINDOW_PLOTS - 1);
-            eligible.truncate(PLAN_WINDOW_PLOTS);
+        if eligible.len() > size {
+            // ties at the edge go to the lower plot index, so the window does not depend on
+            // the selection's order
+            eligible.select_nth_unstable(size - 1);
+            eligible.truncate(size);
         }
         let mut window: Vec<usize> = eligible.into_iter().map(|(_, p)| p).collect();
         window.sort_unstable();

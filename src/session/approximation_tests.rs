@@ -244,3 +244,81 @@ fn an_approximated_field_without_readings_predicts_the_prior_and_plans() {
     assert_eq!(plan.static_plots.len(), 2);
     assert!(plan.score.is_finite());
 }
+
+#[test]
+fn a_route_scores_as_its_plan_exactly_and_close_to_exact_on_an_approximated_field() {
+    let mut s = FieldSession::new(grid_config(60, 40, Approximation::Vecchia)).unwrap();
+    s.apply_readings(&readings(&s, 7, 3)).unwrap();
+    let mut exact = s.clone();
+    let mut gp = s.config().gp.clone().unwrap();
+    gp.approximation = Approximation::Exact;
+    exact.set_gp(gp).unwrap();
+    let request = PlanRequest::new(Pose::new((0, 0), Heading::E), 3, 3);
+    let budget = WorkBudget::unlimited();
+    // On the exact field the route of a plan scores what the planner gave it.
+    let plan = exact.plan(&request, &budget).unwrap();
+    let route = exact
+        .score_route(&request, &plan.observations, &budget)
+        .unwrap();
+    assert!(plan.mobile_count() > 0);
+    assert!((route - plan.score).abs() <= 1e-9 * plan.score.abs().max(1.0));
+    // On the approximated field a route is scored on the local GP around it: close to the
+    // exact score of the same route, and to the approximated plan's own.
+    let approx_plan = s.plan(&request, &budget).unwrap();
+    let local = s
+        .score_route(&request, &approx_plan.observations, &budget)
+        .unwrap();
+    let exact_score = exact
+        .score_route(&request, &approx_plan.observations, &budget)
+        .unwrap();
+    let gap = |a: f64, b: f64| (a - b).abs() / b.abs();
+    assert!(gap(local, exact_score) < 0.01, "{local} vs {exact_score}");
+    assert!(gap(approx_plan.score, exact_score) < 0.01);
+    // A plot beyond the field is refused.
+    let beyond = [PathObservation {
+        plot: s.plot_count(),
+        kind: MeasurementKind::Mobile,
+    }];
+    assert!(matches!(
+        s.score_route(&request, &beyond, &budget),
+        Err(SessionError::Plan(
+            crate::plan::PlanError::InvalidRequest { .. }
+        ))
+    ));
+}
+
+#[test]
+fn a_plan_window_keeps_an_exact_fields_batch_near_the_robot() {
+    let mut s = FieldSession::new(grid_config(30, 20, Approximation::Exact)).unwrap();
+    s.apply_readings(&readings(&s, 5, 2)).unwrap();
+    let pose = Pose::new((0, 0), Heading::E);
+    let budget = WorkBudget::unlimited();
+    let d = distances_from(s.field().layout(), pose);
+    let dist = |p: usize| d.min_over_headings(s.field().plot_cells()[p]).unwrap();
+    let mut eligible: Vec<(usize, usize)> = (0..s.plot_count())
+        .filter(|&p| !s.has_static[p])
+        .map(|p| (dist(p), p))
+        .collect();
+    eligible.sort_unstable();
+    let whole = s.plan(&PlanRequest::new(pose, 3, 2), &budget).unwrap();
+    let window = PlanRequest {
+        window: Some(40),
+        ..PlanRequest::new(pose, 3, 2)
+    };
+    let near = s.plan(&window, &budget).unwrap();
+    let inside: Vec<usize> = eligible[..40].iter().map(|&(_, p)| p).collect();
+    assert!(near.static_plots.iter().all(|p| inside.contains(p)));
+    // Without the window the greedy batch goes farther than the window reaches.
+    assert!(whole.static_plots.iter().any(|p| !inside.contains(p)));
+    assert!(near.length < whole.length);
+    // A window of exactly p plots is those plots.
+    let tight = PlanRequest {
+        window: Some(3),
+        ..PlanRequest::new(pose, 3, 2)
+    };
+    let mut got = s.plan(&tight, &budget).unwrap().static_plots;
+    got.sort_unstable();
+    let mut want: Vec<usize> = eligible[..3].iter().map(|&(_, p)| p).collect();
+    want.sort_unstable();
+    assert_eq!(got, want);
+}

@@ -56,7 +56,7 @@ impl FieldSession {
             0 => self.trait_count(),
             m => m.min(self.trait_count()),
         } as u64;
-        let (n, eligible) = self.plan_sizes();
+        let (n, eligible) = self.plan_sizes(req);
         let plots = self.plot_count() as u64;
         let cells = (self.field.layout().height() as u64) * (self.field.layout().width() as u64);
         let p = req.p as u64;
@@ -93,7 +93,7 @@ impl FieldSession {
         if pending == 0 {
             return self.plan_bytes(req);
         }
-        let (n, eligible) = self.plan_sizes();
+        let (n, eligible) = self.plan_sizes(req);
         let m = n.saturating_add(pending as u64);
         let cap = m.saturating_add(m / 2);
         let dims = self.features.ncols() as u64;
@@ -120,19 +120,17 @@ impl FieldSession {
     }
 
     /// The n and the eligible static plots a plan's greedy selection works with: the GP's
-    /// observations (the largest trait's, or the multi-task GP's) and every eligible plot; on an
-    /// approximated field the window's ([`super::PLAN_WINDOW_OBSERVATIONS`],
-    /// [`super::PLAN_WINDOW_PLOTS`]) at most.
-    fn plan_sizes(&self) -> (u64, u64) {
-        let eligible = self.eligible_static_plots();
+    /// observations (the largest trait's, or the multi-task GP's) and every eligible plot, at
+    /// most the plan's window; on an approximated field the window's local GP
+    /// ([`super::PLAN_WINDOW_OBSERVATIONS`]) at most.
+    fn plan_sizes(&self, req: &PlanRequest) -> (u64, u64) {
+        let eligible =
+            (self.eligible_static_plots()).min(self.window_plots(req).unwrap_or(usize::MAX));
         let (n, eligible) = match &self.mt {
             Some(mt) => (mt.len(), eligible),
             None if !self.approx.is_empty() => {
                 let n = self.approx.iter().map(|gp| gp.len()).max().unwrap_or(0);
-                (
-                    n.min(super::PLAN_WINDOW_OBSERVATIONS),
-                    eligible.min(super::PLAN_WINDOW_PLOTS),
-                )
+                (n.min(super::PLAN_WINDOW_OBSERVATIONS), eligible)
             }
             None => (
                 self.gps.iter().map(|gp| gp.len()).max().unwrap_or(0),

@@ -18,7 +18,7 @@ use crate::fusion::MeasurementKind;
 use crate::gp::ExactGp;
 use crate::plan::{
     Hypothetical, PathObservation, Plan, PlanError, PlanModel, PlanRequest, TraitGp, TraitModel,
-    plan_next_within,
+    plan_next_within, score_observations_within,
 };
 use crate::work::WorkBudget;
 
@@ -224,9 +224,52 @@ impl FieldSession {
         Ok(plan_next_within(&self.field, &model, req, budget)?)
     }
 
+    /// The criterion's value (`req.criterion`, over the traits `req` measures) of a route's
+    /// `observations` given the field's data - the score the planner gives the plan that
+    /// takes them ([`crate::plan::score_observations`]). On an approximated field it is read
+    /// on the local exact GP over the observations nearest the route's plots, as a plan there
+    /// scores its paths; on an exact field it is exact. Holdout plots among `observations`
+    /// measure nothing, as on a route.
+    pub fn score_route(
+        &self,
+        req: &PlanRequest,
+        observations: &[PathObservation],
+        budget: &WorkBudget,
+    ) -> Result<f64, SessionError> {
+        if let Some(o) = observations.iter().find(|o| o.plot >= self.plot_count()) {
+            return Err(SessionError::Plan(PlanError::InvalidRequest {
+                reason: format!(
+                    "plot {} observed, the field has {} plots",
+                    o.plot,
+                    self.plot_count()
+                ),
+            }));
+        }
+        let observations: Vec<PathObservation> = (observations.iter())
+            .filter(|o| !self.holdout[o.plot])
+            .copied()
+            .collect();
+        let local = if self.approx.is_empty() {
+            Vec::new()
+        } else {
+            let mut plots: Vec<usize> = observations.iter().map(|o| o.plot).collect();
+            plots.sort_unstable();
+            plots.dedup();
+            self.local_gps(&plots, budget)?
+        };
+        let traits = self.plan_traits(self.plan_gps(&local), req, &[])?;
+        let model = traits.model(self.features.as_ref(), &self.holdout, &self.has_static);
+        Ok(score_observations_within(
+            &model,
+            &observations,
+            req.criterion,
+            budget,
+        )?)
+    }
+
     /// Per plot: not a static candidate of the plan (a static reading of every measured trait,
-    /// a pending static plot, another robot's territory, outside an approximated field's
-    /// window); and on an approximated field the window's local exact GPs (empty otherwise).
+    /// a pending static plot, another robot's territory, outside the plan's window); and on an
+    /// approximated field the window's local exact GPs (empty otherwise).
     fn candidates(
         &self,
         req: &PlanRequest,
@@ -245,8 +288,8 @@ impl FieldSession {
         let mut has_static = self.static_or_pending(pending, &measures);
         self.restrict_to_territory(&mut has_static, req, anchors);
         let local = match self.restrict_to_window(&mut has_static, req) {
-            Some(window) => self.local_gps(&window, budget)?,
-            None => Vec::new(),
+            Some(window) if !self.approx.is_empty() => self.local_gps(&window, budget)?,
+            _ => Vec::new(),
         };
         Ok((has_static, local))
     }

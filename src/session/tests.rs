@@ -184,6 +184,7 @@ fn plans_from_the_top_left_alley() {
                 distance: None,
                 measures: Vec::new(),
                 weights: Vec::new(),
+                window: None,
             },
             &WorkBudget::unlimited(),
         )

@@ -543,6 +543,7 @@ fn plan_next(
         distance: None,
         measures: Vec::new(),
         weights: Vec::new(),
+        window: None,
     };
     let budget = WorkBudget::unlimited();
     let answer = match coordination {
@@ -783,6 +784,7 @@ mod tests {
             distance: None,
             measures: Vec::new(),
             weights: Vec::new(),
+            window: None,
         };
         let budget = WorkBudget::unlimited();
         let (team, none) = (&runs[0], &runs[1]);

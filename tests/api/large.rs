@@ -203,6 +203,20 @@ async fn the_approximation_is_set_per_field_and_reported() {
             )
             .await;
         assert_eq!(plan["static_plots"].as_array().unwrap().len(), 2);
+        // A window of its own: on an approximated field at most the default window.
+        let windowed = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 2, "window": 5000});
+        let plan = api
+            .json_ok(api.post_json(&format!("/v1/fields/{id}/plan"), &windowed).await)
+            .await;
+        assert_eq!(plan["static_plots"].as_array().unwrap().len(), 2);
+        for bad in [json!(0), json!(100_001), json!(-1), json!("near")] {
+            let body = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 2, "window": bad});
+            let resp = api.post_json(&format!("/v1/fields/{id}/plan"), &body).await;
+            assert_eq!(resp.status(), StatusCode::UNPROCESSABLE_ENTITY, "window {bad}");
+        }
+        let body = json!({"pose": {"cell": [0, 0], "heading": "S"}, "p": 2, "window": 0});
+        let resp = api.post_json(&format!("/v1/fields/{id}/plan"), &body).await;
+        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/window")).await;
         // The multitask model is exact only; the setting is the field's, not a trait's.
         let mut body = test_field(false);
         body["traits"] = json!([{"name": "a"}, {"name": "b"}]);

@@ -177,6 +177,13 @@ pub struct PlanBody {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 1)]
     pub distance: Option<usize>,
+    /// Choose the static plots among this many eligible plots nearest the robot (corridor
+    /// distance, no U-turns): a batch that keeps the robot near where it is. 1 to the server's
+    /// --max-plots (default 100000); default: every eligible plot. On a field whose model is
+    /// the Vecchia approximation the window is at most 1000 plots, and 1000 by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1, maximum = 100000)]
+    pub window: Option<usize>,
     /// The robot the plan is for (1 to 128 characters, no control characters; default
     /// `default`). Its previous active plan on the field is superseded; the other robots'
     /// active plans condition this one.
