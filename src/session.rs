@@ -33,7 +33,8 @@ use crate::fusion::{
 use crate::gp::{
     Coregionalization, ExactGp, FitOptions, FitResult, GpError, Hyperparameters, MeanSpec,
     MultitaskFitOptions, MultitaskGp, MultitaskHyperparameters, Nugget, NuggetFit,
-    TaskObservations, vecchia::VecchiaGp,
+    TaskObservations,
+    vecchia::{VecchiaGp, VecchiaMultitaskGp},
 };
 use crate::plan::PlanError;
 use crate::work::{Interrupted, WorkBudget};
@@ -225,14 +226,15 @@ impl FieldConfig {
         }
     }
 
-    /// What the field's `gp.approximation` resolves to when its largest trait has
-    /// `observations` observations ([`Approximation::resolve`]; `auto` without hyperparameters).
+    /// What the field's `gp.approximation` resolves to when its model factors `observations`
+    /// observations (the largest trait's, or every multitask observation:
+    /// [`Approximation::resolve`]; `auto` without hyperparameters).
     pub fn approximation_at(&self, observations: usize) -> Approximation {
-        let (setting, multitask) = match &self.gp {
-            Some(gp) => (gp.approximation, gp.model == GpModelKind::Multitask),
-            None => (Approximation::Auto, false),
-        };
-        setting.resolve(multitask, self.plots.len(), observations)
+        let setting = self
+            .gp
+            .as_ref()
+            .map_or_else(Default::default, |g| g.approximation);
+        setting.resolve(self.plots.len(), observations)
     }
 
     /// Number of traits (at least 1).
@@ -413,6 +415,9 @@ pub struct FieldSession {
     /// On a field whose model is the Vecchia approximation ([`approximation`]): one per trait,
     /// and `gps` is empty.
     approx: Vec<VecchiaGp>,
+    /// The multi-task model's Vecchia GP on such a field (then `mt` is `None` and `approx` are
+    /// its per-trait marginals).
+    mt_vecchia: Option<VecchiaMultitaskGp>,
 }
 
 pub use planning::TeamConstraints;
@@ -457,6 +462,7 @@ impl FieldSession {
             gp_row: vec![None; n * traits],
             mt: None,
             approx: Vec::new(),
+            mt_vecchia: None,
             config,
         }
     }
@@ -588,8 +594,9 @@ impl FieldSession {
             .sum();
         // Inputs twice (raw and scaled), targets, noises, the conditioning sets and the tree.
         let m = crate::gp::vecchia::VecchiaOptions::default().neighbours;
-        let approx: usize = (self.approx.iter())
-            .map(|gp| 8 * gp.len() * (2 * dims + m + 8))
+        let approx: usize = (self.approx.iter().map(VecchiaGp::len))
+            .chain(self.mt_vecchia.iter().map(VecchiaMultitaskGp::len))
+            .map(|n| 8 * n * (2 * dims + m + 8))
             .sum();
         size_of::<Self>() + 16 * cells + plots + readings + gp + approx
     }
@@ -687,13 +694,12 @@ impl FieldSession {
                 self.gp_row[p * self.traits + t] = Some(start + k);
             }
         }
-        if self.mt.is_some() {
-            self.mt = self.build_multitask()?;
-        }
         if self.config.gp.is_some() && self.approximation_in_use() == Approximation::Vecchia {
             // Conditioning sets depend on the data (and an exact model may just have outgrown
             // `auto`'s bound): rebuilt whole.
             self.rebuild_gp()?;
+        } else if self.mt.is_some() {
+            self.mt = self.build_multitask()?;
         }
         Ok(())
     }
@@ -749,11 +755,15 @@ impl FieldSession {
         self.gps.clear();
         self.approx.clear();
         self.mt = None;
+        self.mt_vecchia = None;
         if self.config.gp.is_none() {
             return Ok(());
         }
-        let multitask = self.build_multitask()?;
         let vecchia = self.approximation_in_use() == Approximation::Vecchia;
+        let (multitask, mt_vecchia) = match self.multitask_setting() {
+            Some((hyper, means)) if vecchia => (None, Some(self.vecchia_multitask(hyper, &means)?)),
+            _ => (self.build_multitask()?, None),
+        };
         let mut approx = Vec::new();
         let mut gps = Vec::with_capacity(self.traits);
         for t in 0..self.traits {
@@ -781,6 +791,7 @@ impl FieldSession {
         self.gps = gps;
         self.approx = approx;
         self.mt = multitask;
+        self.mt_vecchia = mt_vecchia;
         Ok(())
     }
 
@@ -812,15 +823,27 @@ impl FieldSession {
             .collect()
     }
 
-    /// The multi-task GP on every (plot, trait) observation, when the field's model is
+    /// The field's model kind (independent before it has hyperparameters).
+    fn model_kind(&self) -> GpModelKind {
+        self.config
+            .gp
+            .as_ref()
+            .map_or_else(Default::default, |g| g.model)
+    }
+
+    /// The multi-task hyperparameters and means, when the field's model is multitask.
+    fn multitask_setting(&self) -> Option<(MultitaskHyperparameters, Vec<MeanSpec>)> {
+        let cfg = self.config.gp.as_ref()?;
+        (cfg.model == GpModelKind::Multitask)
+            .then(|| (self.multitask_hyperparameters(cfg), self.trait_means(cfg)))
+    }
+
+    /// The exact multi-task GP on every (plot, trait) observation, when the field's model is
     /// multitask.
     fn build_multitask(&self) -> Result<Option<MultitaskGp>, SessionError> {
-        let Some(cfg) = self.config.gp.as_ref() else {
+        let Some((hyper, means)) = self.multitask_setting() else {
             return Ok(None);
         };
-        if cfg.model != GpModelKind::Multitask {
-            return Ok(None);
-        }
         let (x, traits, y, v) = self.task_observations();
         let obs = TaskObservations {
             x: x.as_ref(),
@@ -828,12 +851,7 @@ impl FieldSession {
             y: &y,
             noise_var: &v,
         };
-        let means = self.trait_means(cfg);
-        Ok(Some(MultitaskGp::new(
-            self.multitask_hyperparameters(cfg),
-            &means,
-            obs,
-        )?))
+        Ok(Some(MultitaskGp::new(hyper, &means, obs)?))
     }
 
     /// Every fused (plot, trait) observation in slot order: features, trait indices, values and
@@ -925,7 +943,7 @@ impl FieldSession {
         }
         let mean = self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default();
         let (x, y, v) = self.observations_of(&plots, t);
-        let fitted = match self.approximation_in_use() {
+        let fitted = match self.approximation_for(GpModelKind::Independent) {
             Approximation::Vecchia => crate::gp::vecchia::fit_vecchia(
                 x.as_ref(),
                 &y,
@@ -1014,8 +1032,18 @@ impl FieldSession {
             noise_var: &v,
         };
         let means = self.trait_means(&current);
-        let fit = crate::gp::fit_multitask_within(obs, self.traits, &means, &mt_opts, budget)
-            .map_err(|e| SessionError::from_gp_in(e, "fitting the hyperparameters"))?;
+        let fit = match self.approximation_for(GpModelKind::Multitask) {
+            Approximation::Vecchia => crate::gp::vecchia::fit_multitask_vecchia(
+                obs,
+                self.traits,
+                &means,
+                &mt_opts,
+                &crate::gp::vecchia::VecchiaOptions::default(),
+                budget,
+            ),
+            _ => crate::gp::fit_multitask_within(obs, self.traits, &means, &mt_opts, budget),
+        }
+        .map_err(|e| SessionError::from_gp_in(e, "fitting the hyperparameters"))?;
         let h = &fit.hyperparameters;
         let b = h.coregionalization.matrix();
         let nuggets = h.nugget.per_trait(self.traits);
@@ -1077,12 +1105,12 @@ impl FieldSession {
             return Err(SessionError::NotFitted);
         }
         let x = self.gather_features(plots);
-        let posterior = match (&self.mt, self.approx.get(t)) {
-            (Some(mt), _) => {
-                mt.posterior_mean_variance_within(x.as_ref(), &vec![t; plots.len()], budget)
-            }
-            (None, Some(gp)) => gp.posterior_mean_variance(x.as_ref(), budget),
-            (None, None) => self.gps[t].posterior_mean_variance_within(x.as_ref(), budget),
+        let traits = vec![t; plots.len()];
+        let posterior = match (&self.mt, &self.mt_vecchia, self.approx.get(t)) {
+            (Some(mt), _, _) => mt.posterior_mean_variance_within(x.as_ref(), &traits, budget),
+            (None, Some(mt), _) => mt.posterior_mean_variance(x.as_ref(), &traits, budget),
+            (None, None, Some(gp)) => gp.posterior_mean_variance(x.as_ref(), budget),
+            (None, None, None) => self.gps[t].posterior_mean_variance_within(x.as_ref(), budget),
         };
         let (mean, var) = posterior.map_err(|e| SessionError::from_gp_in(e, "predicting"))?;
         Ok(plots

@@ -25,8 +25,11 @@ pub use conditional::{MultitaskConditional, WhitenedUnits};
 pub use fit::{
     MultitaskFitOptions, MultitaskFitResult, NuggetFit, fit_multitask, fit_multitask_within,
 };
+pub(in crate::gp) use fit::{Problem as MultitaskProblem, problem as multitask_problem};
 pub use lml::MultitaskLmlGradient;
+pub(crate) use lml::{RawGradient, chain_rule};
 pub use model::{MultitaskGp, TaskObservations};
+pub(in crate::gp) use model::{check_observations, check_trait_indices, resolve_means};
 
 use faer::Mat;
 use serde::{Deserialize, Serialize};

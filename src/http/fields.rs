@@ -148,11 +148,11 @@ pub async fn get_field(
     Ok((ETag(detail.version), Json(detail)))
 }
 
-/// The GP that answers for a field now. Only `auto` on an independent field of at most
+/// The GP that answers for a field now. Only `auto` on a field of at most
 /// [`crate::session::AUTO_EXACT_MAX_PLOTS`] plots with more readings than
-/// [`crate::session::AUTO_EXACT_MAX_OBSERVATIONS`] depends
-/// on the data (its observations, counted by the session); every other case follows from the
-/// configuration and the counts.
+/// [`crate::session::AUTO_EXACT_MAX_OBSERVATIONS`] depends on the data (the observations its
+/// model factors, counted by the session); every other case follows from the configuration and
+/// the counts.
 async fn approximation_in_use(
     state: &AppState,
     stored: &StoredField,

@@ -20,7 +20,7 @@ use super::live::{Work, with_session_as};
 use super::state::AppState;
 use crate::fusion::MAX_ABS_VALUE;
 use crate::gp::FitOptions;
-use crate::session::{Approximation, GpModelKind, MAX_TRAITS, SessionError};
+use crate::session::{Approximation, MAX_TRAITS, SessionError};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -60,8 +60,7 @@ pub async fn fit(
             let model = model.or(current.map(|g| g.model)).unwrap_or_default();
             let n = session.fit_observations(model);
             // The Vecchia fit is linear in n: its memory estimate below bounds it.
-            let exact = model == GpModelKind::Multitask
-                || session.approximation_in_use() != Approximation::Vecchia;
+            let exact = session.approximation_for(model) != Approximation::Vecchia;
             if exact && n > max_n {
                 return Err(ApiError::new(
                     StatusCode::UNPROCESSABLE_ENTITY,

@@ -2,17 +2,22 @@
 //! local exact model a plan on an approximated field reads (DESIGN.md section 12).
 //!
 //! - [`Approximation`] is the field's setting (`gp.approximation`). `auto`, the default, is exact
-//!   while the largest trait's observations are at most [`AUTO_EXACT_MAX_OBSERVATIONS`] and the
-//!   field has at most [`AUTO_EXACT_MAX_PLOTS`] plots (so every field the server accepted before
-//!   the approximation existed is answered as before), and the Vecchia GP beyond. The multitask
-//!   model is always exact.
+//!   while the model's observations are at most [`AUTO_EXACT_MAX_OBSERVATIONS`] and the field
+//!   has at most [`AUTO_EXACT_MAX_PLOTS`] plots, and the Vecchia GP beyond. The observations
+//!   counted are those one exact factorisation holds: the largest trait's for the independent
+//!   model (its traits are factored apart), every (plot, trait) observation for the multitask
+//!   one (one joint factor), so the bound is the same exact cost for both.
 //! - On an approximated field every trait's GP is a [`VecchiaGp`] (fit, predict and the map read
-//!   it), rebuilt after each accepted batch (its conditioning sets depend on the data).
+//!   it), rebuilt after each accepted batch (its conditioning sets depend on the data); the
+//!   multitask model's is a [`VecchiaMultitaskGp`] over every (plot, trait) observation (the
+//!   per-trait [`VecchiaGp`]s are then its marginals).
 //! - A plan on an approximated field picks its static batch among the [`PLAN_WINDOW_PLOTS`]
 //!   eligible plots nearest the robot by corridor distance, and the planner reads one exact GP
 //!   per trait conditioned on the observations nearest those plots (at most
 //!   [`PLAN_WINDOW_OBSERVATIONS`]): the planner is the exact one, unchanged, and no step of it
-//!   touches every plot or every observation. Robot teams condition that local GP as they do the
+//!   touches every plot or every observation. The multitask model's local GP is one exact
+//!   [`MultitaskGp`] over the observations of any trait nearest those plots (at most
+//!   [`PLAN_WINDOW_OBSERVATIONS`] in total). Robot teams condition that local GP as they do the
 //!   field's.
 //!
 //! Owns the choice and the local model; the approximation's algebra is `gp::vecchia`'s.
@@ -21,8 +26,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{FieldSession, SessionError};
 use crate::field::distances_from;
-use crate::gp::ExactGp;
-use crate::gp::vecchia::{VecchiaGp, VecchiaOptions};
+use crate::gp::vecchia::{VecchiaGp, VecchiaMultitaskGp, VecchiaOptions};
+use crate::gp::{ExactGp, GpError, MultitaskGp};
 use crate::plan::PlanRequest;
 use crate::work::WorkBudget;
 
@@ -35,7 +40,8 @@ pub const AUTO_EXACT_MAX_PLOTS: usize = 20_000;
 /// A plan on an approximated field chooses its static plots among this many eligible plots
 /// nearest the robot.
 pub const PLAN_WINDOW_PLOTS: usize = 1_000;
-/// The local exact GP of such a plan conditions on at most this many observations per trait.
+/// The local exact GP of such a plan conditions on at most this many observations per trait
+/// (in total for the multitask model).
 pub const PLAN_WINDOW_OBSERVATIONS: usize = 1_000;
 // One nearest observation per window plot always fits under the cap.
 const _: () = assert!(PLAN_WINDOW_PLOTS <= PLAN_WINDOW_OBSERVATIONS);
@@ -49,7 +55,7 @@ pub enum Approximation {
     Auto,
     /// The exact GP, whatever the size.
     Exact,
-    /// The Vecchia (nearest-neighbour) GP, whatever the size (not with the multitask model).
+    /// The Vecchia (nearest-neighbour) GP, whatever the size.
     Vecchia,
 }
 
@@ -58,12 +64,11 @@ impl Approximation {
         *self == Approximation::Auto
     }
 
-    /// The model `self` chooses for a field of `plots` plots whose largest trait has
-    /// `observations` observations, under `model`: [`Approximation::Exact`] or
-    /// [`Approximation::Vecchia`].
-    pub fn resolve(self, multitask: bool, plots: usize, observations: usize) -> Approximation {
+    /// The model `self` chooses for a field of `plots` plots whose model factors `observations`
+    /// observations (the largest trait's, or every multitask observation: module doc):
+    /// [`Approximation::Exact`] or [`Approximation::Vecchia`].
+    pub fn resolve(self, plots: usize, observations: usize) -> Approximation {
         match self {
-            _ if multitask => Approximation::Exact,
             Approximation::Auto
                 if observations > AUTO_EXACT_MAX_OBSERVATIONS || plots > AUTO_EXACT_MAX_PLOTS =>
             {
@@ -79,7 +84,31 @@ impl FieldSession {
     /// The model the field uses now: [`Approximation::Exact`] or [`Approximation::Vecchia`]
     /// (what the field's setting resolves to at its size).
     pub fn approximation_in_use(&self) -> Approximation {
-        self.config.approximation_at(self.observation_count())
+        self.approximation_for(self.model_kind())
+    }
+
+    /// The model a fit of `model` uses now: the field's setting at that model's count
+    /// ([`FieldSession::fit_observations`]).
+    pub fn approximation_for(&self, model: super::GpModelKind) -> Approximation {
+        (self.approximation_setting()).resolve(self.plot_count(), self.fit_observations(model))
+    }
+
+    /// The multitask model's Vecchia GP over every (plot, trait) observation.
+    pub(super) fn vecchia_multitask(
+        &self,
+        hyper: crate::gp::MultitaskHyperparameters,
+        means: &[crate::gp::MeanSpec],
+    ) -> Result<VecchiaMultitaskGp, SessionError> {
+        let (x, traits, y, v) = self.task_observations();
+        let obs = crate::gp::TaskObservations {
+            x: x.as_ref(),
+            traits: &traits,
+            y: &y,
+            noise_var: &v,
+        };
+        let budget = WorkBudget::unlimited();
+        let gp = VecchiaMultitaskGp::new(hyper, VecchiaOptions::default(), means, obs, &budget)?;
+        Ok(gp)
     }
 
     /// The Vecchia GP of trait `t` over `plots` (its observations, rows in that order).
@@ -142,6 +171,28 @@ impl FieldSession {
         Some(window)
     }
 
+    /// The local exact model of a plan over the plots of `window`: one [`ExactGp`] per trait
+    /// ([`FieldSession::local_gps`]; the multitask model's marginals), and the multitask model's
+    /// one [`MultitaskGp`] over the observations of any trait nearest the window.
+    pub(super) fn local_model(
+        &self,
+        window: &[usize],
+        budget: &WorkBudget,
+    ) -> Result<LocalModel, SessionError> {
+        let gps = self.local_gps(window, budget)?;
+        let Some(mt) = &self.mt_vecchia else {
+            return Ok(LocalModel { gps, mt: None });
+        };
+        let points = self.gather_features(window);
+        let rows = nearest_capped(mt.options().prediction_neighbours, |k| {
+            mt.nearest_observations(points.as_ref(), k, budget)
+        })?;
+        Ok(LocalModel {
+            gps,
+            mt: Some(mt.local_gp(&rows)?),
+        })
+    }
+
     /// One exact GP per trait over the observations nearest the plots of `window` (each plot's
     /// `prediction_neighbours` nearest, halved while their union exceeds
     /// [`PLAN_WINDOW_OBSERVATIONS`]; one each is at most the window, no more than the cap), under
@@ -152,18 +203,11 @@ impl FieldSession {
         budget: &WorkBudget,
     ) -> Result<Vec<ExactGp>, SessionError> {
         let points = self.gather_features(window);
-        let interrupted = |e| SessionError::from_gp_in(e, "building the plan's local model");
         let mut gps = Vec::with_capacity(self.approx.len());
         for (t, gp) in self.approx.iter().enumerate() {
-            let mut k = gp.options().prediction_neighbours;
-            let rows = loop {
-                let rows =
-                    (gp.nearest_observations(points.as_ref(), k, budget)).map_err(interrupted)?;
-                if rows.len() <= PLAN_WINDOW_OBSERVATIONS || k == 1 {
-                    break rows;
-                }
-                k /= 2;
-            };
+            let rows = nearest_capped(gp.options().prediction_neighbours, |k| {
+                gp.nearest_observations(points.as_ref(), k, budget)
+            })?;
             let observed = self.observed_plots(t);
             let plots: Vec<usize> = rows.iter().map(|&r| observed[r]).collect();
             let (x, y, v) = self.observations_of(&plots, t);
@@ -178,5 +222,30 @@ impl FieldSession {
             )?);
         }
         Ok(gps)
+    }
+}
+
+/// The local exact model a plan on an approximated field reads (empty on an exact field).
+#[derive(Default)]
+pub(super) struct LocalModel {
+    /// One per trait (the multitask model's marginals).
+    pub gps: Vec<ExactGp>,
+    /// The multitask model's.
+    pub mt: Option<MultitaskGp>,
+}
+
+/// The union of the window plots' `k` nearest observations (`nearest(k)`), `k` halved while it
+/// exceeds [`PLAN_WINDOW_OBSERVATIONS`] (one each is at most the window, no more than the cap).
+fn nearest_capped(
+    mut k: usize,
+    nearest: impl Fn(usize) -> Result<Vec<usize>, GpError>,
+) -> Result<Vec<usize>, SessionError> {
+    let interrupted = |e| SessionError::from_gp_in(e, "building the plan's local model");
+    loop {
+        let rows = nearest(k).map_err(interrupted)?;
+        if rows.len() <= PLAN_WINDOW_OBSERVATIONS || k <= 1 {
+            return Ok(rows);
+        }
+        k /= 2;
     }
 }

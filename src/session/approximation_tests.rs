@@ -104,33 +104,20 @@ fn auto_switches_to_vecchia_past_its_bound_and_predicts_close_to_exact() {
     }
 }
 
+/// Two traits, a and b.
+fn two_traits() -> Vec<TraitSpec> {
+    ["a", "b"]
+        .map(|name| TraitSpec {
+            name: name.into(),
+            ..TraitSpec::default_trait()
+        })
+        .to_vec()
+}
+
 #[test]
-fn the_vecchia_setting_is_refused_for_the_multitask_model_and_on_a_trait() {
-    let mut cfg = grid_config(3, 4, Approximation::Vecchia);
-    let gp = cfg.gp.as_mut().unwrap();
-    gp.model = GpModelKind::Multitask;
-    let err = FieldSession::new(cfg).unwrap_err();
-    assert!(
-        matches!(
-            err,
-            SessionError::InvalidConfig {
-                at: ConfigLocation::Gp(GpMember::Approximation),
-                ..
-            }
-        ),
-        "{err:?}"
-    );
+fn the_vecchia_setting_is_refused_on_a_trait() {
     let mut cfg = grid_config(3, 4, Approximation::Auto);
-    cfg.traits = vec![
-        TraitSpec {
-            name: "a".into(),
-            ..TraitSpec::default_trait()
-        },
-        TraitSpec {
-            name: "b".into(),
-            ..TraitSpec::default_trait()
-        },
-    ];
+    cfg.traits = two_traits();
     let gp = cfg.gp.as_mut().unwrap();
     let own = GpConfig {
         approximation: Approximation::Exact,
@@ -151,14 +138,81 @@ fn the_vecchia_setting_is_refused_for_the_multitask_model_and_on_a_trait() {
         ),
         "{err:?}"
     );
-    // auto on a multitask field is exact whatever the size.
     assert_eq!(
-        Approximation::Auto.resolve(true, 100_000, 50_000),
-        Approximation::Exact
-    );
-    assert_eq!(
-        Approximation::Auto.resolve(false, AUTO_EXACT_MAX_PLOTS + 1, 0),
+        Approximation::Auto.resolve(AUTO_EXACT_MAX_PLOTS + 1, 0),
         Approximation::Vecchia
+    );
+}
+
+#[test]
+fn a_multitask_field_past_autos_bound_in_all_fits_predicts_and_plans_on_the_approximation() {
+    // 30 x 30 plots; trait a at every second plot, b at every fourth: 450 + 225 observations,
+    // within auto's bound per trait, beyond it in all (what the multitask GP factors).
+    let mut cfg = grid_config(30, 30, Approximation::Auto);
+    cfg.traits = two_traits();
+    let gp = cfg.gp.as_mut().unwrap();
+    gp.model = GpModelKind::Multitask;
+    gp.coregionalization = Some(vec![vec![1.0, 0.8], vec![0.8, 1.0]]);
+    let mut s = FieldSession::new(cfg).unwrap();
+    let mut batch = readings(&s, 2, 0);
+    batch.extend(readings(&s, 4, 1).into_iter().map(|r| Reading {
+        trait_index: 1,
+        value: 0.5 * r.value,
+        ..r
+    }));
+    s.apply_readings(&batch).unwrap();
+    assert_eq!(s.observation_count(), 450);
+    assert_eq!(s.approximation_in_use(), Approximation::Vecchia);
+    assert!(s.mt.is_none() && s.gps.is_empty());
+    assert_eq!(s.mt_vecchia.as_ref().map(|gp| gp.len()), Some(675));
+    let all: Vec<usize> = (0..s.plot_count()).collect();
+    let budget = WorkBudget::unlimited();
+    let mut forced = s.clone();
+    let mut gp = s.config().gp.clone().unwrap();
+    gp.approximation = Approximation::Exact;
+    forced.set_gp(gp).unwrap();
+    assert!(forced.mt.is_some() && forced.mt_vecchia.is_none());
+    for t in 0..2 {
+        let approx = s.predict_trait(&all, t, &budget).unwrap();
+        let exact = forced.predict_trait(&all, t, &budget).unwrap();
+        let gap = (approx.iter().zip(&exact))
+            .map(|(a, e)| (a.mean - e.mean).abs())
+            .sum::<f64>()
+            / all.len() as f64;
+        assert!(gap < 0.05, "trait {t}: mean gap {gap}");
+        for (a, e) in approx.iter().zip(&exact) {
+            // A tile conditions on some of the observations: never a lower variance.
+            assert!(a.variance >= e.variance - 1e-6, "{a:?} vs {e:?}");
+        }
+    }
+    // The fit runs on the Vecchia likelihood and keeps the field's setting.
+    let opts = FitOptions {
+        restarts: 1,
+        max_iterations: 5,
+        ..FitOptions::default()
+    };
+    let (gp, lml, _) = s
+        .fit_model(GpModelKind::Multitask, Some(1), &opts, &budget)
+        .unwrap();
+    assert!(lml.is_finite());
+    assert_eq!(gp.approximation, Approximation::Auto);
+    s.set_gp(gp).unwrap();
+    assert!(s.mt_vecchia.is_some());
+    // A plan reads the window's local exact multitask GP (at most the cap in all).
+    let request = PlanRequest::new(Pose::new((0, 0), Heading::E), 2, 2);
+    let plan = s.plan(&request, &budget).unwrap();
+    assert_eq!(plan.static_plots.len(), 2);
+    assert!(plan.score.is_finite());
+    let window = s
+        .restrict_to_window(&mut s.has_static.clone(), &request)
+        .unwrap();
+    let local = s.local_model(&window, &budget).unwrap();
+    let mt = local.mt.expect("a local multitask GP");
+    assert!(mt.len() <= PLAN_WINDOW_OBSERVATIONS && mt.len() > 0);
+    assert_eq!(
+        local.gps.len(),
+        2,
+        "the marginals, for the planner's one-trait checks"
     );
 }
 

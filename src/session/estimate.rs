@@ -19,10 +19,8 @@ impl FieldSession {
     /// [`FieldSession::fit_observations`].
     pub fn fit_bytes_of(&self, model: GpModelKind) -> u64 {
         let n = self.fit_observations(model) as u64;
-        if model == GpModelKind::Independent
-            && self.approximation_in_use() == Approximation::Vecchia
-        {
-            // The Vecchia fit: every observation's conditioning set (m indices), its inputs
+        if self.approximation_for(model) == Approximation::Vecchia {
+            // The Vecchia fit (either model): every observation's conditioning set (m indices), its inputs
             // (raw and scaled) and targets, the restarts' copies of the sets, and one block's
             // scratch per core (the factor and the gradient's d + 2 derivative blocks, m x m).
             let m = VecchiaOptions::default().neighbours as u64 + 1;
@@ -110,7 +108,8 @@ impl FieldSession {
     pub fn predict_bytes(&self, plots: usize) -> u64 {
         let n = match &self.mt {
             Some(mt) => mt.len(),
-            // The Vecchia prediction's working set is a few conditioning blocks, not n rows.
+            // The Vecchia prediction's working set (either model) is a few conditioning blocks,
+            // not n rows.
             None if !self.approx.is_empty() => MAX_NEIGHBOURS,
             None => self.first_gp_len(),
         } as u64;

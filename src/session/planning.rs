@@ -11,11 +11,12 @@ use std::collections::BTreeSet;
 
 use faer::{Mat, MatRef};
 
+use super::approximation::LocalModel;
 use super::corridors::{Corridors, without_cells};
 use super::{FieldSession, SessionError};
 use crate::field::{Cell, Pose, distances_from};
 use crate::fusion::MeasurementKind;
-use crate::gp::ExactGp;
+use crate::gp::{ExactGp, MultitaskGp};
 use crate::plan::{
     Hypothetical, PathObservation, Plan, PlanError, PlanModel, PlanRequest, TraitGp, TraitModel,
     plan_next_within,
@@ -87,7 +88,7 @@ impl FieldSession {
         };
         let pending = self.known_pending(&team.pending, &team.pending_traits);
         let (has_static, local) = self.candidates(req, &pending, &team.anchors, budget)?;
-        let traits = self.plan_traits(self.plan_gps(&local), req, &pending)?;
+        let traits = self.plan_traits(&local, req, &pending)?;
         let dims = self.features.ncols();
         let features = Mat::from_fn(kept.len(), dims, |i, d| self.features[(kept[i], d)]);
         let holdout: Vec<bool> = kept.iter().map(|&p| self.holdout[p]).collect();
@@ -219,21 +220,21 @@ impl FieldSession {
         budget: &WorkBudget,
     ) -> Result<Plan, SessionError> {
         let (has_static, local) = self.candidates(req, pending, anchors, budget)?;
-        let traits = self.plan_traits(self.plan_gps(&local), req, pending)?;
+        let traits = self.plan_traits(&local, req, pending)?;
         let model = traits.model(self.features.as_ref(), &self.holdout, &has_static);
         Ok(plan_next_within(&self.field, &model, req, budget)?)
     }
 
     /// Per plot: not a static candidate of the plan (a static reading of every measured trait,
     /// a pending static plot, another robot's territory, outside an approximated field's
-    /// window); and on an approximated field the window's local exact GPs (empty otherwise).
+    /// window); and on an approximated field the window's local exact model (empty otherwise).
     fn candidates(
         &self,
         req: &PlanRequest,
         pending: &[Pending],
         anchors: &[Pose],
         budget: &WorkBudget,
-    ) -> Result<(Vec<bool>, Vec<ExactGp>), SessionError> {
+    ) -> Result<(Vec<bool>, LocalModel), SessionError> {
         // The measured traits as plan_traits reads them (it rejects what is dropped here).
         let mut measures: Vec<usize> = match req.measures.is_empty() {
             true => (0..self.traits).collect(),
@@ -245,15 +246,19 @@ impl FieldSession {
         let mut has_static = self.static_or_pending(pending, &measures);
         self.restrict_to_territory(&mut has_static, req, anchors);
         let local = match self.restrict_to_window(&mut has_static, req) {
-            Some(window) => self.local_gps(&window, budget)?,
-            None => Vec::new(),
+            Some(window) => self.local_model(&window, budget)?,
+            None => LocalModel::default(),
         };
         Ok((has_static, local))
     }
 
-    /// The GPs a plan reads: the window's local ones on an approximated field, else the field's.
-    fn plan_gps<'s>(&'s self, local: &'s [ExactGp]) -> &'s [ExactGp] {
-        if local.is_empty() { &self.gps } else { local }
+    /// The GPs a plan reads: the window's local ones on an approximated field, else the field's
+    /// (per trait, and the multitask model's).
+    fn plan_gps<'s>(&'s self, local: &'s LocalModel) -> (&'s [ExactGp], Option<&'s MultitaskGp>) {
+        match local.gps.is_empty() {
+            true => (&self.gps, self.mt.as_ref()),
+            false => (&local.gps, local.mt.as_ref()),
+        }
     }
 
     /// The model of a plan for the traits `req` measures (DESIGN.md section 11), conditioned on
@@ -262,10 +267,11 @@ impl FieldSession {
     /// model, are a [`TraitModel`] whose criterion is over the joint observations.
     fn plan_traits<'s>(
         &'s self,
-        gps: &'s [ExactGp],
+        local: &'s LocalModel,
         req: &PlanRequest,
         pending: &[Pending],
     ) -> Result<PlanTraits<'s>, SessionError> {
+        let (gps, mt) = self.plan_gps(local);
         if gps.is_empty() {
             return Err(SessionError::NotFitted);
         }
@@ -298,7 +304,7 @@ impl FieldSession {
             let noise = self.config.trait_noise(t);
             (noise.static_std.powi(2), noise.mobile_std.powi(2))
         };
-        if let ([(t, _)], None) = (weighted.as_slice(), &self.mt) {
+        if let ([(t, _)], None) = (weighted.as_slice(), mt) {
             let gp = &gps[*t];
             let (static_var, mobile_var) = variances(*t);
             let reading_t: Vec<PathObservation> = pending
@@ -314,7 +320,7 @@ impl FieldSession {
                 mobile_var,
             });
         }
-        let gp = match &self.mt {
+        let gp = match mt {
             Some(mt) => TraitGp::Multitask(mt),
             None => TraitGp::Independent(gps),
         };

@@ -12,8 +12,7 @@
 use std::collections::{HashMap, HashSet};
 
 use super::{
-    Approximation, FieldConfig, GpConfig, GpModelKind, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec,
-    SessionError, TraitSpec,
+    FieldConfig, GpConfig, GpModelKind, MAX_TRAITS, MAX_UNIT_LEN, PlotSpec, SessionError, TraitSpec,
 };
 use crate::field::{Cell, Field, FieldError, FieldLayout, LayoutSpec, MAX_CELLS};
 use crate::fusion::{FusionMode, MAX_ABS_VALUE, MAX_ID_LEN, NoiseModel, has_control, is_label};
@@ -529,12 +528,6 @@ impl GpConfig {
     /// only for the multi-task model, which has no per-trait hyperparameters.
     fn check_model(&self, traits: usize) -> Result<(), SessionError> {
         let at = |m| ConfigLocation::Gp(m);
-        if self.model == GpModelKind::Multitask && self.approximation == Approximation::Vecchia {
-            return Err(invalid(
-                at(GpMember::Approximation),
-                "the multitask model is exact: give approximation \"exact\" or \"auto\"",
-            ));
-        }
         if self.model == GpModelKind::Independent {
             let given = [
                 (

@@ -1,6 +1,7 @@
 //! Large fields: a 100,000-plot field through the real server (create, ingest, fit, plan,
-//! predict in pages, the map) on the Vecchia approximation `auto` chooses, the approximation
-//! setting and its errors, and predictions in pages.
+//! predict in pages, the map) on the Vecchia approximation `auto` chooses, the multitask model
+//! on the approximation (and exact), the approximation setting and its errors, and predictions
+//! in pages.
 
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -203,15 +204,16 @@ async fn the_approximation_is_set_per_field_and_reported() {
             )
             .await;
         assert_eq!(plan["static_plots"].as_array().unwrap().len(), 2);
-        // The multitask model is exact only; the setting is the field's, not a trait's.
+        // The multitask model takes the approximation too; the setting is the field's, not a
+        // trait's.
         let mut body = test_field(false);
         body["traits"] = json!([{"name": "a"}, {"name": "b"}]);
         let mut gp = test_gp(true);
         gp["model"] = json!("multitask");
         gp["approximation"] = json!("vecchia");
         body["gp"] = gp;
-        let resp = api.post_json("/v1/fields", &body).await;
-        assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY, Some("/gp/approximation")).await;
+        let (_, created) = api.create_field(&body).await;
+        assert_eq!(created["approximation"], "vecchia");
         let mut gp = test_gp(true);
         let mut own = test_gp(true);
         own["approximation"] = json!("exact");
@@ -230,6 +232,114 @@ async fn the_approximation_is_set_per_field_and_reported() {
         body["gp"] = gp;
         let resp = api.post_json("/v1/fields", &body).await;
         assert_eq!(resp.status(), StatusCode::UNPROCESSABLE_ENTITY);
+        app.stop().await;
+    })
+    .await;
+}
+
+/// A two-trait multitask field of `columns x ranges` plots under `approximation`, its readings:
+/// trait a at every plot, trait b (a scaled copy plus a little of its own) at every third.
+async fn multitask_field(api: &Api, columns: usize, ranges: usize, approximation: &str) -> String {
+    let mut body = rows_ranges_field("multitask", columns, ranges, 10, |_, _| false);
+    body["traits"] = json!([{"name": "a"}, {"name": "b"}]);
+    body["gp"] = json!({"outputscale": 4.0, "lengthscales": [3.0, 4.0], "nugget": 0.01,
+        "model": "multitask", "coregionalization": [[1.0, 0.7], [0.7, 1.0]],
+        "approximation": approximation});
+    let (id, created) = api.create_field(&body).await;
+    assert_eq!(created["approximation"], approximation);
+    let mut readings = Vec::new();
+    for i in 0..columns * ranges {
+        let (c, r) = (i / ranges, i % ranges + 1);
+        let noise = 0.1 * ((i % 7) as f64 - 3.0);
+        readings.push(
+            json!({"measurement_id": format!("a-{i}"), "plot_id": plot_id(c, r),
+            "kind": "static", "value": truth(c, r) + noise, "trait": "a"}),
+        );
+        if i % 3 == 0 {
+            readings.push(json!({"measurement_id": format!("b-{i}"), "plot_id": plot_id(c, r),
+                "kind": "static", "value": 0.5 * truth(c, r) + 0.2 * (r as f64).sin(), "trait": "b"}));
+        }
+    }
+    for batch in readings.chunks(5_000) {
+        api.ingest(&id, Value::Array(batch.to_vec())).await;
+    }
+    id
+}
+
+/// Fit (multitask, rank 1, short), plan and a predicted page of trait b on field `id`; returns
+/// the page's predictions.
+async fn fit_plan_predict(api: &Api, id: &str) -> Vec<Value> {
+    let fit = api
+        .json_ok(
+            api.post_json(
+                &format!("/v1/fields/{id}/fit"),
+                &json!({"model": "multitask", "rank": 1, "restarts": 1, "max_iterations": 5}),
+            )
+            .await,
+        )
+        .await;
+    assert!(fit["log_marginal_likelihood"].as_f64().unwrap().is_finite());
+    let b = fit["hyperparameters"]["coregionalization"]
+        .as_array()
+        .unwrap();
+    assert_eq!(b[0][1], b[1][0], "B is symmetric");
+    let plan = api
+        .json_ok(
+            api.post_json(
+                &format!("/v1/fields/{id}/plan"),
+                &json!({"pose": {"cell": [0, 0], "heading": "E"}, "p": 2, "slack": 3}),
+            )
+            .await,
+        )
+        .await;
+    assert_eq!(plan["static_plots"].as_array().unwrap().len(), 2);
+    assert!(plan["score"].as_f64().unwrap().is_finite());
+    let page = predict(api, id, json!({"limit": 400, "traits": ["b"]})).await;
+    let rows = page["predictions"].as_array().unwrap().clone();
+    assert_eq!(rows.len(), 400);
+    for row in &rows {
+        let (m, v) = (
+            row["mean"].as_f64().unwrap(),
+            row["variance"].as_f64().unwrap(),
+        );
+        assert!(m.is_finite() && v.is_finite() && v >= 0.0, "{row}");
+        assert_eq!(row["trait"], "b");
+    }
+    rows
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_multitask_field_on_the_approximation_fits_plans_and_predicts() {
+    with_database(Backend::Sqlite, |db| async move {
+        let app = TestApp::spawn(&db).await;
+        let api = app.api();
+        // 1,200 plots: 1,600 observations of the two traits, far beyond auto's exact bound.
+        let id = multitask_field(&api, 30, 40, "vecchia").await;
+        let field = api
+            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
+            .await;
+        assert_eq!(field["approximation"], "vecchia");
+        let rows = fit_plan_predict(&api, &id).await;
+        let fitted = api
+            .json_ok(api.get(&format!("/v1/fields/{id}")).await)
+            .await;
+        assert_eq!(fitted["gp"]["approximation"], "vecchia");
+        assert_eq!(fitted["gp"]["model"], "multitask");
+        assert_eq!(fitted["approximation"], "vecchia");
+        // trait b where only a was read follows a (the fit's B correlates them): its means
+        // spread with the truth's
+        let spread = |rows: &[Value]| {
+            let m: Vec<f64> = rows.iter().map(|r| r["mean"].as_f64().unwrap()).collect();
+            m.iter().cloned().fold(f64::MIN, f64::max) - m.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        assert!(spread(&rows) > 1.0, "trait b's means are flat");
+        // The same model exact on a small field still works as before.
+        let small = multitask_field(&api, 6, 8, "exact").await;
+        fit_plan_predict(&api, &small).await;
+        let field = api
+            .json_ok(api.get(&format!("/v1/fields/{small}")).await)
+            .await;
+        assert_eq!(field["approximation"], "exact");
         app.stop().await;
     })
     .await;

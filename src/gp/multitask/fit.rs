@@ -22,7 +22,8 @@ use super::super::{GpError, MAX_NUGGET, MeanSpec};
 use super::lml::{Data, Factored, Setting, factorise, gradient};
 use super::model::{TaskObservations, check_observations, resolve_means};
 use super::{
-    Coregionalization, MultitaskHyperparameters, Nugget, clamp_lengthscale, clamp_outputscale,
+    Coregionalization, MultitaskHyperparameters, MultitaskLmlGradient, Nugget, clamp_lengthscale,
+    clamp_outputscale,
 };
 use crate::work::WorkBudget;
 
@@ -81,21 +82,23 @@ pub struct MultitaskFitResult {
     pub evaluations: usize,
 }
 
-/// The parameter vector's layout, box and start, and the fixed data.
-struct Problem<'a> {
-    obs: TaskObservations<'a>,
-    residual: Vec<f64>,
-    nt: usize,
+/// The parameter vector's layout, box and start, and the fixed data (the exact fit's, and the
+/// Vecchia one's in `gp/vecchia/multitask.rs`).
+pub(in crate::gp) struct Problem<'a> {
+    pub(in crate::gp) obs: TaskObservations<'a>,
+    /// y - m_t.
+    pub(in crate::gp) residual: Vec<f64>,
+    pub(in crate::gp) nt: usize,
     rank: usize,
     fixed_b: Option<Vec<Vec<f64>>>,
     nugget: NuggetFit,
-    space: ParameterBox,
+    pub(in crate::gp) space: ParameterBox,
     /// sqrt(v_t): the scale of W's random perturbations.
     w_scale: Vec<f64>,
 }
 
 impl Problem<'_> {
-    fn dim(&self) -> usize {
+    pub(in crate::gp) fn dim(&self) -> usize {
         self.obs.x.ncols()
     }
 
@@ -108,7 +111,8 @@ impl Problem<'_> {
         self.fixed_b.is_none()
     }
 
-    fn hyper(&self, theta: &[f64]) -> MultitaskHyperparameters {
+    /// The hyperparameters at the parameter vector `theta`.
+    pub(in crate::gp) fn hyper(&self, theta: &[f64]) -> MultitaskHyperparameters {
         let (d, nt, rank) = (self.dim(), self.nt, self.rank);
         let mut at = self.w_offset();
         let coregionalization = match &self.fixed_b {
@@ -143,8 +147,25 @@ impl Problem<'_> {
     }
 }
 
+impl Problem<'_> {
+    /// -dLML/dtheta in the parameter vector's layout.
+    pub(in crate::gp) fn negated_gradient(&self, g: &MultitaskLmlGradient) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.space.start.len());
+        out.push(-g.log_outputscale);
+        out.extend(g.log_lengthscales.iter().map(|v| -v));
+        if self.learns_b() {
+            out.extend(g.w.iter().flatten().map(|v| -v));
+            out.extend(g.log_kappa.iter().map(|v| -v));
+        }
+        if !matches!(self.nugget, NuggetFit::Fixed(_)) {
+            out.extend(g.log_nugget.iter().map(|v| -v));
+        }
+        out
+    }
+}
+
 /// What one evaluation keeps for the gradient.
-struct Evaluated {
+pub(in crate::gp) struct Evaluated {
     hyper: MultitaskHyperparameters,
     b: Mat<f64>,
     nugget: Vec<f64>,
@@ -205,17 +226,7 @@ impl Likelihood for Problem<'_> {
             &e.hyper.nugget,
         )
         .ok()?;
-        let mut out = Vec::with_capacity(p.space.start.len());
-        out.push(-g.log_outputscale);
-        out.extend(g.log_lengthscales.iter().map(|v| -v));
-        if p.learns_b() {
-            out.extend(g.w.iter().flatten().map(|v| -v));
-            out.extend(g.log_kappa.iter().map(|v| -v));
-        }
-        if !matches!(p.nugget, NuggetFit::Fixed(_)) {
-            out.extend(g.log_nugget.iter().map(|v| -v));
-        }
-        Some(out)
+        Some(p.negated_gradient(&g))
     }
 
     fn parameters(&self) -> &ParameterBox {
@@ -261,7 +272,7 @@ pub fn fit_multitask_within(
 }
 
 /// Checks the inputs and lays out the parameter vector, its box and the first start.
-fn problem<'a>(
+pub(in crate::gp) fn problem<'a>(
     obs: TaskObservations<'a>,
     nt: usize,
     means: &[MeanSpec],

@@ -111,16 +111,52 @@ pub(super) fn factorise(
     Ok(Factored { kx, whitened })
 }
 
-/// The gradient before the chain rule to W, kappa and the nugget parametrisation.
-struct RawGradient {
-    g_s: f64,
-    g_l: Vec<f64>,
+/// The gradient before the chain rule to W, kappa and the nugget parametrisation (the exact
+/// likelihood's here, the Vecchia one's in `gp/vecchia/multitask.rs`).
+#[derive(Clone, Debug)]
+pub(crate) struct RawGradient {
+    /// dLML/d log s.
+    pub g_s: f64,
+    /// dLML/d log l_d.
+    pub g_l: Vec<f64>,
     /// dLML/dB_ab, entries independent.
-    g_b: Mat<f64>,
-    /// 1/2 sum_{t_i = t} M_ii: dLML/d nugget_t.
-    g_nugget: Vec<f64>,
-    /// sum_{t_i = t} alpha_i.
-    g_mean: Vec<f64>,
+    pub g_b: Mat<f64>,
+    /// dLML/d nugget_t (1/2 sum_{t_i = t} M_ii in the exact likelihood).
+    pub g_nugget: Vec<f64>,
+    /// dLML/dm_t (sum_{t_i = t} alpha_i in the exact likelihood).
+    pub g_mean: Vec<f64>,
+}
+
+impl RawGradient {
+    /// Zeros for `d` features and `nt` traits.
+    pub(crate) fn zeros(d: usize, nt: usize) -> Self {
+        RawGradient {
+            g_s: 0.0,
+            g_l: vec![0.0; d],
+            g_b: Mat::zeros(nt, nt),
+            g_nugget: vec![0.0; nt],
+            g_mean: vec![0.0; nt],
+        }
+    }
+
+    /// Adds `other` term by term.
+    pub(crate) fn add(&mut self, other: &RawGradient) {
+        self.g_s += other.g_s;
+        let pairs = [
+            (&mut self.g_l, &other.g_l),
+            (&mut self.g_nugget, &other.g_nugget),
+            (&mut self.g_mean, &other.g_mean),
+        ];
+        for (a, b) in pairs {
+            a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+        }
+        let nt = self.g_b.nrows();
+        for b in 0..nt {
+            for a in 0..nt {
+                self.g_b[(a, b)] += other.g_b[(a, b)];
+            }
+        }
+    }
 }
 
 /// One pass over the pairs (i > j) and the diagonal: O(n^2 d) after the O(n^3) inverse.
@@ -132,13 +168,7 @@ fn raw_gradient(setting: &Setting<'_>, data: &Data<'_>, f: &Factored) -> RawGrad
     let tr = data.traits;
     // feature-major scaled inputs, so the loops over points vectorise
     let x_fm = feature_major(data.x_scaled, d);
-    let mut raw = RawGradient {
-        g_s: 0.0,
-        g_l: vec![0.0; d],
-        g_b: Mat::zeros(nt, nt),
-        g_nugget: vec![0.0; nt],
-        g_mean: vec![0.0; nt],
-    };
+    let mut raw = RawGradient::zeros(d, nt);
     let mut r2 = vec![0.0; n];
     let mut weighted = vec![0.0; n];
     for j in 0..n {
@@ -185,8 +215,17 @@ pub(super) fn gradient(
     coregionalization: &Coregionalization,
     nugget: &Nugget,
 ) -> Result<MultitaskLmlGradient, GpError> {
-    let nt = setting.b.nrows();
-    let raw = raw_gradient(setting, data, f);
+    chain_rule(raw_gradient(setting, data, f), coregionalization, nugget)
+}
+
+/// The gradient in the fit's parametrisation from the raw one: dW = 2 G W,
+/// d log kappa_t = G_tt kappa_t, d log nugget = nugget dLML/d nugget (summed when shared).
+pub(crate) fn chain_rule(
+    raw: RawGradient,
+    coregionalization: &Coregionalization,
+    nugget: &Nugget,
+) -> Result<MultitaskLmlGradient, GpError> {
+    let nt = raw.g_b.nrows();
     let g_b: Vec<Vec<f64>> = (0..nt)
         .map(|a| (0..nt).map(|b| raw.g_b[(a, b)]).collect())
         .collect();

@@ -356,7 +356,7 @@ impl MultitaskGp {
 }
 
 /// m_t for each trait from the specs (`Data`: the mean of trait t's values, 0 when none).
-pub(super) fn resolve_means(
+pub(in crate::gp) fn resolve_means(
     specs: &[MeanSpec],
     nt: usize,
     traits: &[usize],
@@ -389,7 +389,11 @@ pub(super) fn resolve_means(
 }
 
 /// Every trait index below `nt`.
-pub(super) fn check_trait_indices(what: &str, traits: &[usize], nt: usize) -> Result<(), GpError> {
+pub(in crate::gp) fn check_trait_indices(
+    what: &str,
+    traits: &[usize],
+    nt: usize,
+) -> Result<(), GpError> {
     match traits.iter().enumerate().find(|(_, t)| **t >= nt) {
         Some((i, &t)) => Err(GpError::Dimension {
             what: format!("{what}: trait index of row {i} is {t}, the trait count is"),
@@ -401,7 +405,7 @@ pub(super) fn check_trait_indices(what: &str, traits: &[usize], nt: usize) -> Re
 }
 
 /// Validates heterotopic observations against the feature dimension and trait count.
-pub(super) fn check_observations(
+pub(in crate::gp) fn check_observations(
     obs: TaskObservations<'_>,
     dim: usize,
     nt: usize,

@@ -73,45 +73,88 @@ pub fn fit_vecchia(
 ) -> Result<FitResult, GpError> {
     vecchia.validate()?;
     let base = Problem::new(x, y, noise_var, mean, opts)?;
-    let order = random_order(x.nrows(), vecchia.seed);
-    let stage = |space: ParameterBox, schedule: Schedule, m: usize| -> Result<BestStart, GpError> {
-        let lengthscales = base.hyper(&space.start).lengthscales;
-        let kernel = crate::gp::Matern32 {
-            outputscale: 1.0,
-            lengthscales,
-        };
-        let sets = NeighbourSets::new(&kernel.scaled_rows(x), x.ncols(), order.clone(), m, budget)?;
-        let problem = VecchiaProblem {
+    let staged = Stages {
+        x,
+        order: random_order(x.nrows(), vecchia.seed),
+        space: base.space.clone(),
+        schedule: Schedule::new(opts.restarts, opts.max_iterations, opts.seed),
+        neighbours: vecchia.neighbours,
+        what: "Vecchia covariance",
+    };
+    let best = fit_in_stages(
+        staged,
+        |theta| base.hyper(theta).lengthscales,
+        |sets, space| VecchiaProblem {
             base: &base,
             sets,
             space,
             budget,
+        },
+        budget,
+    )?;
+    let hyperparameters = base.hyper(&best.theta);
+    hyperparameters.validate(x.ncols())?;
+    Ok(FitResult {
+        hyperparameters,
+        log_marginal_likelihood: -best.f,
+        iterations: best.iterations,
+        evaluations: best.evaluations,
+    })
+}
+
+/// What the two stages of a Vecchia fit run over.
+pub(super) struct Stages<'a> {
+    /// The inputs (one row per observation) the conditioning sets are chosen over.
+    pub x: MatRef<'a, f64>,
+    /// The observations' order (rank -> row).
+    pub order: Vec<usize>,
+    /// The parameter box and the first start.
+    pub space: ParameterBox,
+    /// The first stage's restarts (the second makes one start).
+    pub schedule: Schedule,
+    /// The second stage's conditioning-set size (the first's is at most
+    /// [`FIRST_STAGE_NEIGHBOURS`]).
+    pub neighbours: usize,
+    /// Names the covariance when no start can be factored.
+    pub what: &'static str,
+}
+
+/// The two stages of the module doc over the likelihood `problem(sets, space)` builds, the sets
+/// chosen under `lengthscales(theta)` at each stage's start: the second stage's optimum, with
+/// the iterations and evaluations of both.
+pub(super) fn fit_in_stages<L: Likelihood>(
+    stages: Stages<'_>,
+    lengthscales: impl Fn(&[f64]) -> Vec<f64>,
+    problem: impl Fn(NeighbourSets, ParameterBox) -> L,
+    budget: &WorkBudget,
+) -> Result<BestStart, GpError> {
+    let x = stages.x;
+    let stage = |space: ParameterBox, schedule: Schedule, m: usize| -> Result<BestStart, GpError> {
+        let kernel = crate::gp::Matern32 {
+            outputscale: 1.0,
+            lengthscales: lengthscales(&space.start),
         };
-        run_starts(&problem, schedule, budget, "Vecchia covariance").map_err(|e| {
+        let order = stages.order.clone();
+        let sets = NeighbourSets::new(&kernel.scaled_rows(x), x.ncols(), order, m, budget)?;
+        run_starts(&problem(sets, space), schedule, budget, stages.what).map_err(|e| {
             // an interrupted likelihood evaluation reads as an unfactorable point to the driver
             budget.check().map_or_else(GpError::from, |()| e)
         })
     };
     let first = stage(
-        base.space.clone(),
-        Schedule::new(opts.restarts, opts.max_iterations, opts.seed),
-        FIRST_STAGE_NEIGHBOURS.min(vecchia.neighbours),
+        stages.space.clone(),
+        stages.schedule,
+        FIRST_STAGE_NEIGHBOURS.min(stages.neighbours),
     )?;
     let refined = ParameterBox {
         start: first.theta.clone(),
-        ..base.space.clone()
+        ..stages.space.clone()
     };
-    let second = stage(
-        refined,
-        Schedule::new(1, opts.max_iterations, opts.seed),
-        vecchia.neighbours,
-    )?;
-    let hyperparameters = base.hyper(&second.theta);
-    hyperparameters.validate(x.ncols())?;
-    Ok(FitResult {
-        hyperparameters,
-        log_marginal_likelihood: -second.f,
+    let schedule = Schedule::new(1, stages.schedule.max_iterations, stages.schedule.seed);
+    let second = stage(refined, schedule, stages.neighbours)?;
+    Ok(BestStart {
         iterations: first.iterations + second.iterations,
         evaluations: first.evaluations + second.evaluations,
+        ..second
     })
 }

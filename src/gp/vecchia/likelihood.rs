@@ -23,7 +23,7 @@ use crate::gp::kernel::{SQRT3, exp_nonpositive};
 use crate::gp::{GpError, LmlGradient, Matern32};
 use crate::work::WorkBudget;
 
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+pub(super) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// Blocks between two budget checks.
 pub(super) const CHECK_EVERY: usize = 256;
 
@@ -90,17 +90,18 @@ pub(super) struct Block {
     pub points: Vec<usize>,
     /// Feature c of point a at `c * q + a`.
     coords: Vec<f64>,
-    k: Vec<f64>,
-    e: Vec<f64>,
+    pub k: Vec<f64>,
+    pub e: Vec<f64>,
     /// (x_ac - x_bc)^2 of feature c at `c * q * q + a * q + b` (b < a), for the gradient.
-    sq: Vec<f64>,
-    diag: Vec<f64>,
+    pub sq: Vec<f64>,
+    /// The covariance's diagonal (what [`Block::factor_diagonal`] factors with).
+    pub diag: Vec<f64>,
     l: Vec<f64>,
 }
 
 /// a . b over the shorter length, in four independent sums (the loop-carried add of a plain
 /// fold is what bounds the factorisation's speed).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
@@ -117,7 +118,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 impl Block {
-    fn q(&self) -> usize {
+    pub(super) fn q(&self) -> usize {
         self.points.len()
     }
 
@@ -168,10 +169,15 @@ impl Block {
         nugget: f64,
         what: impl Fn() -> String,
     ) -> Result<f64, GpError> {
-        let q = self.q();
         self.diag.clear();
         self.diag
             .extend(self.points.iter().map(|&p| s + noise[p] + nugget));
+        self.factor_diagonal(what)
+    }
+
+    /// [`Block::factor`] with the caller's `diag` on the diagonal (and the pair values below).
+    pub(super) fn factor_diagonal(&mut self, what: impl Fn() -> String) -> Result<f64, GpError> {
+        let q = self.q();
         let scale = self.diag.iter().map(|v| v.abs()).sum::<f64>() / q.max(1) as f64;
         let scale = if scale > 0.0 && scale.is_finite() {
             scale
@@ -234,12 +240,12 @@ impl Block {
     }
 
     /// L_ij (column-major).
-    fn l(&self, i: usize, j: usize) -> f64 {
+    pub(super) fn l(&self, i: usize, j: usize) -> f64 {
         self.l[j * self.q() + i]
     }
 
     /// Solves L z = b in place (column sweeps).
-    fn solve_lower(&self, b: &mut [f64]) {
+    pub(super) fn solve_lower(&self, b: &mut [f64]) {
         let q = self.q();
         for (j, col) in self.l.chunks_exact(q).enumerate().take(b.len()) {
             b[j] /= col[j];
@@ -252,7 +258,7 @@ impl Block {
 
     /// Solves L_NN^T x = c in place for both right-hand sides, L_NN the factor's leading
     /// `x.len()` rows (a dot with each column of L).
-    fn solve_leading_transpose(&self, x: &mut [f64], y: &mut [f64]) {
+    pub(super) fn solve_leading_transpose(&self, x: &mut [f64], y: &mut [f64]) {
         let q = self.q();
         let k = x.len();
         for a in (0..k).rev() {
@@ -314,76 +320,16 @@ pub(super) fn log_likelihood(
     budget: &WorkBudget,
 ) -> Result<(f64, Option<LmlGradient>), GpError> {
     let n = inputs.sets.order.len();
-    let chunks = n.div_ceil(CHECK_EVERY);
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |t| t.get())
-        .min(chunks)
-        .max(1);
-    let failed = AtomicBool::new(false);
-    // chunk t of worker w is w + t * threads
-    let worker = |w: usize| -> Vec<Result<Partial, GpError>> {
-        let mut block = Block::default();
-        let mut out = Vec::new();
-        for c in (w..chunks).step_by(threads) {
-            if failed.load(Ordering::Relaxed) {
-                break;
-            }
-            let ranks = c * CHECK_EVERY..((c + 1) * CHECK_EVERY).min(n);
-            let part = budget
-                .check()
-                .map_err(GpError::from)
-                .and_then(|()| chunk(inputs, ranks, want_gradient, &mut block));
-            if part.is_err() {
-                failed.store(true, Ordering::Relaxed);
-            }
-            out.push(part);
-        }
-        out
-    };
-    let per_worker: Vec<Vec<Result<Partial, GpError>>> = if threads == 1 {
-        vec![worker(0)]
-    } else {
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = (1..threads)
-                .map(|w| scope.spawn(move || worker(w)))
-                .collect();
-            let mut all = vec![worker(0)];
-            all.extend(handles.into_iter().map(|h| {
-                h.join()
-                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-            }));
-            all
-        })
-    };
+    let parts = over_chunks(n, budget, |ranks, block| {
+        chunk(inputs, ranks, want_gradient, block)
+    })?;
     let mut total = Partial {
         lml: 0.0,
         g_s: 0.0,
         g_nug: 0.0,
         g_l: vec![0.0; inputs.kernel.dim()],
     };
-    let mut iters: Vec<_> = per_worker.into_iter().map(Vec::into_iter).collect();
-    if failed.load(Ordering::Relaxed) {
-        // the first failure in rank order (a chunk never started reads as none)
-        let mut first = None;
-        for c in 0..chunks {
-            match iters[c % threads].next() {
-                Some(Err(e)) => {
-                    first = Some(e);
-                    break;
-                }
-                Some(Ok(_)) => {}
-                None => {}
-            }
-        }
-        return Err(first.unwrap_or_else(|| GpError::NonFinite {
-            what: "Vecchia log marginal likelihood".into(),
-        }));
-    }
-    for c in 0..chunks {
-        let part = iters[c % threads]
-            .next()
-            .expect("every chunk ran")
-            .expect("no chunk failed");
+    for part in parts {
         total.lml += part.lml;
         total.g_s += part.g_s;
         total.g_nug += part.g_nug;
@@ -413,6 +359,74 @@ pub(super) fn log_likelihood(
         });
     }
     Ok((total.lml, Some(grad)))
+}
+
+/// Runs `work` over the ranks 0..n in chunks of [`CHECK_EVERY`] (a budget check before each),
+/// spread over the available cores, each worker with its own [`Block`]; returns the chunks'
+/// results in rank order, or the first failure in rank order.
+pub(super) fn over_chunks<P: Send>(
+    n: usize,
+    budget: &WorkBudget,
+    work: impl Fn(Range<usize>, &mut Block) -> Result<P, GpError> + Sync,
+) -> Result<Vec<P>, GpError> {
+    let chunks = n.div_ceil(CHECK_EVERY);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .min(chunks)
+        .max(1);
+    let failed = AtomicBool::new(false);
+    // chunk t of worker w is w + t * threads
+    let worker = |w: usize| -> Vec<Result<P, GpError>> {
+        let mut block = Block::default();
+        let mut out = Vec::new();
+        for c in (w..chunks).step_by(threads) {
+            if failed.load(Ordering::Relaxed) {
+                break;
+            }
+            let ranks = c * CHECK_EVERY..((c + 1) * CHECK_EVERY).min(n);
+            let part = budget
+                .check()
+                .map_err(GpError::from)
+                .and_then(|()| work(ranks, &mut block));
+            if part.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            out.push(part);
+        }
+        out
+    };
+    let per_worker: Vec<Vec<Result<P, GpError>>> = if threads == 1 {
+        vec![worker(0)]
+    } else {
+        std::thread::scope(|scope| {
+            let worker = &worker;
+            let handles: Vec<_> = (1..threads)
+                .map(|w| scope.spawn(move || worker(w)))
+                .collect();
+            let mut all = vec![worker(0)];
+            all.extend(handles.into_iter().map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            }));
+            all
+        })
+    };
+    let mut iters: Vec<_> = per_worker.into_iter().map(Vec::into_iter).collect();
+    let mut parts = Vec::with_capacity(chunks);
+    // in rank order; after a failure some chunks never started (they read as none)
+    for c in 0..chunks {
+        match iters[c % threads].next() {
+            Some(Ok(part)) => parts.push(part),
+            Some(Err(e)) => return Err(e),
+            None => {}
+        }
+    }
+    if parts.len() < chunks {
+        return Err(GpError::NonFinite {
+            what: "Vecchia log marginal likelihood".into(),
+        });
+    }
+    Ok(parts)
 }
 
 /// The blocks of the observations ranked `ranks`: log p(r_i | r_N(i)) and (when asked) its

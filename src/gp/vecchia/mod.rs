@@ -17,6 +17,8 @@
 //!   (the conditioning sets depend on the lengthscales: small sets chosen under the first start's
 //!   lengthscales for the restarts, then full-size sets chosen under the first stage's optimum
 //!   for one more start; never re-chosen per evaluation).
+//! - The multi-task model (`multitask.rs`): [`VecchiaMultitaskGp`] and
+//!   [`fit_multitask_vecchia`], the same likelihood, fit and tiles over (x, trait) observations.
 //! - Neighbour search (`tree.rs`): an exact kd-tree search, rank-limited for the ordered sets.
 //!
 //! Every phase checks a [`WorkBudget`] every few hundred blocks or queries, or once per tile.
@@ -24,6 +26,7 @@
 mod conditional;
 mod fit;
 mod likelihood;
+mod multitask;
 mod predict;
 mod tree;
 
@@ -39,6 +42,7 @@ use serde::{Deserialize, Serialize};
 pub use conditional::VecchiaConditional;
 pub use fit::{FIRST_STAGE_NEIGHBOURS, fit_vecchia};
 use likelihood::{CHECK_EVERY, Inputs, NeighbourSets, log_likelihood};
+pub use multitask::{VecchiaMultitaskGp, fit_multitask_vecchia};
 use tree::{KdTree, Nearest};
 
 use super::exact::check_observations;
@@ -133,6 +137,37 @@ fn random_order(n: usize, seed: u64) -> Vec<usize> {
     let mut order: Vec<usize> = (0..n).collect();
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
     order
+}
+
+/// The points of `tree` (`n` of them, scaled by `lengthscales`) among the `k` nearest of some
+/// row of `points` (checked), ascending; checks `budget` every few hundred rows.
+fn nearest_rows(
+    tree: &KdTree,
+    n: usize,
+    lengthscales: &[f64],
+    points: MatRef<'_, f64>,
+    k: usize,
+    budget: &WorkBudget,
+) -> Result<Vec<usize>, GpError> {
+    let d = lengthscales.len();
+    let k = k.min(n);
+    let mut chosen = vec![false; n];
+    if k > 0 {
+        let mut query = Vec::with_capacity(d);
+        for j in 0..points.nrows() {
+            if j % CHECK_EVERY == 0 {
+                budget.check()?;
+            }
+            query.clear();
+            query.extend((0..d).map(|c| points[(j, c)] / lengthscales[c]));
+            let mut near = Nearest::new(k);
+            tree.search(&query, usize::MAX, &mut near);
+            for i in near.indices() {
+                chosen[i] = true;
+            }
+        }
+    }
+    Ok((0..n).filter(|&i| chosen[i]).collect())
 }
 
 /// A Vecchia GP conditioned on a set of observations.
@@ -306,26 +341,9 @@ impl VecchiaGp {
         k: usize,
         budget: &WorkBudget,
     ) -> Result<Vec<usize>, GpError> {
-        let d = self.dim();
-        check_points("points", points, d)?;
-        let k = k.min(self.len());
-        let mut chosen = vec![false; self.len()];
-        if k > 0 {
-            let mut query = Vec::with_capacity(d);
-            for j in 0..points.nrows() {
-                if j % CHECK_EVERY == 0 {
-                    budget.check()?;
-                }
-                query.clear();
-                query.extend((0..d).map(|c| points[(j, c)] / self.hyper.lengthscales[c]));
-                let mut near = Nearest::new(k);
-                self.tree.search(&query, usize::MAX, &mut near);
-                for i in near.indices() {
-                    chosen[i] = true;
-                }
-            }
-        }
-        Ok((0..chosen.len()).filter(|&i| chosen[i]).collect())
+        check_points("points", points, self.dim())?;
+        let lengthscales = &self.hyper.lengthscales;
+        nearest_rows(&self.tree, self.len(), lengthscales, points, k, budget)
     }
 
     /// Posterior mean and variance of the latent f at each row of `x_star`, the rows in tiles of

@@ -156,13 +156,13 @@ impl Default for MeanBody {
 #[serde(rename_all = "snake_case")]
 pub enum ApproximationBody {
     /// Exact while the field is small enough (at most 20000 plots and 600 observations of a
-    /// trait, always for the multitask model), the Vecchia GP beyond.
+    /// trait; for the multitask model 600 in all), the Vecchia GP beyond.
     Auto,
     /// The exact GP.
     Exact,
     /// The Vecchia (nearest-neighbour) GP: each observation conditioned on its 40 nearest
-    /// earlier ones, each prediction on its nearest observations; linear in the observations.
-    /// Not with the multitask model.
+    /// earlier ones (of any trait for the multitask model), each prediction on its nearest
+    /// observations; linear in the observations.
     Vecchia,
 }
 
