@@ -6,7 +6,8 @@
 //! predict-all time (every (plot, trait), 30,000 queries) and MAE against the generating truth
 //! per trait; then the exact multi-task GP over all 6,000 observations at the Vecchia fit's
 //! hyperparameters (one factorisation; an exact fit at n = 6,000 is out of reach), its posterior
-//! at a subsample of 1,000 plots (3,000 queries) and both MAEs there, and the two likelihoods.
+//! at every 10th plot (3,000 queries) and both MAEs there (the Vecchia means those of the
+//! predict-all run), and the two likelihoods.
 //! `PHENOPLAN_BENCH_SKIP_EXACT=1` skips the exact GP.
 
 use std::time::{Duration, Instant};
@@ -39,7 +40,7 @@ fn field(columns: usize, ranges: usize, per_trait: usize) -> Field {
     let n = columns * ranges;
     let mut uniform = plots::uniform_stream();
     let mut features = Mat::zeros(n, 4);
-    let mut truth = vec![Vec::with_capacity(n); TRAITS];
+    let mut truth = vec![Vec::new(); TRAITS];
     for i in 0..n {
         let f = plots::plot_features(i, columns, &mut uniform);
         for (k, v) in f.into_iter().enumerate() {
@@ -171,9 +172,12 @@ fn main() {
             .posterior_mean_variance(queries.as_ref(), &traits)
             .expect("exact multi-task posterior")
     });
-    let (approx_mean, _) = gp
-        .posterior_mean_variance(queries.as_ref(), &traits, &unlimited)
-        .expect("Vecchia multi-task posterior");
+    // the Vecchia means of the predict-all run at those plots (its tiles over every plot)
+    let n = every.len();
+    let approx_mean: Vec<f64> = (0..TRAITS)
+        .flat_map(|t| some.iter().map(move |&p| t * n + p))
+        .map(|r| mean[r])
+        .collect();
     let (exact_mae, approx_mae) = (data.mae(&some, &exact_mean), data.mae(&some, &approx_mean));
     let gaps: Vec<String> = (exact_mae.iter().zip(&approx_mae))
         .map(|(e, a)| format!("{:+.2} %", 100.0 * (a - e) / e))

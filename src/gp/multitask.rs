@@ -11,7 +11,9 @@
 //! (`multitask/fit.rs`) and the conditional covariance of candidate (x, t) inputs given the data
 //! and hypothetical observations ([`MultitaskConditional`], `multitask/conditional.rs`). The
 //! spatial factor is the engine's [`Matern32`]; factorisations go through `cholesky.rs` (jitter
-//! escalation, typed errors). No NaN or infinity leaves this module.
+//! escalation, typed errors). No NaN or infinity leaves this module. The Vecchia approximation of
+//! this model for large fields is `gp::vecchia`'s `VecchiaMultitaskGp`, which reuses the fit's
+//! parameter layout (`Problem`) and the gradient's chain rule (`RawGradient`, `chain_rule`).
 
 mod conditional;
 mod fit;
@@ -29,7 +31,7 @@ pub(in crate::gp) use fit::{Problem as MultitaskProblem, problem as multitask_pr
 pub use lml::MultitaskLmlGradient;
 pub(crate) use lml::{RawGradient, chain_rule};
 pub use model::{MultitaskGp, TaskObservations};
-pub(in crate::gp) use model::{check_observations, check_trait_indices, resolve_means};
+pub(in crate::gp) use model::{check_trait_indices, checked_setting};
 
 use faer::Mat;
 use serde::{Deserialize, Serialize};

@@ -208,7 +208,7 @@ fn a_multitask_field_past_autos_bound_in_all_fits_predicts_and_plans_on_the_appr
         .unwrap();
     let local = s.local_model(&window, &budget).unwrap();
     let mt = local.mt.expect("a local multitask GP");
-    assert!(mt.len() <= PLAN_WINDOW_OBSERVATIONS && mt.len() > 0);
+    assert!(mt.len() <= PLAN_WINDOW_OBSERVATIONS && !mt.is_empty());
     assert_eq!(
         local.gps.len(),
         2,

@@ -273,7 +273,7 @@ async fn fit_plan_predict(api: &Api, id: &str) -> Vec<Value> {
         .json_ok(
             api.post_json(
                 &format!("/v1/fields/{id}/fit"),
-                &json!({"model": "multitask", "rank": 1, "restarts": 1, "max_iterations": 5}),
+                &json!({"model": "multitask", "rank": 1, "restarts": 1, "max_iterations": 3}),
             )
             .await,
         )
@@ -313,8 +313,8 @@ async fn a_multitask_field_on_the_approximation_fits_plans_and_predicts() {
     with_database(Backend::Sqlite, |db| async move {
         let app = TestApp::spawn(&db).await;
         let api = app.api();
-        // 1,200 plots: 1,600 observations of the two traits, far beyond auto's exact bound.
-        let id = multitask_field(&api, 30, 40, "vecchia").await;
+        // 720 plots: 960 observations of the two traits (a debug build's budget).
+        let id = multitask_field(&api, 24, 30, "vecchia").await;
         let field = api
             .json_ok(api.get(&format!("/v1/fields/{id}")).await)
             .await;

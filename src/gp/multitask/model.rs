@@ -58,18 +58,8 @@ impl MultitaskGp {
         means: &[MeanSpec],
         obs: TaskObservations<'_>,
     ) -> Result<Self, GpError> {
-        let d = obs.x.ncols();
-        if d == 0 {
-            return Err(GpError::Dimension {
-                what: "feature count (a GP needs at least one feature)".into(),
-                expected: 1,
-                got: 0,
-            });
-        }
-        let b = hyper.validate(d)?;
+        let (b, means_used) = checked_setting(&hyper, means, obs)?;
         let nt = hyper.traits();
-        check_observations(obs, d, nt)?;
-        let means_used = resolve_means(means, nt, obs.traits, obs.y)?;
         let kernel = hyper.kernel();
         let nugget = hyper.nugget.per_trait(nt);
         let x_scaled = kernel.scaled_rows(obs.x);
@@ -355,8 +345,29 @@ impl MultitaskGp {
     }
 }
 
+/// Checks `hyper` and `obs` against each other (at least one feature) and resolves `means`: B
+/// and the means in use (the exact model's and the Vecchia one's).
+pub(in crate::gp) fn checked_setting(
+    hyper: &MultitaskHyperparameters,
+    means: &[MeanSpec],
+    obs: TaskObservations<'_>,
+) -> Result<(Mat<f64>, Vec<f64>), GpError> {
+    let d = obs.x.ncols();
+    if d == 0 {
+        return Err(GpError::Dimension {
+            what: "feature count (a GP needs at least one feature)".into(),
+            expected: 1,
+            got: 0,
+        });
+    }
+    let b = hyper.validate(d)?;
+    check_observations(obs, d, hyper.traits())?;
+    let means = resolve_means(means, hyper.traits(), obs.traits, obs.y)?;
+    Ok((b, means))
+}
+
 /// m_t for each trait from the specs (`Data`: the mean of trait t's values, 0 when none).
-pub(in crate::gp) fn resolve_means(
+pub(super) fn resolve_means(
     specs: &[MeanSpec],
     nt: usize,
     traits: &[usize],
@@ -405,7 +416,7 @@ pub(in crate::gp) fn check_trait_indices(
 }
 
 /// Validates heterotopic observations against the feature dimension and trait count.
-pub(in crate::gp) fn check_observations(
+pub(super) fn check_observations(
     obs: TaskObservations<'_>,
     dim: usize,
     nt: usize,

@@ -73,16 +73,15 @@ pub fn fit_vecchia(
 ) -> Result<FitResult, GpError> {
     vecchia.validate()?;
     let base = Problem::new(x, y, noise_var, mean, opts)?;
-    let staged = Stages {
-        x,
-        order: random_order(x.nrows(), vecchia.seed),
-        space: base.space.clone(),
-        schedule: Schedule::new(opts.restarts, opts.max_iterations, opts.seed),
-        neighbours: vecchia.neighbours,
-        what: "Vecchia covariance",
-    };
+    let schedule = Schedule::new(opts.restarts, opts.max_iterations, opts.seed);
     let best = fit_in_stages(
-        staged,
+        Stages::new(
+            x,
+            base.space.clone(),
+            schedule,
+            vecchia,
+            "Vecchia covariance",
+        ),
         |theta| base.hyper(theta).lengthscales,
         |sets, space| VecchiaProblem {
             base: &base,
@@ -117,6 +116,27 @@ pub(super) struct Stages<'a> {
     pub neighbours: usize,
     /// Names the covariance when no start can be factored.
     pub what: &'static str,
+}
+
+impl<'a> Stages<'a> {
+    /// The stages over the rows of `x` in `vecchia`'s seeded order, from `space`'s start, to
+    /// `vecchia`'s set size.
+    pub(super) fn new(
+        x: MatRef<'a, f64>,
+        space: ParameterBox,
+        schedule: Schedule,
+        vecchia: &VecchiaOptions,
+        what: &'static str,
+    ) -> Self {
+        Stages {
+            x,
+            order: random_order(x.nrows(), vecchia.seed),
+            space,
+            schedule,
+            neighbours: vecchia.neighbours,
+            what,
+        }
+    }
 }
 
 /// The two stages of the module doc over the likelihood `problem(sets, space)` builds, the sets

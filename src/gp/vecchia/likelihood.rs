@@ -23,7 +23,7 @@ use crate::gp::kernel::{SQRT3, exp_nonpositive};
 use crate::gp::{GpError, LmlGradient, Matern32};
 use crate::work::WorkBudget;
 
-pub(super) const LN_2PI: f64 = 1.837_877_066_409_345_5;
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// Blocks between two budget checks.
 pub(super) const CHECK_EVERY: usize = 256;
 
@@ -120,6 +120,13 @@ pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
 impl Block {
     pub(super) fn q(&self) -> usize {
         self.points.len()
+    }
+
+    /// The points of the block of the observation ranked `t`: its conditioning set, then itself.
+    pub(super) fn set_points(&mut self, sets: &NeighbourSets, t: usize) {
+        self.points.clear();
+        self.points.extend_from_slice(sets.neighbours(t));
+        self.points.push(sets.order[t]);
     }
 
     /// Gathers the coordinates of `points` (rows of `x_scaled`, d each) and fills the pair values.
@@ -290,6 +297,56 @@ impl Block {
     }
 }
 
+/// One factored block's conditional terms (reused across blocks): z = L^-1 r_B, and for the
+/// gradient u = [-C_NN^-1 c; 1], a = [C_NN^-1 r_N; 0], c1 = e / d and c2 = e^2 / d^2 - 1 / d.
+#[derive(Default)]
+pub(super) struct Innovation {
+    z: Vec<f64>,
+    pub u: Vec<f64>,
+    a: Vec<f64>,
+    /// e / d.
+    pub c1: f64,
+    c2: f64,
+}
+
+impl Innovation {
+    /// log p(r_i | r_N(i)) of the factored `block` (its last point given the others) under
+    /// `residual` (by point); with `gradient` also the gradient's terms.
+    pub(super) fn of(&mut self, block: &Block, residual: &[f64], gradient: bool) -> f64 {
+        let k = block.q() - 1;
+        self.z.clear();
+        self.z.extend(block.points.iter().map(|&p| residual[p]));
+        block.solve_lower(&mut self.z);
+        let l_kk = block.l(k, k);
+        let z_k = self.z[k];
+        if gradient {
+            // u from the last row of L, a from the leading part of z
+            self.u.clear();
+            self.u.extend((0..k).map(|j| block.l(k, j)));
+            self.a.clear();
+            self.a.extend_from_slice(&self.z[..k]);
+            block.solve_leading_transpose(&mut self.u, &mut self.a);
+            self.u.iter_mut().for_each(|v| *v = -*v);
+            self.u.push(1.0);
+            self.a.push(0.0);
+            self.c1 = z_k / l_kk;
+            self.c2 = self.c1 * self.c1 - 1.0 / (l_kk * l_kk);
+        }
+        -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI
+    }
+
+    /// Row `i` of W: 2 W_ij for j < i (both triangles) into `w`; returns W_ii.
+    pub(super) fn w_row(&self, i: usize, w: &mut Vec<f64>) -> f64 {
+        let (u, a, c1, c2) = (&self.u, &self.a, self.c1, self.c2);
+        let (ui, ai) = (u[i], a[i]);
+        w.clear();
+        w.extend(
+            (u[..i].iter().zip(&a[..i])).map(|(uj, aj)| c1 * (ai * uj + ui * aj) + c2 * ui * uj),
+        );
+        c1 * ai * ui + 0.5 * c2 * ui * ui
+    }
+}
+
 /// Everything a Vecchia likelihood evaluation reads.
 pub(super) struct Inputs<'a> {
     pub kernel: &'a Matern32,
@@ -446,49 +503,23 @@ fn chunk(
         g_nug: 0.0,
         g_l: vec![0.0; d],
     };
-    let (mut z, mut u, mut a_n, mut w) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut terms, mut w) = (Innovation::default(), Vec::new());
     for t in ranks {
         let obs = inputs.sets.order[t];
-        block.points.clear();
-        block.points.extend_from_slice(inputs.sets.neighbours(t));
-        block.points.push(obs);
+        block.set_points(inputs.sets, t);
         let q = block.points.len();
-        let k = q - 1;
         block.fill(kernel, inputs.x_scaled, d);
         block.factor(s, inputs.noise_var, inputs.nugget, || {
             format!("Vecchia conditioning block of observation {obs}")
         })?;
-        z.clear();
-        z.extend(block.points.iter().map(|&p| inputs.residual[p]));
-        block.solve_lower(&mut z);
-        let l_kk = block.l(k, k);
-        let z_k = z[k];
-        part.lml += -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI;
+        part.lml += terms.of(block, inputs.residual, want_gradient);
         if !want_gradient {
             continue;
         }
-        // u = [-C_NN^-1 c; 1] from the last row of L, a = [C_NN^-1 r_N; 0]
-        u.clear();
-        u.extend((0..k).map(|j| block.l(k, j)));
-        a_n.clear();
-        a_n.extend_from_slice(&z[..k]);
-        block.solve_leading_transpose(&mut u, &mut a_n);
-        u.iter_mut().for_each(|v| *v = -*v);
-        u.push(1.0);
-        a_n.push(0.0);
-        let c1 = z_k / l_kk;
-        let c2 = c1 * c1 - 1.0 / (l_kk * l_kk);
         for i in 0..q {
-            let (ui, ai) = (u[i], a_n[i]);
-            // W_ii, then 2 W_ij for j < i (both triangles)
-            let wii = c1 * ai * ui + 0.5 * c2 * ui * ui;
+            let wii = terms.w_row(i, &mut w);
             part.g_s += wii * s;
             part.g_nug += wii * inputs.nugget;
-            w.clear();
-            w.extend(
-                (u[..i].iter().zip(&a_n[..i]))
-                    .map(|(uj, aj)| c1 * (ai * uj + ui * aj) + c2 * ui * uj),
-            );
             part.g_s += dot(&w, &block.k[i * q..i * q + i]);
             // dk_ij/dlog l_c = 3 s e_ij (x_ic - x_jc)^2 in the scaled inputs
             for (wij, e) in w.iter_mut().zip(&block.e[i * q..i * q + i]) {

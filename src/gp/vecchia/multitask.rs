@@ -27,13 +27,13 @@ use faer::{Mat, MatRef};
 use rand_chacha::ChaCha8Rng;
 
 use super::fit::{Stages, fit_in_stages};
-use super::likelihood::{Block, LN_2PI, NeighbourSets, dot, over_chunks};
+use super::likelihood::{Block, Innovation, NeighbourSets, dot, over_chunks};
 use super::predict::for_each_tile;
 use super::tree::KdTree;
 use super::{VecchiaOptions, check_points, nearest_rows, random_order};
 use crate::gp::multitask::{
-    MultitaskProblem, RawGradient, chain_rule, check_observations, check_trait_indices,
-    multitask_problem, resolve_means,
+    MultitaskProblem, RawGradient, chain_rule, check_trait_indices, checked_setting,
+    multitask_problem,
 };
 use crate::gp::starts::{Likelihood, ParameterBox, Schedule};
 use crate::gp::{
@@ -98,15 +98,11 @@ fn task_chunk(
     let (b, tr) = (inputs.b, inputs.traits);
     let mut lml = 0.0;
     let mut raw = RawGradient::zeros(d, b.nrows());
-    let (mut kx, mut z, mut u, mut a_n, mut w) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut kx, mut terms, mut w) = (Vec::new(), Innovation::default(), Vec::new());
     for t in ranks {
         let obs = inputs.sets.order[t];
-        block.points.clear();
-        block.points.extend_from_slice(inputs.sets.neighbours(t));
-        block.points.push(obs);
+        block.set_points(inputs.sets, t);
         let q = block.points.len();
-        let k = q - 1;
         block.fill(kernel, inputs.x_scaled, d);
         // the pair values are kx; the covariance's B[t_a, t_b] kx (kx kept for dB)
         kx.clear();
@@ -125,41 +121,18 @@ fn task_chunk(
         block.factor_diagonal(|| {
             format!("Vecchia conditioning block of multi-task observation {obs}")
         })?;
-        z.clear();
-        z.extend(block.points.iter().map(|&p| inputs.residual[p]));
-        block.solve_lower(&mut z);
-        let l_kk = block.l(k, k);
-        let z_k = z[k];
-        lml += -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI;
+        lml += terms.of(block, inputs.residual, want_gradient);
         if !want_gradient {
             continue;
         }
-        // u = [-C_NN^-1 c; 1] from the last row of L, a = [C_NN^-1 r_N; 0]
-        u.clear();
-        u.extend((0..k).map(|j| block.l(k, j)));
-        a_n.clear();
-        a_n.extend_from_slice(&z[..k]);
-        block.solve_leading_transpose(&mut u, &mut a_n);
-        u.iter_mut().for_each(|v| *v = -*v);
-        u.push(1.0);
-        a_n.push(0.0);
-        // c1 = e / d
-        let c1 = z_k / l_kk;
-        let c2 = c1 * c1 - 1.0 / (l_kk * l_kk);
         for i in 0..q {
-            let (ui, ai) = (u[i], a_n[i]);
             let ti = tr[block.points[i]];
-            // W_ii, then 2 W_ij for j < i (both triangles)
-            let wii = c1 * ai * ui + 0.5 * c2 * ui * ui;
+            let wii = terms.w_row(i, &mut w);
             raw.g_s += wii * b[(ti, ti)] * s;
             raw.g_b[(ti, ti)] += wii * s;
             raw.g_nugget[ti] += wii;
-            raw.g_mean[ti] += c1 * ui;
-            w.clear();
-            w.extend(
-                (u[..i].iter().zip(&a_n[..i]))
-                    .map(|(uj, aj)| c1 * (ai * uj + ui * aj) + c2 * ui * uj),
-            );
+            // d/dm_t: u_a e / d
+            raw.g_mean[ti] += terms.c1 * terms.u[i];
             // dC_ij/d log s = C_ij off the diagonal
             raw.g_s += dot(&w, &block.k[i * q..i * q + i]);
             for (j, (wij, e)) in w.iter_mut().zip(&block.e[i * q..i * q + i]).enumerate() {
@@ -212,19 +185,9 @@ impl VecchiaMultitaskGp {
         obs: TaskObservations<'_>,
         budget: &WorkBudget,
     ) -> Result<Self, GpError> {
-        let d = obs.x.ncols();
-        if d == 0 {
-            return Err(GpError::Dimension {
-                what: "feature count (the Vecchia GP needs at least one feature)".into(),
-                expected: 1,
-                got: 0,
-            });
-        }
         options.validate()?;
-        let b = hyper.validate(d)?;
-        let nt = hyper.traits();
-        check_observations(obs, d, nt)?;
-        let means_used = resolve_means(means, nt, obs.traits, obs.y)?;
+        let (b, means_used) = checked_setting(&hyper, means, obs)?;
+        let (d, nt) = (obs.x.ncols(), hyper.traits());
         let kernel = hyper.kernel();
         let x_scaled = kernel.scaled_rows(obs.x);
         let n = obs.y.len();
@@ -479,16 +442,10 @@ pub fn fit_multitask_vecchia(
 ) -> Result<MultitaskFitResult, GpError> {
     vecchia.validate()?;
     let base = multitask_problem(obs, traits, means, opts)?;
-    let stages = Stages {
-        x: obs.x,
-        order: random_order(obs.x.nrows(), vecchia.seed),
-        space: base.space.clone(),
-        schedule: Schedule::new(opts.restarts, opts.max_iterations, opts.seed),
-        neighbours: vecchia.neighbours,
-        what: "multi-task Vecchia covariance",
-    };
+    let schedule = Schedule::new(opts.restarts, opts.max_iterations, opts.seed);
+    let what = "multi-task Vecchia covariance";
     let best = fit_in_stages(
-        stages,
+        Stages::new(obs.x, base.space.clone(), schedule, vecchia, what),
         |theta| base.hyper(theta).lengthscales,
         |sets, space| VecchiaTaskProblem {
             base: &base,
