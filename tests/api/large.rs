@@ -266,9 +266,9 @@ async fn multitask_field(api: &Api, columns: usize, ranges: usize, approximation
     id
 }
 
-/// Fit (multitask, rank 1, short), plan and a predicted page of trait b on field `id`; returns
-/// the page's predictions.
-async fn fit_plan_predict(api: &Api, id: &str) -> Vec<Value> {
+/// Fit (multitask, rank 1, short), plan and a predicted page of trait b on field `id` of `plots`
+/// plots; returns the page's predictions.
+async fn fit_plan_predict(api: &Api, id: &str, plots: usize) -> Vec<Value> {
     let fit = api
         .json_ok(
             api.post_json(
@@ -296,7 +296,7 @@ async fn fit_plan_predict(api: &Api, id: &str) -> Vec<Value> {
     assert!(plan["score"].as_f64().unwrap().is_finite());
     let page = predict(api, id, json!({"limit": 400, "traits": ["b"]})).await;
     let rows = page["predictions"].as_array().unwrap().clone();
-    assert_eq!(rows.len(), 400);
+    assert_eq!(rows.len(), plots.min(400));
     for row in &rows {
         let (m, v) = (
             row["mean"].as_f64().unwrap(),
@@ -319,7 +319,7 @@ async fn a_multitask_field_on_the_approximation_fits_plans_and_predicts() {
             .json_ok(api.get(&format!("/v1/fields/{id}")).await)
             .await;
         assert_eq!(field["approximation"], "vecchia");
-        let rows = fit_plan_predict(&api, &id).await;
+        let rows = fit_plan_predict(&api, &id, 720).await;
         let fitted = api
             .json_ok(api.get(&format!("/v1/fields/{id}")).await)
             .await;
@@ -335,7 +335,7 @@ async fn a_multitask_field_on_the_approximation_fits_plans_and_predicts() {
         assert!(spread(&rows) > 1.0, "trait b's means are flat");
         // The same model exact on a small field still works as before.
         let small = multitask_field(&api, 6, 8, "exact").await;
-        fit_plan_predict(&api, &small).await;
+        fit_plan_predict(&api, &small, 48).await;
         let field = api
             .json_ok(api.get(&format!("/v1/fields/{small}")).await)
             .await;
