@@ -226,9 +226,8 @@ impl FieldConfig {
         }
     }
 
-    /// What the field's `gp.approximation` resolves to when its model factors `observations`
-    /// observations (the largest trait's, or every multitask observation:
-    /// [`Approximation::resolve`]; `auto` without hyperparameters).
+    /// What the field's `gp.approximation` resolves to when its largest trait has
+    /// `observations` observations ([`Approximation::resolve`]; `auto` without hyperparameters).
     pub fn approximation_at(&self, observations: usize) -> Approximation {
         let setting = self
             .gp
@@ -823,14 +822,6 @@ impl FieldSession {
             .collect()
     }
 
-    /// The field's model kind (independent before it has hyperparameters).
-    fn model_kind(&self) -> GpModelKind {
-        self.config
-            .gp
-            .as_ref()
-            .map_or_else(Default::default, |g| g.model)
-    }
-
     /// The multi-task hyperparameters and means, when the field's model is multitask.
     fn multitask_setting(&self) -> Option<(MultitaskHyperparameters, Vec<MeanSpec>)> {
         let cfg = self.config.gp.as_ref()?;
@@ -943,7 +934,7 @@ impl FieldSession {
         }
         let mean = self.trait_gp_config(t).map(|g| g.mean).unwrap_or_default();
         let (x, y, v) = self.observations_of(&plots, t);
-        let fitted = match self.approximation_for(GpModelKind::Independent) {
+        let fitted = match self.approximation_in_use() {
             Approximation::Vecchia => crate::gp::vecchia::fit_vecchia(
                 x.as_ref(),
                 &y,
@@ -1032,7 +1023,7 @@ impl FieldSession {
             noise_var: &v,
         };
         let means = self.trait_means(&current);
-        let fit = match self.approximation_for(GpModelKind::Multitask) {
+        let fit = match self.approximation_in_use() {
             Approximation::Vecchia => crate::gp::vecchia::fit_multitask_vecchia(
                 obs,
                 self.traits,

@@ -150,8 +150,8 @@ pub async fn get_field(
 
 /// The GP that answers for a field now. Only `auto` on a field of at most
 /// [`crate::session::AUTO_EXACT_MAX_PLOTS`] plots with more readings than
-/// [`crate::session::AUTO_EXACT_MAX_OBSERVATIONS`] depends on the data (the observations its
-/// model factors, counted by the session); every other case follows from the configuration and
+/// [`crate::session::AUTO_EXACT_MAX_OBSERVATIONS`] depends on the data (its largest trait's
+/// observations, counted by the session); every other case follows from the configuration and
 /// the counts.
 async fn approximation_in_use(
     state: &AppState,

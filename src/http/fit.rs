@@ -60,7 +60,7 @@ pub async fn fit(
             let model = model.or(current.map(|g| g.model)).unwrap_or_default();
             let n = session.fit_observations(model);
             // The Vecchia fit is linear in n: its memory estimate below bounds it.
-            let exact = session.approximation_for(model) != Approximation::Vecchia;
+            let exact = session.approximation_in_use() != Approximation::Vecchia;
             if exact && n > max_n {
                 return Err(ApiError::new(
                     StatusCode::UNPROCESSABLE_ENTITY,

@@ -2,11 +2,11 @@
 //! local exact model a plan on an approximated field reads (DESIGN.md section 12).
 //!
 //! - [`Approximation`] is the field's setting (`gp.approximation`). `auto`, the default, is exact
-//!   while the model's observations are at most [`AUTO_EXACT_MAX_OBSERVATIONS`] and the field
-//!   has at most [`AUTO_EXACT_MAX_PLOTS`] plots, and the Vecchia GP beyond. The observations
-//!   counted are those one exact factorisation holds: the largest trait's for the independent
-//!   model (its traits are factored apart), every (plot, trait) observation for the multitask
-//!   one (one joint factor), so the bound is the same exact cost for both.
+//!   while the largest trait's observations are at most [`AUTO_EXACT_MAX_OBSERVATIONS`] and the
+//!   field has at most [`AUTO_EXACT_MAX_PLOTS`] plots, and the Vecchia GP beyond, for either
+//!   model. The multitask model counts the largest trait's too, not all its observations: every
+//!   multitask field of at most that many readings per trait (the simulations' among them) stays
+//!   exact, as it was before the multitask approximation existed.
 //! - On an approximated field every trait's GP is a [`VecchiaGp`] (fit, predict and the map read
 //!   it), rebuilt after each accepted batch (its conditioning sets depend on the data); the
 //!   multitask model's is a [`VecchiaMultitaskGp`] over every (plot, trait) observation (the
@@ -64,9 +64,9 @@ impl Approximation {
         *self == Approximation::Auto
     }
 
-    /// The model `self` chooses for a field of `plots` plots whose model factors `observations`
-    /// observations (the largest trait's, or every multitask observation: module doc):
-    /// [`Approximation::Exact`] or [`Approximation::Vecchia`].
+    /// The model `self` chooses for a field of `plots` plots whose largest trait has
+    /// `observations` observations (either model: module doc): [`Approximation::Exact`] or
+    /// [`Approximation::Vecchia`].
     pub fn resolve(self, plots: usize, observations: usize) -> Approximation {
         match self {
             Approximation::Auto
@@ -84,13 +84,7 @@ impl FieldSession {
     /// The model the field uses now: [`Approximation::Exact`] or [`Approximation::Vecchia`]
     /// (what the field's setting resolves to at its size).
     pub fn approximation_in_use(&self) -> Approximation {
-        self.approximation_for(self.model_kind())
-    }
-
-    /// The model a fit of `model` uses now: the field's setting at that model's count
-    /// ([`FieldSession::fit_observations`]).
-    pub fn approximation_for(&self, model: super::GpModelKind) -> Approximation {
-        (self.approximation_setting()).resolve(self.plot_count(), self.fit_observations(model))
+        self.config.approximation_at(self.observation_count())
     }
 
     /// The multitask model's Vecchia GP over every (plot, trait) observation.

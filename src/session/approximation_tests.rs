@@ -145,10 +145,9 @@ fn the_vecchia_setting_is_refused_on_a_trait() {
 }
 
 #[test]
-fn a_multitask_field_past_autos_bound_in_all_fits_predicts_and_plans_on_the_approximation() {
-    // 30 x 30 plots; trait a at every second plot, b at every fourth: 450 + 225 observations,
-    // within auto's bound per trait, beyond it in all (what the multitask GP factors).
-    let mut cfg = grid_config(30, 30, Approximation::Auto);
+fn a_multitask_field_on_the_approximation_fits_predicts_and_plans() {
+    // 30 x 30 plots; trait a at every second plot, b at every fourth: 450 + 225 observations.
+    let mut cfg = grid_config(30, 30, Approximation::Vecchia);
     cfg.traits = two_traits();
     let gp = cfg.gp.as_mut().unwrap();
     gp.model = GpModelKind::Multitask;
@@ -172,6 +171,12 @@ fn a_multitask_field_past_autos_bound_in_all_fits_predicts_and_plans_on_the_appr
     gp.approximation = Approximation::Exact;
     forced.set_gp(gp).unwrap();
     assert!(forced.mt.is_some() && forced.mt_vecchia.is_none());
+    // auto counts the largest trait (450): exact, as before the multitask approximation
+    let mut auto = forced.clone();
+    let mut gp = s.config().gp.clone().unwrap();
+    gp.approximation = Approximation::Auto;
+    auto.set_gp(gp).unwrap();
+    assert_eq!(auto.approximation_in_use(), Approximation::Exact);
     for t in 0..2 {
         let approx = s.predict_trait(&all, t, &budget).unwrap();
         let exact = forced.predict_trait(&all, t, &budget).unwrap();
@@ -195,7 +200,7 @@ fn a_multitask_field_past_autos_bound_in_all_fits_predicts_and_plans_on_the_appr
         .fit_model(GpModelKind::Multitask, Some(1), &opts, &budget)
         .unwrap();
     assert!(lml.is_finite());
-    assert_eq!(gp.approximation, Approximation::Auto);
+    assert_eq!(gp.approximation, Approximation::Vecchia);
     s.set_gp(gp).unwrap();
     assert!(s.mt_vecchia.is_some());
     // A plan reads the window's local exact multitask GP (at most the cap in all).

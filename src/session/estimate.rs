@@ -19,7 +19,7 @@ impl FieldSession {
     /// [`FieldSession::fit_observations`].
     pub fn fit_bytes_of(&self, model: GpModelKind) -> u64 {
         let n = self.fit_observations(model) as u64;
-        if self.approximation_for(model) == Approximation::Vecchia {
+        if self.approximation_in_use() == Approximation::Vecchia {
             // The Vecchia fit (either model): every observation's conditioning set (m indices), its inputs
             // (raw and scaled) and targets, the restarts' copies of the sets, and one block's
             // scratch per core (the factor and the gradient's d + 2 derivative blocks, m x m).

@@ -156,7 +156,7 @@ impl Default for MeanBody {
 #[serde(rename_all = "snake_case")]
 pub enum ApproximationBody {
     /// Exact while the field is small enough (at most 20000 plots and 600 observations of a
-    /// trait; for the multitask model 600 in all), the Vecchia GP beyond.
+    /// trait, either model), the Vecchia GP beyond.
     Auto,
     /// The exact GP.
     Exact,
