@@ -58,18 +58,8 @@ impl MultitaskGp {
         means: &[MeanSpec],
         obs: TaskObservations<'_>,
     ) -> Result<Self, GpError> {
-        let d = obs.x.ncols();
-        if d == 0 {
-            return Err(GpError::Dimension {
-                what: "feature count (a GP needs at least one feature)".into(),
-                expected: 1,
-                got: 0,
-            });
-        }
-        let b = hyper.validate(d)?;
+        let (b, means_used) = checked_setting(&hyper, means, obs)?;
         let nt = hyper.traits();
-        check_observations(obs, d, nt)?;
-        let means_used = resolve_means(means, nt, obs.traits, obs.y)?;
         let kernel = hyper.kernel();
         let nugget = hyper.nugget.per_trait(nt);
         let x_scaled = kernel.scaled_rows(obs.x);
@@ -355,6 +345,27 @@ impl MultitaskGp {
     }
 }
 
+/// Checks `hyper` and `obs` against each other (at least one feature) and resolves `means`: B
+/// and the means in use (the exact model's and the Vecchia one's).
+pub(in crate::gp) fn checked_setting(
+    hyper: &MultitaskHyperparameters,
+    means: &[MeanSpec],
+    obs: TaskObservations<'_>,
+) -> Result<(Mat<f64>, Vec<f64>), GpError> {
+    let d = obs.x.ncols();
+    if d == 0 {
+        return Err(GpError::Dimension {
+            what: "feature count (a GP needs at least one feature)".into(),
+            expected: 1,
+            got: 0,
+        });
+    }
+    let b = hyper.validate(d)?;
+    check_observations(obs, d, hyper.traits())?;
+    let means = resolve_means(means, hyper.traits(), obs.traits, obs.y)?;
+    Ok((b, means))
+}
+
 /// m_t for each trait from the specs (`Data`: the mean of trait t's values, 0 when none).
 pub(super) fn resolve_means(
     specs: &[MeanSpec],
@@ -389,7 +400,11 @@ pub(super) fn resolve_means(
 }
 
 /// Every trait index below `nt`.
-pub(super) fn check_trait_indices(what: &str, traits: &[usize], nt: usize) -> Result<(), GpError> {
+pub(in crate::gp) fn check_trait_indices(
+    what: &str,
+    traits: &[usize],
+    nt: usize,
+) -> Result<(), GpError> {
     match traits.iter().enumerate().find(|(_, t)| **t >= nt) {
         Some((i, &t)) => Err(GpError::Dimension {
             what: format!("{what}: trait index of row {i} is {t}, the trait count is"),

@@ -90,17 +90,18 @@ pub(super) struct Block {
     pub points: Vec<usize>,
     /// Feature c of point a at `c * q + a`.
     coords: Vec<f64>,
-    k: Vec<f64>,
-    e: Vec<f64>,
+    pub k: Vec<f64>,
+    pub e: Vec<f64>,
     /// (x_ac - x_bc)^2 of feature c at `c * q * q + a * q + b` (b < a), for the gradient.
-    sq: Vec<f64>,
-    diag: Vec<f64>,
+    pub sq: Vec<f64>,
+    /// The covariance's diagonal (what [`Block::factor_diagonal`] factors with).
+    pub diag: Vec<f64>,
     l: Vec<f64>,
 }
 
 /// a . b over the shorter length, in four independent sums (the loop-carried add of a plain
 /// fold is what bounds the factorisation's speed).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
@@ -117,8 +118,15 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 impl Block {
-    fn q(&self) -> usize {
+    pub(super) fn q(&self) -> usize {
         self.points.len()
+    }
+
+    /// The points of the block of the observation ranked `t`: its conditioning set, then itself.
+    pub(super) fn set_points(&mut self, sets: &NeighbourSets, t: usize) {
+        self.points.clear();
+        self.points.extend_from_slice(sets.neighbours(t));
+        self.points.push(sets.order[t]);
     }
 
     /// Gathers the coordinates of `points` (rows of `x_scaled`, d each) and fills the pair values.
@@ -168,10 +176,15 @@ impl Block {
         nugget: f64,
         what: impl Fn() -> String,
     ) -> Result<f64, GpError> {
-        let q = self.q();
         self.diag.clear();
         self.diag
             .extend(self.points.iter().map(|&p| s + noise[p] + nugget));
+        self.factor_diagonal(what)
+    }
+
+    /// [`Block::factor`] with the caller's `diag` on the diagonal (and the pair values below).
+    pub(super) fn factor_diagonal(&mut self, what: impl Fn() -> String) -> Result<f64, GpError> {
+        let q = self.q();
         let scale = self.diag.iter().map(|v| v.abs()).sum::<f64>() / q.max(1) as f64;
         let scale = if scale > 0.0 && scale.is_finite() {
             scale
@@ -234,12 +247,12 @@ impl Block {
     }
 
     /// L_ij (column-major).
-    fn l(&self, i: usize, j: usize) -> f64 {
+    pub(super) fn l(&self, i: usize, j: usize) -> f64 {
         self.l[j * self.q() + i]
     }
 
     /// Solves L z = b in place (column sweeps).
-    fn solve_lower(&self, b: &mut [f64]) {
+    pub(super) fn solve_lower(&self, b: &mut [f64]) {
         let q = self.q();
         for (j, col) in self.l.chunks_exact(q).enumerate().take(b.len()) {
             b[j] /= col[j];
@@ -252,7 +265,7 @@ impl Block {
 
     /// Solves L_NN^T x = c in place for both right-hand sides, L_NN the factor's leading
     /// `x.len()` rows (a dot with each column of L).
-    fn solve_leading_transpose(&self, x: &mut [f64], y: &mut [f64]) {
+    pub(super) fn solve_leading_transpose(&self, x: &mut [f64], y: &mut [f64]) {
         let q = self.q();
         let k = x.len();
         for a in (0..k).rev() {
@@ -281,6 +294,56 @@ impl Block {
             .collect();
         self.solve_lower(&mut cross);
         Ok(cross)
+    }
+}
+
+/// One factored block's conditional terms (reused across blocks): z = L^-1 r_B, and for the
+/// gradient u = [-C_NN^-1 c; 1], a = [C_NN^-1 r_N; 0], c1 = e / d and c2 = e^2 / d^2 - 1 / d.
+#[derive(Default)]
+pub(super) struct Innovation {
+    z: Vec<f64>,
+    pub u: Vec<f64>,
+    a: Vec<f64>,
+    /// e / d.
+    pub c1: f64,
+    c2: f64,
+}
+
+impl Innovation {
+    /// log p(r_i | r_N(i)) of the factored `block` (its last point given the others) under
+    /// `residual` (by point); with `gradient` also the gradient's terms.
+    pub(super) fn of(&mut self, block: &Block, residual: &[f64], gradient: bool) -> f64 {
+        let k = block.q() - 1;
+        self.z.clear();
+        self.z.extend(block.points.iter().map(|&p| residual[p]));
+        block.solve_lower(&mut self.z);
+        let l_kk = block.l(k, k);
+        let z_k = self.z[k];
+        if gradient {
+            // u from the last row of L, a from the leading part of z
+            self.u.clear();
+            self.u.extend((0..k).map(|j| block.l(k, j)));
+            self.a.clear();
+            self.a.extend_from_slice(&self.z[..k]);
+            block.solve_leading_transpose(&mut self.u, &mut self.a);
+            self.u.iter_mut().for_each(|v| *v = -*v);
+            self.u.push(1.0);
+            self.a.push(0.0);
+            self.c1 = z_k / l_kk;
+            self.c2 = self.c1 * self.c1 - 1.0 / (l_kk * l_kk);
+        }
+        -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI
+    }
+
+    /// Row `i` of W: 2 W_ij for j < i (both triangles) into `w`; returns W_ii.
+    pub(super) fn w_row(&self, i: usize, w: &mut Vec<f64>) -> f64 {
+        let (u, a, c1, c2) = (&self.u, &self.a, self.c1, self.c2);
+        let (ui, ai) = (u[i], a[i]);
+        w.clear();
+        w.extend(
+            (u[..i].iter().zip(&a[..i])).map(|(uj, aj)| c1 * (ai * uj + ui * aj) + c2 * ui * uj),
+        );
+        c1 * ai * ui + 0.5 * c2 * ui * ui
     }
 }
 
@@ -314,76 +377,16 @@ pub(super) fn log_likelihood(
     budget: &WorkBudget,
 ) -> Result<(f64, Option<LmlGradient>), GpError> {
     let n = inputs.sets.order.len();
-    let chunks = n.div_ceil(CHECK_EVERY);
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |t| t.get())
-        .min(chunks)
-        .max(1);
-    let failed = AtomicBool::new(false);
-    // chunk t of worker w is w + t * threads
-    let worker = |w: usize| -> Vec<Result<Partial, GpError>> {
-        let mut block = Block::default();
-        let mut out = Vec::new();
-        for c in (w..chunks).step_by(threads) {
-            if failed.load(Ordering::Relaxed) {
-                break;
-            }
-            let ranks = c * CHECK_EVERY..((c + 1) * CHECK_EVERY).min(n);
-            let part = budget
-                .check()
-                .map_err(GpError::from)
-                .and_then(|()| chunk(inputs, ranks, want_gradient, &mut block));
-            if part.is_err() {
-                failed.store(true, Ordering::Relaxed);
-            }
-            out.push(part);
-        }
-        out
-    };
-    let per_worker: Vec<Vec<Result<Partial, GpError>>> = if threads == 1 {
-        vec![worker(0)]
-    } else {
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = (1..threads)
-                .map(|w| scope.spawn(move || worker(w)))
-                .collect();
-            let mut all = vec![worker(0)];
-            all.extend(handles.into_iter().map(|h| {
-                h.join()
-                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-            }));
-            all
-        })
-    };
+    let parts = over_chunks(n, budget, |ranks, block| {
+        chunk(inputs, ranks, want_gradient, block)
+    })?;
     let mut total = Partial {
         lml: 0.0,
         g_s: 0.0,
         g_nug: 0.0,
         g_l: vec![0.0; inputs.kernel.dim()],
     };
-    let mut iters: Vec<_> = per_worker.into_iter().map(Vec::into_iter).collect();
-    if failed.load(Ordering::Relaxed) {
-        // the first failure in rank order (a chunk never started reads as none)
-        let mut first = None;
-        for c in 0..chunks {
-            match iters[c % threads].next() {
-                Some(Err(e)) => {
-                    first = Some(e);
-                    break;
-                }
-                Some(Ok(_)) => {}
-                None => {}
-            }
-        }
-        return Err(first.unwrap_or_else(|| GpError::NonFinite {
-            what: "Vecchia log marginal likelihood".into(),
-        }));
-    }
-    for c in 0..chunks {
-        let part = iters[c % threads]
-            .next()
-            .expect("every chunk ran")
-            .expect("no chunk failed");
+    for part in parts {
         total.lml += part.lml;
         total.g_s += part.g_s;
         total.g_nug += part.g_nug;
@@ -415,6 +418,74 @@ pub(super) fn log_likelihood(
     Ok((total.lml, Some(grad)))
 }
 
+/// Runs `work` over the ranks 0..n in chunks of [`CHECK_EVERY`] (a budget check before each),
+/// spread over the available cores, each worker with its own [`Block`]; returns the chunks'
+/// results in rank order, or the first failure in rank order.
+pub(super) fn over_chunks<P: Send>(
+    n: usize,
+    budget: &WorkBudget,
+    work: impl Fn(Range<usize>, &mut Block) -> Result<P, GpError> + Sync,
+) -> Result<Vec<P>, GpError> {
+    let chunks = n.div_ceil(CHECK_EVERY);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .min(chunks)
+        .max(1);
+    let failed = AtomicBool::new(false);
+    // chunk t of worker w is w + t * threads
+    let worker = |w: usize| -> Vec<Result<P, GpError>> {
+        let mut block = Block::default();
+        let mut out = Vec::new();
+        for c in (w..chunks).step_by(threads) {
+            if failed.load(Ordering::Relaxed) {
+                break;
+            }
+            let ranks = c * CHECK_EVERY..((c + 1) * CHECK_EVERY).min(n);
+            let part = budget
+                .check()
+                .map_err(GpError::from)
+                .and_then(|()| work(ranks, &mut block));
+            if part.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            out.push(part);
+        }
+        out
+    };
+    let per_worker: Vec<Vec<Result<P, GpError>>> = if threads == 1 {
+        vec![worker(0)]
+    } else {
+        std::thread::scope(|scope| {
+            let worker = &worker;
+            let handles: Vec<_> = (1..threads)
+                .map(|w| scope.spawn(move || worker(w)))
+                .collect();
+            let mut all = vec![worker(0)];
+            all.extend(handles.into_iter().map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            }));
+            all
+        })
+    };
+    let mut iters: Vec<_> = per_worker.into_iter().map(Vec::into_iter).collect();
+    let mut parts = Vec::with_capacity(chunks);
+    // in rank order; after a failure some chunks never started (they read as none)
+    for c in 0..chunks {
+        match iters[c % threads].next() {
+            Some(Ok(part)) => parts.push(part),
+            Some(Err(e)) => return Err(e),
+            None => {}
+        }
+    }
+    if parts.len() < chunks {
+        return Err(GpError::NonFinite {
+            what: "Vecchia log marginal likelihood".into(),
+        });
+    }
+    Ok(parts)
+}
+
 /// The blocks of the observations ranked `ranks`: log p(r_i | r_N(i)) and (when asked) its
 /// gradient, summed.
 fn chunk(
@@ -432,49 +503,23 @@ fn chunk(
         g_nug: 0.0,
         g_l: vec![0.0; d],
     };
-    let (mut z, mut u, mut a_n, mut w) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut terms, mut w) = (Innovation::default(), Vec::new());
     for t in ranks {
         let obs = inputs.sets.order[t];
-        block.points.clear();
-        block.points.extend_from_slice(inputs.sets.neighbours(t));
-        block.points.push(obs);
+        block.set_points(inputs.sets, t);
         let q = block.points.len();
-        let k = q - 1;
         block.fill(kernel, inputs.x_scaled, d);
         block.factor(s, inputs.noise_var, inputs.nugget, || {
             format!("Vecchia conditioning block of observation {obs}")
         })?;
-        z.clear();
-        z.extend(block.points.iter().map(|&p| inputs.residual[p]));
-        block.solve_lower(&mut z);
-        let l_kk = block.l(k, k);
-        let z_k = z[k];
-        part.lml += -0.5 * z_k * z_k - l_kk.ln() - 0.5 * LN_2PI;
+        part.lml += terms.of(block, inputs.residual, want_gradient);
         if !want_gradient {
             continue;
         }
-        // u = [-C_NN^-1 c; 1] from the last row of L, a = [C_NN^-1 r_N; 0]
-        u.clear();
-        u.extend((0..k).map(|j| block.l(k, j)));
-        a_n.clear();
-        a_n.extend_from_slice(&z[..k]);
-        block.solve_leading_transpose(&mut u, &mut a_n);
-        u.iter_mut().for_each(|v| *v = -*v);
-        u.push(1.0);
-        a_n.push(0.0);
-        let c1 = z_k / l_kk;
-        let c2 = c1 * c1 - 1.0 / (l_kk * l_kk);
         for i in 0..q {
-            let (ui, ai) = (u[i], a_n[i]);
-            // W_ii, then 2 W_ij for j < i (both triangles)
-            let wii = c1 * ai * ui + 0.5 * c2 * ui * ui;
+            let wii = terms.w_row(i, &mut w);
             part.g_s += wii * s;
             part.g_nug += wii * inputs.nugget;
-            w.clear();
-            w.extend(
-                (u[..i].iter().zip(&a_n[..i]))
-                    .map(|(uj, aj)| c1 * (ai * uj + ui * aj) + c2 * ui * uj),
-            );
             part.g_s += dot(&w, &block.k[i * q..i * q + i]);
             // dk_ij/dlog l_c = 3 s e_ij (x_ic - x_jc)^2 in the scaled inputs
             for (wij, e) in w.iter_mut().zip(&block.e[i * q..i * q + i]) {
