@@ -6,7 +6,7 @@
 //! conditional variances greedy selection uses (set-up over every plot, then 20 max-variance
 //! conditionings). On the 10,000-plot field also the exact GP (fit and predict), the MAE of both
 //! posterior means against the generating truth, the Vecchia fit by the likelihood's set size
-//! (`neighbours` 20-50: fit time and MAE gap, the fit's share of the gap), and a sweep over the
+//! (`neighbours` 20-40: fit time and MAE gap, the fit's share of the gap), and a sweep over the
 //! tiles' set size (`tile_neighbours`), then `tile_queries`, at the Vecchia fit's and at the
 //! exact fit's hyperparameters (the latter: the prediction's share of the gap).
 //! Targets (issue 17): 10k fit < 1 s and predict all < 200 ms; 100k fit < 30 s and predict all
@@ -167,7 +167,7 @@ fn vecchia_run(
 /// Fit time and MAE gap to the exact GP's (`exact_mae`, posterior mean `exact`) of the Vecchia
 /// GP on `data`, by the likelihood's conditioning-set size.
 fn fit_sweep(data: &Field, exact: &[f64], exact_mae: f64) {
-    for neighbours in [20, 30, 40, 50] {
+    for neighbours in [20, 25, 30, 35, 40] {
         let options = VecchiaOptions {
             neighbours,
             ..VecchiaOptions::default()

@@ -117,8 +117,9 @@ async fn field_run(
     );
     let (fit, fit_time) = post(client, &format!("{base}/v1/fields/{id}/fit"), &json!({})).await;
     println!(
-        "{name}: fit {} (LML {:.1}, {} iterations, lengthscales {})",
+        "{name}: fit {} (of which the fit under the field's lock {:.0} ms; LML {:.1}, {} iterations, lengthscales {})",
         ms(fit_time),
+        fit["elapsed_ms"].as_f64().unwrap_or(f64::NAN),
         fit["log_marginal_likelihood"].as_f64().unwrap_or(f64::NAN),
         fit["iterations"],
         fit["hyperparameters"]["lengthscales"]

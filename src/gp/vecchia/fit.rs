@@ -2,14 +2,15 @@
 //! restart schedule (`gp/fit.rs`, `gp/starts.rs`). The conditioning sets depend on the
 //! lengthscales, so the fit runs in two stages (as GpGp's `m_seq`): the full schedule with small
 //! sets ([`FIRST_STAGE_NEIGHBOURS`]) chosen under the first start's lengthscales, then one more
-//! start from that optimum with sets of the requested size chosen under its lengthscales. The
-//! likelihood reported is the second stage's.
+//! start from that optimum with sets of the requested size chosen under its lengthscales (each
+//! stage's max-min order too, `ordering.rs`). The likelihood reported is the second stage's.
 
 use faer::MatRef;
 use rand_chacha::ChaCha8Rng;
 
+use super::VecchiaOptions;
 use super::likelihood::{Inputs, NeighbourSets, log_likelihood};
-use super::{VecchiaOptions, random_order};
+use super::ordering::maxmin_order;
 use crate::gp::fit::Problem;
 use crate::gp::starts::{BestStart, Likelihood, ParameterBox, Schedule, run_starts};
 use crate::gp::{FitOptions, FitResult, GpError, MeanSpec};
@@ -73,14 +74,15 @@ pub fn fit_vecchia(
 ) -> Result<FitResult, GpError> {
     vecchia.validate()?;
     let base = Problem::new(x, y, noise_var, mean, opts)?;
-    let order = random_order(x.nrows(), vecchia.seed);
     let stage = |space: ParameterBox, schedule: Schedule, m: usize| -> Result<BestStart, GpError> {
         let lengthscales = base.hyper(&space.start).lengthscales;
         let kernel = crate::gp::Matern32 {
             outputscale: 1.0,
             lengthscales,
         };
-        let sets = NeighbourSets::new(&kernel.scaled_rows(x), x.ncols(), order.clone(), m, budget)?;
+        let x_scaled = kernel.scaled_rows(x);
+        let order = maxmin_order(&x_scaled, x.ncols(), vecchia.seed, budget)?;
+        let sets = NeighbourSets::new(&x_scaled, x.ncols(), order, m, budget)?;
         let problem = VecchiaProblem {
             base: &base,
             sets,

@@ -2,8 +2,9 @@
 //! same model and parameters as [`ExactGp`](crate::gp::ExactGp) (Matérn-3/2 ARD kernel,
 //! per-observation noise, a shared nugget, a constant mean).
 //!
-//! - Likelihood (`likelihood.rs`): the observations in a seeded random order, each conditioned on
-//!   its `neighbours` nearest earlier observations in the lengthscale-scaled inputs; O(n m^3) with
+//! - Likelihood (`likelihood.rs`): the observations in max-min order (`ordering.rs`: each next
+//!   one the farthest from all earlier ones in the lengthscale-scaled inputs, from a seeded
+//!   first), each conditioned on its `neighbours` nearest earlier observations; O(n m^3) with
 //!   the analytic gradient, the blocks spread over the available cores. With m >= n it is the
 //!   exact likelihood.
 //! - Prediction (`predict.rs`): the queries in tiles of nearby queries, each tile conditioned on
@@ -16,7 +17,7 @@
 //! - Fit (`fit.rs`): the exact GP's fit driver and box over the Vecchia likelihood, in two stages
 //!   (the conditioning sets depend on the lengthscales: small sets chosen under the first start's
 //!   lengthscales for the restarts, then full-size sets chosen under the first stage's optimum
-//!   for one more start; never re-chosen per evaluation).
+//!   for one more start; the order and sets never re-chosen per evaluation).
 //! - Neighbour search (`tree.rs`): an exact kd-tree search, rank-limited for the ordered sets.
 //!
 //! Every phase checks a [`WorkBudget`] every few hundred blocks or queries, or once per tile.
@@ -24,6 +25,7 @@
 mod conditional;
 mod fit;
 mod likelihood;
+mod ordering;
 mod predict;
 mod tree;
 
@@ -31,14 +33,12 @@ mod tree;
 mod tests;
 
 use faer::{Mat, MatRef};
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 pub use conditional::VecchiaConditional;
 pub use fit::{FIRST_STAGE_NEIGHBOURS, fit_vecchia};
 use likelihood::{CHECK_EVERY, Inputs, NeighbourSets, log_likelihood};
+use ordering::maxmin_order;
 use tree::{KdTree, Nearest};
 
 use super::exact::check_observations;
@@ -60,7 +60,7 @@ pub struct VecchiaOptions {
     /// condition on their union), and those a candidate's conditional variance conditions on
     /// (1..=[`MAX_NEIGHBOURS`]).
     pub prediction_neighbours: usize,
-    /// Seed of the random order of the observations.
+    /// Seed of the max-min order's first observation.
     pub seed: u64,
     /// Queries per prediction tile, at most (1..=[`MAX_TILE_QUERIES`]).
     #[serde(default = "default_tile_queries")]
@@ -82,7 +82,7 @@ fn default_tile_neighbours() -> usize {
 impl Default for VecchiaOptions {
     fn default() -> Self {
         Self {
-            neighbours: 40,
+            neighbours: 35,
             prediction_neighbours: 30,
             seed: 0,
             tile_queries: default_tile_queries(),
@@ -126,13 +126,6 @@ fn check_points(what: &str, x: MatRef<'_, f64>, d: usize) -> Result<(), GpError>
         });
     }
     check_finite_mat(what, x)
-}
-
-/// The seeded random order (rank -> observation) of `n` observations.
-fn random_order(n: usize, seed: u64) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..n).collect();
-    order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
-    order
 }
 
 /// A Vecchia GP conditioned on a set of observations.
@@ -191,13 +184,8 @@ impl VecchiaGp {
         let kernel = hyper.kernel();
         let x_scaled = kernel.scaled_rows(x);
         let n = y.len();
-        let sets = NeighbourSets::new(
-            &x_scaled,
-            d,
-            random_order(n, options.seed),
-            options.neighbours,
-            budget,
-        )?;
+        let order = maxmin_order(&x_scaled, d, options.seed, budget)?;
+        let sets = NeighbourSets::new(&x_scaled, d, order, options.neighbours, budget)?;
         let tree = KdTree::new(&x_scaled, d, &vec![0; n]);
         let mut gp = VecchiaGp {
             hyper,

@@ -155,14 +155,9 @@ fn vecchia_gradient_matches_central_differences() {
     let base = hyper(d);
     // the conditioning sets stay those of the base lengthscales (a fit stage's), so the
     // likelihood is smooth in every parameter
-    let sets = NeighbourSets::new(
-        &base.kernel().scaled_rows(x.as_ref()),
-        d,
-        random_order(n, 3),
-        8,
-        &WorkBudget::unlimited(),
-    )
-    .unwrap();
+    let base_scaled = base.kernel().scaled_rows(x.as_ref());
+    let order = maxmin_order(&base_scaled, d, 3, &WorkBudget::unlimited()).unwrap();
+    let sets = NeighbourSets::new(&base_scaled, d, order, 8, &WorkBudget::unlimited()).unwrap();
     let at = |theta: &[f64], want_gradient: bool| {
         let h = Hyperparameters {
             outputscale: theta[0].exp(),
