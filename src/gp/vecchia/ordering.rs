@@ -97,8 +97,8 @@ mod tests {
                 .expect("an unchosen point");
             chosen[next] = true;
             order.push(next);
-            for i in 0..n {
-                to_chosen[i] = to_chosen[i].min(distance2(p(i), p(next)));
+            for (i, r2) in to_chosen.iter_mut().enumerate() {
+                *r2 = r2.min(distance2(p(i), p(next)));
             }
         }
         order
@@ -116,7 +116,7 @@ mod tests {
                 ((i * 37) % 11) as f64 * 0.1,
             ]);
         }
-        points.extend_from_slice(&points[..15].to_vec());
+        points.extend_from_within(..15);
         for seed in [0, 5] {
             let order = maxmin_order(&points, d, seed, &WorkBudget::unlimited()).unwrap();
             assert_eq!(order, brute(&points, d, order[0]), "seed {seed}");
