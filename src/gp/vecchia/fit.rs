@@ -2,14 +2,15 @@
 //! restart schedule (`gp/fit.rs`, `gp/starts.rs`). The conditioning sets depend on the
 //! lengthscales, so the fit runs in two stages (as GpGp's `m_seq`): the full schedule with small
 //! sets ([`FIRST_STAGE_NEIGHBOURS`]) chosen under the first start's lengthscales, then one more
-//! start from that optimum with sets of the requested size chosen under its lengthscales. The
-//! likelihood reported is the second stage's.
+//! start from that optimum with sets of the requested size chosen under its lengthscales (each
+//! stage's max-min order too, `ordering.rs`). The likelihood reported is the second stage's.
 
 use faer::MatRef;
 use rand_chacha::ChaCha8Rng;
 
+use super::VecchiaOptions;
 use super::likelihood::{Inputs, NeighbourSets, log_likelihood};
-use super::{VecchiaOptions, random_order};
+use super::ordering::maxmin_order;
 use crate::gp::fit::Problem;
 use crate::gp::starts::{BestStart, Likelihood, ParameterBox, Schedule, run_starts};
 use crate::gp::{FitOptions, FitResult, GpError, MeanSpec};
@@ -105,8 +106,9 @@ pub fn fit_vecchia(
 pub(super) struct Stages<'a> {
     /// The inputs (one row per observation) the conditioning sets are chosen over.
     pub x: MatRef<'a, f64>,
-    /// The observations' order (rank -> row).
-    pub order: Vec<usize>,
+    /// Seed of the max-min order's first observation (each stage orders the rows under its
+    /// own lengthscales).
+    pub seed: u64,
     /// The parameter box and the first start.
     pub space: ParameterBox,
     /// The first stage's restarts (the second makes one start).
@@ -119,7 +121,7 @@ pub(super) struct Stages<'a> {
 }
 
 impl<'a> Stages<'a> {
-    /// The stages over the rows of `x` in `vecchia`'s seeded order, from `space`'s start, to
+    /// The stages over the rows of `x` in `vecchia`'s seeded max-min order, from `space`'s start, to
     /// `vecchia`'s set size.
     pub(super) fn new(
         x: MatRef<'a, f64>,
@@ -130,7 +132,7 @@ impl<'a> Stages<'a> {
     ) -> Self {
         Stages {
             x,
-            order: random_order(x.nrows(), vecchia.seed),
+            seed: vecchia.seed,
             space,
             schedule,
             neighbours: vecchia.neighbours,
@@ -154,8 +156,9 @@ pub(super) fn fit_in_stages<L: Likelihood>(
             outputscale: 1.0,
             lengthscales: lengthscales(&space.start),
         };
-        let order = stages.order.clone();
-        let sets = NeighbourSets::new(&kernel.scaled_rows(x), x.ncols(), order, m, budget)?;
+        let x_scaled = kernel.scaled_rows(x);
+        let order = maxmin_order(&x_scaled, x.ncols(), stages.seed, budget)?;
+        let sets = NeighbourSets::new(&x_scaled, x.ncols(), order, m, budget)?;
         run_starts(&problem(sets, space), schedule, budget, stages.what).map_err(|e| {
             // an interrupted likelihood evaluation reads as an unfactorable point to the driver
             budget.check().map_or_else(GpError::from, |()| e)

@@ -30,7 +30,7 @@ use super::fit::{Stages, fit_in_stages};
 use super::likelihood::{Block, Innovation, NeighbourSets, dot, over_chunks};
 use super::predict::for_each_tile;
 use super::tree::KdTree;
-use super::{VecchiaOptions, check_points, nearest_rows, random_order};
+use super::{VecchiaOptions, check_points, maxmin_order, nearest_rows};
 use crate::gp::multitask::{
     MultitaskProblem, RawGradient, chain_rule, check_trait_indices, checked_setting,
     multitask_problem,
@@ -191,7 +191,7 @@ impl VecchiaMultitaskGp {
         let kernel = hyper.kernel();
         let x_scaled = kernel.scaled_rows(obs.x);
         let n = obs.y.len();
-        let order = random_order(n, options.seed);
+        let order = maxmin_order(&x_scaled, d, options.seed, budget)?;
         let sets = NeighbourSets::new(&x_scaled, d, order, options.neighbours, budget)?;
         let tree = KdTree::new(&x_scaled, d, &vec![0; n]);
         let mut gp = VecchiaMultitaskGp {
