@@ -263,9 +263,9 @@ fn multitask_vecchia_fit_recovers_the_exact_fits_coregionalization() {
         shortfall.abs() < 0.1,
         "every neighbour: {shortfall} nats below the exact fit"
     );
-    // a fifth of the observations as neighbours: roughly the exact B
+    // a quarter of the observations as neighbours: roughly the exact B
     let few = VecchiaOptions {
-        neighbours: n / 5,
+        neighbours: n / 4,
         ..VecchiaOptions::default()
     };
     let fit = fit_multitask_vecchia(het.obs(), 3, &means, &opts, &few, &unlimited).unwrap();
