@@ -116,12 +116,22 @@ async fn partial_empty_slow_and_idle_connections_are_closed_after_their_timeouts
         "idle connection closed after {idle_for:?} ({idle_closed:?}), before --idle-timeout-ms"
     );
     // A fresh client: the first one's pooled connection has been idle for as long as the one
-    // just closed, so the server may be closing it right now (a send on it would fail).
+    // just closed, so the server may be closing it right now (a send on it would fail). The
+    // first client is dropped, which closes its pooled connection from this side too.
+    drop(api);
     let api = server.api();
+    assert!(metric(&api, "phenoplan_connections_open").await >= 1.0);
     assert!(metric(&api, "phenoplan_connections_timed_out_total").await >= 4.0);
-    // The new client's kept-alive connection is open (and perhaps the old client's); the
-    // closed ones are not.
-    assert!(metric(&api, "phenoplan_connections_open").await <= 2.0);
+    // The new client's kept-alive connection is open (and perhaps the old client's until the
+    // server has seen it close); the closed ones are not. A closed connection leaves the gauge
+    // when its task ends, which on a loaded machine can lag the close by a moment.
+    let mut open = metric(&api, "phenoplan_connections_open").await;
+    let settle = Instant::now();
+    while open > 2.0 && settle.elapsed() < Duration::from_secs(5) {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        open = metric(&api, "phenoplan_connections_open").await;
+    }
+    assert!(open <= 2.0, "{open} connections open after the timeouts");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
