@@ -11,11 +11,13 @@
 //! u = [-C_NN^-1 c; 1], a = [C_NN^-1 r_N; 0] and e = u . r_B (the block-inverse identity
 //! C_BB^-1 = pad(C_NN^-1) + u u^T / d), so dLML/dtheta = sum_i sum_ab W_ab dC_ab/dtheta, the
 //! same kernel derivatives as the exact gradient (`gp/lml.rs`). O(n m^3) time, O(d m^2) memory
-//! per core: the blocks run in chunks of ranks over the available cores, each chunk's sums added
-//! in rank order (the same result on any core count).
+//! per core: the blocks run in chunks of ranks over the available cores (each core takes the
+//! next chunk when free), each chunk's sums added in rank order (the same result on any core
+//! count), each chunk compiled for the CPU's widest vectors ([`with_wide_vectors`]: AVX2 here,
+//! which took the 10,000-plot bench fit from about 0.8 s to 0.6 s).
 
 use std::ops::Range;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use super::tree::{KdTree, Nearest};
 use crate::gp::cholesky::{JITTER_MAX, JITTER_START, MIN_PIVOT_REL};
@@ -101,6 +103,7 @@ pub(super) struct Block {
 
 /// a . b over the shorter length, in four independent sums (the loop-carried add of a plain
 /// fold is what bounds the factorisation's speed).
+#[inline(always)]
 pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
@@ -118,11 +121,13 @@ pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 impl Block {
+    #[inline(always)]
     pub(super) fn q(&self) -> usize {
         self.points.len()
     }
 
     /// The points of the block of the observation ranked `t`: its conditioning set, then itself.
+    #[inline(always)]
     pub(super) fn set_points(&mut self, sets: &NeighbourSets, t: usize) {
         self.points.clear();
         self.points.extend_from_slice(sets.neighbours(t));
@@ -130,6 +135,7 @@ impl Block {
     }
 
     /// Gathers the coordinates of `points` (rows of `x_scaled`, d each) and fills the pair values.
+    #[inline(always)]
     pub(super) fn fill(&mut self, kernel: &Matern32, x_scaled: &[f64], d: usize) {
         let q = self.q();
         self.coords.resize(d * q, 0.0);
@@ -169,6 +175,7 @@ impl Block {
     /// Factors the block with s + `noise[p]` + `nugget` on its diagonal (p the points),
     /// escalating a jitter (relative to the mean diagonal, as for the exact GP) when it is not
     /// positive definite; returns the jitter.
+    #[inline(always)]
     pub(super) fn factor(
         &mut self,
         s: f64,
@@ -183,6 +190,7 @@ impl Block {
     }
 
     /// [`Block::factor`] with the caller's `diag` on the diagonal (and the pair values below).
+    #[inline(always)]
     pub(super) fn factor_diagonal(&mut self, what: impl Fn() -> String) -> Result<f64, GpError> {
         let q = self.q();
         let scale = self.diag.iter().map(|v| v.abs()).sum::<f64>() / q.max(1) as f64;
@@ -214,6 +222,7 @@ impl Block {
     /// (the trailing updates are independent axpys, which vectorise); `Err(column)` where a
     /// pivot is not positive (below `MIN_PIVOT_REL` x its diagonal, as
     /// [`IncrementalCholesky`](crate::gp::IncrementalCholesky)).
+    #[inline(always)]
     fn cholesky(&mut self, jitter: f64) -> Result<(), usize> {
         let q = self.q();
         self.l.resize(q * q, 0.0);
@@ -247,11 +256,13 @@ impl Block {
     }
 
     /// L_ij (column-major).
+    #[inline(always)]
     pub(super) fn l(&self, i: usize, j: usize) -> f64 {
         self.l[j * self.q() + i]
     }
 
     /// Solves L z = b in place (column sweeps).
+    #[inline(always)]
     pub(super) fn solve_lower(&self, b: &mut [f64]) {
         let q = self.q();
         for (j, col) in self.l.chunks_exact(q).enumerate().take(b.len()) {
@@ -265,6 +276,7 @@ impl Block {
 
     /// Solves L_NN^T x = c in place for both right-hand sides, L_NN the factor's leading
     /// `x.len()` rows (a dot with each column of L).
+    #[inline(always)]
     pub(super) fn solve_leading_transpose(&self, x: &mut [f64], y: &mut [f64]) {
         let q = self.q();
         let k = x.len();
@@ -312,6 +324,7 @@ pub(super) struct Innovation {
 impl Innovation {
     /// log p(r_i | r_N(i)) of the factored `block` (its last point given the others) under
     /// `residual` (by point); with `gradient` also the gradient's terms.
+    #[inline(always)]
     pub(super) fn of(&mut self, block: &Block, residual: &[f64], gradient: bool) -> f64 {
         let k = block.q() - 1;
         self.z.clear();
@@ -336,6 +349,7 @@ impl Innovation {
     }
 
     /// Row `i` of W: 2 W_ij for j < i (both triangles) into `w`; returns W_ii.
+    #[inline(always)]
     pub(super) fn w_row(&self, i: usize, w: &mut Vec<f64>) -> f64 {
         let (u, a, c1, c2) = (&self.u, &self.a, self.c1, self.c2);
         let (ui, ai) = (u[i], a[i]);
@@ -377,9 +391,12 @@ pub(super) fn log_likelihood(
     budget: &WorkBudget,
 ) -> Result<(f64, Option<LmlGradient>), GpError> {
     let n = inputs.sets.order.len();
-    let parts = over_chunks(n, budget, |ranks, block| {
-        chunk(inputs, ranks, want_gradient, block)
-    })?;
+    let parts = over_chunks(
+        n,
+        budget,
+        #[inline(always)]
+        |ranks, block| chunk(inputs, ranks, want_gradient, block),
+    )?;
     let mut total = Partial {
         lml: 0.0,
         g_s: 0.0,
@@ -419,8 +436,9 @@ pub(super) fn log_likelihood(
 }
 
 /// Runs `work` over the ranks 0..n in chunks of [`CHECK_EVERY`] (a budget check before each),
-/// spread over the available cores, each worker with its own [`Block`]; returns the chunks'
-/// results in rank order, or the first failure in rank order.
+/// spread over the available cores (each worker with its own [`Block`] takes the next chunk
+/// when it is free); returns the chunks' results in rank order, or the first failure in rank
+/// order.
 pub(super) fn over_chunks<P: Send>(
     n: usize,
     budget: &WorkBudget,
@@ -432,35 +450,38 @@ pub(super) fn over_chunks<P: Send>(
         .min(chunks)
         .max(1);
     let failed = AtomicBool::new(false);
-    // chunk t of worker w is w + t * threads
-    let worker = |w: usize| -> Vec<Result<P, GpError>> {
+    // the workers claim chunks in rank order as they get free (a core slowed by anything
+    // else takes fewer); each result is kept with its chunk
+    let next = AtomicUsize::new(0);
+    let worker = || -> Vec<(usize, Result<P, GpError>)> {
         let mut block = Block::default();
         let mut out = Vec::new();
-        for c in (w..chunks).step_by(threads) {
-            if failed.load(Ordering::Relaxed) {
+        loop {
+            let c = next.fetch_add(1, Ordering::Relaxed);
+            if c >= chunks || failed.load(Ordering::Relaxed) {
                 break;
             }
             let ranks = c * CHECK_EVERY..((c + 1) * CHECK_EVERY).min(n);
-            let part = budget
-                .check()
-                .map_err(GpError::from)
-                .and_then(|()| work(ranks, &mut block));
+            let part = budget.check().map_err(GpError::from).and_then(|()| {
+                with_wide_vectors(
+                    #[inline(always)]
+                    || work(ranks, &mut block),
+                )
+            });
             if part.is_err() {
                 failed.store(true, Ordering::Relaxed);
             }
-            out.push(part);
+            out.push((c, part));
         }
         out
     };
-    let per_worker: Vec<Vec<Result<P, GpError>>> = if threads == 1 {
-        vec![worker(0)]
+    let per_worker: Vec<Vec<(usize, Result<P, GpError>)>> = if threads == 1 {
+        vec![worker()]
     } else {
         std::thread::scope(|scope| {
             let worker = &worker;
-            let handles: Vec<_> = (1..threads)
-                .map(|w| scope.spawn(move || worker(w)))
-                .collect();
-            let mut all = vec![worker(0)];
+            let handles: Vec<_> = (1..threads).map(|_| scope.spawn(worker)).collect();
+            let mut all = vec![worker()];
             all.extend(handles.into_iter().map(|h| {
                 h.join()
                     .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
@@ -468,17 +489,21 @@ pub(super) fn over_chunks<P: Send>(
             all
         })
     };
-    let mut iters: Vec<_> = per_worker.into_iter().map(Vec::into_iter).collect();
+    let mut by_chunk: Vec<Option<Result<P, GpError>>> = (0..chunks).map(|_| None).collect();
+    for (c, part) in per_worker.into_iter().flatten() {
+        by_chunk[c] = Some(part);
+    }
+    // in rank order; after a failure some chunks never ran: the first failure is the answer
     let mut parts = Vec::with_capacity(chunks);
-    // in rank order; after a failure some chunks never started (they read as none)
-    for c in 0..chunks {
-        match iters[c % threads].next() {
+    let mut missing = false;
+    for part in by_chunk {
+        match part {
             Some(Ok(part)) => parts.push(part),
             Some(Err(e)) => return Err(e),
-            None => {}
+            None => missing = true,
         }
     }
-    if parts.len() < chunks {
+    if missing {
         return Err(GpError::NonFinite {
             what: "Vecchia log marginal likelihood".into(),
         });
@@ -486,8 +511,26 @@ pub(super) fn over_chunks<P: Send>(
     Ok(parts)
 }
 
+/// Runs `f` compiled for the widest vector instructions this CPU has (AVX2 and FMA where
+/// present, detected at run time by `pulp`, which faer dispatches with too; the baseline
+/// instructions elsewhere). Only what is inlined into `f` is compiled so: the block kernels are
+/// `#[inline(always)]` for it. No multiply-add is fused that the code does not write, so the
+/// result is the same bit for bit on every CPU.
+pub(super) fn with_wide_vectors<R>(f: impl FnOnce() -> R) -> R {
+    struct Wide<F>(F);
+    impl<R, F: FnOnce() -> R> pulp::WithSimd for Wide<F> {
+        type Output = R;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> R {
+            (self.0)()
+        }
+    }
+    pulp::Arch::new().dispatch(Wide(f))
+}
+
 /// The blocks of the observations ranked `ranks`: log p(r_i | r_N(i)) and (when asked) its
 /// gradient, summed.
+#[inline(always)]
 fn chunk(
     inputs: &Inputs<'_>,
     ranks: Range<usize>,

@@ -67,9 +67,12 @@ fn task_log_likelihood(
     budget: &WorkBudget,
 ) -> Result<(f64, Option<RawGradient>), GpError> {
     let n = inputs.sets.order.len();
-    let parts = over_chunks(n, budget, |ranks, block| {
-        task_chunk(inputs, ranks, want_gradient, block)
-    })?;
+    let parts = over_chunks(
+        n,
+        budget,
+        #[inline(always)]
+        |ranks, block| task_chunk(inputs, ranks, want_gradient, block),
+    )?;
     let mut lml = 0.0;
     let mut raw = RawGradient::zeros(inputs.kernel.dim(), inputs.b.nrows());
     for (part_lml, part) in &parts {
@@ -86,6 +89,7 @@ fn task_log_likelihood(
 
 /// The blocks of the observations ranked `ranks`: the sum of log p(r_i | r_N(i)) and (when
 /// asked) of its raw gradient.
+#[inline(always)]
 fn task_chunk(
     inputs: &TaskInputs<'_>,
     ranks: Range<usize>,
