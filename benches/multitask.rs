@@ -14,86 +14,20 @@ use faer::Mat;
 use phenoplan::field::{Heading, Pose};
 use phenoplan::gp::{
     Coregionalization, ExactGp, Hyperparameters, MeanSpec, MultitaskFitOptions, MultitaskGp,
-    MultitaskHyperparameters, Nugget, TaskObservations, fit_multitask,
+    MultitaskHyperparameters, Nugget, TaskData, fit_multitask,
 };
 use phenoplan::plan::fixture::rows_ranges_field;
 use phenoplan::plan::{PlanModel, PlanRequest, TraitGp, TraitModel, plan_next};
 
 #[path = "common/plots.rs"]
-mod common;
+mod plots;
+#[path = "common/traits.rs"]
+mod traits;
+
+use traits::{TRAITS, TraitField, trait_field};
 
 fn main() {
     divan::main();
-}
-
-const TRAITS: usize = 3;
-
-/// Plots with features (column, range, leaf fill, vegetation index) and their three traits'
-/// readings: trait t at `per_trait` plots drawn without replacement.
-struct Field {
-    plots: Mat<f64>,
-    x: Mat<f64>,
-    traits: Vec<usize>,
-    y: Vec<f64>,
-    noise_var: Vec<f64>,
-}
-
-fn field(columns: usize, ranges: usize, per_trait: usize) -> Field {
-    let n = columns * ranges;
-    let mut uniform = common::uniform_stream();
-    let mut plots = Mat::zeros(n, 4);
-    let mut latent: [Vec<f64>; TRAITS] = Default::default();
-    for i in 0..n {
-        let features = common::plot_features(i, columns, &mut uniform);
-        for (k, v) in features.into_iter().enumerate() {
-            plots[(i, k)] = v;
-        }
-        let r = features[1];
-        let g = common::smooth_signal(features);
-        let h = 5.0 * (0.3 * r).sin();
-        for (values, v) in
-            latent
-                .iter_mut()
-                .zip([120.0 + g, 30.0 + 0.4 * g + h, 8.0 - 0.1 * g + 0.5 * h])
-        {
-            values.push(v);
-        }
-    }
-    let (mut rows, mut traits, mut y, mut noise_var) = (vec![], vec![], vec![], vec![]);
-    for (t, values) in latent.iter().enumerate() {
-        let mut order: Vec<usize> = (0..n).collect();
-        for i in (1..n).rev() {
-            order.swap(i, (uniform() * (i + 1) as f64) as usize % (i + 1));
-        }
-        order.truncate(per_trait.min(n));
-        order.sort_unstable();
-        for i in order {
-            let var: f64 = if i % 4 == 0 { 0.25 } else { 4.0 };
-            rows.push(i);
-            traits.push(t);
-            y.push(values[i] + var.sqrt() * (2.0 * uniform() - 1.0));
-            noise_var.push(var);
-        }
-    }
-    let x = Mat::from_fn(rows.len(), 4, |r, k| plots[(rows[r], k)]);
-    Field {
-        plots,
-        x,
-        traits,
-        y,
-        noise_var,
-    }
-}
-
-impl Field {
-    fn obs(&self) -> TaskObservations<'_> {
-        TaskObservations {
-            x: self.x.as_ref(),
-            traits: &self.traits,
-            y: &self.y,
-            noise_var: &self.noise_var,
-        }
-    }
 }
 
 fn hyper() -> MultitaskHyperparameters {
@@ -108,13 +42,18 @@ fn hyper() -> MultitaskHyperparameters {
     }
 }
 
-fn gp_on(data: &Field) -> MultitaskGp {
-    MultitaskGp::new(hyper(), &[MeanSpec::Data; TRAITS], data.obs()).expect("benchmark GP")
+fn gp_on(data: &TraitField) -> MultitaskGp {
+    MultitaskGp::new(
+        hyper(),
+        &[MeanSpec::Data; TRAITS],
+        data.readings.observations(),
+    )
+    .expect("benchmark GP")
 }
 
 #[divan::bench(sample_count = 20)]
 fn lml_and_gradient_3_traits_n300(bencher: Bencher) {
-    let data = field(15, 25, 100);
+    let data = trait_field(15, 25, 100);
     let gp = gp_on(&data);
     bencher.bench_local(|| {
         (
@@ -126,7 +65,7 @@ fn lml_and_gradient_3_traits_n300(bencher: Bencher) {
 
 #[divan::bench(sample_count = 5, sample_size = 1)]
 fn lml_and_gradient_3_traits_n1125(bencher: Bencher) {
-    let data = field(15, 25, 375);
+    let data = trait_field(15, 25, 375);
     bencher.bench_local(|| {
         let gp = gp_on(black_box(&data));
         (
@@ -138,7 +77,7 @@ fn lml_and_gradient_3_traits_n1125(bencher: Bencher) {
 
 #[divan::bench(sample_count = 20)]
 fn posterior_every_plot_and_trait_n300(bencher: Bencher) {
-    let data = field(15, 25, 100);
+    let data = trait_field(15, 25, 100);
     let gp = gp_on(&data);
     let n = data.plots.nrows();
     let queries = Mat::from_fn(n * TRAITS, 4, |r, k| data.plots[(r / TRAITS, k)]);
@@ -150,25 +89,33 @@ fn posterior_every_plot_and_trait_n300(bencher: Bencher) {
 }
 
 fn fit_bench(bencher: Bencher, rank: usize) {
-    let data = field(15, 25, 100);
+    let data = trait_field(15, 25, 100);
     let opts = MultitaskFitOptions {
         rank,
         ..MultitaskFitOptions::default()
     };
     let means = [MeanSpec::Data; TRAITS];
     let started = std::time::Instant::now();
-    let once = fit_multitask(data.obs(), TRAITS, &means, &opts).unwrap();
+    let once = fit_multitask(data.readings.observations(), TRAITS, &means, &opts).unwrap();
     eprintln!(
         "multi-task fit, 3 traits, rank {rank}, n={}: {:.3} s, lml {:.4}, {} iterations, {} \
          evaluations, {:?}",
-        data.y.len(),
+        data.readings.y.len(),
         started.elapsed().as_secs_f64(),
         once.log_marginal_likelihood,
         once.iterations,
         once.evaluations,
         once.hyperparameters
     );
-    bencher.bench_local(|| fit_multitask(black_box(data.obs()), TRAITS, &means, &opts).unwrap());
+    bencher.bench_local(|| {
+        fit_multitask(
+            black_box(data.readings.observations()),
+            TRAITS,
+            &means,
+            &opts,
+        )
+        .unwrap()
+    });
 }
 
 #[divan::bench(sample_count = 5, sample_size = 1)]
@@ -182,13 +129,11 @@ fn fit_3_traits_rank2_n300(bencher: Bencher) {
 }
 
 /// Trait `t`'s GP alone: its observations, the multi-task kernel's marginal for that trait.
-fn single_trait_gp(data: &Field, t: usize) -> ExactGp {
-    let rows: Vec<usize> = (0..data.traits.len())
-        .filter(|&i| data.traits[i] == t)
+fn single_trait_gp(data: &TraitField, t: usize) -> ExactGp {
+    let rows: Vec<usize> = (0..data.readings.traits.len())
+        .filter(|&i| data.readings.traits[i] == t)
         .collect();
-    let x = Mat::from_fn(rows.len(), 4, |r, k| data.x[(rows[r], k)]);
-    let y: Vec<f64> = rows.iter().map(|&i| data.y[i]).collect();
-    let v: Vec<f64> = rows.iter().map(|&i| data.noise_var[i]).collect();
+    let own = TaskData::select(data.readings.observations(), &rows);
     let h = hyper();
     let b = h.coregionalization.matrix();
     let hyper = Hyperparameters {
@@ -196,7 +141,14 @@ fn single_trait_gp(data: &Field, t: usize) -> ExactGp {
         lengthscales: h.lengthscales.clone(),
         nugget: h.nugget.per_trait(TRAITS)[t],
     };
-    ExactGp::new(hyper, MeanSpec::Data, x.as_ref(), &y, &v).expect("benchmark GP")
+    ExactGp::new(
+        hyper,
+        MeanSpec::Data,
+        own.x.as_ref(),
+        &own.y,
+        &own.noise_var,
+    )
+    .expect("benchmark GP")
 }
 
 /// How many traits a benchmarked plan reads, and through which model.
@@ -208,17 +160,17 @@ enum Traits {
 }
 
 fn plan_bench(bencher: Bencher, traits: Traits) {
-    let data = field(15, 25, 100);
+    let data = trait_field(15, 25, 100);
     let (layout_field, _) = rows_ranges_field(15, 25, 5);
     let mt = gp_on(&data);
     let gps: Vec<ExactGp> = (0..TRAITS).map(|t| single_trait_gp(&data, t)).collect();
     let n = data.plots.nrows();
     // The plots trait 0 was read at are measured static; the batch comes from the others.
     let mut has_static = vec![false; n];
-    for (i, &t) in data.traits.iter().enumerate() {
+    for (i, &t) in data.readings.traits.iter().enumerate() {
         if t == 0 {
             let plot = (0..n)
-                .find(|&p| (0..4).all(|k| data.plots[(p, k)] == data.x[(i, k)]))
+                .find(|&p| (0..4).all(|k| data.plots[(p, k)] == data.readings.x[(i, k)]))
                 .expect("an observed plot");
             has_static[plot] = true;
         }

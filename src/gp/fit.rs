@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::lml::{Factored, LmlGradient, factorise};
 use super::starts::{
-    Likelihood, ParameterBox, Schedule, feature_spread_and_std, mean_and_var, run_starts,
+    BestStart, Likelihood, ParameterBox, Schedule, feature_spread_and_std, mean_and_var, run_starts,
 };
 use crate::work::WorkBudget;
 
@@ -258,15 +258,20 @@ pub fn fit_hyperparameters_within(
     let best = run_starts(&problem, schedule, budget, "covariance")?;
     let hyperparameters = problem.hyper(&best.theta);
     hyperparameters.validate(x.ncols())?;
-    Ok(FitResult {
-        hyperparameters,
-        log_marginal_likelihood: -best.f,
-        iterations: best.iterations,
-        evaluations: best.evaluations,
-    })
+    Ok(FitResult::at_best(hyperparameters, &best))
 }
 
 impl FitResult {
+    /// The result of a fit whose best start is `best`, at its (validated) `hyperparameters`.
+    pub(in crate::gp) fn at_best(hyperparameters: Hyperparameters, best: &BestStart) -> Self {
+        FitResult {
+            hyperparameters,
+            log_marginal_likelihood: -best.f,
+            iterations: best.iterations,
+            evaluations: best.evaluations,
+        }
+    }
+
     /// The Matérn-3/2 kernel of the fitted hyperparameters (the nugget is not part of it).
     pub fn kernel(&self) -> Matern32 {
         self.hyperparameters.kernel()

@@ -40,7 +40,7 @@ pub use lml::LmlGradient;
 pub use multitask::{
     Coregionalization, MAX_COREGIONALIZATION, MultitaskConditional, MultitaskFitOptions,
     MultitaskFitResult, MultitaskGp, MultitaskHyperparameters, MultitaskLmlGradient, Nugget,
-    NuggetFit, TaskObservations, WhitenedUnits, fit_multitask, fit_multitask_within,
+    NuggetFit, TaskData, TaskObservations, WhitenedUnits, fit_multitask, fit_multitask_within,
 };
 pub(crate) use select::select_max_variance_within;
 

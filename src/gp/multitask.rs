@@ -30,7 +30,7 @@ pub use fit::{
 pub(in crate::gp) use fit::{Problem as MultitaskProblem, problem as multitask_problem};
 pub use lml::MultitaskLmlGradient;
 pub(crate) use lml::{RawGradient, chain_rule};
-pub use model::{MultitaskGp, TaskObservations};
+pub use model::{MultitaskGp, TaskData, TaskObservations};
 pub(in crate::gp) use model::{check_trait_indices, checked_setting};
 
 use faer::Mat;

@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::super::starts::{
-    Likelihood, ParameterBox, Schedule, feature_spread_and_std, mean_and_var, run_starts,
+    BestStart, Likelihood, ParameterBox, Schedule, feature_spread_and_std, mean_and_var, run_starts,
 };
 use super::super::{GpError, MAX_NUGGET, MeanSpec};
 use super::lml::{Data, Factored, Setting, factorise, gradient};
@@ -80,6 +80,21 @@ pub struct MultitaskFitResult {
     pub iterations: usize,
     /// Likelihood + gradient evaluations summed over all starts.
     pub evaluations: usize,
+}
+
+impl MultitaskFitResult {
+    /// The result of a fit whose best start is `best`, at its (validated) `hyperparameters`.
+    pub(in crate::gp) fn at_best(
+        hyperparameters: MultitaskHyperparameters,
+        best: &BestStart,
+    ) -> Self {
+        MultitaskFitResult {
+            hyperparameters,
+            log_marginal_likelihood: -best.f,
+            iterations: best.iterations,
+            evaluations: best.evaluations,
+        }
+    }
 }
 
 /// The parameter vector's layout, box and start, and the fixed data (the exact fit's, and the
@@ -263,12 +278,7 @@ pub fn fit_multitask_within(
     let best = run_starts(&problem, schedule, budget, "multi-task covariance")?;
     let hyperparameters = problem.hyper(&best.theta);
     hyperparameters.validate(problem.dim())?;
-    Ok(MultitaskFitResult {
-        hyperparameters,
-        log_marginal_likelihood: -best.f,
-        iterations: best.iterations,
-        evaluations: best.evaluations,
-    })
+    Ok(MultitaskFitResult::at_best(hyperparameters, &best))
 }
 
 /// Checks the inputs and lays out the parameter vector, its box and the first start.

@@ -31,6 +31,55 @@ pub struct TaskObservations<'a> {
     pub noise_var: &'a [f64],
 }
 
+/// Owned heterotopic observations, what a [`TaskObservations`] views.
+#[derive(Clone, Debug)]
+pub struct TaskData {
+    /// Features, one row per observation.
+    pub x: Mat<f64>,
+    /// Trait index of each observation.
+    pub traits: Vec<usize>,
+    /// Observed values.
+    pub y: Vec<f64>,
+    /// Per-observation noise variances (>= 0).
+    pub noise_var: Vec<f64>,
+}
+
+impl TaskData {
+    /// Observation i at the features of row `rows[i]` of `plots`, of trait `traits[i]`, value
+    /// `y[i]` and noise variance `noise_var[i]` (unchecked: the models check what they take).
+    pub fn at_rows(
+        plots: MatRef<'_, f64>,
+        rows: &[usize],
+        traits: Vec<usize>,
+        y: Vec<f64>,
+        noise_var: Vec<f64>,
+    ) -> Self {
+        TaskData {
+            x: Mat::from_fn(rows.len(), plots.ncols(), |r, c| plots[(rows[r], c)]),
+            traits,
+            y,
+            noise_var,
+        }
+    }
+
+    /// The observations `rows` of `obs`, in that order.
+    pub fn select(obs: TaskObservations<'_>, rows: &[usize]) -> Self {
+        let pick = |v: &[f64]| -> Vec<f64> { rows.iter().map(|&i| v[i]).collect() };
+        let traits = rows.iter().map(|&i| obs.traits[i]).collect();
+        Self::at_rows(obs.x, rows, traits, pick(obs.y), pick(obs.noise_var))
+    }
+
+    /// The borrowed view the models take.
+    pub fn observations(&self) -> TaskObservations<'_> {
+        TaskObservations {
+            x: self.x.as_ref(),
+            traits: &self.traits,
+            y: &self.y,
+            noise_var: &self.noise_var,
+        }
+    }
+}
+
 /// Exact multi-task GP (see the module doc of `gp::multitask`).
 #[derive(Clone, Debug)]
 pub struct MultitaskGp {

@@ -22,14 +22,7 @@ fn truth(x: &Mat<f64>, i: usize, t: usize) -> f64 {
 
 /// Heterotopic observations of 3 traits at the rows of `x`: trait t at row i unless
 /// (i + 2 t) % 3 == 0, and never trait 2 at rows >= `drop_from`.
-struct Het {
-    x: Mat<f64>,
-    traits: Vec<usize>,
-    y: Vec<f64>,
-    noise: Vec<f64>,
-}
-
-fn heterotopic(plots: &Mat<f64>, drop_from: usize) -> Het {
+fn heterotopic(plots: &Mat<f64>, drop_from: usize) -> TaskData {
     let (mut rows, mut traits, mut y, mut noise) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..plots.nrows() {
         for t in 0..3 {
@@ -42,24 +35,7 @@ fn heterotopic(plots: &Mat<f64>, drop_from: usize) -> Het {
             noise.push(if (i + t) % 2 == 0 { 0.05 } else { 0.3 });
         }
     }
-    let x = Mat::from_fn(rows.len(), plots.ncols(), |r, k| plots[(rows[r], k)]);
-    Het {
-        x,
-        traits,
-        y,
-        noise,
-    }
-}
-
-impl Het {
-    fn obs(&self) -> TaskObservations<'_> {
-        TaskObservations {
-            x: self.x.as_ref(),
-            traits: &self.traits,
-            y: &self.y,
-            noise_var: &self.noise,
-        }
-    }
+    TaskData::at_rows(plots.as_ref(), &rows, traits, y, noise)
 }
 
 fn hyper3(rank: usize, nugget: Nugget) -> MultitaskHyperparameters {
@@ -241,14 +217,19 @@ fn one_trait_fit_reaches_the_single_task_optimum() {
 
 /// mean, variance and LML of the dense computation: C from `kernel_matrix` on the observed
 /// (x, t) pairs, solved by LU (no Cholesky, no whitening).
-fn dense(gp: &MultitaskGp, het: &Het, q: &Mat<f64>, qt: &[usize]) -> (Vec<f64>, Vec<f64>, f64) {
+fn dense(
+    gp: &MultitaskGp,
+    het: &TaskData,
+    q: &Mat<f64>,
+    qt: &[usize],
+) -> (Vec<f64>, Vec<f64>, f64) {
     let n = het.y.len();
     let nug = gp.hyperparameters().nugget.per_trait(3);
     let mut c = gp
         .kernel_matrix(het.x.as_ref(), &het.traits, het.x.as_ref(), &het.traits)
         .unwrap();
     for i in 0..n {
-        c[(i, i)] += het.noise[i] + nug[het.traits[i]];
+        c[(i, i)] += het.noise_var[i] + nug[het.traits[i]];
     }
     let m = gp.mean_values();
     let r = Mat::from_fn(n, 1, |i, _| het.y[i] - m[het.traits[i]]);
@@ -284,7 +265,12 @@ fn heterotopic_data_equal_the_dense_computation_on_the_observed_subset() {
         (1, Nugget::PerTrait(vec![0.02, 0.05, 0.1])),
         (2, Nugget::Shared(0.03)),
     ] {
-        let gp = MultitaskGp::new(hyper3(rank, nugget), &[MeanSpec::Data; 3], het.obs()).unwrap();
+        let gp = MultitaskGp::new(
+            hyper3(rank, nugget),
+            &[MeanSpec::Data; 3],
+            het.observations(),
+        )
+        .unwrap();
         let (mean, var) = gp.posterior_mean_variance(queries.as_ref(), &qt).unwrap();
         let (dm, dv, dl) = dense(&gp, &het, &queries, &qt);
         for j in 0..18 {
@@ -309,7 +295,7 @@ fn predictions_in_blocks_equal_one_pair_at_a_time_and_stop_when_cancelled() {
     let gp = MultitaskGp::new(
         hyper3(2, Nugget::Shared(0.03)),
         &[MeanSpec::Data; 3],
-        het.obs(),
+        het.observations(),
     )
     .unwrap();
     let m = 2 * QUERY_BLOCK + 37;
@@ -351,14 +337,14 @@ fn diagonal_b_equals_independent_single_task_gps_per_trait() {
         coregionalization: Coregionalization::Full { b },
         nugget: Nugget::PerTrait(nug.to_vec()),
     };
-    let gp = MultitaskGp::new(hyper, &[MeanSpec::Data; 3], het.obs()).unwrap();
+    let gp = MultitaskGp::new(hyper, &[MeanSpec::Data; 3], het.observations()).unwrap();
     let q = points(5, 2, 31);
     let mut lml_sum = 0.0;
     for t in 0..3 {
         let rows: Vec<usize> = (0..het.y.len()).filter(|&i| het.traits[i] == t).collect();
         let x = Mat::from_fn(rows.len(), 2, |r, k| het.x[(rows[r], k)]);
         let y: Vec<f64> = rows.iter().map(|&i| het.y[i]).collect();
-        let v: Vec<f64> = rows.iter().map(|&i| het.noise[i]).collect();
+        let v: Vec<f64> = rows.iter().map(|&i| het.noise_var[i]).collect();
         let single = ExactGp::new(
             Hyperparameters {
                 outputscale: s * kappa[t],
@@ -391,7 +377,7 @@ fn a_trait_with_no_observation_is_finite_and_learns_only_through_b() {
     let gp = MultitaskGp::new(
         hyper3(1, Nugget::Shared(0.01)),
         &[MeanSpec::Data; 3],
-        het.obs(),
+        het.observations(),
     )
     .unwrap();
     assert_eq!(gp.mean_values()[2], 0.0);
@@ -409,8 +395,8 @@ fn a_trait_with_no_observation_is_finite_and_learns_only_through_b() {
 }
 
 /// LML of `hyper` with `means` (helper for finite differences).
-fn lml_at(hyper: MultitaskHyperparameters, means: &[MeanSpec], het: &Het) -> f64 {
-    MultitaskGp::new(hyper, means, het.obs())
+fn lml_at(hyper: MultitaskHyperparameters, means: &[MeanSpec], het: &TaskData) -> f64 {
+    MultitaskGp::new(hyper, means, het.observations())
         .unwrap()
         .log_marginal_likelihood()
 }
@@ -430,7 +416,7 @@ fn gradient_matches_finite_differences() {
         Nugget::Shared(0.05),
     ] {
         let base = hyper3(2, nugget.clone());
-        let gp = MultitaskGp::new(base.clone(), &means, het.obs()).unwrap();
+        let gp = MultitaskGp::new(base.clone(), &means, het.observations()).unwrap();
         let g = gp.log_marginal_likelihood_gradient().unwrap();
         let h = 1e-5;
         let check = |what: &str, fd: f64, an: f64| {
@@ -527,7 +513,7 @@ fn gradient_matches_finite_differences() {
             },
             ..base.clone()
         };
-        let gf = MultitaskGp::new(full.clone(), &means, het.obs())
+        let gf = MultitaskGp::new(full.clone(), &means, het.observations())
             .unwrap()
             .log_marginal_likelihood_gradient()
             .unwrap();
@@ -562,9 +548,9 @@ fn fit_improves_the_likelihood_and_learns_the_cross_trait_correlation() {
         rank: 1,
         ..MultitaskFitOptions::default()
     };
-    let fit = fit_multitask(het.obs(), 3, &means, &opts).unwrap();
+    let fit = fit_multitask(het.observations(), 3, &means, &opts).unwrap();
     assert!(fit.iterations > 3, "{fit:?}");
-    let gp = MultitaskGp::new(fit.hyperparameters.clone(), &means, het.obs()).unwrap();
+    let gp = MultitaskGp::new(fit.hyperparameters.clone(), &means, het.observations()).unwrap();
     assert!((gp.log_marginal_likelihood() - fit.log_marginal_likelihood).abs() < 1e-8);
     // far better than the hyperparameters of the other tests
     let start = lml_at(hyper3(1, Nugget::PerTrait(vec![0.01; 3])), &means, &het);
@@ -588,7 +574,7 @@ fn fit_improves_the_likelihood_and_learns_the_cross_trait_correlation() {
         .map(|a| (0..3).map(|c| b[(a, c)]).collect())
         .collect();
     let again = fit_multitask(
-        het.obs(),
+        het.observations(),
         3,
         &means,
         &MultitaskFitOptions {
@@ -611,7 +597,7 @@ fn conditional_covariance_equals_appending_the_hypotheticals_as_observations() {
     let plots = points(10, 2, 41);
     let het = heterotopic(&plots, 5);
     let hyper = hyper3(2, Nugget::PerTrait(vec![0.02, 0.05, 0.1]));
-    let gp = MultitaskGp::new(hyper.clone(), &fixed_means(), het.obs()).unwrap();
+    let gp = MultitaskGp::new(hyper.clone(), &fixed_means(), het.observations()).unwrap();
     let c = points(4, 2, 43);
     let cand = Mat::from_fn(12, 2, |r, k| c[(r / 3, k)]);
     let ct: Vec<usize> = (0..12).map(|r| r % 3).collect();
@@ -635,7 +621,7 @@ fn conditional_covariance_equals_appending_the_hypotheticals_as_observations() {
     traits.extend([0, 1, 2, ct[4]]);
     let mut y = het.y.clone();
     y.extend([0.0; 4]);
-    let mut noise = het.noise.clone();
+    let mut noise = het.noise_var.clone();
     noise.extend([0.1, 0.1, 0.1, 0.2]);
     let obs = TaskObservations {
         x: x.as_ref(),
@@ -671,7 +657,7 @@ fn bad_inputs_are_typed_errors() {
             vec![0.0, 0.0, 1.0],
         ],
     });
-    let e = MultitaskGp::new(not_symmetric, &means, het.obs()).unwrap_err();
+    let e = MultitaskGp::new(not_symmetric, &means, het.observations()).unwrap_err();
     assert!(
         matches!(&e, GpError::InvalidHyperparameter { name, .. } if name.contains("symmetric")),
         "{e}"
@@ -683,7 +669,7 @@ fn bad_inputs_are_typed_errors() {
             vec![0.0, 0.0, 1.0],
         ],
     });
-    let e = MultitaskGp::new(not_pd, &means, het.obs()).unwrap_err();
+    let e = MultitaskGp::new(not_pd, &means, het.observations()).unwrap_err();
     assert!(
         matches!(&e, GpError::NotPositiveDefinite { what, .. } if what.contains("coregionalization")),
         "{e}"
@@ -693,7 +679,7 @@ fn bad_inputs_are_typed_errors() {
         kappa: vec![0.0; 3],
     });
     assert!(matches!(
-        MultitaskGp::new(singular, &means, het.obs()),
+        MultitaskGp::new(singular, &means, het.observations()),
         Err(GpError::NotPositiveDefinite { .. })
     ));
     let wrong_size = with(Coregionalization::Full {
@@ -701,7 +687,7 @@ fn bad_inputs_are_typed_errors() {
     });
     // 2 traits but observations of trait 2
     assert!(matches!(
-        MultitaskGp::new(wrong_size, &[MeanSpec::Data; 2], het.obs()),
+        MultitaskGp::new(wrong_size, &[MeanSpec::Data; 2], het.observations()),
         Err(GpError::Dimension { .. })
     ));
     let ragged = with(Coregionalization::LowRank {
@@ -709,7 +695,7 @@ fn bad_inputs_are_typed_errors() {
         kappa: vec![0.1; 3],
     });
     assert!(matches!(
-        MultitaskGp::new(ragged, &means, het.obs()),
+        MultitaskGp::new(ragged, &means, het.observations()),
         Err(GpError::Dimension { .. })
     ));
     let negative_kappa = with(Coregionalization::LowRank {
@@ -717,10 +703,10 @@ fn bad_inputs_are_typed_errors() {
         kappa: vec![0.1, -0.1, 0.1],
     });
     assert!(matches!(
-        MultitaskGp::new(negative_kappa, &means, het.obs()),
+        MultitaskGp::new(negative_kappa, &means, het.observations()),
         Err(GpError::InvalidHyperparameter { .. })
     ));
-    let gp = MultitaskGp::new(hyper3(1, Nugget::Shared(0.01)), &means, het.obs()).unwrap();
+    let gp = MultitaskGp::new(hyper3(1, Nugget::Shared(0.01)), &means, het.observations()).unwrap();
     let q = points(2, 2, 3);
     assert!(matches!(
         gp.posterior_mean_variance(q.as_ref(), &[0, 3]),
@@ -728,13 +714,20 @@ fn bad_inputs_are_typed_errors() {
     ));
     let mut y = het.y.clone();
     y[0] = f64::NAN;
-    let obs = TaskObservations { y: &y, ..het.obs() };
+    let obs = TaskObservations {
+        y: &y,
+        ..het.observations()
+    };
     assert!(matches!(
         MultitaskGp::new(hyper3(1, Nugget::Shared(0.01)), &means, obs),
         Err(GpError::NonFinite { .. })
     ));
     assert!(matches!(
-        MultitaskGp::new(hyper3(1, Nugget::PerTrait(vec![0.1; 2])), &means, het.obs()),
+        MultitaskGp::new(
+            hyper3(1, Nugget::PerTrait(vec![0.1; 2])),
+            &means,
+            het.observations()
+        ),
         Err(GpError::Dimension { .. })
     ));
 }

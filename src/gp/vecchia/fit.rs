@@ -94,12 +94,7 @@ pub fn fit_vecchia(
     )?;
     let hyperparameters = base.hyper(&best.theta);
     hyperparameters.validate(x.ncols())?;
-    Ok(FitResult {
-        hyperparameters,
-        log_marginal_likelihood: -best.f,
-        iterations: best.iterations,
-        evaluations: best.evaluations,
-    })
+    Ok(FitResult::at_best(hyperparameters, &best))
 }
 
 /// What the two stages of a Vecchia fit run over.

@@ -120,6 +120,37 @@ impl VecchiaOptions {
     }
 }
 
+/// What a Vecchia GP conditions through: the observations' rows divided by the lengthscales
+/// (row-major), their seeded max-min order with each one's conditioning set, and a tree over
+/// them for the prediction neighbours.
+struct OrderedInputs {
+    x_scaled: Vec<f64>,
+    sets: NeighbourSets,
+    tree: KdTree,
+}
+
+impl OrderedInputs {
+    /// The rows of `x` under `kernel`'s lengthscales, ordered and conditioned as `options`
+    /// says; checks `budget` during the searches.
+    fn new(
+        kernel: &Matern32,
+        x: MatRef<'_, f64>,
+        options: &VecchiaOptions,
+        budget: &WorkBudget,
+    ) -> Result<Self, GpError> {
+        let (n, d) = (x.nrows(), x.ncols());
+        let x_scaled = kernel.scaled_rows(x);
+        let order = maxmin_order(&x_scaled, d, options.seed, budget)?;
+        let sets = NeighbourSets::new(&x_scaled, d, order, options.neighbours, budget)?;
+        let tree = KdTree::new(&x_scaled, d, &vec![0; n]);
+        Ok(OrderedInputs {
+            x_scaled,
+            sets,
+            tree,
+        })
+    }
+}
+
 /// Rejects a point set without `d` columns or with a non-finite entry (`what` names it).
 fn check_points(what: &str, x: MatRef<'_, f64>, d: usize) -> Result<(), GpError> {
     if x.ncols() != d {
@@ -217,11 +248,11 @@ impl VecchiaGp {
             MeanSpec::Data => y.iter().sum::<f64>() / y.len() as f64,
         };
         let kernel = hyper.kernel();
-        let x_scaled = kernel.scaled_rows(x);
-        let n = y.len();
-        let order = maxmin_order(&x_scaled, d, options.seed, budget)?;
-        let sets = NeighbourSets::new(&x_scaled, d, order, options.neighbours, budget)?;
-        let tree = KdTree::new(&x_scaled, d, &vec![0; n]);
+        let OrderedInputs {
+            x_scaled,
+            sets,
+            tree,
+        } = OrderedInputs::new(&kernel, x, &options, budget)?;
         let mut gp = VecchiaGp {
             hyper,
             kernel,

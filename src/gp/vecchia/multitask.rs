@@ -30,7 +30,7 @@ use super::fit::{Stages, fit_in_stages};
 use super::likelihood::{Block, Innovation, NeighbourSets, dot, over_chunks};
 use super::predict::for_each_tile;
 use super::tree::KdTree;
-use super::{VecchiaOptions, check_points, maxmin_order, nearest_rows};
+use super::{OrderedInputs, VecchiaOptions, check_points, nearest_rows};
 use crate::gp::multitask::{
     MultitaskProblem, RawGradient, chain_rule, check_trait_indices, checked_setting,
     multitask_problem,
@@ -38,7 +38,7 @@ use crate::gp::multitask::{
 use crate::gp::starts::{Likelihood, ParameterBox, Schedule};
 use crate::gp::{
     GpError, Matern32, MeanSpec, MultitaskFitOptions, MultitaskFitResult, MultitaskGp,
-    MultitaskHyperparameters, MultitaskLmlGradient, TaskObservations, check_finite_slice,
+    MultitaskHyperparameters, MultitaskLmlGradient, TaskData, TaskObservations, check_finite_slice,
 };
 use crate::work::WorkBudget;
 
@@ -191,13 +191,13 @@ impl VecchiaMultitaskGp {
     ) -> Result<Self, GpError> {
         options.validate()?;
         let (b, means_used) = checked_setting(&hyper, means, obs)?;
-        let (d, nt) = (obs.x.ncols(), hyper.traits());
+        let nt = hyper.traits();
         let kernel = hyper.kernel();
-        let x_scaled = kernel.scaled_rows(obs.x);
-        let n = obs.y.len();
-        let order = maxmin_order(&x_scaled, d, options.seed, budget)?;
-        let sets = NeighbourSets::new(&x_scaled, d, order, options.neighbours, budget)?;
-        let tree = KdTree::new(&x_scaled, d, &vec![0; n]);
+        let OrderedInputs {
+            x_scaled,
+            sets,
+            tree,
+        } = OrderedInputs::new(&kernel, obs.x, &options, budget)?;
         let mut gp = VecchiaMultitaskGp {
             nugget: hyper.nugget.per_trait(nt),
             hyper,
@@ -330,17 +330,12 @@ impl VecchiaMultitaskGp {
     /// The exact multi-task GP over the observations `rows` under the model's hyperparameters
     /// and means (a local model: tiles, plan windows).
     pub fn local_gp(&self, rows: &[usize]) -> Result<MultitaskGp, GpError> {
-        let x = Mat::from_fn(rows.len(), self.dim(), |a, c| self.x[(rows[a], c)]);
-        let pick = |v: &[f64]| -> Vec<f64> { rows.iter().map(|&i| v[i]).collect() };
-        let traits: Vec<usize> = rows.iter().map(|&i| self.traits[i]).collect();
-        let (y, noise_var) = (pick(&self.y), pick(&self.noise_var));
-        let obs = TaskObservations {
-            x: x.as_ref(),
-            traits: &traits,
-            y: &y,
-            noise_var: &noise_var,
-        };
-        MultitaskGp::new(self.hyper.clone(), &self.fixed_means(), obs)
+        let local = TaskData::select(self.observations(), rows);
+        MultitaskGp::new(
+            self.hyper.clone(),
+            &self.fixed_means(),
+            local.observations(),
+        )
     }
 
     /// Posterior mean and variance of the latent f at each (row of `x_star`, trait) pair, in
@@ -461,12 +456,7 @@ pub fn fit_multitask_vecchia(
     )?;
     let hyperparameters = base.hyper(&best.theta);
     hyperparameters.validate(base.dim())?;
-    Ok(MultitaskFitResult {
-        hyperparameters,
-        log_marginal_likelihood: -best.f,
-        iterations: best.iterations,
-        evaluations: best.evaluations,
-    })
+    Ok(MultitaskFitResult::at_best(hyperparameters, &best))
 }
 
 #[cfg(test)]

@@ -12,14 +12,7 @@ use crate::work::Interrupted;
 
 /// Heterotopic observations of 3 traits at the rows of `plots`: trait t at plot i unless
 /// (i + t) % 4 == 3; trait 1 follows trait 0, trait 2 its opposite, plus a little of their own.
-struct Het {
-    x: Mat<f64>,
-    traits: Vec<usize>,
-    y: Vec<f64>,
-    noise: Vec<f64>,
-}
-
-fn heterotopic(plots: &Mat<f64>) -> Het {
+fn heterotopic(plots: &Mat<f64>) -> TaskData {
     let (mut rows, mut traits, mut y, mut noise) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..plots.nrows() {
         let g = 2.0 * (0.8 * plots[(i, 0)]).sin() + (0.5 * plots[(i, 1)]).cos();
@@ -34,24 +27,7 @@ fn heterotopic(plots: &Mat<f64>) -> Het {
             noise.push(if (i + t) % 2 == 0 { 0.02 } else { 0.1 });
         }
     }
-    let x = Mat::from_fn(rows.len(), plots.ncols(), |r, k| plots[(rows[r], k)]);
-    Het {
-        x,
-        traits,
-        y,
-        noise,
-    }
-}
-
-impl Het {
-    fn obs(&self) -> TaskObservations<'_> {
-        TaskObservations {
-            x: self.x.as_ref(),
-            traits: &self.traits,
-            y: &self.y,
-            noise_var: &self.noise,
-        }
-    }
+    TaskData::at_rows(plots.as_ref(), &rows, traits, y, noise)
 }
 
 fn hyper(nugget: Nugget) -> MultitaskHyperparameters {
@@ -85,9 +61,16 @@ fn vecchia(
     h: MultitaskHyperparameters,
     options: VecchiaOptions,
     means: &[MeanSpec],
-    het: &Het,
+    het: &TaskData,
 ) -> VecchiaMultitaskGp {
-    VecchiaMultitaskGp::new(h, options, means, het.obs(), &WorkBudget::unlimited()).unwrap()
+    VecchiaMultitaskGp::new(
+        h,
+        options,
+        means,
+        het.observations(),
+        &WorkBudget::unlimited(),
+    )
+    .unwrap()
 }
 
 fn close(what: &str, got: f64, want: f64, tol: f64) {
@@ -131,7 +114,7 @@ fn multitask_vecchia_with_every_neighbour_equals_the_exact_gp() {
         Nugget::Shared(0.03),
     ] {
         let h = hyper(nugget);
-        let exact = MultitaskGp::new(h.clone(), &means(), het.obs()).unwrap();
+        let exact = MultitaskGp::new(h.clone(), &means(), het.observations()).unwrap();
         let approx = vecchia(h, all_neighbours(n), &means(), &het);
         close(
             "LML",
@@ -244,14 +227,22 @@ fn multitask_vecchia_fit_recovers_the_exact_fits_coregionalization() {
         restarts: 2,
         ..MultitaskFitOptions::default()
     };
-    let exact = fit_multitask(het.obs(), 3, &means, &opts).unwrap();
+    let exact = fit_multitask(het.observations(), 3, &means, &opts).unwrap();
     let unlimited = WorkBudget::unlimited();
     // every neighbour: the exact likelihood, and within a few hundredths of a nat of the exact
     // optimum (the restarts run on the first stage's small sets, so the last start may settle
     // in a neighbouring optimum)
-    let full =
-        fit_multitask_vecchia(het.obs(), 3, &means, &opts, &all_neighbours(n), &unlimited).unwrap();
-    let at_full = MultitaskGp::new(full.hyperparameters.clone(), &means, het.obs()).unwrap();
+    let full = fit_multitask_vecchia(
+        het.observations(),
+        3,
+        &means,
+        &opts,
+        &all_neighbours(n),
+        &unlimited,
+    )
+    .unwrap();
+    let at_full =
+        MultitaskGp::new(full.hyperparameters.clone(), &means, het.observations()).unwrap();
     close(
         "exact LML at the fit",
         at_full.log_marginal_likelihood(),
@@ -268,7 +259,8 @@ fn multitask_vecchia_fit_recovers_the_exact_fits_coregionalization() {
         neighbours: n / 4,
         ..VecchiaOptions::default()
     };
-    let fit = fit_multitask_vecchia(het.obs(), 3, &means, &opts, &few, &unlimited).unwrap();
+    let fit =
+        fit_multitask_vecchia(het.observations(), 3, &means, &opts, &few, &unlimited).unwrap();
     assert!(fit.iterations > 3, "{fit:?}");
     let (be, ba) = (
         exact.hyperparameters.coregionalization.matrix(),
@@ -305,7 +297,7 @@ fn multitask_vecchia_rejects_bad_inputs_and_stops_at_the_deadline() {
     let bad_traits = vec![0; het.y.len() - 1];
     let obs = TaskObservations {
         traits: &bad_traits,
-        ..het.obs()
+        ..het.observations()
     };
     assert!(matches!(
         VecchiaMultitaskGp::new(
@@ -322,7 +314,7 @@ fn multitask_vecchia_rejects_bad_inputs_and_stops_at_the_deadline() {
         ..VecchiaOptions::default()
     };
     assert!(matches!(
-        VecchiaMultitaskGp::new(h.clone(), zero, &means(), het.obs(), &unlimited),
+        VecchiaMultitaskGp::new(h.clone(), zero, &means(), het.observations(), &unlimited),
         Err(GpError::InvalidHyperparameter { .. })
     ));
     let gp = vecchia(h, VecchiaOptions::default(), &means(), &het);
@@ -341,10 +333,10 @@ fn multitask_vecchia_rejects_bad_inputs_and_stops_at_the_deadline() {
         Err(GpError::Interrupted(Interrupted::DeadlineExceeded))
     ));
     let opts = MultitaskFitOptions::default();
-    let fitted = fit_multitask_vecchia(het.obs(), 3, &means(), &opts, &zero, &unlimited);
+    let fitted = fit_multitask_vecchia(het.observations(), 3, &means(), &opts, &zero, &unlimited);
     assert!(matches!(fitted, Err(GpError::InvalidHyperparameter { .. })));
     let fitted = fit_multitask_vecchia(
-        het.obs(),
+        het.observations(),
         3,
         &means(),
         &opts,
