@@ -2,7 +2,7 @@
 //! prints its figures): a 10,000-plot field (100 plot columns x 100 ranges, the 4 features of
 //! `benches/gp.rs`), 3 correlated traits (`benches/common/traits.rs`), each read at 2,000
 //! plots of its own (heterotopic, 6,000 observations). Figures: the Vecchia multi-task fit
-//! (default fit options: rank 1, per-trait nuggets, 3 starts; default conditioning sets), its
+//! (default fit options: rank 1, per-trait nuggets, 3 starts; the multi-task default conditioning sets), its
 //! predict-all time (every (plot, trait), 30,000 queries) and MAE against the generating truth
 //! per trait; then the exact multi-task GP over all 6,000 observations at the Vecchia fit's
 //! hyperparameters (one factorisation; an exact fit at n = 6,000 is out of reach), its posterior
@@ -54,7 +54,7 @@ fn main() {
     let data = trait_field(100, 100, 2_000);
     let unlimited = WorkBudget::unlimited();
     let means = [MeanSpec::Data; TRAITS];
-    let options = VecchiaOptions::default();
+    let options = VecchiaOptions::multitask();
     let (fit_time, fit) = elapsed(|| {
         fit_multitask_vecchia(
             data.readings.observations(),

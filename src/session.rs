@@ -1029,7 +1029,7 @@ impl FieldSession {
                 self.traits,
                 &means,
                 &mt_opts,
-                &crate::gp::vecchia::VecchiaOptions::default(),
+                &crate::gp::vecchia::VecchiaOptions::multitask(),
                 budget,
             ),
             _ => crate::gp::fit_multitask_within(obs, self.traits, &means, &mt_opts, budget),

@@ -104,7 +104,7 @@ impl FieldSession {
             noise_var: &v,
         };
         let budget = WorkBudget::unlimited();
-        let gp = VecchiaMultitaskGp::new(hyper, VecchiaOptions::default(), means, obs, &budget)?;
+        let gp = VecchiaMultitaskGp::new(hyper, VecchiaOptions::multitask(), means, obs, &budget)?;
         Ok(gp)
     }
 

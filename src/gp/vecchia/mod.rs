@@ -95,7 +95,22 @@ impl Default for VecchiaOptions {
     }
 }
 
+/// Observations a multi-task prediction tile's means condition on by default: the set is
+/// shared by the traits, so each trait holds a fraction of it. On the 10,000-plot bench field
+/// with 3 traits (`benches/large_multitask.rs`) 256 left the traits' MAE +1.4, +2.8 and +5.7 %
+/// above the exact multi-task GP's at the same hyperparameters; 512 brings them within 1.1 %.
+pub const MULTITASK_TILE_NEIGHBOURS: usize = 512;
+
 impl VecchiaOptions {
+    /// The defaults for a multi-task GP: those of [`Default`] with prediction tiles of
+    /// [`MULTITASK_TILE_NEIGHBOURS`] observations.
+    pub fn multitask() -> Self {
+        Self {
+            tile_neighbours: MULTITASK_TILE_NEIGHBOURS,
+            ..Self::default()
+        }
+    }
+
     /// Checks the set sizes against 1..=[`MAX_NEIGHBOURS`] and the tile size against
     /// 1..=[`MAX_TILE_QUERIES`].
     pub fn validate(&self) -> Result<(), GpError> {
