@@ -44,7 +44,9 @@ pub enum Work {
     Light,
     /// Always heavy (fit, plan).
     Heavy,
-    /// The posterior at `plots` plots: heavy when `plots x n^2` (n observations) is large.
+    /// The posterior at `plots` plots: heavy when its estimate is large (`plots x n^2` for n
+    /// observations on the exact GP, per tile on the Vecchia one:
+    /// [`FieldSession::predict_flops`](crate::session::FieldSession::predict_flops)).
     Predict { plots: usize },
 }
 
@@ -84,7 +86,12 @@ fn estimated_flops(
     let op = match work {
         Work::Light => 0.0,
         Work::Heavy => f64::INFINITY,
-        Work::Predict { plots } => plots as f64 * (n_after * n_after + 10.0 * n_after),
+        // the session knows the model it uses at that size (a Vecchia GP's cost does not grow
+        // with n); a field not yet in memory is costed as exact
+        Work::Predict { plots } => match cached {
+            Some(c) => c.session.predict_flops(plots, n_after as usize),
+            None => plots as f64 * (n_after * n_after + 10.0 * n_after),
+        },
     };
     catch_up + op
 }

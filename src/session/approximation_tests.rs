@@ -6,6 +6,7 @@
 use super::*;
 use crate::field::{FieldLayout, Heading, Pose, RowsRangesSpec, distances_from};
 use crate::fusion::MeasurementKind;
+use crate::gp::vecchia::VecchiaOptions;
 use crate::plan::{PathObservation, PlanRequest};
 use crate::work::WorkBudget;
 
@@ -380,4 +381,36 @@ fn a_plan_window_keeps_an_exact_fields_batch_near_the_robot() {
     let mut want: Vec<usize> = eligible[..3].iter().map(|&(_, p)| p).collect();
     want.sort_unstable();
     assert_eq!(got, want);
+}
+
+#[test]
+fn a_predicts_cost_stops_growing_with_the_observations_once_the_field_is_approximated() {
+    let s = FieldSession::new(grid_config(30, 40, Approximation::Auto)).unwrap();
+    // exact up to the bound: n^2 + 10 n a query
+    let at_bound = AUTO_EXACT_MAX_OBSERVATIONS;
+    let n = at_bound as f64;
+    assert_eq!(s.predict_flops(20, at_bound), 20.0 * (n * n + 10.0 * n));
+    // beyond it the Vecchia tiles: one shared set of `tile_neighbours` per tile, whatever n
+    let tiles = VecchiaOptions::default();
+    let set = tiles.tile_neighbours as f64;
+    let one_tile = set * set * set / 3.0 + 20.0 * 3.0 * set * set;
+    assert_eq!(s.predict_flops(20, at_bound + 1), one_tile);
+    assert_eq!(s.predict_flops(20, 1_000_000), one_tile);
+    // a query past a tile's capacity opens another tile
+    let full = tiles.tile_queries;
+    assert!(
+        s.predict_flops(full + 1, 5_000) > s.predict_flops(full, 5_000) + set * set * set / 4.0
+    );
+    // the multitask model's tiles share a larger set
+    let mut config = grid_config(30, 40, Approximation::Vecchia);
+    config.traits = two_traits();
+    let gp = config.gp.as_mut().unwrap();
+    gp.model = GpModelKind::Multitask;
+    gp.coregionalization = Some(vec![vec![1.0, 0.8], vec![0.8, 1.0]]);
+    let mt = FieldSession::new(config).unwrap();
+    let set = VecchiaOptions::multitask().tile_neighbours as f64;
+    assert_eq!(
+        mt.predict_flops(20, 5_000),
+        set * set * set / 3.0 + 20.0 * 3.0 * set * set
+    );
 }

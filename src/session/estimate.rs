@@ -118,6 +118,28 @@ impl FieldSession {
         8 * n.saturating_mul(512) + 8 * m.saturating_mul(d + 2)
     }
 
+    /// Rough floating-point operations of the posterior at `queries` (plot, trait) pairs once
+    /// the GP holds `observations` (after any catch-up), under the model the field uses at
+    /// that size: exact, n^2 + 10 n a query (its cross covariance and triangular solve); on the
+    /// Vecchia GP, one Cholesky of a tile's shared set per tile of at most `tile_queries`
+    /// queries and the set's solves for each query, whatever n.
+    pub fn predict_flops(&self, queries: usize, observations: usize) -> f64 {
+        let (q, n) = (queries as f64, observations as f64);
+        if self.config.approximation_at(observations) != Approximation::Vecchia {
+            return q * (n * n + 10.0 * n);
+        }
+        let multitask =
+            (self.config.gp.as_ref()).is_some_and(|g| g.model == GpModelKind::Multitask);
+        let options = if multitask {
+            VecchiaOptions::multitask()
+        } else {
+            VecchiaOptions::default()
+        };
+        let set = (options.tile_neighbours.min(observations.max(1))) as f64;
+        let tiles = queries.div_ceil(options.tile_queries) as f64;
+        tiles * set * set * set / 3.0 + q * 3.0 * set * set
+    }
+
     /// The n and the eligible static plots a plan's greedy selection works with: the GP's
     /// observations (the largest trait's, or the multi-task GP's) and every eligible plot, at
     /// most the plan's window; on an approximated field the window's local GP
