@@ -62,6 +62,16 @@ impl TaskData {
         }
     }
 
+    /// An owned copy of `obs`.
+    pub fn copy_of(obs: TaskObservations<'_>) -> Self {
+        TaskData {
+            x: obs.x.to_owned(),
+            traits: obs.traits.to_vec(),
+            y: obs.y.to_vec(),
+            noise_var: obs.noise_var.to_vec(),
+        }
+    }
+
     /// The observations `rows` of `obs`, in that order.
     pub fn select(obs: TaskObservations<'_>, rows: &[usize]) -> Self {
         let pick = |v: &[f64]| -> Vec<f64> { rows.iter().map(|&i| v[i]).collect() };
@@ -91,11 +101,9 @@ pub struct MultitaskGp {
     mean_specs: Vec<MeanSpec>,
     /// m_t in use, one per trait.
     means: Vec<f64>,
-    x: Mat<f64>,
+    /// The observations, in the order given.
+    pub(super) data: TaskData,
     pub(super) x_scaled: Vec<f64>,
-    pub(super) traits: Vec<usize>,
-    y: Vec<f64>,
-    noise_var: Vec<f64>,
     pub(super) factored: Factored,
 }
 
@@ -136,11 +144,8 @@ impl MultitaskGp {
             nugget,
             mean_specs: means.to_vec(),
             means: means_used,
-            x: obs.x.to_owned(),
+            data: TaskData::copy_of(obs),
             x_scaled,
-            traits: obs.traits.to_vec(),
-            y: obs.y.to_vec(),
-            noise_var: obs.noise_var.to_vec(),
             factored,
         })
     }
@@ -152,12 +157,12 @@ impl MultitaskGp {
 
     /// Number of observations.
     pub fn len(&self) -> usize {
-        self.y.len()
+        self.data.y.len()
     }
 
     /// True when the GP has no observations.
     pub fn is_empty(&self) -> bool {
-        self.y.is_empty()
+        self.data.y.is_empty()
     }
 
     /// Number of input features.
@@ -197,12 +202,7 @@ impl MultitaskGp {
 
     /// The observations the GP holds, in the order given.
     pub fn observations(&self) -> TaskObservations<'_> {
-        TaskObservations {
-            x: self.x.as_ref(),
-            traits: &self.traits,
-            y: &self.y,
-            noise_var: &self.noise_var,
-        }
+        self.data.observations()
     }
 
     /// Checks query points: `dim()` columns, finite, one trait index below T per row.
@@ -282,7 +282,7 @@ impl MultitaskGp {
 
     /// V = L^-1 K((X, T), queries) for scaled query rows (n x m).
     pub(super) fn whiten_scaled(&self, q: &[f64], tq: &[usize]) -> Mat<f64> {
-        let mut v = self.scaled_kernel(&self.x_scaled, &self.traits, q, tq);
+        let mut v = self.scaled_kernel(&self.x_scaled, &self.data.traits, q, tq);
         solve_lower_in_place(self.cholesky_factor(), v.as_mut());
         v
     }
@@ -384,8 +384,8 @@ impl MultitaskGp {
             },
             &Data {
                 x_scaled: &self.x_scaled,
-                traits: &self.traits,
-                noise_var: &self.noise_var,
+                traits: &self.data.traits,
+                noise_var: &self.data.noise_var,
             },
             &self.factored,
             &self.hyper.coregionalization,

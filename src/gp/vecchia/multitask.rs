@@ -166,12 +166,10 @@ pub struct VecchiaMultitaskGp {
     options: VecchiaOptions,
     /// m_t in use, one per trait.
     means: Vec<f64>,
-    x: Mat<f64>,
+    /// The observations, in the order given.
+    data: TaskData,
     /// Observations divided by the lengthscales, row-major.
     x_scaled: Vec<f64>,
-    traits: Vec<usize>,
-    y: Vec<f64>,
-    noise_var: Vec<f64>,
     sets: NeighbourSets,
     /// Over `x_scaled`, for the prediction tiles and the nearest observations.
     tree: KdTree,
@@ -205,11 +203,8 @@ impl VecchiaMultitaskGp {
             b,
             options,
             means: means_used,
-            x: obs.x.to_owned(),
+            data: TaskData::copy_of(obs),
             x_scaled,
-            traits: obs.traits.to_vec(),
-            y: obs.y.to_vec(),
-            noise_var: obs.noise_var.to_vec(),
             sets,
             tree,
             lml: 0.0,
@@ -239,7 +234,7 @@ impl VecchiaMultitaskGp {
         want_gradient: bool,
         budget: &WorkBudget,
     ) -> Result<(f64, Option<RawGradient>), GpError> {
-        let residual: Vec<f64> = (self.y.iter().zip(&self.traits))
+        let residual: Vec<f64> = (self.data.y.iter().zip(&self.data.traits))
             .map(|(y, &t)| y - self.means[t])
             .collect();
         let inputs = TaskInputs {
@@ -247,9 +242,9 @@ impl VecchiaMultitaskGp {
             b: self.b.as_ref(),
             nugget: &self.nugget,
             x_scaled: &self.x_scaled,
-            traits: &self.traits,
+            traits: &self.data.traits,
             residual: &residual,
-            noise_var: &self.noise_var,
+            noise_var: &self.data.noise_var,
             sets: &self.sets,
         };
         task_log_likelihood(&inputs, want_gradient, budget)
@@ -257,17 +252,17 @@ impl VecchiaMultitaskGp {
 
     /// Number of observations.
     pub fn len(&self) -> usize {
-        self.y.len()
+        self.data.y.len()
     }
 
     /// True when there are no observations.
     pub fn is_empty(&self) -> bool {
-        self.y.is_empty()
+        self.data.y.is_empty()
     }
 
     /// Number of input features.
     pub fn dim(&self) -> usize {
-        self.x.ncols()
+        self.data.x.ncols()
     }
 
     /// Number of traits T.
@@ -292,12 +287,7 @@ impl VecchiaMultitaskGp {
 
     /// The observations the GP holds, in the order given.
     pub fn observations(&self) -> TaskObservations<'_> {
-        TaskObservations {
-            x: self.x.as_ref(),
-            traits: &self.traits,
-            y: &self.y,
-            noise_var: &self.noise_var,
-        }
+        self.data.observations()
     }
 
     /// The Vecchia approximation of log p(y | X, T, theta).

@@ -79,6 +79,7 @@ pub(super) fn maxmin_order(
 
 #[cfg(test)]
 mod tests {
+    use super::super::tree::tests::tied_grid;
     use super::*;
 
     /// The quadratic definition: each next point the farthest from the chosen, ties to the
@@ -108,14 +109,7 @@ mod tests {
     fn maxmin_order_equals_the_quadratic_definition_with_ties_and_duplicates() {
         // a grid (many equal distances), a jittered covariate and repeated points
         let d = 3;
-        let mut points = Vec::new();
-        for i in 0..400usize {
-            points.extend([
-                (i % 20) as f64,
-                (i / 20) as f64,
-                ((i * 37) % 11) as f64 * 0.1,
-            ]);
-        }
+        let mut points = tied_grid(400, 20);
         points.extend_from_within(..15);
         for seed in [0, 5] {
             let order = maxmin_order(&points, d, seed, &WorkBudget::unlimited()).unwrap();

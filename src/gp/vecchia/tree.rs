@@ -254,7 +254,7 @@ impl KdTree {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     /// Brute force: the k smallest (distance, index) among points ranked below the limit.
@@ -277,19 +277,25 @@ mod tests {
         all.into_iter().take(k).map(|p| p.1).collect()
     }
 
+    /// `n` points in 3 dimensions, row-major: a grid `columns` wide (many equal distances) and a
+    /// jittered covariate.
+    pub(in crate::gp::vecchia) fn tied_grid(n: usize, columns: usize) -> Vec<f64> {
+        (0..n)
+            .flat_map(|i| {
+                [
+                    (i % columns) as f64,
+                    (i / columns) as f64,
+                    ((i * 37) % 11) as f64 * 0.1,
+                ]
+            })
+            .collect()
+    }
+
     #[test]
     fn tree_search_equals_brute_force_with_ties_and_rank_limits() {
-        // a grid (many equal distances) plus a jittered covariate
         let d = 3;
         let n = 700;
-        let mut points = Vec::new();
-        for i in 0..n {
-            points.extend([
-                (i % 25) as f64,
-                (i / 25) as f64,
-                ((i * 37) % 11) as f64 * 0.1,
-            ]);
-        }
+        let points = tied_grid(n, 25);
         let ranks: Vec<usize> = (0..n).map(|i| (i * 389) % n).collect();
         let tree = KdTree::new(&points, d, &ranks);
         for (t, k) in [
